@@ -1,0 +1,67 @@
+"""The ``smpc`` command line: one entry point, one subcommand per task.
+
+Each subcommand has its own ``--help``. Errors in user input (a bad parameter
+file, an unknown set) are printed as one line naming the field, exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Sequence
+
+from smpc.errors import SMPCError
+
+
+def _cmd_arm_info(args: argparse.Namespace) -> int:
+    from experiments.arm_info import arm_info, format_arm_info
+    from experiments.versions import versions
+
+    info = arm_info(args.params, args.modes)
+    if args.json:
+        info["versions"] = versions()
+        print(json.dumps(info, indent=2))
+    else:
+        print(format_arm_info(info))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for tests and documentation)."""
+    parser = argparse.ArgumentParser(
+        prog="smpc",
+        description="Stochastic (chance-constrained) MPC framework with the flexible arm of Bossi (2009).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    arm = sub.add_parser("arm", help="the flexible-arm plant: parameters, modes, model",
+                         description="Commands about the flexible-arm plant model.")
+    arm_sub = arm.add_subparsers(dest="arm_command", metavar="ARM_COMMAND")
+    arm_sub.required = True
+    info = arm_sub.add_parser(
+        "info", help="print the parameter set, J, natural frequencies and modal gains",
+        description="Print the parameter set, J (3.20) and with offsets (4.2.2), the natural frequencies "
+                    "in rad/s and Hz, phi'_pi(0), phi_ci(L) and the clamped-hub frequency.")
+    info.add_argument("--params", default="default", metavar="NAME|FILE",
+                      help="named set (default, section_4_2, table_4_11) or a .toml/.json file (default: %(default)s)")
+    info.add_argument("--modes", type=int, default=3, metavar="N", help="number of flexural modes to list (default: %(default)s)")
+    info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.set_defaults(func=_cmd_arm_info)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``smpc`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except SMPCError as exc:
+        print(f"smpc: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# One script behind the README's two Quickstart commands and .ci/run, so they cannot drift.
+#   bash scripts/quickstart.sh run    install the package in .venv and run the main job
+#   bash scripts/quickstart.sh test   install the package with its test extras and run the whole suite
+# Needs only python3 (>= 3.11, with venv) and gcc. Set SMPC_VENV to use another environment folder.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VENV="${SMPC_VENV:-.venv}"
+PY="${PYTHON:-python3}"
+
+ensure_venv() {
+  if [ ! -x "$VENV/bin/python" ]; then
+    "$PY" -m venv "$VENV"
+  fi
+  "$VENV/bin/python" -m pip install --quiet --upgrade pip
+}
+
+case "${1:-}" in
+  run)
+    ensure_venv
+    "$VENV/bin/python" -m pip install --quiet -e .
+    shift
+    # The main job. Until the flagship stochastic-MPC study lands this is the plant summary.
+    exec "$VENV/bin/smpc" arm info "$@"
+    ;;
+  test)
+    ensure_venv
+    "$VENV/bin/python" -m pip install --quiet -e '.[test,control]'
+    shift
+    exec "$VENV/bin/python" -m pytest "$@"
+    ;;
+  *)
+    echo "usage: bash scripts/quickstart.sh run|test [extra arguments]" >&2
+    exit 2
+    ;;
+esac
