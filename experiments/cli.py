@@ -27,6 +27,19 @@ def _cmd_arm_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_figs_chapter5(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from paper_figs.chapter5 import make_chapter5
+
+    out = Path(args.out)
+    doc = make_chapter5(out, Path(args.json) if args.json else None, progress=not args.quiet)
+    for f in doc["facts"]:
+        print(f"[{'holds' if f['holds'] else 'DOES NOT HOLD'}] {f['statement']}")
+    print(f"wrote {out}/chapter5.md, figures and {args.json or out / 'chapter5.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and documentation)."""
     parser = argparse.ArgumentParser(
@@ -49,6 +62,18 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--modes", type=int, default=3, metavar="N", help="number of flexural modes to list (default: %(default)s)")
     info.add_argument("--json", action="store_true", help="machine-readable output")
     info.set_defaults(func=_cmd_arm_info)
+
+    figs = sub.add_parser("figs", help="regenerate the thesis figures we reproduce",
+                          description="Regenerate the thesis figures, with our numbers beside the thesis's.")
+    figs_sub = figs.add_subparsers(dest="figs_command", metavar="CHAPTER")
+    figs_sub.required = True
+    ch5 = figs_sub.add_parser(
+        "chapter5", help="PD, LQR/MPC comparisons 1-5 and the sampling-time study (Figures 5.1-5.25)",
+        description="Simulate the chapter 5 cases on the virtual rig; write the figures, chapter5.md and the JSON.")
+    ch5.add_argument("--out", default="outputs/chapter5", metavar="DIR", help="output folder (default: %(default)s)")
+    ch5.add_argument("--json", default=None, metavar="FILE", help="JSON results file (default: DIR/chapter5.json)")
+    ch5.add_argument("--quiet", action="store_true", help="no progress bar")
+    ch5.set_defaults(func=_cmd_figs_chapter5)
     return parser
 
 

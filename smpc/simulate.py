@@ -251,8 +251,10 @@ def simulate(
     progress : bool
         Show a progress bar.
     on_infeasible : {"hold", "zero"}
-        What reaches the plant when a step's status is not usable (infeasible, error): the
-        previous command (``hold``) or zero. The step's status is recorded either way.
+        What reaches the plant when a step returns a non-finite control (a controller that
+        could not compute one, e.g. an infeasible QP with a NaN fallback): the previous
+        command (``hold``) or zero. A finite control is applied whatever the status (the
+        controller's own fallback); the status is recorded either way.
     """
     Ts = real_scalar("controller.Ts", controller.Ts, positive=True)
     duration = real_scalar("duration", duration, positive=True)
@@ -318,7 +320,7 @@ def simulate(
         u = np.asarray(res.u, dtype=float).reshape(-1)
         if u.shape != (m,):
             raise ValidationError("controller", f"step() returned u of shape {u.shape}, the plant has {m} input(s)")
-        if not res.status.usable or not np.all(np.isfinite(u)):
+        if not np.all(np.isfinite(u)):
             u = u_prev.copy() if on_infeasible == "hold" else np.zeros(m)
         statuses.append(res.status)
         solve_t[k] = res.solve_time_s if res.solve_time_s > 0 else dt_solve
