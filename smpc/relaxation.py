@@ -1,0 +1,203 @@
+"""Algorithm 1 of the thesis (constraint relaxation) and its exit codes (Table 6.1).
+
+Steps, exactly as in 6.4::
+
+    -1  mu > 1 given
+     0  px, pu <- the original probabilities
+     1  solve P3;                                   feasible -> exit 0
+     2  P3' = P3 without the terminal constraint;   feasible -> exit 1
+     3  px <- min(1, mu px), pu <- min(1, mu pu);   if min(p) < 1 goto 4 else goto 5
+     4  P3' with the relaxed p;                     feasible -> exit 2, else goto 3
+     5  P3'' = mean-only constraints (delta = 0);   feasible -> exit 3
+     6  P3''' = P3'' without state constraints;      feasible -> exit 4
+     7  P3iv = P3''' without constraints on u(t+i), i > 0;  feasible -> exit 5
+     8  P3v = P3iv without the constraint on u(t);  exit 6
+     9  the plan of the problem that was feasible.
+
+The stability constraint (6.33) is part of every problem and never removed.
+
+Steps 3-4 test the probabilities ``p_k = min(1, mu^k p0)`` for k = 1, 2, ...
+until the smallest reaches 1. Feasibility of P3' is monotone in p (a larger p
+only loosens (6.15)), so the first feasible k can be found by bisection:
+one solve at the largest k decides whether any k is feasible (otherwise step 5
+follows at once), and ``ceil(log2(k_max))`` more find the first one. The result
+is identical to the sequential loop (``search="sequential"``); the number of
+solves is reported so the saving can be measured.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from smpc.errors import ValidationError
+from smpc.sdp.p4 import Level, P4Solution
+from smpc.validation import real_scalar
+
+__all__ = ["ExitCode", "RelaxationResult", "algorithm1", "relaxed_probabilities"]
+
+
+class ExitCode(enum.IntEnum):
+    """Exit codes of Algorithm 1 (thesis Table 6.1)."""
+
+    FEASIBLE = 0                    #: problem P3 feasible
+    TERMINAL_REMOVED = 1            #: final-region constraint removed
+    PROBABILITIES_RELAXED = 2       #: violation probabilities relaxed (p <- min(1, mu p), repeated)
+    VARIANCE_REMOVED = 3            #: variance terms removed (mean-only constraints)
+    STATE_CONSTRAINTS_REMOVED = 4   #: state constraints removed
+    FUTURE_INPUTS_FREED = 5         #: constraints on u(t+i), i > 0, removed
+    INPUT_CONSTRAINTS_REMOVED = 6   #: constraint on u(t) removed
+
+
+_RELAXED = {
+    ExitCode.FEASIBLE: (),
+    ExitCode.TERMINAL_REMOVED: ("terminal",),
+    ExitCode.PROBABILITIES_RELAXED: ("terminal", "probabilities"),
+    ExitCode.VARIANCE_REMOVED: ("terminal", "probabilities", "variance"),
+    ExitCode.STATE_CONSTRAINTS_REMOVED: ("terminal", "probabilities", "variance", "state"),
+    ExitCode.FUTURE_INPUTS_FREED: ("terminal", "probabilities", "variance", "state", "future_inputs"),
+    ExitCode.INPUT_CONSTRAINTS_REMOVED: ("terminal", "probabilities", "variance", "state", "future_inputs", "current_input"),
+}
+
+
+@dataclass(frozen=True)
+class RelaxationResult:
+    """Outcome of Algorithm 1 at one sample.
+
+    Attributes
+    ----------
+    exit_code : ExitCode
+    solution : P4Solution
+        The plan of the problem that was feasible (or the last attempt when even P3v failed).
+    px, pu : arrays
+        Probabilities actually used by that problem (1 where the constraint is mean-only or removed).
+    relaxed : tuple of str
+        What was relaxed: ``terminal``, ``probabilities``, ``variance``, ``state``,
+        ``future_inputs``, ``current_input``.
+    solves : int
+        Number of SDPs solved.
+    log : tuple
+        ``(level name, min probability, status value)`` per solve.
+    """
+
+    exit_code: ExitCode
+    solution: P4Solution
+    px: NDArray[np.float64]
+    pu: NDArray[np.float64]
+    relaxed: tuple[str, ...]
+    solves: int
+    log: tuple[tuple[str, float, str], ...] = field(default_factory=tuple)
+
+
+def relaxed_probabilities(p0: ArrayLike, mu: float, k: int) -> NDArray[np.float64]:
+    """``min(1, mu^k p0)`` (step 3 applied k times)."""
+    return np.minimum(1.0, np.asarray(p0, dtype=float) * mu**k)
+
+
+def _k_max(px0: NDArray[np.float64], pu0: NDArray[np.float64], mu: float) -> int:
+    """Number of relaxations before min(p) reaches 1 (step 3 then goes to step 5)."""
+    allp = np.concatenate([px0, pu0])
+    if allp.size == 0:
+        return 0
+    pmin = float(np.min(allp))
+    if pmin >= 1.0:
+        return 0
+    k = 1
+    while float(np.min(np.minimum(1.0, allp * mu**k))) < 1.0:
+        k += 1
+        if k > 10_000:  # pragma: no cover - mu validated > 1
+            break
+    return k  # at this k, min(p) == 1
+
+
+def algorithm1(
+    solve: Callable[[Level, NDArray[np.float64], NDArray[np.float64]], P4Solution],
+    px0: ArrayLike,
+    pu0: ArrayLike,
+    *,
+    mu: float,
+    has_terminal: bool,
+    search: str = "bisection",
+) -> RelaxationResult:
+    """Run Algorithm 1 with a solver callback ``solve(level, px, pu) -> P4Solution``.
+
+    Parameters
+    ----------
+    solve : callable
+        Solves one problem of the family at the current state (the stability bound fixed inside).
+    px0, pu0 : arrays
+        Original probabilities of the state and input chance constraints (step 0).
+    mu : float
+        Multiplicative relaxation parameter (> 1, step -1).
+    has_terminal : bool
+        Whether P3 has a terminal constraint (without one, P3 and P3' coincide and step 2 is skipped).
+    search : {"bisection", "sequential"}
+        How steps 3-4 look for the first feasible relaxation (same result; see the module notes).
+    """
+    mu = real_scalar("mu", mu, low=1.0)
+    if mu <= 1.0:
+        raise ValidationError("mu", f"must be > 1, got {mu}")
+    if search not in ("bisection", "sequential"):
+        raise ValidationError("search", f"expected 'bisection' or 'sequential', got {search!r}")
+    px0 = np.asarray(px0, dtype=float).reshape(-1)
+    pu0 = np.asarray(pu0, dtype=float).reshape(-1)
+    log: list[tuple[str, float, str]] = []
+    n_solves = 0
+
+    def run(level: Level, px: NDArray[np.float64], pu: NDArray[np.float64]) -> P4Solution:
+        nonlocal n_solves
+        n_solves += 1
+        sol = solve(level, px, pu)
+        pm = float(np.min(np.concatenate([px, pu]))) if (px.size + pu.size) else 1.0
+        log.append((level.name, pm, sol.status.value))
+        return sol
+
+    def done(code: ExitCode, sol: P4Solution, px: NDArray[np.float64], pu: NDArray[np.float64]) -> RelaxationResult:
+        return RelaxationResult(code, sol, px, pu, _RELAXED[code], n_solves, tuple(log))
+
+    ones_x, ones_u = np.ones_like(px0), np.ones_like(pu0)
+    # step 1
+    sol = run(Level.P3, px0, pu0)
+    if sol.feasible:
+        return done(ExitCode.FEASIBLE, sol, px0, pu0)
+    # step 2
+    if has_terminal:
+        sol = run(Level.P3p, px0, pu0)
+        if sol.feasible:
+            return done(ExitCode.TERMINAL_REMOVED, sol, px0, pu0)
+    # steps 3-4
+    kmax = _k_max(px0, pu0, mu) - 1  # largest k with min(p) < 1
+    if kmax >= 1:
+        pk = lambda k: (relaxed_probabilities(px0, mu, k), relaxed_probabilities(pu0, mu, k))  # noqa: E731
+        if search == "sequential":
+            for k in range(1, kmax + 1):
+                px, pu = pk(k)
+                sol = run(Level.P3p, px, pu)
+                if sol.feasible:
+                    return done(ExitCode.PROBABILITIES_RELAXED, sol, px, pu)
+        else:
+            px, pu = pk(kmax)
+            top = run(Level.P3p, px, pu)
+            if top.feasible:
+                lo, hi, best = 0, kmax, top  # lo: known infeasible (k = 0 was tested in steps 1-2)
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    s = run(Level.P3p, *pk(mid))
+                    if s.feasible:
+                        hi, best = mid, s
+                    else:
+                        lo = mid
+                px, pu = pk(hi)
+                return done(ExitCode.PROBABILITIES_RELAXED, best, px, pu)
+    # steps 5-8
+    for level, code in ((Level.P3pp, ExitCode.VARIANCE_REMOVED), (Level.P3ppp, ExitCode.STATE_CONSTRAINTS_REMOVED),
+                        (Level.P3iv, ExitCode.FUTURE_INPUTS_FREED), (Level.P3v, ExitCode.INPUT_CONSTRAINTS_REMOVED)):
+        sol = run(level, ones_x, ones_u)
+        if sol.feasible or level is Level.P3v:
+            return done(code, sol, ones_x, ones_u)
+    raise AssertionError("unreachable")  # pragma: no cover

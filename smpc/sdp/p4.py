@@ -1,0 +1,503 @@
+"""Problem P4 (thesis 6.5): the stochastic MPC's SDP, written once with cvxpy Parameters.
+
+Decision variables (time index i = 0..N relative to the current sample t):
+mean inputs ``ubar(0..N-1)``, mean states ``xbar(1..N)`` (``xbar(0) = x``),
+state covariances ``X(2..N)`` (``X(0) = 0``, ``X(1) = F W F'`` is data since
+``K(0) = 0``), ``G(i) = K(i) X(i)`` and input covariances ``U(i)`` for
+``i = 1..N-1``; in the thesis formulation also ``Gamma(0..N)`` and ``Phi(0..N)``.
+
+Constraints:
+
+* mean dynamics (6.6) as equalities;
+* covariance LMI (6.23) ``[[X(i+1), *, *], [(A X(i) + B G(i))', X(i), *], [(F W)', 0, W]] >= 0``;
+* input covariance LMI (6.25) ``[[U(i), G(i)], [G(i)', X(i)]] >= 0``;
+* chance constraints (6.2): linearised Cantelli (6.15)
+  ``b' xbar(i) + kappa b' X(i) b <= (1 - eps/2) xmax`` with ``kappa = (1-p)/(2 eps xmax p)``
+  where the covariance is a decision variable; where it is data (states at i = 1, the input
+  at i = 0, whose variance is zero) the exact form (6.14) is used, which is convex there;
+* terminal constraint (6.4) on ``Xf = {H x <= h}``: union bound over the rows
+  (``p_j = p_xf / rows``) and the linearised Cantelli bound of each row (conservative);
+* stability (6.33): the mean cost of the plan ``Vm <= bound`` (a Parameter).
+
+Cost (6.26)-(6.29) = mean cost (6.9) + variance cost (6.10). Two equivalent
+formulations are available: ``"thesis"`` (the Gamma and Phi LMIs (6.27)-(6.29),
+(6.31)-(6.32) exactly as printed) and ``"reduced"`` (default), which writes the
+mean parts as convex quadratics (second-order cones) and the variance part as
+``tr(Q X(i)) + tr(R U(i))``, using that at the optimum
+``Gamma = Cov([x; u]) + mean mean'`` and ``Phi = mean mean'`` are tight; the
+covariance LMI drops the W block by a Schur step (``X(i+1) - F W F' >= ...``).
+Both give the same optimum (tested); the reduced one is several times faster.
+
+Numerics
+--------
+* States and inputs are scaled (``x = Tx x_s``, ``u = Tu u_s``) so that every
+  constraint bound is O(1) in the solver's coordinates (the arm's states differ
+  by three orders of magnitude); the objective is divided by a constant.
+* With ``F = B`` the covariance has rank ``i`` for ``i < n``: the LMIs have no
+  strictly feasible point and interior-point solvers stop "inaccurate". The
+  process noise is regularised to ``F W F' + eta I`` at every step (scaled
+  coordinates, where every bound is O(1); ``eta = 1e-6`` by default), so every
+  ``X(i) >= eta I``: the tightening changes by about ``kappa eta``, i.e. 1e-6 of a
+  bound; tests check that the plan moves by less than the solver tolerance.
+* An ``optimal_inaccurate`` answer is reported as ``INACCURATE``, never as optimal.
+
+Levels (the problems of Algorithm 1)
+------------------------------------
+``P3`` all constraints; ``P3p`` without the terminal constraint (codes 1, 2);
+``P3pp`` mean-only state and input constraints (code 3); ``P3ppp`` no state
+constraints (code 4); ``P3iv`` only the constraint on ``u(t)`` (code 5);
+``P3v`` no state or input constraint (code 6). The stability constraint is in
+every level. Each level is compiled once, on first use.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from smpc.controllers import SolverStatus
+from smpc.errors import ValidationError
+from smpc.validation import as_matrix, positive_int, real_scalar, symmetric_psd
+
+__all__ = ["Level", "P4Data", "P4Problem", "P4Solution", "map_cvxpy_status"]
+
+
+class Level(enum.Enum):
+    """Constraint structure of the problems solved by Algorithm 1."""
+
+    P3 = 0
+    P3p = 1
+    P3pp = 3
+    P3ppp = 4
+    P3iv = 5
+    P3v = 6
+
+
+def map_cvxpy_status(status: str | None) -> SolverStatus:
+    """cvxpy status string -> :class:`SolverStatus` (inaccurate answers are never OPTIMAL)."""
+    if status == cp.OPTIMAL:
+        return SolverStatus.OPTIMAL
+    if status == cp.OPTIMAL_INACCURATE:
+        return SolverStatus.INACCURATE
+    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        return SolverStatus.INFEASIBLE
+    if status == cp.USER_LIMIT:
+        return SolverStatus.MAX_ITERATIONS
+    return SolverStatus.ERROR
+
+
+@dataclass(frozen=True, eq=False)
+class P4Data:
+    """Problem data of P4 (unscaled, SI units of the model).
+
+    Parameters
+    ----------
+    A, B, F : arrays (n, n), (n, m), (n, q)
+        Discrete model ``x+ = A x + B u + F w``.
+    W : (q, q) array
+        Noise covariance (``W = 0`` allowed: deterministic case).
+    Q, R, S : arrays
+        Stage weights and terminal weight (S = P of (6.16) for the ISS result).
+    N : int
+        Horizon.
+    Bx, xmax : (r, n), (r,)
+        State chance constraints ``P(Bx[j] x(i) >= xmax[j]) <= px[j]``, i = 1..N.
+    Cu, umax : (s, m), (s,)
+        Input chance constraints ``P(Cu[j] u(i) >= umax[j]) <= pu[j]``, i = 0..N-1.
+    Hf, hf : (f, n), (f,), optional
+        Terminal set ``{x : Hf x <= hf}`` (rows with ``hf > 0``: the origin inside).
+    p_xf : float
+        Terminal probability (6.4).
+    eps : float
+        Linearisation knob of (6.15), ``0 < eps <= 1``.
+    stability : bool
+        Include the stability constraint (6.33).
+    formulation : {"reduced", "thesis"}
+    eta : float
+        Regularisation of the process noise in scaled coordinates: ``F W F' + eta I``
+        at every step (so ``X(i) >= eta I``).
+    x_scale, u_scale : arrays, optional
+        Scales ``Tx``, ``Tu`` (default: from the constraint bounds and the
+        steady-state covariance).
+    """
+
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    F: NDArray[np.float64]
+    W: NDArray[np.float64]
+    Q: NDArray[np.float64]
+    R: NDArray[np.float64]
+    S: NDArray[np.float64]
+    N: int
+    Bx: NDArray[np.float64]
+    xmax: NDArray[np.float64]
+    Cu: NDArray[np.float64]
+    umax: NDArray[np.float64]
+    Hf: NDArray[np.float64] | None = None
+    hf: NDArray[np.float64] | None = None
+    p_xf: float = 0.6
+    eps: float = 0.2
+    stability: bool = True
+    formulation: str = "reduced"
+    eta: float = 1e-6
+    x_scale: NDArray[np.float64] | None = None
+    u_scale: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        A = as_matrix("A", self.A)
+        n = A.shape[0]
+        B = as_matrix("B", self.B, rows=n)
+        m = B.shape[1]
+        F = as_matrix("F", self.F, rows=n)
+        q = F.shape[1]
+        W = symmetric_psd("W", self.W, size=q)
+        Q = symmetric_psd("Q", self.Q, size=n)
+        R = symmetric_psd("R", self.R, size=m, definite=True)
+        S = symmetric_psd("S", self.S, size=n)
+        N = positive_int("N", self.N, minimum=2)
+        Bx = as_matrix("Bx", np.reshape(self.Bx, (-1, n)), cols=n)
+        xmax = np.asarray(self.xmax, dtype=float).reshape(-1)
+        if xmax.shape != (Bx.shape[0],):
+            raise ValidationError("xmax", f"expected {Bx.shape[0]} bounds (one per row of Bx), got {xmax.size}")
+        Cu = as_matrix("Cu", np.reshape(self.Cu, (-1, m)), cols=m)
+        umax = np.asarray(self.umax, dtype=float).reshape(-1)
+        if umax.shape != (Cu.shape[0],):
+            raise ValidationError("umax", f"expected {Cu.shape[0]} bounds (one per row of Cu), got {umax.size}")
+        for name, v in (("xmax", xmax), ("umax", umax)):
+            if np.any(v <= 0) or not np.all(np.isfinite(v)):
+                raise ValidationError(name, "the linearised tightening (6.15) needs finite bounds > 0 (write a lower "
+                                            "bound x >= -a as P(-x >= a))")
+        eps = real_scalar("eps", self.eps, positive=True, high=1.0)
+        p_xf = real_scalar("p_xf", self.p_xf, positive=True, high=1.0)
+        if self.formulation not in ("reduced", "thesis"):
+            raise ValidationError("formulation", f"expected 'reduced' or 'thesis', got {self.formulation!r}")
+        real_scalar("eta", self.eta, nonnegative=True)
+        set_ = object.__setattr__
+        for k, v in dict(A=A, B=B, F=F, W=W, Q=Q, R=R, S=S, N=N, Bx=Bx, xmax=xmax, Cu=Cu, umax=umax, eps=eps, p_xf=p_xf).items():
+            set_(self, k, v)
+        if (self.Hf is None) != (self.hf is None):
+            raise ValidationError("Hf", "give both Hf and hf, or neither")
+        if self.Hf is not None:
+            Hf = as_matrix("Hf", self.Hf, cols=n)
+            hf = np.asarray(self.hf, dtype=float).reshape(-1)
+            if hf.shape != (Hf.shape[0],):
+                raise ValidationError("hf", f"expected {Hf.shape[0]} values, got {hf.size}")
+            if np.any(hf <= 0):
+                raise ValidationError("hf", "the terminal set must contain the origin in its interior (hf > 0)")
+            set_(self, "Hf", Hf)
+            set_(self, "hf", hf)
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+
+@dataclass(frozen=True)
+class P4Solution:
+    """Solution of one P4 level (unscaled).
+
+    Attributes
+    ----------
+    status : SolverStatus
+    ubar : (N, m) array
+    K : (N, m, n) array
+        ``K(0) = 0``, ``K(i) = G(i) X(i)^-1``.
+    xbar : (N+1, n) array
+    X : (N+1, n, n) array
+    U : (N, m, m) array
+    objective : float
+        The cost (6.8) of the plan (mean + variance, unscaled).
+    mean_cost : float
+        ``Jm`` (6.9): the ``V(x(t))`` of (6.18).
+    solve_time_s : float
+        Wall time of the solve (cvxpy + solver).
+    raw_status : str
+    """
+
+    status: SolverStatus
+    ubar: NDArray[np.float64] | None
+    K: NDArray[np.float64] | None
+    xbar: NDArray[np.float64] | None
+    X: NDArray[np.float64] | None
+    U: NDArray[np.float64] | None
+    objective: float
+    mean_cost: float
+    solve_time_s: float
+    raw_status: str
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def feasible(self) -> bool:
+        """An answer with a plan (optimal or inaccurate)."""
+        return self.status in (SolverStatus.OPTIMAL, SolverStatus.INACCURATE) and self.ubar is not None
+
+
+def _sym(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    return 0.5 * (M + M.T)
+
+
+class P4Problem:
+    """All levels of P4 for one configuration; each compiled once, then re-solved with new parameters.
+
+    Parameters
+    ----------
+    data : P4Data
+    solver : str
+        cvxpy solver name (``"CLARABEL"`` default, ``"SCS"``, ``"MOSEK"`` when licensed).
+    solver_options : dict, optional
+        Passed to ``Problem.solve``.
+    """
+
+    def __init__(self, data: P4Data, *, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None) -> None:
+        if solver not in cp.installed_solvers():
+            raise ValidationError("solver", f"{solver!r} is not installed; available: {cp.installed_solvers()}")
+        self.data = data
+        self.solver = solver
+        self.solver_options = dict(solver_options or {})
+        self._scale()
+        self._levels: dict[Level, tuple[cp.Problem, dict[str, Any]]] = {}
+        self.compile_count = 0
+
+    # ------------------------------------------------------------------ scaling
+    def _scale(self) -> None:
+        d = self.data
+        n, m = d.n, d.m
+        su0 = np.ones(m)
+        for j in range(m):
+            rows = np.abs(d.Cu[:, j]) > 0
+            if np.any(rows):
+                su0[j] = np.min(d.umax[rows] / np.abs(d.Cu[rows, j]))
+        if d.x_scale is None:
+            # constrained states: their tightest bound; the others: their natural spread when the
+            # input moves at its bound under the LQ loop, sqrt(diag(dlyap(Ac, B diag(su^2) B')))
+            from smpc.lqr import dlqr  # local import keeps module import light
+
+            K = dlqr(d.A, d.B, d.Q, d.R).K
+            Ac = d.A + d.B @ K
+            try:
+                Xu = scipy.linalg.solve_discrete_lyapunov(Ac, d.B @ np.diag(su0**2) @ d.B.T)
+                sx = np.sqrt(np.clip(np.diag(Xu), 0, None))
+            except (np.linalg.LinAlgError, ValueError):
+                sx = np.ones(n)
+            for j in range(n):
+                rows = np.abs(d.Bx[:, j]) > 0
+                if np.any(rows):
+                    sx[j] = np.min(d.xmax[rows] / np.abs(d.Bx[rows, j]))
+                if not sx[j] > 0:
+                    sx[j] = 1.0
+        else:
+            sx = np.asarray(d.x_scale, dtype=float).reshape(n)
+        if d.u_scale is None:
+            su = su0
+        else:
+            su = np.asarray(d.u_scale, dtype=float).reshape(m)
+        if np.any(sx <= 0) or np.any(su <= 0):
+            raise ValidationError("x_scale", "scales must be positive")
+        self.Tx, self.Tu = np.diag(sx), np.diag(su)
+        Txi, Tui = np.diag(1 / sx), np.diag(1 / su)
+        self.As = Txi @ d.A @ self.Tx
+        self.Bs = Txi @ d.B @ self.Tu
+        self.Fs = Txi @ d.F
+        self.Qs = _sym(self.Tx @ d.Q @ self.Tx)
+        self.Rs = _sym(self.Tu @ d.R @ self.Tu)
+        self.Ss = _sym(self.Tx @ d.S @ self.Tx)
+        self.Bxs = d.Bx @ self.Tx
+        self.Cus = d.Cu @ self.Tu
+        self.Hfs = None if d.Hf is None else d.Hf @ self.Tx
+        self.X1s = _sym(self.Fs @ d.W @ self.Fs.T) + d.eta * np.eye(d.n)
+        self.cost_scale = max(1.0, float(np.trace(self.Ss)))
+
+    # ------------------------------------------------------------------ building
+    def _build(self, level: Level) -> tuple[cp.Problem, dict[str, Any]]:
+        d = self.data
+        n, m, N = d.n, d.m, d.N
+        A, B = self.As, self.Bs
+        thesis = d.formulation == "thesis"
+        P: dict[str, Any] = {
+            "x": cp.Parameter(n, name="x"),
+            "stab": cp.Parameter(name="stability_bound"),
+        }
+        ub = cp.Variable((N, m), name="ubar")
+        xb = cp.Variable((N, n), name="xbar")  # xbar(1..N)
+        Xv = [None, None] + [cp.Variable((n, n), symmetric=True, name=f"X{i}") for i in range(2, N + 1)]
+        X: list[Any] = [np.zeros((n, n)), self.X1s] + Xv[2:]
+        G = [None] + [cp.Variable((m, n), name=f"G{i}") for i in range(1, N)]
+        U = [None] + [cp.Variable((m, m), symmetric=True, name=f"U{i}") for i in range(1, N)]
+        cons: list[Any] = []
+        cons.append(xb[0] == A @ P["x"] + B @ ub[0])
+        for i in range(1, N):
+            cons.append(xb[i] == A @ xb[i - 1] + B @ ub[i])
+        FWFs = _sym(self.Fs @ d.W @ self.Fs.T) + d.eta * np.eye(n)  # regularised process noise (see notes)
+        q = self.Fs.shape[1]
+        for i in range(1, N):
+            AXBG = A @ X[i] + B @ G[i]
+            if thesis:
+                FW = self.Fs @ d.W
+                M = cp.bmat([[X[i + 1] - d.eta * np.eye(n), AXBG, FW], [AXBG.T, X[i], np.zeros((n, q))],
+                             [FW.T, np.zeros((q, n)), d.W]])
+            else:
+                M = cp.bmat([[X[i + 1] - FWFs, AXBG], [AXBG.T, X[i]]])
+            cons.append(M >> 0)
+            cons.append(cp.bmat([[U[i], G[i]], [G[i].T, X[i]]]) >> 0)
+        # ---- chance constraints
+        if level in (Level.P3, Level.P3p):
+            r, s = self.Bxs.shape[0], self.Cus.shape[0]
+            if r:
+                P["kx"] = cp.Parameter(r, nonneg=True, name="kappa_x")
+                P["rx1"] = cp.Parameter(r, name="rhs_x1")
+                cons.append(self.Bxs @ xb[0] <= P["rx1"])
+                lin = (1 - d.eps / 2) * d.xmax
+                for i in range(2, N + 1):
+                    var = cp.sum(cp.multiply(self.Bxs @ X[i], self.Bxs), axis=1)
+                    cons.append(self.Bxs @ xb[i - 1] + cp.multiply(P["kx"], var) <= lin)
+            if s:
+                P["ku"] = cp.Parameter(s, nonneg=True, name="kappa_u")
+                cons.append(self.Cus @ ub[0] <= d.umax)
+                linu = (1 - d.eps / 2) * d.umax
+                for i in range(1, N):
+                    varu = cp.sum(cp.multiply(self.Cus @ U[i], self.Cus), axis=1)
+                    cons.append(self.Cus @ ub[i] + cp.multiply(P["ku"], varu) <= linu)
+            if level is Level.P3 and self.Hfs is not None:
+                f = self.Hfs.shape[0]
+                pj = d.p_xf / f
+                kf = (1 - pj) / (2 * d.eps * d.hf * pj)
+                varf = cp.sum(cp.multiply(self.Hfs @ X[N], self.Hfs), axis=1)
+                cons.append(self.Hfs @ xb[N - 1] + cp.multiply(kf, varf) <= (1 - d.eps / 2) * d.hf)
+        else:
+            if level in (Level.P3pp,) and self.Bxs.shape[0]:
+                for i in range(1, N + 1):
+                    cons.append(self.Bxs @ xb[i - 1] <= d.xmax)
+            if level in (Level.P3pp, Level.P3ppp):
+                for i in range(N):
+                    cons.append(self.Cus @ ub[i] <= d.umax)
+            elif level is Level.P3iv:
+                cons.append(self.Cus @ ub[0] <= d.umax)
+        # ---- cost and stability
+        Qs, Rs, Ss = self.Qs, self.Rs, self.Ss
+        c0 = self.cost_scale
+        var_cost = sum(cp.trace(Qs @ X[i]) + cp.trace(Rs @ U[i]) for i in range(2, N)) + cp.trace(Ss @ X[N])
+        if N > 1:
+            var_cost = var_cost + cp.trace(Rs @ U[1])
+        if thesis:
+            Mw = scipy.linalg.block_diag(Qs, Rs)
+            Gam = [cp.Variable((n + m, n + m), symmetric=True, name=f"Gamma{i}") for i in range(N)] + [cp.Variable((n, n), symmetric=True, name=f"Gamma{N}")]
+            Phi = [cp.Variable((n + m, n + m), symmetric=True, name=f"Phi{i}") for i in range(N)] + [cp.Variable((n, n), symmetric=True, name=f"Phi{N}")]
+            z0 = cp.hstack([P["x"], ub[0]])
+            cons.append(cp.bmat([[Gam[0], cp.reshape(z0, (n + m, 1), order="F")], [cp.reshape(z0, (1, n + m), order="F"), np.ones((1, 1))]]) >> 0)
+            cons.append(cp.bmat([[Phi[0], cp.reshape(z0, (n + m, 1), order="F")], [cp.reshape(z0, (1, n + m), order="F"), np.ones((1, 1))]]) >> 0)
+            for i in range(1, N):
+                zi = cp.reshape(cp.hstack([xb[i - 1], ub[i]]), (n + m, 1), order="F")
+                XG = cp.vstack([X[i], G[i]]) if i >= 1 else None
+                cons.append(cp.bmat([[Gam[i], XG, zi], [XG.T, X[i], np.zeros((n, 1))], [zi.T, np.zeros((1, n)), np.ones((1, 1))]]) >> 0)
+                cons.append(cp.bmat([[Phi[i], zi], [zi.T, np.ones((1, 1))]]) >> 0)
+            zN = cp.reshape(xb[N - 1], (n, 1), order="F")
+            cons.append(cp.bmat([[Gam[N] - X[N], zN], [zN.T, np.ones((1, 1))]]) >> 0)
+            cons.append(cp.bmat([[Phi[N], zN], [zN.T, np.ones((1, 1))]]) >> 0)
+            objective = (sum(cp.trace(Mw @ Gam[i]) for i in range(N)) + cp.trace(Ss @ Gam[N])) / c0
+            if d.stability:
+                Vm = sum(cp.trace(Mw @ Phi[i]) for i in range(N)) + cp.trace(Ss @ Phi[N])
+                cons.append(Vm <= P["stab"])
+        else:
+            Lq = np.linalg.cholesky(Qs + 1e-14 * np.eye(n)).T
+            Lr = np.linalg.cholesky(Rs).T
+            Ls = np.linalg.cholesky(Ss + 1e-14 * np.eye(n)).T
+            mean_free = cp.sum_squares(Lr @ ub.T) + cp.sum_squares(Lq @ xb[: N - 1].T) + cp.sum_squares(Ls @ xb[N - 1])
+            objective = (mean_free + var_cost) / c0
+            if d.stability:
+                cons.append(mean_free <= P["stab"])  # x'Qx of the known state moved into the bound
+        prob = cp.Problem(cp.Minimize(objective), cons)
+        if not prob.is_dcp(dpp=True):  # pragma: no cover - a construction error
+            raise RuntimeError("P4 is not DPP-compliant")
+        P.update(ub=ub, xb=xb, X=X, G=G, U=U)
+        self.compile_count += 1
+        return prob, P
+
+    def level(self, level: Level) -> tuple[cp.Problem, dict[str, Any]]:
+        """The compiled problem of a level (built on first use)."""
+        if level not in self._levels:
+            self._levels[level] = self._build(level)
+        return self._levels[level]
+
+    # ------------------------------------------------------------------ solving
+    def kappas(self, px: ArrayLike, pu: ArrayLike) -> dict[str, NDArray[np.float64]]:
+        """Parameter values for probabilities ``px`` (r,), ``pu`` (s,): (6.15) slopes and the exact i = 1 bound."""
+        d = self.data
+        px = np.asarray(px, dtype=float).reshape(-1)
+        pu = np.asarray(pu, dtype=float).reshape(-1)
+        out: dict[str, NDArray[np.float64]] = {}
+        if d.Bx.shape[0]:
+            out["kx"] = (1 - px) / (2 * d.eps * d.xmax * px)
+            var1 = np.einsum("ij,jk,ik->i", self.Bxs, self.X1s, self.Bxs)
+            out["rx1"] = d.xmax - np.sqrt(np.clip(var1, 0, None)) * np.sqrt((1 - px) / px)
+        if d.Cu.shape[0]:
+            out["ku"] = (1 - pu) / (2 * d.eps * d.umax * pu)
+        return out
+
+    def solve(self, level: Level, x: ArrayLike, px: ArrayLike, pu: ArrayLike, stability_bound: float = math.inf) -> P4Solution:
+        """Solve one level at state ``x`` (unscaled) with probabilities ``px``, ``pu``.
+
+        ``stability_bound`` is the right side of (6.33) in the model's cost units
+        (``inf``: no bound this step, e.g. stability disabled).
+        """
+        d = self.data
+        prob, P = self.level(level)
+        xs = np.linalg.solve(self.Tx, np.asarray(x, dtype=float).reshape(d.n))
+        P["x"].value = xs
+        vals = self.kappas(px, pu)
+        for k in ("kx", "rx1", "ku"):
+            if k in P:
+                P[k].value = vals[k]
+        x_cost = float(xs @ self.Qs @ xs)
+        bound = stability_bound if math.isfinite(stability_bound) else 1e12 * self.cost_scale
+        if d.formulation == "thesis":
+            P["stab"].value = bound
+        else:
+            P["stab"].value = bound - x_cost
+        t0 = time.perf_counter()
+        try:
+            prob.solve(solver=self.solver, **self.solver_options)
+            raw = prob.status
+        except cp.error.SolverError as exc:
+            raw = f"solver_error: {exc}"
+        dt = time.perf_counter() - t0
+        status = map_cvxpy_status(raw if not str(raw).startswith("solver_error") else None)
+        if status not in (SolverStatus.OPTIMAL, SolverStatus.INACCURATE) or P["ub"].value is None:
+            return P4Solution(status, None, None, None, None, None, math.nan, math.nan, dt, str(raw))
+        return self._unscale(P, xs, status, dt, str(raw))
+
+    def _unscale(self, P: dict[str, Any], xs: NDArray[np.float64], status: SolverStatus, dt: float, raw: str) -> P4Solution:
+        d = self.data
+        n, m, N = d.n, d.m, d.N
+        Tx, Tu = self.Tx, self.Tu
+        ubs = np.asarray(P["ub"].value)
+        xbs = np.vstack([xs, np.asarray(P["xb"].value)])
+        Xs = [np.zeros((n, n)), self.X1s] + [np.asarray(P["X"][i].value) for i in range(2, N + 1)]
+        Ks = [np.zeros((m, n))]
+        Us = [np.zeros((m, m))]
+        for i in range(1, N):
+            Gi = np.asarray(P["G"][i].value)
+            Ks.append(np.linalg.solve(_sym(Xs[i]).T, Gi.T).T)
+            Us.append(np.asarray(P["U"][i].value))
+        ubar = ubs @ Tu.T
+        xbar = xbs @ Tx.T
+        X = np.array([Tx @ _sym(Xi) @ Tx.T for Xi in Xs])
+        Tui, Txi = np.diag(1 / np.diag(Tu)), np.diag(1 / np.diag(Tx))
+        K = np.array([Tu @ Ki @ Txi for Ki in Ks])
+        U = np.array([Tu @ _sym(Ui) @ Tu.T for Ui in Us])
+        Q, R, S = d.Q, d.R, d.S
+        mean = sum(float(xbar[i] @ Q @ xbar[i] + ubar[i] @ R @ ubar[i]) for i in range(N)) + float(xbar[N] @ S @ xbar[N])
+        var = sum(float(np.trace(Q @ X[i]) + np.trace(R @ K[i] @ X[i] @ K[i].T)) for i in range(N)) + float(np.trace(S @ X[N]))
+        del Tui
+        return P4Solution(status, ubar, K, xbar, X, U, mean + var, mean, dt, raw)
