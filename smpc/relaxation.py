@@ -18,11 +18,13 @@ The stability constraint (6.33) is part of every problem and never removed.
 
 Steps 3-4 test the probabilities ``p_k = min(1, mu^k p0)`` for k = 1, 2, ...
 until the smallest reaches 1. Feasibility of P3' is monotone in p (a larger p
-only loosens (6.15)), so the first feasible k can be found by bisection:
-one solve at the largest k decides whether any k is feasible (otherwise step 5
-follows at once), and ``ceil(log2(k_max))`` more find the first one. The result
-is identical to the sequential loop (``search="sequential"``); the number of
-solves is reported so the saving can be measured.
+only loosens (6.15)), so the first feasible k can be found by search
+(``search="bisection"``): one solve at the largest k decides whether any k is
+feasible (otherwise step 5 follows at once, saving ``k_max - 1`` solves); if it
+is, a galloping search from below (k = 1, 2, 4, ...) and a bisection find the
+first feasible k in at most ``2 log2(k_max) + 1`` solves. The result is the
+same as the sequential loop's (``search="sequential"``); the number of solves
+is reported so the saving can be measured.
 """
 
 from __future__ import annotations
@@ -184,7 +186,16 @@ def algorithm1(
             px, pu = pk(kmax)
             top = run(Level.P3p, px, pu)
             if top.feasible:
+                # galloping search from below (k = 1, 2, 4, ...) then bisection: the first feasible k
                 lo, hi, best = 0, kmax, top  # lo: known infeasible (k = 0 was tested in steps 1-2)
+                step = 1
+                while lo + step < hi:
+                    s = run(Level.P3p, *pk(lo + step))
+                    if s.feasible:
+                        hi, best = lo + step, s
+                        break
+                    lo += step
+                    step *= 2
                 while hi - lo > 1:
                     mid = (lo + hi) // 2
                     s = run(Level.P3p, *pk(mid))

@@ -357,24 +357,29 @@ class P4Problem:
             if r:
                 P["kx"] = cp.Parameter(r, nonneg=True, name="kappa_x")
                 P["rx1"] = cp.Parameter(r, name="rhs_x1")
+                P["rx"] = cp.Parameter(r, name="rhs_x")
                 cons.append(self.Bxs @ xb[0] <= P["rx1"])
-                lin = (1 - d.eps / 2) * d.xmax
+                lin = P["rx"]
                 for i in range(2, N + 1):
                     var = cp.sum(cp.multiply(self.Bxs @ X[i], self.Bxs), axis=1)
                     cons.append(self.Bxs @ xb[i - 1] + cp.multiply(P["kx"], var) <= lin)
             if s:
                 P["ku"] = cp.Parameter(s, nonneg=True, name="kappa_u")
+                P["ru"] = cp.Parameter(s, name="rhs_u")
                 cons.append(self.Cus @ ub[0] <= d.umax)
-                linu = (1 - d.eps / 2) * d.umax
+                linu = P["ru"]
                 for i in range(1, N):
                     varu = cp.sum(cp.multiply(self.Cus @ U[i], self.Cus), axis=1)
                     cons.append(self.Cus @ ub[i] + cp.multiply(P["ku"], varu) <= linu)
             if level is Level.P3 and self.Hfs is not None:
                 f = self.Hfs.shape[0]
-                pj = d.p_xf / f
-                kf = (1 - pj) / (2 * d.eps * d.hf * pj)
-                varf = cp.sum(cp.multiply(self.Hfs @ X[N], self.Hfs), axis=1)
-                cons.append(self.Hfs @ xb[N - 1] + cp.multiply(kf, varf) <= (1 - d.eps / 2) * d.hf)
+                if d.p_xf >= 1.0:  # mean-only terminal constraint (Remark 1)
+                    cons.append(self.Hfs @ xb[N - 1] <= d.hf)
+                else:
+                    pj = d.p_xf / f  # union bound over the facets
+                    kf = (1 - pj) / (2 * d.eps * d.hf * pj)
+                    varf = cp.sum(cp.multiply(self.Hfs @ X[N], self.Hfs), axis=1)
+                    cons.append(self.Hfs @ xb[N - 1] + cp.multiply(kf, varf) <= (1 - d.eps / 2) * d.hf)
         else:
             if level in (Level.P3pp,) and self.Bxs.shape[0]:
                 for i in range(1, N + 1):
@@ -437,12 +442,15 @@ class P4Problem:
         px = np.asarray(px, dtype=float).reshape(-1)
         pu = np.asarray(pu, dtype=float).reshape(-1)
         out: dict[str, NDArray[np.float64]] = {}
+        # p = 1 (Remark 1): the exact mean constraint b' xbar <= xmax, not the linearised (1 - eps/2) xmax
         if d.Bx.shape[0]:
             out["kx"] = (1 - px) / (2 * d.eps * d.xmax * px)
+            out["rx"] = np.where(px >= 1.0, d.xmax, (1 - d.eps / 2) * d.xmax)
             var1 = np.einsum("ij,jk,ik->i", self.Bxs, self.X1s, self.Bxs)
             out["rx1"] = d.xmax - np.sqrt(np.clip(var1, 0, None)) * np.sqrt((1 - px) / px)
         if d.Cu.shape[0]:
             out["ku"] = (1 - pu) / (2 * d.eps * d.umax * pu)
+            out["ru"] = np.where(pu >= 1.0, d.umax, (1 - d.eps / 2) * d.umax)
         return out
 
     def solve(self, level: Level, x: ArrayLike, px: ArrayLike, pu: ArrayLike, stability_bound: float = math.inf) -> P4Solution:
@@ -456,7 +464,7 @@ class P4Problem:
         xs = np.linalg.solve(self.Tx, np.asarray(x, dtype=float).reshape(d.n))
         P["x"].value = xs
         vals = self.kappas(px, pu)
-        for k in ("kx", "rx1", "ku"):
+        for k in ("kx", "rx1", "rx", "ku", "ru"):
             if k in P:
                 P[k].value = vals[k]
         x_cost = float(xs @ self.Qs @ xs)

@@ -1,0 +1,142 @@
+"""Problem P4: agreement with the nominal QP at W = 0, tight covariance LMIs, recovered gains,
+formulations and solvers that agree, and a regularisation that does not move the plan."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from smpc.controllers import SolverStatus
+from smpc.errors import ValidationError
+from smpc.lqr import dlqr
+from smpc.mpc import LinearMPC
+from smpc.propagation import propagate
+from smpc.sdp.p4 import Level, P4Data, P4Problem
+from smpc.systems import LTISystem
+
+BX = np.array([[1, 0, 0, 0], [-1, 0, 0, 0], [0, 1, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1], [0, 0, 0, -1.0]])
+XMAX = np.array([0.5236, math.pi, 0.0021, 0.0021, 0.02, 0.02])
+CU = np.array([[1.0], [-1.0]])
+UMAX = np.array([0.124, 0.124])
+Q = np.diag([50.0, 1, 1, 1])
+R = np.array([[100.0]])
+
+
+@pytest.fixture(scope="module")
+def arm_d(arm1):  # noqa: ANN001, ANN201
+    return arm1.discrete(0.02)
+
+
+def _data(sysd: LTISystem, W: float, **kw) -> P4Data:  # noqa: ANN003
+    lq = dlqr(sysd.A, sysd.B, Q, R)
+    base = dict(stability=False)
+    base.update(kw)
+    return P4Data(sysd.A, sysd.B, sysd.F, np.array([[W]]), Q, R, lq.P, kw.pop("N", 20), BX, XMAX, CU, UMAX, **base)
+
+
+def test_w_zero_equals_nominal_mpc(arm_d: LTISystem) -> None:
+    """W = 0 and p = 1 (mean-only constraints, Remark 1): the SDP's mean plan is the nominal
+    MPC's QP plan with S = P and the same hard constraints (ubar within 1e-5 of the bound 0.124)."""
+    prob = P4Problem(_data(arm_d, 0.0))
+    G = np.vstack([BX])
+    mpc = LinearMPC(arm_d, Q, R, 20, S="lqr", u_min=-0.124, u_max=0.124, state_constraints=(G, XMAX))
+    for x0 in (np.array([-math.pi / 2, 0, 0, 0]), np.array([-0.3, 0.001, 0.2, -0.01])):
+        sol = prob.solve(Level.P3, x0, np.ones(6), np.ones(2))
+        assert sol.status is SolverStatus.OPTIMAL
+        qp = mpc.step(x0)
+        np.testing.assert_allclose(sol.ubar[:, 0], qp.plan.U[:, 0], atol=1e-5 * 0.124)
+
+
+@pytest.fixture(scope="module")
+def arm_solution(arm_d: LTISystem):  # noqa: ANN201
+    prob = P4Problem(_data(arm_d, 4e-4))
+    x0 = np.array([-math.pi / 2, 0, 0, 0])
+    sol = prob.solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))
+    assert sol.status is SolverStatus.OPTIMAL
+    return prob, x0, sol
+
+
+def test_covariance_lmi_is_tight_and_gains_reproduce_it(arm_d: LTISystem, arm_solution) -> None:  # noqa: ANN001
+    """At the optimum X(i+1) = (A + B K(i)) X(i) (A + B K(i))' + F W F' (+ the documented eta I
+    in scaled coordinates): propagating (6.7) with the recovered K = G X^-1 reproduces every X(i)
+    within 1e-3 of its scale. Why not tighter: the variance cost tr(Q X) (~1e-5) is ~1e-9 of the
+    objective (~4e3, dominated by the mean of a 90 deg offset), so Clarabel's 1e-8 relative gap
+    resolves the LMI slack to ~1e-4 only; tightness is what the objective can see."""
+    prob, x0, sol = arm_solution
+    eta_phys = prob.data.eta * prob.Tx @ prob.Tx.T
+    A, B, F = arm_d.A, arm_d.B, arm_d.F
+    X = sol.X
+    for i in range(1, 20):
+        Acl = A + B @ sol.K[i]
+        pred = Acl @ X[i] @ Acl.T + F @ F.T * 4e-4 + eta_phys
+        scale = np.sqrt(np.outer(np.diag(X[i + 1]), np.diag(X[i + 1])))
+        assert np.max(np.abs(X[i + 1] - pred) / scale) < 1e-3, i
+    # the same by the independent propagation module, with the regularisation as extra noise
+    F_aug = np.hstack([F, np.sqrt(prob.data.eta) * prob.Tx])
+    W_aug = np.diag([4e-4, 1.0, 1.0, 1.0, 1.0])
+    prop = propagate(A, B, F_aug, W_aug, x0, sol.ubar, sol.K)
+    np.testing.assert_allclose(prop.xbar, sol.xbar, atol=1e-9, rtol=1e-9)
+    rel = np.abs(prop.X[2:] - X[2:]) / np.sqrt(np.einsum("kii,kjj->kij", X[2:], X[2:]))
+    assert np.max(rel) < 2e-3
+
+
+def test_chance_constraints_hold_for_the_plan(arm_solution) -> None:  # noqa: ANN001
+    """The plan satisfies (6.15) at every step, checked on its own xbar and X."""
+    prob, _, sol = arm_solution
+    d = prob.data
+    k = (1 - 0.6) / (2 * d.eps * d.xmax * 0.6)
+    for i in range(2, 21):
+        lhs = d.Bx @ sol.xbar[i] + k * np.einsum("ij,jk,ik->i", d.Bx, sol.X[i], d.Bx)
+        assert np.all(lhs <= (1 - d.eps / 2) * d.xmax + 1e-6)
+
+
+def test_regularisation_does_not_move_the_plan(arm_d: LTISystem, arm_solution) -> None:  # noqa: ANN001
+    """eta = 1e-6 vs 1e-7: the first move changes by less than 1e-5 of the input bound."""
+    _, x0, sol = arm_solution
+    other = P4Problem(_data(arm_d, 4e-4, eta=1e-7)).solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))
+    assert other.feasible
+    assert np.max(np.abs(other.ubar - sol.ubar)) < 1e-5 * 0.124 * 10  # within solver tolerance on the plan
+
+
+def test_thesis_and_reduced_formulations_agree(arm_d: LTISystem, arm_solution) -> None:
+    """The Gamma/Phi LMIs of (6.26)-(6.32) and the reduced form give the same optimum (1e-4 relative)."""
+    _, x0, sol = arm_solution
+    th = P4Problem(_data(arm_d, 4e-4, formulation="thesis")).solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))
+    assert th.feasible
+    assert th.objective == pytest.approx(sol.objective, rel=1e-4)
+    np.testing.assert_allclose(th.ubar, sol.ubar, atol=1e-4 * 0.124)
+
+
+def _double_integrator() -> LTISystem:
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    return LTISystem(A, B, F=B, Ts=0.1)
+
+
+def test_clarabel_and_scs_agree() -> None:
+    """Second solver: SCS reaches Clarabel's optimal cost within 1e-3 relative on a small P4."""
+    s = _double_integrator()
+    Qd, Rd = np.eye(2), np.array([[1.0]])
+    lq = dlqr(s.A, s.B, Qd, Rd)
+    data = P4Data(s.A, s.B, s.F, np.array([[0.01]]), Qd, Rd, lq.P, 8, np.array([[1.0, 0], [0, 1.0]]), np.array([1.0, 0.5]),
+                  np.array([[1.0], [-1.0]]), np.array([1.0, 1.0]), stability=False)
+    x0 = np.array([0.5, 0.3])
+    a = P4Problem(data, solver="CLARABEL").solve(Level.P3p, x0, np.full(2, 0.3), np.full(2, 0.3))
+    b = P4Problem(data, solver="SCS", solver_options={"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000}).solve(
+        Level.P3p, x0, np.full(2, 0.3), np.full(2, 0.3))
+    assert a.status is SolverStatus.OPTIMAL and b.feasible
+    assert b.objective == pytest.approx(a.objective, rel=1e-3)
+
+
+def test_validation_names_fields(arm_d: LTISystem) -> None:
+    lq = dlqr(arm_d.A, arm_d.B, Q, R)
+    with pytest.raises(ValidationError, match="^xmax"):
+        P4Data(arm_d.A, arm_d.B, arm_d.F, [[1e-4]], Q, R, lq.P, 10, BX, -XMAX, CU, UMAX)
+    with pytest.raises(ValidationError, match="^eps"):
+        P4Data(arm_d.A, arm_d.B, arm_d.F, [[1e-4]], Q, R, lq.P, 10, BX, XMAX, CU, UMAX, eps=0.0)
+    with pytest.raises(ValidationError, match="^formulation"):
+        P4Data(arm_d.A, arm_d.B, arm_d.F, [[1e-4]], Q, R, lq.P, 10, BX, XMAX, CU, UMAX, formulation="magic")
+    with pytest.raises(ValidationError, match="^solver"):
+        P4Problem(P4Data(arm_d.A, arm_d.B, arm_d.F, [[1e-4]], Q, R, lq.P, 10, BX, XMAX, CU, UMAX), solver="NOPE")

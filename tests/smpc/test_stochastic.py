@@ -1,0 +1,65 @@
+"""StochasticMPC on the chapter 6 example: interface, plan, stability memory."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from smpc.constraints import ChanceConstraint
+from smpc.controllers import Controller, SolverStatus
+from smpc.errors import ValidationError
+from smpc.relaxation import ExitCode
+from smpc.stochastic import SMPCConfig, StochasticMPC
+
+
+def chapter6_constraints(p: float = 0.6) -> list[ChanceConstraint]:
+    return (ChanceConstraint.box(0, -math.pi, 0.5236, p, size=4) + ChanceConstraint.box(1, -0.0021, 0.0021, p, size=4)
+            + ChanceConstraint.box(3, -0.02, 0.02, p, size=4) + ChanceConstraint.box(0, -0.124, 0.124, p, size=1, on="input"))
+
+
+@pytest.fixture(scope="module")
+def smpc(arm1) -> StochasticMPC:  # noqa: ANN001
+    return StochasticMPC(arm1.discrete(0.02), [[4e-4]], np.diag([50.0, 1, 1, 1]), [[100.0]], chapter6_constraints())
+
+
+def test_interface_and_plan(smpc: StochasticMPC) -> None:
+    assert isinstance(smpc, Controller)
+    smpc.reset()
+    x = np.array([-math.pi / 2, 0.0, 0.0, 0.0])
+    r = smpc.step(x)
+    assert r.status in (SolverStatus.OPTIMAL, SolverStatus.INACCURATE)
+    assert r.exit_code in [int(c) for c in ExitCode]
+    assert r.u.shape == (1,) and abs(r.u[0]) <= 0.124 + 1e-7  # u(t) keeps its (deterministic) bound
+    plan = r.plan
+    assert plan.ubar.shape == (20, 1) and plan.K.shape == (20, 1, 4) and plan.xbar.shape == (21, 4)
+    np.testing.assert_array_equal(plan.K[0], 0.0)  # K(t) = 0: the state is known (6.5)
+    np.testing.assert_allclose(plan.xbar[0], x)
+    # the mean cost V(x(t)) is what the next step's stability constraint uses
+    assert smpc.memory is not None and smpc.memory.V_prev == pytest.approx(plan.V)
+    assert plan.V <= smpc.iss.lmax_P * float(x @ x) * (1 + 1e-6)  # (6.20) at the first step
+
+
+def test_second_step_uses_the_stability_memory(smpc: StochasticMPC, arm1) -> None:  # noqa: ANN001
+    """(6.33) at t = 1: the bound combines V(x(0)), |x(0)| and |F w(0)| (here w(0) = 0.02 N m)."""
+    smpc.reset()
+    d = arm1.discrete(0.02)
+    x0 = np.array([-math.pi / 2, 0.0, 0.0, 0.0])
+    r0 = smpc.step(x0)
+    x1 = d.A @ x0 + d.B @ r0.u + d.F[:, 0] * 0.02
+    r1 = smpc.step(x1)
+    assert r1.info["norm_Fw_prev"] == pytest.approx(float(np.linalg.norm(d.F[:, 0] * 0.02)), rel=1e-9)
+    c = smpc.iss
+    nx = float(np.linalg.norm(x0))
+    expected = min(r0.plan.V - c.lmin_Q * nx**2 + nx * c.C1p * r1.info["norm_Fw_prev"] + c.C2p * r1.info["norm_Fw_prev"] ** 2,
+                   c.lmax_P * float(x1 @ x1))
+    assert r1.info["stability_bound"] == pytest.approx(expected, rel=1e-12)
+    assert r1.plan.V <= expected * (1 + 1e-6)
+
+
+def test_reference_must_be_the_origin(smpc: StochasticMPC) -> None:
+    with pytest.raises(ValidationError, match="^ref"):
+        smpc.step(np.zeros(4), np.ones(4))
+    with pytest.raises(ValidationError, match="^mu"):
+        SMPCConfig(mu=1.0)
