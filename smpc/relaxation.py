@@ -125,6 +125,7 @@ def algorithm1(
     mu: float,
     has_terminal: bool,
     search: str = "bisection",
+    p3_infeasible: bool = False,
 ) -> RelaxationResult:
     """Run Algorithm 1 with a solver callback ``solve(level, px, pu) -> P4Solution``.
 
@@ -140,6 +141,10 @@ def algorithm1(
         Whether P3 has a terminal constraint (without one, P3 and P3' coincide and step 2 is skipped).
     search : {"bisection", "sequential"}
         How steps 3-4 look for the first feasible relaxation (same result; see the module notes).
+    p3_infeasible : bool
+        P3 is known to be infeasible for every state (decided once, e.g. by
+        :meth:`smpc.stochastic.StochasticMPC.terminal_never_feasible`): step 1 is
+        skipped (logged as ``P3 skipped``), the result is the same.
     """
     mu = real_scalar("mu", mu, low=1.0)
     if mu <= 1.0:
@@ -164,9 +169,12 @@ def algorithm1(
 
     ones_x, ones_u = np.ones_like(px0), np.ones_like(pu0)
     # step 1
-    sol = run(Level.P3, px0, pu0)
-    if sol.feasible:
-        return done(ExitCode.FEASIBLE, sol, px0, pu0)
+    if p3_infeasible and has_terminal:
+        log.append(("P3 skipped", float(np.min(np.concatenate([px0, pu0]))) if (px0.size + pu0.size) else 1.0, "infeasible"))
+    else:
+        sol = run(Level.P3, px0, pu0)
+        if sol.feasible:
+            return done(ExitCode.FEASIBLE, sol, px0, pu0)
     # step 2
     if has_terminal:
         sol = run(Level.P3p, px0, pu0)

@@ -158,7 +158,28 @@ class StochasticMPC:
                       None if self.terminal is None else self.terminal.H, None if self.terminal is None else self.terminal.h,
                       config.p_xf, config.eps, config.stability, config.formulation, config.eta)
         self.problem = P4Problem(data, solver=config.solver, solver_options=config.solver_options)
+        self.p3_never_feasible = self.terminal_never_feasible()
         self.reset()
+
+    def terminal_never_feasible(self) -> bool:
+        """True when the terminal chance constraint (6.4) cannot hold from any state.
+
+        Whatever the gains, ``X(N) >= F W F'`` (the last disturbance cannot be
+        compensated), and each facet's linearised constraint needs
+        ``h' xbar + kappa h' X(N) h <= (1 - eps/2) hf`` with ``h' xbar`` free at best
+        (the mean at the origin is only better for the other facets). If
+        ``kappa h' F W F' h > (1 - eps/2) hf`` for some facet, even the best mean cannot
+        satisfy it: P3 is infeasible for every state and step 1 of Algorithm 1 can be
+        skipped without changing any result. This is decided once, here.
+        """
+        if self.terminal is None or self.config.p_xf >= 1.0:
+            return False
+        H, h = self.terminal.H, self.terminal.h
+        pj = self.config.p_xf / H.shape[0]
+        kappa = (1 - pj) / (2 * self.config.eps * h * pj)
+        FWF = self.system.F @ self.W @ self.system.F.T
+        var = np.einsum("ij,jk,ik->i", H, FWF, H)
+        return bool(np.any(kappa * var > (1 - self.config.eps / 2) * h))
 
     def _input_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         m = self.system.n_inputs
@@ -193,7 +214,8 @@ class StochasticMPC:
             bound, nfw = math.inf, 0.0
         solve = lambda level, px, pu: self.problem.solve(level, xv, px, pu, bound)  # noqa: E731
         res = algorithm1(solve, self.sx.probabilities, self.su.probabilities, mu=self.config.mu,
-                         has_terminal=self.terminal is not None, search=self.config.relaxation_search)
+                         has_terminal=self.terminal is not None, search=self.config.relaxation_search,
+                         p3_infeasible=self.p3_never_feasible)
         self.last = res
         sol = res.solution
         info: dict[str, Any] = {"solves": res.solves, "log": res.log, "stability_bound": bound, "norm_Fw_prev": nfw,

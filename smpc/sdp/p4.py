@@ -468,7 +468,15 @@ class P4Problem:
             if k in P:
                 P[k].value = vals[k]
         x_cost = float(xs @ self.Qs @ xs)
-        bound = stability_bound if math.isfinite(stability_bound) else 1e12 * self.cost_scale
+        if math.isfinite(stability_bound):
+            bound = stability_bound
+        else:  # inactive: any value above every plan's mean cost; a huge one hurts the solver
+            xi, j0 = np.asarray(x, dtype=float).reshape(d.n), 0.0
+            for _ in range(d.N):
+                j0 += float(xi @ d.Q @ xi)
+                xi = d.A @ xi
+            j0 += float(xi @ d.S @ xi)
+            bound = 100.0 * max(1.0, j0 + float(np.max(np.linalg.eigvalsh(d.S))) * float(np.asarray(x) @ np.asarray(x)))
         if d.formulation == "thesis":
             P["stab"].value = bound
         else:

@@ -63,3 +63,14 @@ def test_reference_must_be_the_origin(smpc: StochasticMPC) -> None:
         smpc.step(np.zeros(4), np.ones(4))
     with pytest.raises(ValidationError, match="^mu"):
         SMPCConfig(mu=1.0)
+
+
+def test_terminal_never_feasible_is_right(smpc: StochasticMPC) -> None:
+    """The one-off test that lets Algorithm 1 skip P3 agrees with solving P3: at the origin itself
+    (the most favourable mean) the union-bound terminal chance constraint cannot hold."""
+    from smpc.sdp.p4 import Level
+
+    assert smpc.p3_never_feasible
+    sol = smpc.problem.solve(Level.P3, np.zeros(4), smpc.sx.probabilities, smpc.su.probabilities)
+    assert not sol.feasible
+    assert smpc.problem.solve(Level.P3p, np.zeros(4), smpc.sx.probabilities, smpc.su.probabilities).feasible
