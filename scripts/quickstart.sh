@@ -25,7 +25,7 @@ case "${1:-}" in
     ;;
   test)
     ensure_venv
-    "$VENV/bin/python" -m pip install --quiet -e '.[test,control,qp]'
+    "$VENV/bin/python" -m pip install --quiet -e '.[test,control,qp,mc]'
     shift
     exec "$VENV/bin/python" -m pytest "$@"
     ;;

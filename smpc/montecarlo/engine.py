@@ -1,0 +1,621 @@
+"""Running a study: resolution, the four runners, streaming to the store, assembly of results and summary.
+
+Runners (``runner=``)
+---------------------
+``serial``
+    The plain per-run loop (:func:`smpc.montecarlo.loop.simulate_run`) in this process: the reference.
+``jax``
+    :mod:`smpc.montecarlo.jax_runner`, for fixed-computation controllers (a saturated linear law,
+    e.g. LQR, with a steady-state Kalman filter or the true state) on a linear plant. Runs are
+    simulated in batches of ``chunk_size`` runs (default 256, a constant: run ``i`` is always in batch
+    ``i // chunk_size``, padded, so that resumed or extended studies with the same chunk size are
+    bit-identical) and each batch's runs are
+    stored as it ends.
+``process``
+    A :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` context and ``workers``
+    processes; each worker builds (compiles) every controller of the study once, in its
+    initializer, and runs chunks of run indices; the parent stores each run as its chunk returns.
+``dask``
+    The same tasks on a Dask distributed cluster (``scheduler`` = its address, e.g.
+    ``tcp://10.0.0.5:8786``, or a ``distributed.Client``); needs the optional ``dask`` and
+    ``distributed`` packages on the client and on every worker, and the project importable on the
+    workers (same version). Each worker process builds a controller once (a per-process cache keyed
+    by the study's fingerprint); results come back to this process and go to the same store.
+``auto`` (default)
+    ``jax`` for batchable controllers, otherwise ``dask`` when a scheduler is given, ``process`` when
+    ``workers > 1``, else ``serial``.
+
+Whatever the runner, run ``i`` uses the random inputs drawn from child ``i`` of
+``SeedSequence(seed)``; ``serial``, ``process`` and ``dask`` execute the same numpy code and give
+bit-identical results files, ``jax`` agrees with them to rounding (about 1e-15 relative).
+
+Resumption: runs already in the store are skipped; the results file is assembled from the
+stored runs in index order, so an interrupted and resumed study (same runner) writes the same
+bytes as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm.auto import tqdm
+
+from smpc.controllers import SolverStatus
+from smpc.errors import ValidationError
+from smpc.metrics import settling_time
+from smpc.montecarlo.builtins import linear_feedback_of
+from smpc.montecarlo.config import Study
+from smpc.montecarlo.loop import (FAILED_CODE, STATUS_NAMES, ClosedLoop, RunRecord, build_closed_loop, build_plant,
+                                  cached_closed_loop, run_seed, simulate_run)
+from smpc.montecarlo.noise import check_noise_size, draw_run_inputs
+from smpc.montecarlo.registry import PlantModel, resolve_controller, resolve_plant
+from smpc.montecarlo.stats import (ViolationEstimate, bootstrap_mean, distribution_summary, estimate_violation,
+                                   exit_code_histogram)
+from smpc.montecarlo.store import StudyStore, write_json, write_npz
+
+__all__ = ["RUNNERS", "ResolvedStudy", "StudyOutcome", "resolve_study", "run_study", "assemble", "default_versions"]
+
+RUNNERS = ("auto", "serial", "jax", "process", "dask")
+JAX_CHUNK = 256  #: default runs per JAX batch (a constant, see the module docstring)
+_NA = list(SolverStatus).index(SolverStatus.NOT_APPLICABLE)
+
+
+def default_versions() -> dict[str, str]:
+    """Interpreter and numerical-stack versions (callers may pass their own, e.g. ``experiments.versions``)."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in ("smpc-arm", "numpy", "scipy", "jax", "tqdm", "dask", "distributed"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+@dataclass(frozen=True)
+class ResolvedStudy:
+    """A study with its factories resolved to import paths (what travels to workers).
+
+    Attributes
+    ----------
+    study : Study
+    plant_target : str
+    controller_targets : tuple of (name, target)
+    """
+
+    study: Study
+    plant_target: str
+    controller_targets: tuple[tuple[str, str], ...]
+
+    def target(self, name: str) -> str:
+        return dict(self.controller_targets)[name]
+
+
+@dataclass(frozen=True)
+class StudyOutcome:
+    """What :func:`run_study` did.
+
+    Attributes
+    ----------
+    out_dir : Path
+    results_path, summary_path, timings_path : Path
+    summary : dict
+        The content of ``summary.json``.
+    computed : dict
+        Controller -> runs computed by this call (the others were resumed from the store).
+    runners : dict
+        Controller -> runner used.
+    """
+
+    out_dir: Path
+    results_path: Path
+    summary_path: Path
+    timings_path: Path
+    summary: dict[str, Any]
+    computed: dict[str, int]
+    runners: dict[str, str]
+
+
+def resolve_study(study: Study) -> ResolvedStudy:
+    """Resolve the plant and controller kinds to import paths (raises naming the field)."""
+    plant_t = resolve_plant(study.plant.kind)
+    ctrls = tuple((c.name, resolve_controller(c.kind, f"controllers[{i}].kind")) for i, c in enumerate(study.controllers))
+    return ResolvedStudy(study, plant_t, ctrls)
+
+
+def _validate(study: Study, model: PlantModel) -> tuple[int, int, int, int]:
+    """Check the study's sizes against the plant; returns (n plant states, m, p, q)."""
+    sysd = model.system
+    n = len(model.plant.state()) if model.plant is not None else sysd.n_states
+    m, p, q = sysd.n_inputs, sysd.n_outputs, sysd.n_disturbances
+    init = study.initial_state
+    size = len(init.mean) if init.mean is not None else len(init.low)  # type: ignore[arg-type]
+    if size not in (n, sysd.n_states):
+        key = "mean" if init.mean is not None else "low"
+        raise ValidationError(f"initial_state.{key}", f"expected {n} values (the plant's states), got {size}")
+    check_noise_size("process_noise", study.process_noise, q, study.steps, study.base_dir)
+    check_noise_size("measurement_noise", study.measurement_noise, p, study.steps, study.base_dir)
+    if study.reference is not None and len(study.reference) != sysd.n_states:
+        raise ValidationError("reference", f"expected {sysd.n_states} values (a target state), got {len(study.reference)}")
+    sizes = {"state": n, "input": m, "output": p}
+    for i, c in enumerate(study.constraints):
+        if not c.index < sizes[c.signal]:
+            raise ValidationError(f"constraints[{i}].index", f"{c.signal} has {sizes[c.signal]} components, got index {c.index}")
+    ms = study.metrics
+    if ms.cost_Q is not None and len(ms.cost_Q) != n:
+        raise ValidationError("metrics.cost_Q", f"expected {n} values, got {len(ms.cost_Q)}")
+    if ms.cost_R is not None and len(ms.cost_R) != m:
+        raise ValidationError("metrics.cost_R", f"expected {m} values, got {len(ms.cost_R)}")
+    if not ms.settling_index < n:
+        raise ValidationError("metrics.settling_index", f"expected 0..{n - 1}, got {ms.settling_index}")
+    return n, m, p, q
+
+
+def _batchable(loop: ClosedLoop) -> bool:
+    return (loop.model.plant is None and linear_feedback_of(loop.controller) is not None
+            and (loop.feedback == "true_state" or (loop.feedback == "estimate" and loop.estimator is not None)))
+
+
+# --------------------------------------------------------------------------- tasks (run in workers too)
+def _run_indices(resolved: ResolvedStudy, name: str, indices: Sequence[int],
+                 loop: ClosedLoop | None = None) -> list[dict[str, NDArray[Any]]]:
+    """Simulate the given runs of one controller with the plain loop; returns their store arrays."""
+    study = resolved.study
+    if loop is None:
+        loop = cached_closed_loop(study, name, resolved.plant_target, resolved.target(name))
+    n, _, p, q = _sizes(loop, study)
+    out = []
+    for i in indices:
+        seed = run_seed(study.seed, i)
+        inputs = draw_run_inputs(study, i, seed, n, q, p)
+        out.append(simulate_run(loop, inputs, seed).arrays())
+    return out
+
+
+def _sizes(loop: ClosedLoop, study: Study) -> tuple[int, int, int, int]:
+    s = loop.model.system
+    n = len(loop.model.plant.state()) if loop.model.plant is not None else s.n_states
+    return n, s.n_inputs, s.n_outputs, s.n_disturbances
+
+
+def _worker_init(resolved: ResolvedStudy) -> None:
+    """Process-pool initializer: build (compile) every controller of the study once in this worker."""
+    for name, target in resolved.controller_targets:
+        cached_closed_loop(resolved.study, name, resolved.plant_target, target)
+
+
+def _pool_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> list[dict[str, NDArray[Any]]]:
+    return _run_indices(resolved, name, indices)
+
+
+def _dask_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> list[dict[str, NDArray[Any]]]:
+    return _run_indices(resolved, name, indices)
+
+
+def _failed_arrays(index: int, K: int, n: int, m: int, p: int, n_in: int, error: str) -> dict[str, NDArray[Any]]:
+    rec = RunRecord(index, np.full((K + 1, n), np.nan), np.full((K, m), np.nan), np.full((K, n_in), np.nan),
+                    np.full((K, p), np.nan), np.full((K + 1, p), np.nan), np.full(K, FAILED_CODE, dtype=np.int8),
+                    np.full(K, -1, dtype=np.int8), np.full(K, np.nan), True, error)
+    return rec.arrays()
+
+
+def _chunks(todo: list[int], size: int) -> list[list[int]]:
+    return [todo[i:i + size] for i in range(0, len(todo), size)]
+
+
+# --------------------------------------------------------------------------- runners
+def _serial(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: StudyStore, bar: Any) -> None:
+    for i in todo:
+        (arr,) = _run_indices(resolved, loop.name, [i], loop)
+        store.write_run(loop.name, i, arr)
+        bar.update(1)
+
+
+def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: StudyStore, bar: Any, chunk: int) -> None:
+    from smpc.montecarlo.jax_runner import batched_linear_loop
+
+    study = resolved.study
+    s = loop.model.system
+    n, m, p, q = _sizes(loop, study)
+    law = linear_feedback_of(loop.controller)
+    assert law is not None
+    L = xprior0 = None
+    if loop.feedback == "estimate":
+        loop.estimator.reset()
+        L = np.asarray(loop.estimator.L)
+        xprior0 = loop.estimator.x_hat
+    A, B, C, F = (np.asarray(M) for M in (s.A, s.B, s.C, s.F))
+    K = study.steps
+    # XLA's results depend (at rounding level) on the batch size, not on the other rows' values:
+    # run i is always computed in batch i // chunk, at row i % chunk, of a batch padded to `chunk`
+    # rows, so a resumed or extended study reproduces an uninterrupted one bit for bit.
+    groups: dict[int, list[int]] = {}
+    for i in todo:
+        groups.setdefault(i // chunk, []).append(i)
+    for g, idx in sorted(groups.items()):
+        X0 = np.zeros((chunk, n))
+        W = np.zeros((chunk, K, q))
+        V = np.zeros((chunk, K, p))
+        for i in idx:
+            r = draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p)
+            X0[i - g * chunk], W[i - g * chunk], V[i - g * chunk] = r.x0, r.w, r.v
+        t0 = time.perf_counter()
+        out = batched_linear_loop(A, B, C, F, law, X0, W, V, ref=loop.reference, L=L, xprior0=xprior0)
+        per_step = (time.perf_counter() - t0) / (len(idx) * K)
+        YT = out["x"] @ C.T
+        for i in idx:
+            j = i - g * chunk
+            rec = RunRecord(i, out["x"][j], out["u"][j], out["x_hat"][j], out["y"][j], YT[j],
+                            np.full(K, _NA, dtype=np.int8), np.full(K, -1, dtype=np.int8), np.full(K, per_step),
+                            False, "")
+            store.write_run(loop.name, i, rec.arrays())
+            bar.update(1)
+
+
+def _input_width(loop: ClosedLoop, n: int) -> int:
+    s = loop.model.system
+    if loop.feedback == "true_state":
+        return n
+    if loop.feedback == "estimate" and loop.estimator is not None:
+        return s.n_states
+    return s.n_outputs
+
+
+def _process(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,
+             bar: Any, workers: int, chunk: int | None, context: str) -> None:
+    ctx = multiprocessing.get_context(context)
+    study = resolved.study
+    tasks = []
+    for name, idx in todo.items():
+        size = chunk or max(1, min(32, len(idx) // (4 * workers) or 1))
+        tasks += [(name, c) for c in _chunks(idx, size)]
+    if not tasks:
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(resolved,)) as ex:
+        futs = {ex.submit(_pool_task, resolved, name, c): (name, c) for name, c in tasks}
+        try:
+            for fut in as_completed(futs):
+                name, c = futs[fut]
+                try:
+                    results = fut.result()
+                except BrokenProcessPool as exc:
+                    raise RuntimeError(f"a worker process died ({exc}); rerun to resume the remaining runs") from exc
+                except Exception as exc:  # the task itself failed (e.g. a factory error): record its runs
+                    n, m, p, _ = _sizes(loops[name], study)
+                    results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
+                                              f"{type(exc).__name__}: {exc}") for i in c]
+                for arr in results:
+                    store.write_run(name, int(arr["index"]), arr)
+                    bar.update(1)
+        except BaseException:
+            ex.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def _dask(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,
+          bar: Any, scheduler: Any, chunk: int | None) -> None:
+    try:
+        import distributed
+    except ImportError as exc:
+        raise ValidationError("scheduler", "the Dask runner needs the optional packages 'dask' and 'distributed' "
+                                           "(pip install dask distributed)") from exc
+    own = not isinstance(scheduler, distributed.Client)
+    client = distributed.Client(scheduler) if own else scheduler
+    study = resolved.study
+    try:
+        n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+        futs = {}
+        for name, idx in todo.items():
+            size = chunk or max(1, min(32, len(idx) // (4 * n_workers) or 1))
+            for c in _chunks(idx, size):
+                f = client.submit(_dask_task, resolved, name, c, pure=False)
+                futs[f] = (name, c)
+        for fut in distributed.as_completed(list(futs)):
+            name, c = futs[fut]
+            try:
+                results = fut.result()
+            except Exception as exc:
+                n, m, p, _ = _sizes(loops[name], study)
+                results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
+                                          f"{type(exc).__name__}: {exc}") for i in c]
+            for arr in results:
+                store.write_run(name, int(arr["index"]), arr)
+                bar.update(1)
+    finally:
+        if own:
+            client.close()
+
+
+# --------------------------------------------------------------------------- the study
+def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: int | None = None,
+              scheduler: Any = None, chunk_size: int | None = None, progress: bool = True,
+              versions: dict[str, str] | Callable[[], dict[str, str]] | None = None, confidence: float = 0.95,
+              mp_context: str = "spawn") -> StudyOutcome:
+    """Run (or resume) a study into the directory ``out`` and write its results and summary.
+
+    Parameters
+    ----------
+    study : Study
+    out : path
+        The study's directory (:class:`smpc.montecarlo.store.StudyStore`); finished runs found
+        there are not recomputed.
+    runner : {"auto", "serial", "jax", "process", "dask"}
+        See the module docstring.
+    workers : int, optional
+        Processes of the ``process`` runner (default: ``os.cpu_count()`` when asked for, else 1).
+    scheduler : str or distributed.Client, optional
+        Dask scheduler address (implies ``runner="dask"`` under ``auto``).
+    chunk_size : int, optional
+        Runs per task (pool, Dask) or per batch (JAX, default 1024).
+    progress : bool
+        tqdm progress bar with ETA (runs).
+    versions : dict or callable, optional
+        Versions recorded in the results (default :func:`default_versions`).
+    confidence : float
+        Level of the Clopper-Pearson intervals.
+    mp_context : {"spawn", "forkserver"}
+        Start method of the process pool.
+
+    Returns
+    -------
+    StudyOutcome
+
+    Raises
+    ------
+    ValidationError
+        A wrong study field, an unavailable runner (field ``runner``), a directory that holds
+        another study (field ``out``).
+    """
+    if runner not in RUNNERS:
+        raise ValidationError("runner", f"expected one of {', '.join(RUNNERS)}, got {runner!r}")
+    if mp_context not in ("spawn", "forkserver"):
+        raise ValidationError("mp_context", f"expected 'spawn' or 'forkserver', got {mp_context!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValidationError("workers", f"expected an integer >= 1, got {workers!r}")
+    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1):
+        raise ValidationError("chunk_size", f"expected an integer >= 1, got {chunk_size!r}")
+    if runner == "dask" and scheduler is None:
+        raise ValidationError("scheduler", "the dask runner needs a scheduler address (--scheduler)")
+    resolved = resolve_study(study)
+    model = build_plant(study, resolved.plant_target)
+    n, m, p, q = _validate(study, model)
+    loops = {name: build_closed_loop(study, name, model, t) for name, t in resolved.controller_targets}
+    vers = versions() if callable(versions) else (versions or default_versions())
+
+    chosen: dict[str, str] = {}
+    for name, loop in loops.items():
+        if runner == "jax" and not _batchable(loop):
+            raise ValidationError("runner", f"controller {name!r} is not a fixed linear law on a linear plant "
+                                            "with a steady-state filter or the true state: it cannot run batched in JAX")
+        if runner in ("jax", "auto") and _batchable(loop):
+            chosen[name] = "jax"
+        elif runner == "auto":
+            chosen[name] = "dask" if scheduler is not None else ("process" if (workers or 1) > 1 else "serial")
+        else:
+            chosen[name] = runner
+
+    store = StudyStore(out)
+    backends = {name: ("jax" if r == "jax" else "numpy") for name, r in chosen.items()}
+    meta = {"identity": study.identity(), "fingerprint": study.fingerprint(), "study": study.to_dict(),
+            "runs": study.runs, "seed": study.seed, "plant_target": resolved.plant_target,
+            "controller_targets": dict(resolved.controller_targets), "runners": chosen, "versions": vers}
+    store.open(meta)
+    todo = {name: sorted(set(range(study.runs)) - store.finished(name)) for name in loops}
+    total = sum(len(v) for v in todo.values())
+    bar = tqdm(total=total, desc=f"mc {study.name}", unit="run", disable=not progress, dynamic_ncols=True)
+    try:
+        pool_todo: dict[str, list[int]] = {}
+        dask_todo: dict[str, list[int]] = {}
+        for name, loop in loops.items():
+            if not todo[name]:
+                continue
+            r = chosen[name]
+            if r == "serial":
+                _serial(resolved, loop, todo[name], store, bar)
+            elif r == "jax":
+                _jax(resolved, loop, todo[name], store, bar, chunk_size or JAX_CHUNK)
+            elif r == "process":
+                pool_todo[name] = todo[name]
+            else:
+                dask_todo[name] = todo[name]
+        if pool_todo:
+            _process(resolved, loops, pool_todo, store, bar, workers or (os.cpu_count() or 1), chunk_size, mp_context)
+        if dask_todo:
+            _dask(resolved, loops, dask_todo, store, bar, scheduler, chunk_size)
+    finally:
+        bar.close()
+    summary = assemble(resolved, store, loops, model, versions=vers, backends=backends, confidence=confidence)
+    summary["runners"] = chosen
+    write_json(store.summary_path, summary)
+    return StudyOutcome(store.root, store.results_path, store.summary_path, store.timings_path, summary,
+                        {k: len(v) for k, v in todo.items()}, chosen)
+
+
+# --------------------------------------------------------------------------- assembly
+def _signal(c: Any, x: NDArray[np.float64], u: NDArray[np.float64], yt: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(R, K) values of a constraint's signal at the steps k = 0..K-1."""
+    if c.signal == "state":
+        return x[:, 1:, c.index]
+    if c.signal == "input":
+        return u[:, :, c.index]
+    return yt[:, 1:, c.index]
+
+
+def _settling(study: Study, x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
+    ms = study.metrics
+    idx = ms.settling_index
+    target = 0.0 if study.reference is None else float(study.reference[idx])
+    t = study.Ts * np.arange(study.steps + 1)
+    out = np.full(x.shape[0], np.nan)
+    for r in np.flatnonzero(valid):
+        try:
+            out[r] = settling_time(t, x[r, :, idx], target, band=ms.settling_band)
+        except ValidationError:
+            out[r] = np.nan
+    return out
+
+
+def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, ClosedLoop], model: PlantModel, *,
+             versions: dict[str, str], backends: dict[str, str], confidence: float = 0.95) -> dict[str, Any]:
+    """Read every stored run (index order), write ``results.npz`` and ``timings.npz``; return the summary.
+
+    ``results.npz`` members (``c`` = controller name): ``config_json``, ``versions_json``, ``seed``,
+    ``seed_spawn_key`` (R,), ``seed_state`` (R, 4) uint32 (``child.generate_state(4)``, a fingerprint of
+    each run's seed), ``controllers``, ``constraints``, ``status_names``, ``t`` (K+1,) [s]; per
+    controller ``c/x`` (R, K+1, n), ``c/u`` (R, K, m), ``c/x_hat``, ``c/y`` (R, K, p), ``c/y_true``
+    (R, K+1, p), ``c/status`` (R, K) int8, ``c/exit_code`` (R, K) int8 (-1: none), ``c/failed`` (R,),
+    ``c/error`` (R,), ``c/violated`` (R, C, K) bool, ``c/violation_k`` (C, K) and ``c/violation_n`` (K,)
+    counts, ``c/violation_p_hat``, ``c/violation_ci_low``, ``c/violation_ci_high`` (C, K),
+    ``c/overall_k`` (C,), ``c/overall_ci`` (C, 2), ``c/cost`` (R,), ``c/settling_time_s`` (R,),
+    ``c/peak`` (R, C) max |signal|.
+    """
+    study = resolved.study
+    R, K = study.runs, study.steps
+    seeds = [run_seed(study.seed, i) for i in range(R)]
+    cnames = [c.name for c in study.constraints]
+    arrays: dict[str, Any] = {
+        "config_json": np.array(json.dumps({"study": study.to_dict(), "plant_target": resolved.plant_target,
+                                            "controller_targets": dict(resolved.controller_targets),
+                                            "plant_info": model.info, "backends": backends},
+                                           sort_keys=True, default=str)),
+        "versions_json": np.array(json.dumps(versions, sort_keys=True)),
+        "seed": np.array(study.seed, dtype=np.uint64) if study.seed >= 2**63 else np.array(study.seed, dtype=np.int64),
+        "seed_spawn_key": np.arange(R, dtype=np.int64),
+        "seed_state": np.stack([s.generate_state(4) for s in seeds]) if R else np.zeros((0, 4), np.uint32),
+        "controllers": np.array([c.name for c in study.controllers]),
+        "constraints": np.array(cnames, dtype=str),
+        "status_names": np.array(STATUS_NAMES),
+        "t": study.Ts * np.arange(K + 1),
+    }
+    timings: dict[str, Any] = {}
+    violation: list[dict[str, Any]] = []
+    per_step: list[dict[str, Any]] = []
+    exit_counts: dict[str, Any] = {}
+    status_counts: dict[str, Any] = {}
+    failed_runs: dict[str, Any] = {}
+    metrics: dict[str, Any] = {}
+    solve: dict[str, Any] = {}
+    Q = None if study.metrics.cost_Q is None else np.array(study.metrics.cost_Q)
+    Rw = None if study.metrics.cost_R is None else np.array(study.metrics.cost_R)
+    ref = np.zeros(model.system.n_states) if study.reference is None else np.array(study.reference)
+    for ci, ctrl in enumerate(study.controllers):
+        name = ctrl.name
+        runs = store.read_runs(name, range(R))
+        stack = {k: np.stack([r[k] for r in runs]) for k in ("x", "u", "x_hat", "y", "y_true", "status", "exit_code",
+                                                             "solve_time_s", "failed")}
+        errors = np.array([str(r["error"]) for r in runs])
+        x, u, yt = stack["x"], stack["u"], stack["y_true"]
+        failed = stack["failed"].astype(bool)
+        valid = ~failed
+        for k in ("x", "u", "x_hat", "y", "y_true", "status", "exit_code", "failed"):
+            arrays[f"{name}/{k}"] = stack[k]
+        arrays[f"{name}/error"] = errors
+        timings[f"{name}/solve_time_s"] = stack["solve_time_s"]
+        nv = int(valid.sum())
+        C = len(study.constraints)
+        violated = np.zeros((R, C, K), dtype=bool)
+        peak = np.full((R, C), np.nan)
+        for j, c in enumerate(study.constraints):
+            sig = _signal(c, x, u, yt)
+            with np.errstate(invalid="ignore"):
+                violated[:, j, :] = ((sig < c.lower - c.tol) | (sig > c.upper + c.tol)) & valid[:, None]
+                peak[valid, j] = np.max(np.abs(sig[valid]), axis=1) if nv else np.nan
+        arrays[f"{name}/violated"] = violated
+        kstep = violated.sum(axis=0)  # (C, K)
+        arrays[f"{name}/violation_k"] = kstep
+        arrays[f"{name}/violation_n"] = np.full(K, nv, dtype=np.int64)
+        ph = np.full((C, K), np.nan)
+        lo = np.full((C, K), np.nan)
+        hi = np.full((C, K), np.nan)
+        ov = violated.any(axis=2).sum(axis=0)  # (C,)
+        ovci = np.full((C, 2), np.nan)
+        for j, c in enumerate(study.constraints):
+            e = estimate_violation(name, c.name, c.p, int(ov[j]), nv, confidence=confidence)
+            violation.append(e.to_dict())
+            ovci[j] = (e.ci_low, e.ci_high)
+            for s in range(K):
+                es = estimate_violation(name, c.name, c.p, int(kstep[j, s]), nv, step=s, confidence=confidence)
+                ph[j, s], lo[j, s], hi[j, s] = es.p_hat, es.ci_low, es.ci_high
+                d = es.to_dict()
+                d["t_s"] = (s + 1) * study.Ts if c.signal != "input" else s * study.Ts
+                per_step.append(d)
+        arrays[f"{name}/violation_p_hat"] = ph
+        arrays[f"{name}/violation_ci_low"] = lo
+        arrays[f"{name}/violation_ci_high"] = hi
+        arrays[f"{name}/overall_k"] = ov
+        arrays[f"{name}/overall_ci"] = ovci
+        # per-run metrics
+        cost = np.full(R, np.nan)
+        if Q is not None or Rw is not None:
+            e = x[:, :K, :] - ref[None, None, : x.shape[2]] if x.shape[2] == ref.size else x[:, :K, :]
+            cost = np.zeros(R)
+            if Q is not None:
+                cost = cost + np.einsum("rki,i,rki->r", e, Q, e)
+            if Rw is not None:
+                cost = cost + np.einsum("rki,i,rki->r", u, Rw, u)
+            cost[failed] = np.nan
+        ts = _settling(study, x, valid)
+        arrays[f"{name}/cost"] = cost
+        arrays[f"{name}/settling_time_s"] = ts
+        arrays[f"{name}/peak"] = peak
+        bseed = study.seed + 7919 * (ci + 1)
+        metrics[name] = {
+            "cost": vars(bootstrap_mean(cost, seed=bseed, confidence=confidence)),
+            "settling_time_s": {**vars(bootstrap_mean(ts[np.isfinite(ts)], seed=bseed + 1, confidence=confidence)),
+                                "settled_fraction": float(np.mean(np.isfinite(ts[valid]))) if nv else math.nan},
+            "peak": {c.name: vars(bootstrap_mean(peak[:, j], seed=bseed + 2 + j, confidence=confidence))
+                     for j, c in enumerate(study.constraints)},
+        }
+        exit_counts[name] = exit_code_histogram(stack["exit_code"], valid)
+        st = stack["status"][valid]
+        status_counts[name] = {STATUS_NAMES[i]: int(np.sum(st == i)) for i in range(len(STATUS_NAMES)) if np.any(st == i)}
+        failed_runs[name] = [{"run": int(i), "error": str(errors[i])} for i in np.flatnonzero(failed)]
+        solve[name] = distribution_summary(stack["solve_time_s"][valid])
+    write_npz(store.results_path, arrays, compress=True)
+    write_npz(store.timings_path, timings, compress=True)
+    # the chance constraints (6.2) bound the probability at each time step: flag per step
+    flagged = []
+    for v in violation:
+        steps = [e["step"] for e in per_step
+                 if e["above_design"] and e["controller"] == v["controller"] and e["constraint"] == v["constraint"]]
+        if steps:
+            flagged.append({"controller": v["controller"], "constraint": v["constraint"], "p_design": v["p_design"],
+                            "steps_above_design": len(steps), "first_step": steps[0]})
+    return {
+        "study": study.name,
+        "runs": R,
+        "seed": study.seed,
+        "steps": K,
+        "Ts": study.Ts,
+        "confidence": confidence,
+        "controllers": [c.name for c in study.controllers],
+        "constraints": [{"name": c.name, "signal": c.signal, "index": c.index, "lower": c.lower, "upper": c.upper,
+                         "p": c.p, "tol": c.tol} for c in study.constraints],
+        "violation": violation,
+        "violation_per_step": per_step,
+        "flagged": flagged,
+        "exit_code_counts": exit_counts,
+        "status_counts": status_counts,
+        "failed_runs": failed_runs,
+        "metrics": metrics,
+        "solve_time_s": solve,
+        "backends": backends,
+        "config": study.to_dict(),
+        "plant_target": resolved.plant_target,
+        "controller_targets": dict(resolved.controller_targets),
+        "versions": versions,
+        "files": {"results": "results.npz", "timings": "timings.npz", "study": "study.json"},
+    }

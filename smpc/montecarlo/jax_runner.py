@@ -1,0 +1,110 @@
+"""Batched runner in JAX for fixed-computation loops: a saturated linear law with an optional steady-state Kalman filter.
+
+The same recursion as :func:`smpc.montecarlo.loop.simulate_run` on a linear plant::
+
+    y_k      = C x_k + v_k
+    x(k|k-1) = xhat0_prior (k = 0)  |  A x(k-1|k-1) + B u_{k-1}
+    x(k|k)   = x(k|k-1) + L (y_k - C x(k|k-1))        (kalman; true_state: x_k)
+    u_k      = clip(K (x(k|k) - ref) + u0, u_min, u_max)
+    x_{k+1}  = A x_k + B u_k + F w_k
+
+``jax.lax.scan`` over time, ``jax.vmap`` over runs, ``jax.jit`` once per array
+shape (the matrices are arguments, not constants, so one compilation serves every
+study of the same sizes), in float64 (``jax_enable_x64``) so that the
+trajectories equal the numpy loop's to rounding (1e-10 is tested). The random
+inputs are drawn by :func:`smpc.montecarlo.noise.draw_run_inputs` exactly as for
+the plain loop.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from smpc.montecarlo.registry import LinearFeedback
+
+__all__ = ["jax_available", "batched_linear_loop"]
+
+
+def jax_available() -> bool:
+    """True when ``jax`` imports."""
+    try:
+        import jax  # noqa: F401
+    except ImportError:  # pragma: no cover - jax is a core dependency
+        return False
+    return True
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(kalman: bool) -> Any:
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+
+    def one_run(x0, W, V, A, B, C, F, K, u0, umin, umax, ref, L, xprior0):
+        def body(carry, wv):
+            x, xpost, u_prev, first = carry
+            w, v = wv
+            y = C @ x + v
+            if kalman:
+                xprior = jnp.where(first, xprior0, A @ xpost + B @ u_prev)
+                xin = xprior + L @ (y - C @ xprior)
+            else:
+                xin = x
+            u = jnp.clip(K @ (xin - ref) + u0, umin, umax)
+            x_next = A @ x + B @ u + F @ w
+            return (x_next, xin, u, jnp.asarray(False)), (x, u, xin, y)
+
+        carry0 = (x0, jnp.zeros_like(xprior0), jnp.zeros(B.shape[1], dtype=x0.dtype), jnp.asarray(True))
+        (xK, _, _, _), (X, U, XH, Y) = jax.lax.scan(body, carry0, (W, V))
+        return jnp.concatenate([X, xK[None]], axis=0), U, XH, Y
+
+    batched = jax.vmap(one_run, in_axes=(0, 0, 0) + (None,) * 11)
+    return jax.jit(batched)
+
+
+def batched_linear_loop(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.float64], F: NDArray[np.float64],
+                        law: LinearFeedback, X0: NDArray[np.float64], W: NDArray[np.float64], V: NDArray[np.float64], *,
+                        ref: NDArray[np.float64] | None = None, L: NDArray[np.float64] | None = None,
+                        xprior0: NDArray[np.float64] | None = None) -> dict[str, NDArray[np.float64]]:
+    """Simulate R runs at once.
+
+    Parameters
+    ----------
+    A, B, C, F : arrays
+        Discrete model (n x n, n x m, p x n, n x q).
+    law : LinearFeedback
+    X0 : (R, n) array
+        Initial states.
+    W : (R, K, q) array
+        Process noise.
+    V : (R, K, p) array
+        Measurement noise.
+    ref : (n,) array, optional
+        Target state (zeros).
+    L : (n, p) array, optional
+        Steady-state Kalman filter gain; ``None`` feeds the true state back.
+    xprior0 : (n,) array, optional
+        Filter prior of the first measurement (zeros).
+
+    Returns
+    -------
+    dict
+        ``x`` (R, K+1, n), ``u`` (R, K, m), ``x_hat`` (R, K, n), ``y`` (R, K, p) as numpy arrays.
+    """
+    import jax.numpy as jnp
+
+    fn = _compiled(L is not None)
+    n = A.shape[0]
+    p = C.shape[0]
+    args = [jnp.asarray(a, dtype=jnp.float64) for a in (X0, W, V, A, B, C, F, law.K, law.u0, law.u_min, law.u_max)]
+    args.append(jnp.asarray(np.zeros(n) if ref is None else ref, dtype=jnp.float64))
+    args.append(jnp.asarray(np.zeros((n, p)) if L is None else L, dtype=jnp.float64))
+    args.append(jnp.asarray(np.zeros(n) if xprior0 is None else xprior0, dtype=jnp.float64))
+    X, U, XH, Y = fn(*args)
+    X.block_until_ready()
+    return {"x": np.asarray(X), "u": np.asarray(U), "x_hat": np.asarray(XH), "y": np.asarray(Y)}

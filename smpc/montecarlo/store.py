@@ -1,0 +1,197 @@
+"""The resumable on-disk store of a study, and a deterministic NPZ writer.
+
+Layout of a study directory ``DIR``::
+
+    DIR/study.json                  configuration, seed, resolved factories, versions (written first)
+    DIR/runs/<controller>/run_<i>.npz   one finished run (atomic: temporary file + os.replace)
+    DIR/results.npz                 the final results file (assembled from the runs, in index order)
+    DIR/timings.npz                 wall-clock solve times (not deterministic, so not in results.npz)
+    DIR/summary.json                estimates (violation, exit codes, metrics, solve times)
+
+A run file exists only once complete (``os.replace`` is atomic on POSIX and
+Windows), so after a crash, a Ctrl-C or a SIGKILL the finished runs are exactly
+the files present; left-over ``*.tmp`` files are removed on restart.
+
+Why NPZ
+-------
+The results are a handful of dense float/int arrays per controller (R x K x n),
+which NPZ holds natively, readable by ``numpy.load`` with no new dependency (HDF5
+would need h5py, Parquet pyarrow, and both store tables of scalars less
+naturally than N-d arrays). Crucially the file can be made *byte-deterministic*:
+:func:`write_npz` fixes every zip member's timestamp and writes the members in
+sorted order, so a resumed study produces a file bit-identical to an
+uninterrupted one, which is how resumption is tested. (HDF5 embeds object
+timestamps and allocation order; byte-identity would depend on library
+versions and flags.) Strings (configuration JSON, versions, error messages) are
+stored as numpy unicode arrays, so ``allow_pickle=False`` suffices to read it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from smpc.errors import ValidationError
+
+__all__ = ["write_npz", "write_json", "StudyStore"]
+
+_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def write_npz(path: str | Path, arrays: Mapping[str, Any], *, compress: bool = True) -> None:
+    """Write ``arrays`` as an ``.npz`` atomically and deterministically.
+
+    Members are written in sorted name order with a fixed timestamp; the file
+    appears at ``path`` only when complete (temporary file, ``fsync``, ``os.replace``).
+
+    Parameters
+    ----------
+    path : path
+    arrays : mapping name -> array_like
+        Names may contain ``/``. Object arrays are refused (``allow_pickle=False``).
+    compress : bool
+        ``ZIP_DEFLATED`` (deterministic for a given zlib) or ``ZIP_STORED``.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    try:
+        with open(tmp, "wb") as fh:
+            with zipfile.ZipFile(fh, "w", compression=method, allowZip64=True) as zf:
+                for name in sorted(arrays):
+                    arr = np.asanyarray(arrays[name])
+                    if arr.dtype == object:
+                        raise ValidationError(name, "object arrays cannot be stored (allow_pickle=False)")
+                    info = zipfile.ZipInfo(f"{name}.npy", date_time=_EPOCH)
+                    info.compress_type = method
+                    info.external_attr = 0o644 << 16
+                    with zf.open(info, "w", force_zip64=True) as member:
+                        np.lib.format.write_array(member, arr, allow_pickle=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """Write JSON atomically (temporary file + ``os.replace``), keys sorted, NaN as null."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    text = json.dumps(_nan_to_none(data), indent=1, sort_keys=True, allow_nan=False)
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _nan_to_none(o: Any) -> Any:
+    if isinstance(o, float):
+        if o != o:
+            return None
+        if o in (float("inf"), float("-inf")):
+            return "inf" if o > 0 else "-inf"
+        return o
+    if isinstance(o, (np.floating,)):
+        return _nan_to_none(float(o))
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return _nan_to_none(o.tolist())
+    if isinstance(o, Mapping):
+        return {str(k): _nan_to_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_nan_to_none(v) for v in o]
+    return o
+
+
+class StudyStore:
+    """A study's directory (module docstring).
+
+    Parameters
+    ----------
+    root : path
+        The study directory (created when missing).
+    """
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    @property
+    def meta_path(self) -> Path:
+        return self.root / "study.json"
+
+    @property
+    def results_path(self) -> Path:
+        return self.root / "results.npz"
+
+    @property
+    def timings_path(self) -> Path:
+        return self.root / "timings.npz"
+
+    @property
+    def summary_path(self) -> Path:
+        return self.root / "summary.json"
+
+    def run_dir(self, controller: str) -> Path:
+        return self.root / "runs" / controller
+
+    def run_path(self, controller: str, index: int) -> Path:
+        return self.run_dir(controller) / f"run_{index:07d}.npz"
+
+    def open(self, meta: dict[str, Any]) -> None:
+        """Create the directory or check that it holds the same study.
+
+        ``meta["identity"]`` (the study without ``runs``) must equal the stored one; ``runs``
+        may grow (child seeds do not depend on it). Left-over temporary files are removed.
+
+        Raises
+        ------
+        ValidationError
+            Field ``out``: the directory holds a different study.
+        """
+        self.root.mkdir(parents=True, exist_ok=True)
+        if self.meta_path.exists():
+            old = json.loads(self.meta_path.read_text(encoding="utf-8"))
+            if old.get("identity") != meta["identity"]:
+                raise ValidationError("out", f"{self.root} holds a different study (configuration or seed differs); "
+                                             "use another directory")
+        write_json(self.meta_path, meta)
+        for tmp in self.root.rglob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+
+    def finished(self, controller: str) -> set[int]:
+        """Indices of the runs already stored for ``controller``."""
+        d = self.run_dir(controller)
+        if not d.is_dir():
+            return set()
+        out = set()
+        for f in d.glob("run_*.npz"):
+            try:
+                out.add(int(f.stem.split("_", 1)[1]))
+            except ValueError:
+                continue
+        return out
+
+    def write_run(self, controller: str, index: int, arrays: Mapping[str, NDArray[Any]]) -> None:
+        """Store one finished run atomically."""
+        d = self.run_dir(controller)
+        d.mkdir(parents=True, exist_ok=True)
+        write_npz(self.run_path(controller, index), arrays, compress=False)
+
+    def read_run(self, controller: str, index: int) -> dict[str, NDArray[Any]]:
+        with np.load(self.run_path(controller, index), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+
+    def read_runs(self, controller: str, indices: Iterable[int]) -> list[dict[str, NDArray[Any]]]:
+        return [self.read_run(controller, i) for i in indices]

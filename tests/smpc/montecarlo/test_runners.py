@@ -1,0 +1,58 @@
+"""Runners: JAX batched == plain loop to 1e-10; process pool and Dask give the serial results file byte for byte."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from smpc.montecarlo import run_study
+from tests.smpc.montecarlo.helpers import arm_study
+
+TRAJ = ("x", "u", "x_hat", "y", "y_true")
+
+
+def _load(path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.mark.parametrize("estimator", ["kalman", "true_state"])
+def test_jax_batched_equals_plain_loop(tmp_path, estimator: str) -> None:
+    # same seeds -> same random inputs; the two implementations of LQR (+ steady-state Kalman) on the arm
+    # must agree to 1e-10 (float64 in both; differences are summation-order rounding, ~1e-16)
+    study = arm_study(runs=12, steps=120, estimator=estimator)
+    a = run_study(study, tmp_path / "loop", runner="serial", progress=False)
+    b = run_study(study, tmp_path / "jax", runner="jax", progress=False)
+    assert a.runners == {"lqr": "serial"} and b.runners == {"lqr": "jax"}
+    ra, rb = _load(a.results_path), _load(b.results_path)
+    for k in TRAJ:
+        assert ra[f"lqr/{k}"].shape == rb[f"lqr/{k}"].shape
+        assert np.max(np.abs(ra[f"lqr/{k}"] - rb[f"lqr/{k}"])) <= 1e-10, k
+    # the trajectories are not trivial: the hub really moves 90 degrees and the torque saturates
+    assert np.ptp(ra["lqr/x"][:, :, 0]) > 1.5 and np.max(np.abs(ra["lqr/u"])) == pytest.approx(0.214)
+    assert np.array_equal(ra["lqr/violated"], rb["lqr/violated"])
+
+
+def test_process_pool_is_bit_identical_to_serial_and_records_failures(tmp_path) -> None:
+    # a controller that is not a fixed law (runs in the plain loop) and fails in run 2
+    ctrl = [{"name": "fail", "kind": "tests.smpc.montecarlo.helpers:failing_lqr",
+             "params": {"Q": [50, 1, 1, 1], "R": [100], "u_min": -0.214, "u_max": 0.214, "fail_run": 2}}]
+    study = arm_study(runs=6, steps=40, controllers=ctrl)
+    s = run_study(study, tmp_path / "serial", runner="serial", progress=False)
+    p = run_study(study, tmp_path / "pool", runner="process", workers=2, chunk_size=2, progress=False)
+    assert s.results_path.read_bytes() == p.results_path.read_bytes()
+    (f,) = p.summary["failed_runs"]["fail"]
+    assert f["run"] == 2 and "RuntimeError: injected solver failure" in f["error"]
+    assert all(v["n"] == 5 for v in p.summary["violation"])  # the failed run is excluded from n
+
+
+def test_dask_local_cluster_matches_serial(tmp_path) -> None:
+    distributed = pytest.importorskip("distributed", reason="optional dependency 'distributed' not installed")
+    study = arm_study(runs=4, steps=30, controllers=[
+        {"name": "w", "kind": "tests.smpc.montecarlo.helpers:failing_lqr",
+         "params": {"Q": [50, 1, 1, 1], "R": [100], "fail_run": 99}}])
+    s = run_study(study, tmp_path / "serial", runner="serial", progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        d = run_study(study, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
+    assert d.runners == {"w": "dask"}
+    assert s.results_path.read_bytes() == d.results_path.read_bytes()
