@@ -40,6 +40,23 @@ def _cmd_figs_chapter5(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study_chapter6(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from paper_figs.chapter6 import make_chapter6
+    from smpc.validation import positive_int
+
+    runs = positive_int("--runs", args.runs)
+    out = Path(args.out)
+    doc = make_chapter6(out, Path(args.json) if args.json else None, runs=runs, seed=args.seed,
+                        workers=args.workers, progress=not args.quiet)
+    for name, f in doc["thesis_findings"].items():
+        print(f"[{'holds' if f['holds'] else 'DOES NOT HOLD'}] {name}: {f['evidence']}")
+    print("exit codes:", json.dumps(doc["exit_code_counts"]))
+    print(f"wrote {out}/chapter6.md, figures and {args.json or out / 'chapter6.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and documentation)."""
     parser = argparse.ArgumentParser(
@@ -74,6 +91,25 @@ def build_parser() -> argparse.ArgumentParser:
     ch5.add_argument("--json", default=None, metavar="FILE", help="JSON results file (default: DIR/chapter5.json)")
     ch5.add_argument("--quiet", action="store_true", help="no progress bar")
     ch5.set_defaults(func=_cmd_figs_chapter5)
+
+    study = sub.add_parser("study", help="run a shipped study (the flagship: chapter6)",
+                           description="Run one of the project's studies and write its figures and JSON summary.")
+    study_sub = study.add_subparsers(dest="study_command", metavar="STUDY")
+    study_sub.required = True
+    ch6 = study_sub.add_parser(
+        "chapter6", help="stochastic vs nominal MPC on the arm (Figures 6.1-6.5, exit codes, thesis findings)",
+        description="The example of thesis 6.6 over several noise realisations; resumable (finished runs are kept).")
+    ch6.add_argument("--runs", type=int, default=2, metavar="R", help="noise realisations (default: %(default)s)")
+    ch6.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: %(default)s)")
+    ch6.add_argument("--out", default="outputs/chapter6", metavar="DIR", help="output folder (default: %(default)s)")
+    ch6.add_argument("--json", default=None, metavar="FILE", help="JSON summary (default: DIR/chapter6.json)")
+    ch6.add_argument("--workers", type=int, default=None, metavar="W", help="processes (default: one per core)")
+    ch6.add_argument("--quiet", action="store_true", help="no progress bar")
+    ch6.set_defaults(func=_cmd_study_chapter6)
+
+    from experiments.mc_cli import register as register_mc
+
+    register_mc(sub)
     return parser
 
 

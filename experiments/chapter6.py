@@ -1,0 +1,295 @@
+"""The flagship study: stochastic vs nominal MPC on the arm, the example of thesis 6.6.
+
+Setting (REFERENCE.md section 3): the one-mode arm discretised at Ts = 0.02 s,
+additive torque noise of variance 4e-4 (N m)^2 held over each sample, N = 20,
+K_LQ and S = P from Q = diag(50, 1, 1, 1), R = 100, eps = 0.2, mu = 1.1, all
+probabilities 0.6 on ``-pi <= chi1 <= 0.5236``, ``|chi2| <= 0.0021``,
+``|chi4| <= 0.02``, ``|tau| <= 0.124``. Perfect state information, as the thesis
+assumes (the controllers see the true state of the linear model).
+
+Assumptions where the thesis is silent (all recorded in the results):
+the manoeuvre is -90 deg to 0 at rest over 5 s (250 steps, what Figures 6.1-6.5
+suggest); the terminal probability p_xf = 0.6 with a union bound over Xf's facets;
+the nominal MPC is :class:`smpc.nominal.NominalMPC` (the same bounds as hard
+constraints, state constraints dropped when its QP is infeasible); both
+controllers see the same noise realisation in a run; run ``r`` uses the noise
+of ``SeedSequence(seed).spawn(runs)[r]``.
+
+Each run is stored as it finishes (``DIR/runs/run_XXXX.npz``, written
+atomically); rerunning the same configuration skips the finished runs, so an
+interrupted study resumes without losing work.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from experiments.versions import versions
+from plants.flexible_arm.model import ArmModel
+from plants.flexible_arm.params import get_parameters
+from smpc.constraints import ChanceConstraint
+from smpc.nominal import NominalMPC
+from smpc.stochastic import SMPCConfig, StochasticMPC
+
+__all__ = ["Chapter6Config", "chapter6_constraints", "build_controllers", "run_one", "run_chapter6", "summarize"]
+
+CONTROLLERS = ("smpc", "nominal")
+
+
+@dataclass(frozen=True)
+class Chapter6Config:
+    """The study's configuration (every field recorded in the results)."""
+
+    params: str = "default"
+    Ts: float = 0.02
+    W: float = 4e-4
+    N: int = 20
+    Qdiag: tuple[float, ...] = (50.0, 1.0, 1.0, 1.0)
+    R: float = 100.0
+    eps: float = 0.2
+    mu: float = 1.1
+    p: float = 0.6
+    p_xf: float = 0.6
+    theta0_deg: float = -90.0
+    duration_s: float = 5.0
+    chi1_max: float = 0.5236
+    chi1_min: float = -math.pi
+    chi2_max: float = 0.0021
+    chi4_max: float = 0.02
+    tau_max: float = 0.124
+    formulation: str = "reduced"
+    solver: str = "CLARABEL"
+    terminal: str = "mpi"
+    stability: bool = True
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration_s / self.Ts))
+
+    def digest(self) -> str:
+        """Hash identifying the configuration (finished runs are reused only under the same one)."""
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def chapter6_constraints(cfg: Chapter6Config) -> list[ChanceConstraint]:
+    """The chance constraints of 6.6, each one-sided with probability ``cfg.p``."""
+    p = cfg.p
+    return (ChanceConstraint.box(0, cfg.chi1_min, cfg.chi1_max, p, size=4)
+            + ChanceConstraint.box(1, -cfg.chi2_max, cfg.chi2_max, p, size=4)
+            + ChanceConstraint.box(3, -cfg.chi4_max, cfg.chi4_max, p, size=4)
+            + ChanceConstraint.box(0, -cfg.tau_max, cfg.tau_max, p, size=1, on="input"))
+
+
+def _model(cfg: Chapter6Config) -> Any:
+    return ArmModel(get_parameters(cfg.params), 1).discrete(cfg.Ts)
+
+
+def build_controllers(cfg: Chapter6Config) -> dict[str, Any]:
+    """``{"smpc": StochasticMPC, "nominal": NominalMPC}`` for the configuration."""
+    sysd = _model(cfg)
+    Q = np.diag(cfg.Qdiag)
+    cons = chapter6_constraints(cfg)
+    smpc = StochasticMPC(sysd, [[cfg.W]], Q, [[cfg.R]], cons,
+                         SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, terminal=cfg.terminal,
+                                    stability=cfg.stability, formulation=cfg.formulation, solver=cfg.solver))
+    nominal = NominalMPC(sysd, Q, [[cfg.R]], cfg.N, cons)
+    return {"smpc": smpc, "nominal": nominal}
+
+
+def run_one(cfg: Chapter6Config, seed: np.random.SeedSequence, controllers: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
+    """One noise realisation, both controllers. Returns arrays (time-major, per controller prefix)."""
+    ctrls = controllers or build_controllers(cfg)
+    sysd = _model(cfg)
+    K = cfg.steps
+    w = np.random.default_rng(seed).normal(0.0, math.sqrt(cfg.W), K)
+    x0 = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
+    out: dict[str, np.ndarray] = {"w": w, "x0": x0}
+    for name in CONTROLLERS:
+        c = ctrls[name]
+        c.reset()
+        x = x0.copy()
+        X = np.empty((K + 1, 4))
+        U = np.empty(K)
+        codes = np.full(K, -1, dtype=np.int64)
+        st = np.empty(K)
+        status = np.empty(K, dtype="U16")
+        nsolves = np.zeros(K, dtype=np.int64)
+        X[0] = x
+        for k in range(K):
+            t0 = time.perf_counter()
+            r = c.step(x)
+            st[k] = time.perf_counter() - t0
+            u = float(r.u[0]) if np.all(np.isfinite(r.u)) else (U[k - 1] if k else 0.0)
+            U[k] = u
+            codes[k] = -1 if r.exit_code is None else int(r.exit_code)
+            status[k] = r.status.value
+            nsolves[k] = int(r.info.get("solves", 1))
+            x = sysd.A @ x + sysd.B[:, 0] * u + sysd.F[:, 0] * w[k]
+            X[k + 1] = x
+        out.update({f"{name}_x": X, f"{name}_u": U, f"{name}_exit": codes, f"{name}_solve_s": st,
+                    f"{name}_status": status, f"{name}_solves": nsolves})
+    return out
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_run(cfg: Chapter6Config, seed: np.random.SeedSequence, index: int) -> tuple[int, dict[str, np.ndarray]]:
+    if _WORKER.get("digest") != cfg.digest():  # one compiled problem per worker
+        _WORKER["controllers"] = build_controllers(cfg)
+        _WORKER["digest"] = cfg.digest()
+    return index, run_one(cfg, seed, _WORKER["controllers"])
+
+
+def _save_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def run_chapter6(cfg: Chapter6Config, runs: int, seed: int, out: Path, *, workers: int | None = None,
+                 progress: bool = True) -> list[dict[str, np.ndarray]]:
+    """Run (or resume) ``runs`` realisations into ``out/runs``; return all runs in order."""
+    from tqdm.auto import tqdm
+
+    rundir = out / "runs" / cfg.digest()
+    rundir.mkdir(parents=True, exist_ok=True)
+    (rundir / "config.json").write_text(json.dumps({**asdict(cfg), "seed": seed}, indent=2))
+    seeds = np.random.SeedSequence(seed).spawn(runs)
+    path = lambda i: rundir / f"run_{seed}_{i:04d}.npz"  # noqa: E731
+    todo = [i for i in range(runs) if not path(i).exists()]
+    nw = workers if workers is not None else min(len(todo), os.cpu_count() or 1)
+    bar = tqdm(total=runs, initial=runs - len(todo), desc="chapter 6 runs", unit="run", disable=not progress)
+    if todo and nw <= 1:
+        ctrls = build_controllers(cfg)
+        for i in todo:
+            _save_atomic(path(i), run_one(cfg, seeds[i], ctrls))
+            bar.update(1)
+    elif todo:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=nw, mp_context=mp.get_context("spawn")) as ex:
+            futs = [ex.submit(_worker_run, cfg, seeds[i], i) for i in todo]
+            for f in as_completed(futs):
+                i, arrays = f.result()
+                _save_atomic(path(i), arrays)
+                bar.update(1)
+    bar.close()
+    return [dict(np.load(path(i))) for i in range(runs)]
+
+
+def _ci(k: int, n: int) -> tuple[float, float]:
+    if n == 0:
+        return (math.nan, math.nan)
+    ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+    return (float(ci.low), float(ci.high))
+
+
+def summarize(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], seed: int, gain_tip: float) -> dict[str, Any]:
+    """The JSON summary (keys named by the issue) from the stored runs."""
+    R = len(runs)
+    out: dict[str, Any] = {"runs": R, "seed": seed, "config": asdict(cfg), "versions": versions(),
+                           "exit_code_counts": {}, "controllers": {}}
+    per_run: dict[str, dict[str, np.ndarray]] = {}
+    for name in CONTROLLERS:
+        codes = np.concatenate([r[f"{name}_exit"] for r in runs])
+        out["exit_code_counts"][name] = {str(c): int(np.sum(codes == c)) for c in range(7)}
+        over = np.array([max(0.0, math.degrees(float(np.max(r[f"{name}_x"][:, 0])))) for r in runs])
+        defl = np.array([abs(gain_tip) * float(np.max(np.abs(r[f"{name}_x"][:, 1]))) * 1e3 for r in runs])
+        viol_steps = np.concatenate([np.abs(r[f"{name}_x"][1:, 1]) > cfg.chi2_max for r in runs])
+        viol_runs = np.array([bool(np.any(np.abs(r[f"{name}_x"][1:, 1]) > cfg.chi2_max)) for r in runs])
+        st = np.concatenate([r[f"{name}_solve_s"] for r in runs]) * 1e3
+        nv = int(np.sum(viol_steps))
+        lo, hi = _ci(nv, viol_steps.size)
+        per_run[name] = {"overshoot": over, "deflection": defl, "violated": viol_runs}
+        out["controllers"][name] = {
+            "max_overshoot_deg": float(np.max(over)),
+            "mean_overshoot_deg": float(np.mean(over)),
+            "max_abs_deflection_mm": float(np.max(defl)),
+            "deflection_violation_fraction": nv / viol_steps.size,
+            "deflection_violation_ci95": [lo, hi],
+            "runs_with_deflection_violation": int(np.sum(viol_runs)),
+            "solve_time_ms": {"median": float(np.median(st)), "p95": float(np.percentile(st, 95)), "max": float(np.max(st))},
+            "mean_solves_per_step": float(np.mean(np.concatenate([r[f"{name}_solves"] for r in runs]))),
+            "input_bound_exceeded_steps": int(np.sum(np.concatenate([np.abs(r[f"{name}_u"]) > cfg.tau_max + 1e-6 for r in runs]))),
+        }
+    s, n = per_run["smpc"], per_run["nominal"]
+    less = int(np.sum(s["overshoot"] < n["overshoot"]))
+    lo, hi = _ci(less, R)
+    f1 = {"holds": bool(less > R / 2), "evidence": f"SMPC overshoots less in {less} of {R} realisations "
+          f"(95 % CI of the share {lo:.2f}-{hi:.2f}); mean overshoot {np.mean(s['overshoot']):.2f} vs "
+          f"{np.mean(n['overshoot']):.2f} deg"}
+    both = int(np.sum(n["violated"] & ~s["violated"]))
+    lo2, hi2 = _ci(both, R)
+    f2 = {"holds": bool(both > R / 2), "evidence": f"nominal violates |chi2| <= {cfg.chi2_max} while SMPC respects it in "
+          f"{both} of {R} realisations (95 % CI {lo2:.2f}-{hi2:.2f}); nominal violates in {int(np.sum(n['violated']))}, "
+          f"SMPC in {int(np.sum(s['violated']))}"}
+    codes = np.concatenate([r["smpc_exit"] for r in runs])
+    relaxed = int(np.sum(codes >= 1))
+    lo3, hi3 = _ci(relaxed, codes.size)
+    f3 = {"holds": bool(relaxed / codes.size >= 0.1), "evidence": f"codes >= 1 in {relaxed} of {codes.size} steps "
+          f"({relaxed / codes.size:.1%}, 95 % CI {lo3:.1%}-{hi3:.1%}; 'often' read as >= 10 % of steps)"}
+    six = int(np.sum(codes == 6))
+    lo4, hi4 = _ci(six, codes.size)
+    f4 = {"holds": bool(six == 0), "evidence": f"code 6 in {six} of {codes.size} steps (95 % upper bound on its rate {hi4:.2%})"}
+    out["thesis_findings"] = {
+        "SMPC overshoots less than nominal MPC": f1,
+        "nominal MPC violates a deflection constraint that SMPC respects": f2,
+        "relaxation (exit codes >= 1) is often needed": f3,
+        "exit code 6 never occurs": f4,
+    }
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Controller kinds for the Monte Carlo engine (``smpc mc run chapter6``)
+# ---------------------------------------------------------------------------------------------
+def _study_constraints(study: Any, n: int, m: int) -> list[ChanceConstraint]:
+    out: list[ChanceConstraint] = []
+    for c in study.constraints:
+        size = n if c.signal == "state" else m
+        on = "state" if c.signal == "state" else "input"
+        lo = None if not math.isfinite(c.lower) else c.lower
+        hi = None if not math.isfinite(c.upper) else c.upper
+        out += ChanceConstraint.box(c.index, lo, hi, c.p, size=size, on=on)
+    return out
+
+
+def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> StochasticMPC:
+    """Monte Carlo factory: the stochastic MPC (P4 via Algorithm 1) on the study's chance constraints.
+
+    ``params``: ``Q`` (diagonal), ``R``, ``W`` (noise variance), ``N``, ``eps``, ``mu``, ``p_xf``,
+    ``terminal``, ``stability``, ``formulation``, ``solver``.
+    """
+    n, m = system.n_states, system.n_inputs
+    cfg = SMPCConfig(N=int(params.get("N", 20)), eps=float(params.get("eps", 0.2)), mu=float(params.get("mu", 1.1)),
+                     p_xf=float(params.get("p_xf", 0.6)), terminal=str(params.get("terminal", "mpi")),
+                     stability=bool(params.get("stability", True)), formulation=str(params.get("formulation", "reduced")),
+                     solver=str(params.get("solver", "CLARABEL")))
+    W = np.atleast_2d(np.asarray(params.get("W", [4e-4]), dtype=float))
+    return StochasticMPC(system, W, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),
+                         _study_constraints(study, n, m), cfg)
+
+
+def nominal_mpc_controller(params: dict[str, Any], system: Any, study: Any) -> NominalMPC:
+    """Monte Carlo factory: :class:`smpc.nominal.NominalMPC` on the study's constraint bounds."""
+    n, m = system.n_states, system.n_inputs
+    return NominalMPC(system, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),
+                      int(params.get("N", 20)), _study_constraints(study, n, m), solver=str(params.get("solver", "piqp")))
