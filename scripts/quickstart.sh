@@ -20,8 +20,9 @@ case "${1:-}" in
     ensure_venv
     "$VENV/bin/python" -m pip install --quiet -e .
     shift
-    # The main job. Until the flagship stochastic-MPC study lands this is the plant summary.
-    exec "$VENV/bin/smpc" arm info "$@"
+    # The main job: the flagship study (stochastic vs nominal MPC on the arm, thesis 6.6), with its
+    # embedded default of 2 noise realisations (a few minutes on 2 cores); outputs in outputs/chapter6.
+    exec "$VENV/bin/smpc" study chapter6 "$@"
     ;;
   test)
     ensure_venv

@@ -1,0 +1,59 @@
+"""The flagship study on a short configuration: JSON interface, resumability, findings' structure."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.chapter6 import Chapter6Config, run_chapter6
+from paper_figs.chapter6 import make_chapter6
+
+CFG = Chapter6Config(duration_s=0.3)  # 15 steps
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("ch6")
+    doc = make_chapter6(out, out / "s.json", runs=2, seed=3, cfg=CFG, workers=1, progress=False)
+    return out, doc
+
+
+def test_json_interface(study: tuple[Path, dict]) -> None:
+    out, doc = study
+    on_disk = json.loads((out / "s.json").read_text())
+    assert on_disk["runs"] == 2 and on_disk["seed"] == 3
+    for c in ("smpc", "nominal"):
+        assert set(on_disk["exit_code_counts"][c]) == {str(k) for k in range(7)}
+        assert sum(on_disk["exit_code_counts"][c].values()) == 2 * 15
+        m = on_disk["controllers"][c]
+        for k in ("max_overshoot_deg", "max_abs_deflection_mm", "deflection_violation_fraction"):
+            assert np.isfinite(m[k])
+        assert set(m["solve_time_ms"]) == {"median", "p95", "max"}
+    assert set(on_disk["exit_code_counts"]["nominal"]) and on_disk["exit_code_counts"]["nominal"]["1"] == 0
+    assert len(on_disk["thesis_findings"]) == 4
+    for v in on_disk["thesis_findings"].values():
+        assert isinstance(v["holds"], bool) and v["evidence"]
+    assert on_disk["config"]["duration_s"] == 0.3 and "cvxpy" in on_disk["versions"]
+    for f in ("fig6_1_hub_angle.png", "fig6_2_3_torque.png", "fig6_4_deflection.png", "fig6_5_exit_codes.png", "chapter6.md"):
+        assert (out / f).stat().st_size > 0
+
+
+def test_smpc_keeps_its_first_input_bound(study: tuple[Path, dict]) -> None:
+    """u(t) is deterministic and bounded by 0.124 unless Algorithm 1 reached code 6."""
+    _, doc = study
+    if doc["exit_code_counts"]["smpc"]["6"] == 0:
+        assert doc["controllers"]["smpc"]["input_bound_exceeded_steps"] == 0
+
+
+def test_resume_reuses_finished_runs(study: tuple[Path, dict]) -> None:
+    """A rerun of the same configuration loads the stored runs (same arrays) without recomputing."""
+    out, _ = study
+    rundir = next((out / "runs").iterdir())
+    mtimes = {p: p.stat().st_mtime_ns for p in rundir.glob("run_*.npz")}
+    again = run_chapter6(CFG, 2, 3, out, workers=1, progress=False)
+    assert {p: p.stat().st_mtime_ns for p in rundir.glob("run_*.npz")} == mtimes
+    first = dict(np.load(sorted(rundir.glob("run_3_0000.npz"))[0]))
+    np.testing.assert_array_equal(again[0]["smpc_x"], first["smpc_x"])
