@@ -73,6 +73,7 @@ class Chapter6Config:
     solver: str = "CLARABEL"
     terminal: str = "mpi"
     stability: bool = True
+    feedback_horizon: int | None = None
 
     @property
     def steps(self) -> int:
@@ -103,7 +104,8 @@ def build_controllers(cfg: Chapter6Config) -> dict[str, Any]:
     cons = chapter6_constraints(cfg)
     smpc = StochasticMPC(sysd, [[cfg.W]], Q, [[cfg.R]], cons,
                          SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, terminal=cfg.terminal,
-                                    stability=cfg.stability, formulation=cfg.formulation, solver=cfg.solver))
+                                    stability=cfg.stability, formulation=cfg.formulation, solver=cfg.solver,
+                                    feedback_horizon=cfg.feedback_horizon))
     nominal = NominalMPC(sysd, Q, [[cfg.R]], cfg.N, cons)
     return {"smpc": smpc, "nominal": nominal}
 
@@ -282,7 +284,8 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
     cfg = SMPCConfig(N=int(params.get("N", 20)), eps=float(params.get("eps", 0.2)), mu=float(params.get("mu", 1.1)),
                      p_xf=float(params.get("p_xf", 0.6)), terminal=str(params.get("terminal", "mpi")),
                      stability=bool(params.get("stability", True)), formulation=str(params.get("formulation", "reduced")),
-                     solver=str(params.get("solver", "CLARABEL")))
+                     solver=str(params.get("solver", "CLARABEL")),
+                     feedback_horizon=None if params.get("feedback_horizon") is None else int(params["feedback_horizon"]))
     W = np.atleast_2d(np.asarray(params.get("W", [4e-4]), dtype=float))
     return StochasticMPC(system, W, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),
                          _study_constraints(study, n, m), cfg)

@@ -68,6 +68,8 @@ class SMPCConfig:
     relaxation_search : {"bisection", "sequential"}
     eta : float
         Covariance regularisation (scaled coordinates).
+    feedback_horizon : int, optional
+        Optimise K(1..Nk) only, K_LQ afterwards (a faster restriction of P4; ``None``: the thesis's P4).
     """
 
     N: int = 20
@@ -81,6 +83,7 @@ class SMPCConfig:
     solver_options: dict[str, Any] = field(default_factory=dict)
     relaxation_search: str = "bisection"
     eta: float = 1e-6
+    feedback_horizon: int | None = None
 
     def __post_init__(self) -> None:
         positive_int("N", self.N, minimum=2)
@@ -156,7 +159,8 @@ class StochasticMPC:
         data = P4Data(A, B, system.F, self.W, self.Q, self.R, self.P, config.N,
                       self.sx.directions, self.sx.bounds, self.su.directions, self.su.bounds,
                       None if self.terminal is None else self.terminal.H, None if self.terminal is None else self.terminal.h,
-                      config.p_xf, config.eps, config.stability, config.formulation, config.eta)
+                      config.p_xf, config.eps, config.stability, config.formulation, config.eta,
+                      feedback_horizon=config.feedback_horizon)
         self.problem = P4Problem(data, solver=config.solver, solver_options=config.solver_options)
         self.p3_never_feasible = self.terminal_never_feasible()
         self.reset()

@@ -127,6 +127,12 @@ class P4Data:
     x_scale, u_scale : arrays, optional
         Scales ``Tx``, ``Tu`` (default: from the constraint bounds and the
         steady-state covariance).
+    feedback_horizon : int, optional
+        Optimise the gains ``K(1..Nk)`` only and use ``K_LQ`` for ``K(Nk+1..N-1)``
+        (``None``: all gains free, Problem P4 as in the thesis). The covariance after
+        ``Nk`` then follows (6.7) as an affine expression, without LMIs: a restriction
+        of P4 (every plan it finds is feasible for P4, its optimum is no better),
+        several times faster for small ``Nk``.
     """
 
     A: NDArray[np.float64]
@@ -150,6 +156,7 @@ class P4Data:
     eta: float = 1e-6
     x_scale: NDArray[np.float64] | None = None
     u_scale: NDArray[np.float64] | None = None
+    feedback_horizon: int | None = None
 
     def __post_init__(self) -> None:
         A = as_matrix("A", self.A)
@@ -180,6 +187,10 @@ class P4Data:
         if self.formulation not in ("reduced", "thesis"):
             raise ValidationError("formulation", f"expected 'reduced' or 'thesis', got {self.formulation!r}")
         real_scalar("eta", self.eta, nonnegative=True)
+        if self.feedback_horizon is not None:
+            fh = positive_int("feedback_horizon", self.feedback_horizon)
+            if fh > N - 1:
+                raise ValidationError("feedback_horizon", f"must be <= N - 1 = {N - 1}, got {fh}")
         set_ = object.__setattr__
         for k, v in dict(A=A, B=B, F=F, W=W, Q=Q, R=R, S=S, N=N, Bx=Bx, xmax=xmax, Cu=Cu, umax=umax, eps=eps, p_xf=p_xf).items():
             set_(self, k, v)
@@ -317,6 +328,10 @@ class P4Problem:
         self.Cus = d.Cu @ self.Tu
         self.Hfs = None if d.Hf is None else d.Hf @ self.Tx
         self.X1s = _sym(self.Fs @ d.W @ self.Fs.T) + d.eta * np.eye(d.n)
+        from smpc.lqr import dlqr
+
+        self.K_fixed = dlqr(d.A, d.B, d.Q, d.R).K
+        self.K_fixed_s = Tui @ self.K_fixed @ self.Tx
         self.cost_scale = max(1.0, float(np.trace(self.Ss)))
 
     # ------------------------------------------------------------------ building
@@ -331,17 +346,28 @@ class P4Problem:
         }
         ub = cp.Variable((N, m), name="ubar")
         xb = cp.Variable((N, n), name="xbar")  # xbar(1..N)
-        Xv = [None, None] + [cp.Variable((n, n), symmetric=True, name=f"X{i}") for i in range(2, N + 1)]
-        X: list[Any] = [np.zeros((n, n)), self.X1s] + Xv[2:]
-        G = [None] + [cp.Variable((m, n), name=f"G{i}") for i in range(1, N)]
-        U = [None] + [cp.Variable((m, m), symmetric=True, name=f"U{i}") for i in range(1, N)]
+        FWFs = _sym(self.Fs @ d.W @ self.Fs.T) + d.eta * np.eye(n)  # regularised process noise (see notes)
+        Nk = N - 1 if d.feedback_horizon is None else d.feedback_horizon
+        Kf = self.K_fixed_s
+        Acf = A + B @ Kf
+        X: list[Any] = [np.zeros((n, n)), self.X1s]
+        G: list[Any] = [None]
+        U: list[Any] = [None]
+        for i in range(1, N):
+            if i <= Nk:  # free gain: G(i), U(i) variables, X(i+1) bounded by the LMI below
+                G.append(cp.Variable((m, n), name=f"G{i}"))
+                U.append(cp.Variable((m, m), symmetric=True, name=f"U{i}"))
+                X.append(cp.Variable((n, n), symmetric=True, name=f"X{i + 1}"))
+            else:  # K(i) = K_LQ: (6.7) as an affine expression
+                G.append(Kf @ X[i])
+                U.append(Kf @ X[i] @ Kf.T)
+                X.append(Acf @ X[i] @ Acf.T + FWFs)
         cons: list[Any] = []
         cons.append(xb[0] == A @ P["x"] + B @ ub[0])
         for i in range(1, N):
             cons.append(xb[i] == A @ xb[i - 1] + B @ ub[i])
-        FWFs = _sym(self.Fs @ d.W @ self.Fs.T) + d.eta * np.eye(n)  # regularised process noise (see notes)
         q = self.Fs.shape[1]
-        for i in range(1, N):
+        for i in range(1, Nk + 1):
             AXBG = A @ X[i] + B @ G[i]
             if thesis:
                 FW = self.Fs @ d.W

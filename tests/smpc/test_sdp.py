@@ -140,3 +140,23 @@ def test_validation_names_fields(arm_d: LTISystem) -> None:
         P4Data(arm_d.A, arm_d.B, arm_d.F, [[1e-4]], Q, R, lq.P, 10, BX, XMAX, CU, UMAX, formulation="magic")
     with pytest.raises(ValidationError, match="^solver"):
         P4Problem(P4Data(arm_d.A, arm_d.B, arm_d.F, [[1e-4]], Q, R, lq.P, 10, BX, XMAX, CU, UMAX), solver="NOPE")
+
+
+def test_feedback_horizon_is_a_restriction() -> None:
+    """K(i) = K_LQ after Nk: the plan uses K_LQ there, stays feasible for P4 and costs at least P4's optimum."""
+    s = _double_integrator()
+    Qd, Rd = np.eye(2), np.array([[1.0]])
+    lq = dlqr(s.A, s.B, Qd, Rd)
+    base = dict(stability=False)
+    full = P4Data(s.A, s.B, s.F, np.array([[0.01]]), Qd, Rd, lq.P, 8, np.array([[1.0, 0], [0, 1.0]]), np.array([1.0, 0.5]),
+                  np.array([[1.0], [-1.0]]), np.array([1.0, 1.0]), **base)
+    from dataclasses import replace
+
+    x0 = np.array([0.5, 0.3])
+    a = P4Problem(full).solve(Level.P3p, x0, np.full(2, 0.3), np.full(2, 0.3))
+    b = P4Problem(replace(full, feedback_horizon=2)).solve(Level.P3p, x0, np.full(2, 0.3), np.full(2, 0.3))
+    assert a.status is SolverStatus.OPTIMAL and b.status is SolverStatus.OPTIMAL
+    np.testing.assert_allclose(b.K[3:], np.broadcast_to(lq.K, b.K[3:].shape), atol=1e-6)
+    assert b.objective >= a.objective * (1 - 1e-7)
+    with pytest.raises(ValidationError, match="^feedback_horizon"):
+        replace(full, feedback_horizon=8)
