@@ -108,8 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     ch6.set_defaults(func=_cmd_study_chapter6)
 
     from experiments.mc_cli import register as register_mc
+    from experiments.rt_cli import register as register_rt
 
     register_mc(sub)
+    register_rt(sub)
     return parser
 
 

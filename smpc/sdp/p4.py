@@ -55,6 +55,7 @@ from __future__ import annotations
 import enum
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -509,7 +510,9 @@ class P4Problem:
             P["stab"].value = bound - x_cost
         t0 = time.perf_counter()
         try:
-            prob.solve(solver=self.solver, **self.solver_options)
+            with warnings.catch_warnings():  # cvxpy warns on inaccurate answers; we report them as INACCURATE
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+                prob.solve(solver=self.solver, **self.solver_options)
             raw = prob.status
         except cp.error.SolverError as exc:
             raw = f"solver_error: {exc}"

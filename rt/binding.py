@@ -1,0 +1,193 @@
+"""ctypes binding of a generated C bundle: the very code the rig runs, callable from Python.
+
+:func:`compile_shared` builds ``libsmpc_ctrl.so`` from the bundle's sources with the same flags
+as its Makefile (``gcc -O2 -Wall -Wextra -Werror -std=c11 -fPIC -shared``); :class:`CController`
+loads it. The C library keeps its solver work arrays and the controller state in static /
+caller-owned memory, so one loaded library serves one controller at a time (not thread-safe).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from smpc.errors import SMPCError, ValidationError
+
+__all__ = ["CFLAGS", "BuildError", "compile_shared", "CStep", "CController", "QP_STATUS_NAMES"]
+
+CFLAGS = ("-O2", "-Wall", "-Wextra", "-Werror", "-std=c11", "-D_POSIX_C_SOURCE=200809L")
+LIB_SOURCES = ("problem_data.c", "smpc_qp.c", "smpc_ctrl.c")
+#: smpc_qp.h status codes
+QP_STATUS_NAMES = {0: "optimal", 1: "infeasible", 2: "max_iterations", 3: "nonfinite"}
+
+
+class BuildError(SMPCError):
+    """The C compiler is missing or the bundle did not compile (the message holds its output)."""
+
+
+def _cc() -> str:
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        raise BuildError("no C compiler found (gcc or $CC)")
+    return cc
+
+
+def compile_shared(bundle: str | Path, out: str | Path | None = None) -> Path:
+    """Compile the bundle's controller sources into a shared library.
+
+    Parameters
+    ----------
+    bundle : path
+        Directory written by :func:`rt.codegen.generate_bundle`.
+    out : path, optional
+        Library path (default ``bundle/libsmpc_ctrl.so``).
+
+    Raises
+    ------
+    BuildError
+        No compiler, or a compiler error/warning (``-Werror``).
+    """
+    b = Path(bundle)
+    missing = [s for s in LIB_SOURCES if not (b / s).is_file()]
+    if missing:
+        raise ValidationError("bundle", f"{b} lacks {missing}: run rt.codegen.generate_bundle first")
+    lib = Path(out) if out is not None else b / "libsmpc_ctrl.so"
+    cmd = [_cc(), *CFLAGS, "-fPIC", "-shared", "-o", str(lib), *[str(b / s) for s in LIB_SOURCES], "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0 or proc.stderr.strip():
+        raise BuildError(f"compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
+    return lib
+
+
+class _Step(ctypes.Structure):
+    pass
+
+
+def _step_struct(nu: int, nv: int, nx: int) -> type[ctypes.Structure]:
+    class Step(ctypes.Structure):
+        _fields_ = [("u", ctypes.c_double * nu), ("z", ctypes.c_double * nv), ("xhat", ctypes.c_double * nx),
+                    ("qp_status", ctypes.c_int), ("exit_code", ctypes.c_int), ("level", ctypes.c_int),
+                    ("iterations", ctypes.c_int), ("safety", ctypes.c_int)]
+    return Step
+
+
+class _Ctrl(ctypes.Structure):
+    pass
+
+
+def _ctrl_struct(nx: int, nu: int) -> type[ctypes.Structure]:
+    class Ctrl(ctypes.Structure):
+        _fields_ = [("xhat", ctypes.c_double * nx), ("u_prev", ctypes.c_double * nu), ("initialized", ctypes.c_int),
+                    ("bad_count", ctypes.c_int), ("fail_count", ctypes.c_int), ("latched", ctypes.c_int)]
+    return Ctrl
+
+
+@dataclass(frozen=True)
+class CStep:
+    """One answer of the C controller.
+
+    Attributes
+    ----------
+    u : (nu,) array
+        Command [N m] (clamped, finite).
+    z : (nv,) array
+        QP solution (zeros when no level solved).
+    xhat : (nx,) array
+        State estimate used.
+    qp_status : int
+        Last QP status (:data:`QP_STATUS_NAMES`).
+    exit_code : int
+        0, 1, 3, 4 (ladder level), 7 (saturated LQR), 8 (safe state).
+    level : int
+        Ladder level used, -1 for none.
+    iterations : int
+        QP iterations over the levels tried.
+    safety : int
+        ``SMPC_SAFE_*`` flags (:mod:`rt.safety`).
+    """
+
+    u: NDArray[np.float64]
+    z: NDArray[np.float64]
+    xhat: NDArray[np.float64]
+    qp_status: int
+    exit_code: int
+    level: int
+    iterations: int
+    safety: int
+
+
+class CController:
+    """The compiled controller of a bundle.
+
+    Parameters
+    ----------
+    library : path
+        ``libsmpc_ctrl.so`` from :func:`compile_shared` (each instance loads its own copy, so
+        two controllers do not share the C library's static state).
+    """
+
+    def __init__(self, library: str | Path) -> None:
+        src = Path(library)
+        if not src.is_file():
+            raise ValidationError("library", f"{src} does not exist")
+        # a private copy: dlopen of the same path returns the same handle (shared statics)
+        self._tmp = tempfile.TemporaryDirectory(prefix="smpc_ctrl_")
+        path = Path(self._tmp.name) / src.name
+        shutil.copyfile(src, path)
+        self.lib = ctypes.CDLL(str(path))
+        dims = [ctypes.c_int() for _ in range(6)]
+        self.lib.smpc_dims(*[ctypes.byref(d) for d in dims])
+        self.nx, self.nu, self.ny, self.nv, self.nc, self.nlevels = (d.value for d in dims)
+        self._Step = _step_struct(self.nu, self.nv, self.nx)
+        self._Ctrl = _ctrl_struct(self.nx, self.nu)
+        if self.lib.smpc_sizeof_step() != ctypes.sizeof(self._Step) or self.lib.smpc_sizeof_ctrl() != ctypes.sizeof(self._Ctrl):
+            raise BuildError("the library's struct layout differs from the binding's")
+        dbl = ctypes.POINTER(ctypes.c_double)
+        self.lib.smpc_solve_state.argtypes = [dbl, ctypes.POINTER(self._Step)]
+        self.lib.smpc_ctrl_step.argtypes = [ctypes.POINTER(self._Ctrl), dbl, ctypes.c_int, ctypes.POINTER(self._Step)]
+        self.lib.smpc_ctrl_reset.argtypes = [ctypes.POINTER(self._Ctrl)]
+        self._state = self._Ctrl()
+        self._out = self._Step()
+        self._x = (ctypes.c_double * self.nx)()
+        self._y = (ctypes.c_double * self.ny)()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate, the counters and the latched safe state."""
+        self.lib.smpc_ctrl_reset(ctypes.byref(self._state))
+
+    def _result(self) -> CStep:
+        o = self._out
+        return CStep(np.array(o.u[:]), np.array(o.z[:]), np.array(o.xhat[:]), o.qp_status, o.exit_code, o.level,
+                     o.iterations, o.safety)
+
+    def solve_state(self, x: ArrayLike) -> CStep:
+        """QP ladder and fallback at the state ``x`` (no estimator, no latching)."""
+        xv = np.asarray(x, dtype=float).reshape(-1)
+        if xv.shape != (self.nx,):
+            raise ValidationError("x", f"expected {self.nx} values, got shape {np.shape(x)}")
+        self._x[:] = xv.tolist()
+        self.lib.smpc_solve_state(self._x, ctypes.byref(self._out))
+        return self._result()
+
+    def step(self, y: ArrayLike, fresh: bool = True) -> CStep:
+        """One sample of the full controller (estimate, QP, fallback, clamp, safety)."""
+        yv = np.asarray(y, dtype=float).reshape(-1)
+        if yv.shape != (self.ny,):
+            raise ValidationError("y", f"expected {self.ny} values, got shape {np.shape(y)}")
+        self._y[:] = yv.tolist()
+        self.lib.smpc_ctrl_step(ctypes.byref(self._state), self._y, int(bool(fresh)), ctypes.byref(self._out))
+        return self._result()
+
+    @property
+    def latched(self) -> bool:
+        """True when the safe state is latched."""
+        return bool(self._state.latched)

@@ -1,0 +1,207 @@
+"""``smpc rt build --config FILE --out DIR``: a TOML configuration -> the C bundle of :mod:`rt.codegen`.
+
+Configuration (every table and key optional; the defaults are the arm example of thesis 6.6,
+:class:`experiments.chapter6.Chapter6Config`)::
+
+    [problem]
+    example = "chapter6"     # the only problem shipped: the one-mode arm of 6.6
+    params = "default"       # arm parameter set (name or file)
+    Ts = 0.02                # s
+    W = 4e-4                 # (N m)^2, torque noise variance
+    N = 20                   # horizon
+    p = 0.6                  # every chance-constraint probability
+    p_xf = 0.6               # terminal probability (6.4)
+
+    [kalman]
+    Rn = [1e-6, 1e-6]        # measurement variances: theta [rad^2], w_tip [m^2]
+    Qn_scale = 1.0           # process noise Qn = Qn_scale F W F' + 1e-12 I (state form)
+
+    [codegen]
+    tau_max = 0.124          # N m, output clamp
+    max_iter = 400           # QP iteration cap per level
+    max_bad = 3              # stale / non-finite samples before the safe state latches
+    max_fail = 25            # consecutive fallbacks before the safe state latches
+
+An unknown table or key, or a bad value, is refused with a :class:`~smpc.errors.ValidationError`
+naming it (``problem.W``).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rt.binding import CFLAGS, BuildError, compile_shared
+from rt.codegen import CodegenOptions, generate_bundle
+from smpc.errors import ValidationError
+from smpc.kalman import KalmanGains, steady_state_kalman
+from smpc.tightened import TightenedConfig, TightenedSMPC
+
+__all__ = ["ProblemConfig", "KalmanConfig", "BuildConfig", "BuildResult", "load_build_config", "make_controller",
+           "build_bundle", "compile_bundle"]
+
+
+def _pos(field_name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        raise ValidationError(field_name, f"expected a positive finite number, got {v!r}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class ProblemConfig:
+    """Which problem is exported (fields: module docstring, ``[problem]``)."""
+
+    example: str = "chapter6"
+    params: str = "default"
+    Ts: float = 0.02
+    W: float = 4e-4
+    N: int = 20
+    p: float = 0.6
+    p_xf: float = 0.6
+
+    def __post_init__(self) -> None:
+        if self.example != "chapter6":
+            raise ValidationError("problem.example", f"only 'chapter6' is shipped, got {self.example!r}")
+        if not isinstance(self.params, str):
+            raise ValidationError("problem.params", f"expected a parameter-set name or file, got {self.params!r}")
+        _pos("problem.Ts", self.Ts)
+        _pos("problem.W", self.W)
+        if isinstance(self.N, bool) or not isinstance(self.N, int) or self.N < 1:
+            raise ValidationError("problem.N", f"expected a positive integer, got {self.N!r}")
+        for name in ("p", "p_xf"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 1:
+                raise ValidationError(f"problem.{name}", f"expected a probability in (0, 1], got {v!r}")
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Steady-state filter (``[kalman]``)."""
+
+    Rn: tuple[float, ...] = (1e-6, 1e-6)
+    Qn_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.Rn, tuple) or not self.Rn:
+            raise ValidationError("kalman.Rn", f"expected a list of variances, got {self.Rn!r}")
+        for v in self.Rn:
+            _pos("kalman.Rn", v)
+        _pos("kalman.Qn_scale", self.Qn_scale)
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """The whole build configuration."""
+
+    problem: ProblemConfig = field(default_factory=ProblemConfig)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    codegen: CodegenOptions = field(default_factory=CodegenOptions)
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """What :func:`build_bundle` produced (``library`` / ``executable`` are None when not compiled)."""
+
+    out: Path
+    controller: TightenedSMPC
+    kalman: KalmanGains
+    library: Path | None
+    executable: Path | None
+
+
+_TABLES = {"problem": ProblemConfig, "kalman": KalmanConfig, "codegen": CodegenOptions}
+
+
+def _from_table(name: str, cls: type, data: Any) -> Any:
+    if not isinstance(data, dict):
+        raise ValidationError(name, f"expected a table, got {type(data).__name__}")
+    known = set(cls.__dataclass_fields__)
+    for k in data:
+        if k not in known:
+            raise ValidationError(f"{name}.{k}", f"unknown key; expected one of {sorted(known)}")
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()}
+    try:
+        return cls(**kw)
+    except ValidationError as exc:
+        if exc.field.startswith(name + "."):
+            raise
+        raise ValidationError(f"{name}.{exc.field}", str(exc).split(": ", 1)[-1]) from exc
+
+
+def load_build_config(path: str | Path | None) -> BuildConfig:
+    """Read a TOML build configuration (``None``: the defaults)."""
+    if path is None:
+        return BuildConfig()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise ValidationError("config", f"{p} does not exist") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ValidationError("config", f"{p} is not valid TOML: {exc}") from exc
+    for k in data:
+        if k not in _TABLES:
+            raise ValidationError(k, f"unknown table; expected one of {sorted(_TABLES)}")
+    parts = {k: _from_table(k, cls, data.get(k, {})) for k, cls in _TABLES.items()}
+    return BuildConfig(**parts)
+
+
+def make_controller(cfg: BuildConfig) -> tuple[TightenedSMPC, KalmanGains]:
+    """The :class:`TightenedSMPC` and the steady-state Kalman filter of a configuration."""
+    from experiments.chapter6 import Chapter6Config, chapter6_constraints
+    from plants.flexible_arm.model import ArmModel
+    from plants.flexible_arm.params import get_parameters, resolve_parameters
+
+    pc = cfg.problem
+    c6 = Chapter6Config(params=pc.params, Ts=pc.Ts, W=pc.W, N=pc.N, p=pc.p, p_xf=pc.p_xf)
+    try:
+        params = get_parameters(pc.params)
+    except Exception:  # a file path
+        params = resolve_parameters(pc.params)
+    sysd = ArmModel(params, 1).discrete(pc.Ts)
+    ctrl = TightenedSMPC(sysd, [[pc.W]], np.diag(c6.Qdiag), [[c6.R]], chapter6_constraints(c6),
+                         TightenedConfig(N=pc.N, p_xf=pc.p_xf))
+    Rn = cfg.kalman.Rn
+    if len(Rn) != sysd.n_outputs:
+        raise ValidationError("kalman.Rn", f"expected {sysd.n_outputs} variances (one per output), got {len(Rn)}")
+    Qn = cfg.kalman.Qn_scale * sysd.F @ (pc.W * np.eye(sysd.n_disturbances)) @ sysd.F.T + 1e-12 * np.eye(sysd.n_states)
+    kf = steady_state_kalman(sysd.A, sysd.C, Qn, np.diag(Rn))
+    return ctrl, kf
+
+
+def compile_bundle(out: str | Path) -> tuple[Path, Path]:
+    """Build ``smpc_rt`` and ``libsmpc_ctrl.so`` with ``make`` (or gcc directly when make is missing)."""
+    o = Path(out)
+    if shutil.which("make"):
+        proc = subprocess.run(["make", "-C", str(o)], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise BuildError(f"make failed:\n{proc.stdout}\n{proc.stderr}")
+        return o / "libsmpc_ctrl.so", o / "smpc_rt"
+    lib = compile_shared(o)
+    from rt.binding import _cc
+
+    exe = o / "smpc_rt"
+    srcs = ["main.c", "rig_udp.c", "problem_data.c", "smpc_qp.c", "smpc_ctrl.c"]
+    proc = subprocess.run([_cc(), *CFLAGS, "-o", str(exe), *[str(o / s) for s in srcs], "-lm"], capture_output=True, text=True)
+    if proc.returncode != 0 or proc.stderr.strip():
+        raise BuildError(f"compilation of smpc_rt failed:\n{proc.stderr}")
+    return lib, exe
+
+
+def build_bundle(cfg: BuildConfig, out: str | Path, *, compile: bool = True) -> BuildResult:
+    """Write (and by default compile) the bundle of ``cfg`` into ``out``."""
+    ctrl, kf = make_controller(cfg)
+    o = generate_bundle(ctrl, kf, out, cfg.codegen, metadata={"problem": cfg.problem.__dict__,
+                                                               "kalman": {"Rn": list(cfg.kalman.Rn),
+                                                                          "Qn_scale": cfg.kalman.Qn_scale}})
+    lib = exe = None
+    if compile:
+        lib, exe = compile_bundle(o)
+    return BuildResult(o, ctrl, kf, lib, exe)

@@ -1,0 +1,217 @@
+"""C code generation for the offline-tightened SMPC (:class:`smpc.tightened.TightenedSMPC`).
+
+The bundle written by :func:`generate_bundle` is self-contained C11::
+
+    problem_data.h / .c   dimensions, tolerances and every offline array as static const
+    smpc_qp.h / .c        dense Goldfarb-Idnani dual active-set QP solver (static work arrays)
+    smpc_ctrl.h / .c      Kalman filter, QP ladder, saturated LQR fallback, clamp, safety
+    rig_udp.h / .c        the UDP rig protocol of :mod:`rt.protocol` (client side)
+    main.c                the real-time loop (clock_nanosleep on absolute deadlines)
+    Makefile              ``make`` -> ``smpc_rt`` and ``libsmpc_ctrl.so`` with -O2 -Wall -Wextra -Werror
+    bundle.json           what was exported (dimensions, configuration, checksums)
+
+Exported data (row order and meaning as in :class:`smpc.tightened.TightenedQP`)::
+
+    SMPC_J0[nv][nv]    L^-T with H = L L' (the solver's initial J)
+    SMPC_ZUNC[nv][nx]  -H^-1 F_x: unconstrained minimiser z_unc = ZUNC x (f = F_x x)
+    SMPC_H, SMPC_F     H and F_x themselves (documentation, tests)
+    SMPC_A[nc][nv]     rows, unit norm; b(x) = B0 + E x (B0_MEAN for mean-only levels)
+    SMPC_LEVEL_*       the relaxation ladder (mask, exit code, mean-only, never-feasible skip)
+    SMPC_KLQ, ULO/UHI  saturated LQR fallback on the untightened input box
+    SMPC_AD, BD, CD    estimator model; SMPC_LK steady-state Kalman gain (current-estimate
+                       form (5.13)); SMPC_CPINV initial estimate pinv(C) y
+
+So the step only computes ``z_unc = ZUNC x`` and ``b = b0 + E x`` and runs the solver.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from smpc.errors import ValidationError
+from smpc.kalman import KalmanGains
+from smpc.tightened import TightenedSMPC
+
+__all__ = ["CodegenOptions", "generate_bundle", "TEMPLATE_DIR", "TEMPLATE_FILES"]
+
+TEMPLATE_DIR = Path(__file__).with_name("templates")
+TEMPLATE_FILES = ("smpc_qp.h", "smpc_qp.c", "smpc_ctrl.h", "smpc_ctrl.c", "rig_udp.h", "rig_udp.c", "main.c", "Makefile")
+
+
+@dataclass(frozen=True)
+class CodegenOptions:
+    """Constants compiled into the bundle.
+
+    Parameters
+    ----------
+    tau_max : float
+        Output clamp [N m] (the drive's limit or tighter).
+    max_iter : int
+        QP iteration cap (adds + drops) per level.
+    tol_feas : float
+        Primal feasibility tolerance on unit-norm rows [N m].
+    tol_dep : float
+        Linear-dependence threshold of the solver.
+    max_bad : int
+        Consecutive non-finite / stale measurements before the safe state latches.
+    max_fail : int
+        Consecutive fallbacks (exit code 7) before the safe state latches.
+    """
+
+    tau_max: float = 0.124
+    max_iter: int = 400
+    tol_feas: float = 1e-10
+    tol_dep: float = 1e-13
+    max_bad: int = 3
+    max_fail: int = 25
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.tau_max, (int, float)) and np.isfinite(self.tau_max) and self.tau_max > 0):
+            raise ValidationError("tau_max", f"expected a positive finite torque [N m], got {self.tau_max!r}")
+        for name in ("max_iter", "max_bad", "max_fail"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValidationError(name, f"expected a positive integer, got {v!r}")
+        for name in ("tol_feas", "tol_dep"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 < v < 1e-3):
+                raise ValidationError(name, f"expected a small positive tolerance, got {v!r}")
+
+
+def _fmt(v: float) -> str:
+    r = repr(float(v))
+    if r in ("inf", "-inf", "nan"):
+        raise ValidationError("data", f"non-finite value {r} cannot be exported")
+    return r
+
+
+def _array(name: str, a: NDArray, ctype: str = "double") -> tuple[str, str]:
+    """(declaration, definition) of a static const array (1-D or 2-D)."""
+    a = np.asarray(a)
+    if ctype == "double":
+        conv = _fmt
+    else:
+        conv = lambda v: str(int(v))  # noqa: E731
+    if a.ndim == 1:
+        n = max(a.shape[0], 1)
+        body = ", ".join(conv(v) for v in a) if a.size else "0"
+        return f"extern const {ctype} {name}[{n}];", f"const {ctype} {name}[{n}] = {{{body}}};"
+    r, c = a.shape
+    rr, cc = max(r, 1), max(c, 1)
+    if a.size:
+        rows = ",\n    ".join("{" + ", ".join(conv(v) for v in row) + "}" for row in a)
+    else:
+        rows = "{0}"
+    return f"extern const {ctype} {name}[{rr}][{cc}];", f"const {ctype} {name}[{rr}][{cc}] = {{\n    {rows}\n}};"
+
+
+def problem_arrays(ctrl: TightenedSMPC, kalman: KalmanGains) -> dict[str, tuple[NDArray, str]]:
+    """The exported arrays by C name: ``{name: (array, ctype)}``."""
+    qp = ctrl.qp
+    H = np.asarray(qp.H)
+    L = np.linalg.cholesky(H)
+    J0 = np.linalg.inv(L).T  # L^-T, upper triangular
+    Zunc = -np.linalg.solve(H, np.asarray(qp.F_x))
+    sysd = ctrl.system
+    C = np.asarray(sysd.C)
+    masks = np.array([m.astype(np.uint8) for _, m, _ in qp.levels]) if qp.n_constraints else np.zeros((len(qp.levels), 0))
+    return {
+        "SMPC_J0": (J0, "double"),
+        "SMPC_ZUNC": (Zunc, "double"),
+        "SMPC_H": (H, "double"),
+        "SMPC_F": (np.asarray(qp.F_x), "double"),
+        "SMPC_A": (np.asarray(qp.A), "double"),
+        "SMPC_B0": (np.asarray(qp.b0), "double"),
+        "SMPC_B0_MEAN": (np.asarray(qp.b0_mean), "double"),
+        "SMPC_E": (np.asarray(qp.E), "double"),
+        "SMPC_LEVEL_MASK": (masks, "unsigned char"),
+        "SMPC_LEVEL_CODE": (np.array([c for c, _, _ in qp.levels]), "int"),
+        "SMPC_LEVEL_MEAN": (np.array([int(mo) for _, _, mo in qp.levels]), "int"),
+        "SMPC_LEVEL_SKIP": (np.array([int(nf) for nf in qp.never_feasible]), "int"),
+        "SMPC_KLQ": (np.asarray(ctrl.K_lq), "double"),
+        "SMPC_ULO": (np.where(np.isfinite(ctrl.u_lo), ctrl.u_lo, -1e300), "double"),
+        "SMPC_UHI": (np.where(np.isfinite(ctrl.u_hi), ctrl.u_hi, 1e300), "double"),
+        "SMPC_AD": (np.asarray(sysd.A), "double"),
+        "SMPC_BD": (np.asarray(sysd.B), "double"),
+        "SMPC_CD": (C, "double"),
+        "SMPC_LK": (np.asarray(kalman.L), "double"),
+        "SMPC_CPINV": (np.linalg.pinv(C), "double"),
+    }
+
+
+def render_problem_data(ctrl: TightenedSMPC, kalman: KalmanGains, options: CodegenOptions) -> tuple[str, str]:
+    """Text of ``problem_data.h`` and ``problem_data.c``."""
+    qp = ctrl.qp
+    sysd = ctrl.system
+    arrays = problem_arrays(ctrl, kalman)
+    if np.asarray(kalman.L).shape != (sysd.n_states, sysd.n_outputs):
+        raise ValidationError("kalman", f"expected a gain of shape {(sysd.n_states, sysd.n_outputs)}, got {np.shape(kalman.L)}")
+    defs = {
+        "SMPC_NX": sysd.n_states, "SMPC_NU": sysd.n_inputs, "SMPC_NY": sysd.n_outputs, "SMPC_N": qp.N,
+        "SMPC_NV": qp.n_variables, "SMPC_NC": qp.n_constraints, "SMPC_NLEVELS": len(qp.levels),
+        "SMPC_QP_ITER_CAP": options.max_iter, "SMPC_MAX_BAD": options.max_bad, "SMPC_MAX_FAIL": options.max_fail,
+    }
+    fdefs = {"SMPC_TS": ctrl.Ts, "SMPC_TAU_MAX": options.tau_max, "SMPC_QP_TOL_FEAS": options.tol_feas,
+             "SMPC_QP_TOL_DEP": options.tol_dep}
+    h = ["/* Generated by rt/codegen.py: the offline data of the tightened SMPC. Do not edit. */",
+         "#ifndef SMPC_PROBLEM_DATA_H", "#define SMPC_PROBLEM_DATA_H", ""]
+    h += [f"#define {k} {v}" for k, v in defs.items()]
+    h += [f"#define {k} ({_fmt(v)})" for k, v in fdefs.items()]
+    h.append("")
+    c = ["/* Generated by rt/codegen.py. Do not edit. */", '#include "problem_data.h"', ""]
+    for name, (a, ctype) in arrays.items():
+        dec, df = _array(name, a, ctype)
+        h.append(dec)
+        c.append(df)
+    h += ["", "#endif", ""]
+    c.append("")
+    return "\n".join(h), "\n".join(c)
+
+
+def generate_bundle(ctrl: TightenedSMPC, kalman: KalmanGains, out: str | Path, options: CodegenOptions = CodegenOptions(),
+                    metadata: dict[str, Any] | None = None) -> Path:
+    """Write the C bundle into ``out`` (created; existing bundle files are overwritten).
+
+    Parameters
+    ----------
+    ctrl : TightenedSMPC
+        The controller whose QP is exported.
+    kalman : KalmanGains
+        Steady-state filter (:func:`smpc.kalman.steady_state_kalman`) for ``ctrl.system``.
+    out : path
+        Output directory.
+    options : CodegenOptions
+    metadata : dict, optional
+        Recorded in ``bundle.json``.
+
+    Returns
+    -------
+    Path
+        ``out``.
+    """
+    if not isinstance(ctrl, TightenedSMPC):
+        raise ValidationError("ctrl", f"expected a TightenedSMPC, got {type(ctrl).__name__}")
+    outp = Path(out)
+    outp.mkdir(parents=True, exist_ok=True)
+    hdr, src = render_problem_data(ctrl, kalman, options)
+    (outp / "problem_data.h").write_text(hdr)
+    (outp / "problem_data.c").write_text(src)
+    for name in TEMPLATE_FILES:
+        shutil.copyfile(TEMPLATE_DIR / name, outp / name)
+    digest = hashlib.sha256((hdr + src).encode()).hexdigest()
+    info = {"nx": ctrl.system.n_states, "nu": ctrl.n_inputs, "ny": ctrl.system.n_outputs, "N": ctrl.qp.N,
+            "nv": ctrl.qp.n_variables, "nc": ctrl.qp.n_constraints, "Ts": ctrl.Ts,
+            "levels": [{"exit_code": int(cd), "rows": int(m.sum()), "mean_only": bool(mo), "skip": bool(nf)}
+                       for (cd, m, mo), nf in zip(ctrl.qp.levels, ctrl.qp.never_feasible)],
+            "terminal_mean_only": ctrl.terminal_mean_only, "options": options.__dict__,
+            "problem_data_sha256": digest, "metadata": metadata or {}}
+    (outp / "bundle.json").write_text(json.dumps(info, indent=2, default=str))
+    return outp

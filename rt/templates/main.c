@@ -1,0 +1,162 @@
+/* Real-time loop of the compiled SMPC: periodic at SMPC_TS with absolute deadlines
+ * (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)), talking to a rig over UDP (rig_udp.h).
+ *
+ *   smpc_rt [--host 127.0.0.1] [--port 5600] [--steps 1000] [--theta0 RAD] [--log run.csv]
+ *           [--timing timing.csv] [--read-timeout-ms T] [--give-up N]
+ *   smpc_rt --bench N      time N solves at pseudo-random states (no rig)
+ *
+ * Period k starts at t_k = t_first + k Ts - 1 ms (t_first: arrival of the first measurement),
+ * waits for a new measurement until t_k + read timeout (default Ts/2), runs the controller
+ * (estimate, QP ladder, fallback, clamp, safety), sends the command and records it; the
+ * deadline is t_{k+1}. Logs: the rig-log CSV t,u,theta,w_tip (plants/flexible_arm/logs.py;
+ * non-fresh samples repeat the last finite measurement) and a timing CSV
+ * k,t_wake_s,wake_late_us,compute_us,sent_before_deadline_us,miss,fresh,exit_code,level,
+ * iterations,safety,meas_seq; both flushed every second. Exit status 0, or 3 when the rig stopped
+ * answering for --give-up consecutive samples (the safe state was written until then).
+ */
+#include <errno.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include "rig_udp.h"
+#include "smpc_ctrl.h"
+
+static struct timespec to_ts(int64_t ns)
+{
+    struct timespec t;
+    t.tv_sec = (time_t)(ns / 1000000000LL);
+    t.tv_nsec = (long)(ns % 1000000000LL);
+    return t;
+}
+
+static void sleep_until(int64_t ns)
+{
+    struct timespec t = to_ts(ns);
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &t, NULL) == EINTR) {
+    }
+}
+
+static uint64_t rng_state = 0x9E3779B97F4A7C15ULL;
+static double urand(void)
+{
+    rng_state ^= rng_state << 13;
+    rng_state ^= rng_state >> 7;
+    rng_state ^= rng_state << 17;
+    return (double)(rng_state >> 11) / 9007199254740992.0 * 2.0 - 1.0;
+}
+
+static int bench(int n)
+{
+    static smpc_step_t out;
+    double x[SMPC_NX];
+    int64_t best = INT64_MAX, total = 0;
+    for (int k = 0; k < n; ++k) {
+        for (int i = 0; i < SMPC_NX; ++i) x[i] = urand() * 0.1;
+        int64_t t0 = rig_now_ns();
+        smpc_solve_state(x, &out);
+        int64_t dt = rig_now_ns() - t0;
+        total += dt;
+        if (dt < best) best = dt;
+    }
+    printf("{\"solves\": %d, \"mean_us\": %.3f, \"min_us\": %.3f}\n", n, total / 1e3 / n, best / 1e3);
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    const char *host = "127.0.0.1", *log_path = "run.csv", *timing_path = "timing.csv";
+    int port = 5600, steps = 1000, give_up = 50;
+    double theta0 = 0.0, read_timeout_ms = SMPC_TS * 500.0;
+    for (int i = 1; i < argc; ++i) {
+        const char *a = argv[i];
+        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
+        if (!strcmp(a, "--bench") && v) return bench(atoi(argv[++i]));
+        else if (!strcmp(a, "--host") && v) host = argv[++i];
+        else if (!strcmp(a, "--port") && v) port = atoi(argv[++i]);
+        else if (!strcmp(a, "--steps") && v) steps = atoi(argv[++i]);
+        else if (!strcmp(a, "--theta0") && v) theta0 = atof(argv[++i]);
+        else if (!strcmp(a, "--log") && v) log_path = argv[++i];
+        else if (!strcmp(a, "--timing") && v) timing_path = argv[++i];
+        else if (!strcmp(a, "--read-timeout-ms") && v) read_timeout_ms = atof(argv[++i]);
+        else if (!strcmp(a, "--give-up") && v) give_up = atoi(argv[++i]);
+        else { fprintf(stderr, "smpc_rt: unknown or incomplete option %s\n", a); return 2; }
+    }
+    if (steps < 1 || give_up < 1) { fprintf(stderr, "smpc_rt: --steps and --give-up must be >= 1\n"); return 2; }
+    int fd = rig_open(host, port);
+    if (fd < 0) { fprintf(stderr, "smpc_rt: cannot open UDP %s:%d\n", host, port); return 2; }
+    FILE *lf = fopen(log_path, "w"), *tf = fopen(timing_path, "w");
+    if (!lf || !tf) { fprintf(stderr, "smpc_rt: cannot write the logs\n"); return 2; }
+    fprintf(lf, "t,u,theta,w_tip\n");
+    fprintf(tf, "k,t_wake_s,wake_late_us,compute_us,sent_before_deadline_us,miss,fresh,exit_code,level,iterations,safety,meas_seq\n");
+
+    const int64_t Ts_ns = (int64_t)llround(SMPC_TS * 1e9);
+    const int64_t rto_ns = (int64_t)llround(read_timeout_ms * 1e6);
+    static smpc_ctrl_t ctrl;
+    static smpc_step_t out;
+    smpc_ctrl_reset(&ctrl);
+    rig_meas_t m;
+    memset(&m, 0, sizeof(m));
+    uint32_t cmd_seq = 0, last_seq = 0;
+    rig_send_hello(fd, cmd_seq++, theta0, steps * SMPC_TS);
+    /* first measurement fixes the phase */
+    int got = 0;
+    int64_t t_hello = rig_now_ns();
+    while (!got && rig_now_ns() - t_hello < 2000000000LL) {
+        got = rig_recv_meas(fd, 0, rig_now_ns() + 100000000LL, &m) == 1;
+        if (!got) rig_send_hello(fd, cmd_seq++, theta0, steps * SMPC_TS);
+    }
+    if (!got) { fprintf(stderr, "smpc_rt: the rig does not answer\n"); return 3; }
+    const int64_t t_first = rig_now_ns() - 1000000LL;
+    double theta = m.theta, w = m.w_tip;
+    int misses = 0, stale_run = 0, rc = 0, have = 1;
+    double max_late_us = 0.0, sum_late_us = 0.0, max_compute_us = 0.0;
+    int codes[9] = {0};
+    for (int k = 0; k < steps; ++k) {
+        const int64_t tk = t_first + k * Ts_ns;
+        int fresh;
+        if (k == 0) {
+            fresh = 1;
+        } else {
+            sleep_until(tk);
+            fresh = rig_recv_meas(fd, last_seq, tk + rto_ns, &m) == 1;
+        }
+        int64_t t_wake = rig_now_ns();
+        double late_us = (t_wake - tk) / 1e3;
+        if (fresh) {
+            last_seq = m.seq;
+            have = 1;
+        }
+        double y[SMPC_NY > 2 ? SMPC_NY : 2] = {fresh ? m.theta : NAN, fresh ? m.w_tip : NAN};
+        int64_t t0 = rig_now_ns();
+        smpc_ctrl_step(&ctrl, y, fresh && have, &out);
+        int64_t t1 = rig_now_ns();
+        rig_send_cmd(fd, cmd_seq++, out.u[0], last_seq, (uint32_t)out.safety);
+        int64_t t_sent = rig_now_ns();
+        int miss = t_sent > tk + Ts_ns;
+        misses += miss;
+        if (fresh && isfinite(m.theta) && isfinite(m.w_tip)) { theta = m.theta; w = m.w_tip; }
+        stale_run = fresh ? 0 : stale_run + 1;
+        double comp_us = (t1 - t0) / 1e3;
+        if (late_us > max_late_us) max_late_us = late_us;
+        if (comp_us > max_compute_us) max_compute_us = comp_us;
+        sum_late_us += late_us;
+        if (out.exit_code >= 0 && out.exit_code <= 8) codes[out.exit_code] += 1;
+        fprintf(lf, "%.6f,%.17g,%.17g,%.17g\n", k * SMPC_TS, out.u[0], theta, w);
+        fprintf(tf, "%d,%.9f,%.3f,%.3f,%.3f,%d,%d,%d,%d,%d,%d,%u\n", k, (t_wake - t_first) / 1e9, late_us, comp_us,
+                (tk + Ts_ns - t_sent) / 1e3, miss, fresh, out.exit_code, out.level, out.iterations, out.safety, last_seq);
+        if ((k + 1) % (int)(1.0 / SMPC_TS + 0.5) == 0) { fflush(lf); fflush(tf); }
+        if (stale_run >= give_up) { rc = 3; break; }
+    }
+    rig_send_bye(fd, cmd_seq++);
+    fclose(lf);
+    fclose(tf);
+    rig_close(fd);
+    printf("{\"steps\": %d, \"misses\": %d, \"max_wake_late_us\": %.3f, \"mean_wake_late_us\": %.3f, "
+           "\"max_compute_us\": %.3f, \"latched\": %d, \"exit_codes\": [%d, %d, %d, %d, %d, %d, %d, %d, %d], \"rc\": %d}\n",
+           steps, misses, max_late_us, sum_late_us / steps, max_compute_us, ctrl.latched, codes[0], codes[1], codes[2],
+           codes[3], codes[4], codes[5], codes[6], codes[7], codes[8], rc);
+    return rc;
+}

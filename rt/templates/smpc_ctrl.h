@@ -1,0 +1,68 @@
+/* Offline-tightened SMPC controller: steady-state Kalman filter, the QP ladder, the saturated
+ * LQR fallback, torque clamp and safety logic. No dynamic allocation; all data static const
+ * (problem_data.c). Python loads the same code as a shared library (rt/binding.py).
+ *
+ * Exit codes (smpc/tightened.py): 0 all tightened constraints, 1 terminal constraint removed,
+ * 3 mean-only constraints, 4 input constraints only, 7 saturated LQR law (no QP level solved),
+ * 8 safe state (zero torque; see the safety flags).
+ *
+ * Safety (documented in rt/safety.py, identical logic):
+ *  - a measurement that is non-finite (SMPC_SAFE_NONFINITE) or not fresh (SMPC_SAFE_STALE: the
+ *    rig did not answer in time) is not used: the estimate is propagated open loop and the
+ *    controller acts on it; after SMPC_MAX_BAD consecutive bad samples the output latches to
+ *    the safe state u = 0 (SMPC_SAFE_LATCHED) until smpc_ctrl_reset;
+ *  - SMPC_MAX_FAIL consecutive fallbacks (exit code 7) latch the safe state as well
+ *    (SMPC_SAFE_REPEATED_FAIL);
+ *  - the output is always finite and clamped to [-SMPC_TAU_MAX, SMPC_TAU_MAX]
+ *    (SMPC_SAFE_CLAMPED when the clamp acted).
+ */
+#ifndef SMPC_CTRL_H
+#define SMPC_CTRL_H
+
+#include "problem_data.h"
+
+#define SMPC_EXIT_FALLBACK 7
+#define SMPC_EXIT_SAFE 8
+
+#define SMPC_SAFE_NONFINITE 1
+#define SMPC_SAFE_STALE 2
+#define SMPC_SAFE_REPEATED_FAIL 4
+#define SMPC_SAFE_LATCHED 8
+#define SMPC_SAFE_CLAMPED 16
+
+typedef struct {
+    double u[SMPC_NU];      /* command [N m], clamped, finite */
+    double z[SMPC_NV];      /* QP solution (mean inputs over the horizon) */
+    double xhat[SMPC_NX];   /* state estimate used */
+    int qp_status;          /* last QP status (smpc_qp.h) */
+    int exit_code;          /* see above */
+    int level;              /* ladder level used (-1: none) */
+    int iterations;         /* QP iterations, all levels tried */
+    int safety;             /* SMPC_SAFE_* flags */
+} smpc_step_t;
+
+typedef struct {
+    double xhat[SMPC_NX];
+    double u_prev[SMPC_NU];
+    int initialized;
+    int bad_count;
+    int fail_count;
+    int latched;
+} smpc_ctrl_t;
+
+/* Problem dimensions and constants, for the binding's checks. */
+int smpc_dims(int *nx, int *nu, int *ny, int *nv, int *nc, int *nlevels);
+
+/* QP ladder + fallback from a state x (SMPC_NX); no estimator, no latching; u clamped. */
+int smpc_solve_state(const double *x, smpc_step_t *out);
+
+void smpc_ctrl_reset(smpc_ctrl_t *c);
+
+/* One sample: measurement y (SMPC_NY), fresh = 1 when it is a new measurement. */
+int smpc_ctrl_step(smpc_ctrl_t *c, const double *y, int fresh, smpc_step_t *out);
+
+/* sizeof checks for the binding */
+int smpc_sizeof_step(void);
+int smpc_sizeof_ctrl(void);
+
+#endif

@@ -1,0 +1,1 @@
+"""Tests of the rt package (C bundle, rig protocol, rig server)."""

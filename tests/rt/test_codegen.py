@@ -1,0 +1,139 @@
+"""The generated C bundle: same answers as the Python TightenedSMPC (PIQP), fallback, -Werror build, safety."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rt.binding import CController, compile_shared
+from rt.build import BuildConfig, build_bundle, load_build_config
+from rt.codegen import CodegenOptions, generate_bundle
+from smpc.constraints import ChanceConstraint
+from smpc.errors import ValidationError
+from smpc.kalman import steady_state_kalman
+from smpc.systems import LTISystem
+from smpc.tightened import EXIT_FALLBACK, TightenedConfig, TightenedSMPC
+
+SAFE_NONFINITE, SAFE_STALE, SAFE_LATCHED, SAFE_CLAMPED = 1, 2, 8, 16
+
+
+@pytest.fixture(scope="module")
+def arm_bundle(tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("arm_bundle")
+    res = build_bundle(BuildConfig(), out, compile=False)
+    lib = compile_shared(out)
+    return res, CController(lib)
+
+
+def _double_integrator_bundle(tmp: Path, relax: tuple[str, ...]):
+    Ts = 0.1
+    A = np.array([[1.0, Ts], [0.0, 1.0]])
+    B = np.array([[0.5 * Ts ** 2], [Ts]])
+    sys = LTISystem(A, B, np.array([[1.0, 0.0]]), np.zeros((1, 1)), F=B, Ts=Ts)
+    cons = (ChanceConstraint.box(0, -1.0, 1.0, 0.2, size=2) + ChanceConstraint.box(1, -0.5, 0.5, 0.2, size=2)
+            + ChanceConstraint.box(0, -1.0, 1.0, 0.2, size=1, on="input"))
+    ctrl = TightenedSMPC(sys, 1e-4, np.eye(2), 1.0, cons, TightenedConfig(N=10, relax=relax, p_xf=1.0))
+    kf = steady_state_kalman(A, sys.C, B @ B.T * 1e-4 + 1e-9 * np.eye(2), [[1e-4]])
+    generate_bundle(ctrl, kf, tmp, CodegenOptions(tau_max=1.0))
+    return ctrl, CController(compile_shared(tmp))
+
+
+def test_c_equals_python_piqp_on_200_arm_states(arm_bundle) -> None:
+    """Same QP ladder, independent solvers (PIQP interior point vs the C dual active set): |du| <= 1e-6."""
+    res, cc = arm_bundle
+    ctrl = res.controller
+    rng = np.random.default_rng(2024)
+    worst = 0.0
+    for _ in range(200):
+        x = rng.normal(size=4) * [0.8, 1e-3, 0.5, 0.03]
+        p, c = ctrl.step(x), cc.solve_state(x)
+        assert p.exit_code == c.exit_code
+        worst = max(worst, float(np.max(np.abs(p.u - c.u))))
+        if p.plan is not None:
+            worst = max(worst, float(np.max(np.abs(p.plan.ubar.ravel() - c.z))))
+    assert worst <= 1e-6, worst
+
+
+def test_c_equals_python_with_active_sets_and_infeasible_states(tmp_path: Path) -> None:
+    """Double integrator, relax=(): feasible (interior and active) and infeasible states; infeasible -> code 7, saturated LQR."""
+    ctrl, cc = _double_integrator_bundle(tmp_path, ())
+    rng = np.random.default_rng(5)
+    seen = {"free": 0, "active": 0, "infeasible": 0}
+    for _ in range(200):
+        x = rng.uniform([-1.1, -0.6], [1.1, 0.6])
+        p, c = ctrl.step(x), cc.solve_state(x)
+        assert p.exit_code == c.exit_code, x
+        np.testing.assert_allclose(c.u, p.u, rtol=0, atol=1e-6)
+        if c.exit_code == EXIT_FALLBACK:
+            seen["infeasible"] += 1
+            assert c.qp_status == 1  # SMPC_QP_INFEASIBLE
+            np.testing.assert_allclose(c.u, np.clip(ctrl.K_lq @ x, -1.0, 1.0), rtol=0, atol=1e-12)
+        else:
+            np.testing.assert_allclose(c.z, p.plan.ubar.ravel(), rtol=0, atol=1e-6)
+            seen["active" if c.iterations > 0 else "free"] += 1
+    assert min(seen.values()) >= 5, seen  # every case is exercised
+
+
+def test_nonfinite_and_stale_measurements_reach_the_safe_state(arm_bundle) -> None:
+    """NaN or missing measurements: open-loop prediction, then after max_bad (3) the latched zero torque."""
+    res, cc = arm_bundle
+    cc.reset()
+    y0 = np.array([-math.pi / 2, 0.0])
+    first = cc.step(y0)
+    assert abs(first.u[0]) <= 0.124 + 1e-15 and first.exit_code in (3, 4)
+    a = cc.step([math.nan, 0.0])
+    assert a.safety & SAFE_NONFINITE and np.all(np.isfinite(a.u)) and not cc.latched
+    b = cc.step(y0, fresh=False)
+    assert b.safety & SAFE_STALE and not cc.latched
+    c = cc.step([math.inf, -math.inf])
+    assert c.exit_code == 8 and c.safety & SAFE_LATCHED and c.u[0] == 0.0 and cc.latched
+    assert cc.step(y0).u[0] == 0.0  # latched until reset
+    cc.reset()
+    assert cc.step(y0).exit_code in (3, 4)
+    huge = cc.solve_state([1e300, -1e300, 1e300, 1e300])
+    assert np.all(np.isfinite(huge.u)) and abs(huge.u[0]) <= 0.124
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="make is not installed")
+def test_makefile_builds_with_werror(tmp_path: Path) -> None:
+    """`make` builds smpc_rt and libsmpc_ctrl.so with -O2 -Wall -Wextra -Werror; the C bench runs."""
+    build_bundle(BuildConfig(), tmp_path, compile=False)
+    mk = (tmp_path / "Makefile").read_text()
+    assert "-O2 -Wall -Wextra -Werror" in mk
+    proc = subprocess.run(["make", "-C", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "smpc_rt").is_file() and (tmp_path / "libsmpc_ctrl.so").is_file()
+    out = subprocess.run([str(tmp_path / "smpc_rt"), "--bench", "2000"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and '"solves": 2000' in out.stdout
+
+
+def test_build_config_errors_name_fields(tmp_path: Path) -> None:
+    cases = {"[problem]\nW = -1.0\n": "problem.W", "[problem]\nfoo = 1\n": "problem.foo", "[bogus]\n": "bogus",
+             "[codegen]\ntau_max = 0\n": "codegen.tau_max", "[kalman]\nRn = [1.0]\n": "kalman.Rn"}
+    for text, field in cases.items():
+        p = tmp_path / "c.toml"
+        p.write_text(text)
+        with pytest.raises(ValidationError) as info:
+            cfg = load_build_config(p)
+            build_bundle(cfg, tmp_path / "b", compile=False)
+        assert info.value.field == field, (text, str(info.value))
+
+
+def test_cli_build_through_register(tmp_path: Path) -> None:
+    import argparse
+
+    from experiments.rt_cli import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    cfg = tmp_path / "rt.toml"
+    cfg.write_text("[problem]\nW = 4e-4\n[codegen]\nmax_iter = 300\n")
+    args = parser.parse_args(["rt", "build", "--config", str(cfg), "--out", str(tmp_path / "bundle"), "--no-compile"])
+    assert args.func(args) == 0
+    hdr = (tmp_path / "bundle" / "problem_data.h").read_text()
+    assert "#define SMPC_QP_ITER_CAP 300" in hdr and "#define SMPC_NV 20" in hdr

@@ -1,0 +1,67 @@
+"""Rig protocol layout and a short hardware-in-the-loop run on loopback (rig server + compiled controller)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plants.flexible_arm.logs import read_log
+from rt import protocol as pr
+from rt.build import BuildConfig, build_bundle
+from rt.rig_server import RigServerConfig, serve
+
+
+def test_packet_layout_round_trip() -> None:
+    """Sizes fixed by the documented struct formats; decode(encode(p)) == p; malformed -> None."""
+    assert pr.SIZES == {pr.HELLO: 36, pr.MEAS: 52, pr.CMD: 36, pr.BYE: 20}
+    for p in (pr.Hello(1, 5, -1.5, 20.0), pr.Meas(7, 9, 6, 0.14, -1.2, 3e-3, 1), pr.Cmd(8, 10, 0.1, 7, 16), pr.Bye(9, 11)):
+        b = pr.encode(p)
+        assert len(b) == pr.SIZES[pr._TYPES[type(p)]]
+        assert pr.decode(b) == p
+    b = pr.encode(pr.Cmd(1, 2, 0.5, 3, 0))
+    assert b[:4] == b"SMPC" and pr.HEADER.unpack_from(b)[:4] == (b"SMPC", 1, pr.CMD, 1)
+    assert pr.decode(b[:-1]) is None and pr.decode(b"XXXX" + b[4:]) is None
+
+
+@pytest.mark.slow
+def test_hil_loopback_compiled_controller(tmp_path: Path) -> None:
+    """3 s of the -90 deg manoeuvre at Ts = 20 ms: (almost) no missed deadline, complete log, the arm moves toward 0."""
+    res = build_bundle(BuildConfig(), tmp_path / "bundle")
+    ready, stop, port = threading.Event(), threading.Event(), [0]
+
+    def on_ready(p: int) -> None:
+        port[0] = p
+        ready.set()
+
+    th = threading.Thread(target=serve, args=(RigServerConfig(port=0, max_sessions=1),),
+                          kwargs={"stop": stop, "on_ready": on_ready}, daemon=True)
+    th.start()
+    assert ready.wait(10)
+    steps = 150
+    try:
+        proc = subprocess.run([str(res.executable), "--port", str(port[0]), "--steps", str(steps), "--theta0",
+                               str(-math.pi / 2), "--log", str(tmp_path / "run.csv"), "--timing", str(tmp_path / "t.csv")],
+                              capture_output=True, text=True, timeout=30)
+    finally:
+        stop.set()
+        th.join(5)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    # The command is sent within its 20 ms period. A miss needs the process to be descheduled for
+    # more than 10 ms (read timeout Ts/2 + ~20 us compute), which happens on a shared, overloaded
+    # test machine (load 4.7 on 2 cores when this was written: 1-4 misses in 150); an idle machine
+    # gives 0. 10 % still catches a loop that blocks or computes too long (it would miss every step).
+    assert summary["misses"] <= 0.10 * steps, summary
+    timing = np.genfromtxt(tmp_path / "t.csv", delimiter=",", names=True)
+    assert timing.size == steps and int(timing["miss"].sum()) == summary["misses"]
+    assert summary["max_compute_us"] < 5000, summary
+    log = read_log(tmp_path / "run.csv")
+    assert len(log) == steps and log.Ts == pytest.approx(0.02, abs=1e-9)
+    assert np.max(np.abs(log.u)) <= 0.124 + 1e-12
+    assert abs(log.theta[-1]) < 0.5 * math.pi / 2  # more than halfway to 0 after 3 s
