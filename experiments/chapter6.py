@@ -296,3 +296,15 @@ def nominal_mpc_controller(params: dict[str, Any], system: Any, study: Any) -> N
     n, m = system.n_states, system.n_inputs
     return NominalMPC(system, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),
                       int(params.get("N", 20)), _study_constraints(study, n, m), solver=str(params.get("solver", "piqp")))
+
+
+def smpc_qp_controller(params: dict[str, Any], system: Any, study: Any) -> Any:
+    """Monte Carlo factory: the offline-tightened QP SMPC (:class:`smpc.tightened.TightenedSMPC`)."""
+    from smpc.tightened import TightenedConfig, TightenedSMPC
+
+    n, m = system.n_states, system.n_inputs
+    cfg = TightenedConfig(N=int(params.get("N", 20)), p_xf=float(params.get("p_xf", 0.6)),
+                          backend=str(params.get("backend", "daqp")))
+    W = np.atleast_2d(np.asarray(params.get("W", [4e-4]), dtype=float))
+    return TightenedSMPC(system, W, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),
+                         _study_constraints(study, n, m), cfg)
