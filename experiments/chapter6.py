@@ -15,7 +15,7 @@ constraints, state constraints dropped when its QP is infeasible); both
 controllers see the same noise realisation in a run; run ``r`` uses the noise
 of ``SeedSequence(seed).spawn(runs)[r]``.
 
-Each run is stored as it finishes (``DIR/runs/run_XXXX.npz``, written
+Each run is stored as it finishes (``DIR/runs/<config hash>/run_<seed>_<index>.npz``, written
 atomically); rerunning the same configuration skips the finished runs, so an
 interrupted study resumes without losing work.
 """

@@ -368,6 +368,21 @@ def stack_constraints(constraints: Sequence[ChanceConstraint], on: Target, dimen
     return StackedConstraints(on, _ro(D), _ro(bounds), _ro(probs), tuple(names), tuple(idx))  # type: ignore[arg-type]
 
 
+def input_box(su: StackedConstraints, m: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Box ``lo <= u <= hi`` implied by the input constraints acting on one input each
+    (others are ignored; ``-inf``/``inf`` where there is no bound)."""
+    lo, hi = np.full(m, -np.inf), np.full(m, np.inf)
+    for c, b in zip(su.directions, su.bounds):
+        nz = np.flatnonzero(c)
+        if nz.size == 1:
+            j = int(nz[0])
+            if c[j] > 0:
+                hi[j] = min(hi[j], b / c[j])
+            else:
+                lo[j] = max(lo[j], b / c[j])
+    return lo, hi
+
+
 def check_constraints(constraints: Sequence[ChanceConstraint], n_states: int, n_inputs: int) -> tuple[ChanceConstraint, ...]:
     """Check every constraint's dimension (errors name ``constraints[i].direction``); returns a tuple."""
     out = []

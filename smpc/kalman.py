@@ -53,7 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.errors import ValidationError
 from smpc.lqr import _scalar_to_matrix
 from smpc.systems import LTISystem
-from smpc.validation import as_matrix, symmetric_psd
+from smpc.validation import as_matrix, symmetric_psd, as_vector
 
 __all__ = ["KalmanGains", "steady_state_kalman", "KalmanFilter", "TimeVaryingKalmanFilter"]
 
@@ -180,15 +180,7 @@ def _state_noise(system: LTISystem, Qn: ArrayLike, process_noise: str) -> NDArra
 
 
 def _vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
-    try:
-        arr = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ValidationError(name, f"expected a real vector of length {size}") from exc
-    if arr.shape != (size,):
-        raise ValidationError(name, f"expected {size} values, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
-        raise ValidationError(name, "all entries must be finite")
-    return arr
+    return as_vector(name, value, size)
 
 
 class _FilterBase:

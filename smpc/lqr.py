@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.systems import LTISystem
-from smpc.validation import as_matrix, symmetric_psd
+from smpc.validation import as_matrix, symmetric_psd, as_vector
 
 __all__ = [
     "LQRResult",
@@ -308,15 +308,7 @@ def _bound(name: str, value: ArrayLike | None, m: int, default: float) -> NDArra
 
 
 def _vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
-    try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ValidationError(name, f"expected a real vector of length {size}") from exc
-    if arr.shape != (size,):
-        raise ValidationError(name, f"expected {size} values, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
-        raise ValidationError(name, "all entries must be finite")
-    return arr
+    return as_vector(name, value, size)
 
 
 class LQRController:

@@ -19,7 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from smpc.constraints import ChanceConstraint, check_constraints, stack_constraints
+from smpc.constraints import ChanceConstraint, check_constraints, input_box, stack_constraints
 from smpc.controllers import StepResult
 from smpc.errors import ValidationError
 from smpc.mpc import LinearMPC
@@ -52,16 +52,9 @@ class NominalMPC:
         cons = check_constraints(constraints, n, m)
         sx = stack_constraints(cons, "state", n)
         su = stack_constraints(cons, "input", m)
-        lo, hi = np.full(m, -np.inf), np.full(m, np.inf)
-        for c, b in zip(su.directions, su.bounds):
-            nz = np.flatnonzero(c)
-            if nz.size != 1:
-                raise ValidationError("constraints", "NominalMPC needs input constraints on single inputs (boxes)")
-            j = int(nz[0])
-            if c[j] > 0:
-                hi[j] = min(hi[j], b / c[j])
-            else:
-                lo[j] = max(lo[j], b / c[j])
+        if any(np.count_nonzero(c) != 1 for c in su.directions):
+            raise ValidationError("constraints", "NominalMPC needs input constraints on single inputs (boxes)")
+        lo, hi = input_box(su, m)
         kw: dict[str, Any] = dict(S="lqr", u_min=lo, u_max=hi, solver=solver)
         self.full = LinearMPC(system, Q, R, N, state_constraints=(sx.directions, sx.bounds) if len(sx) else None, **kw)
         self.inputs_only = LinearMPC(system, Q, R, N, **kw)

@@ -313,7 +313,8 @@ class _LinearNoise:
         return int(self.W.shape[0])
 
     def _z(self, rng: np.random.Generator, size: tuple[int, ...]) -> NDArray:  # pragma: no cover - abstract
-        raise NotImplementedError
+        """Unit-variance samples of the shape ``size``; each concrete sampler defines it."""
+        raise TypeError(f"{type(self).__name__} is abstract: use GaussianNoise, UniformNoise or RademacherNoise")
 
     def __call__(self, rng: np.random.Generator, size: tuple[int, ...]) -> NDArray[np.float64]:
         z = self._z(rng, tuple(size) + (self.q,))

@@ -28,7 +28,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from smpc.constraints import ChanceConstraint, check_constraints, stack_constraints
+from smpc.constraints import ChanceConstraint, check_constraints, input_box, stack_constraints
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.lqr import dlqr, terminal_cost
@@ -186,17 +186,7 @@ class StochasticMPC:
         return bool(np.any(kappa * var > (1 - self.config.eps / 2) * h))
 
     def _input_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        m = self.system.n_inputs
-        lo, hi = np.full(m, -np.inf), np.full(m, np.inf)
-        for c, b in zip(self.su.directions, self.su.bounds):
-            nz = np.flatnonzero(c)
-            if nz.size == 1:
-                j = int(nz[0])
-                if c[j] > 0:
-                    hi[j] = min(hi[j], b / c[j])
-                else:
-                    lo[j] = max(lo[j], b / c[j])
-        return lo, hi
+        return input_box(self.su, self.system.n_inputs)
 
     def reset(self) -> None:
         """Forget the stability memory (V(x(t-1)), x(t-1), u(t-1))."""

@@ -72,7 +72,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from smpc.constraints import ChanceConstraint, StackedConstraints, check_constraints, stack_constraints
+from smpc.constraints import ChanceConstraint, StackedConstraints, check_constraints, stack_constraints, input_box
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.lqr import dlqr, terminal_cost
@@ -249,16 +249,7 @@ class TightenedPlan:
 
 def _input_box(su: StackedConstraints, m: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Untightened box ``lo <= u <= hi`` implied by the single-input input constraints."""
-    lo, hi = np.full(m, -np.inf), np.full(m, np.inf)
-    for c, b in zip(su.directions, su.bounds):
-        nz = np.flatnonzero(c)
-        if nz.size == 1:
-            j = int(nz[0])
-            if c[j] > 0:
-                hi[j] = min(hi[j], b / c[j])
-            else:
-                lo[j] = max(lo[j], b / c[j])
-    return lo, hi
+    return input_box(su, m)
 
 
 def build_tightened_qp(A: NDArray, B: NDArray, Q: NDArray, R: NDArray, P: NDArray, N: int,

@@ -39,6 +39,19 @@ def as_matrix(name: str, value: ArrayLike, *, rows: int | None = None, cols: int
     return arr
 
 
+def as_vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
+    """Return ``value`` as a finite float vector of length ``size`` (any shape with that many entries)."""
+    try:
+        arr = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(name, f"expected a real vector of length {size}") from exc
+    if arr.shape != (size,):
+        raise ValidationError(name, f"expected {size} values, got shape {np.shape(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValidationError(name, "all entries must be finite")
+    return arr
+
+
 def real_scalar(
     name: str,
     value: object,

@@ -26,7 +26,7 @@ def test_packet_layout_round_trip() -> None:
         assert pr.decode(b) == p
     b = pr.encode(pr.Cmd(1, 2, 0.5, 3, 0))
     assert b[:4] == b"SMPC" and pr.HEADER.unpack_from(b)[:4] == (b"SMPC", 1, pr.CMD, 1)
-    assert pr.decode(b[:-1]) is None and pr.decode(b"XXXX" + b[4:]) is None
+    assert pr.decode(b[:-1]) is None and pr.decode(b"ZZZZ" + b[4:]) is None
 
 
 @pytest.mark.slow
