@@ -242,7 +242,9 @@ def summarize(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], seed: int,
     lo2, hi2 = _ci(both, R)
     f2 = {"holds": bool(both > R / 2), "evidence": f"nominal violates |chi2| <= {cfg.chi2_max} while SMPC respects it in "
           f"{both} of {R} realisations (95 % CI {lo2:.2f}-{hi2:.2f}); nominal violates in {int(np.sum(n['violated']))}, "
-          f"SMPC in {int(np.sum(s['violated']))}"}
+          f"SMPC in {int(np.sum(s['violated']))}; per step the bound is exceeded in "
+          f"{out['controllers']['nominal']['deflection_violation_fraction']:.1%} (nominal) vs "
+          f"{out['controllers']['smpc']['deflection_violation_fraction']:.1%} (SMPC) of the steps"}
     codes = np.concatenate([r["smpc_exit"] for r in runs])
     relaxed = int(np.sum(codes >= 1))
     lo3, hi3 = _ci(relaxed, codes.size)
