@@ -107,11 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
     ch6.add_argument("--quiet", action="store_true", help="no progress bar")
     ch6.set_defaults(func=_cmd_study_chapter6)
 
+    from experiments.gap_cli import register as register_gap
     from experiments.mc_cli import register as register_mc
     from experiments.rt_cli import register as register_rt
 
     register_mc(sub)
     register_rt(sub)
+    register_gap(sub)
     return parser
 
 

@@ -1,0 +1,348 @@
+"""The withheld-effect benchmark of the gap diagnosis (``smpc gap benchmark``).
+
+Logs are generated with the virtual rig (16-bit ADC, voltage noise on both
+sensors) where one effect is present in the rig and withheld from the model;
+the diagnosis (:func:`smpc.gap.diagnose`) must name it. Training and test
+experiments always differ in shape:
+
+* ``steps_chirp`` (training): LQR + Kalman filter, two hub-angle steps, a chirp
+  dither (0.5 -> 40 Hz) added to the command;
+* ``free_decay`` (training): open-loop bang-bang pulses, then zero torque (free
+  decays of the flexural mode);
+* ``multisine`` (test): LQR holding a hub angle, a random-phase multisine
+  (0.3 -> 35 Hz) added to the command.
+
+Cases: every effect id at two magnitudes and three seeds; no-effect logs; and
+logs whose effect is removed from the candidate library (the right verdict is
+``unexplained``). The benchmark prints the confusion matrix, the top-1
+accuracy over the effect cases, the verdicts on the no-effect and the
+library-withheld cases and the median held-out shrink of correct verdicts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plants.flexible_arm.effects import EFFECT_TYPES, make_effect
+from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
+from plants.flexible_arm.logs import RigLog, log_from_simulation
+from plants.flexible_arm.model import ArmModel
+from plants.flexible_arm.params import resolve_parameters
+from plants.flexible_arm.rig import VirtualRig
+from smpc.controllers import SolverStatus, StepResult
+from smpc.errors import ValidationError
+from smpc.gap import GapConfig, diagnose
+from smpc.kalman import KalmanFilter
+from smpc.lqr import LQRController
+from smpc.simulate import simulate
+
+__all__ = ["ExperimentConfig", "BenchmarkCase", "MAGNITUDES", "make_experiment", "benchmark_cases", "run_case",
+           "run_benchmark", "format_benchmark", "EXPERIMENT_SHAPES"]
+
+EXPERIMENT_SHAPES = ("steps_chirp", "free_decay", "multisine")
+
+#: Two magnitudes per effect (the rig's default first, unless the default is too weak to matter).
+MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "friction": ({"tau_s": 0.065, "tau_c": 0.0055}, {"tau_s": 0.03, "tau_c": 0.015}),
+    "backlash": ({"half_gap": math.radians(0.3)}, {"half_gap": math.radians(0.8)}),
+    "time_delay": ({"delay": 0.003}, {"delay": 0.008}),
+    "torque_gain": ({"gain": 0.9}, {"gain": 1.15}),
+    "sensor_offset": ({"theta": math.radians(0.5), "w_tip": 0.5e-3}, {"theta": 0.0, "w_tip": -1.5e-3}),
+    "sensor_scale": ({"theta": 1.0, "w_tip": 0.93}, {"theta": 1.05, "w_tip": 1.0}),
+    "second_mode": ({}, {"xi": 0.01}),
+    "torsional_mode": ({}, {"frequency_hz": 45.0, "zeta": 0.01, "gain": 2e-3}),
+    "stiffness_softening": ({"epsilon": 0.2}, {"epsilon": 0.5}),
+    "payload_mismatch": ({"delta_mass": 0.013}, {"delta_mass": 0.04}),
+    "cable_spring": ({"stiffness": 0.01}, {"stiffness": 0.03}),
+}
+
+#: Effects removed from the candidate library for the ``unexplained`` cases.
+WITHHELD_FROM_LIBRARY = ("torsional_mode", "backlash", "cable_spring", "second_mode")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Settings shared by every generated log.
+
+    Attributes
+    ----------
+    Ts : float
+        Sample time of the logs and the controllers [s].
+    duration_s : float
+        Length of each log [s].
+    theta_noise_V, w_noise_V : float
+        Voltage noise on the potentiometer and the strain gauge [V] (plus the 16-bit ADC).
+    lqr_Q, lqr_R : tuple, float
+        LQR weights of the closed-loop experiments (one-mode model).
+    params : str
+        Parameter set of the rig before effects.
+    """
+
+    Ts: float = 0.002
+    duration_s: float = 5.0
+    theta_noise_V: float = 2e-3
+    w_noise_V: float = 2e-3
+    lqr_Q: tuple[float, float, float, float] = (100.0, 1.0, 1.0, 1.0)
+    lqr_R: float = 1000.0
+    params: str = "default"
+
+
+class _Scheduled:
+    """A controller: an inner state-feedback law (or none) plus a time-scheduled reference and dither."""
+
+    def __init__(self, Ts: float, law: LQRController | None, ref: Callable[[float], float],
+                 dither: Callable[[float], float]) -> None:
+        self.Ts = Ts
+        self.n_inputs = 1
+        self._law, self._ref, self._dither = law, ref, dither
+        self._k = 0
+
+    def reset(self) -> None:
+        self._k = 0
+
+    def step(self, x: NDArray[np.float64], ref: NDArray[np.float64] | None = None) -> StepResult:
+        t = self._k * self.Ts
+        self._k += 1
+        u = 0.0
+        if self._law is not None:
+            u = float(self._law.step(x, np.array([self._ref(t), 0.0, 0.0, 0.0])).u[0])
+        return StepResult(np.array([u + self._dither(t)]), SolverStatus.NOT_APPLICABLE)
+
+
+def make_experiment(shape: str, effects: Sequence[Any], seed: int, cfg: ExperimentConfig = ExperimentConfig()) -> RigLog:
+    """Simulate one experiment on the rig with ``effects``.
+
+    Parameters
+    ----------
+    shape : {"steps_chirp", "free_decay", "multisine"}
+    effects : sequence of Effect
+    seed : int
+        Seeds the reference/dither draws and the sensor noise.
+    cfg : ExperimentConfig
+
+    Returns
+    -------
+    RigLog
+        Interchange log (sidecar: shape, seed, effects).
+    """
+    if shape not in EXPERIMENT_SHAPES:
+        raise ValidationError("shape", f"expected one of {EXPERIMENT_SHAPES}, got {shape!r}")
+    rng = np.random.default_rng(seed)
+    Ts, T = cfg.Ts, cfg.duration_s
+    params = resolve_parameters(cfg.params)
+    model = ArmModel(params, 1)
+    sysd = model.discrete(Ts)
+    rig = VirtualRig(params, list(effects), theta_noise_std=cfg.theta_noise_V, w_noise_std=cfg.w_noise_V)
+    est: KalmanFilter | None = None
+    if shape == "free_decay":
+        amp = float(rng.uniform(0.03, 0.06))
+        T1 = float(rng.uniform(0.12, 0.25))
+        t2 = float(rng.uniform(2.2, 2.8))
+        sgn = 1.0 if rng.random() < 0.5 else -1.0
+
+        def pulse(t: float) -> float:
+            for t0, s in ((0.1, sgn), (t2, -sgn)):
+                if t0 <= t < t0 + T1:
+                    return s * amp
+                if t0 + T1 <= t < t0 + 2 * T1:
+                    return -s * amp
+            return 0.0
+
+        ctrl = _Scheduled(Ts, None, lambda t: 0.0, pulse)
+        feedback = "measurement"
+    else:
+        law = LQRController(sysd, np.diag(cfg.lqr_Q), [[cfg.lqr_R]])
+        est = KalmanFilter(sysd, 100.0 * np.eye(4), np.eye(2))
+        feedback = "estimate"
+        if shape == "steps_chirp":
+            r1 = math.radians(float(rng.uniform(12, 28))) * (1 if rng.random() < 0.5 else -1)
+            r2 = r1 - math.copysign(math.radians(float(rng.uniform(12, 28))), r1)
+            t_s = float(rng.uniform(2.3, 2.8))
+            a_d = float(rng.uniform(0.01, 0.02))
+            f0, f1 = 0.5, 40.0
+
+            def ref(t: float) -> float:
+                return 0.0 if t < 0.2 else (r1 if t < t_s else r2)
+
+            def dither(t: float) -> float:
+                return a_d * math.sin(2 * math.pi * (f0 * t + 0.5 * (f1 - f0) * t * t / T))
+        else:
+            r0 = math.radians(float(rng.uniform(-30, 30)))
+            freqs = np.geomspace(0.3, 35.0, 10)
+            phases = rng.uniform(0, 2 * math.pi, freqs.size)
+            amps = 0.01 * (1.0 + 0.5 * rng.random(freqs.size))
+
+            def ref(t: float) -> float:
+                return r0
+
+            def dither(t: float) -> float:
+                return float(np.sum(amps * np.sin(2 * math.pi * freqs * t + phases)))
+
+        ctrl = _Scheduled(Ts, law, ref, dither)
+    res = simulate(rig, ctrl, duration=T, estimator=est, feedback=feedback, fine_steps=1, seed=seed)
+    return log_from_simulation(res, ref_index=None, metadata={
+        "shape": shape, "seed": seed, "effects": [e.describe() for e in effects], "rig": rig.describe()})
+
+
+@dataclass(frozen=True)
+class BenchmarkCase:
+    """One diagnosis problem of the benchmark.
+
+    Attributes
+    ----------
+    name : str
+    effect : str or None
+        The effect present in the rig (None: no effect).
+    params : dict
+        Its parameters.
+    seed : int
+    library : tuple of str
+        Candidate effects offered to the diagnosis.
+    expected : str
+        The right verdict: the effect id, ``none`` or ``unexplained``.
+    kind : {"effect", "none", "withheld"}
+    """
+
+    name: str
+    effect: str | None
+    params: dict[str, Any]
+    seed: int
+    library: tuple[str, ...]
+    expected: str
+    kind: str
+
+
+def benchmark_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] = (0, 1),
+                    n_none: int = 6, withheld: Sequence[str] = WITHHELD_FROM_LIBRARY,
+                    effects: Sequence[str] | None = None) -> list[BenchmarkCase]:
+    """The case list: effects x magnitudes x seeds, ``n_none`` no-effect cases, library-withheld cases."""
+    ids = tuple(EFFECT_TYPES)
+    chosen = ids if effects is None else tuple(effects)
+    cases: list[BenchmarkCase] = []
+    for eid in chosen:
+        for mi in magnitudes:
+            for s in seeds:
+                cases.append(BenchmarkCase(f"{eid}/m{mi}/s{s}", eid, dict(MAGNITUDES[eid][mi]), 1000 * (mi + 1) + s,
+                                           ids, eid, "effect"))
+    for s in range(n_none):
+        cases.append(BenchmarkCase(f"none/s{s + 1}", None, {}, 500 + s, ids, "none", "none"))
+    for eid in withheld:
+        for s in seeds:
+            cases.append(BenchmarkCase(f"withheld:{eid}/m1/s{s}", eid, dict(MAGNITUDES[eid][1]), 3000 + s,
+                                       tuple(i for i in ids if i != eid), "unexplained", "withheld"))
+    return cases
+
+
+def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), gap_cfg: GapConfig = GapConfig()) -> dict[str, Any]:
+    """Generate the case's logs, diagnose them and return the verdict and figures (JSON-ready)."""
+    t0 = time.perf_counter()
+    effs = [make_effect(case.effect, **case.params)] if case.effect else []
+    train = [gap_data_from_log(make_experiment("steps_chirp", effs, case.seed, cfg), "steps_chirp"),
+             gap_data_from_log(make_experiment("free_decay", effs, case.seed + 100, cfg), "free_decay")]
+    test = [gap_data_from_log(make_experiment("multisine", effs, case.seed + 200, cfg), "multisine")]
+    t1 = time.perf_counter()
+    lib = ArmCandidateLibrary(cfg.params, "linear", case.library)
+    d = diagnose(train, test, lib, gap_cfg)
+    t2 = time.perf_counter()
+    top = d.ranking[0] if d.ranking else None
+    right = d.verdict == case.expected
+    shrink = None
+    if right and case.kind == "effect":
+        entry = next((r for r in d.ranking if r.effect == case.effect), None)
+        shrink = entry.shrink if entry is not None else None
+    return {"case": case.name, "kind": case.kind, "expected": case.expected, "verdict": d.verdict,
+            "correct": right, "accepted": list(d.accepted), "gap_before": d.gap_before, "gap_floor": d.gap_floor,
+            "top": top.effect if top else None, "top_shrink": top.shrink if top else None, "shrink": shrink,
+            "closure": next((r.closure for r in d.ranking if r.effect == d.verdict), None),
+            "significant": d.significant, "confounded": [list(c) for c in d.confounded],
+            "true_params": case.params,
+            "fitted": next((r.params for r in d.ranking if r.effect == case.effect), None),
+            "seconds_generate": t1 - t0, "seconds_diagnose": t2 - t1}
+
+
+def _run_case_star(args: tuple[BenchmarkCase, ExperimentConfig, GapConfig]) -> dict[str, Any]:
+    return run_case(*args)
+
+
+def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = ExperimentConfig(),
+                  gap_cfg: GapConfig = GapConfig(), *, workers: int = 1,
+                  progress: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run every case (``workers`` processes) and summarise.
+
+    Returns
+    -------
+    dict
+        ``cases`` (one dict per case), ``confusion`` (expected -> verdict -> count), ``labels``,
+        ``top1_accuracy`` (effect cases), ``none_correct`` / ``none_total``, ``withheld_unexplained`` /
+        ``withheld_wrong_effect`` / ``withheld_total``, ``median_shrink_correct``, ``seconds``, ``config``.
+    """
+    t0 = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    jobs = [(c, cfg, gap_cfg) for c in cases]
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            for r in ex.map(_run_case_star, jobs):
+                results.append(r)
+                if progress:
+                    progress(r)
+    else:
+        for j in jobs:
+            r = _run_case_star(j)
+            results.append(r)
+            if progress:
+                progress(r)
+    labels = list(EFFECT_TYPES) + ["none", "unexplained"]
+    conf: dict[str, dict[str, int]] = {e: {v: 0 for v in labels} for e in labels}
+    for r in results:
+        conf[r["expected"]][r["verdict"]] += 1
+    eff = [r for r in results if r["kind"] == "effect"]
+    non = [r for r in results if r["kind"] == "none"]
+    wh = [r for r in results if r["kind"] == "withheld"]
+    shr = [r["shrink"] for r in eff if r["correct"] and r["shrink"] is not None]
+    return {
+        "cases": results, "labels": labels, "confusion": conf,
+        "top1_accuracy": (sum(r["correct"] for r in eff) / len(eff)) if eff else None,
+        "n_effect_cases": len(eff),
+        "none_correct": sum(r["correct"] for r in non), "none_total": len(non),
+        "withheld_unexplained": sum(r["verdict"] == "unexplained" for r in wh),
+        "withheld_none": sum(r["verdict"] == "none" for r in wh),
+        "withheld_wrong_effect": sum(r["verdict"] not in ("unexplained", "none") for r in wh),
+        "withheld_total": len(wh),
+        "median_shrink_correct": float(np.median(shr)) if shr else None,
+        "seconds": time.perf_counter() - t0,
+        "config": {"experiment": asdict(cfg), "gap": asdict(gap_cfg), "magnitudes": {k: list(v) for k, v in MAGNITUDES.items()}},
+    }
+
+
+def format_benchmark(summary: Mapping[str, Any]) -> str:
+    """The confusion matrix (rows: truth, columns: verdict) and the headline numbers as text."""
+    labels = summary["labels"]
+    short = {l: l[:6] for l in labels}
+    rows_present = [l for l in labels if sum(summary["confusion"][l].values())]
+    cols_present = [l for l in labels if any(summary["confusion"][r][l] for r in labels)]
+    w = max(len(l) for l in labels) + 2
+    lines = ["confusion matrix (rows: truth, columns: verdict)",
+             " " * w + " ".join(f"{short[c]:>6}" for c in cols_present)]
+    for r in rows_present:
+        lines.append(f"{r:<{w}}" + " ".join(f"{summary['confusion'][r][c]:>6d}" for c in cols_present))
+    acc = summary["top1_accuracy"]
+    ms = summary["median_shrink_correct"]
+    lines += [
+        f"top-1 accuracy over effect cases: {acc * 100:.1f} % of {summary['n_effect_cases']}" if acc is not None else "no effect cases",
+        f"no-effect logs: {summary['none_correct']}/{summary['none_total']} 'none'",
+        f"library-withheld logs: {summary['withheld_unexplained']}/{summary['withheld_total']} 'unexplained', "
+        f"{summary['withheld_none']} 'none', {summary['withheld_wrong_effect']} wrong effect",
+        f"median held-out shrink (correct verdicts): {ms * 100:.1f} %" if ms is not None else "median shrink: n/a",
+        f"runtime: {summary['seconds']:.1f} s",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,129 @@
+"""The ``smpc gap`` command group: ``gap diagnose`` and ``gap benchmark``.
+
+Wire it into :mod:`experiments.cli` with ``register(sub)`` on the top-level
+subparsers object. Each command returns an int exit code (0: done; user-input
+errors are raised as :class:`smpc.errors.ValidationError` for the CLI's
+one-line handler, exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["register", "cmd_diagnose", "cmd_benchmark"]
+
+
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    """``smpc gap diagnose TRAIN.csv [...] --test TEST.csv [...] --base linear|full [--json OUT] [--report DIR]``."""
+    from experiments.versions import versions
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
+    from plants.flexible_arm.logs import read_log
+    from smpc.errors import ValidationError
+    from smpc.gap import GapConfig, diagnose
+
+    if not args.test:
+        raise ValidationError("--test", "give at least one held-out log (a different experiment from the training logs)")
+    train_paths = [Path(p) for p in args.train]
+    test_paths = [Path(p) for p in args.test]
+    shared = {p.resolve() for p in train_paths} & {p.resolve() for p in test_paths}
+    if shared:
+        raise ValidationError("--test", f"{sorted(str(s) for s in shared)[0]} is also a training log; held-out logs must be other experiments")
+    train = [gap_data_from_log(read_log(p), p.stem) for p in train_paths]
+    test = [gap_data_from_log(read_log(p), p.stem) for p in test_paths]
+    effects = None
+    if args.candidates:
+        effects = [e.strip() for e in args.candidates.split(",") if e.strip()]
+    lib = ArmCandidateLibrary(args.params, args.base, effects)
+    cfg = GapConfig(segment_s=args.segment, alpha=args.alpha, correction=args.correction)
+    d = diagnose(train, test, lib, cfg)
+    doc = d.as_dict()
+    doc["library"] = lib.describe()
+    doc["train"] = [str(p) for p in train_paths]
+    doc["test"] = [str(p) for p in test_paths]
+    doc["versions"] = versions()
+    print(f"verdict: {d.verdict}")
+    print(f"held-out gap before: {d.gap_before:.4g} (noise floor {d.gap_floor:.3g}; {d.metric})")
+    for s in d.steps:
+        print(f"after {' + '.join(s.effects)}: {s.gap_after:.4g} (shrink {100 * s.shrink:.1f} %, closes {100 * s.closure:.1f} % to the floor)")
+    for r in d.ranking[:5]:
+        print(f"  {r.effect:<20} gap {r.gap_after:.4g}  shrink {100 * r.shrink:6.1f} %  {'accepted' if r.accepted else ''}")
+    for a, b in d.confounded:
+        print(f"confounded: {a} ~ {b}: {d.separating.get(f'{a}|{b}', '')}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(doc, indent=2, default=float) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
+    if args.report:
+        from smpc.gap.report import write_report
+
+        md = write_report(d, args.report)
+        print(f"wrote {md}")
+    return 0
+
+
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    """``smpc gap benchmark [--quick] [--workers N] [--json OUT] [--effects a,b]``."""
+    from experiments.gap_benchmark import benchmark_cases, format_benchmark, run_benchmark
+    from experiments.versions import versions
+
+    effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
+    if args.quick:
+        cases = benchmark_cases(seeds=(1,), magnitudes=(1,), n_none=2, withheld=("torsional_mode",), effects=effects)
+    else:
+        cases = benchmark_cases(effects=effects)
+
+    def show(r: dict) -> None:
+        if not args.quiet:
+            print(f"{r['case']:<34} expected {r['expected']:<20} verdict {r['verdict']:<20} "
+                  f"{'ok ' if r['correct'] else 'BAD'} ({r['seconds_diagnose']:.0f} s)", flush=True)
+
+    from smpc.gap import GapConfig
+
+    # forward selection screens one further candidate per step here (the cases hold one effect each)
+    summary = run_benchmark(cases, gap_cfg=GapConfig(screen_top=1), workers=args.workers, progress=show)
+    summary["versions"] = versions()
+    print(format_benchmark(summary))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+    """Add the ``gap`` command group (``gap diagnose``, ``gap benchmark``) to ``subparsers``."""
+    gap = subparsers.add_parser("gap", help="sim-to-real gap diagnosis: where, which effect, how far",
+                                description="Diagnose the gap between logged rig data and the control model.")
+    gsub = gap.add_subparsers(dest="gap_command", metavar="GAP_COMMAND")
+    gsub.required = True
+    dg = gsub.add_parser(
+        "diagnose", help="localise the gap, attribute it to a candidate effect, measure how far it shrinks",
+        description="Compare logs with the model driven by the same logged input (multiple shooting), fit each "
+                    "candidate effect on the training logs and rank them on the held-out logs.")
+    dg.add_argument("train", nargs="+", metavar="TRAIN.csv", help="training logs (interchange CSV t,u,theta,w_tip[,ref])")
+    dg.add_argument("--test", action="append", default=[], metavar="TEST.csv",
+                    help="held-out log, another experiment (repeat for several)")
+    dg.add_argument("--base", choices=("linear", "full"), default="linear",
+                    help="control model: linear (one mode, saturation, no friction) or full (plus the thesis's friction) "
+                         "(default: %(default)s)")
+    dg.add_argument("--params", default="default", metavar="NAME|FILE", help="parameter set or file (default: %(default)s)")
+    dg.add_argument("--candidates", default=None, metavar="ID,ID", help="restrict the candidate library (default: all eleven)")
+    dg.add_argument("--segment", type=float, default=0.5, metavar="S", help="multiple-shooting segment [s] (default: %(default)s)")
+    dg.add_argument("--alpha", type=float, default=0.01, help="level of the corrected tests (default: %(default)s)")
+    dg.add_argument("--correction", choices=("holm", "bh"), default="holm", help="multiple-comparison correction (default: %(default)s)")
+    dg.add_argument("--json", default=None, metavar="OUT.json", help="write the results as JSON")
+    dg.add_argument("--report", default=None, metavar="DIR", help="write report.md and figures into DIR")
+    dg.set_defaults(func=cmd_diagnose)
+    bm = gsub.add_parser("benchmark", help="regenerate the withheld-effect benchmark and score the diagnosis",
+                         description="Generate logs with the virtual rig (each effect withheld from the model, no-effect "
+                                     "logs, library-withheld logs), diagnose them, print the confusion matrix.")
+    bm.add_argument("--quick", action="store_true", help="one seed, one magnitude (a smoke run)")
+    bm.add_argument("--effects", default=None, metavar="ID,ID", help="only these effect ids")
+    bm.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default: %(default)s)")
+    bm.add_argument("--json", default=None, metavar="OUT.json", help="write the summary and every case as JSON")
+    bm.add_argument("--quiet", action="store_true", help="no per-case lines")
+    bm.set_defaults(func=cmd_benchmark)

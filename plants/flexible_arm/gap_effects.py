@@ -1,0 +1,559 @@
+"""The arm's effect library for the sim-to-real gap diagnosis (:mod:`smpc.gap`).
+
+The candidate library is the virtual rig's own effects: a model "augmented
+with effect E" is the rig's physics with E switched on (quantisation and
+noise off), so the diagnosis' model family and the data generator share one
+implementation of each effect. Each effect exposes a few physical fit
+parameters with bounds (:data:`EFFECT_SPECS`); the others keep their rig
+defaults.
+
+For speed the family does not step :class:`~plants.flexible_arm.rig.VirtualRig`
+itself: it takes the rig's matrices (``A``, ``B``, the output and velocity
+rows, which include the second and torsional modes, the cable spring and the
+payload change) and propagates them exactly (ZOH, with the input delay as an
+exact two-part hold) for many segments at once. The nonlinear effects are
+integrated on sub-steps of at most 1 ms:
+
+* friction: implicit (time-stepping) Coulomb/stiction law, the hub sticks when
+  the torque that stops it within the step is below the breakaway torque;
+* stiffness softening: the rig's softening force at the sub-step's (linear) midpoint, held;
+* backlash: depends on the input only (the rig's shaft-in-the-gap model), so the
+  play and the torque reaching the fork are computed once per log on the rig's
+  own 0.2 ms grid, then the fork is propagated exactly.
+
+Unobservable parameters are not fitted: the potentiometer offset is absorbed
+by the hub angle estimated at each segment start (a shift of the rigid mode),
+so ``sensor_offset`` fits the gauge offset only.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plants.flexible_arm.effects import EFFECT_TYPES, Effect, Friction, make_effect
+from plants.flexible_arm.logs import RigLog
+from plants.flexible_arm.params import ArmParameters, resolve_parameters
+from plants.flexible_arm.rig import VirtualRig
+from smpc.errors import ValidationError
+from smpc.gap.data import GapData
+from smpc.gap.family import RegimeSpec
+from smpc.systems import zoh_discretize
+
+__all__ = ["FitParameter", "EffectSpec", "EFFECT_SPECS", "ArmGapFamily", "ArmCandidateLibrary",
+           "gap_data_from_log", "SEPARATING_EXPERIMENTS", "BASES"]
+
+#: Base models of ``smpc gap diagnose --base``.
+BASES = ("linear", "full")
+
+_MAX_SUBSTEP = 1e-3   # s, sub-step of the nonlinear effects
+_BACKLASH_STEP = 2e-4  # s, the rig's max_step (backlash shaft dynamics)
+_V_STICK = 1e-4       # rad/s: a segment starting slower than this may stick at once
+
+
+@dataclass(frozen=True)
+class FitParameter:
+    """One fitted parameter of an effect.
+
+    Attributes
+    ----------
+    name : str
+        Field of the effect's dataclass.
+    lower, upper : float
+        Bounds [unit].
+    start : float
+        Default starting value [unit].
+    unit : str
+    """
+
+    name: str
+    lower: float
+    upper: float
+    start: float
+    unit: str
+
+    def __post_init__(self) -> None:
+        if not (self.lower <= self.start <= self.upper):
+            raise ValidationError(f"{self.name}.start", f"must lie in [{self.lower}, {self.upper}], got {self.start}")
+
+
+@dataclass(frozen=True)
+class EffectSpec:
+    """How the diagnosis fits one effect of the rig.
+
+    Attributes
+    ----------
+    id : str
+        Canonical effect id.
+    params : tuple of FitParameter
+    grid : tuple of tuples
+        Extra starting points (multi-start), one value per fitted parameter.
+    diff_step : float
+        Finite-difference step of the least-squares Jacobian, as a fraction of each parameter's range.
+    signature : str
+        What the effect looks like in the residual (for reports).
+    """
+
+    id: str
+    params: tuple[FitParameter, ...]
+    grid: tuple[tuple[float, ...], ...] = ()
+    diff_step: float = 1e-4
+    signature: str = ""
+
+
+_deg = math.pi / 180.0
+
+EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
+    EffectSpec("friction", (FitParameter("tau_c", 0.0, 0.05, 0.0055, "N m"), FitParameter("tau_s", 0.0, 0.2, 0.065, "N m")),
+               grid=((0.002, 0.002), (0.01, 0.03), (0.02, 0.1)), diff_step=2e-3,
+               signature="residual concentrated near zero hub velocity and at reversals"),
+    EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),),
+               grid=((0.03 * _deg,), (0.3 * _deg,), (1.0 * _deg,)), diff_step=1e-3,
+               signature="hub-angle steps at torque reversals"),
+    EffectSpec("time_delay", (FitParameter("delay", 0.0, 0.05, 0.003, "s"),),
+               grid=((0.001,), (0.008,), (0.02,)), diff_step=1e-3,
+               signature="input cross-correlation peak at a lag, residual growing with frequency"),
+    EffectSpec("torque_gain", (FitParameter("gain", 0.3, 2.0, 1.0, ""),), grid=((0.8,), (1.25,)),
+               signature="residual proportional to the response on both channels"),
+    EffectSpec("sensor_offset", (FitParameter("w_tip", -0.01, 0.01, 0.0, "m"),),
+               signature="constant tip-deflection residual"),
+    EffectSpec("sensor_scale", (FitParameter("theta", 0.5, 1.5, 1.0, ""), FitParameter("w_tip", 0.5, 1.5, 1.0, "")),
+               grid=((1.0, 0.9), (1.0, 1.1)),
+               signature="residual proportional to one channel's response"),
+    EffectSpec("second_mode", (FitParameter("xi", 0.002, 0.3, 0.034, ""),), grid=((0.01,), (0.1,)), diff_step=1e-3,
+               signature="residual in the band of the second flexural mode"),
+    EffectSpec("torsional_mode", (FitParameter("frequency_hz", 5.0, 150.0, 30.0, "Hz"), FitParameter("zeta", 0.002, 0.3, 0.02, ""),
+                                  FitParameter("gain", -0.02, 0.02, 1e-3, "m/(N m)")),
+               grid=((20.0, 0.02, 1e-3), (45.0, 0.02, 1e-3)), diff_step=1e-3,
+               signature="narrow-band tip-deflection residual with no hub-angle counterpart"),
+    EffectSpec("stiffness_softening", (FitParameter("epsilon", 0.0, 0.9, 0.2, ""),), grid=((0.05,), (0.5,)), diff_step=1e-3,
+               signature="residual growing with deflection amplitude (frequency drop at large deflection)"),
+    EffectSpec("payload_mismatch", (FitParameter("delta_mass", -0.1, 0.3, 0.0, "kg"),), grid=((0.03,), (-0.03,), (0.1,)),
+               diff_step=1e-3, signature="first-mode frequency and rigid-body gain shifted"),
+    EffectSpec("cable_spring", (FitParameter("stiffness", 0.0, 0.3, 0.01, "N m/rad"), FitParameter("damping", 0.0, 0.05, 0.0, "N m s/rad")),
+               grid=((0.05, 0.0), (0.002, 0.0)), diff_step=1e-3,
+               signature="hub-angle residual growing with the angle (restoring torque)"),
+)}
+
+#: Experiments that tell two effects apart (unordered pairs); a generic sentence is used otherwise.
+SEPARATING_EXPERIMENTS: Mapping[frozenset[str], str] = {
+    frozenset({"torque_gain", "sensor_scale"}): "a static calibration of both sensors against an external reference "
+    "(laser tracker, protractor) or a run where friction matters: a torque gain scales the response relative to the "
+    "friction torque, a sensor scale does not",
+    frozenset({"torque_gain", "payload_mismatch"}): "a swept sine around the first flexural mode: a payload change "
+    "shifts the resonance, a torque gain only scales it",
+    frozenset({"friction", "cable_spring"}): "slow constant-velocity moves over a large angle in both directions: "
+    "Coulomb friction is constant, the cable torque grows with the angle",
+    frozenset({"friction", "backlash"}): "torque reversals at rest with the tip deflection logged: backlash moves the "
+    "potentiometer without moving the fork (no deflection), stiction moves neither",
+    frozenset({"time_delay", "second_mode"}): "a swept sine up to 40 Hz: a delay adds phase linearly with frequency, "
+    "the second mode adds a resonance at 18 Hz",
+    frozenset({"second_mode", "torsional_mode"}): "a swept sine with both sensors: the torsional mode shows on the "
+    "gauge only, the second flexural mode also on the hub angle",
+    frozenset({"stiffness_softening", "payload_mismatch"}): "free decays from two deflection amplitudes: softening "
+    "lowers the frequency only at large amplitude, a payload change at every amplitude",
+}
+
+
+def _separating(a: str, b: str) -> str:
+    text = SEPARATING_EXPERIMENTS.get(frozenset({a, b}))
+    if text:
+        return text
+    sa, sb = EFFECT_SPECS[a].signature, EFFECT_SPECS[b].signature
+    return (f"an experiment that excites where their signatures differ ({a}: {sa}; {b}: {sb}), "
+            "e.g. a swept sine plus slow reversals, logged with both sensors")
+
+
+@dataclass(frozen=True)
+class _Config:
+    """Everything the batch simulator needs for one parameter vector."""
+
+    n: int
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    th_row: NDArray[np.float64]
+    wg_row: NDArray[np.float64]
+    vel_row: NDArray[np.float64]
+    scale: tuple[float, float]
+    offset: tuple[float, float]
+    tau_max: float
+    gain: float
+    delay: float
+    friction: tuple[float, float] | None  # (tau_c, tau_s)
+    softening: tuple[float, float, float, float, int] | None  # eps, w_ref, g1, w1^2, row
+    backlash: tuple[float, float] | None  # half gap, motor inertia
+    state_scale: NDArray[np.float64]
+
+
+class ArmGapFamily:
+    """The control model augmented with a set of rig effects, as a :class:`smpc.gap.family.ModelFamily`.
+
+    Parameters
+    ----------
+    params : ArmParameters
+        The model's parameter set (before effects).
+    effects : sequence of str
+        Candidate effect ids whose parameters are fitted (order = order of ``theta``).
+    base_effects : sequence of Effect
+        Effects always present with fixed values (``--base full``: the thesis's friction);
+        a candidate with the same id replaces them.
+    """
+
+    def __init__(self, params: ArmParameters, effects: Sequence[str] = (), base_effects: Sequence[Effect] = ()) -> None:
+        for e in effects:
+            if e not in EFFECT_SPECS:
+                raise ValidationError("effects", f"unknown effect id {e!r}; expected one of {sorted(EFFECT_SPECS)}")
+        if len(set(effects)) != len(effects):
+            raise ValidationError("effects", f"an effect is listed twice: {list(effects)}")
+        self.params = params
+        self.effects = tuple(effects)
+        self.base_effects = tuple(b for b in base_effects if b.id not in self.effects)
+        specs = [EFFECT_SPECS[e] for e in self.effects]
+        self.param_names = tuple(f"{s.id}.{p.name}" for s in specs for p in s.params)
+        self.lower = np.array([p.lower for s in specs for p in s.params], dtype=float)
+        self.upper = np.array([p.upper for s in specs for p in s.params], dtype=float)
+        self.initial = np.array([p.start for s in specs for p in s.params], dtype=float)
+        self.diff_step = np.array([s.diff_step for s in specs for _ in s.params], dtype=float)
+        self._configs: OrderedDict[tuple[float, ...], _Config] = OrderedDict()
+        self._inputs: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+        self._modal_rigs: dict[tuple[str, ...], VirtualRig] = {}
+        self._disc: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+
+    # ------------------------------------------------------------------ parameters -> effects
+    def effect_objects(self, theta: NDArray[np.float64]) -> list[Effect]:
+        """The rig effects at ``theta`` (base effects included)."""
+        theta = np.asarray(theta, dtype=float).reshape(-1)
+        if theta.size != len(self.param_names):
+            raise ValidationError("theta", f"expected {len(self.param_names)} values {self.param_names}, got {theta.size}")
+        out: list[Effect] = list(self.base_effects)
+        i = 0
+        for eid in self.effects:
+            spec = EFFECT_SPECS[eid]
+            vals = {p.name: float(theta[i + j]) for j, p in enumerate(spec.params)}
+            i += len(spec.params)
+            if eid == "friction":
+                vals["tau_s"] = max(vals["tau_s"], vals["tau_c"])
+            out.append(make_effect(eid, **vals))
+        return out
+
+    def named(self, theta: NDArray[np.float64]) -> dict[str, float]:
+        """``{"effect.parameter": value}``."""
+        return {k: float(v) for k, v in zip(self.param_names, np.asarray(theta, dtype=float))}
+
+    def _config(self, theta: NDArray[np.float64]) -> _Config:
+        key = tuple(np.round(np.asarray(theta, dtype=float), 15))
+        c = self._configs.get(key)
+        if c is not None:
+            self._configs.move_to_end(key)
+            return c
+        effs = self.effect_objects(theta)
+        rig = self._rig(effs)
+        by = {e.id: e for e in effs}
+        fr = by.get("friction")
+        soft = by.get("stiffness_softening")
+        bl = by.get("backlash")
+        so, sc = by.get("sensor_offset"), by.get("sensor_scale")
+        N = rig.N
+        n = rig.n_model_states
+        ss = np.ones(n)
+        ss[0] = 1e-2
+        ss[1:N + 1] = 1e-4
+        ss[N + 1] = 1e-1
+        ss[N + 2:2 * N + 2] = 1e-3 * np.maximum(rig.model.omegas, 1.0) / 45.0
+        if n > 2 * N + 2:
+            ss[2 * N + 2] = 1e-4
+            ss[2 * N + 3] = 1e-2
+        c = _Config(
+            n=n, A=np.array(rig.A), B=np.array(rig.B), th_row=np.array(rig.theta_row), wg_row=np.array(rig.wgauge_row),
+            vel_row=np.array(rig.vel_row),
+            scale=(float(sc.theta), float(sc.w_tip)) if sc is not None else (1.0, 1.0),  # type: ignore[attr-defined]
+            offset=(float(so.theta), float(so.w_tip)) if so is not None else (0.0, 0.0),  # type: ignore[attr-defined]
+            tau_max=float(rig.params.tau_max), gain=float(getattr(by.get("torque_gain"), "gain", 1.0)),
+            delay=float(getattr(by.get("time_delay"), "delay", 0.0)),
+            friction=(float(fr.tau_c), float(fr.tau_s)) if isinstance(fr, Friction) else None,
+            softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),  # type: ignore[attr-defined]
+                       float(rig.model.omegas[0] ** 2), N + 2) if soft is not None else None,
+            backlash=(float(bl.half_gap), float(bl.motor_inertia)) if bl is not None else None,  # type: ignore[attr-defined]
+            state_scale=ss,
+        )
+        self._configs[key] = c
+        if len(self._configs) > 64:
+            self._configs.popitem(last=False)
+        return c
+
+    def _rig(self, effs: Sequence[Effect]) -> VirtualRig:
+        """The rig with the effects that shape its matrices (second mode, payload, torsional mode, cable spring).
+
+        The mode shapes (the costly part) are computed once per payload and mode count; the torsional
+        and cable-spring terms are re-assembled by the rig's own ``_build`` on a copy.
+        """
+        by = {e.id: e for e in effs}
+        modal = tuple(by[k] for k in ("second_mode", "payload_mismatch") if k in by)
+        key = tuple(e.describe().__repr__() for e in modal)
+        base = self._modal_rigs.get(key)
+        if base is None:
+            base = VirtualRig(self.params, list(modal), quantize=False)
+            self._modal_rigs[key] = base
+        extra = [by[k] for k in ("torsional_mode", "cable_spring") if k in by]
+        if not extra:
+            return base
+        rig = copy.copy(base)
+        rig.effects = {**base.effects, **{e.id: e for e in extra}}
+        rig._build(base.N, base.effects.get("second_mode"))  # noqa: SLF001 - the rig's own assembly
+        return rig
+
+    # ------------------------------------------------------------------ ModelFamily protocol
+    def n_states(self, theta: NDArray[np.float64]) -> int:
+        return self._config(theta).n
+
+    def state_scale(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self._config(theta).state_scale
+
+    def is_linear(self, theta: NDArray[np.float64]) -> bool:
+        c = self._config(theta)
+        return c.friction is None and c.softening is None
+
+    def starts(self, theta_hint: dict[str, float]) -> list[NDArray[np.float64]]:
+        """The default start, the specs' grid (one effect varied at a time) and data-driven hints.
+
+        ``theta_hint["peak_hz.w_tip"]`` (the base residual's spectral peak on the gauge) seeds the
+        torsional mode's frequency.
+        """
+        out = [self.initial.copy()]
+        i = 0
+        for eid in self.effects:
+            spec = EFFECT_SPECS[eid]
+            k = len(spec.params)
+            for g in spec.grid:
+                th = self.initial.copy()
+                th[i:i + k] = g
+                out.append(th)
+            if eid == "torsional_mode" and theta_hint.get("peak_hz.w_tip"):
+                f = float(np.clip(theta_hint["peak_hz.w_tip"], spec.params[0].lower, spec.params[0].upper))
+                for gain in (1e-3, -1e-3):
+                    th = self.initial.copy()
+                    th[i:i + k] = (f, 0.02, gain)
+                    out.append(th)
+            i += k
+        return out
+
+    def _input_arrays(self, c: _Config, data: GapData, nsub: int) -> tuple[Any, ...]:
+        """Per-sub-step input sequences for one log (cached)."""
+        key = (id(data), c.tau_max, c.gain, c.delay, c.backlash, nsub)
+        hit = self._inputs.get(key)
+        if hit is not None and hit[0] is data:
+            return hit[1]
+        Ts = data.Ts
+        h = Ts / nsub
+        a = c.gain * np.clip(data.u[:, 0], -c.tau_max, c.tau_max)
+        K = a.size
+        if c.backlash is None:
+            pad = int(math.ceil(c.delay / Ts)) + 2
+            ap = np.concatenate([np.zeros(pad), a])
+            terms = []
+            for j in range(nsub):
+                cj = math.floor((j * h - c.delay) / Ts + 1e-12)
+                tau_j = (cj + 1) * Ts + c.delay - j * h
+                k_idx = np.arange(K) + pad + cj
+                if tau_j >= h - 1e-12 * Ts:
+                    terms.append(((1.0, ap[k_idx]),))
+                else:
+                    frac = max(0.0, tau_j) / h
+                    terms.append(((frac, ap[k_idx]), (1.0 - frac, ap[k_idx + 1])))
+            out: tuple[Any, ...] = ("delay", terms, np.zeros(K))
+        else:
+            half, Jm = c.backlash
+            nf = max(1, int(math.ceil(h / _BACKLASH_STEP - 1e-9)))
+            hf = h / nf
+            tf = (np.arange(K * nsub * nf) * hf)  # fine-step start times
+            src = np.floor((tf - c.delay) / Ts + 1e-9).astype(np.int64)
+            af = np.where(src >= 0, a[np.clip(src, 0, K - 1)], 0.0)
+            trans = np.empty_like(af)
+            play = np.empty(K)
+            p, v = 0.0, 0.0
+            per_sample = nsub * nf
+            for i in range(af.size):
+                if i % per_sample == 0:
+                    play[i // per_sample] = p
+                tau = af[i]
+                if (p >= half and tau > 0) or (p <= -half and tau < 0):
+                    v = 0.0
+                    trans[i] = tau
+                    continue
+                acc = tau / Jm
+                p = p + v * hf + 0.5 * acc * hf * hf
+                v = v + acc * hf
+                if p >= half:
+                    p, v = half, 0.0
+                elif p <= -half:
+                    p, v = -half, 0.0
+                trans[i] = 0.0
+            tr = trans.reshape(K, nsub, nf).mean(axis=2)
+            out = ("held", [((1.0, tr[:, j]),) for j in range(nsub)], play)
+        self._inputs[key] = (data, out)
+        if len(self._inputs) > 256:
+            self._inputs.popitem(last=False)
+        return out
+
+    def _discretized(self, c: _Config, h: float, nsub: int, terms: Any, soft: bool) -> tuple[Any, ...]:
+        """ZOH matrices over a sub-step, the two-part delayed-hold input vectors, the softening vector (cached)."""
+        fr = tuple(tuple(t[0] for t in terms[j]) for j in range(nsub))
+        key = (id(c), round(h, 15), fr, soft)
+        hit = self._disc.get(key)
+        if hit is not None and hit[0] is c:
+            return hit[1]
+        A, Bv = c.A, c.B
+        n = c.n
+        Ad, (Bd,) = zoh_discretize(A, [Bv[:, None]], h)
+        Bd = Bd[:, 0]
+        mats_v: list[list[tuple[int, NDArray[np.float64]]]] = []
+        for j in range(nsub):
+            row: list[tuple[int, NDArray[np.float64]]] = []
+            if len(terms[j]) == 1:
+                row.append((0, Bd))
+            else:
+                f0 = terms[j][0][0]
+                if f0 > 0:
+                    _, (G1,) = zoh_discretize(A, [Bv[:, None]], f0 * h)
+                    A2 = zoh_discretize(A, [], (1 - f0) * h)[0]
+                    row.append((0, A2 @ G1[:, 0]))
+                f1 = terms[j][1][0]
+                if f1 > 0:
+                    _, (G2,) = zoh_discretize(A, [Bv[:, None]], f1 * h)
+                    row.append((1, G2[:, 0]))
+            mats_v.append(row)
+        Ed = None
+        if soft and c.softening is not None:
+            e_row = np.zeros((n, 1))
+            e_row[c.softening[4], 0] = 1.0
+            Ed = zoh_discretize(A, [e_row], h)[1][0][:, 0]
+        out = (Ad, Bd, mats_v, Ed)
+        self._disc[key] = (c, out)
+        if len(self._disc) > 128:
+            self._disc.popitem(last=False)
+        return out
+
+    def simulate_segments(self, theta: NDArray[np.float64], data: GapData, starts: NDArray[np.int64], length: int,
+                          x0: NDArray[np.float64], *, linearize: bool = False,
+                          return_state: bool = False) -> Any:
+        """Batch simulation of segments (see :meth:`smpc.gap.family.ModelFamily.simulate_segments`).
+
+        Outputs ``[theta (rad), w_tip (m)]`` as the sensors read them (scale, offset, backlash play);
+        with ``return_state`` also the state after the last sample's step, shape (B, n).
+        """
+        c = self._config(theta)
+        fric = None if linearize else c.friction
+        soft = None if linearize else c.softening
+        nsub = 1 if (fric is None and soft is None) else max(1, int(math.ceil(data.Ts / _MAX_SUBSTEP - 1e-9)))
+        h = data.Ts / nsub
+        kind, terms, play = self._input_arrays(c, data, nsub)
+        n = c.n
+        Ad, Bd, mats_v, Ed = self._discretized(c, h, nsub, terms, soft is not None)
+        mats = [[(vec, terms[j][part][1]) for part, vec in mats_v[j]] for j in range(nsub)]
+        AdT = Ad.T
+        starts = np.asarray(starts, dtype=np.int64)
+        Bn = starts.size
+        X = np.array(x0, dtype=float).reshape(Bn, n)
+        Y = np.empty((Bn, length, 2))
+        th_row, wg_row, vel = c.th_row, c.wg_row, c.vel_row
+        if soft is not None:
+            eps, wref, g1, w1sq, _ = soft
+        if fric is not None:
+            tau_c, tau_s = fric
+            b = float(vel @ Bd)
+            stuck = np.abs(X @ vel) < _V_STICK
+        for i in range(length):
+            k = starts + i
+            Y[:, i, 0] = X @ th_row
+            Y[:, i, 1] = X @ wg_row
+            for j in range(nsub):
+                Xn = X @ AdT
+                for vec, arr in mats[j]:
+                    Xn += np.outer(arr[k], vec)
+                if soft is not None:
+                    d1 = 0.5 * (X[:, 1] + Xn[:, 1])  # midpoint of the linear step: second order
+                    r2 = (g1 * d1 / wref) ** 2
+                    Xn += np.outer(w1sq * d1 * eps * r2 / (1.0 + r2), Ed)
+                if fric is not None:
+                    v_prev = X @ vel
+                    v_star = Xn @ vel
+                    hold = v_star / b
+                    sgn_prev = np.sign(v_prev)
+                    v_end_slip = v_star - b * tau_c * sgn_prev
+                    crossing = (~stuck) & ((np.sign(v_end_slip) != sgn_prev) | (sgn_prev == 0))
+                    can_hold = np.abs(hold) <= tau_s
+                    stick = (stuck | crossing) & can_hold
+                    direction = np.where(stuck | crossing, np.sign(hold), sgn_prev)
+                    tf = np.where(stick, hold, tau_c * direction)
+                    Xn -= np.outer(tf, Bd)
+                    stuck = stick
+                X = Xn
+        sc0, sc1 = c.scale
+        of0, of1 = c.offset
+        if c.backlash is not None:
+            idx = starts[:, None] + np.arange(length)[None, :]
+            Y[:, :, 0] += play[idx]
+        Y[:, :, 0] = sc0 * Y[:, :, 0] + of0
+        Y[:, :, 1] = sc1 * Y[:, :, 1] + of1
+        return (Y, X) if return_state else Y
+
+
+class ArmCandidateLibrary:
+    """The arm's candidate library (:class:`smpc.gap.family.CandidateLibrary`).
+
+    Parameters
+    ----------
+    params : str, path or ArmParameters, optional
+        The control model's parameter set (default set when omitted).
+    base : {"linear", "full"}
+        ``linear``: one flexural mode, saturation, no friction; ``full``: plus the set's friction (Table 4.11).
+    effect_ids : sequence of str, optional
+        Candidates (default: all eleven canonical ids).
+    """
+
+    def __init__(self, params: str | ArmParameters | None = None, base: str = "linear",
+                 effect_ids: Sequence[str] | None = None) -> None:
+        if base not in BASES:
+            raise ValidationError("base", f"expected one of {BASES}, got {base!r}")
+        self.params = resolve_parameters(params)
+        self.base = base
+        ids = tuple(EFFECT_TYPES) if effect_ids is None else tuple(effect_ids)
+        for e in ids:
+            if e not in EFFECT_SPECS:
+                raise ValidationError("effect_ids", f"unknown effect id {e!r}; expected one of {sorted(EFFECT_SPECS)}")
+        self.effect_ids = ids
+        self.base_effects: tuple[Effect, ...] = (
+            (Friction(tau_s=self.params.tau_s, tau_c=self.params.tau_c),) if base == "full" else ())
+        self.regimes = RegimeSpec(position_channel=0, deflection_channel=1, input_limit=float(self.params.tau_max),
+                                  velocity_threshold=0.05, near_limit=0.9, reversal_window_s=0.05)
+        self._families: dict[tuple[str, ...], ArmGapFamily] = {}
+
+    def family(self, effects: Sequence[str]) -> ArmGapFamily:
+        key = tuple(effects)
+        if key not in self._families:
+            self._families[key] = ArmGapFamily(self.params, key, self.base_effects)
+        return self._families[key]
+
+    def separating_experiment(self, a: str, b: str) -> str:
+        return _separating(a, b)
+
+    def hints(self, residual_peak_hz: dict[str, float]) -> dict[str, float]:
+        return {f"peak_hz.{k}": v for k, v in residual_peak_hz.items()}
+
+    def describe(self) -> dict[str, Any]:
+        return {"params": self.params.name, "base": self.base, "candidates": list(self.effect_ids),
+                "base_effects": [e.describe() for e in self.base_effects],
+                "fit_parameters": {k: [f"{p.name} [{p.unit}] in [{p.lower}, {p.upper}]" for p in s.params]
+                                   for k, s in EFFECT_SPECS.items() if k in self.effect_ids}}
+
+
+def gap_data_from_log(log: RigLog, name: str = "log") -> GapData:
+    """A :class:`~smpc.gap.data.GapData` (u: (K, 1) N m; y: theta rad, w_tip m) from a rig log."""
+    return GapData(name, log.t, log.u[:, None], np.column_stack([log.theta, log.w_tip]), ("theta", "w_tip"),
+                   dict(log.metadata))

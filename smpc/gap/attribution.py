@@ -1,0 +1,498 @@
+"""Which effect causes the gap and how far it shrinks: fit, rank, accept, select, attribute.
+
+For each candidate effect the base model is augmented with it and the
+effect's few parameters are fitted on the *training* logs by bounded least
+squares (:func:`scipy.optimize.least_squares`, trust-region reflective, in
+coordinates normalised to the bounds, multi-start) on the multiple-shooting
+prediction error. Each fit is then scored on the *held-out* logs (other
+experiments): the gap metric is the mean squared prediction residual in
+units of each channel's noise floor (1 = the noise floor).
+
+Acceptance of an effect (all three):
+
+1. it lowers the held-out gap;
+2. it wins on the information criterion on the training logs:
+   ``BIC = SSE + k ln(N)`` (SSE of the normalised residuals, k fitted parameters, N values) below
+   the current model's;
+3. it improves what the localisation flagged: the held-out excess energy
+   (above the floor) of at least one flagged band, regime or channel falls by
+   ``improve_fraction`` or more.
+
+Verdict: ``none`` when the localisation flags nothing; otherwise the best
+accepted effect by held-out gap if it closes at least ``min_closure`` of the
+gap down to the noise floor, else ``unexplained``. Candidates whose held-out
+gaps are within ``confound_tol`` of the best's reduction are *confounded*: the
+verdict among them is the lowest BIC, and the library says which experiment
+would separate them. Greedy forward selection adds further effects while
+the remaining gap is significant and an addition passes the same tests on
+the remaining gap.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import NDArray
+
+from smpc.errors import ValidationError
+from smpc.gap.data import GapData, estimate_noise_std
+from smpc.gap.family import CandidateLibrary, ModelFamily
+from smpc.gap.localize import (Localization, band_energy, localize, regime_energy, residual_peak_hz)
+from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap, predict
+
+__all__ = ["GapConfig", "CandidateFit", "SelectionStep", "GapDiagnosis", "fit_candidate", "diagnose", "METRIC"]
+
+METRIC = ("mean squared multiple-shooting prediction residual on the held-out logs, each channel in units of its "
+          "noise floor (1 = noise floor; segment states re-estimated by least squares)")
+
+
+@dataclass(frozen=True)
+class GapConfig:
+    """Settings of a diagnosis.
+
+    Attributes
+    ----------
+    segment_s : float
+        Multiple-shooting segment length [s].
+    alpha : float
+        Level of the corrected localisation tests.
+    correction : {"holm", "bh"}
+        Multiple-comparison correction (Holm: family-wise; BH: false-discovery rate).
+    margin : float
+        Minimum ratio to the noise floor for a floor-based flag.
+    min_closure : float
+        Share of the gap down to the noise floor an effect must close to explain it.
+    confound_tol : float
+        Two accepted candidates are confounded when their held-out gaps differ by less than this share of the
+        best's remaining excess over the floor (plus 0.1 % of the initial excess).
+    improve_fraction : float
+        Reduction of a flagged item's excess energy that counts as improving it.
+    max_effects : int
+        Forward selection stops after this many effects.
+    screen_top : int
+        Candidates (by single-effect held-out gap) tried at each later selection step.
+    nonlinear_steps : int
+        Gauss-Newton steps of the segment-state fit on nonlinear candidates.
+    max_nfev : int
+        Least-squares evaluations per start.
+    n_starts : int
+        Starts (best by initial cost) refined by least squares.
+    noise_std : tuple of float or None
+        Noise floor per channel [output units]; ``None``: estimated from each log.
+    """
+
+    segment_s: float = 0.5
+    alpha: float = 0.01
+    correction: str = "holm"
+    margin: float = 1.25
+    min_closure: float = 0.5
+    confound_tol: float = 0.1
+    improve_fraction: float = 0.3
+    max_effects: int = 3
+    screen_top: int = 3
+    nonlinear_steps: int = 2
+    max_nfev: int = 20
+    n_starts: int = 1
+    noise_std: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.segment_s > 0:
+            raise ValidationError("segment_s", f"must be > 0, got {self.segment_s}")
+        if not 0 < self.alpha < 1:
+            raise ValidationError("alpha", f"must be in (0, 1), got {self.alpha}")
+        if self.correction not in ("holm", "bh"):
+            raise ValidationError("correction", f"expected 'holm' or 'bh', got {self.correction!r}")
+        if not 0 <= self.min_closure <= 1:
+            raise ValidationError("min_closure", f"must be in [0, 1], got {self.min_closure}")
+        if self.max_effects < 1:
+            raise ValidationError("max_effects", f"must be >= 1, got {self.max_effects}")
+
+
+@dataclass(frozen=True)
+class CandidateFit:
+    """A fitted candidate model (base + ``effects``).
+
+    Attributes
+    ----------
+    effects : tuple of str
+    params : dict
+        ``{"effect.parameter": value}`` in the library's units.
+    theta : (q,) array
+    train_gap, test_gap : float
+        Gap on the training and held-out logs.
+    bic : float
+        Training ``SSE + k ln N``.
+    nfev : int
+    seconds : float
+    test_predictions : tuple of Prediction
+    """
+
+    effects: tuple[str, ...]
+    params: dict[str, float]
+    theta: NDArray[np.float64]
+    train_gap: float
+    test_gap: float
+    bic: float
+    nfev: int
+    seconds: float
+    test_predictions: tuple[Prediction, ...] = field(repr=False, default=())
+
+
+@dataclass(frozen=True)
+class RankedEffect:
+    """One row of the ranking (single-effect candidates, best first)."""
+
+    effect: str
+    gap_after: float
+    shrink: float
+    closure: float
+    params: dict[str, float]
+    bic: float
+    delta_bic: float
+    wins_ic: bool
+    improves: tuple[str, ...]
+    accepted: bool
+    seconds: float
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["improves"] = list(self.improves)
+        return d
+
+
+@dataclass(frozen=True)
+class SelectionStep:
+    """Forward selection: the model after adding ``effect``."""
+
+    effects: tuple[str, ...]
+    effect: str
+    gap_after: float
+    shrink: float
+    closure: float
+    params: dict[str, float]
+
+
+@dataclass(frozen=True)
+class GapDiagnosis:
+    """The answer to where / which / how far.
+
+    Attributes
+    ----------
+    metric : str
+    gap_before, gap_floor : float
+        Held-out gap of the base model and of a perfect model (noise floor, state-fit dof removed).
+    train_gap_before : float
+    significant : bool
+        Whether the localisation flagged anything.
+    verdict : str
+        Accepted effect id, ``none`` or ``unexplained``.
+    ranking : tuple of RankedEffect
+    accepted : tuple of str
+        Forward-selection order.
+    steps : tuple of SelectionStep
+    confounded : tuple of tuple of str
+        Pairs that explain the data equally well.
+    separating : dict
+        ``"a|b"`` -> the experiment that would separate them.
+    localization : Localization
+        Base model on all logs.
+    localization_after : Localization or None
+        Final model on all logs.
+    base_predictions, final_predictions : tuple of Prediction
+        Held-out predictions (for the report).
+    seconds : float
+    """
+
+    metric: str
+    gap_before: float
+    gap_floor: float
+    train_gap_before: float
+    significant: bool
+    verdict: str
+    ranking: tuple[RankedEffect, ...]
+    accepted: tuple[str, ...]
+    steps: tuple[SelectionStep, ...]
+    confounded: tuple[tuple[str, str], ...]
+    separating: dict[str, str]
+    localization: Localization
+    localization_after: Localization | None
+    base_predictions: tuple[Prediction, ...] = field(repr=False, default=())
+    final_predictions: tuple[Prediction, ...] = field(repr=False, default=())
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary (keys of the issue: metric, gap_before, verdict, ranking, accepted, localization)."""
+        return {
+            "metric": self.metric, "gap_before": self.gap_before, "gap_floor": self.gap_floor,
+            "train_gap_before": self.train_gap_before, "significant": self.significant, "verdict": self.verdict,
+            "ranking": [r.as_dict() for r in self.ranking], "accepted": list(self.accepted),
+            "steps": [{"effects": list(s.effects), "effect": s.effect, "gap_after": s.gap_after, "shrink": s.shrink,
+                       "closure_to_floor": s.closure, "params": s.params} for s in self.steps],
+            "confounded": [list(c) for c in self.confounded], "separating_experiments": self.separating,
+            "localization": self.localization.as_dict(),
+            "localization_after": self.localization_after.as_dict() if self.localization_after else None,
+            "seconds": self.seconds,
+        }
+
+
+def _sigmas(logs: Sequence[GapData], cfg: GapConfig) -> list[NDArray[np.float64]]:
+    out = []
+    for d in logs:
+        if cfg.noise_std is not None:
+            s = np.asarray(cfg.noise_std, dtype=float)
+            if s.shape != (d.y.shape[1],) or np.any(s <= 0):
+                raise ValidationError("noise_std", f"expected {d.y.shape[1]} positive values, got {cfg.noise_std}")
+            out.append(s)
+        else:
+            out.append(estimate_noise_std(d.y))
+    return out
+
+
+def _predict_all(fam: ModelFamily, theta: NDArray[np.float64], logs: Sequence[GapData], sig: Sequence[NDArray[np.float64]],
+                 cfg: GapConfig) -> list[Prediction]:
+    return [predict(fam, theta, d, s, segment_samples=max(8, int(round(cfg.segment_s / d.Ts))),
+                    nonlinear_steps=cfg.nonlinear_steps) for d, s in zip(logs, sig)]
+
+
+def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[GapData], cfg: GapConfig = GapConfig(), *,
+                  train_sigma: Sequence[NDArray[np.float64]] | None = None, test_sigma: Sequence[NDArray[np.float64]] | None = None,
+                  starts: Sequence[NDArray[np.float64]] | None = None, effects: tuple[str, ...] = ()) -> CandidateFit:
+    """Fit a family's parameters on ``train`` (bounded least squares) and score it on ``test``.
+
+    Parameters
+    ----------
+    family : ModelFamily
+    train, test : sequences of GapData
+    cfg : GapConfig
+    train_sigma, test_sigma : sequences of (p,) arrays, optional
+        Noise floors (estimated when omitted).
+    starts : sequence of (q,) arrays, optional
+        Starting points (default ``family.starts({})``); the ``cfg.n_starts`` best by initial cost are refined.
+    effects : tuple of str
+        Label of the candidate.
+
+    Returns
+    -------
+    CandidateFit
+    """
+    t0 = time.perf_counter()
+    ts = list(train_sigma) if train_sigma is not None else _sigmas(train, cfg)
+    vs = list(test_sigma) if test_sigma is not None else _sigmas(test, cfg)
+    lo, hi = np.asarray(family.lower, float), np.asarray(family.upper, float)
+    q = lo.size
+    span = np.where(hi > lo, hi - lo, 1.0)
+    nfev = 0
+
+    def resid(z: NDArray[np.float64]) -> NDArray[np.float64]:
+        nonlocal nfev
+        nfev += 1
+        th = lo + np.clip(z, 0.0, 1.0) * span
+        return np.concatenate([p.residual.ravel() for p in _predict_all(family, th, train, ts, cfg)])
+
+    if q == 0:
+        theta = np.zeros(0)
+    else:
+        cand = [np.clip(np.asarray(s, float), lo, hi) for s in (starts if starts else family.starts({}))]
+        costs = []
+        for s in cand:
+            r = resid((s - lo) / span)
+            costs.append(float(r @ r))
+        order = np.argsort(costs)[: max(1, cfg.n_starts)]
+        best_z, best_c = None, math.inf
+        for i in order:
+            z0 = np.clip((cand[i] - lo) / span, 1e-9, 1 - 1e-9)
+            sol = scipy.optimize.least_squares(resid, z0, bounds=(np.zeros(q), np.ones(q)), method="trf",
+                                               diff_step=np.asarray(family.diff_step, float), max_nfev=cfg.max_nfev,
+                                               x_scale=1.0)
+            c = 2.0 * float(sol.cost)
+            if c < best_c:
+                best_z, best_c = sol.x, c
+            if costs[i] < best_c:
+                best_z, best_c = z0, costs[i]
+        theta = lo + np.clip(best_z, 0.0, 1.0) * span
+        z0_best = np.clip((cand[order[0]] - lo) / span, 1e-9, 1 - 1e-9)
+        for j in range(q):
+            if theta[j] <= 0 or abs(float(best_z[j]) - float(z0_best[j])) >= 1e-3:
+                continue
+            # least squares barely moved this parameter (a piecewise-flat cost: stick/slip, backlash on a
+            # time grid): bounded scalar search within a factor 2 of its value, the others fixed
+            a, b = max(lo[j], theta[j] / 2), min(hi[j], theta[j] * 2)
+
+            def cost_j(x: float, j: int = j) -> float:
+                th = theta.copy()
+                th[j] = x
+                r = resid((th - lo) / span)
+                return float(r @ r)
+
+            res = scipy.optimize.minimize_scalar(cost_j, bounds=(a, b), method="bounded",
+                                                 options={"xatol": 1e-3 * theta[j], "maxiter": 12})
+            if res.fun < best_c:
+                theta[j], best_c = float(res.x), float(res.fun)
+    tr = _predict_all(family, theta, train, ts, cfg)
+    te = _predict_all(family, theta, test, vs, cfg)
+    n_tr = sum(p.n_values for p in tr)
+    sse = sum(p.sse for p in tr)
+    names = tuple(family.param_names)
+    return CandidateFit(effects, {k: float(v) for k, v in zip(names, theta)}, theta, pooled_gap(tr), pooled_gap(te),
+                        float(sse + q * math.log(n_tr)), nfev, time.perf_counter() - t0, tuple(te))
+
+
+def _improvements(loc: Localization, before: Sequence[Prediction], after: Sequence[Prediction], spec: Any,
+                  cfg: GapConfig) -> tuple[str, ...]:
+    """Flagged bands, regimes and channels whose held-out excess energy falls by ``improve_fraction``."""
+    out: list[str] = []
+    names = before[0].data.output_names
+    for f in loc.flagged("band"):
+        c = names.index(f.channel)
+        band = (float(f.details["f_lo_hz"]), float(f.details["f_hi_hz"]))
+        b, _ = band_energy(before, band, c)
+        a, _ = band_energy(after, band, c)
+        if math.isfinite(b) and b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
+            out.append(f"band {f.name} {f.channel}")
+    regs = loc.flagged("regime")
+    if regs:
+        rb = regime_energy(before, spec)
+        ra = regime_energy(after, spec)
+        for f in regs:
+            b, a = rb.get(f.name, (math.nan, 0))[0], ra.get(f.name, (math.nan, 0))[0]
+            if math.isfinite(b) and b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
+                out.append(f"regime {f.name}")
+    chans = {f.channel for f in loc.flagged() if f.kind in ("whiteness", "input_xcorr")}
+    for ch in sorted(chans):
+        c = names.index(ch)
+        b = sum(float(np.sum(p.residual[:, c] ** 2)) for p in before) / sum(p.residual.shape[0] for p in before)
+        a = sum(float(np.sum(p.residual[:, c] ** 2)) for p in after) / sum(p.residual.shape[0] for p in after)
+        if b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
+            out.append(f"channel {ch}")
+    if not out and not (loc.flagged("band") or regs or chans):
+        # only windows were flagged: the overall gap stands for them
+        b, a = pooled_gap(before), pooled_gap(after)
+        if b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
+            out.append("overall")
+    return tuple(out)
+
+
+def _closure(before: float, after: float, floor: float) -> float:
+    d = before - floor
+    return float((before - after) / d) if d > 0 else 0.0
+
+
+def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary,
+             cfg: GapConfig = GapConfig()) -> GapDiagnosis:
+    """Where the gap lies, which candidate effect causes it, how far it shrinks.
+
+    Parameters
+    ----------
+    train : sequence of GapData
+        Training logs (the fits).
+    test : sequence of GapData
+        Held-out logs (other experiments): ranking, acceptance and the gap numbers.
+    library : CandidateLibrary
+    cfg : GapConfig
+
+    Returns
+    -------
+    GapDiagnosis
+    """
+    t0 = time.perf_counter()
+    if not train:
+        raise ValidationError("train", "need at least one training log")
+    if not test:
+        raise ValidationError("test", "need at least one held-out log (another experiment)")
+    names = train[0].output_names
+    for d in list(train) + list(test):
+        if d.output_names != names:
+            raise ValidationError("test", f"log {d.name} has channels {d.output_names}, expected {names}")
+    ts, vs = _sigmas(train, cfg), _sigmas(test, cfg)
+    base = library.family(())
+    th0 = np.asarray(base.initial, float)
+    base_tr = _predict_all(base, th0, train, ts, cfg)
+    base_te = _predict_all(base, th0, test, vs, cfg)
+    loc_kw = dict(alpha=cfg.alpha, correction=cfg.correction, margin=cfg.margin)
+    loc = localize(base_tr + base_te, library.regimes, **loc_kw)
+    gap_before = pooled_gap(base_te)
+    floor = noise_floor_gap(base_te)
+    bic_base = sum(p.sse for p in base_tr)
+    n_tr = sum(p.n_values for p in base_tr)
+    peak: dict[str, float] = {}
+    for c, ch in enumerate(names):
+        f = residual_peak_hz(base_tr, c)
+        if f:
+            peak[ch] = f
+    hints = library.hints(peak)
+    fits: dict[str, CandidateFit] = {}
+    ranked: list[RankedEffect] = []
+    for eid in library.effect_ids:
+        fam = library.family((eid,))
+        fit = fit_candidate(fam, train, test, cfg, train_sigma=ts, test_sigma=vs, starts=fam.starts(hints), effects=(eid,))
+        fits[eid] = fit
+        imp = _improvements(loc, base_te, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
+        wins = fit.bic < bic_base
+        shrink = 1.0 - fit.test_gap / gap_before if gap_before > 0 else 0.0
+        acc = bool(loc.significant and fit.test_gap < gap_before and wins and imp)
+        ranked.append(RankedEffect(eid, fit.test_gap, shrink, _closure(gap_before, fit.test_gap, floor), fit.params,
+                                   fit.bic, fit.bic - bic_base, wins, imp, acc, fit.seconds))
+    ranked.sort(key=lambda r: r.gap_after)
+    confounded: list[tuple[str, str]] = []
+    separating: dict[str, str] = {}
+    accepted_rows = [r for r in ranked if r.accepted]
+    verdict = "none"
+    steps: list[SelectionStep] = []
+    final_preds: list[Prediction] = list(base_te)
+    loc_after: Localization | None = None
+    if loc.significant:
+        verdict = "unexplained"
+        if accepted_rows:
+            best = accepted_rows[0]
+            tol = cfg.confound_tol * max(best.gap_after - floor, 0.0) + 1e-3 * max(gap_before - floor, 0.0)
+            group = [r for r in accepted_rows if r.gap_after - best.gap_after <= tol]
+            for r in group[1:]:
+                confounded.append((best.effect, r.effect))
+                separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
+            choice = min(group, key=lambda r: r.bic)
+            if choice.closure >= cfg.min_closure:
+                verdict = choice.effect
+        if verdict not in ("none", "unexplained"):
+            # greedy forward selection
+            current = (verdict,)
+            cur_fit = fits[verdict]
+            steps.append(SelectionStep(current, verdict, cur_fit.test_gap, 1 - cur_fit.test_gap / gap_before,
+                                       _closure(gap_before, cur_fit.test_gap, floor), cur_fit.params))
+            screened = [r.effect for r in ranked if r.effect != verdict and r.wins_ic and r.shrink > 0.05][: cfg.screen_top]
+            while len(current) < cfg.max_effects and screened:
+                cur_tr = _predict_all(library.family(current), cur_fit.theta, train, ts, cfg)
+                loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **loc_kw)
+                if not loc_cur.significant:
+                    break
+                best_add: tuple[CandidateFit, str] | None = None
+                for eid in screened:
+                    fam = library.family(current + (eid,))
+                    st = [np.concatenate([cur_fit.theta, s[len(cur_fit.theta):]]) for s in fam.starts(hints)
+                          if np.allclose(s[:len(cur_fit.theta)], fam.initial[:len(cur_fit.theta)])]
+                    fit = fit_candidate(fam, train, test, cfg, train_sigma=ts, test_sigma=vs, starts=st,
+                                        effects=current + (eid,))
+                    if best_add is None or fit.test_gap < best_add[0].test_gap:
+                        best_add = (fit, eid)
+                if best_add is None:
+                    break
+                fit, eid = best_add
+                imp = _improvements(loc_cur, list(cur_fit.test_predictions), fit.test_predictions, library.regimes, cfg)
+                if not (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
+                        and _closure(cur_fit.test_gap, fit.test_gap, floor) >= cfg.min_closure):
+                    break
+                current = current + (eid,)
+                cur_fit = fit
+                screened.remove(eid)
+                steps.append(SelectionStep(current, eid, fit.test_gap, 1 - fit.test_gap / gap_before,
+                                           _closure(gap_before, fit.test_gap, floor), fit.params))
+            final_preds = list(cur_fit.test_predictions)
+            fam = library.family(current)
+            loc_after = localize(_predict_all(fam, cur_fit.theta, train, ts, cfg) + final_preds, library.regimes, **loc_kw)
+    return GapDiagnosis(METRIC, gap_before, floor, pooled_gap(base_tr), loc.significant, verdict, tuple(ranked),
+                        tuple(s.effect for s in steps), tuple(steps), tuple(confounded), separating, loc, loc_after,
+                        tuple(base_te), tuple(final_preds), time.perf_counter() - t0)

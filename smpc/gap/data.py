@@ -1,0 +1,132 @@
+"""Logged experiments as the gap diagnosis sees them, and the sensor noise floor.
+
+The diagnosis is generic: a log is a uniformly sampled input ``u`` (K, m) and
+measured output ``y`` (K, p), whatever the plant. The noise floor of each
+output channel is estimated from the data alone (model-free) by the robust
+spread of the fourth difference, which cancels smooth signal content: for
+white noise of standard deviation sigma, ``Delta^4 e`` has variance
+``70 sigma^2`` (the sum of the squared binomial coefficients of order 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from smpc.errors import ValidationError
+
+__all__ = ["GapData", "estimate_noise_std"]
+
+_MAD_TO_STD = 1.4826  # MAD of a standard normal is 1/1.4826
+_D4_GAIN = float(np.sqrt(70.0))
+
+
+@dataclass(frozen=True, eq=False)
+class GapData:
+    """One logged experiment.
+
+    Attributes
+    ----------
+    name : str
+        Label used in reports (a file stem).
+    t : (K,) array
+        Sample times [s], uniform.
+    u : (K, m) array
+        Logged input (the command, in the plant's units).
+    y : (K, p) array
+        Measured outputs.
+    output_names : tuple of str
+        One name per output channel.
+    metadata : dict
+        Free-form (the log's sidecar).
+    """
+
+    name: str
+    t: NDArray[np.float64]
+    u: NDArray[np.float64]
+    y: NDArray[np.float64]
+    output_names: tuple[str, ...] = ()
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t, dtype=float).reshape(-1)
+        u = np.asarray(self.u, dtype=float)
+        y = np.asarray(self.y, dtype=float)
+        if u.ndim == 1:
+            u = u[:, None]
+        if y.ndim == 1:
+            y = y[:, None]
+        K = t.size
+        if K < 8:
+            raise ValidationError("t", f"a log needs at least 8 samples, got {K}")
+        if u.ndim != 2 or u.shape[0] != K:
+            raise ValidationError("u", f"expected {K} rows (one per sample), got shape {u.shape}")
+        if y.ndim != 2 or y.shape[0] != K:
+            raise ValidationError("y", f"expected {K} rows (one per sample), got shape {y.shape}")
+        for name, a in (("t", t), ("u", u), ("y", y)):
+            if not np.all(np.isfinite(a)):
+                raise ValidationError(name, "all values must be finite")
+        dt = np.diff(t)
+        if np.any(dt <= 0):
+            raise ValidationError("t", "must be strictly increasing")
+        Ts = float(np.median(dt))
+        if np.max(np.abs(dt - Ts)) > 1e-6 * Ts + 1e-9:
+            raise ValidationError("t", "sampling must be uniform")
+        names = tuple(self.output_names) or tuple(f"y{i}" for i in range(y.shape[1]))
+        if len(names) != y.shape[1]:
+            raise ValidationError("output_names", f"expected {y.shape[1]} names, got {len(names)}")
+        for a in (t, u, y):
+            a.setflags(write=False)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "u", u)
+        object.__setattr__(self, "y", y)
+        object.__setattr__(self, "output_names", names)
+
+    @property
+    def Ts(self) -> float:
+        """Sample time [s]."""
+        return float(np.median(np.diff(self.t)))
+
+    @property
+    def K(self) -> int:
+        """Number of samples."""
+        return int(self.t.size)
+
+
+def estimate_noise_std(y: ArrayLike) -> NDArray[np.float64]:
+    """Model-free white-noise standard deviation of each column of ``y``.
+
+    Parameters
+    ----------
+    y : (K,) or (K, p) array
+        Measured signal(s), K >= 8.
+
+    Returns
+    -------
+    (p,) array
+        ``1.4826 MAD(Delta^4 y) / sqrt(70)`` per column, in the units of ``y``;
+        where the MAD is zero (quantised, almost constant data) the root mean
+        square of ``Delta^4 y`` is used, and a column that never changes gets
+        ``1e-12`` times its scale (never zero, so weights stay finite).
+
+    Notes
+    -----
+    Smooth content leaks in as ``(omega Ts)^4`` times its amplitude: 3e-5 for a
+    7 Hz mode at 2 ms, i.e. negligible below the Nyquist quarter.
+    """
+    a = np.asarray(y, dtype=float)
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.shape[0] < 8:
+        raise ValidationError("y", f"need at least 8 samples, got {a.shape[0]}")
+    d4 = np.diff(a, n=4, axis=0)
+    med = np.median(d4, axis=0)
+    mad = np.median(np.abs(d4 - med), axis=0)
+    s = _MAD_TO_STD * mad / _D4_GAIN
+    rms = np.sqrt(np.mean(d4 ** 2, axis=0)) / _D4_GAIN
+    s = np.where(s > 0, s, rms)
+    scale = np.maximum(np.max(np.abs(a), axis=0), 1e-300)
+    return np.where(s > 0, s, 1e-12 * scale)

@@ -1,0 +1,207 @@
+"""Multiple-shooting prediction: the model driven by the logged input, state re-estimated per segment.
+
+A free-run simulation of a model with a rigid (double-integrator) mode drifts
+away from any log, so the comparison uses multiple shooting: the log is cut
+into segments of ``L`` samples; at each segment start the model's state is a
+free variable estimated by least squares on that segment's measurements
+(weighted by the channels' noise floors), and the model then predicts the
+segment from the logged input. For a family that is affine in the initial
+state this is exact in one Gauss-Newton step (variable projection); for a
+nonlinear family the first step uses its linear part and one or more steps
+follow on the full model. The state's sensitivities are finite differences,
+all segments and perturbations simulated in one batch.
+
+The residual ``r = (y_measured - y_predicted) / sigma`` (per channel, units of
+its noise floor) is what every statistic of the diagnosis uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from smpc.errors import ValidationError
+from smpc.gap.data import GapData
+from smpc.gap.family import ModelFamily
+from smpc.validation import positive_int
+
+__all__ = ["Prediction", "segment_starts", "predict", "pooled_gap", "noise_floor_gap"]
+
+
+@dataclass(frozen=True, eq=False)
+class Prediction:
+    """A model's multiple-shooting prediction of one log.
+
+    Attributes
+    ----------
+    data : GapData
+    sigma : (p,) array
+        Noise floor per channel [output units].
+    starts : (S,) int array
+        First sample of each segment; segments have ``length`` samples.
+    length : int
+    index : (S * length,) int array
+        Log samples covered, in order.
+    y_pred : (S * length, p) array
+        Predicted measurement at those samples.
+    residual : (S * length, p) array
+        ``(y - y_pred) / sigma``: dimensionless, 1 = the noise floor.
+    x0 : (S, n) array
+        Estimated state at each segment start.
+    n_states : int
+    """
+
+    data: GapData
+    sigma: NDArray[np.float64]
+    starts: NDArray[np.int64]
+    length: int
+    index: NDArray[np.int64]
+    y_pred: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    x0: NDArray[np.float64]
+    n_states: int
+
+    @property
+    def sse(self) -> float:
+        """Sum of squared normalised residuals."""
+        return float(np.sum(self.residual ** 2))
+
+    @property
+    def n_values(self) -> int:
+        """Number of residual values (samples x channels)."""
+        return int(self.residual.size)
+
+    @property
+    def gap(self) -> float:
+        """Mean squared normalised residual (1 = noise floor, before the state fit's degrees of freedom)."""
+        return self.sse / self.n_values
+
+    @property
+    def y_meas(self) -> NDArray[np.float64]:
+        """Measured outputs at :attr:`index`, shape (S * length, p)."""
+        return self.data.y[self.index]
+
+    @property
+    def u(self) -> NDArray[np.float64]:
+        """Logged input at :attr:`index`, shape (S * length, m)."""
+        return self.data.u[self.index]
+
+    @property
+    def t(self) -> NDArray[np.float64]:
+        return self.data.t[self.index]
+
+
+def segment_starts(K: int, length: int) -> NDArray[np.int64]:
+    """Starts of consecutive segments of ``length`` samples covering ``K`` samples (tail dropped).
+
+    A log shorter than one segment is one segment of ``K`` samples (then ``length`` is reduced by the caller).
+    """
+    K = positive_int("K", K)
+    length = positive_int("length", length)
+    S = max(1, K // length)
+    return np.arange(S, dtype=np.int64) * min(length, K)
+
+
+def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigma: NDArray[np.float64], *,
+            segment_samples: int, nonlinear_steps: int = 2) -> Prediction:
+    """Multiple-shooting prediction of ``data`` by ``family`` at parameters ``theta``.
+
+    Parameters
+    ----------
+    family : ModelFamily
+    theta : (q,) array
+    data : GapData
+    sigma : (p,) array
+        Noise floor per channel (weights of the state fit and units of the residual).
+    segment_samples : int
+        Segment length L [samples]; a log shorter than L is one segment.
+    nonlinear_steps : int
+        Gauss-Newton steps on the full model after the linear-part step (nonlinear families only).
+
+    Returns
+    -------
+    Prediction
+    """
+    theta = np.asarray(theta, dtype=float)
+    sigma = np.asarray(sigma, dtype=float).reshape(-1)
+    p = data.y.shape[1]
+    if sigma.shape != (p,) or np.any(~np.isfinite(sigma)) or np.any(sigma <= 0):
+        raise ValidationError("sigma", f"expected {p} positive noise levels, got {sigma}")
+    L = min(positive_int("segment_samples", segment_samples), data.K)
+    starts = segment_starts(data.K, L)
+    S = starts.size
+    n = int(family.n_states(theta))
+    scale = np.asarray(family.state_scale(theta), dtype=float)
+    idx = (starts[:, None] + np.arange(L)[None, :])  # (S, L)
+    ymeas = data.y[idx]  # (S, L, p)
+    w = 1.0 / sigma
+    x0 = np.zeros((S, n))
+    linear = bool(family.is_linear(theta))
+
+    def jac_and_res(x: NDArray[np.float64], lin: bool, step: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        X = np.concatenate([x] + [x + step[i] * np.eye(n)[i] for i in range(n)], axis=0)
+        Y = family.simulate_segments(theta, data, np.tile(starts, n + 1), L, X, linearize=lin).reshape(n + 1, S, L, p)
+        J = np.moveaxis(((Y[1:] - Y[0][None]) / step[:, None, None, None]) * w, 0, -1).reshape(S, L * p, n)
+        r = ((ymeas - Y[0]) * w).reshape(S, L * p)
+        return J, r, Y[0]
+
+    def gn_step(J: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.float64]:
+        cn = np.linalg.norm(J, axis=1)  # column scaling, (S, n)
+        cn = np.where(cn > 0, cn, 1.0)
+        return np.einsum("snl,sl->sn", np.linalg.pinv(J / cn[:, None, :], rcond=1e-9), r) / cn
+
+    J, r, Y0 = jac_and_res(x0, True, scale)
+    dx = gn_step(J, r)
+    x0 = x0 + dx
+    y_lin: NDArray[np.float64] | None = None
+    if linear:
+        y_lin = Y0 + np.einsum("slpn,sn->slp", J.reshape(S, L, p, n), dx) / w
+    else:
+        # Gauss-Newton on the full model with a per-segment backtracking line search, and chaining:
+        # the end state of segment s-1 is tried as the start of segment s (a good guess when the
+        # model is right, where a non-smooth model defeats the local Jacobian)
+        Yc, Xend = family.simulate_segments(theta, data, starts, L, x0, linearize=False, return_state=True)
+        sse = np.sum(((ymeas - Yc) * w) ** 2, axis=(1, 2))
+
+        def adopt(Xt: NDArray[np.float64], reps: int) -> None:
+            nonlocal Xend
+            Yt, Xe = family.simulate_segments(theta, data, np.tile(starts, reps), L, Xt, linearize=False, return_state=True)
+            Yt = Yt.reshape(reps, S, L, p)
+            st = np.sum(((ymeas[None] - Yt) * w) ** 2, axis=(2, 3))  # (reps, S)
+            best = np.argmin(st, axis=0)
+            Xt3, Xe3 = Xt.reshape(reps, S, n), Xe.reshape(reps, S, n)
+            for s_ in np.flatnonzero(st[best, np.arange(S)] < sse):
+                x0[s_], Yc[s_], Xend[s_], sse[s_] = Xt3[best[s_], s_], Yt[best[s_], s_], Xe3[best[s_], s_], st[best[s_], s_]
+
+        adopt(np.zeros_like(x0), 1)  # rest: the usual state at a log's start
+        for _ in range(max(0, int(nonlinear_steps))):
+            if S > 1:
+                for _c in range(2):
+                    guess = x0.copy()
+                    guess[1:] = Xend[:-1]
+                    adopt(guess, 1)
+            J, r, _ = jac_and_res(x0, False, 1e-2 * scale)
+            dx = gn_step(J, r)
+            alphas = (1.0, 0.5, 0.2)
+            adopt(np.concatenate([x0 + a * dx for a in alphas], axis=0), len(alphas))
+        y_lin = Yc
+    ypred = y_lin.reshape(S * L, p)
+    res = (ymeas.reshape(S * L, p) - ypred) * w
+    return Prediction(data, sigma, starts, L, idx.reshape(-1), ypred, res, x0, n)
+
+
+def pooled_gap(predictions: Sequence[Prediction]) -> float:
+    """The gap over several logs: total squared normalised residual / number of values (1 = noise floor)."""
+    if not predictions:
+        raise ValidationError("predictions", "need at least one prediction")
+    return float(sum(p.sse for p in predictions) / sum(p.n_values for p in predictions))
+
+
+def noise_floor_gap(predictions: Sequence[Prediction]) -> float:
+    """Expected gap of a perfect model: ``1 - (states fitted) / (values)`` pooled over logs."""
+    vals = sum(p.n_values for p in predictions)
+    dof = sum(p.starts.size * p.n_states for p in predictions)
+    return float(max(0.0, 1.0 - dof / vals))

@@ -1,0 +1,70 @@
+"""``smpc gap diagnose`` end to end on tiny logs (through a parser built with ``register``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from experiments.gap_benchmark import ExperimentConfig, make_experiment
+from experiments.gap_cli import register
+from plants.flexible_arm.effects import make_effect
+from plants.flexible_arm.logs import write_log
+from smpc.errors import ValidationError
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="smpc")
+    sub = ap.add_subparsers(dest="command")
+    register(sub)
+    return ap
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """1.5 s logs of a rig whose drive gives 10 % less torque (torque_gain 0.9)."""
+    d = tmp_path_factory.mktemp("gaplogs")
+    cfg = ExperimentConfig(duration_s=1.5)
+    eff = [make_effect("torque_gain", gain=0.9)]
+    out = {}
+    for shape, seed in (("steps_chirp", 1), ("free_decay", 2), ("multisine", 3)):
+        out[shape] = write_log(d / f"{shape}.csv", make_experiment(shape, eff, seed, cfg))
+    return out
+
+
+def test_diagnose_names_torque_gain_and_writes_json_and_report(logs: dict[str, Path], tmp_path: Path) -> None:
+    # reason: the logs' only unmodelled effect is a 0.9 torque gain; with two candidates the verdict must be
+    # torque_gain, its fit within 5 % of 0.9, and the held-out gap must shrink by >= 60 % (the issue's target).
+    out = tmp_path / "gap.json"
+    rep = tmp_path / "report"
+    args = _parser().parse_args(["gap", "diagnose", str(logs["steps_chirp"]), str(logs["free_decay"]),
+                                 "--test", str(logs["multisine"]), "--base", "linear",
+                                 "--candidates", "torque_gain,sensor_offset", "--json", str(out), "--report", str(rep)])
+    assert args.func(args) == 0
+    doc = json.loads(out.read_text())
+    for key in ("metric", "gap_before", "verdict", "ranking", "accepted", "localization"):
+        assert key in doc
+    assert set(doc["localization"]) >= {"channels", "bands", "windows", "regimes"}
+    assert doc["verdict"] == "torque_gain"
+    assert doc["accepted"][0] == "torque_gain"
+    top = doc["ranking"][0]
+    assert top["effect"] == "torque_gain"
+    assert top["params"]["torque_gain.gain"] == pytest.approx(0.9, rel=0.05)
+    assert top["shrink"] == pytest.approx(1 - top["gap_after"] / doc["gap_before"], abs=1e-12)
+    assert top["shrink"] >= 0.6
+    assert (rep / "report.md").is_file() and (rep / "ranking.png").is_file()
+
+
+def test_held_out_log_must_differ_from_training(logs: dict[str, Path]) -> None:
+    # reason: never evaluate on the training experiment; the error names the option
+    args = _parser().parse_args(["gap", "diagnose", str(logs["steps_chirp"]), "--test", str(logs["steps_chirp"])])
+    with pytest.raises(ValidationError, match="^--test"):
+        args.func(args)
+
+
+def test_benchmark_command_is_registered() -> None:
+    # reason: the group has both commands with their options
+    args = _parser().parse_args(["gap", "benchmark", "--quick", "--workers", "1"])
+    assert args.quick is True and args.workers == 1 and callable(args.func)

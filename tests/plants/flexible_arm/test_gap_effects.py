@@ -1,0 +1,70 @@
+"""The arm's effect library: each effect's fit recovers the rig's value on noisy simulated data."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from experiments.gap_benchmark import ExperimentConfig, make_experiment
+from plants.flexible_arm.effects import EFFECT_TYPES, make_effect
+from plants.flexible_arm.gap_effects import EFFECT_SPECS, ArmCandidateLibrary, gap_data_from_log
+from smpc.errors import ValidationError
+from smpc.gap import GapConfig, estimate_noise_std, fit_candidate, predict
+
+# 2 s logs at 2 ms with 2 mV sensor noise and the 16-bit ADC: small, still noisy
+CFG = ExperimentConfig(duration_s=2.0)
+GAP = GapConfig(segment_s=0.5, max_nfev=25)
+
+#: (effect, true parameters, experiment, parameters checked within 10 %)
+CASES = [
+    ("friction", {"tau_s": 0.03, "tau_c": 0.015}, "steps_chirp", ("tau_c", "tau_s")),
+    ("backlash", {"half_gap": math.radians(0.8)}, "multisine", ("half_gap",)),
+    ("time_delay", {"delay": 0.008}, "steps_chirp", ("delay",)),
+    ("torque_gain", {"gain": 0.9}, "steps_chirp", ("gain",)),
+    ("sensor_offset", {"theta": 0.0, "w_tip": -1.5e-3}, "steps_chirp", ("w_tip",)),
+    ("sensor_scale", {"theta": 1.0, "w_tip": 0.93}, "steps_chirp", ("theta", "w_tip")),
+    ("second_mode", {"xi": 0.01}, "steps_chirp", ("xi",)),
+    ("torsional_mode", {"frequency_hz": 45.0, "zeta": 0.01, "gain": 2e-3}, "multisine", ("frequency_hz", "gain")),
+    ("stiffness_softening", {"epsilon": 0.5}, "steps_chirp", ("epsilon",)),
+    ("payload_mismatch", {"delta_mass": 0.04}, "steps_chirp", ("delta_mass",)),
+    ("cable_spring", {"stiffness": 0.03}, "steps_chirp", ("stiffness",)),
+]
+
+
+def test_every_canonical_effect_has_a_spec() -> None:
+    # reason: the candidate library must be the rig's eleven canonical ids, each with bounded parameters
+    assert set(EFFECT_SPECS) == set(EFFECT_TYPES)
+    assert len(EFFECT_SPECS) == 11
+    for s in EFFECT_SPECS.values():
+        assert all(p.lower < p.upper for p in s.params)
+
+
+def test_base_model_predicts_effect_free_logs_to_the_noise_floor() -> None:
+    # reason: the family reuses the rig's physics, so on a log without effects the only residual is the
+    # sensor noise: gap = 1 - S n / (K p) = 0.992 within the chi2 spread (sd ~ 0.03) plus ADC rounding.
+    d = gap_data_from_log(make_experiment("multisine", [], 7, CFG), "ms")
+    fam = ArmCandidateLibrary().family(())
+    p = predict(fam, fam.initial, d, estimate_noise_std(d.y), segment_samples=250)
+    assert p.gap == pytest.approx(0.992, abs=0.12)
+
+
+@pytest.mark.parametrize("eid,true,shape,checked", CASES, ids=[c[0] for c in CASES])
+def test_fit_recovers_rig_value(eid: str, true: dict, shape: str, checked: tuple[str, ...]) -> None:
+    # reason (issue 7): each effect's parameter fit recovers the rig's value within 10 % on noisy simulated data
+    d = gap_data_from_log(make_experiment(shape, [make_effect(eid, **true)], 11, CFG), shape)
+    fam = ArmCandidateLibrary().family((eid,))
+    # starts: the library's multi-start grid without the rig's default value (which may equal the truth)
+    starts = [s for s in fam.starts({"peak_hz.w_tip": 45.0}) if not np.allclose(s, fam.initial)]
+    fit = fit_candidate(fam, [d], [d], GAP, starts=starts, effects=(eid,))
+    for name in checked:
+        assert fit.params[f"{eid}.{name}"] == pytest.approx(true[name], rel=0.10), name
+
+
+def test_unknown_effect_and_base_are_refused_with_the_field() -> None:
+    # reason: errors name the field
+    with pytest.raises(ValidationError, match="^effect_ids"):
+        ArmCandidateLibrary(effect_ids=["gremlins"])
+    with pytest.raises(ValidationError, match="^base"):
+        ArmCandidateLibrary(base="exact")

@@ -1,0 +1,95 @@
+"""Multiple-shooting prediction and bounded least-squares fits on a toy family (generic: no plant)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from smpc.gap.attribution import GapConfig, fit_candidate
+from smpc.gap.data import GapData
+from smpc.gap.prediction import noise_floor_gap, pooled_gap, predict
+
+TS = 0.01
+
+
+class ToyFamily:
+    """Double integrator with an input gain and an output offset: y = [position], x = [position, velocity].
+
+    theta = [gain] (fitted) or [] (gain 1, the 'base'). ``offset`` is a fixed output offset of the data generator.
+    """
+
+    def __init__(self, fit_gain: bool) -> None:
+        self.param_names = ("gain",) if fit_gain else ()
+        self.lower = np.array([0.1]) if fit_gain else np.zeros(0)
+        self.upper = np.array([5.0]) if fit_gain else np.zeros(0)
+        self.initial = np.array([1.0]) if fit_gain else np.zeros(0)
+        self.diff_step = np.array([1e-4]) if fit_gain else np.zeros(0)
+        self.Ad = np.array([[1.0, TS], [0.0, 1.0]])
+        self.Bd = np.array([0.5 * TS * TS, TS])
+
+    def n_states(self, theta: Any) -> int:
+        return 2
+
+    def state_scale(self, theta: Any) -> np.ndarray:
+        return np.array([1.0, 1.0])
+
+    def is_linear(self, theta: Any) -> bool:
+        return True
+
+    def starts(self, hint: dict) -> list[np.ndarray]:
+        return [self.initial.copy()]
+
+    def simulate_segments(self, theta: Any, data: GapData, starts: np.ndarray, length: int, x0: np.ndarray, *,
+                          linearize: bool = False, return_state: bool = False) -> Any:
+        g = float(theta[0]) if len(theta) else 1.0
+        X = np.array(x0, dtype=float)
+        Y = np.empty((starts.size, length, 1))
+        for i in range(length):
+            Y[:, i, 0] = X[:, 0]
+            X = X @ self.Ad.T + np.outer(g * data.u[starts + i, 0], self.Bd)
+        return (Y, X) if return_state else Y
+
+
+def _log(gain: float, noise: float, seed: int, K: int = 1000) -> GapData:
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal(K)
+    x = np.zeros(2)
+    fam = ToyFamily(False)
+    y = np.empty(K)
+    for k in range(K):
+        y[k] = x[0]
+        x = fam.Ad @ x + fam.Bd * gain * u[k]
+    return GapData(f"toy{seed}", np.arange(K) * TS, u, y + noise * rng.standard_normal(K), ("pos",))
+
+
+def test_noise_free_prediction_is_exact() -> None:
+    # reason: the family is affine in the segment state, so one Gauss-Newton step recovers it exactly;
+    # residual only from rounding (values ~ 1, so < 1e-9 in units of sigma = 1e-6).
+    d = _log(1.0, 0.0, 1)
+    p = predict(ToyFamily(False), np.zeros(0), d, np.array([1e-6]), segment_samples=100)
+    assert np.max(np.abs(p.residual)) < 1e-3
+    assert p.starts.tolist() == list(range(0, 1000, 100))
+
+
+def test_gap_of_right_model_is_the_noise_floor() -> None:
+    # reason: with white noise of known sigma the normalised SSE is chi2 with N - S n dof:
+    # gap = 1 - 20/1000 = 0.98 in expectation, sd sqrt(2/1000) = 0.045.
+    d = _log(1.0, 0.01, 2)
+    p = predict(ToyFamily(False), np.zeros(0), d, np.array([0.01]), segment_samples=100)
+    assert noise_floor_gap([p]) == pytest.approx(0.98, abs=1e-12)
+    assert pooled_gap([p]) == pytest.approx(0.98, abs=0.15)
+
+
+def test_fit_recovers_input_gain_and_closes_the_gap() -> None:
+    # reason: the data's gain is 1.3; bounded least squares on the prediction error must find it within
+    # 1 % (noise 1e-5, within-segment response ~ 1e-3) and bring the held-out gap to the floor (0.98 +- 0.15).
+    train, test = [_log(1.3, 1e-5, 3)], [_log(1.3, 1e-5, 4)]
+    cfg = GapConfig(segment_s=1.0, noise_std=(1e-5,))
+    base = fit_candidate(ToyFamily(False), train, test, cfg)
+    fit = fit_candidate(ToyFamily(True), train, test, cfg)
+    assert fit.params["gain"] == pytest.approx(1.3, rel=0.01)
+    assert base.test_gap > 100.0
+    assert fit.test_gap == pytest.approx(0.98, abs=0.15)
