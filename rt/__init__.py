@@ -6,8 +6,10 @@
   loop with absolute deadlines, and a Makefile (``gcc -O2 -Wall -Wextra -Werror``);
 * :mod:`rt.binding`: the same sources as a shared library loaded with ctypes (tests run the rig's code);
 * :mod:`rt.protocol`: the UDP packet layout; :mod:`rt.rig_server`: ``smpc rt rig-server``, the virtual
-  rig served over UDP in real time.
-
-Not yet here: the Python real-time loop with the SDP controller as primary (``rt/loop.py``) and its
-safety module; see ARCHITECTURE.md.
+  rig served over UDP in real time;
+* :mod:`rt.rig`: the ``Rig`` protocol with ``InProcessRig`` (the virtual rig paced by the wall clock)
+  and ``UDPRig`` (client of the rig server);
+* :mod:`rt.safety`: the safety supervisor (same flags as the C controller);
+* :mod:`rt.loop`: ``run_loop``, the periodic loop with absolute deadlines, a primary controller (the
+  SDP SMPC) within a time budget, the compiled QP as fallback, incremental flushed rig logs.
 """
