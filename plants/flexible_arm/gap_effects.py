@@ -28,7 +28,6 @@ so ``sensor_offset`` fits the gauge offset only.
 
 from __future__ import annotations
 
-import copy
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -291,7 +290,7 @@ class ArmGapFamily:
         """The rig with the effects that shape its matrices (second mode, payload, torsional mode, cable spring).
 
         The mode shapes (the costly part) are computed once per payload and mode count; the torsional
-        and cable-spring terms are re-assembled by the rig's own ``_build`` on a copy.
+        and cable-spring terms are added by :meth:`VirtualRig.with_effects`, which reuses them.
         """
         by = {e.id: e for e in effs}
         modal = tuple(by[k] for k in ("second_mode", "payload_mismatch") if k in by)
@@ -303,10 +302,7 @@ class ArmGapFamily:
         extra = [by[k] for k in ("torsional_mode", "cable_spring") if k in by]
         if not extra:
             return base
-        rig = copy.copy(base)
-        rig.effects = {**base.effects, **{e.id: e for e in extra}}
-        rig._build(base.N, base.effects.get("second_mode"))  # noqa: SLF001 - the rig's own assembly
-        return rig
+        return base.with_effects(extra)
 
     # ------------------------------------------------------------------ ModelFamily protocol
     def n_states(self, theta: NDArray[np.float64]) -> int:

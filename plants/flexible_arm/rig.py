@@ -120,6 +120,30 @@ class VirtualRig:
         self._rng = np.random.default_rng(0)
         self.reset(None, self._rng)
 
+    def with_effects(self, effects: Iterable[Effect]) -> "VirtualRig":
+        """A copy of this rig with more effects, reusing its computed mode shapes.
+
+        Only effects that leave the modes unchanged may be added (not ``second_mode`` or
+        ``payload_mismatch``, which need new modes: build a new rig for those). The copy is
+        reset to rest.
+        """
+        import copy
+
+        extra: dict[str, Effect] = {}
+        for e in effects:
+            if not isinstance(e, Effect):
+                raise ValidationError("effects", f"expected Effect objects, got {type(e).__name__}")
+            if e.id in ("second_mode", "payload_mismatch"):
+                raise ValidationError("effects", f"{e.id!r} changes the modes: build a new VirtualRig instead")
+            if e.id in self.effects or e.id in extra:
+                raise ValidationError("effects", f"effect {e.id!r} given twice")
+            extra[e.id] = e
+        rig = copy.copy(self)
+        rig.effects = {**self.effects, **extra}
+        rig._build(self.N, self.effects.get("second_mode"))
+        rig.reset(None, self._rng)
+        return rig
+
     # ------------------------------------------------------------------ construction
     def _build(self, N: int, sm: Effect | None) -> None:
         sysc = self.model.continuous

@@ -227,3 +227,16 @@ def test_cable_spring_restores_the_hub() -> None:
     assert np.all(np.linalg.eigvals(rig.A).real < 0)  # damped spring: every mode decays
     r = run(rig, np.zeros(100), 1e-3, x0=np.array([0.5, 0.0, 0.0, 0.0]))
     assert r["theta_fork"][-1] < 0.5  # pulled back towards theta0 = 0
+
+
+def test_with_effects_reuses_the_modes_and_equals_a_fresh_rig() -> None:
+    """Adding mode-neutral effects to a built rig gives the same matrices as building it with them."""
+    base = VirtualRig(effects=[SecondMode()])
+    added = base.with_effects([TorsionalMode(), CableSpring()])
+    fresh = VirtualRig(effects=[SecondMode(), TorsionalMode(), CableSpring()])
+    np.testing.assert_allclose(added.A, fresh.A, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(added.B, fresh.B, rtol=1e-12, atol=1e-12)
+    assert added.model is base.model  # the mode shapes were not recomputed
+    assert "torsional_mode" not in base.effects  # the original is untouched
+    with pytest.raises(ValidationError, match="^effects"):
+        base.with_effects([PayloadMismatch()])
