@@ -53,7 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.errors import ValidationError
 from smpc.lqr import _scalar_to_matrix
 from smpc.systems import LTISystem
-from smpc.validation import as_matrix, symmetric_psd, as_vector
+from smpc.validation import as_matrix, symmetric_psd, as_vector, square_matrix
 
 __all__ = ["KalmanGains", "steady_state_kalman", "KalmanFilter", "TimeVaryingKalmanFilter"]
 
@@ -137,9 +137,7 @@ def steady_state_kalman(A: ArrayLike, C: ArrayLike, Qn: ArrayLike, Rn: ArrayLike
         (field ``C``), or no stabilising solution (field ``Qn``: a mode on the
         unit circle not excited by the process noise).
     """
-    A = as_matrix("A", A)
-    if A.shape[0] != A.shape[1]:
-        raise ValidationError("A", f"expected a square matrix, got shape {A.shape}")
+    A = square_matrix("A", A)
     n = A.shape[0]
     C = as_matrix("C", C, cols=n)
     p = C.shape[0]

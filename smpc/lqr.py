@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.systems import LTISystem
-from smpc.validation import as_matrix, symmetric_psd, as_vector
+from smpc.validation import as_matrix, symmetric_psd, as_vector, square_matrix
 
 __all__ = [
     "LQRResult",
@@ -88,9 +88,7 @@ def _scalar_to_matrix(value: ArrayLike) -> ArrayLike:
 
 
 def _check_problem(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: ArrayLike | None):
-    A = as_matrix("A", A)
-    if A.shape[0] != A.shape[1]:
-        raise ValidationError("A", f"expected a square matrix, got shape {A.shape}")
+    A = square_matrix("A", A)
     n = A.shape[0]
     B = as_matrix("B", B, rows=n)
     m = B.shape[1]
@@ -275,9 +273,7 @@ def terminal_cost(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: Arr
         Shapes, or ``A + B K`` not Schur stable (field ``K``): then the cost is
         infinite and (6.16) has no PSD solution.
     """
-    A = as_matrix("A", A)
-    if A.shape[0] != A.shape[1]:
-        raise ValidationError("A", f"expected a square matrix, got shape {A.shape}")
+    A = square_matrix("A", A)
     n = A.shape[0]
     B = as_matrix("B", B, rows=n)
     m = B.shape[1]

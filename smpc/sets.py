@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
 from smpc.errors import SMPCError, ValidationError
-from smpc.validation import as_matrix, positive_int, real_scalar, symmetric_psd
+from smpc.validation import as_matrix, positive_int, real_scalar, symmetric_psd, square_matrix
 
 __all__ = [
     "Polytope",
@@ -691,9 +691,7 @@ def maximal_positively_invariant_set(A: ArrayLike, X: Polytope, *, max_iter: int
     (``converged=False``, ``is_outer_approximation=True``) and a warning is
     emitted. It is never returned silently as if it were ``O_inf``.
     """
-    A = as_matrix("A", A)
-    if A.shape[0] != A.shape[1]:
-        raise ValidationError("A", f"expected a square matrix, got shape {A.shape}")
+    A = square_matrix("A", A)
     n = A.shape[0]
     if not isinstance(X, Polytope):
         raise ValidationError("X", f"expected a Polytope, got {type(X).__name__}")
@@ -857,9 +855,7 @@ def terminal_set(A: ArrayLike, B: ArrayLike, K: ArrayLike, state_constraints: Po
     ValidationError
         Shapes; ``A + B K`` not Schur stable (field ``K``).
     """
-    A = as_matrix("A", A)
-    if A.shape[0] != A.shape[1]:
-        raise ValidationError("A", f"expected a square matrix, got shape {A.shape}")
+    A = square_matrix("A", A)
     n = A.shape[0]
     B = as_matrix("B", B, rows=n)
     K = as_matrix("K", K, rows=B.shape[1], cols=n)

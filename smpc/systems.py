@@ -20,7 +20,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
-from smpc.validation import as_matrix, positive_int, real_scalar
+from smpc.validation import as_matrix, positive_int, real_scalar, square_matrix
 
 __all__ = ["LTISystem", "IntegralAugmentation", "augment_integral", "zoh_discretize"]
 
@@ -71,9 +71,7 @@ class LTISystem:
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        A = as_matrix("A", self.A)
-        if A.shape[0] != A.shape[1]:
-            raise ValidationError("A", f"expected a square matrix, got shape {A.shape}")
+        A = square_matrix("A", self.A)
         n = A.shape[0]
         if n == 0:
             raise ValidationError("A", "the system needs at least one state")

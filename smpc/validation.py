@@ -39,6 +39,14 @@ def as_matrix(name: str, value: ArrayLike, *, rows: int | None = None, cols: int
     return arr
 
 
+def square_matrix(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    """:func:`as_matrix` that also requires a square shape (a state matrix ``A``)."""
+    M = as_matrix(name, value)
+    if M.shape[0] != M.shape[1]:
+        raise ValidationError(name, f"expected a square matrix, got shape {M.shape}")
+    return M
+
+
 def as_vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
     """Return ``value`` as a finite float vector of length ``size`` (any shape with that many entries)."""
     try:

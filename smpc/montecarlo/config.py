@@ -76,6 +76,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from smpc.errors import ValidationError
+from smpc.validation import real_scalar, square_matrix
 
 __all__ = [
     "NoiseSpec",
@@ -110,16 +111,7 @@ def _check_keys(path: str, table: Mapping[str, Any], allowed: tuple[str, ...], r
 
 
 def _float(path: str, value: Any, *, positive: bool = False, nonnegative: bool = False, allow_inf: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValidationError(path, f"expected a number, got {value!r}")
-    v = float(value)
-    if math.isnan(v) or (math.isinf(v) and not allow_inf):
-        raise ValidationError(path, f"expected a finite number, got {v}")
-    if positive and not v > 0:
-        raise ValidationError(path, f"must be > 0, got {v}")
-    if nonnegative and not v >= 0:
-        raise ValidationError(path, f"must be >= 0, got {v}")
-    return v
+    return real_scalar(path, value, positive=positive, nonnegative=nonnegative, allow_inf=allow_inf)
 
 
 def _int(path: str, value: Any, *, minimum: int = 0) -> int:
@@ -153,9 +145,7 @@ def _matrix(path: str, value: Any) -> tuple[tuple[float, ...], ...]:
 
 
 def _psd(path: str, rows: tuple[tuple[float, ...], ...]) -> None:
-    M = np.array(rows)
-    if M.shape[0] != M.shape[1]:
-        raise ValidationError(path, f"expected a square matrix, got shape {M.shape}")
+    M = square_matrix(path, rows)
     if not np.allclose(M, M.T, atol=1e-12 * max(1.0, float(np.abs(M).max()))):
         raise ValidationError(path, "expected a symmetric matrix")
     if np.linalg.eigvalsh(0.5 * (M + M.T)).min() < -1e-12 * max(1.0, float(np.abs(M).max())):

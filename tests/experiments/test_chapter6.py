@@ -42,10 +42,10 @@ def test_json_interface(study: tuple[Path, dict]) -> None:
 
 
 def test_smpc_keeps_its_first_input_bound(study: tuple[Path, dict]) -> None:
-    """u(t) is deterministic and bounded by 0.124 unless Algorithm 1 reached code 6."""
+    """u(t) is deterministic and bounded by 0.124 except at steps where Algorithm 1 reached code 6
+    (the constraint on u(t) removed): the exceedances are at most the code-6 steps."""
     _, doc = study
-    if doc["exit_code_counts"]["smpc"]["6"] == 0:
-        assert doc["controllers"]["smpc"]["input_bound_exceeded_steps"] == 0
+    assert doc["controllers"]["smpc"]["input_bound_exceeded_steps"] <= doc["exit_code_counts"]["smpc"]["6"]
 
 
 def test_resume_reuses_finished_runs(study: tuple[Path, dict]) -> None:
