@@ -21,11 +21,13 @@ library-withheld cases and the median held-out shrink of correct verdicts.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -270,37 +272,89 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
             "seconds_generate": t1 - t0, "seconds_diagnose": t2 - t1}
 
 
-def _run_case_star(args: tuple[BenchmarkCase, ExperimentConfig, GapConfig]) -> dict[str, Any]:
-    return run_case(*args)
+def _digest(cfg: ExperimentConfig, gap_cfg: GapConfig) -> str:
+    """Hash of everything a case's result depends on besides the case itself."""
+    blob = json.dumps({"experiment": asdict(cfg), "gap": asdict(gap_cfg),
+                       "magnitudes": {k: list(v) for k, v in MAGNITUDES.items()}}, sort_keys=True, default=float)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _case_file(store: Path, case: BenchmarkCase) -> Path:
+    return store / (case.name.replace("/", "__").replace(":", "_") + ".json")
+
+
+def _load_finished(store: Path | None, case: BenchmarkCase, digest: str) -> dict[str, Any] | None:
+    if store is None:
+        return None
+    f = _case_file(store, case)
+    if not f.exists():
+        return None
+    try:
+        rec = json.loads(f.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+    same_case = rec.get("case") == json.loads(json.dumps(asdict(case), default=float))
+    return rec["result"] if rec.get("digest") == digest and same_case else None
+
+
+def _save_finished(store: Path, case: BenchmarkCase, digest: str, result: dict[str, Any]) -> None:
+    """Write one finished case atomically (a kill leaves either the whole file or none)."""
+    store.mkdir(parents=True, exist_ok=True)
+    f = _case_file(store, case)
+    fd, tmp = tempfile.mkstemp(dir=store, prefix=".tmp_", suffix=".json")
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        json.dump({"digest": digest, "case": asdict(case), "result": result}, fh, default=float)
+    os.replace(tmp, f)
 
 
 def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = ExperimentConfig(),
                   gap_cfg: GapConfig = GapConfig(), *, workers: int = 1,
-                  progress: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+                  progress: Callable[[dict[str, Any]], None] | None = None,
+                  store: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """Run every case (``workers`` processes) and summarise.
+
+    Parameters
+    ----------
+    store : path, optional
+        Directory where each finished case is written as it completes (one JSON file per case, written
+        atomically, tagged with the configuration's digest). Cases already there under the same
+        configuration are not recomputed, so an interrupted benchmark resumes where it stopped.
 
     Returns
     -------
     dict
         ``cases`` (one dict per case), ``confusion`` (expected -> verdict -> count), ``labels``,
         ``top1_accuracy`` (effect cases), ``none_correct`` / ``none_total``, ``withheld_unexplained`` /
-        ``withheld_wrong_effect`` / ``withheld_total``, ``median_shrink_correct``, ``seconds``, ``config``.
+        ``withheld_wrong_effect`` / ``withheld_total``, ``median_shrink_correct``, ``seconds``, ``config``,
+        ``resumed`` (cases taken from ``store``).
     """
     t0 = time.perf_counter()
-    results: list[dict[str, Any]] = []
-    jobs = [(c, cfg, gap_cfg) for c in cases]
-    if workers > 1:
+    sdir = Path(store) if store is not None else None
+    digest = _digest(cfg, gap_cfg)
+    done: dict[int, dict[str, Any]] = {}
+    for i, c in enumerate(cases):
+        r = _load_finished(sdir, c, digest)
+        if r is not None:
+            done[i] = r
+    resumed = len(done)
+    todo = [i for i in range(len(cases)) if i not in done]
+
+    def finish(i: int, r: dict[str, Any]) -> None:
+        done[i] = r
+        if sdir is not None:
+            _save_finished(sdir, cases[i], digest, r)
+        if progress:
+            progress(r)
+
+    if workers > 1 and len(todo) > 1:
         with ProcessPoolExecutor(max_workers=workers) as ex:
-            for r in ex.map(_run_case_star, jobs):
-                results.append(r)
-                if progress:
-                    progress(r)
+            futs = {ex.submit(run_case, cases[i], cfg, gap_cfg): i for i in todo}
+            for fut in as_completed(futs):
+                finish(futs[fut], fut.result())
     else:
-        for j in jobs:
-            r = _run_case_star(j)
-            results.append(r)
-            if progress:
-                progress(r)
+        for i in todo:
+            finish(i, run_case(cases[i], cfg, gap_cfg))
+    results = [done[i] for i in range(len(cases))]
     labels = list(EFFECT_TYPES) + ["none", "unexplained"]
     conf: dict[str, dict[str, int]] = {e: {v: 0 for v in labels} for e in labels}
     for r in results:
@@ -319,7 +373,8 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
         "withheld_wrong_effect": sum(r["verdict"] not in ("unexplained", "none") for r in wh),
         "withheld_total": len(wh),
         "median_shrink_correct": float(np.median(shr)) if shr else None,
-        "seconds": time.perf_counter() - t0,
+        "seconds": time.perf_counter() - t0, "resumed": resumed,
+        "seconds_cases": float(sum(r["seconds_generate"] + r["seconds_diagnose"] for r in results)),
         "config": {"experiment": asdict(cfg), "gap": asdict(gap_cfg), "magnitudes": {k: list(v) for k, v in MAGNITUDES.items()}},
     }
 

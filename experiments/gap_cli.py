@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 __all__ = ["register", "cmd_diagnose", "cmd_benchmark"]
@@ -76,15 +77,23 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     else:
         cases = benchmark_cases(effects=effects)
 
+    t_start = time.monotonic()
+    count = [0]
+
     def show(r: dict) -> None:
+        count[0] += 1
         if not args.quiet:
-            print(f"{r['case']:<34} expected {r['expected']:<20} verdict {r['verdict']:<20} "
-                  f"{'ok ' if r['correct'] else 'BAD'} ({r['seconds_diagnose']:.0f} s)", flush=True)
+            el = time.monotonic() - t_start
+            eta = el / count[0] * (len(cases) - count[0])  # upper bound when cases were resumed
+            print(f"[{count[0]}/{len(cases)} ETA {eta / 60:.0f} min] {r['case']:<34} expected {r['expected']:<20} "
+                  f"verdict {r['verdict']:<20} {'ok ' if r['correct'] else 'BAD'} ({r['seconds_diagnose']:.0f} s)",
+                  flush=True)
 
     from smpc.gap import GapConfig
 
     # forward selection screens one further candidate per step here (the cases hold one effect each)
-    summary = run_benchmark(cases, gap_cfg=GapConfig(screen_top=1), workers=args.workers, progress=show)
+    summary = run_benchmark(cases, gap_cfg=GapConfig(screen_top=1), workers=args.workers, progress=show,
+                            store=args.store)
     summary["versions"] = versions()
     print(format_benchmark(summary))
     if args.json:
@@ -126,4 +135,6 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     bm.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default: %(default)s)")
     bm.add_argument("--json", default=None, metavar="OUT.json", help="write the summary and every case as JSON")
     bm.add_argument("--quiet", action="store_true", help="no per-case lines")
+    bm.add_argument("--store", default=None, metavar="DIR",
+                    help="keep each finished case in DIR; a rerun with the same configuration resumes there")
     bm.set_defaults(func=cmd_benchmark)

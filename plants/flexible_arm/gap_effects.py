@@ -223,6 +223,7 @@ class ArmGapFamily:
         self._inputs: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
         self._modal_rigs: dict[tuple[str, ...], VirtualRig] = {}
         self._disc: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+        self._lin: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
 
     # ------------------------------------------------------------------ parameters -> effects
     def effect_objects(self, theta: NDArray[np.float64]) -> list[Effect]:
@@ -437,11 +438,13 @@ class ArmGapFamily:
 
     def simulate_segments(self, theta: NDArray[np.float64], data: GapData, starts: NDArray[np.int64], length: int,
                           x0: NDArray[np.float64], *, linearize: bool = False,
-                          return_state: bool = False) -> Any:
+                          return_state: bool = False, stepped: bool = False) -> Any:
         """Batch simulation of segments (see :meth:`smpc.gap.family.ModelFamily.simulate_segments`).
 
         Outputs ``[theta (rad), w_tip (m)]`` as the sensors read them (scale, offset, backlash play);
         with ``return_state`` also the state after the last sample's step, shape (B, n).
+        A linear configuration is evaluated in closed form (:meth:`_linear_segments`);
+        ``stepped=True`` forces the sample-by-sample recurrence (the reference it is tested against).
         """
         c = self._config(theta)
         fric = None if linearize else c.friction
@@ -456,40 +459,11 @@ class ArmGapFamily:
         starts = np.asarray(starts, dtype=np.int64)
         Bn = starts.size
         X = np.array(x0, dtype=float).reshape(Bn, n)
-        Y = np.empty((Bn, length, 2))
-        th_row, wg_row, vel = c.th_row, c.wg_row, c.vel_row
-        if soft is not None:
-            eps, wref, g1, w1sq, _ = soft
-        if fric is not None:
-            tau_c, tau_s = fric
-            b = float(vel @ Bd)
-            stuck = np.abs(X @ vel) < _V_STICK
-        for i in range(length):
-            k = starts + i
-            Y[:, i, 0] = X @ th_row
-            Y[:, i, 1] = X @ wg_row
-            for j in range(nsub):
-                Xn = X @ AdT
-                for vec, arr in mats[j]:
-                    Xn += np.outer(arr[k], vec)
-                if soft is not None:
-                    d1 = 0.5 * (X[:, 1] + Xn[:, 1])  # midpoint of the linear step: second order
-                    r2 = (g1 * d1 / wref) ** 2
-                    Xn += np.outer(w1sq * d1 * eps * r2 / (1.0 + r2), Ed)
-                if fric is not None:
-                    v_prev = X @ vel
-                    v_star = Xn @ vel
-                    hold = v_star / b
-                    sgn_prev = np.sign(v_prev)
-                    v_end_slip = v_star - b * tau_c * sgn_prev
-                    crossing = (~stuck) & ((np.sign(v_end_slip) != sgn_prev) | (sgn_prev == 0))
-                    can_hold = np.abs(hold) <= tau_s
-                    stick = (stuck | crossing) & can_hold
-                    direction = np.where(stuck | crossing, np.sign(hold), sgn_prev)
-                    tf = np.where(stick, hold, tau_c * direction)
-                    Xn -= np.outer(tf, Bd)
-                    stuck = stick
-                X = Xn
+        if fric is None and soft is None and not stepped:  # linear: closed form, no loop over time
+            Y, X = self._linear_segments(c, Ad, mats[0], starts, length, X, (id(c), round(h, 15), tuple(
+                part for part, _ in mats_v[0])))
+        else:
+            Y, X = self._stepped_segments(c, Ad, Bd, AdT, mats, Ed, fric, soft, nsub, starts, length, X)
         sc0, sc1 = c.scale
         of0, of1 = c.offset
         if c.backlash is not None:
@@ -498,6 +472,107 @@ class ArmGapFamily:
         Y[:, :, 0] = sc0 * Y[:, :, 0] + of0
         Y[:, :, 1] = sc1 * Y[:, :, 1] + of1
         return (Y, X) if return_state else Y
+
+    def _linear_segments(self, c: _Config, Ad: NDArray[np.float64], terms: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
+                         starts: NDArray[np.int64], length: int, X0: NDArray[np.float64],
+                         key: tuple[Any, ...]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Segments of a linear configuration in closed form (one sub-step per sample).
+
+        ``x(i) = Ad^i x0 + sum_{l<i} Ad^(i-1-l) sum_t b_t a_t(k+l)``, so the outputs are
+        ``C Ad^i x0`` (observability powers) plus a Toeplitz product of each input term with its
+        Markov parameters ``C Ad^j b_t``; the end state uses ``Ad^L`` and ``Ad^(L-1-l) b_t``. Equal
+        to the sample-by-sample recurrence of :meth:`_stepped_segments` up to rounding (tested).
+
+        Returns
+        -------
+        Y : (B, length, 2) array
+            Unscaled sensor outputs (theta, w_gauge).
+        X : (B, n) array
+            State after the last sample's step.
+        """
+        L = int(length)
+        ck = key + (L,)
+        hit = self._lin.get(ck)
+        if hit is not None and hit[0] is c:
+            CAm, AL, toe, ends = hit[1]
+        else:
+            n = c.n
+            C = np.vstack([c.th_row, c.wg_row])  # (2, n)
+            pw = np.empty((L + 1, n, n))  # Ad^0 .. Ad^L
+            pw[0] = np.eye(n)
+            for i in range(1, L + 1):
+                pw[i] = Ad @ pw[i - 1]
+            CA = np.einsum("pn,inm->ipm", C, pw[:L])  # (L, 2, n)
+            CAm = np.ascontiguousarray(CA.transpose(2, 0, 1).reshape(n, 2 * L))  # x0 -> (i, p)
+            AL = pw[L]
+            toe, ends = [], []
+            ii, ll = np.meshgrid(np.arange(L), np.arange(L), indexing="ij")
+            lag = ii - 1 - ll
+            for vec, _arr in terms:
+                mk = CA @ vec  # (L, 2): C Ad^j b
+                T = np.where((lag >= 0)[:, :, None], mk[np.clip(lag, 0, L - 1)], 0.0)  # (i, l, p)
+                toe.append(np.ascontiguousarray(T.transpose(1, 0, 2).reshape(L, 2 * L)))  # a(l) -> (i, p)
+                ends.append(np.einsum("inm,m->in", pw[L - 1::-1][:L], vec))  # (L, n): Ad^(L-1-l) b
+            self._lin[ck] = (c, (CAm, AL, toe, ends))
+            if len(self._lin) > 64:
+                self._lin.popitem(last=False)
+        # the forced response depends on the segment start only: computed once per distinct start
+        # (callers tile the starts for finite-difference perturbations of the initial state)
+        us, inv = np.unique(starts, return_inverse=True)
+        idx = us[:, None] + np.arange(L)[None, :]
+        Yf = np.zeros((us.size, 2 * L))
+        Xf = np.zeros((us.size, X0.shape[1]))
+        for (vec, arr), T, E in zip(terms, toe, ends):
+            Ub = arr[idx]  # (S, L)
+            Yf += Ub @ T
+            Xf += Ub @ E
+        Y = (X0 @ CAm + Yf[inv]).reshape(-1, L, 2)
+        Xe = X0 @ AL.T + Xf[inv]
+        return Y, Xe
+
+    def _stepped_segments(self, c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.float64], AdT: NDArray[np.float64],
+                          mats: Sequence[Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]]],
+                          Ed: NDArray[np.float64] | None, fric: Any, soft: Any, nsub: int, starts: NDArray[np.int64],
+                          length: int, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Segments stepped sample by sample (``nsub`` sub-steps), with friction and softening when present."""
+        Bn = starts.size
+        Y = np.empty((Bn, length, 2))
+        Cm = np.column_stack([c.th_row, c.wg_row])  # (n, 2)
+        vel = c.vel_row
+        # forced increment of each sub-step for every sample of the log, (K, n): one gather per step
+        forced = [sum((arr[:, None] * vec[None, :] for vec, arr in mats[j]), np.zeros((mats[j][0][1].size, c.n)))
+                  if mats[j] else None for j in range(nsub)]
+        if soft is not None:
+            eps, wref, g1, w1sq, _ = soft
+        if fric is not None:
+            tau_c, tau_s = fric
+            b = float(vel @ Bd)
+            v = X @ vel
+            stuck = np.abs(v) < _V_STICK
+        for i in range(length):
+            k = starts + i
+            Y[:, i, :] = X @ Cm
+            for j in range(nsub):
+                Xn = X @ AdT
+                if forced[j] is not None:
+                    Xn += forced[j][k]
+                if soft is not None:
+                    d1 = 0.5 * (X[:, 1] + Xn[:, 1])  # midpoint of the linear step: second order
+                    r2 = (g1 * d1 / wref) ** 2
+                    Xn += (w1sq * d1 * eps * r2 / (1.0 + r2))[:, None] * Ed[None, :]
+                if fric is not None:
+                    v_star = Xn @ vel
+                    hold = v_star / b
+                    sgn_prev = np.sign(v)
+                    crossing = (~stuck) & ((np.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
+                    sc = stuck | crossing
+                    stick = sc & (np.abs(hold) <= tau_s)
+                    tf = np.where(stick, hold, tau_c * np.where(sc, np.sign(hold), sgn_prev))
+                    Xn -= tf[:, None] * Bd[None, :]
+                    v = v_star - b * tf
+                    stuck = stick
+                X = Xn
+        return Y, X
 
 
 class ArmCandidateLibrary:

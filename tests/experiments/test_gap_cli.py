@@ -68,3 +68,27 @@ def test_benchmark_command_is_registered() -> None:
     # reason: the group has both commands with their options
     args = _parser().parse_args(["gap", "benchmark", "--quick", "--workers", "1"])
     assert args.quick is True and args.workers == 1 and callable(args.func)
+
+
+def test_benchmark_store_resumes_without_recomputing(tmp_path: Path) -> None:
+    # reason: finished cases are stored atomically and never recomputed under the same configuration; a case
+    # file from another configuration (different digest) is recomputed
+    from experiments.gap_benchmark import BenchmarkCase, run_benchmark
+    from smpc.gap import GapConfig
+
+    cfg = ExperimentConfig(duration_s=1.0)
+    gcfg = GapConfig(screen_top=1, max_nfev=5)
+    lib = ("sensor_offset", "torque_gain")
+    cases = [BenchmarkCase("sensor_offset/m1/s1", "sensor_offset", {"theta": 0.0, "w_tip": -1.5e-3}, 2001, lib,
+                           "sensor_offset", "effect"),
+             BenchmarkCase("none/s1", None, {}, 500, lib, "none", "none")]
+    first = run_benchmark(cases, cfg, gcfg, store=tmp_path)
+    assert first["resumed"] == 0
+    assert sorted(p.name for p in tmp_path.glob("*.json")) == ["none__s1.json", "sensor_offset__m1__s1.json"]
+    second = run_benchmark(cases, cfg, gcfg, store=tmp_path)
+    assert second["resumed"] == 2
+    assert [r["verdict"] for r in second["cases"]] == [r["verdict"] for r in first["cases"]]
+    assert second["cases"][0]["gap_before"] == first["cases"][0]["gap_before"]
+    # another configuration: nothing reused
+    third = run_benchmark(cases[1:], ExperimentConfig(duration_s=1.0, w_noise_V=3e-3), gcfg, store=tmp_path)
+    assert third["resumed"] == 0

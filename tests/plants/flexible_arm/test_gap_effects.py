@@ -68,3 +68,28 @@ def test_unknown_effect_and_base_are_refused_with_the_field() -> None:
         ArmCandidateLibrary(effect_ids=["gremlins"])
     with pytest.raises(ValidationError, match="^base"):
         ArmCandidateLibrary(base="exact")
+
+
+@pytest.mark.parametrize("effects,theta_of", [
+    ((), lambda fam: fam.initial),
+    (("time_delay",), lambda fam: np.array([0.0047])),           # fractional delay: two-part hold
+    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -1e-3])),
+    (("second_mode", "torque_gain"), lambda fam: fam.initial * 1.02),
+    (("torsional_mode", "cable_spring"), lambda fam: fam.initial),
+], ids=["base", "delay", "backlash+offset", "second_mode+gain", "torsional+cable"])
+def test_linear_closed_form_equals_the_recurrence(effects: tuple[str, ...], theta_of) -> None:
+    # reason: the closed form (observability powers + Toeplitz of Markov parameters) is an exact rewrite of the
+    # sample-by-sample recurrence; outputs and end states agree to rounding (1e-9 of their scale)
+    d = gap_data_from_log(make_experiment("steps_chirp", [], 3, CFG), "sc")
+    fam = ArmCandidateLibrary().family(effects)
+    theta = theta_of(fam)
+    assert fam.is_linear(theta)
+    n = fam.n_states(theta)
+    rng = np.random.default_rng(0)
+    starts = np.array([0, 37, 400, d.K - 120])
+    x0 = rng.normal(size=(starts.size, n)) * fam.state_scale(theta)
+    Yc, Xc = fam.simulate_segments(theta, d, starts, 120, x0, return_state=True)
+    Ys, Xs = fam.simulate_segments(theta, d, starts, 120, x0, return_state=True, stepped=True)
+    assert np.max(np.abs(Yc - Ys)) <= 1e-9 * max(1.0, np.max(np.abs(Ys)))
+    for j in range(n):
+        assert np.max(np.abs(Xc[:, j] - Xs[:, j])) <= 1e-9 * max(1e-12, np.max(np.abs(Xs[:, j])))
