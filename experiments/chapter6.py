@@ -310,3 +310,14 @@ def smpc_qp_controller(params: dict[str, Any], system: Any, study: Any) -> Any:
     W = np.atleast_2d(np.asarray(params.get("W", [4e-4]), dtype=float))
     return TightenedSMPC(system, W, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),
                          _study_constraints(study, n, m), cfg)
+
+
+def smpc_qp_c_controller(params: dict[str, Any], system: Any, study: Any) -> Any:
+    """Monte Carlo factory: :func:`smpc_qp_controller` answered by its compiled C ladder.
+
+    (:class:`experiments.compiled_qp.CompiledTightenedSMPC`; same parameters; the ``backend``
+    parameter is ignored.)
+    """
+    from experiments.compiled_qp import CompiledTightenedSMPC
+
+    return CompiledTightenedSMPC(smpc_qp_controller(params, system, study))

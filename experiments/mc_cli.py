@@ -2,7 +2,7 @@
 
 Wired into :mod:`experiments.cli` with :func:`register`::
 
-    smpc mc run STUDY|FILE --runs R [--seed S] --out DIR [--runner auto|serial|jax|process|dask]
+    smpc mc run STUDY|FILE --runs R [--seed S] --out DIR [--runner auto|serial|jax|batch|process|dask]
                 [--workers N] [--scheduler ADDRESS] [--chunk-size N] [--set KEY=VALUE ...]
                 [--report] [--quiet]
     smpc mc report DIR
@@ -141,10 +141,10 @@ def register(subparsers: Any) -> None:
     run.add_argument("--runs", type=int, default=None, metavar="R", help="number of runs (default: the study's)")
     run.add_argument("--seed", type=int, default=None, metavar="S", help="root seed of SeedSequence (default: the study's)")
     run.add_argument("--out", default=None, metavar="DIR", help="study directory (default: outputs/mc/STUDY)")
-    run.add_argument("--runner", default="auto", choices=["auto", "serial", "jax", "process", "dask"],
-                     help="auto: JAX for fixed linear laws, else process pool with --workers > 1, else serial "
-                          "(default: %(default)s)")
-    run.add_argument("--workers", type=int, default=None, metavar="N", help="processes of the process-pool runner")
+    run.add_argument("--runner", default="auto", choices=["auto", "serial", "jax", "batch", "process", "dask"],
+                     help="auto: JAX for fixed linear laws, batch for controllers with a batch policy (the compiled "
+                          "QP), else process pool with --workers > 1, else serial (default: %(default)s)")
+    run.add_argument("--workers", type=int, default=None, metavar="N", help="processes of the process-pool and batch runners")
     run.add_argument("--scheduler", default=None, metavar="ADDRESS",
                      help="Dask scheduler address (tcp://host:8786): run on that cluster (needs dask, distributed)")
     run.add_argument("--chunk-size", type=int, default=None, metavar="N", help="runs per task / per JAX batch")

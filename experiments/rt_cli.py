@@ -5,13 +5,20 @@
     smpc rt build [--config FILE] --out DIR [--no-compile]
     smpc rt rig-server [--host 127.0.0.1] [--port 5600] [--params NAME] [--effects ID ...]
                        [--Ts 0.02] [--W 4e-4] [--seed 0] [--duration S] [--quiet]
+    smpc rt bench [--states N] [--repeats R] [--seed S] [--native-solves N] [--json FILE]
+    smpc rt run [--rig inprocess|udp] [--host H] [--port P] [--primary none|sdp] [--fallback c|python]
+                [--bundle DIR] [--duration S] [--Ts S] [--budget S] [--log FILE] [--theta0 RAD]
+                [--rt-priority P] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+import tempfile
+from pathlib import Path
 from typing import Any
 
 __all__ = ["register"]
@@ -56,9 +63,118 @@ def _rig_server(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from experiments.rt_bench import format_table, run_bench
+    from rt.binding import BuildError
+    from smpc.errors import ValidationError
+
+    try:
+        out = run_bench(args.states, seed=args.seed, repeats=args.repeats, native_solves=args.native_solves,
+                        progress=None if args.quiet else (lambda m: print(m, file=sys.stderr)))
+    except ValidationError as exc:
+        print(f"smpc rt bench: {exc}", file=sys.stderr)
+        return 2
+    except BuildError as exc:
+        print(f"smpc rt bench: {exc}", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        print(format_table(out), file=sys.stderr)
+    text = json.dumps(out, indent=2)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+def _bundle_problem(bundle: Path) -> Any:
+    """The ProblemConfig recorded in a bundle's bundle.json (ValidationError naming ``bundle``)."""
+    from rt.build import ProblemConfig
+    from smpc.errors import ValidationError
+
+    info = bundle / "bundle.json"
+    if not info.is_file():
+        raise ValidationError("bundle", f"{bundle} has no bundle.json (write it with smpc rt build)")
+    prob = json.loads(info.read_text()).get("metadata", {}).get("problem")
+    if not isinstance(prob, dict):
+        raise ValidationError("bundle", f"{info} does not record its problem configuration")
+    try:
+        return ProblemConfig(**prob)
+    except TypeError as exc:
+        raise ValidationError("bundle", f"{info}: {exc}") from exc
+
+
+def _run(args: argparse.Namespace) -> int:
+    from rt.binding import BuildError, CController, compile_shared
+    from rt.build import BuildConfig, ProblemConfig, build_bundle, make_controller
+    from rt.loop import PrimaryWorkerError, make_estimator, run_loop
+    from rt.rig import InProcessRig, RigError, UDPRig
+    from experiments.rt_primaries import Chapter6SDP
+    from smpc.errors import ValidationError
+
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    logdir: tempfile.TemporaryDirectory[str] | None = None
+    try:
+        if args.bundle is not None and args.fallback != "c":
+            raise ValidationError("bundle", "--bundle is the compiled fallback's: use it with --fallback c")
+        if args.bundle is not None:
+            problem = _bundle_problem(Path(args.bundle))
+            if args.Ts is not None and abs(args.Ts - problem.Ts) > 1e-12:
+                raise ValidationError("Ts", f"the bundle was built for Ts = {problem.Ts} s, got --Ts {args.Ts}")
+        else:
+            problem = ProblemConfig(Ts=0.02 if args.Ts is None else args.Ts)
+        Ts = float(problem.Ts)
+        cfg = BuildConfig(problem=problem)
+        tight, _ = make_controller(cfg)
+        if args.fallback == "c":
+            if args.bundle is not None:
+                lib = Path(args.bundle) / "libsmpc_ctrl.so"
+                if not lib.is_file():
+                    lib = compile_shared(args.bundle, Path(tempfile.mkdtemp(prefix="smpc_rt_lib_")) / "libsmpc_ctrl.so")
+            else:
+                tmp = tempfile.TemporaryDirectory(prefix="smpc_rt_run_")
+                build_bundle(cfg, tmp.name, compile=False)
+                lib = compile_shared(tmp.name)
+            fallback: Any = CController(lib)
+        else:
+            fallback = tight
+        primary = Chapter6SDP(Ts=Ts, W=problem.W, theta0=args.theta0) if args.primary == "sdp" else None
+        if args.rig == "udp":
+            rig: Any = UDPRig(args.host, args.port, theta0=args.theta0)
+        else:
+            rig = InProcessRig(theta0=args.theta0, Ts=Ts, W=problem.W, seed=args.seed)
+        if args.log:
+            log = Path(args.log)
+        else:  # the summary alone: the logs go to a temporary directory
+            logdir = tempfile.TemporaryDirectory(prefix="smpc_rt_log_")
+            log = Path(logdir.name) / "run.csv"
+        budget = args.budget if args.budget is not None else 0.6 * Ts
+        r = run_loop(rig, primary, fallback, Ts=Ts, duration=args.duration, budget=budget, log_path=log,
+                     estimator=make_estimator(tight.system, problem.W), primary_worker="process",
+                     rt_priority=args.rt_priority,
+                     metadata={"command": "smpc rt run", "rig": args.rig, "primary": args.primary,
+                               "fallback_kind": args.fallback, "theta0": args.theta0})
+        summary = {**r.summary(), "log": str(r.log_path) if args.log else None,
+                   "timing": str(r.timing_path) if args.log else None, "Ts": Ts, "budget": budget}
+    except ValidationError as exc:
+        print(f"smpc rt run: {exc}", file=sys.stderr)
+        return 2
+    except (BuildError, RigError, PrimaryWorkerError) as exc:
+        print(f"smpc rt run: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for d in (tmp, logdir):
+            if d is not None:
+                d.cleanup()
+    text = json.dumps(summary, indent=2)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    print(text)
+    return 0
+
+
 def register(subparsers: Any) -> None:
     """Add the ``rt`` command group to an argparse ``subparsers`` object."""
-    rt = subparsers.add_parser("rt", help="deploy the SMPC to the rig: C bundle, rig server")
+    rt = subparsers.add_parser("rt", help="deploy the SMPC to the rig: C bundle, rig server, benchmark, loop")
     sub = rt.add_subparsers(dest="rt_command", required=True)
     b = sub.add_parser("build", help="write (and compile) the C bundle of the offline-tightened SMPC")
     b.add_argument("--config", default=None, help="TOML build configuration (default: the arm example of 6.6)")
@@ -76,3 +192,40 @@ def register(subparsers: Any) -> None:
     s.add_argument("--duration", type=float, default=0.0, help="stop after S seconds of a session (0: until BYE)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_rig_server)
+    be = sub.add_parser(
+        "bench", help="time the compiled QP against daqp, piqp and osqp on the same QPs and states",
+        description="Median and p99 solve time [us] of the compiled QP ladder (ours, the C library via ctypes; "
+                    "ours.native: smpc_rt --bench on the same states) against daqp, piqp and osqp (skipped with a "
+                    "note when not installed) on the same QP data and random arm states. max_abs_err = max over "
+                    "the states of |u - u_ref|, u_ref an exact reference solve: the KKT system on the active set "
+                    "of PIQP's answer, certified optimal (PIQP's own solution where the certificate fails, "
+                    "counted in reference.piqp_fallbacks). See experiments/rt_bench.py.")
+    be.add_argument("--states", type=int, default=500, help="random states (default 500)")
+    be.add_argument("--repeats", type=int, default=3, help="solves per state; the fastest counts (default 3)")
+    be.add_argument("--seed", type=int, default=0)
+    be.add_argument("--native-solves", type=int, default=20000, help="smpc_rt --bench solves (0: skip)")
+    be.add_argument("--json", default=None, help="also write the JSON here")
+    be.add_argument("--quiet", action="store_true", help="no progress or table on stderr")
+    be.set_defaults(func=_bench)
+    r = sub.add_parser("run", help="run the Python real-time loop against a rig",
+                       description="The loop of rt/loop.py: the primary (none, or the chapter 6 SDP SMPC in a child "
+                                   "process) guarded by the fallback (the compiled QP, or the Python TightenedSMPC), "
+                                   "on the in-process virtual rig or a rig server over UDP. Prints the JSON summary "
+                                   "(steps, deadline misses, which controller acted how often, jitter quantiles).")
+    r.add_argument("--rig", choices=("inprocess", "udp"), default="inprocess")
+    r.add_argument("--host", default="127.0.0.1", help="rig server address (--rig udp)")
+    r.add_argument("--port", type=int, default=5600, help="rig server port (--rig udp)")
+    r.add_argument("--primary", choices=("none", "sdp"), default="none",
+                   help="sdp: the chapter 6 StochasticMPC in a child process (the process worker)")
+    r.add_argument("--fallback", choices=("c", "python"), default="c",
+                   help="c: the compiled QP (built in a temporary directory unless --bundle); python: TightenedSMPC")
+    r.add_argument("--bundle", default=None, help="a bundle written by smpc rt build (its Ts is used)")
+    r.add_argument("--duration", type=float, default=20.0, help="run length [s] (default 20)")
+    r.add_argument("--Ts", type=float, default=None, help="period [s] (default 0.02, or the bundle's)")
+    r.add_argument("--budget", type=float, default=None, help="the primary's time budget [s] (default 0.6 Ts)")
+    r.add_argument("--log", default=None, help="rig-log CSV (timing CSV and JSON sidecar next to it)")
+    r.add_argument("--theta0", type=float, default=-math.pi / 2, help="initial hub angle [rad] (default -pi/2)")
+    r.add_argument("--seed", type=int, default=0, help="noise seed of the in-process rig")
+    r.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the loop (needs privilege)")
+    r.add_argument("--json", default=None, help="also write the summary here")
+    r.set_defaults(func=_run)

@@ -13,6 +13,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from smpc.errors import SMPCError, ValidationError
 __all__ = ["CFLAGS", "BuildError", "compile_shared", "CStep", "CController", "QP_STATUS_NAMES"]
 
 CFLAGS = ("-O2", "-Wall", "-Wextra", "-Werror", "-std=c11", "-D_POSIX_C_SOURCE=200809L")
-LIB_SOURCES = ("problem_data.c", "smpc_qp.c", "smpc_ctrl.c")
+LIB_SOURCES = ("problem_data.c", "smpc_qp.c", "smpc_ctrl.c", "smpc_batch.c")
 #: smpc_qp.h status codes
 QP_STATUS_NAMES = {0: "optimal", 1: "infeasible", 2: "max_iterations", 3: "nonfinite"}
 
@@ -177,6 +178,82 @@ class CController:
         self._x[:] = xv.tolist()
         self.lib.smpc_solve_state(self._x, ctypes.byref(self._out))
         return self._result()
+
+    def solve_state_timed(self, x: ArrayLike) -> tuple[CStep, float]:
+        """:meth:`solve_state` and the time of the C call alone [s].
+
+        The clock (``time.perf_counter_ns``) brackets only the ctypes call of
+        ``smpc_solve_state`` (argument conversion and the result's copy are outside it), so the
+        figure is the C ladder plus the ctypes call overhead (about 1 us).
+        """
+        xv = np.asarray(x, dtype=float).reshape(-1)
+        if xv.shape != (self.nx,):
+            raise ValidationError("x", f"expected {self.nx} values, got shape {np.shape(x)}")
+        self._x[:] = xv.tolist()
+        fn, xb, ob = self.lib.smpc_solve_state, self._x, ctypes.byref(self._out)
+        t0 = time.perf_counter_ns()
+        fn(xb, ob)
+        dt = time.perf_counter_ns() - t0
+        return self._result(), dt / 1e9
+
+    def solve_state_batch(self, X: ArrayLike, warm: NDArray[np.int32] | None = None
+                          ) -> tuple[NDArray[np.float64], NDArray[np.int32], NDArray[np.int32], NDArray[np.int32]]:
+        """:meth:`solve_state` for many states in one C call (``smpc_solve_state_batch``).
+
+        Parameters
+        ----------
+        X : (nb, nx) array
+            States (any finite or non-finite values; a non-finite row gets the safe answer, exit 8).
+        warm : (nb, warm_width) int32 array, optional
+            One warm start per state (:meth:`new_warm`), updated in place with the active set that
+            solved (``smpc_solve_state_batch_warm``); the answers equal the cold ones to round-off.
+
+        Returns
+        -------
+        U : (nb, nu) array
+            Commands [N m], clamped and finite.
+        exit_code, qp_status, iterations : (nb,) int32 arrays
+            Per state, as in :class:`CStep`.
+        """
+        Xv = np.ascontiguousarray(np.asarray(X, dtype=np.float64))
+        if Xv.ndim != 2 or Xv.shape[1] != self.nx:
+            raise ValidationError("X", f"expected shape (nb, {self.nx}), got {np.shape(X)}")
+        fn = getattr(self.lib, "smpc_solve_state_batch", None)
+        if fn is None:
+            raise BuildError("the library has no smpc_solve_state_batch: rebuild the bundle")
+        nb = Xv.shape[0]
+        U = np.empty((nb, self.nu))
+        code = np.empty(nb, dtype=np.int32)
+        qps = np.empty(nb, dtype=np.int32)
+        its = np.empty(nb, dtype=np.int32)
+        dbl, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+        if warm is None:
+            fn(ctypes.c_int(nb), Xv.ctypes.data_as(dbl), U.ctypes.data_as(dbl), code.ctypes.data_as(ip),
+               qps.ctypes.data_as(ip), its.ctypes.data_as(ip))
+        else:
+            wfn = getattr(self.lib, "smpc_solve_state_batch_warm", None)
+            if wfn is None:
+                raise BuildError("the library has no smpc_solve_state_batch_warm: rebuild the bundle")
+            if (not isinstance(warm, np.ndarray) or warm.dtype != np.int32 or not warm.flags.c_contiguous
+                    or warm.shape != (nb, self.warm_width)):
+                raise ValidationError("warm", f"expected a C-contiguous int32 array of shape ({nb}, {self.warm_width}) "
+                                              "(see new_warm), got "
+                                              f"{getattr(warm, 'dtype', type(warm))} {np.shape(warm)}")
+            wfn(ctypes.c_int(nb), Xv.ctypes.data_as(dbl), warm.ctypes.data_as(ip), U.ctypes.data_as(dbl),
+                code.ctypes.data_as(ip), qps.ctypes.data_as(ip), its.ctypes.data_as(ip))
+        return U, code, qps, its
+
+    @property
+    def warm_width(self) -> int:
+        """Ints per warm-start row (``1 + nv``: the count, then the active rows)."""
+        fn = getattr(self.lib, "smpc_warm_width", None)
+        if fn is None:
+            raise BuildError("the library has no warm start: rebuild the bundle")
+        return int(fn())
+
+    def new_warm(self, nb: int) -> NDArray[np.int32]:
+        """Cold warm-start rows for ``nb`` independent sequences (runs) of :meth:`solve_state_batch`."""
+        return np.zeros((int(nb), self.warm_width), dtype=np.int32)
 
     def step(self, y: ArrayLike, fresh: bool = True) -> CStep:
         """One sample of the full controller (estimate, QP, fallback, clamp, safety)."""

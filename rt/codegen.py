@@ -5,6 +5,7 @@ The bundle written by :func:`generate_bundle` is self-contained C11::
     problem_data.h / .c   dimensions, tolerances and every offline array as static const
     smpc_qp.h / .c        dense Goldfarb-Idnani dual active-set QP solver (static work arrays)
     smpc_ctrl.h / .c      Kalman filter, QP ladder, saturated LQR fallback, clamp, safety
+    smpc_batch.h / .c     the ladder over many states per call (Monte Carlo studies)
     rig_udp.h / .c        the UDP rig protocol of :mod:`rt.protocol` (client side)
     main.c                the real-time loop (clock_nanosleep on absolute deadlines)
     Makefile              ``make`` -> ``smpc_rt`` and ``libsmpc_ctrl.so`` with -O2 -Wall -Wextra -Werror
@@ -43,7 +44,7 @@ from smpc.tightened import TightenedSMPC
 __all__ = ["CodegenOptions", "generate_bundle", "TEMPLATE_DIR", "TEMPLATE_FILES"]
 
 TEMPLATE_DIR = Path(__file__).with_name("templates")
-TEMPLATE_FILES = ("smpc_qp.h", "smpc_qp.c", "smpc_ctrl.h", "smpc_ctrl.c", "rig_udp.h", "rig_udp.c", "main.c", "Makefile")
+TEMPLATE_FILES = ("smpc_qp.h", "smpc_qp.c", "smpc_ctrl.h", "smpc_ctrl.c", "smpc_batch.h", "smpc_batch.c", "rig_udp.h", "rig_udp.c", "main.c", "Makefile")
 
 
 @dataclass(frozen=True)

@@ -7,25 +7,44 @@ arrival of the first measurement minus ``phase_lead``) and the **deadline** ``t_
 2. the :class:`rt.safety.SafetySupervisor` judges it (non-finite / stale / rig lost);
 3. **estimate** (Kalman filter; a bad sample is not used: the estimate is propagated open loop);
 4. the **primary** controller (any :class:`smpc.controllers.Controller`, e.g.
-   :class:`smpc.stochastic.StochasticMPC`) is handed the estimate in a worker thread; meanwhile
-   the **fallback** (the compiled QP through :class:`rt.binding.CController` or
-   :class:`smpc.tightened.TightenedSMPC` in Python) answers in the loop's own thread;
+   :class:`smpc.stochastic.StochasticMPC`) is handed the estimate in its worker (a thread of
+   this process, or a child process, see below); meanwhile the **fallback** (the compiled QP
+   through :class:`rt.binding.CController` or :class:`smpc.tightened.TightenedSMPC` in Python)
+   answers in the loop's own thread;
 5. the primary's answer is used when it arrives by ``t_k + budget`` with a usable status and a
-   finite command; otherwise (late, busy with an earlier sample, exception, unusable status) the
-   fallback acts;
+   finite command; otherwise (late, busy with an earlier sample, exception, unusable status,
+   dead worker) the fallback acts;
 6. the supervisor **clamps** (``|u| <= tau_max``, finite) or imposes the latched safe state (zero
    torque); the command is **written**, then logged.
 
-A primary that is still busy with an earlier sample is not interrupted (Python threads cannot be);
-its late answer is discarded, and by default the primary is ``reset()`` before its next sample,
-because its internal memory (the SDP's stability memory) assumed its own command was applied.
+A primary that is still busy with an earlier sample is not interrupted; its late answer is
+discarded, and by default the primary is ``reset()`` before its next sample, because its internal
+memory (the SDP's stability memory) assumed its own command was applied.
 
-While the loop runs, ``sys.setswitchinterval(switch_interval)`` (1 ms) bounds how long a
-*Python-level* primary can keep the loop's thread waiting; the previous value is restored.
-**Limitation:** a primary whose C extensions hold the GIL (the cvxpy / SDP solve of
-:class:`smpc.stochastic.StochasticMPC`) stalls the loop's thread for as long as they do (up to
-~200 ms measured), and those steps miss their deadline; the thread worker only isolates primaries
-that release the GIL or are pure Python. A process worker is the fix (not implemented).
+Primary workers
+---------------
+``primary_worker="thread"`` (default): ``primary`` is a Controller object and ``step`` runs in a
+daemon thread of this process. While the loop runs, ``sys.setswitchinterval(switch_interval)``
+(1 ms) bounds how long a *Python-level* primary can keep the loop's thread waiting; but a primary
+whose C extensions hold the GIL (the cvxpy / SDP solve of :class:`smpc.stochastic.StochasticMPC`
+holds it for up to ~200 ms) stalls the loop's thread as long as they do and those steps miss
+their deadline. Use the thread worker for primaries that are pure Python or release the GIL.
+
+``primary_worker="process"``: ``primary`` is a **picklable factory** (a zero-argument callable
+returning the Controller, e.g. :class:`experiments.rt_primaries.Chapter6SDP`; SDP problems are not
+picklable, so the controller is built in the child). A child process (``multiprocessing``
+context ``mp_context``, ``"spawn"`` by default, or ``"forkserver"``) builds it, runs ``nice``
+``primary_nice`` (the loop's process keeps the CPU first) and answers over a ``Pipe``: the loop
+sends ``(k, x, reset)``, the child answers ``(k, u, usable, status, exit code, compute time)``
+or the exception's text. :func:`run_loop` waits for the child's "ready" (at most
+``primary_start_timeout``, construction and warm-up are not part of the run) before it starts
+the rig; a factory that raises is reported as :class:`PrimaryWorkerError` with the child's
+traceback. The rules are those of the thread worker: at most one sample in flight, an answer
+after ``t_k + budget`` is discarded (and the primary reset before its next sample); a child that
+dies is counted (``primary_died``) and the fallback answers from then on. The child is stopped
+at the end of the loop and on any error (``stop``, then SIGTERM, then SIGKILL). The loop's
+thread never waits on the child's GIL, so a slow SDP costs the loop nothing but the wait up to
+the budget.
 
 Outputs
 -------
@@ -43,11 +62,15 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
+import pickle
+import signal
 import sys
 import tempfile
 import threading
 import time
+import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
@@ -56,16 +79,24 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rt.rig import Measurement, Rig
-from rt.safety import SAFE_LATCHED, SafetyConfig, SafetySupervisor, describe_flags
-from smpc.errors import ValidationError
+from rt.safety import SAFE_LATCHED, SAFE_NONFINITE, SafetyConfig, SafetySupervisor, describe_flags
+from smpc.errors import SMPCError, ValidationError
 
 __all__ = ["ACTED_PRIMARY", "ACTED_FALLBACK", "ACTED_SAFE", "ACTED_NAMES", "FallbackAnswer", "Fallback", "CFallback",
-           "PyFallback", "as_fallback", "LoopEstimator", "make_estimator", "LoopConfig", "LoopResult", "run_loop"]
+           "PyFallback", "as_fallback", "LoopEstimator", "make_estimator", "LoopConfig", "LoopResult", "run_loop",
+           "PRIMARY_WORKERS", "PrimaryWorkerError", "RemoteStatus", "RemoteStep"]
 
 ACTED_PRIMARY, ACTED_FALLBACK, ACTED_SAFE = 0, 1, 2
 ACTED_NAMES = {ACTED_PRIMARY: "primary", ACTED_FALLBACK: "fallback", ACTED_SAFE: "safe"}
 #: exit codes of the offline-tightened QP that are usable answers (7: saturated LQR, 8: safe state)
 _QP_USABLE_CODES = (0, 1, 3, 4)
+#: where the primary runs (module docstring, "Primary workers")
+PRIMARY_WORKERS = ("thread", "process")
+
+
+class PrimaryWorkerError(SMPCError):
+    """The primary's child process could not be started, or its factory failed there (the message
+    holds the child's traceback)."""
 
 
 # ---------------------------------------------------------------------------------------- fallback adapters
@@ -233,6 +264,8 @@ class LoopConfig:
     phase_lead : float
         ``t_0`` = arrival of the first measurement minus this [s].
     safety : SafetyConfig
+    primary_worker : {"thread", "process"}
+        Where the primary runs (module docstring); ``"process"`` takes a picklable factory.
     """
 
     Ts: float = 0.02
@@ -244,6 +277,7 @@ class LoopConfig:
     reset_primary_after_discard: bool = True
     phase_lead: float = 1e-3
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    primary_worker: str = "thread"
 
     def __post_init__(self) -> None:
         Ts = _positive("Ts", self.Ts)
@@ -262,6 +296,8 @@ class LoopConfig:
             raise ValidationError("phase_lead", f"expected 0 <= phase_lead < Ts, got {self.phase_lead!r}")
         if not isinstance(self.safety, SafetyConfig):
             raise ValidationError("safety", f"expected a SafetyConfig, got {type(self.safety).__name__}")
+        if self.primary_worker not in PRIMARY_WORKERS:
+            raise ValidationError("primary_worker", f"expected one of {list(PRIMARY_WORKERS)}, got {self.primary_worker!r}")
 
     @property
     def steps(self) -> int:
@@ -328,6 +364,10 @@ class LoopResult:
     stop_reason : str
         ``"duration"``, ``"rig_lost"``, ``"interrupted"`` or ``"stopped"``.
     log_path, timing_path : Path
+    primary_worker : str
+        ``"thread"`` or ``"process"`` (``"none"`` without a primary).
+    primary_died : bool
+        The primary's child process died during the run (process worker).
     """
 
     t: NDArray[np.float64]
@@ -363,6 +403,8 @@ class LoopResult:
     stop_reason: str
     log_path: Path
     timing_path: Path
+    primary_worker: str = "thread"
+    primary_died: bool = False
 
     @property
     def fallback_share(self) -> float:
@@ -377,11 +419,15 @@ class LoopResult:
 
         return {"steps": self.steps, "deadline_misses": self.deadline_misses, "primary_steps": self.primary_steps,
                 "fallback_steps": self.fallback_steps, "safe_steps": self.safe_steps,
-                "fallback_share": self.fallback_share, "primary_late": self.primary_late,
+                "fallback_share": self.fallback_share,
+                "stale_steps": int(np.sum(~self.fresh)),
+                "nonfinite_steps": int(np.sum((self.safety & SAFE_NONFINITE) != 0)),
+                "primary_late": self.primary_late,
                 "primary_busy": self.primary_busy, "primary_errors": self.primary_errors,
                 "primary_unusable": self.primary_unusable, "fallback_errors": self.fallback_errors,
                 "latched": self.latched, "latch_reason": describe_flags(self.latch_reason),
-                "stop_reason": self.stop_reason,
+                "stop_reason": self.stop_reason, "primary_worker": self.primary_worker,
+                "primary_died": self.primary_died,
                 "wake_late_us": {"median": _us(q(self.wake_late, 50)), "p99": _us(q(self.wake_late, 99)),
                                  "max": _us(q(self.wake_late, 100))},
                 "compute_us": {"median": _us(q(self.compute, 50)), "p99": _us(q(self.compute, 99)),
@@ -476,6 +522,218 @@ class _PrimaryWorker:
         if timeout > 0:
             self._thread.join(timeout)
 
+    def alive(self) -> bool:
+        """The worker thread is still running (a primary step not finished)."""
+        return self._thread.is_alive()
+
+    dead = False
+
+
+# ---------------------------------------------------------------------------------------- process worker
+@dataclass(frozen=True)
+class RemoteStatus:
+    """The primary's solver status as it crosses the pipe (``name`` of the ``SolverStatus``)."""
+
+    name: str
+    usable: bool
+
+
+@dataclass(frozen=True)
+class RemoteStep:
+    """A primary ``StepResult`` reduced to what the loop uses (picklable, numpy only).
+
+    Attributes
+    ----------
+    u : (m,) array
+        Command [N m].
+    status : RemoteStatus
+    exit_code : int or None
+        Algorithm 1 exit code (None when the controller has none).
+    solve_time : float
+        The controller's own solve time [s].
+    """
+
+    u: NDArray[np.float64]
+    status: RemoteStatus
+    exit_code: int | None
+    solve_time: float
+
+
+class RemotePrimaryError(SMPCError):
+    """An exception raised by the primary in its child process (its type and text)."""
+
+
+def _reduce_step(res: Any) -> RemoteStep:
+    st = getattr(res, "status", None)
+    name = str(getattr(st, "value", getattr(st, "name", st)))
+    code = getattr(res, "exit_code", None)
+    return RemoteStep(np.array(np.asarray(res.u, dtype=float).reshape(-1)),
+                      RemoteStatus(name, bool(getattr(st, "usable", False))), None if code is None else int(code),
+                      float(getattr(res, "solve_time", math.nan)))
+
+
+def _primary_child(conn: Any, factory: Callable[[], Any], nice: int) -> None:
+    """Body of the primary's child process: build, say ready, answer samples until "stop" or EOF."""
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it stops the child
+    except (ValueError, OSError):
+        pass
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+    try:
+        ctrl = factory()
+        if not (hasattr(ctrl, "step") and hasattr(ctrl, "reset")):
+            raise TypeError(f"the factory returned {type(ctrl).__name__}, not a Controller (step, reset)")
+        n_in = int(getattr(ctrl, "n_inputs", -1))
+        ctrl.reset()
+    except BaseException:  # noqa: BLE001 - reported to the parent, which raises
+        try:
+            conn.send(("error", traceback.format_exc()))
+        finally:
+            conn.close()
+        return
+    conn.send(("ready", n_in, type(ctrl).__name__))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return  # the parent is gone
+        if not isinstance(msg, tuple) or not msg or msg[0] != "step":
+            conn.close()
+            return
+        _, k, x, reset = msg
+        payload: RemoteStep | None = None
+        err: str | None = None
+        t0 = time.perf_counter()
+        try:
+            if reset:
+                ctrl.reset()
+            payload = _reduce_step(ctrl.step(x))
+        except Exception as exc:  # noqa: BLE001 - any failure of the primary is the fallback's cue
+            err = f"{type(exc).__name__}: {exc}"
+        dt = time.perf_counter() - t0
+        try:
+            conn.send(("result", k, payload, err, dt))
+        except (BrokenPipeError, OSError):
+            return
+
+
+class _ProcessWorker:
+    """The primary in a child process (module docstring); the interface of :class:`_PrimaryWorker`."""
+
+    def __init__(self, factory: Callable[[], Any], reset_after_discard: bool, *, start_timeout: float,
+                 nice: int, context: str) -> None:
+        if not callable(factory) or (hasattr(factory, "step") and hasattr(factory, "reset")):
+            raise ValidationError("primary", "with primary_worker='process' expected a picklable factory (a callable "
+                                             f"returning the controller, e.g. experiments.rt_primaries.Chapter6SDP), got "
+                                             f"{type(factory).__name__}")
+        try:
+            pickle.dumps(factory)
+        except Exception as exc:  # noqa: BLE001 - any pickling failure
+            raise ValidationError("primary", f"the factory is not picklable ({exc}); use a module-level "
+                                             "function or a dataclass such as experiments.rt_primaries.Chapter6SDP") from exc
+        if context not in ("spawn", "forkserver"):
+            raise ValidationError("mp_context", f"expected 'spawn' or 'forkserver', got {context!r}")
+        self.reset_after_discard = reset_after_discard
+        ctx = multiprocessing.get_context(context)
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._proc = ctx.Process(target=_primary_child, args=(child, factory, int(nice)), name="smpc-primary",
+                                 daemon=True)
+        self._proc.start()
+        child.close()
+        self._busy = False
+        self._consumed = True
+        self._result: tuple[int, Any, BaseException | None, float] | None = None
+        self.dead = False
+        self.solve_times: list[float] = []
+        try:
+            if not self._conn.poll(start_timeout):
+                raise PrimaryWorkerError(f"the primary's process did not report ready within {start_timeout} s "
+                                         "(primary_start_timeout)")
+            try:
+                msg = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                self._proc.join(2.0)
+                raise PrimaryWorkerError(f"the primary's process died while starting (exit code "
+                                         f"{self._proc.exitcode}; a script using the 'spawn' context needs "
+                                         "the `if __name__ == '__main__':` guard)") from exc
+            if msg[0] == "error":
+                raise PrimaryWorkerError(f"the primary's factory failed in the child process:\n{msg[1]}")
+            _, self.n_inputs, self.name = msg
+        except BaseException:
+            self.stop(0.0)
+            raise
+
+    def _recv(self, timeout: float) -> None:
+        """Take one message (waiting at most ``timeout`` s for it)."""
+        try:
+            if not self._conn.poll(max(0.0, timeout)):
+                return
+            msg = self._conn.recv()
+        except (EOFError, OSError):
+            self.dead, self._busy = True, False
+            return
+        if msg[0] == "result":
+            _, k, payload, err, dt = msg
+            self.solve_times.append(float(dt))
+            self._result = (int(k), payload, None if err is None else RemotePrimaryError(err), float(dt))
+            self._consumed = False
+            self._busy = False
+
+    def submit(self, k: int, x: NDArray[np.float64]) -> bool:
+        """Hand sample ``k`` to the child; False when it is busy with an earlier one or dead."""
+        while not self.dead and self._busy and self._conn.poll(0):
+            self._recv(0.0)
+        if self.dead or self._busy:
+            return False
+        reset = self.reset_after_discard and not self._consumed
+        self._result = None
+        try:
+            self._conn.send(("step", int(k), np.array(x, dtype=float), bool(reset)))
+        except (BrokenPipeError, OSError):
+            self.dead = True
+            return False
+        self._busy = True
+        self._consumed = True  # a new job: nothing pending
+        return True
+
+    def wait(self, k: int, deadline_ns: int) -> tuple[Any, BaseException | None, float] | None:
+        """The answer to sample ``k`` if it arrives by ``deadline_ns`` (marked consumed), else None."""
+        while True:
+            r = self._result
+            if r is not None and r[0] == k:
+                self._consumed = True
+                self._result = None
+                return r[1], r[2], r[3]
+            left = (deadline_ns - time.monotonic_ns()) / 1e9
+            if left <= 0 or self.dead:
+                if r is None and self._busy:
+                    self._consumed = False  # its answer will come late: reset before the next sample
+                return None
+            self._recv(left)
+
+    def stop(self, timeout: float = 0.0) -> None:
+        """Ask the child to stop; SIGTERM after ``min(timeout, 1)`` s, SIGKILL after another second."""
+        try:
+            self._conn.send(("stop",))
+        except (BrokenPipeError, OSError):
+            pass
+        self._proc.join(min(max(timeout, 0.05), 1.0))
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(1.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(1.0)
+        self._conn.close()
+
+    def alive(self) -> bool:
+        """The child process is still running."""
+        return self._proc.is_alive()
+
 
 # ---------------------------------------------------------------------------------------- log writer
 def _atomic_json(path: Path, obj: Any) -> None:
@@ -569,8 +827,10 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
              log_path: str | Path, estimator: LoopEstimator, safety: SafetyConfig = SafetyConfig(),
              read_timeout: float | None = None, flush_every: float = 1.0, switch_interval: float | None = 1e-3,
              reset_primary_after_discard: bool = True, phase_lead: float = 1e-3,
-             rt_priority: int | None = None, primary_join_timeout: float = 5.0, metadata: dict[str, Any] | None = None, stop: threading.Event | None = None,
-             on_step: Callable[[int], None] | None = None) -> LoopResult:
+             rt_priority: int | None = None, primary_join_timeout: float = 5.0, metadata: dict[str, Any] | None = None,
+             stop: threading.Event | None = None, on_step: Callable[[int], None] | None = None,
+             primary_worker: str = "thread", primary_start_timeout: float = 300.0, primary_nice: int = 10,
+             mp_context: str = "spawn") -> LoopResult:
     """Run the real-time loop (module docstring) for ``duration`` seconds.
 
     Parameters
@@ -578,8 +838,10 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
     rig : Rig
         :class:`rt.rig.InProcessRig` or :class:`rt.rig.UDPRig` (``start()`` is called here,
         ``close()`` at the end).
-    primary : Controller or None
-        The slow controller (``step(x) -> StepResult``, ``reset()``); None: the fallback alone.
+    primary : Controller, factory or None
+        The slow controller (``step(x) -> StepResult``, ``reset()``); with
+        ``primary_worker="process"`` a picklable zero-argument callable that builds it in the child
+        (:mod:`experiments.rt_primaries`); None: the fallback alone.
     fallback : CController, Controller or Fallback
         The fast law (:func:`as_fallback`).
     Ts, duration, budget, read_timeout, flush_every, switch_interval, reset_primary_after_discard, phase_lead, safety
@@ -602,6 +864,14 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
         Set it to end the run after the current step (``stop_reason = "stopped"``).
     on_step : callable, optional
         ``on_step(k)`` after step ``k`` was written (monitoring, fault injection; keep it short).
+    primary_worker : {"thread", "process"}
+        Where the primary runs (module docstring, "Primary workers").
+    primary_start_timeout : float
+        Process worker: wait this long [s] for the child to build the primary (not part of the run).
+    primary_nice : int
+        Process worker: ``os.nice`` increment of the child (0: none).
+    mp_context : {"spawn", "forkserver"}
+        Process worker: the ``multiprocessing`` start method.
 
     Returns
     -------
@@ -613,18 +883,46 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
         A bad setting (named), a wrong controller type.
     rt.rig.RigError
         The rig did not start.
+    PrimaryWorkerError
+        The primary's child process did not start or its factory raised (process worker).
     """
     cfg = LoopConfig(Ts=Ts, duration=duration, budget=budget, read_timeout=read_timeout, flush_every=flush_every,
                      switch_interval=switch_interval, reset_primary_after_discard=reset_primary_after_discard,
-                     phase_lead=phase_lead, safety=safety)
+                     phase_lead=phase_lead, safety=safety, primary_worker=primary_worker)
     if not isinstance(estimator, LoopEstimator):
         raise ValidationError("estimator", f"expected a LoopEstimator (make_estimator), got {type(estimator).__name__}")
-    if primary is not None and not (hasattr(primary, "step") and hasattr(primary, "reset")):
+    in_process = cfg.primary_worker == "process"
+    if primary is not None and not in_process and not (hasattr(primary, "step") and hasattr(primary, "reset")):
         raise ValidationError("primary", f"expected a Controller (step, reset) or None, got {type(primary).__name__}")
+    _positive("primary_start_timeout", primary_start_timeout)
+    if isinstance(primary_nice, bool) or not isinstance(primary_nice, int) or not 0 <= primary_nice <= 19:
+        raise ValidationError("primary_nice", f"expected an integer 0..19, got {primary_nice!r}")
     fb = as_fallback(fallback)
     m_in = fb.n_inputs
-    if primary is not None and int(getattr(primary, "n_inputs", m_in)) != m_in:
+    if primary is not None and not in_process and int(getattr(primary, "n_inputs", m_in)) != m_in:
         raise ValidationError("primary", f"has {primary.n_inputs} inputs, the fallback {m_in}")
+    worker: _PrimaryWorker | _ProcessWorker | None = None
+    primary_name = None if primary is None else type(primary).__name__
+    if primary is not None and in_process:
+        worker = _ProcessWorker(primary, cfg.reset_primary_after_discard, start_timeout=primary_start_timeout,
+                                nice=primary_nice, context=mp_context)
+        primary_name = str(worker.name)
+        if int(worker.n_inputs) not in (-1, m_in):
+            worker.stop(0.0)
+            raise ValidationError("primary", f"has {worker.n_inputs} inputs, the fallback {m_in}")
+    try:
+        return _run(rig, primary, worker, fb, cfg, estimator, log_path, rt_priority, primary_join_timeout,
+                    metadata, stop, on_step, primary_name)
+    finally:
+        if worker is not None and worker.alive() and in_process:
+            worker.stop(0.0)  # on an error before the loop's own clean-up
+
+
+def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, estimator: LoopEstimator,
+         log_path: str | Path, rt_priority: int | None, primary_join_timeout: float, metadata: dict[str, Any] | None,
+         stop: threading.Event | None, on_step: Callable[[int], None] | None, primary_name: str | None) -> LoopResult:
+    """The body of :func:`run_loop` (arguments validated, the process worker started)."""
+    m_in = fb.n_inputs
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     timing_path = log_path.with_name(log_path.stem + "_timing.csv")
@@ -638,8 +936,8 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
     max_age = cfg.safety.max_age
 
     md: dict[str, Any] = {"Ts": cfg.Ts, "units": {"t": "s", "u": "N m", "theta": "rad", "w_tip": "m"},
-                          "controller": {"primary": None if primary is None else type(primary).__name__,
-                                         "fallback": fb.name},
+                          "controller": {"primary": primary_name, "fallback": fb.name,
+                                         "primary_worker": "none" if primary is None else cfg.primary_worker},
                           "loop": {k: v for k, v in asdict(cfg).items() if k != "safety"},
                           "safety": asdict(cfg.safety), "timing_csv": timing_path.name, "status": "running",
                           **(metadata or {})}
@@ -660,8 +958,8 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
 
     sup = SafetySupervisor(cfg.safety)
     estimator.reset()
-    worker = _PrimaryWorker(primary, cfg.reset_primary_after_discard) if primary is not None else None
-    if primary is not None:
+    if primary is not None and worker is None:
+        worker = _PrimaryWorker(primary, cfg.reset_primary_after_discard)
         primary.reset()
     old_sched = _set_fifo(rt_priority) if rt_priority is not None else None
     md["rt_priority"] = rt_priority if old_sched is not None else False
@@ -798,8 +1096,9 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
         fallback_steps=int(np.sum(acted_a == ACTED_FALLBACK)), safe_steps=int(np.sum(acted_a == ACTED_SAFE)),
         primary_solve_times=np.array(worker.solve_times if worker is not None else [], dtype=float),
         latched=sup.latched, latch_reason=sup.latch_reason, stop_reason=stop_reason, log_path=log_path,
-        timing_path=timing_path, **cnt)
+        timing_path=timing_path, primary_worker="none" if primary is None else cfg.primary_worker,
+        primary_died=bool(worker is not None and worker.dead), **cnt)
     md.update({"status": "complete" if stop_reason == "duration" else stop_reason, "summary": result.summary(),
-               "primary_running_at_end": worker is not None and worker._thread.is_alive()})
+               "primary_running_at_end": worker is not None and worker.alive()})
     _atomic_json(sidecar, md)
     return result

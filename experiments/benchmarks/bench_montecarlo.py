@@ -9,11 +9,14 @@ Cases (the arm of the shipped studies: one mode, Ts = 0.02 s, torque noise W = 4
     seed, as the engine does). Target >= 2e6 steps/s.
 (n) nominal MPC (N = 20, DAQP) as a solver-based reference: plain loop against the process pool
     (``workers`` processes, spawn, one compiled controller per worker; start-up included).
-(b) the offline-tightened QP SMPC and (c) the SDP SMPC via Algorithm 1: run when a controller
-    kind ``--qp-kind`` / ``--sdp-kind`` is registered with :mod:`smpc.montecarlo.registry` (its
-    parameters from the ``chapter6`` study when that exists, else ``--qp-params``/``--sdp-params``
-    JSON); skipped with a message otherwise. Targets: (b) >= 1e5 steps/s, (c) 100 runs x 250 steps
-    in < 15 min.
+(b) the offline-tightened QP SMPC (chapter 6 weights, probabilities and noise): the plain loop
+    with the Python controller and DAQP (baseline), the plain loop with the compiled C ladder
+    (``smpc_qp_c``, one ctypes call per step), and the engine's ``batch`` runner (one C call per time
+    step for a group of runs) in 1 and ``--workers`` processes, end to end. Target >= 1e5 steps/s.
+(c) the SDP SMPC via Algorithm 1: the plain loop against the process pool. Target: 100 runs x 250
+    steps in < 15 min.
+    Parameters come from the ``chapter6`` study unless ``--qp-params`` / ``--sdp-params`` (JSON) are
+    given; a case whose controller kind is not registered is skipped with a message.
 
 ``--cores N`` pins the process to the first N CPUs (before JAX starts) so the figures are for N
 cores. Each timing is repeated ``--repeats`` times; the best and the median are printed (the
@@ -70,13 +73,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jax-runs", type=int, default=8192, help="runs per JAX batch")
     ap.add_argument("--mpc-runs", type=int, default=8, help="runs of the nominal MPC case (0: skip)")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--qp-kind", default="smpc_qp", help="controller kind of the offline-tightened QP SMPC")
+    ap.add_argument("--qp-kind", default="smpc_qp", help="controller kind of the offline-tightened QP SMPC (Python)")
+    ap.add_argument("--qp-c-kind", default="smpc_qp_c", help="the same controller through the compiled C ladder")
+    ap.add_argument("--qp-runs", type=int, default=2048, help="runs of the batch-runner timings of (b)")
     ap.add_argument("--sdp-kind", default="smpc_sdp", help="controller kind of the SDP SMPC (Algorithm 1)")
     ap.add_argument("--qp-params", default=None, help="JSON parameters of --qp-kind (default: from the chapter6 study)")
     ap.add_argument("--sdp-params", default=None, help="JSON parameters of --sdp-kind (default: from the chapter6 study)")
     ap.add_argument("--sdp-runs", type=int, default=2, help="runs timed for (c)")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the figures as JSON")
+    ap.add_argument("--cases", default="a,n,b,c", help="comma-separated subset of a,n,b,c (default: all)")
     args = ap.parse_args(argv)
+    cases = {c.strip() for c in args.cases.split(",")}
     where = _pin(args.cores or None)
 
     import numpy as np
@@ -107,47 +114,48 @@ def main(argv: list[str] | None = None) -> int:
     s = model.system
     n, q, p = s.n_states, s.n_disturbances, s.n_outputs
 
-    def plain() -> int:
-        for i in range(args.plain_runs):
-            seed = run_seed(study.seed, i)
-            simulate_run(loop, draw_run_inputs(study, i, seed, n, q, p), seed)
-        return args.plain_runs * args.steps
+    if "a" in cases:
+        def plain() -> int:
+            for i in range(args.plain_runs):
+                seed = run_seed(study.seed, i)
+                simulate_run(loop, draw_run_inputs(study, i, seed, n, q, p), seed)
+            return args.plain_runs * args.steps
 
-    pb, pm, _ = _repeat(plain, args.repeats)
-    print(f"(a) plain numpy loop      : best {pb:11.4g} steps/s, median {pm:11.4g}  ({args.plain_runs} runs)")
-    R = args.jax_runs
-    ins = [draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p) for i in range(R)]
-    X0, W, V = (np.stack([getattr(r, k) for r in ins]) for k in ("x0", "w", "v"))
-    law = linear_feedback_of(loop.controller)
-    loop.estimator.reset()
-    L, xp = np.asarray(loop.estimator.L), loop.estimator.x_hat
-    mats = [np.asarray(M) for M in (s.A, s.B, s.C, s.F)]
-    t0 = time.perf_counter()
-    batched_linear_loop(*mats, law, X0, W, V, ref=loop.reference, L=L, xprior0=xp)
-    compile_s = time.perf_counter() - t0
-
-    def jax_only() -> int:
+        pb, pm, _ = _repeat(plain, args.repeats)
+        print(f"(a) plain numpy loop      : best {pb:11.4g} steps/s, median {pm:11.4g}  ({args.plain_runs} runs)")
+        R = args.jax_runs
+        ins = [draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p) for i in range(R)]
+        X0, W, V = (np.stack([getattr(r, k) for r in ins]) for k in ("x0", "w", "v"))
+        law = linear_feedback_of(loop.controller)
+        loop.estimator.reset()
+        L, xp = np.asarray(loop.estimator.L), loop.estimator.x_hat
+        mats = [np.asarray(M) for M in (s.A, s.B, s.C, s.F)]
+        t0 = time.perf_counter()
         batched_linear_loop(*mats, law, X0, W, V, ref=loop.reference, L=L, xprior0=xp)
-        return R * args.steps
+        compile_s = time.perf_counter() - t0
 
-    def jax_e2e() -> int:
-        rs = [draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p) for i in range(R)]
-        batched_linear_loop(*mats, law, *(np.stack([getattr(r, k) for r in rs]) for k in ("x0", "w", "v")),
-                            ref=loop.reference, L=L, xprior0=xp)
-        return R * args.steps
+        def jax_only() -> int:
+            batched_linear_loop(*mats, law, X0, W, V, ref=loop.reference, L=L, xprior0=xp)
+            return R * args.steps
 
-    jb, jm, _ = _repeat(jax_only, args.repeats)
-    eb, em, _ = _repeat(jax_e2e, args.repeats)
-    print(f"(a) JAX batched (sim only): best {jb:11.4g} steps/s, median {jm:11.4g}  ({R} runs; first call incl. "
-          f"compile {compile_s:.2f} s)  ratio {jb / pb:8.1f}x  target 2e6: {'met' if jb >= 2e6 else 'NOT met'}")
-    print(f"(a) JAX end to end        : best {eb:11.4g} steps/s, median {em:11.4g}  (drawing inputs from seeds)  "
-          f"ratio {eb / pb:8.1f}x")
-    out["a"] = {"plain_best": pb, "plain_median": pm, "jax_best": jb, "jax_median": jm, "jax_e2e_best": eb,
-                "jax_e2e_median": em, "jax_compile_s": compile_s, "ratio_jax_plain": jb / pb,
-                "ratio_jax_e2e_plain": eb / pb, "jax_runs": R, "plain_runs": args.plain_runs}
+        def jax_e2e() -> int:
+            rs = [draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p) for i in range(R)]
+            batched_linear_loop(*mats, law, *(np.stack([getattr(r, k) for r in rs]) for k in ("x0", "w", "v")),
+                                ref=loop.reference, L=L, xprior0=xp)
+            return R * args.steps
+
+        jb, jm, _ = _repeat(jax_only, args.repeats)
+        eb, em, _ = _repeat(jax_e2e, args.repeats)
+        print(f"(a) JAX batched (sim only): best {jb:11.4g} steps/s, median {jm:11.4g}  ({R} runs; first call incl. "
+              f"compile {compile_s:.2f} s)  ratio {jb / pb:8.1f}x  target 2e6: {'met' if jb >= 2e6 else 'NOT met'}")
+        print(f"(a) JAX end to end        : best {eb:11.4g} steps/s, median {em:11.4g}  (drawing inputs from seeds)  "
+              f"ratio {eb / pb:8.1f}x")
+        out["a"] = {"plain_best": pb, "plain_median": pm, "jax_best": jb, "jax_median": jm, "jax_e2e_best": eb,
+                    "jax_e2e_median": em, "jax_compile_s": compile_s, "ratio_jax_plain": jb / pb,
+                    "ratio_jax_e2e_plain": eb / pb, "jax_runs": R, "plain_runs": args.plain_runs}
 
     # ---------------------------------------------------------------- (n) nominal MPC
-    if args.mpc_runs:
+    if args.mpc_runs and "n" in cases:
         ms = replace(get_study("arm_mpc").with_runs(args.mpc_runs), steps=args.steps)
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
@@ -161,37 +169,22 @@ def main(argv: list[str] | None = None) -> int:
               f"{steps / tp:11.4g} steps/s (incl. worker start-up)  ratio {ts / tp:5.2f}x")
         out["mpc"] = {"plain": steps / ts, "pool": steps / tp, "workers": args.workers, "runs": args.mpc_runs}
 
-    # ---------------------------------------------------------------- (b), (c) hooks
+    # ---------------------------------------------------------------- (b), (c)
     kinds = controller_kinds()
     ch6 = get_study("chapter6") if "chapter6" in study_names() else None
-    for tag, kind, pjson, runs in (("b", args.qp_kind, args.qp_params, 20), ("c", args.sdp_kind, args.sdp_params, args.sdp_runs)):
-        label = {"b": "offline-tightened QP SMPC", "c": "SDP SMPC (Algorithm 1)"}[tag]
-        if kind not in kinds:
-            print(f"({tag}) {label}: SKIPPED, controller kind {kind!r} is not registered "
-                  f"(registered: {', '.join(sorted(kinds))})")
-            out[tag] = {"skipped": f"kind {kind!r} not registered"}
-            continue
-        base = ch6 or get_study("arm_nominal")
-        if pjson is not None:
-            params = json.loads(pjson)
-        else:
-            found = [c for c in (ch6.controllers if ch6 else ()) if c.kind == kind]
-            if not found:
-                print(f"({tag}) {label}: SKIPPED, no parameters (no chapter6 study with kind {kind!r}; give --{'qp' if tag == 'b' else 'sdp'}-params)")
-                out[tag] = {"skipped": "no parameters"}
-                continue
-            params = found[0].param_dict()
-        d = base.to_dict()
+    from smpc.montecarlo import study_from_dict
+
+    def study_for(kind: str, params: dict[str, Any], runs: int) -> Any:
+        d = (ch6 or get_study("arm_nominal")).to_dict()
         d["controllers"] = [{"name": "smpc", "kind": kind, "params": params}]
         d["runs"] = runs
         d.pop("duration")
         d["steps"] = args.steps
-        from smpc.montecarlo import study_from_dict
+        return study_from_dict(d)
 
-        st = study_from_dict(d)
+    def plain_rate(st: Any, runs: int) -> float:
         r2 = resolve_study(st)
-        m2 = build_plant(st, r2.plant_target)
-        lp = build_closed_loop(st, "smpc", m2, r2.target("smpc"))
+        lp = build_closed_loop(st, "smpc", build_plant(st, r2.plant_target), r2.target("smpc"))
 
         def run_plain() -> int:
             for i in range(runs):
@@ -199,17 +192,75 @@ def main(argv: list[str] | None = None) -> int:
                 simulate_run(lp, draw_run_inputs(st, i, seed, n, q, p), seed)
             return runs * args.steps
 
-        b1, m1, _ = _repeat(run_plain, 1)
+        return _repeat(run_plain, 1)[0]
+
+    def engine_rate(st: Any, runs: int, **kw: Any) -> float:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            run_study(st, Path(tmp) / "pool", runner="auto", workers=args.workers, progress=False)
-            tp = time.perf_counter() - t0
-        rate = runs * args.steps / tp
-        print(f"({tag}) {label}: plain loop {b1:11.4g} steps/s; engine (auto runner, {args.workers} workers) "
-              f"{rate:11.4g} steps/s  ratio {rate / b1:5.2f}x")
-        if tag == "c":
-            print(f"    100 runs x 250 steps would take about {25000 / rate / 60:.1f} min (target < 15 min)")
-        out[tag] = {"plain": b1, "engine": rate}
+            run_study(st, Path(tmp) / "s", progress=False, **kw)
+            return runs * args.steps / (time.perf_counter() - t0)
+
+    sdp_params = next((c.param_dict() for c in (ch6.controllers if ch6 else ()) if c.kind == "smpc_sdp"), None)
+    # (b): the offline-tightened QP SMPC with the chapter 6 weights, probabilities and noise
+    qp_params = json.loads(args.qp_params) if args.qp_params else (
+        {k: sdp_params[k] for k in ("Q", "R", "W", "N", "p_xf") if k in sdp_params} if sdp_params else None)
+    if "b" not in cases:
+        pass
+    elif args.qp_kind not in kinds or args.qp_c_kind not in kinds or qp_params is None:
+        print(f"(b) offline-tightened QP SMPC: SKIPPED (kinds {args.qp_kind!r}/{args.qp_c_kind!r} registered: "
+              f"{args.qp_kind in kinds}/{args.qp_c_kind in kinds}; parameters: {qp_params is not None})")
+        out["b"] = {"skipped": "kind or parameters missing"}
+    else:
+        rb = args.qp_runs
+        base = plain_rate(study_for(args.qp_kind, {**qp_params, "backend": "daqp"}, 20), 20)
+        st_c = study_for(args.qp_c_kind, qp_params, rb)
+        engine_rate(study_for(args.qp_c_kind, qp_params, 2), 2, runner="serial")  # compile the bundle once (cached)
+        c_plain = plain_rate(study_for(args.qp_c_kind, qp_params, 20), 20)
+        # the batched loop alone (inputs drawn, controller built): what the runner does per group
+        from smpc.montecarlo.batch import batched_policy_loop
+
+        r3 = resolve_study(st_c)
+        m3 = build_plant(st_c, r3.plant_target)
+        l3 = build_closed_loop(st_c, "smpc", m3, r3.target("smpc"))
+        ins3 = [draw_run_inputs(st_c, i, run_seed(st_c.seed, i), n, q, p) for i in range(256)]
+        X3, W3, V3 = (np.stack([getattr(r, k) for r in ins3]) for k in ("x0", "w", "v"))
+        s3 = m3.system
+
+        def loop_only() -> int:
+            batched_policy_loop(s3.A, s3.B, s3.C, s3.F, l3.controller, X3, W3, V3, feedback=l3.feedback)
+            return 256 * args.steps
+
+        lb, lm, _ = _repeat(loop_only, args.repeats)
+        b_one = engine_rate(st_c, rb, runner="batch", workers=1)
+        b_pool = engine_rate(st_c, rb, runner="batch", workers=args.workers)
+        print(f"(b) offline-tightened QP SMPC, plain Python loop + DAQP : {base:11.4g} steps/s (baseline)")
+        print(f"(b) plain loop, compiled C ladder per step (ctypes)     : {c_plain:11.4g} steps/s  ratio {c_plain / base:6.1f}x")
+        print(f"(b) batched loop alone (256 runs, warm-started C ladder), 1 process: best {lb:11.4g}, median "
+              f"{lm:11.4g} steps/s  ratio {lb / base:6.1f}x")
+        print(f"(b) batch runner (one C call per step of a group), engine end to end, 1 process, {rb} runs: "
+              f"{b_one:11.4g} steps/s  ratio {b_one / base:6.1f}x")
+        print(f"(b) batch runner, {args.workers} processes (engine end to end, incl. start-up and store): "
+              f"{b_pool:11.4g} steps/s  ratio {b_pool / base:6.1f}x  target 1e5: {'met' if b_pool >= 1e5 else 'NOT met'}")
+        out["b"] = {"plain_daqp": base, "plain_compiled": c_plain, "loop_only_best": lb, "loop_only_median": lm,
+                    "batch_1": b_one, "batch_pool": b_pool,
+                    "workers": args.workers, "runs": rb, "ratio_batch_pool_plain": b_pool / base}
+    # (c): the SDP SMPC via Algorithm 1
+    sp = json.loads(args.sdp_params) if args.sdp_params else sdp_params
+    if "c" not in cases:
+        pass
+    elif args.sdp_kind not in kinds or sp is None:
+        print(f"(c) SDP SMPC (Algorithm 1): SKIPPED (kind {args.sdp_kind!r} registered: {args.sdp_kind in kinds}; "
+              f"parameters: {sp is not None})")
+        out["c"] = {"skipped": "kind or parameters missing"}
+    else:
+        rc = args.sdp_runs
+        c1 = plain_rate(study_for(args.sdp_kind, sp, rc), rc)
+        cp_ = engine_rate(study_for(args.sdp_kind, sp, max(rc, args.workers)), max(rc, args.workers), runner="process",
+                          workers=args.workers)
+        print(f"(c) SDP SMPC (Algorithm 1): plain loop {c1:11.4g} steps/s; process pool x{args.workers} {cp_:11.4g} "
+              f"steps/s  ratio {cp_ / c1:5.2f}x")
+        print(f"    100 runs x 250 steps would take about {25000 / cp_ / 60:.1f} min (target < 15 min)")
+        out["c"] = {"plain": c1, "engine": cp_, "workers": args.workers, "runs": rc}
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -1,69 +1,45 @@
-"""Benchmark: the compiled QP ladder (C, via ctypes and natively) against the Python TightenedSMPC (PIQP, DAQP).
+"""Benchmark: the compiled QP ladder (C, via ctypes and natively) against DAQP, PIQP and OSQP.
 
-    PYTHONPATH=. python experiments/benchmarks/bench_rt.py [--states 500] [--json FILE]
+    PYTHONPATH=. python experiments/benchmarks/bench_rt.py [--states 500] [--repeats 3] [--seed 0] [--json FILE]
 
-Same random arm states for every solver; prints median/p99 time per step [us], the largest
-|u_C - u_solver| and the C iteration counts. Native C timing from ``smpc_rt --bench`` (no ctypes).
+The same as ``smpc rt bench`` (both call :func:`experiments.rt_bench.run_bench`; what is timed and
+the reference of ``max_abs_err`` are described there): same QP data and random arm states for
+every solver, median / p99 time per state [us], ``max_abs_err`` against a certified exact solve,
+exit-code agreement, and the native figure of ``smpc_rt --bench`` on the same states.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import tempfile
-import time
+import sys
 from pathlib import Path
 
-import numpy as np
+try:
+    import smpc  # noqa: F401
+except ImportError:  # run from a checkout without installing the package
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from rt.binding import CController
-from rt.build import BuildConfig, build_bundle
-from smpc.qp.backends import available_backends
-from smpc.tightened import TightenedConfig, TightenedSMPC
+from experiments.rt_bench import format_table, run_bench  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark, print the table and the JSON (and write it to ``--json``)."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--states", type=int, default=500)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--native-solves", type=int, default=20000)
     ap.add_argument("--json", default=None)
-    a = ap.parse_args()
-    with tempfile.TemporaryDirectory() as d:
-        res = build_bundle(BuildConfig(), Path(d))
-        cc = CController(res.library)
-        base = res.controller
-        rng = np.random.default_rng(0)
-        X = rng.normal(size=(a.states, 4)) * [0.8, 1e-3, 0.5, 0.03]
-        out: dict[str, dict[str, float]] = {}
-        t_c, u_c, its = [], [], []
-        for x in X:
-            t0 = time.perf_counter()
-            r = cc.solve_state(x)
-            t_c.append(time.perf_counter() - t0)
-            u_c.append(r.u[0])
-            its.append(r.iterations)
-        u_c = np.array(u_c)
-        out["ours_ctypes"] = {"median_us": 1e6 * float(np.median(t_c)), "p99_us": 1e6 * float(np.percentile(t_c, 99)),
-                              "max_abs_err": 0.0, "median_iterations": float(np.median(its)), "max_iterations": float(max(its))}
-        for backend in ("piqp", "daqp"):
-            if backend not in available_backends():
-                continue
-            ctrl = base if backend == "piqp" else TightenedSMPC(base.system, base.W, base.Q, base.R, base.constraints,
-                                                                TightenedConfig(backend=backend))
-            t, u = [], []
-            for x in X:
-                t0 = time.perf_counter()
-                r = ctrl.step(x)
-                t.append(time.perf_counter() - t0)
-                u.append(r.u[0])
-            out[backend] = {"median_us": 1e6 * float(np.median(t)), "p99_us": 1e6 * float(np.percentile(t, 99)),
-                            "max_abs_err": float(np.max(np.abs(np.array(u) - u_c)))}
-        native = subprocess.run([str(res.executable), "--bench", "20000"], capture_output=True, text=True)
-        out["ours_native"] = json.loads(native.stdout)
+    a = ap.parse_args(argv)
+    out = run_bench(a.states, seed=a.seed, repeats=a.repeats, native_solves=a.native_solves,
+                    progress=lambda s: print(s, file=sys.stderr))
+    print(format_table(out), file=sys.stderr)
     print(json.dumps(out, indent=2))
     if a.json:
-        Path(a.json).write_text(json.dumps(out, indent=2))
+        Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

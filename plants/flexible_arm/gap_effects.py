@@ -28,6 +28,7 @@ so ``sensor_offset`` fits the gauge offset only.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -443,8 +444,10 @@ class ArmGapFamily:
 
         Outputs ``[theta (rad), w_tip (m)]`` as the sensors read them (scale, offset, backlash play);
         with ``return_state`` also the state after the last sample's step, shape (B, n).
-        A linear configuration is evaluated in closed form (:meth:`_linear_segments`);
-        ``stepped=True`` forces the sample-by-sample recurrence (the reference it is tested against).
+        A linear configuration is evaluated in closed form (:meth:`_linear_segments`), a nonlinear
+        one (friction, softening) by the same recurrence compiled with JAX (:func:`_stepped_segments_jax`,
+        when JAX is installed); ``stepped=True`` forces the numpy recurrence (the reference both
+        are tested against).
         """
         c = self._config(theta)
         fric = None if linearize else c.friction
@@ -462,6 +465,8 @@ class ArmGapFamily:
         if fric is None and soft is None and not stepped:  # linear: closed form, no loop over time
             Y, X = self._linear_segments(c, Ad, mats[0], starts, length, X, (id(c), round(h, 15), tuple(
                 part for part, _ in mats_v[0])))
+        elif not stepped and _jax_ok():
+            Y, X = _stepped_segments_jax(c, Ad, Bd, mats, Ed, fric, soft, nsub, starts, length, X)
         else:
             Y, X = self._stepped_segments(c, Ad, Bd, AdT, mats, Ed, fric, soft, nsub, starts, length, X)
         sc0, sc1 = c.scale
@@ -573,6 +578,81 @@ class ArmGapFamily:
                     stuck = stick
                 X = Xn
         return Y, X
+
+
+@functools.lru_cache(maxsize=1)
+def _jax_ok() -> bool:
+    """JAX importable (a core dependency; the numpy recurrence is used otherwise)."""
+    try:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    except ImportError:  # pragma: no cover - jax is a core dependency
+        return False
+    return True
+
+
+@functools.lru_cache(maxsize=None)
+def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
+    """The jitted scan of :meth:`ArmGapFamily._stepped_segments` (one compilation per shape and flags)."""
+    import jax
+    import jax.numpy as jnp
+
+    def run(X0, AdT, Cm, forced, Ed, vel, Bd, fr, sp):
+        b = vel @ Bd
+        tau_c, tau_s = fr[0], fr[1]
+        eps, wref, g1, w1sq = sp[0], sp[1], sp[2], sp[3]
+
+        def body(carry, Fi):
+            X, v, stuck = carry
+            y = X @ Cm
+            for j in range(nsub):
+                Xn = X @ AdT + Fi[j]
+                if has_soft:
+                    d1 = 0.5 * (X[:, 1] + Xn[:, 1])
+                    r2 = (g1 * d1 / wref) ** 2
+                    Xn = Xn + (w1sq * d1 * eps * r2 / (1.0 + r2))[:, None] * Ed[None, :]
+                if has_fric:
+                    v_star = Xn @ vel
+                    hold = v_star / b
+                    sgn_prev = jnp.sign(v)
+                    crossing = (~stuck) & ((jnp.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
+                    sc = stuck | crossing
+                    stick = sc & (jnp.abs(hold) <= tau_s)
+                    tf = jnp.where(stick, hold, tau_c * jnp.where(sc, jnp.sign(hold), sgn_prev))
+                    Xn = Xn - tf[:, None] * Bd[None, :]
+                    v = v_star - b * tf
+                    stuck = stick
+                X = Xn
+            return (X, v, stuck), y
+
+        v0 = X0 @ vel
+        (XL, _, _), Y = jax.lax.scan(body, (X0, v0, jnp.abs(v0) < _V_STICK), forced)
+        return jnp.swapaxes(Y, 0, 1), XL
+
+    return jax.jit(run)
+
+
+def _stepped_segments_jax(c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.float64],
+                          mats: Sequence[Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]]],
+                          Ed: NDArray[np.float64] | None, fric: Any, soft: Any, nsub: int, starts: NDArray[np.int64],
+                          length: int, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:meth:`ArmGapFamily._stepped_segments` as one ``jax.lax.scan`` (float64; same operations in the same order)."""
+    import jax.numpy as jnp
+
+    n = c.n
+    idx = starts[:, None] + np.arange(length)[None, :]  # (B, L)
+    forced = np.zeros((length, nsub, starts.size, n))
+    for j in range(nsub):
+        for vec, arr in mats[j]:
+            forced[:, j] += (arr[idx].T)[:, :, None] * vec[None, None, :]
+    fr = np.array(fric if fric is not None else (0.0, 0.0), dtype=float)
+    sp = np.array(soft[:4] if soft is not None else (0.0, 1.0, 0.0, 0.0), dtype=float)
+    kern = _stepped_kernel(int(nsub), fric is not None, soft is not None)
+    Y, XL = kern(jnp.asarray(X), jnp.asarray(Ad.T), jnp.asarray(np.column_stack([c.th_row, c.wg_row])),
+                 jnp.asarray(forced), jnp.asarray(Ed if Ed is not None else np.zeros(n)), jnp.asarray(c.vel_row),
+                 jnp.asarray(Bd), jnp.asarray(fr), jnp.asarray(sp))
+    return np.array(Y), np.array(XL)
 
 
 class ArmCandidateLibrary:

@@ -3,8 +3,8 @@
 #   make bench    -> ./smpc_rt --bench 20000
 CC ?= gcc
 CFLAGS ?= -O2 -Wall -Wextra -Werror -std=c11 -D_POSIX_C_SOURCE=200809L
-LIBSRC = problem_data.c smpc_qp.c smpc_ctrl.c
-HDR = problem_data.h smpc_qp.h smpc_ctrl.h rig_udp.h
+LIBSRC = problem_data.c smpc_qp.c smpc_ctrl.c smpc_batch.c
+HDR = problem_data.h smpc_qp.h smpc_ctrl.h smpc_batch.h rig_udp.h
 
 all: smpc_rt libsmpc_ctrl.so
 

@@ -3,7 +3,9 @@
  *
  *   smpc_rt [--host 127.0.0.1] [--port 5600] [--steps 1000] [--theta0 RAD] [--log run.csv]
  *           [--timing timing.csv] [--read-timeout-ms T] [--give-up N]
- *   smpc_rt --bench N      time N solves at pseudo-random states (no rig)
+ *   smpc_rt --bench N [--bench-states FILE]
+ *                          time N solves (no rig) at pseudo-random states or at the rows of FILE
+ *                          (SMPC_NX numbers per row, cycled); prints median / p99 / max [us]
  *
  * Period k starts at t_k = t_first + k Ts - 1 ms (t_first: arrival of the first measurement),
  * waits for a new measurement until t_k + read timeout (default Ts/2), runs the controller
@@ -48,20 +50,58 @@ static double urand(void)
     return (double)(rng_state >> 11) / 9007199254740992.0 * 2.0 - 1.0;
 }
 
-static int bench(int n)
+#define SMPC_BENCH_MAX 200000
+static int64_t bench_dt[SMPC_BENCH_MAX];
+static double bench_x[SMPC_BENCH_MAX][SMPC_NX];
+
+static int cmp_i64(const void *a, const void *b)
+{
+    int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;
+    return (x > y) - (x < y);
+}
+
+/* Time n solves of smpc_solve_state. States: the rows of states_path (SMPC_NX numbers per
+ * row, cycled when n exceeds their count) or, without a file, pseudo-random in [-0.1, 0.1].
+ * Prints one JSON line: solves, mean_us, min_us, median_us, p99_us, max_us, states. */
+static int bench(int n, const char *states_path)
 {
     static smpc_step_t out;
-    double x[SMPC_NX];
-    int64_t best = INT64_MAX, total = 0;
+    int nstates = 0;
+    if (n < 1 || n > SMPC_BENCH_MAX) {
+        fprintf(stderr, "smpc_rt: --bench N needs 1 <= N <= %d\n", SMPC_BENCH_MAX);
+        return 2;
+    }
+    if (states_path) {
+        FILE *f = fopen(states_path, "r");
+        if (!f) { fprintf(stderr, "smpc_rt: cannot open %s\n", states_path); return 2; }
+        while (nstates < SMPC_BENCH_MAX) {
+            int i = 0;
+            for (; i < SMPC_NX; ++i) if (fscanf(f, "%lf", &bench_x[nstates][i]) != 1) break;
+            if (i < SMPC_NX) break;
+            ++nstates;
+        }
+        fclose(f);
+        if (nstates == 0) { fprintf(stderr, "smpc_rt: no state (%d numbers per row) in %s\n", SMPC_NX, states_path); return 2; }
+    } else {
+        nstates = n;
+        for (int k = 0; k < n; ++k) for (int i = 0; i < SMPC_NX; ++i) bench_x[k][i] = urand() * 0.1;
+    }
+    int64_t total = 0;
     for (int k = 0; k < n; ++k) {
-        for (int i = 0; i < SMPC_NX; ++i) x[i] = urand() * 0.1;
+        const double *x = bench_x[k % nstates];
         int64_t t0 = rig_now_ns();
         smpc_solve_state(x, &out);
         int64_t dt = rig_now_ns() - t0;
+        bench_dt[k] = dt;
         total += dt;
-        if (dt < best) best = dt;
     }
-    printf("{\"solves\": %d, \"mean_us\": %.3f, \"min_us\": %.3f}\n", n, total / 1e3 / n, best / 1e3);
+    qsort(bench_dt, (size_t)n, sizeof(bench_dt[0]), cmp_i64);
+    int i99 = (int)ceil(0.99 * n) - 1;
+    if (i99 < 0) i99 = 0;
+    double median = n % 2 ? bench_dt[n / 2] / 1e3 : 0.5 * (bench_dt[n / 2 - 1] + bench_dt[n / 2]) / 1e3;
+    printf("{\"solves\": %d, \"mean_us\": %.3f, \"min_us\": %.3f, \"median_us\": %.3f, \"p99_us\": %.3f, "
+           "\"max_us\": %.3f, \"states\": %d}\n", n, total / 1e3 / n, bench_dt[0] / 1e3, median,
+           bench_dt[i99] / 1e3, bench_dt[n - 1] / 1e3, nstates);
     return 0;
 }
 
@@ -70,10 +110,13 @@ int main(int argc, char **argv)
     const char *host = "127.0.0.1", *log_path = "run.csv", *timing_path = "timing.csv";
     int port = 5600, steps = 1000, give_up = 50;
     double theta0 = 0.0, read_timeout_ms = SMPC_TS * 500.0;
+    int bench_n = 0, do_bench = 0;
+    const char *bench_states = NULL;
     for (int i = 1; i < argc; ++i) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
-        if (!strcmp(a, "--bench") && v) return bench(atoi(argv[++i]));
+        if (!strcmp(a, "--bench") && v) { bench_n = atoi(argv[++i]); do_bench = 1; }
+        else if (!strcmp(a, "--bench-states") && v) bench_states = argv[++i];
         else if (!strcmp(a, "--host") && v) host = argv[++i];
         else if (!strcmp(a, "--port") && v) port = atoi(argv[++i]);
         else if (!strcmp(a, "--steps") && v) steps = atoi(argv[++i]);
@@ -84,6 +127,7 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--give-up") && v) give_up = atoi(argv[++i]);
         else { fprintf(stderr, "smpc_rt: unknown or incomplete option %s\n", a); return 2; }
     }
+    if (do_bench) return bench(bench_n, bench_states);
     if (steps < 1 || give_up < 1) { fprintf(stderr, "smpc_rt: --steps and --give-up must be >= 1\n"); return 2; }
     int fd = rig_open(host, port);
     if (fd < 0) { fprintf(stderr, "smpc_rt: cannot open UDP %s:%d\n", host, port); return 2; }

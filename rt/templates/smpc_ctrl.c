@@ -37,11 +37,18 @@ static int all_finite(const double *v, int n)
 
 int smpc_solve_state(const double *x, smpc_step_t *out)
 {
+    return smpc_solve_state_warm(x, NULL, out);
+}
+
+int smpc_solve_state_warm(const double *x, smpc_qp_warm_t *warm, smpc_step_t *out)
+{
     memset(out, 0, sizeof(*out));
     out->level = -1;
     out->qp_status = SMPC_QP_INFEASIBLE;
     for (int i = 0; i < SMPC_NX; ++i) out->xhat[i] = x[i];
+    if (warm != NULL && !(warm->n >= 0 && warm->n <= SMPC_NV)) warm->n = 0; /* a corrupt guess: cold start */
     if (!all_finite(x, SMPC_NX)) {
+        if (warm != NULL) warm->n = 0;
         out->qp_status = SMPC_QP_NONFINITE;
         out->exit_code = SMPC_EXIT_SAFE;
         out->safety = SMPC_SAFE_NONFINITE;
@@ -61,7 +68,7 @@ int smpc_solve_state(const double *x, smpc_step_t *out)
             for (int i = 0; i < SMPC_NX; ++i) s += SMPC_E[r][i] * x[i];
             bvec[r] = s;
         }
-        int st = smpc_qp_solve(zunc, bvec, SMPC_LEVEL_MASK[lv], &qpres);
+        int st = smpc_qp_solve_warm(zunc, bvec, SMPC_LEVEL_MASK[lv], warm, &qpres);
         out->iterations += qpres.iterations;
         out->qp_status = st;
         if (st == SMPC_QP_OPTIMAL) {
@@ -69,6 +76,10 @@ int smpc_solve_state(const double *x, smpc_step_t *out)
             for (int j = 0; j < SMPC_NU; ++j) out->u[j] = qpres.z[j];
             out->exit_code = SMPC_LEVEL_CODE[lv];
             out->level = lv;
+            if (warm != NULL) {
+                warm->n = qpres.n_active;
+                for (int j = 0; j < qpres.n_active; ++j) warm->rows[j] = qpres.active[j];
+            }
             out->safety |= clamp_output(out->u);
             return out->exit_code;
         }
@@ -81,6 +92,7 @@ int smpc_solve_state(const double *x, smpc_step_t *out)
         if (s < SMPC_ULO[j]) s = SMPC_ULO[j];
         out->u[j] = s;
     }
+    if (warm != NULL) warm->n = 0;
     out->exit_code = SMPC_EXIT_FALLBACK;
     out->safety |= clamp_output(out->u);
     return out->exit_code;

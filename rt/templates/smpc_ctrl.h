@@ -20,6 +20,7 @@
 #define SMPC_CTRL_H
 
 #include "problem_data.h"
+#include "smpc_qp.h"
 
 #define SMPC_EXIT_FALLBACK 7
 #define SMPC_EXIT_SAFE 8
@@ -55,6 +56,12 @@ int smpc_dims(int *nx, int *nu, int *ny, int *nv, int *nc, int *nlevels);
 
 /* QP ladder + fallback from a state x (SMPC_NX); no estimator, no latching; u clamped. */
 int smpc_solve_state(const double *x, smpc_step_t *out);
+
+/* The same with a warm start: every level tried starts from the working set ``warm`` (NULL:
+ * cold); on return ``warm`` holds the active rows of the level that solved (n = 0 when none).
+ * Same answers as smpc_solve_state to round-off (the QPs are strictly convex), fewer iterations
+ * when consecutive states are close (a Monte Carlo run, the loop's next sample). */
+int smpc_solve_state_warm(const double *x, smpc_qp_warm_t *warm, smpc_step_t *out);
 
 void smpc_ctrl_reset(smpc_ctrl_t *c);
 

@@ -84,8 +84,47 @@ static int drop_constraint(int l, int q)
     return q - 1;
 }
 
+/* d = J'n with n = -a_p, into dvec */
+static void normal_in_J(int p)
+{
+    const double *a = SMPC_A[p];
+    for (int k = 0; k < SMPC_NV; ++k) {
+        double s = 0.0;
+        for (int j = 0; j < SMPC_NV; ++j) s -= J[j][k] * a[j];
+        dvec[k] = s;
+    }
+}
+
+/* Equality-constrained minimiser on the q active rows and its multipliers (into z, uact):
+ * v = R^-T e with e_i = a_i'z_unc - b_i, z = z_unc + J1 v, u = R^-1 v. */
+static void active_minimiser(int q, const double *z_unc, const double *b, double *z)
+{
+    double v[SMPC_NV];
+    for (int i = 0; i < q; ++i) {
+        double s = row_dot(active[i], z_unc) - b[active[i]];
+        for (int k = 0; k < i; ++k) s -= Rm[k][i] * v[k];
+        v[i] = s / Rm[i][i];
+    }
+    for (int j = 0; j < SMPC_NV; ++j) {
+        double s = z_unc[j];
+        for (int k = 0; k < q; ++k) s += J[j][k] * v[k];
+        z[j] = s;
+    }
+    for (int i = q - 1; i >= 0; --i) {
+        double s = v[i];
+        for (int k = i + 1; k < q; ++k) s -= Rm[i][k] * uact[k];
+        uact[i] = s / Rm[i][i];
+    }
+}
+
 int smpc_qp_solve(const double *z_unc, const double *b, const unsigned char *mask,
                   smpc_qp_result_t *res)
+{
+    return smpc_qp_solve_warm(z_unc, b, mask, NULL, res);
+}
+
+int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char *mask,
+                       const smpc_qp_warm_t *warm, smpc_qp_result_t *res)
 {
     double *z = res->z;
     int q = 0, it = 0;
@@ -97,6 +136,34 @@ int smpc_qp_solve(const double *z_unc, const double *b, const unsigned char *mas
     res->status = SMPC_QP_MAX_ITER;
     for (int k = 0; k < SMPC_NV; ++k) if (!isfinite(z[k])) { res->status = SMPC_QP_NONFINITE; goto done; }
     for (int i = 0; i < SMPC_NC; ++i) if (mask[i] && !isfinite(b[i])) { res->status = SMPC_QP_NONFINITE; goto done; }
+
+    if (warm != NULL && warm->n > 0) {
+        int nw = warm->n < SMPC_NV ? warm->n : SMPC_NV;
+        for (int w = 0; w < nw && q < SMPC_NV && it < SMPC_QP_ITER_CAP; ++w) {
+            int p = warm->rows[w];
+            if (p < 0 || p >= SMPC_NC || !mask[p] || is_active[p]) continue;
+            normal_in_J(p);
+            double tail = 0.0, head = 0.0;
+            for (int k = q; k < SMPC_NV; ++k) tail += dvec[k] * dvec[k];
+            for (int k = 0; k < SMPC_NV; ++k) head += dvec[k] * dvec[k];
+            if (!(tail > SMPC_QP_TOL_DEP * SMPC_QP_TOL_DEP * (1.0 + head))) continue; /* dependent row */
+            add_constraint(q, p);
+            ++q;
+            ++it;
+        }
+        for (;;) {
+            active_minimiser(q, z_unc, b, z);
+            int l = -1;
+            double worst = 0.0;
+            for (int j = 0; j < q; ++j) if (uact[j] < worst - SMPC_QP_TOL_DEP) { worst = uact[j]; l = j; }
+            if (l < 0 || it >= SMPC_QP_ITER_CAP) break;
+            q = drop_constraint(l, q);
+            ++it;
+        }
+        for (int j = 0; j < q; ++j) if (uact[j] < 0.0) uact[j] = 0.0; /* round-off: dual feasible */
+        for (int k = 0; k < SMPC_NV; ++k) if (!isfinite(z[k])) { res->status = SMPC_QP_NONFINITE; goto done; }
+        if (it >= SMPC_QP_ITER_CAP) { res->status = SMPC_QP_MAX_ITER; goto done; }
+    }
 
     while (it < SMPC_QP_ITER_CAP) {
         /* most violated selected row */
@@ -113,11 +180,7 @@ int smpc_qp_solve(const double *z_unc, const double *b, const unsigned char *mas
             if (it >= SMPC_QP_ITER_CAP) { res->status = SMPC_QP_MAX_ITER; goto done; }
             /* d = J'n, n = -a_p */
             const double *a = SMPC_A[p];
-            for (int k = 0; k < SMPC_NV; ++k) {
-                double s = 0.0;
-                for (int j = 0; j < SMPC_NV; ++j) s -= J[j][k] * a[j];
-                dvec[k] = s;
-            }
+            normal_in_J(p);
             /* primal direction z = J2 d2, dual direction r = R^-1 d1 */
             double zn = 0.0, znorm = 0.0;
             for (int j = 0; j < SMPC_NV; ++j) {
@@ -168,6 +231,7 @@ int smpc_qp_solve(const double *z_unc, const double *b, const unsigned char *mas
 done:
     res->iterations = it;
     res->n_active = q;
+    for (int j = 0; j < q; ++j) res->active[j] = active[j];
     if (res->status == SMPC_QP_OPTIMAL || res->status == SMPC_QP_MAX_ITER)
         for (int j = 0; j < q; ++j) res->y[active[j]] = uact[j];
     for (int k = 0; k < SMPC_NV; ++k)

@@ -11,6 +11,13 @@
  * feasibility is maintained by the algorithm, primal feasibility is checked on exit).
  * Infeasibility certificate: a violated row that is a nonnegative combination of active rows
  * whose multipliers cannot decrease (the dual step is unbounded), the classical GI test.
+ *
+ * Warm start (smpc_qp_solve_warm): the rows of a guessed working set (e.g. the active set of the
+ * previous sample) are factorised first (linearly dependent or unselected rows are skipped), the
+ * equality-constrained minimiser on them and its multipliers are computed, and rows with negative
+ * multipliers are dropped (most negative first) until the pair is dual feasible; the dual method
+ * then continues from there. Every factorised row and every drop counts as an iteration. The
+ * optimum is the same as from a cold start (the QP is strictly convex); only the path is shorter.
  */
 #ifndef SMPC_QP_H
 #define SMPC_QP_H
@@ -30,11 +37,22 @@ typedef struct {
     int status;              /* enum smpc_qp_status */
     int iterations;          /* adds + drops */
     int n_active;
+    int active[SMPC_NV];     /* the active rows (first n_active entries): a warm start for the next sample */
 } smpc_qp_result_t;
+
+/* A working-set guess: rows[0..n-1] (n = 0: cold start). */
+typedef struct {
+    int n;
+    int rows[SMPC_NV];
+} smpc_qp_warm_t;
 
 /* Solve with z_unc = -H^-1 f (the unconstrained minimiser, computed by the caller from x as
  * SMPC_ZUNC x), right-hand sides b (SMPC_NC) and row mask (1 = use). Returns the status. */
 int smpc_qp_solve(const double *z_unc, const double *b, const unsigned char *mask,
                   smpc_qp_result_t *res);
+
+/* The same from the working-set guess ``warm`` (NULL or n = 0: cold start). */
+int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char *mask,
+                       const smpc_qp_warm_t *warm, smpc_qp_result_t *res);
 
 #endif

@@ -7,10 +7,12 @@ probabilities with exact Clopper-Pearson intervals against the design
 probability, exit-code histograms, cost / settling time / peak statistics with
 bootstrap intervals and solve-time distributions, and stores everything in a
 resumable directory (:func:`run_study`). Runners: plain loop, JAX batched
-(fixed linear laws), process pool, Dask distributed (:mod:`.engine`).
+(fixed linear laws), batched policy calls (:mod:`.batch`, e.g. a compiled QP), process pool, Dask
+distributed (:mod:`.engine`).
 :func:`smpc.montecarlo.report.make_report` renders the plots and a markdown summary.
 """
 
+from smpc.montecarlo.batch import BatchAnswer, BatchPolicy, batch_policy_of, batched_policy_loop
 from smpc.montecarlo.config import (ConstraintSpec, ControllerSpec, EstimatorSpec, InitialStateSpec, MetricsSpec,
                                     NoiseSpec, PlantSpec, Study, apply_overrides, load_study, study_from_dict)
 from smpc.montecarlo.engine import RUNNERS, ResolvedStudy, StudyOutcome, resolve_study, run_study
@@ -25,6 +27,7 @@ from smpc.montecarlo.store import StudyStore, write_npz
 __all__ = [
     "Study", "NoiseSpec", "InitialStateSpec", "EstimatorSpec", "ConstraintSpec", "ControllerSpec", "PlantSpec",
     "MetricsSpec", "study_from_dict", "load_study", "apply_overrides",
+    "BatchAnswer", "BatchPolicy", "batch_policy_of", "batched_policy_loop",
     "RUNNERS", "ResolvedStudy", "StudyOutcome", "resolve_study", "run_study",
     "STATUS_NAMES", "ClosedLoop", "RunRecord", "run_seed", "simulate_run",
     "RunInputs", "draw_run_inputs", "run_seeds",

@@ -11,6 +11,12 @@ Runners (``runner=``)
     ``i // chunk_size``, padded, so that resumed or extended studies with the same chunk size are
     bit-identical) and each batch's runs are
     stored as it ends.
+``batch``
+    :mod:`smpc.montecarlo.batch`, for memoryless controllers that answer many states in one call
+    (``controller.batch_policy()``, e.g. the compiled offline-tightened QP SMPC) on a linear plant:
+    runs in groups of ``chunk_size`` (default 64, a constant: run ``i`` is in group ``i // chunk_size``,
+    padded, as for ``jax``), one policy call per time step of a group; with ``workers > 1`` the
+    groups are spread over a process pool (one compiled controller per worker).
 ``process``
     A :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` context and ``workers``
     processes; each worker builds (compiles) every controller of the study once, in its
@@ -22,7 +28,7 @@ Runners (``runner=``)
     workers (same version). Each worker process builds a controller once (a per-process cache keyed
     by the study's fingerprint); results come back to this process and go to the same store.
 ``auto`` (default)
-    ``jax`` for batchable controllers, otherwise ``dask`` when a scheduler is given, ``process`` when
+    ``jax`` for batchable controllers, ``batch`` for controllers with a batch policy, otherwise ``dask`` when a scheduler is given, ``process`` when
     ``workers > 1``, else ``serial``.
 
 Whatever the runner, run ``i`` uses the random inputs drawn from child ``i`` of
@@ -57,6 +63,7 @@ from tqdm.auto import tqdm
 from smpc.controllers import SolverStatus
 from smpc.errors import ValidationError
 from smpc.metrics import settling_time
+from smpc.montecarlo.batch import batch_policy_of, batched_policy_loop
 from smpc.montecarlo.builtins import linear_feedback_of
 from smpc.montecarlo.config import Study
 from smpc.montecarlo.loop import (FAILED_CODE, STATUS_NAMES, ClosedLoop, RunRecord, build_closed_loop, build_plant,
@@ -69,8 +76,9 @@ from smpc.montecarlo.store import StudyStore, write_json, write_npz
 
 __all__ = ["RUNNERS", "ResolvedStudy", "StudyOutcome", "resolve_study", "run_study", "assemble", "default_versions"]
 
-RUNNERS = ("auto", "serial", "jax", "process", "dask")
+RUNNERS = ("auto", "serial", "jax", "batch", "process", "dask")
 JAX_CHUNK = 256  #: default runs per JAX batch (a constant, see the module docstring)
+BATCH_CHUNK = 64  #: default runs per group of the ``batch`` runner (a constant, see the module docstring)
 _NA = list(SolverStatus).index(SolverStatus.NOT_APPLICABLE)
 
 
@@ -169,6 +177,13 @@ def _batchable(loop: ClosedLoop) -> bool:
             and (loop.feedback == "true_state" or (loop.feedback == "estimate" and loop.estimator is not None)))
 
 
+def _policy_batchable(loop: ClosedLoop) -> bool:
+    return (loop.model.plant is None and batch_policy_of(loop.controller) is not None
+            and (loop.reference is None or not np.any(loop.reference))
+            and (loop.feedback in ("true_state", "measurement")
+                 or (loop.feedback == "estimate" and loop.estimator is not None)))
+
+
 # --------------------------------------------------------------------------- tasks (run in workers too)
 def _run_indices(resolved: ResolvedStudy, name: str, indices: Sequence[int],
                  loop: ClosedLoop | None = None) -> list[dict[str, NDArray[Any]]]:
@@ -185,6 +200,43 @@ def _run_indices(resolved: ResolvedStudy, name: str, indices: Sequence[int],
     return out
 
 
+def _batch_group(resolved: ResolvedStudy, name: str, group: int, indices: Sequence[int], chunk: int,
+                 loop: ClosedLoop | None = None) -> list[dict[str, NDArray[Any]]]:
+    """Runs ``indices`` (all in group ``group``) of a batch-policy controller, simulated together.
+
+    The group is padded to ``chunk`` rows (zero state, zero noise) so that each run's row sits at
+    the same place whatever else is computed with it: resumed studies are bit-identical.
+    """
+    study = resolved.study
+    if loop is None:
+        loop = cached_closed_loop(study, name, resolved.plant_target, resolved.target(name))
+    policy = batch_policy_of(loop.controller)
+    assert policy is not None
+    s = loop.model.system
+    n, m, p, q = _sizes(loop, study)
+    K = study.steps
+    X0, W, V = np.zeros((chunk, n)), np.zeros((chunk, K, q)), np.zeros((chunk, K, p))
+    for i in indices:
+        r = draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p)
+        j = i - group * chunk
+        X0[j], W[j], V[j] = r.x0, r.w, r.v
+    L = xprior0 = None
+    if loop.feedback == "estimate":
+        loop.estimator.reset()
+        L, xprior0 = np.asarray(loop.estimator.L), np.array(loop.estimator.x_hat)
+    loop.controller.reset()
+    out = batched_policy_loop(np.asarray(s.A), np.asarray(s.B), np.asarray(s.C), np.asarray(s.F), policy, X0, W, V,
+                              feedback=loop.feedback, L=L, xprior0=xprior0)
+    C = np.asarray(s.C)
+    recs = []
+    for i in indices:
+        j = i - group * chunk
+        rec = RunRecord(i, out["x"][j], out["u"][j], out["x_hat"][j], out["y"][j], out["x"][j] @ C.T,
+                        out["status"][j], out["exit_code"][j], out["solve_time_s"].copy(), False, "")
+        recs.append(rec.arrays())
+    return recs
+
+
 def _sizes(loop: ClosedLoop, study: Study) -> tuple[int, int, int, int]:
     s = loop.model.system
     n = len(loop.model.plant.state()) if loop.model.plant is not None else s.n_states
@@ -199,6 +251,11 @@ def _worker_init(resolved: ResolvedStudy) -> None:
 
 def _pool_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> list[dict[str, NDArray[Any]]]:
     return _run_indices(resolved, name, indices)
+
+
+def _pool_batch_task(resolved: ResolvedStudy, name: str, group: int, indices: list[int],
+                     chunk: int) -> list[dict[str, NDArray[Any]]]:
+    return _batch_group(resolved, name, group, indices, chunk)
 
 
 def _dask_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> list[dict[str, NDArray[Any]]]:
@@ -265,6 +322,52 @@ def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: Stud
             bar.update(1)
 
 
+def _batch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,
+           bar: Any, workers: int, chunk: int, context: str) -> None:
+    tasks = []
+    for name, idx in todo.items():
+        groups: dict[int, list[int]] = {}
+        for i in idx:
+            groups.setdefault(i // chunk, []).append(i)
+        tasks += [(name, g, gi) for g, gi in sorted(groups.items())]
+    if workers <= 1 or len(tasks) <= 1:
+        for name, g, gi in tasks:
+            for arr in _batch_group(resolved, name, g, gi, chunk, loops[name]):
+                store.write_run(name, int(arr["index"]), arr)
+                bar.update(1)
+        return
+    _pool_run(resolved, loops, store, bar, workers, context,
+              [((_pool_batch_task, resolved, name, g, gi, chunk), name, gi) for name, g, gi in tasks])
+
+
+def _pool_run(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], store: StudyStore, bar: Any, workers: int,
+              context: str, tasks: list[tuple[tuple[Any, ...], str, list[int]]]) -> None:
+    """Submit ``(fn, *args)`` tasks (each returning the store arrays of its runs) to a process pool and store
+    the runs as the tasks finish; a task that raises records its runs as failed, a dead worker stops the study
+    (rerun to resume)."""
+    study = resolved.study
+    ctx = multiprocessing.get_context(context)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(resolved,)) as ex:
+        futs = {ex.submit(*call): (name, idx) for call, name, idx in tasks}
+        try:
+            for fut in as_completed(futs):
+                name, idx = futs[fut]
+                try:
+                    results = fut.result()
+                except BrokenProcessPool as exc:
+                    raise RuntimeError(f"a worker process died ({exc}); rerun to resume the remaining runs") from exc
+                except Exception as exc:  # the task itself failed (e.g. a factory error): record its runs
+                    n, m, p, _ = _sizes(loops[name], study)
+                    results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
+                                              f"{type(exc).__name__}: {exc}") for i in idx]
+                for arr in results:
+                    store.write_run(name, int(arr["index"]), arr)
+                    bar.update(1)
+        except BaseException:
+            ex.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
 def _input_width(loop: ClosedLoop, n: int) -> int:
     s = loop.model.system
     if loop.feedback == "true_state":
@@ -276,33 +379,13 @@ def _input_width(loop: ClosedLoop, n: int) -> int:
 
 def _process(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,
              bar: Any, workers: int, chunk: int | None, context: str) -> None:
-    ctx = multiprocessing.get_context(context)
-    study = resolved.study
     tasks = []
     for name, idx in todo.items():
         size = chunk or max(1, min(32, len(idx) // (4 * workers) or 1))
         tasks += [(name, c) for c in _chunks(idx, size)]
     if not tasks:
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(resolved,)) as ex:
-        futs = {ex.submit(_pool_task, resolved, name, c): (name, c) for name, c in tasks}
-        try:
-            for fut in as_completed(futs):
-                name, c = futs[fut]
-                try:
-                    results = fut.result()
-                except BrokenProcessPool as exc:
-                    raise RuntimeError(f"a worker process died ({exc}); rerun to resume the remaining runs") from exc
-                except Exception as exc:  # the task itself failed (e.g. a factory error): record its runs
-                    n, m, p, _ = _sizes(loops[name], study)
-                    results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
-                                              f"{type(exc).__name__}: {exc}") for i in c]
-                for arr in results:
-                    store.write_run(name, int(arr["index"]), arr)
-                    bar.update(1)
-        except BaseException:
-            ex.shutdown(wait=False, cancel_futures=True)
-            raise
+    _pool_run(resolved, loops, store, bar, workers, context, [((_pool_task, resolved, name, c), name, c) for name, c in tasks])
 
 
 def _dask(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,
@@ -352,14 +435,14 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
     out : path
         The study's directory (:class:`smpc.montecarlo.store.StudyStore`); finished runs found
         there are not recomputed.
-    runner : {"auto", "serial", "jax", "process", "dask"}
+    runner : {"auto", "serial", "jax", "batch", "process", "dask"}
         See the module docstring.
     workers : int, optional
         Processes of the ``process`` runner (default: ``os.cpu_count()`` when asked for, else 1).
     scheduler : str or distributed.Client, optional
         Dask scheduler address (implies ``runner="dask"`` under ``auto``).
     chunk_size : int, optional
-        Runs per task (pool, Dask) or per batch (JAX, default 1024).
+        Runs per task (pool, Dask) or per batch (JAX, default 256; batch runner, default 64).
     progress : bool
         tqdm progress bar with ETA (runs).
     versions : dict or callable, optional
@@ -400,8 +483,13 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
         if runner == "jax" and not _batchable(loop):
             raise ValidationError("runner", f"controller {name!r} is not a fixed linear law on a linear plant "
                                             "with a steady-state filter or the true state: it cannot run batched in JAX")
+        if runner == "batch" and not _policy_batchable(loop):
+            raise ValidationError("runner", f"controller {name!r} has no batch policy on a linear plant "
+                                            "(controller.batch_policy(), zero reference): it cannot use the batch runner")
         if runner in ("jax", "auto") and _batchable(loop):
             chosen[name] = "jax"
+        elif runner in ("batch", "auto") and _policy_batchable(loop):
+            chosen[name] = "batch"
         elif runner == "auto":
             chosen[name] = "dask" if scheduler is not None else ("process" if (workers or 1) > 1 else "serial")
         else:
@@ -419,6 +507,7 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
     try:
         pool_todo: dict[str, list[int]] = {}
         dask_todo: dict[str, list[int]] = {}
+        batch_todo: dict[str, list[int]] = {}
         for name, loop in loops.items():
             if not todo[name]:
                 continue
@@ -427,10 +516,14 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
                 _serial(resolved, loop, todo[name], store, bar)
             elif r == "jax":
                 _jax(resolved, loop, todo[name], store, bar, chunk_size or JAX_CHUNK)
+            elif r == "batch":
+                batch_todo[name] = todo[name]
             elif r == "process":
                 pool_todo[name] = todo[name]
             else:
                 dask_todo[name] = todo[name]
+        if batch_todo:
+            _batch(resolved, loops, batch_todo, store, bar, workers or 1, chunk_size or BATCH_CHUNK, mp_context)
         if pool_todo:
             _process(resolved, loops, pool_todo, store, bar, workers or (os.cpu_count() or 1), chunk_size, mp_context)
         if dask_todo:

@@ -44,7 +44,7 @@ __all__ = ["write_npz", "write_json", "StudyStore"]
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
-def write_npz(path: str | Path, arrays: Mapping[str, Any], *, compress: bool = True) -> None:
+def write_npz(path: str | Path, arrays: Mapping[str, Any], *, compress: bool = True, durable: bool = True) -> None:
     """Write ``arrays`` as an ``.npz`` atomically and deterministically.
 
     Members are written in sorted name order with a fixed timestamp; the file
@@ -57,6 +57,11 @@ def write_npz(path: str | Path, arrays: Mapping[str, Any], *, compress: bool = T
         Names may contain ``/``. Object arrays are refused (``allow_pickle=False``).
     compress : bool
         ``ZIP_DEFLATED`` (deterministic for a given zlib) or ``ZIP_STORED``.
+    durable : bool
+        ``fsync`` before the rename (survives an operating-system crash or power loss). Without
+        it the file is still atomic for any crash or kill of *this process* (the rename happens
+        only after the last byte was handed to the kernel); per-run files use that: an fsync per
+        run costs milliseconds, more than a run of a batched controller.
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -74,7 +79,8 @@ def write_npz(path: str | Path, arrays: Mapping[str, Any], *, compress: bool = T
                     with zf.open(info, "w", force_zip64=True) as member:
                         np.lib.format.write_array(member, arr, allow_pickle=False)
             fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -187,7 +193,7 @@ class StudyStore:
         """Store one finished run atomically."""
         d = self.run_dir(controller)
         d.mkdir(parents=True, exist_ok=True)
-        write_npz(self.run_path(controller, index), arrays, compress=False)
+        write_npz(self.run_path(controller, index), arrays, compress=False, durable=False)
 
     def read_run(self, controller: str, index: int) -> dict[str, NDArray[Any]]:
         with np.load(self.run_path(controller, index), allow_pickle=False) as z:

@@ -93,3 +93,27 @@ def test_linear_closed_form_equals_the_recurrence(effects: tuple[str, ...], thet
     assert np.max(np.abs(Yc - Ys)) <= 1e-9 * max(1.0, np.max(np.abs(Ys)))
     for j in range(n):
         assert np.max(np.abs(Xc[:, j] - Xs[:, j])) <= 1e-9 * max(1e-12, np.max(np.abs(Xs[:, j])))
+
+
+@pytest.mark.parametrize("effects,theta", [
+    (("friction",), [0.015, 0.03]),
+    (("stiffness_softening",), [0.5]),
+    (("friction", "time_delay"), [0.01, 0.05, 0.0047]),
+], ids=["friction", "softening", "friction+delay"])
+def test_compiled_nonlinear_recurrence_equals_numpy(effects: tuple[str, ...], theta: list[float]) -> None:
+    # reason: the JAX scan runs the numpy recurrence's operations in the same order in float64; stick/slip
+    # decisions are comparisons of the same numbers, so outputs agree to rounding (1e-9 of their scale)
+    d = gap_data_from_log(make_experiment("steps_chirp", [make_effect("friction", tau_s=0.03, tau_c=0.015)], 3, CFG),
+                          "sc")
+    fam = ArmCandidateLibrary().family(effects)
+    th = np.array(theta)
+    assert not fam.is_linear(th)
+    n = fam.n_states(th)
+    rng = np.random.default_rng(1)
+    starts = np.array([0, 100, 300, 600, d.K - 250])
+    x0 = rng.normal(size=(starts.size, n)) * fam.state_scale(th)
+    x0[1] = 0.0  # a segment at rest: starts stuck
+    Yj, Xj = fam.simulate_segments(th, d, starts, 250, x0, return_state=True)
+    Ys, Xs = fam.simulate_segments(th, d, starts, 250, x0, return_state=True, stepped=True)
+    assert np.max(np.abs(Yj - Ys)) <= 1e-9 * np.max(np.abs(Ys))
+    assert np.max(np.abs(Xj - Xs)) <= 1e-9 * max(1.0, np.max(np.abs(Xs)))

@@ -1,0 +1,487 @@
+"""Benchmark of the compiled QP ladder (ours, C) against DAQP, PIQP and OSQP on the same QPs.
+
+Used by ``smpc rt bench`` (:mod:`experiments.rt_cli`) and ``experiments/benchmarks/bench_rt.py``.
+
+What is timed
+-------------
+The problem is the offline-tightened SMPC of the chapter 6 arm (``smpc rt build`` defaults, or a
+given :class:`rt.build.BuildConfig`): one parametric QP ``min 0.5 z'Hz + (F_x x)'z s.t.
+A z <= b0 + E x`` with its relaxation ladder (:class:`smpc.tightened.TightenedQP`). Every solver
+gets the same ``H``, ``A`` and the same random states ``x`` (``N(0, diag(scale)^2)``, seeded)
+and runs the same ladder: the levels in order (those infeasible for every ``x`` skipped), the
+first one solved wins, the saturated LQR law when none is (exit code 7).
+
+- ``ours``: the C library of the bundle through ctypes; the clock brackets only the call of
+  ``smpc_solve_state`` (:meth:`rt.binding.CController.solve_state_timed`), i.e. the C ladder
+  (``z_unc = ZUNC x``, ``b = b0 + E x``, the dual active-set solves) plus about 1 us of ctypes
+  overhead. ``ours["native"]`` is the same code timed inside C by ``smpc_rt --bench N
+  --bench-states FILE`` on the same states (cycled to ``native_solves`` solves), without Python.
+- ``daqp``, ``piqp``, ``osqp``: each solver's own Python interface, set up once per ladder level
+  (not timed) and then, per state and level, the vector update (``f``, ``b``) and the solve;
+  settings are the project's (:mod:`smpc.qp.backends`: tight tolerances). The clock brackets
+  the updates and solves of the levels tried (the Python-side ``f``, ``b`` products are outside).
+
+Solvers are interleaved state by state (a slow patch of the shared machine hits all alike) and
+every state is solved ``repeats`` times; a state's time is the fastest of its repeats. Reported
+per solver: ``median_us``, ``p99_us`` and ``max_us`` over the states, ``max_abs_err`` and
+``exit_code_mismatches``.
+
+Reference of ``max_abs_err``
+----------------------------
+``max_abs_err = max over states |u - u_ref|`` for the applied command ``u`` (the first move).
+``u_ref`` is an *exact* reference solve: on the level where PIQP's ladder succeeds, the
+equality-constrained QP on the rows PIQP's answer shows active (slack < 1e-7, see
+:func:`_kkt_polish`) is solved from its KKT system and accepted when it is primal feasible
+(1e-9), stationary and its multipliers are >= -1e-9 (an optimality certificate); otherwise
+PIQP's own solution is the reference (counted in ``reference["piqp_fallbacks"]``). Where no level is feasible, ``u_ref`` is the saturated LQR law.
+``max_abs_err_z`` is the same over the whole plan ``z`` (states where both solved a level).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import subprocess
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from smpc.errors import ValidationError
+
+__all__ = ["COMPETITORS", "DEFAULT_SCALE", "LadderAnswer", "sample_states", "reference_ladder", "run_bench",
+           "format_table"]
+
+#: the solvers compared with ours (osqp is the optional ``qp`` extra)
+COMPETITORS = ("daqp", "piqp", "osqp")
+#: standard deviations of the random arm states: alpha [rad], delta [-], alpha' [rad/s], delta' [1/s]
+DEFAULT_SCALE = (0.8, 1e-3, 0.5, 0.03)
+_ACTIVE_TOL = 1e-9
+_CERT_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class LadderAnswer:
+    """One solver's answer at one state.
+
+    Attributes
+    ----------
+    u : (m,) array
+        The command (first move, or the saturated LQR law).
+    z : (nz,) array or None
+        The plan of the level solved (None: no level solved).
+    exit_code : int
+        The level's exit code, 7 when none solved.
+    seconds : float
+        Timed part of the solve [s] (module docstring).
+    """
+
+    u: NDArray[np.float64]
+    z: NDArray[np.float64] | None
+    exit_code: int
+    seconds: float
+
+
+def sample_states(n: int, seed: int = 0, scale: tuple[float, ...] = DEFAULT_SCALE) -> NDArray[np.float64]:
+    """``n`` random states ``x ~ N(0, diag(scale)^2)`` from ``numpy.random.default_rng(seed)``.
+
+    Parameters
+    ----------
+    n : int
+        Number of states (>= 1).
+    seed : int
+        Generator seed.
+    scale : tuple of float
+        Standard deviation per state component.
+
+    Returns
+    -------
+    (n, len(scale)) array
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValidationError("states", f"expected a positive integer, got {n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValidationError("seed", f"expected an integer, got {seed!r}")
+    s = np.asarray(scale, dtype=float)
+    if s.ndim != 1 or not np.all(np.isfinite(s)) or np.any(s < 0):
+        raise ValidationError("scale", f"expected nonnegative finite standard deviations, got {scale!r}")
+    return np.random.default_rng(seed).normal(size=(n, s.size)) * s
+
+
+class _Ladder:
+    """The ladder of a :class:`smpc.tightened.TightenedSMPC` (levels, rows, fallback law)."""
+
+    def __init__(self, ctrl: Any) -> None:
+        qp = ctrl.qp
+        self.ctrl = ctrl
+        self.qp = qp
+        self.H = np.array(qp.H)
+        self.levels = [(int(code), np.array(qp.A[mask]), np.asarray(mask), bool(mo))
+                       for (code, mask, mo), nf in zip(qp.levels, qp.never_feasible) if not nf]
+        self.m = int(qp.n_inputs)
+
+    def rhs(self, x: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+        b, bm = self.qp.rhs(x), self.qp.rhs(x, mean_only=True)
+        return [np.ascontiguousarray((bm if mo else b)[mask]) for _, _, mask, mo in self.levels]
+
+    def fallback(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.asarray(self.ctrl.fallback(x), dtype=float).reshape(-1)
+
+
+# ------------------------------------------------------------------------------------ competitor solvers
+class _Solver:
+    """A solver's own interface set up once per level; :meth:`solve` runs the ladder at ``x``."""
+
+    name = ""
+
+    def __init__(self, ladder: _Ladder) -> None:
+        self.ladder = ladder
+        self.models: list[Any] = []
+
+    def solve(self, x: NDArray[np.float64]) -> LadderAnswer:
+        lad = self.ladder
+        f = np.ascontiguousarray(lad.qp.linear_term(x))
+        bs = lad.rhs(x)
+        t = 0.0
+        for (code, _, _, _), model, b in zip(lad.levels, self.models, bs):
+            t0 = time.perf_counter_ns()
+            z, ok = self._solve_level(model, f, b)
+            t += (time.perf_counter_ns() - t0) / 1e9
+            if ok and z is not None and np.all(np.isfinite(z)):
+                z = np.array(z, dtype=float)
+                return LadderAnswer(z[:lad.m].copy(), z, code, t)
+        return LadderAnswer(lad.fallback(x), None, 7, t)
+
+    def _solve_level(self, model: Any, f: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[Any, bool]:
+        raise TypeError(f"{type(self).__name__} does not implement _solve_level")
+
+
+class _PIQP(_Solver):
+    name = "piqp"
+
+    def __init__(self, ladder: _Ladder) -> None:
+        import piqp
+
+        from smpc.qp.backends import PIQPBackend
+
+        super().__init__(ladder)
+        self._map = PIQPBackend.map_status
+        H = np.asfortranarray(ladder.H)
+        x0 = np.zeros(H.shape[0])
+        for _, Al, _, _ in ladder.levels:
+            s = piqp.DenseSolver()
+            for k, v in PIQPBackend.DEFAULTS.items():
+                setattr(s.settings, k, v)
+            k = Al.shape[0]
+            s.setup(H, x0, None, None, np.asfortranarray(Al), np.full(k, -np.inf), np.zeros(k), None, None)
+            self.models.append(s)
+        self.last_multipliers: list[NDArray[np.float64]] = [np.zeros(0) for _ in ladder.levels]
+
+    def _solve_level(self, model: Any, f: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[Any, bool]:
+        model.update(c=f, h_u=b)
+        st = model.solve()
+        return model.result.x, self._map(st).usable
+
+    def solve_with_multipliers(self, x: NDArray[np.float64]) -> tuple[LadderAnswer, int, NDArray[np.float64] | None]:
+        """The ladder, plus the index of the level solved and its multipliers (for the reference)."""
+        lad = self.ladder
+        f = np.ascontiguousarray(lad.qp.linear_term(x))
+        for i, (model, b) in enumerate(zip(self.models, lad.rhs(x))):
+            z, ok = self._solve_level(model, f, b)
+            if ok and np.all(np.isfinite(z)):
+                z = np.array(z, dtype=float)
+                y = np.array(model.result.z_u) - np.array(model.result.z_l)
+                return LadderAnswer(z[:lad.m].copy(), z, lad.levels[i][0], 0.0), i, y
+        return LadderAnswer(lad.fallback(x), None, 7, 0.0), -1, None
+
+
+class _DAQP(_Solver):
+    name = "daqp"
+    _INF = 1e30
+
+    def __init__(self, ladder: _Ladder) -> None:
+        import daqp
+
+        from smpc.qp.backends import DAQPBackend
+
+        super().__init__(ladder)
+        self._map = DAQPBackend.map_status
+        for _, Al, _, _ in ladder.levels:
+            model = daqp.Model()
+            model.settings = {**dict(model.settings), **DAQPBackend.DEFAULTS}
+            k = Al.shape[0]
+            model.setup(np.array(ladder.H, order="C"), np.zeros(ladder.H.shape[0]), np.array(Al, order="C"),
+                        np.zeros(k), np.full(k, -self._INF))
+            self.models.append((model, np.full(k, -self._INF)))
+
+    def _solve_level(self, model: Any, f: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[Any, bool]:
+        m, bl = model
+        m.update(f=f, bupper=b, blower=bl)
+        z, _fval, exitflag, _info = m.solve()
+        return z, self._map(str(int(exitflag))).usable
+
+
+class _OSQP(_Solver):
+    name = "osqp"
+
+    def __init__(self, ladder: _Ladder) -> None:
+        import osqp
+        import scipy.sparse as sp
+
+        from smpc.qp.backends import OSQPBackend
+
+        super().__init__(ladder)
+        self._map = OSQPBackend.map_status
+        P = sp.csc_matrix(np.triu(ladder.H))
+        for _, Al, _, _ in ladder.levels:
+            s = osqp.OSQP()
+            k = Al.shape[0]
+            s.setup(P=P, q=np.zeros(ladder.H.shape[0]), A=sp.csc_matrix(Al), l=np.full(k, -np.inf), u=np.zeros(k),
+                    **OSQPBackend.DEFAULTS)
+            self.models.append(s)
+
+    def _solve_level(self, model: Any, f: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[Any, bool]:
+        model.update(q=f, u=b)
+        r = model.solve(raise_error=False)
+        return r.x, self._map(int(r.info.status_val)).usable
+
+
+_SOLVERS: dict[str, Callable[[_Ladder], _Solver]] = {"piqp": _PIQP, "daqp": _DAQP, "osqp": _OSQP}
+
+
+# ------------------------------------------------------------------------------------ the reference
+def _kkt_polish(H: NDArray[np.float64], f: NDArray[np.float64], A: NDArray[np.float64], b: NDArray[np.float64],
+                z0: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """Exact solution on an active set read off PIQP's answer; None unless it is certified optimal.
+
+    Candidate active sets, tried in order: the rows with slack ``b - A z0 < 1e-7``; those of them
+    with multiplier ``y > 1e-9``; the rows with ``y > 1e-9``. The KKT system is solved in the
+    least-squares sense (dependent active rows at a degenerate vertex); a candidate is accepted
+    when the solution is primal feasible (``A z <= b + 1e-9``), stationary (residual <= 1e-9) and
+    its multipliers are ``>= -1e-9``.
+    """
+    n = H.shape[0]
+    slack = b - A @ z0
+    cands = (slack < 1e-7, (slack < 1e-7) & (y > _ACTIVE_TOL), y > _ACTIVE_TOL)
+    for mask in cands:
+        act = np.flatnonzero(mask)
+        Aa = A[act]
+        k = act.size
+        K = np.zeros((n + k, n + k))
+        K[:n, :n] = H
+        K[:n, n:] = Aa.T
+        K[n:, :n] = Aa
+        rhs = np.concatenate([-f, b[act]])
+        sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        z, ya = sol[:n], sol[n:]
+        if not np.all(np.isfinite(sol)):
+            continue
+        stat = float(np.max(np.abs(H @ z + f + Aa.T @ ya)))
+        if (np.max(A @ z - b, initial=-np.inf) <= _CERT_TOL and np.min(ya, initial=0.0) >= -_CERT_TOL
+                and stat <= _CERT_TOL * max(1.0, float(np.max(np.abs(f))))):
+            return z
+    return None
+
+
+def reference_ladder(piqp_solver: Any, x: NDArray[np.float64]) -> tuple[LadderAnswer, bool]:
+    """The reference answer at ``x`` (module docstring) and whether it is the certified KKT solve.
+
+    Parameters
+    ----------
+    piqp_solver : _PIQP
+        The PIQP ladder of the benchmark.
+    x : (n,) array
+        State.
+    """
+    ans, i, y = piqp_solver.solve_with_multipliers(x)
+    if i < 0 or y is None or ans.z is None:
+        return ans, True  # no level feasible: the saturated LQR law is exact
+    lad = piqp_solver.ladder
+    _, Al, _, _ = lad.levels[i]
+    b = lad.rhs(x)[i]
+    z = _kkt_polish(lad.H, lad.qp.linear_term(x), Al, b, ans.z, y)
+    if z is None:
+        return ans, False
+    return LadderAnswer(z[:lad.m].copy(), z, ans.exit_code, 0.0), True
+
+
+# ------------------------------------------------------------------------------------ the benchmark
+def _stats(seconds: list[float]) -> dict[str, float]:
+    us = 1e6 * np.asarray(seconds, dtype=float)
+    return {"median_us": round(float(np.median(us)), 3), "p99_us": round(float(np.percentile(us, 99)), 3),
+            "max_us": round(float(np.max(us)), 3)}
+
+
+def _errors(answers: list[LadderAnswer], refs: list[LadderAnswer]) -> dict[str, Any]:
+    eu, ez, mism = 0.0, 0.0, 0
+    for a, r in zip(answers, refs):
+        eu = max(eu, float(np.max(np.abs(a.u - r.u))))
+        if a.z is not None and r.z is not None:
+            ez = max(ez, float(np.max(np.abs(a.z - r.z))))
+        mism += a.exit_code != r.exit_code
+    return {"max_abs_err": eu, "max_abs_err_z": ez, "exit_code_mismatches": int(mism)}
+
+
+def _native(executable: Path | None, X: NDArray[np.float64], solves: int) -> dict[str, Any]:
+    if executable is None or not Path(executable).is_file():
+        return {"skipped": "the smpc_rt executable was not built"}
+    with tempfile.TemporaryDirectory(prefix="smpc_bench_") as d:
+        f = Path(d) / "states.txt"
+        np.savetxt(f, X, fmt="%.17g")
+        proc = subprocess.run([str(executable), "--bench", str(solves), "--bench-states", str(f)],
+                              capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        return {"skipped": f"smpc_rt --bench failed ({proc.returncode}): {proc.stderr.strip()}"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tuple[float, ...] = DEFAULT_SCALE,
+              build: Any = None, native_solves: int = 20000, solvers: tuple[str, ...] = COMPETITORS,
+              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Build the bundle in a temporary directory and time every solver on the same states.
+
+    Parameters
+    ----------
+    states : int
+        Number of random states.
+    seed : int
+        Seed of :func:`sample_states`.
+    repeats : int
+        Solves per state and solver; a state's time is the fastest.
+    scale : tuple of float
+        Standard deviations of the states.
+    build : rt.build.BuildConfig, optional
+        The problem (default: the chapter 6 arm).
+    native_solves : int
+        Solves of ``smpc_rt --bench`` (cycling the states; 0: skip the native figure).
+    solvers : tuple of str
+        Competitors among :data:`COMPETITORS`; one that is not installed is reported as skipped.
+    progress : callable, optional
+        Called with short status lines.
+
+    Returns
+    -------
+    dict
+        ``{"ours": {...}, "daqp": {...}, "piqp": {...}, "osqp": {...}, "config": {...},
+        "reference": {...}}``; each solver entry has ``median_us``, ``p99_us``, ``max_us``,
+        ``max_abs_err``, ``max_abs_err_z``, ``exit_code_mismatches`` (a skipped one: ``None``
+        values and ``skipped``); ``ours`` also ``median_iterations``, ``max_iterations``,
+        ``native`` and ``exit_codes``.
+
+    Raises
+    ------
+    ValidationError
+        A bad setting (named).
+    rt.binding.BuildError
+        The bundle did not compile.
+    """
+    from rt.binding import CController
+    from rt.build import BuildConfig, build_bundle
+
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValidationError("repeats", f"expected a positive integer, got {repeats!r}")
+    if isinstance(native_solves, bool) or not isinstance(native_solves, int) or not 0 <= native_solves <= 200000:
+        raise ValidationError("native_solves", f"expected an integer in 0..200000, got {native_solves!r}")
+    unknown = [s for s in solvers if s not in COMPETITORS]
+    if unknown:
+        raise ValidationError("solvers", f"unknown {unknown}; expected some of {list(COMPETITORS)}")
+    say = progress or (lambda s: None)
+    X = sample_states(states, seed, scale)
+    cfg = build if build is not None else BuildConfig()
+    with tempfile.TemporaryDirectory(prefix="smpc_rt_bench_") as d:
+        say("building the bundle")
+        res = build_bundle(cfg, Path(d))
+        cc = CController(res.library)  # loads a private copy: survives the directory
+        ladder = _Ladder(res.controller)
+        if X.shape[1] != cc.nx:
+            raise ValidationError("scale", f"expected {cc.nx} standard deviations (one per state), got {X.shape[1]}")
+        active: dict[str, _Solver] = {}
+        skipped: dict[str, str] = {}
+        for name in ("piqp", *[s for s in solvers if s != "piqp"]):
+            try:
+                active[name] = _SOLVERS[name](ladder)
+            except ImportError as exc:
+                skipped[name] = f"{name} is not installed ({exc}); pip install 'smpc-arm[qp]' for osqp"
+        piqp_s = active["piqp"] if "piqp" in active else None
+        if piqp_s is None:
+            raise ValidationError("solvers", "the reference needs piqp (a core dependency), which did not import")
+        say(f"reference solves of {states} states")
+        refs, certified = [], 0
+        for x in X:
+            r, ok = reference_ladder(piqp_s, x)
+            refs.append(r)
+            certified += ok
+        names = [s for s in solvers if s in active]
+        best: dict[str, list[float]] = {n: [math.inf] * states for n in ["ours", *names]}
+        answers: dict[str, list[LadderAnswer | None]] = {n: [None] * states for n in ["ours", *names]}
+        its: list[int] = [0] * states
+        say(f"timing {['ours', *names]} x {repeats} repeats")
+        # warm-up (caches, lazy imports), not timed
+        for x in X[: min(states, 20)]:
+            cc.solve_state_timed(x)
+            for n in names:
+                with contextlib.redirect_stdout(io.StringIO()):  # OSQP 1.x prints a polishing notice
+                    active[n].solve(x)
+        sink = io.StringIO()
+        with contextlib.redirect_stdout(sink):
+            for _ in range(repeats):
+                for i, x in enumerate(X):
+                    c, dt = cc.solve_state_timed(x)
+                    best["ours"][i] = min(best["ours"][i], dt)
+                    answers["ours"][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
+                    its[i] = int(c.iterations)
+                    for n in names:
+                        a = active[n].solve(x)
+                        best[n][i] = min(best[n][i], a.seconds)
+                        answers[n][i] = a
+        out: dict[str, Any] = {}
+        ours_ans = [a for a in answers["ours"] if a is not None]
+        out["ours"] = {**_stats(best["ours"]), **_errors(ours_ans, refs),
+                       "median_iterations": float(np.median(its)), "max_iterations": int(max(its)),
+                       "exit_codes": {str(k): v for k, v in sorted(Counter(a.exit_code for a in ours_ans).items())},
+                       "timing": "ctypes call of smpc_solve_state (C ladder + ~1 us ctypes overhead)"}
+        if native_solves:
+            say(f"native smpc_rt --bench {native_solves}")
+            out["ours"]["native"] = _native(res.executable, X, native_solves)
+        for n in COMPETITORS:
+            if n in active and n in names:
+                out[n] = {**_stats(best[n]), **_errors([a for a in answers[n] if a is not None], refs),
+                          "timing": f"{n} Python interface: update + solve per level tried"}
+            elif n in solvers:
+                out[n] = {"median_us": None, "p99_us": None, "max_abs_err": None,
+                          "skipped": skipped.get(n, f"{n} was not run")}
+    out["config"] = {"states": states, "seed": seed, "repeats": repeats, "scale": list(map(float, scale)),
+                     "native_solves": native_solves, "problem": "chapter6 arm (smpc rt build defaults)"
+                     if build is None else "given BuildConfig", "nv": cc.nv, "nc": cc.nc,
+                     "levels": [code for code, _, _, _ in ladder.levels], "target": {"median_us": 10.0, "p99_us": 50.0}}
+    out["reference"] = {"kind": "KKT solve on PIQP's active set, certified (primal 1e-9, stationarity, multipliers >= -1e-9); "
+                                "PIQP's own solution where the certificate fails; saturated LQR where no level "
+                                "is feasible", "certified": int(certified), "piqp_fallbacks": int(states - certified),
+                        "exit_codes": {str(k): v for k, v in sorted(Counter(r.exit_code for r in refs).items())}}
+    return out
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A short human-readable table of :func:`run_bench`'s result."""
+    lines = [f"{'solver':<8} {'median_us':>10} {'p99_us':>10} {'max_abs_err':>12} {'code_mismatch':>14}"]
+    for n in ("ours", *COMPETITORS):
+        r = result.get(n)
+        if r is None:
+            continue
+        if r.get("median_us") is None:
+            lines.append(f"{n:<8} skipped: {r.get('skipped', '')}")
+            continue
+        lines.append(f"{n:<8} {r['median_us']:>10.2f} {r['p99_us']:>10.2f} {r['max_abs_err']:>12.3g} "
+                     f"{r.get('exit_code_mismatches', 0):>14d}")
+    nat = result.get("ours", {}).get("native", {})
+    if "median_us" in nat:
+        lines.append(f"{'native':<8} {nat['median_us']:>10.2f} {nat['p99_us']:>10.2f}   (smpc_rt --bench, "
+                     f"{nat['solves']} solves)")
+    return "\n".join(lines)

@@ -1,0 +1,24 @@
+"""How disturbed the shared test VM was during a timed run: hypervisor steal from /proc/stat."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+#: a run with at least this share of stolen CPU time is "disturbed": its deadlines say nothing about the loop
+STEAL_DISTURBED = 0.05
+
+
+def cpu_ticks() -> tuple[int, int]:
+    """(steal, total) jiffies of all CPUs from /proc/stat ((0, 0) where it is not readable)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    except OSError:
+        return 0, 0
+    v = [int(f) for f in fields[:8]]
+    return (v[7] if len(v) > 7 else 0), sum(v)
+
+
+def steal_share(before: tuple[int, int], after: tuple[int, int]) -> float:
+    """Share of the CPU time between two :func:`cpu_ticks` readings that the hypervisor stole."""
+    dt = after[1] - before[1]
+    return (after[0] - before[0]) / dt if dt > 0 else 0.0

@@ -1,0 +1,88 @@
+"""``smpc rt bench`` and ``smpc rt run`` through the argparse register function."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plants.flexible_arm.logs import read_log
+from rt.build import BuildConfig, build_bundle
+
+
+def _parser() -> argparse.ArgumentParser:
+    from experiments.rt_cli import register
+
+    p = argparse.ArgumentParser()
+    register(p.add_subparsers(dest="command"))
+    return p
+
+
+def test_cli_bench_50_states(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """50 states, 1 repeat: the JSON has the required keys; ours, daqp and piqp agree with the certified
+    reference to 1e-7 and with each other's exit codes; osqp (first order, polished, eps 1e-7) to 1e-5."""
+    out = tmp_path / "bench.json"
+    args = _parser().parse_args(["rt", "bench", "--states", "50", "--repeats", "1", "--native-solves", "2000",
+                                 "--json", str(out), "--quiet"])
+    assert args.func(args) == 0
+    res = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == res
+    for name in ("ours", "daqp", "piqp", "osqp"):
+        assert {"median_us", "p99_us", "max_abs_err"} <= set(res[name]), name
+    assert res["reference"]["certified"] + res["reference"]["piqp_fallbacks"] == 50
+    for name in ("ours", "daqp", "piqp"):
+        r = res[name]
+        assert 0 < r["median_us"] <= r["p99_us"], (name, r)
+        assert r["max_abs_err"] <= 1e-7 and r["exit_code_mismatches"] == 0, (name, r)
+    if res["osqp"]["median_us"] is None:  # the optional qp extra is not installed
+        assert "not installed" in res["osqp"]["skipped"]
+    else:
+        assert res["osqp"]["max_abs_err"] <= 1e-5, res["osqp"]
+    nat = res["ours"]["native"]
+    assert nat["solves"] == 2000 and nat["states"] == 50 and 0 < nat["median_us"] <= nat["p99_us"]
+    assert set(res["ours"]["exit_codes"]) <= {"3", "4"}  # the arm's ladder: levels 0 and 1 never feasible
+
+
+def test_cli_run_inprocess_python_and_compiled_fallback(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """0.5 s in-process runs: Python fallback, then the compiled one from a --bundle; summaries and logs."""
+    p = _parser()
+    log = tmp_path / "py" / "run.csv"
+    args = p.parse_args(["rt", "run", "--fallback", "python", "--duration", "0.5", "--log", str(log),
+                         "--json", str(tmp_path / "py.json")])
+    assert args.func(args) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s == json.loads((tmp_path / "py.json").read_text())
+    assert s["steps"] == 25 and s["fallback_steps"] == 25 and s["primary_steps"] == 0 and s["safe_steps"] == 0
+    assert s["primary_worker"] == "none" and s["stop_reason"] == "duration" and s["budget"] == pytest.approx(0.012)
+    assert {"median", "p99", "max"} <= set(s["wake_late_us"]) and s["log"] == str(log)
+    rl = read_log(log)
+    assert len(rl) == 25 and np.max(np.abs(rl.u)) <= 0.124 + 1e-12
+    bundle = tmp_path / "bundle"
+    build_bundle(BuildConfig(), bundle, compile=False)
+    args = p.parse_args(["rt", "run", "--fallback", "c", "--bundle", str(bundle), "--duration", "0.4"])
+    assert args.func(args) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["steps"] == 20 and s["fallback_steps"] == 20 and s["log"] is None
+    # refusals name the field: a bundle with the Python fallback, a Ts the bundle was not built for
+    args = p.parse_args(["rt", "run", "--fallback", "python", "--bundle", str(bundle), "--duration", "0.1"])
+    assert args.func(args) == 2 and "bundle" in capsys.readouterr().err
+    args = p.parse_args(["rt", "run", "--bundle", str(bundle), "--Ts", "0.01", "--duration", "0.1"])
+    assert args.func(args) == 2 and "Ts" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_run_with_the_sdp_primary(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--primary sdp: the chapter 6 SDP in the process worker for 1 s; the fallback answers (SDP too slow)."""
+    args = _parser().parse_args(["rt", "run", "--primary", "sdp", "--fallback", "python", "--duration", "1.0"])
+    assert args.func(args) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["primary_worker"] == "process" and s["steps"] == 50 and not s["primary_died"]
+    assert s["primary_steps"] + s["fallback_steps"] == 50 and s["safe_steps"] == 0
+    assert s["primary_late"] >= 1  # the SDP was handed a sample and did not answer within the budget
+    assert s["primary_late"] + s["primary_busy"] >= 45  # 0.2-0.7 s SDP solves against a 12 ms budget
+    # a solve finishes within the 1 s run only when the niced child gets the CPU (not on a loaded VM)
+    if s["primary_solves"]:
+        assert s["primary_solve_ms"]["median"] > 12.0
