@@ -278,9 +278,13 @@ _SINGLE_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_
                   "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"}
 
 
+#: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
+DIAGNOSIS_VERSION = 2
+
+
 def _digest(cfg: ExperimentConfig, gap_cfg: GapConfig) -> str:
     """Hash of everything a case's result depends on besides the case itself."""
-    blob = json.dumps({"experiment": asdict(cfg), "gap": asdict(gap_cfg),
+    blob = json.dumps({"version": DIAGNOSIS_VERSION, "experiment": asdict(cfg), "gap": asdict(gap_cfg),
                        "magnitudes": {k: list(v) for k, v in MAGNITUDES.items()}}, sort_keys=True, default=float)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

@@ -22,8 +22,13 @@ Verdict: ``none`` when the localisation flags nothing; otherwise the best
 accepted effect by held-out gap if it closes at least ``min_closure`` of the
 gap down to the noise floor, else ``unexplained``. Candidates whose held-out
 gaps are within ``confound_tol`` of the best's reduction are *confounded*: the
-verdict among them is the lowest BIC, and the library says which experiment
-would separate them. Greedy forward selection adds further effects while
+held-out data cannot prefer one of them, so the verdict among them is the one
+with the fewest fitted parameters (the "one standard error" rule of model
+selection: the simplest model within the noise of the best), ties broken by
+the lowest BIC; the library says which experiment would separate them. (Measured
+on the withheld-effect benchmark: a 7 % gauge-scale error is reproduced to the
+noise floor by a gauge-only torsional mode tuned onto the first flexural mode,
+whose three parameters fit the training logs slightly better in-sample.) Greedy forward selection adds further effects while
 the remaining gap is significant and an addition passes the same tests on
 the remaining gap.
 """
@@ -454,7 +459,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
             for r in group[1:]:
                 confounded.append((best.effect, r.effect))
                 separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
-            choice = min(group, key=lambda r: r.bic)
+            choice = min(group, key=lambda r: (len(r.params), r.bic))
             if choice.closure >= cfg.min_closure:
                 verdict = choice.effect
         if verdict not in ("none", "unexplained"):
