@@ -48,6 +48,7 @@ from smpc.gap import GapConfig, diagnose
 from smpc.kalman import KalmanFilter
 from smpc.lqr import LQRController
 from smpc.simulate import simulate
+from smpc.workers import single_thread_workers
 
 __all__ = ["ExperimentConfig", "BenchmarkCase", "MAGNITUDES", "make_experiment", "benchmark_cases", "run_case",
            "run_benchmark", "format_benchmark", "EXPERIMENT_SHAPES"]
@@ -273,11 +274,6 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
             "seconds_generate": t1 - t0, "seconds_diagnose": t2 - t1}
 
 
-#: environment of the worker processes (read when they import numpy / jax)
-_SINGLE_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-                  "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"}
-
-
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
 DIAGNOSIS_VERSION = 2
 
@@ -357,21 +353,11 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
             progress(r)
 
     if workers > 1 and len(todo) > 1:
-        # one thread per worker process: BLAS or XLA thread pools in every worker oversubscribe the
-        # cores (measured: numpy.linalg.eigvalsh several times slower in a process that has imported JAX)
-        saved = {k: os.environ.get(k) for k in _SINGLE_THREAD}
-        os.environ.update(_SINGLE_THREAD)  # spawned workers start at the first submit and read it then
-        try:
+        with single_thread_workers():  # see smpc.workers: BLAS / XLA threads per worker oversubscribe the cores
             with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex:
                 futs = {ex.submit(run_case, cases[i], cfg, gap_cfg): i for i in todo}
                 for fut in as_completed(futs):
                     finish(futs[fut], fut.result())
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
     else:
         for i in todo:
             finish(i, run_case(cases[i], cfg, gap_cfg))

@@ -73,6 +73,7 @@ from smpc.montecarlo.registry import PlantModel, resolve_controller, resolve_pla
 from smpc.montecarlo.stats import (ViolationEstimate, bootstrap_mean, distribution_summary, estimate_violation,
                                    exit_code_histogram)
 from smpc.montecarlo.store import StudyStore, write_json, write_npz
+from smpc.workers import single_thread_workers
 
 __all__ = ["RUNNERS", "ResolvedStudy", "StudyOutcome", "resolve_study", "run_study", "assemble", "default_versions"]
 
@@ -347,7 +348,8 @@ def _pool_run(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], store: Stud
     (rerun to resume)."""
     study = resolved.study
     ctx = multiprocessing.get_context(context)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(resolved,)) as ex:
+    with single_thread_workers(), ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                                      initargs=(resolved,)) as ex:
         futs = {ex.submit(*call): (name, idx) for call, name, idx in tasks}
         try:
             for fut in as_completed(futs):
