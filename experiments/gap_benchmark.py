@@ -70,6 +70,10 @@ MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "cable_spring": ({"stiffness": 0.01}, {"stiffness": 0.03}),
 }
 
+#: Seeds of the validation run (``smpc gap benchmark --validation``): disjoint from the default ones, to check
+#: decision thresholds that were set after looking at the default run.
+VALIDATION = {"seeds": (4, 5, 6), "none_start": 600}
+
 #: Effects removed from the candidate library for the ``unexplained`` cases.
 WITHHELD_FROM_LIBRARY = ("torsional_mode", "backlash", "cable_spring", "second_mode")
 
@@ -228,8 +232,9 @@ class BenchmarkCase:
 
 def benchmark_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] = (0, 1),
                     n_none: int = 6, withheld: Sequence[str] = WITHHELD_FROM_LIBRARY,
-                    effects: Sequence[str] | None = None) -> list[BenchmarkCase]:
-    """The case list: effects x magnitudes x seeds, ``n_none`` no-effect cases, library-withheld cases."""
+                    effects: Sequence[str] | None = None, none_start: int = 500) -> list[BenchmarkCase]:
+    """The case list: effects x magnitudes x seeds, ``n_none`` no-effect cases (seeds ``none_start + i``),
+    library-withheld cases. :data:`VALIDATION` gives a second, disjoint set of seeds."""
     ids = tuple(EFFECT_TYPES)
     chosen = ids if effects is None else tuple(effects)
     cases: list[BenchmarkCase] = []
@@ -239,7 +244,7 @@ def benchmark_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] 
                 cases.append(BenchmarkCase(f"{eid}/m{mi}/s{s}", eid, dict(MAGNITUDES[eid][mi]), 1000 * (mi + 1) + s,
                                            ids, eid, "effect"))
     for s in range(n_none):
-        cases.append(BenchmarkCase(f"none/s{s + 1}", None, {}, 500 + s, ids, "none", "none"))
+        cases.append(BenchmarkCase(f"none/s{s + 1}", None, {}, none_start + s, ids, "none", "none"))
     for eid in withheld:
         for s in seeds:
             cases.append(BenchmarkCase(f"withheld:{eid}/m1/s{s}", eid, dict(MAGNITUDES[eid][1]), 3000 + s,
@@ -275,7 +280,7 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 2
+DIAGNOSIS_VERSION = 3
 
 
 def _digest(cfg: ExperimentConfig, gap_cfg: GapConfig) -> str:

@@ -74,6 +74,10 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
     if args.quick:
         cases = benchmark_cases(seeds=(1,), magnitudes=(1,), n_none=2, withheld=("torsional_mode",), effects=effects)
+    elif args.validation:
+        from experiments.gap_benchmark import VALIDATION
+
+        cases = benchmark_cases(effects=effects, seeds=VALIDATION["seeds"], none_start=VALIDATION["none_start"])
     else:
         cases = benchmark_cases(effects=effects)
 
@@ -131,6 +135,8 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                          description="Generate logs with the virtual rig (each effect withheld from the model, no-effect "
                                      "logs, library-withheld logs), diagnose them, print the confusion matrix.")
     bm.add_argument("--quick", action="store_true", help="one seed, one magnitude (a smoke run)")
+    bm.add_argument("--validation", action="store_true",
+                    help="the same cases with a second, disjoint set of seeds (checks thresholds set on the default run)")
     bm.add_argument("--effects", default=None, metavar="ID,ID", help="only these effect ids")
     bm.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default: %(default)s)")
     bm.add_argument("--json", default=None, metavar="OUT.json", help="write the summary and every case as JSON")

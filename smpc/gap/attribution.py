@@ -71,7 +71,12 @@ class GapConfig:
     margin : float
         Minimum ratio to the noise floor for a floor-based flag.
     min_closure : float
-        Share of the gap down to the noise floor an effect must close to explain it.
+        Share of the gap down to the noise floor an effect must close to be the verdict. 0.9: an effect that
+        leaves more than a tenth of the excess unexplained is at most part of the cause, and naming it would
+        mislead; the ranking still lists it. (Set after the first benchmark run, where correct verdicts closed
+        >= 0.93 and wrong ones on library-withheld logs 0.61-0.87; checked on a second run with fresh seeds.)
+    add_closure : float
+        Share of the *remaining* gap a further effect must close to be added by forward selection.
     confound_tol : float
         Two accepted candidates are confounded when their held-out gaps differ by less than this share of the
         best's remaining excess over the floor (plus 0.1 % of the initial excess).
@@ -95,7 +100,8 @@ class GapConfig:
     alpha: float = 0.01
     correction: str = "holm"
     margin: float = 1.25
-    min_closure: float = 0.5
+    min_closure: float = 0.9
+    add_closure: float = 0.5
     confound_tol: float = 0.1
     improve_fraction: float = 0.3
     max_effects: int = 3
@@ -114,6 +120,8 @@ class GapConfig:
             raise ValidationError("correction", f"expected 'holm' or 'bh', got {self.correction!r}")
         if not 0 <= self.min_closure <= 1:
             raise ValidationError("min_closure", f"must be in [0, 1], got {self.min_closure}")
+        if not 0 <= self.add_closure <= 1:
+            raise ValidationError("add_closure", f"must be in [0, 1], got {self.add_closure}")
         if self.max_effects < 1:
             raise ValidationError("max_effects", f"must be >= 1, got {self.max_effects}")
 
@@ -488,7 +496,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                 fit, eid = best_add
                 imp = _improvements(loc_cur, list(cur_fit.test_predictions), fit.test_predictions, library.regimes, cfg)
                 if not (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
-                        and _closure(cur_fit.test_gap, fit.test_gap, floor) >= cfg.min_closure):
+                        and _closure(cur_fit.test_gap, fit.test_gap, floor) >= cfg.add_closure):
                     break
                 current = current + (eid,)
                 cur_fit = fit
