@@ -280,7 +280,7 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 3
+DIAGNOSIS_VERSION = 4
 
 
 def _digest(cfg: ExperimentConfig, gap_cfg: GapConfig) -> str:

@@ -10,6 +10,8 @@ white noise of standard deviation sigma, ``Delta^4 e`` has variance
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,6 +24,10 @@ __all__ = ["GapData", "estimate_noise_std"]
 
 _MAD_TO_STD = 1.4826  # MAD of a standard normal is 1/1.4826
 _D4_GAIN = float(np.sqrt(70.0))
+_SCREEN = 4.0  # screening threshold [sd] of the noise estimate
+#: variance of a standard normal truncated to |z| <= _SCREEN: 1 - 2 c phi(c) / (2 Phi(c) - 1)
+_TRUNC_VAR = float(1.0 - 2.0 * _SCREEN * math.exp(-0.5 * _SCREEN ** 2) / math.sqrt(2.0 * math.pi)
+                   / math.erf(_SCREEN / math.sqrt(2.0)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,15 +113,22 @@ def estimate_noise_std(y: ArrayLike) -> NDArray[np.float64]:
     Returns
     -------
     (p,) array
-        ``1.4826 MAD(Delta^4 y) / sqrt(70)`` per column, in the units of ``y``;
-        where the MAD is zero (quantised, almost constant data) the root mean
-        square of ``Delta^4 y`` is used, and a column that never changes gets
-        ``1e-12`` times its scale (never zero, so weights stay finite).
+        Per column, in the units of ``y``: the 4th difference ``Delta^4 y`` (for white noise of
+        standard deviation sigma its sd is ``sqrt(70) sigma``) is screened with its MAD
+        (``|d - median| <= 4 * 1.4826 MAD``), and sigma is the root mean square of the retained
+        values over ``sqrt(70)``, corrected for the truncation at 4 sd. Where the MAD is zero
+        (quantised, almost constant data) the root mean square of all of ``Delta^4 y`` is used,
+        and a column that never changes gets ``1e-12`` times its scale (never zero, so weights
+        stay finite).
 
     Notes
     -----
-    Smooth content leaks in as ``(omega Ts)^4`` times its amplitude: 3e-5 for a
-    7 Hz mode at 2 ms, i.e. negligible below the Nyquist quarter.
+    Smooth content leaks in as ``(omega Ts)^4`` times its amplitude: 3e-5 for a 7 Hz mode at
+    2 ms, i.e. negligible below the Nyquist quarter; steps and spikes are screened out. The
+    screened RMS is nearly as efficient as the plain RMS (sd of sigma about ``1/sqrt(2 K)``,
+    1.4 % at K = 2500), where the MAD alone has about 1.65 times that and, on quantised data, takes
+    discrete values (1.4 % steps for the arm's potentiometer): measured on the gap benchmark's
+    logs, the MAD estimate of the potentiometer noise scattered by -8 to +5 % around its true value.
     """
     a = np.asarray(y, dtype=float)
     if a.ndim == 1:
@@ -124,9 +137,12 @@ def estimate_noise_std(y: ArrayLike) -> NDArray[np.float64]:
         raise ValidationError("y", f"need at least 8 samples, got {a.shape[0]}")
     d4 = np.diff(a, n=4, axis=0)
     med = np.median(d4, axis=0)
-    mad = np.median(np.abs(d4 - med), axis=0)
-    s = _MAD_TO_STD * mad / _D4_GAIN
+    dev = d4 - med
+    mad = np.median(np.abs(dev), axis=0)
     rms = np.sqrt(np.mean(d4 ** 2, axis=0)) / _D4_GAIN
-    s = np.where(s > 0, s, rms)
+    keep = np.abs(dev) <= _SCREEN * _MAD_TO_STD * mad
+    n_in = np.maximum(np.sum(keep, axis=0), 1)
+    screened = np.sqrt(np.sum(np.where(keep, dev, 0.0) ** 2, axis=0) / n_in / _TRUNC_VAR) / _D4_GAIN
+    s = np.where(mad > 0, screened, rms)
     scale = np.maximum(np.max(np.abs(a), axis=0), 1e-300)
     return np.where(s > 0, s, 1e-12 * scale)

@@ -115,3 +115,32 @@ def test_bad_input_names_the_field() -> None:
         localize([_prediction(np.zeros((N, 2)), np.zeros(N))], RegimeSpec(), correction="bonferroni")
     with pytest.raises(ValidationError, match="^u"):
         input_cross_correlation(np.zeros(100), np.zeros(50), 5)
+
+
+def test_noise_std_estimate_is_unbiased_and_efficient_on_quantised_noise() -> None:
+    # reason: the arm's potentiometer noise (2 mV through the 16-bit ADC, 6.6 LSB) over K = 2500 samples:
+    # the screened RMS of Delta^4 y has sd ~1/sqrt(2K) = 1.4 %; over 40 logs its mean is within 1 % of the true
+    # sigma and its scatter below 2.5 %, smaller than the plain MAD estimator's on the same logs
+    rng = np.random.default_rng(5)
+    q, sigma, K = 3.63e-4, 2.38e-3, 2500
+    est, mads = [], []
+    for _ in range(40):
+        y = q * np.round((0.3 * np.sin(np.arange(K) * 0.004) + sigma * rng.standard_normal(K)) / q)
+        est.append(estimate_noise_std(y)[0])
+        d4 = np.diff(y, 4)
+        mads.append(1.4826 * np.median(np.abs(d4 - np.median(d4))) / np.sqrt(70))
+    est, mads = np.array(est), np.array(mads)
+    true = np.sqrt(sigma ** 2 + q ** 2 / 12)
+    assert abs(np.mean(est) / true - 1) < 0.01
+    assert np.std(est) / true < 0.025
+    assert np.std(est) < np.std(mads)
+
+
+def test_noise_std_estimate_screens_spikes_and_steps() -> None:
+    # reason: 1 % spikes of 50 sigma and two reference steps would double a plain RMS; the screen removes them
+    rng = np.random.default_rng(6)
+    y = 0.01 * rng.standard_normal(N)
+    y[rng.choice(N, N // 100, replace=False)] += 0.5
+    y[N // 3:] += 2.0
+    y[2 * N // 3:] -= 3.0
+    assert estimate_noise_std(y)[0] == pytest.approx(0.01, rel=0.06)
