@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["register", "cmd_diagnose", "cmd_benchmark"]
+__all__ = ["register", "cmd_diagnose", "cmd_benchmark", "cmd_table412"]
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
@@ -107,6 +107,17 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_table412(args: argparse.Namespace) -> int:
+    """``smpc gap table412 [--out DIR]``: what Table 4.12's end angles can tell (experiments.gap_table412)."""
+    from experiments.gap_table412 import analyse_table_4_12, format_table_4_12, write_table_4_12
+
+    if args.out:
+        print(f"wrote {write_table_4_12(args.out)}")
+    else:
+        print(format_table_4_12(analyse_table_4_12()), end="")
+    return 0
+
+
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     """Add the ``gap`` command group (``gap diagnose``, ``gap benchmark``) to ``subparsers``."""
     gap = subparsers.add_parser("gap", help="sim-to-real gap diagnosis: where, which effect, how far",
@@ -144,3 +155,8 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     bm.add_argument("--store", default=None, metavar="DIR",
                     help="keep each finished case in DIR; a rerun with the same configuration resumes there")
     bm.set_defaults(func=cmd_benchmark)
+    tb = gsub.add_parser("table412", help="the thesis's own gap (Table 4.12 end angles): what can be concluded",
+                         description="Significance of the thesis's open-loop rotation gap, static-distortion tests, "
+                                     "and what end angles cannot tell (needs logs for smpc gap diagnose).")
+    tb.add_argument("--out", default=None, metavar="DIR", help="write table412.md and table412.json into DIR")
+    tb.set_defaults(func=cmd_table412)

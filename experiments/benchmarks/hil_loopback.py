@@ -80,8 +80,10 @@ def main(argv: list[str] | None = None) -> int:
         if comp_col:
             cu = np.asarray(timing[comp_col], dtype=float)
             out["compute_us"] = {"median": float(np.median(cu)), "p99": float(np.percentile(cu, 99)), "max": float(np.max(cu))}
-        last = log.theta[-int(1.0 / 0.02):]
-        out["settled_last_1s"] = bool(np.max(np.abs(last)) < math.radians(1.0))
+        last = slice(-int(1.0 / 0.02), None)
+        # settling on the noisy rig (torque noise W = 4e-4 N^2 m^2): the spread of the last second
+        out["last_1s"] = {"max_abs_theta_deg": float(np.degrees(np.max(np.abs(log.theta[last])))),
+                          "rms_w_tip_mm": float(1e3 * np.sqrt(np.mean(log.w_tip[last] ** 2)))}
     print(json.dumps(out, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
