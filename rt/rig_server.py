@@ -17,19 +17,21 @@ Only loopback or a lab network: there is no authentication.
 
 from __future__ import annotations
 
+import contextlib
+
 import math
 import socket
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from rt import protocol as pr
 from smpc.errors import ValidationError
 
-__all__ = ["RigServerConfig", "serve"]
+__all__ = ["serve_in_thread", "RigServerConfig", "serve"]
 
 
 @dataclass(frozen=True)
@@ -194,3 +196,33 @@ def _session(cfg: RigServerConfig, rig: Any, sock: socket.socket, client: Any, h
         stats["periods"] += 1
         k += 1
     return None, client
+
+
+@contextlib.contextmanager
+def serve_in_thread(cfg: RigServerConfig | None = None, *, timeout: float = 10.0) -> Iterator[tuple[int, threading.Event]]:
+    """Run :func:`serve` in a daemon thread for the block (tests, hardware-in-the-loop scripts).
+
+    Yields ``(port, stop)``: the bound UDP port (``cfg.port = 0`` picks a free one) and the event that
+    stops the server; on exit the server is stopped and joined.
+
+    Raises
+    ------
+    RuntimeError
+        The server did not bind within ``timeout`` seconds.
+    """
+    cfg = cfg or RigServerConfig(port=0, max_sessions=1)
+    ready, stop, port = threading.Event(), threading.Event(), [0]
+
+    def on_ready(p: int) -> None:
+        port[0] = p
+        ready.set()
+
+    th = threading.Thread(target=serve, args=(cfg,), kwargs={"stop": stop, "on_ready": on_ready}, daemon=True)
+    th.start()
+    try:
+        if not ready.wait(timeout):
+            raise RuntimeError(f"the rig server did not start within {timeout} s")
+        yield port[0], stop
+    finally:
+        stop.set()
+        th.join(5)

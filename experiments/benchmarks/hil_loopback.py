@@ -18,7 +18,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 from pathlib import Path
 
 try:
@@ -37,30 +36,16 @@ def main(argv: list[str] | None = None) -> int:
 
     from plants.flexible_arm.logs import read_log
     from rt.build import BuildConfig, build_bundle
-    from rt.rig_server import RigServerConfig, serve
+    from rt.rig_server import serve_in_thread
 
     steps = int(round(args.seconds / 0.02))
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
         res = build_bundle(BuildConfig(), t / "bundle")
-        ready, stop, port = threading.Event(), threading.Event(), [0]
-
-        def on_ready(p: int) -> None:
-            port[0] = p
-            ready.set()
-
-        th = threading.Thread(target=serve, args=(RigServerConfig(port=0, max_sessions=1),),
-                              kwargs={"stop": stop, "on_ready": on_ready}, daemon=True)
-        th.start()
-        if not ready.wait(10):
-            raise SystemExit("the rig server did not start")
-        try:
-            proc = subprocess.run([str(res.executable), "--port", str(port[0]), "--steps", str(steps), "--theta0",
+        with serve_in_thread() as (port, _stop):
+            proc = subprocess.run([str(res.executable), "--port", str(port), "--steps", str(steps), "--theta0",
                                    str(-math.pi / 2), "--log", str(t / "run.csv"), "--timing", str(t / "timing.csv")],
                                   capture_output=True, text=True, timeout=args.seconds + 30)
-        finally:
-            stop.set()
-            th.join(5)
         if proc.returncode != 0:
             raise SystemExit(f"smpc_rt failed: {proc.stderr}")
         summary = json.loads(proc.stdout.strip().splitlines()[-1])

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 import warnings
 from pathlib import Path
 from typing import Any
@@ -32,7 +31,7 @@ from rt.build import BuildConfig, build_bundle, make_controller
 from rt.faults import FaultPlan, UDPFaultProxy
 from rt.loop import ACTED_FALLBACK, ACTED_SAFE, LoopResult, make_estimator, run_loop
 from rt.rig import UDPRig
-from rt.rig_server import RigServerConfig, serve
+from rt.rig_server import serve_in_thread
 from rt.safety import SAFE_LATCHED, SAFE_NONFINITE, SAFE_RIG_LOST, SAFE_STALE, SafetyConfig
 from smpc.errors import ValidationError
 from tests.rt.machine import STEAL_DISTURBED, cpu_ticks, steal_share
@@ -51,27 +50,16 @@ def arm(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 
 def _run_through_proxy(arm: dict[str, Any], plan: FaultPlan, log: Path, safety: SafetyConfig) -> tuple[LoopResult, UDPFaultProxy]:
-    ready, stop, port = threading.Event(), threading.Event(), [0]
-
-    def on_ready(p: int) -> None:
-        port[0] = p
-        ready.set()
-
-    th = threading.Thread(target=serve, args=(RigServerConfig(port=0, max_sessions=1),),
-                          kwargs={"stop": stop, "on_ready": on_ready}, daemon=True)
-    th.start()
-    assert ready.wait(10)
-    proxy = UDPFaultProxy(port[0], plan, max_duration=30.0)
-    try:
-        proxy.start()
-        before = cpu_ticks()
-        r = run_loop(UDPRig(port=proxy.port, theta0=-math.pi / 2), None, arm["c"], Ts=TS, duration=STEPS * TS,
-                     budget=BUDGET, log_path=log, estimator=make_estimator(arm["system"], 4e-4), safety=safety)
-        steal = steal_share(before, cpu_ticks())
-    finally:
-        stop.set()
-        proxy.stop()
-        th.join(5)
+    with serve_in_thread() as (port, _stop):
+        proxy = UDPFaultProxy(port, plan, max_duration=30.0)
+        try:
+            proxy.start()
+            before = cpu_ticks()
+            r = run_loop(UDPRig(port=proxy.port, theta0=-math.pi / 2), None, arm["c"], Ts=TS, duration=STEPS * TS,
+                         budget=BUDGET, log_path=log, estimator=make_estimator(arm["system"], 4e-4), safety=safety)
+            steal = steal_share(before, cpu_ticks())
+        finally:
+            proxy.stop()
     if steal < STEAL_DISTURBED:
         assert r.deadline_misses <= MISS_FRACTION * STEPS, (steal, r.summary())
     elif r.deadline_misses > MISS_FRACTION * STEPS:

@@ -17,7 +17,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,7 @@ from rt.binding import CController, compile_shared
 from rt.build import BuildConfig, build_bundle, make_controller
 from rt.loop import ACTED_FALLBACK, ACTED_PRIMARY, ACTED_SAFE, LoopConfig, make_estimator, run_loop
 from rt.rig import InProcessRig, Measurement, UDPRig
-from rt.rig_server import RigServerConfig, serve
+from rt.rig_server import serve_in_thread
 from rt.safety import (SAFE_CLAMPED, SAFE_LATCHED, SAFE_NONFINITE, SAFE_REPEATED_FAIL, SAFE_RIG_LOST, SAFE_STALE,
                        SafetyConfig, SafetySupervisor)
 from smpc.controllers import SolverStatus, StepResult
@@ -224,25 +223,12 @@ def test_stale_measurement_latches(arm, tmp_path: Path) -> None:
 
 def test_udp_rig_server_stopped_mid_run(tmp_path: Path, arm) -> None:
     """The rig server stops after 1 s of a 4 s run: 10 missing samples -> rig lost, safe output, clean end."""
-    ready, stop, port = threading.Event(), threading.Event(), [0]
-
-    def on_ready(p: int) -> None:
-        port[0] = p
-        ready.set()
-
-    th = threading.Thread(target=serve, args=(RigServerConfig(port=0, max_sessions=1),),
-                          kwargs={"stop": stop, "on_ready": on_ready}, daemon=True)
-    th.start()
-    assert ready.wait(10)
-    rig = UDPRig(port=port[0], theta0=-math.pi / 2)
-    t0 = time.monotonic()
-    try:
+    with serve_in_thread() as (port, stop):
+        rig = UDPRig(port=port, theta0=-math.pi / 2)
+        t0 = time.monotonic()
         r = run_loop(rig, SlowPrimary(arm["tight"], delay=0.05), arm["c"], Ts=TS, duration=4.0, budget=BUDGET,
                      log_path=tmp_path / "run.csv", estimator=_est(arm),
                      on_step=lambda k: stop.set() if k == 50 else None)
-    finally:
-        stop.set()
-        th.join(5)
     elapsed = time.monotonic() - t0
     assert r.stop_reason == "rig_lost" and r.latched
     assert 55 <= r.steps <= 75, r.summary()  # ~51 served steps + give_up = 10 (a few queued samples drain first)

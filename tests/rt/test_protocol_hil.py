@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +13,7 @@ import pytest
 from plants.flexible_arm.logs import read_log
 from rt import protocol as pr
 from rt.build import BuildConfig, build_bundle
-from rt.rig_server import RigServerConfig, serve
+from rt.rig_server import serve_in_thread
 
 
 def test_packet_layout_round_trip() -> None:
@@ -33,24 +32,11 @@ def test_packet_layout_round_trip() -> None:
 def test_hil_loopback_compiled_controller(tmp_path: Path) -> None:
     """3 s of the -90 deg manoeuvre at Ts = 20 ms: (almost) no missed deadline, complete log, the arm moves toward 0."""
     res = build_bundle(BuildConfig(), tmp_path / "bundle")
-    ready, stop, port = threading.Event(), threading.Event(), [0]
-
-    def on_ready(p: int) -> None:
-        port[0] = p
-        ready.set()
-
-    th = threading.Thread(target=serve, args=(RigServerConfig(port=0, max_sessions=1),),
-                          kwargs={"stop": stop, "on_ready": on_ready}, daemon=True)
-    th.start()
-    assert ready.wait(10)
     steps = 150
-    try:
-        proc = subprocess.run([str(res.executable), "--port", str(port[0]), "--steps", str(steps), "--theta0",
+    with serve_in_thread() as (port, _stop):
+        proc = subprocess.run([str(res.executable), "--port", str(port), "--steps", str(steps), "--theta0",
                                str(-math.pi / 2), "--log", str(tmp_path / "run.csv"), "--timing", str(tmp_path / "t.csv")],
                               capture_output=True, text=True, timeout=30)
-    finally:
-        stop.set()
-        th.join(5)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     # The command is sent within its 20 ms period. A miss needs the process to be descheduled for
