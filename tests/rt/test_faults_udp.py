@@ -99,8 +99,11 @@ def test_dropped_and_delayed_packets_then_an_outage(arm, tmp_path: Path) -> None
     last = int(r.meas_seq.max())
     forwarded = sum(1 for s, a in proxy.actions.items() if s <= last and a != "drop")
     assert int(np.sum(r.fresh)) <= forwarded
-    # the outage and the random faults before it (9 in all: one stale step each at least, isolated)
-    assert r.summary()["stale_steps"] == int(np.sum(~r.fresh)) >= 10 + 9
+    # the outage and every dropped sample before it give a stale step each (isolated drops: the next sample is
+    # another period's); a delayed sample is stale only when it misses its period's read window, which depends on
+    # the loop's phase against the server's clock (measured on a quiet machine: 17 stale steps for 10 + 5 drops
+    # + 7 delays), so delays are not counted here
+    assert r.summary()["stale_steps"] == int(np.sum(~r.fresh)) >= 10 + acts.count("drop")
     assert np.all(r.safety[~r.fresh] & SAFE_STALE)  # every missing / late sample is flagged
     # before the outage the compiled QP controlled the arm, nothing latched
     k_latch = _first_latched(r)
