@@ -40,6 +40,7 @@ import numpy as np
 
 from rt.binding import CFLAGS, BuildError, compile_shared
 from rt.codegen import CodegenOptions, generate_bundle
+from smpc.constraints import ChanceConstraint
 from smpc.errors import ValidationError
 from smpc.kalman import KalmanGains, steady_state_kalman
 from smpc.tightened import TightenedConfig, TightenedSMPC
@@ -153,21 +154,30 @@ def load_build_config(path: str | Path | None) -> BuildConfig:
     return BuildConfig(**parts)
 
 
+#: The example of thesis 6.6 (REFERENCE.md section 3): weights and bounds of the exported problem. The same
+#: numbers as :class:`experiments.chapter6.Chapter6Config`'s defaults (tested), kept here because rt does not
+#: import experiments.
+CHAPTER6_EXAMPLE: dict[str, Any] = {"Qdiag": (50.0, 1.0, 1.0, 1.0), "R": 100.0, "chi1_min": -math.pi,
+                                    "chi1_max": 0.5236, "chi2_max": 0.0021, "chi4_max": 0.02, "tau_max": 0.124}
+
+
 def make_controller(cfg: BuildConfig) -> tuple[TightenedSMPC, KalmanGains]:
     """The :class:`TightenedSMPC` and the steady-state Kalman filter of a configuration."""
-    from experiments.chapter6 import Chapter6Config, chapter6_constraints
     from plants.flexible_arm.model import ArmModel
     from plants.flexible_arm.params import get_parameters, resolve_parameters
 
     pc = cfg.problem
-    c6 = Chapter6Config(params=pc.params, Ts=pc.Ts, W=pc.W, N=pc.N, p=pc.p, p_xf=pc.p_xf)
     try:
         params = get_parameters(pc.params)
     except Exception:  # a file path
         params = resolve_parameters(pc.params)
     sysd = ArmModel(params, 1).discrete(pc.Ts)
-    ctrl = TightenedSMPC(sysd, [[pc.W]], np.diag(c6.Qdiag), [[c6.R]], chapter6_constraints(c6),
-                         TightenedConfig(N=pc.N, p_xf=pc.p_xf))
+    ex = CHAPTER6_EXAMPLE
+    cons = (ChanceConstraint.box(0, ex["chi1_min"], ex["chi1_max"], pc.p, size=4)
+            + ChanceConstraint.box(1, -ex["chi2_max"], ex["chi2_max"], pc.p, size=4)
+            + ChanceConstraint.box(3, -ex["chi4_max"], ex["chi4_max"], pc.p, size=4)
+            + ChanceConstraint.box(0, -ex["tau_max"], ex["tau_max"], pc.p, size=1, on="input"))
+    ctrl = TightenedSMPC(sysd, [[pc.W]], np.diag(ex["Qdiag"]), [[ex["R"]]], cons, TightenedConfig(N=pc.N, p_xf=pc.p_xf))
     Rn = cfg.kalman.Rn
     if len(Rn) != sysd.n_outputs:
         raise ValidationError("kalman.Rn", f"expected {sysd.n_outputs} variances (one per output), got {len(Rn)}")

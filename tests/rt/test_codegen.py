@@ -137,3 +137,22 @@ def test_cli_build_through_register(tmp_path: Path) -> None:
     assert args.func(args) == 0
     hdr = (tmp_path / "bundle" / "problem_data.h").read_text()
     assert "#define SMPC_QP_ITER_CAP 300" in hdr and "#define SMPC_NV 20" in hdr
+
+
+def test_exported_example_is_the_chapter6_study() -> None:
+    # reason: rt keeps its own copy of the 6.6 example (rt does not import experiments); it must equal the
+    # flagship study's configuration field by field, and give the same chance constraints
+    from dataclasses import fields
+
+    from experiments.chapter6 import Chapter6Config, chapter6_constraints
+    from rt.build import CHAPTER6_EXAMPLE, BuildConfig, make_controller
+
+    c6 = Chapter6Config()
+    names = {f.name for f in fields(c6)}
+    for k, v in CHAPTER6_EXAMPLE.items():
+        assert k in names and getattr(c6, k) == v, k
+    ctrl, _ = make_controller(BuildConfig())
+    a, b = ctrl.constraints, chapter6_constraints(c6)
+    assert len(a) == len(b)
+    for ca, cb in zip(a, b):
+        assert np.array_equal(ca.direction, cb.direction) and ca.bound == cb.bound and ca.probability == cb.probability
