@@ -201,6 +201,34 @@ def _run_indices(resolved: ResolvedStudy, name: str, indices: Sequence[int],
     return out
 
 
+def _groups(indices: Sequence[int], chunk: int) -> list[tuple[int, list[int]]]:
+    """Run indices by fixed group ``i // chunk`` (JAX and batch runners: a run's row never depends on the others)."""
+    out: dict[int, list[int]] = {}
+    for i in indices:
+        out.setdefault(i // chunk, []).append(i)
+    return sorted(out.items())
+
+
+def _padded_inputs(study: Study, group: int, indices: Sequence[int], chunk: int, n: int, q: int,
+                   p: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``X0, W, V`` of a group padded to ``chunk`` rows (zero state and noise); run ``i`` at row ``i - group chunk``."""
+    K = study.steps
+    X0, W, V = np.zeros((chunk, n)), np.zeros((chunk, K, q)), np.zeros((chunk, K, p))
+    for i in indices:
+        r = draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p)
+        j = i - group * chunk
+        X0[j], W[j], V[j] = r.x0, r.w, r.v
+    return X0, W, V
+
+
+def _filter_gain(loop: ClosedLoop) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+    """Steady-state gain and first prior of the loop's Kalman filter (``None, None`` without one)."""
+    if loop.feedback != "estimate":
+        return None, None
+    loop.estimator.reset()
+    return np.asarray(loop.estimator.L), np.array(loop.estimator.x_hat)
+
+
 def _batch_group(resolved: ResolvedStudy, name: str, group: int, indices: Sequence[int], chunk: int,
                  loop: ClosedLoop | None = None) -> list[dict[str, NDArray[Any]]]:
     """Runs ``indices`` (all in group ``group``) of a batch-policy controller, simulated together.
@@ -215,16 +243,8 @@ def _batch_group(resolved: ResolvedStudy, name: str, group: int, indices: Sequen
     assert policy is not None
     s = loop.model.system
     n, m, p, q = _sizes(loop, study)
-    K = study.steps
-    X0, W, V = np.zeros((chunk, n)), np.zeros((chunk, K, q)), np.zeros((chunk, K, p))
-    for i in indices:
-        r = draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p)
-        j = i - group * chunk
-        X0[j], W[j], V[j] = r.x0, r.w, r.v
-    L = xprior0 = None
-    if loop.feedback == "estimate":
-        loop.estimator.reset()
-        L, xprior0 = np.asarray(loop.estimator.L), np.array(loop.estimator.x_hat)
+    X0, W, V = _padded_inputs(study, group, indices, chunk, n, q, p)
+    L, xprior0 = _filter_gain(loop)
     loop.controller.reset()
     out = batched_policy_loop(np.asarray(s.A), np.asarray(s.B), np.asarray(s.C), np.asarray(s.F), policy, X0, W, V,
                               feedback=loop.feedback, L=L, xprior0=xprior0)
@@ -290,26 +310,14 @@ def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: Stud
     n, m, p, q = _sizes(loop, study)
     law = linear_feedback_of(loop.controller)
     assert law is not None
-    L = xprior0 = None
-    if loop.feedback == "estimate":
-        loop.estimator.reset()
-        L = np.asarray(loop.estimator.L)
-        xprior0 = loop.estimator.x_hat
+    L, xprior0 = _filter_gain(loop)
     A, B, C, F = (np.asarray(M) for M in (s.A, s.B, s.C, s.F))
     K = study.steps
     # XLA's results depend (at rounding level) on the batch size, not on the other rows' values:
     # run i is always computed in batch i // chunk, at row i % chunk, of a batch padded to `chunk`
     # rows, so a resumed or extended study reproduces an uninterrupted one bit for bit.
-    groups: dict[int, list[int]] = {}
-    for i in todo:
-        groups.setdefault(i // chunk, []).append(i)
-    for g, idx in sorted(groups.items()):
-        X0 = np.zeros((chunk, n))
-        W = np.zeros((chunk, K, q))
-        V = np.zeros((chunk, K, p))
-        for i in idx:
-            r = draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p)
-            X0[i - g * chunk], W[i - g * chunk], V[i - g * chunk] = r.x0, r.w, r.v
+    for g, idx in _groups(todo, chunk):
+        X0, W, V = _padded_inputs(study, g, idx, chunk, n, q, p)
         t0 = time.perf_counter()
         out = batched_linear_loop(A, B, C, F, law, X0, W, V, ref=loop.reference, L=L, xprior0=xprior0)
         per_step = (time.perf_counter() - t0) / (len(idx) * K)
@@ -327,10 +335,7 @@ def _batch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str
            bar: Any, workers: int, chunk: int, context: str) -> None:
     tasks = []
     for name, idx in todo.items():
-        groups: dict[int, list[int]] = {}
-        for i in idx:
-            groups.setdefault(i // chunk, []).append(i)
-        tasks += [(name, g, gi) for g, gi in sorted(groups.items())]
+        tasks += [(name, g, gi) for g, gi in _groups(idx, chunk)]
     if workers <= 1 or len(tasks) <= 1:
         for name, g, gi in tasks:
             for arr in _batch_group(resolved, name, g, gi, chunk, loops[name]):
