@@ -32,12 +32,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rt.binding import LIB_SOURCES, CController, compile_shared
-from rt.codegen import TEMPLATE_FILES, CodegenOptions, generate_bundle
+from rt.codegen import TEMPLATE_FILES, CodegenOptions, generate_bundle, shift_map
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.kalman import steady_state_kalman
 from smpc.montecarlo.batch import STATUS_INDEX, BatchAnswer
-from smpc.tightened import ROW_TERMINAL, TightenedSMPC
+from smpc.tightened import TightenedSMPC
 
 __all__ = ["CompiledTightenedSMPC", "cache_dir"]
 
@@ -83,34 +83,8 @@ def _build(ctrl: TightenedSMPC, options: CodegenOptions) -> Path:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _shift_map(base: TightenedSMPC) -> NDArray[np.int32]:
-    """Row ``r`` of the QP -> the row of the same constraint one prediction step earlier (-1: none).
-
-    Between two samples the horizon moves by one step, so the constraint active at predicted
-    step ``i`` is, at the next sample, the same constraint at step ``i - 1``; terminal rows stay.
-    Rows are identified by (kind, step, position within the step's block) of
-    :class:`smpc.tightened.TightenedQP`.
-    """
-    kind, step = np.asarray(base.qp.kind), np.asarray(base.qp.step)
-    pos: dict[tuple[int, int, int], int] = {}
-    where = np.zeros(kind.size, dtype=np.int64)
-    count: dict[tuple[int, int], int] = {}
-    for r, (k, st) in enumerate(zip(kind.tolist(), step.tolist())):
-        j = count.get((k, st), 0)
-        count[(k, st)] = j + 1
-        pos[(k, st, j)] = r
-        where[r] = j
-    out = np.full(kind.size, -1, dtype=np.int32)
-    for r, (k, st) in enumerate(zip(kind.tolist(), step.tolist())):
-        if k == ROW_TERMINAL:
-            out[r] = r
-        else:
-            out[r] = pos.get((k, st - 1, int(where[r])), -1)
-    return out
-
-
 def _shift_warm(warm: NDArray[np.int32], shift: NDArray[np.int32]) -> None:
-    """Move every warm start one prediction step earlier, in place (see :func:`_shift_map`)."""
+    """Move every warm start one prediction step earlier, in place (see :func:`rt.codegen.shift_map`)."""
     rows = warm[:, 1:]
     ok = (rows >= 0) & (rows < shift.size)
     rows[ok] = shift[rows[ok]]
@@ -146,7 +120,7 @@ class CompiledTightenedSMPC:
         self.library = _build(base, options)
         self._c = CController(self.library)
         self.warm_start = bool(warm_start)
-        self._shift = _shift_map(base)
+        self._shift = shift_map(base)
         self._warm = self._c.new_warm(1)
         self._batch_warm: NDArray[np.int32] | None = None
 

@@ -26,6 +26,19 @@ every state is solved ``repeats`` times; a state's time is the fastest of its re
 per solver: ``median_us``, ``p99_us`` and ``max_us`` over the states, ``max_abs_err`` and
 ``exit_code_mismatches``.
 
+The closed-loop problem set (``closed_loop``)
+--------------------------------------------
+Random states are the stress test (most are far outside the region the loop visits, with many
+active rows). The rig solves something else: consecutive samples of a trajectory. ``closed_loop``
+takes the states of ``closed_loop_runs`` runs of the chapter 6 manoeuvre (-90 deg to rest, torque
+noise W, :func:`closed_loop_states`) and times every solver over them in trajectory order, one
+solver at a time over all runs per repeat (as in a loop that runs one solver: its data stays in
+cache, warm starts carry over). ``ours`` is warm-started the loop's way (``smpc_solve_state_next``:
+the previous sample's active set shifted by one prediction step), ``ours_cold`` starts from
+scratch at every sample; ``ours["native"]`` is ``smpc_rt --bench-warm STEPS`` on the same
+sequences. OSQP keeps its previous iterate (its own warm start); the DAQP and PIQP Python
+interfaces start cold.
+
 Reference of ``max_abs_err``
 ----------------------------
 ``max_abs_err = max over states |u - u_ref|`` for the applied command ``u`` (the first move).
@@ -329,22 +342,108 @@ def _errors(answers: list[LadderAnswer], refs: list[LadderAnswer]) -> dict[str, 
     return {"max_abs_err": eu, "max_abs_err_z": ez, "exit_code_mismatches": int(mism)}
 
 
-def _native(executable: Path | None, X: NDArray[np.float64], solves: int) -> dict[str, Any]:
+def _native(executable: Path | None, X: NDArray[np.float64], solves: int, seq: int = 0) -> dict[str, Any]:
     if executable is None or not Path(executable).is_file():
         return {"skipped": "the smpc_rt executable was not built"}
     with tempfile.TemporaryDirectory(prefix="smpc_bench_") as d:
         f = Path(d) / "states.txt"
         np.savetxt(f, X, fmt="%.17g")
-        proc = subprocess.run([str(executable), "--bench", str(solves), "--bench-states", str(f)],
-                              capture_output=True, text=True, timeout=600)
+        cmd = [str(executable), "--bench", str(solves), "--bench-states", str(f)]
+        if seq:
+            cmd += ["--bench-warm", str(seq)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     if proc.returncode != 0:
         return {"skipped": f"smpc_rt --bench failed ({proc.returncode}): {proc.stderr.strip()}"}
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def closed_loop_states(cc: Any, ctrl: Any, runs: int, steps: int, seed: int, W: float,
+                       theta0_deg: float = -90.0) -> NDArray[np.float64]:
+    """The states the QP sees along ``runs`` closed-loop runs of the chapter 6 manoeuvre.
+
+    Each run starts at ``theta = theta0_deg`` at rest and applies the compiled ladder at the true
+    state (state feedback, as the thesis's 6.6 study), warm-started from the previous sample;
+    the plant is the controller's model ``x+ = A x + B u + F w`` with ``w ~ N(0, W)`` held over
+    each sample (``numpy.random.default_rng(seed)``, runs consecutive).
+
+    Returns
+    -------
+    (runs, steps, nx) array
+    """
+    for name, v in (("runs", runs), ("steps", steps)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValidationError(name, f"expected a positive integer, got {v!r}")
+    sysd = ctrl.system
+    A, B, F = np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.F)
+    if F.shape[1] == 0:
+        F = B
+    rng = np.random.default_rng(seed)
+    out = np.empty((runs, steps, A.shape[0]))
+    for r in range(runs):
+        x = np.zeros(A.shape[0])
+        x[0] = math.radians(theta0_deg)
+        warm = cc.new_warm(1)[0]
+        for k in range(steps):
+            out[r, k] = x
+            st, _ = cc.solve_state_warm_timed(x, warm)
+            x = A @ x + B @ st.u + F @ rng.normal(0.0, math.sqrt(W), F.shape[1])
+    return out
+
+
+def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: NDArray[np.float64], repeats: int,
+                      refs: list[LadderAnswer]) -> dict[str, Any]:
+    """Every solver along the runs ``S`` (runs, steps, nx) in order, one solver at a time over all
+    runs per repeat; ours warm-started (``ours``) and cold (``ours_cold``)."""
+    runs, steps, _ = S.shape
+    n = runs * steps
+    keys = ["ours", "ours_cold", *names]
+    best = {k: [math.inf] * n for k in keys}
+    answers: dict[str, list[LadderAnswer | None]] = {k: [None] * n for k in keys}
+    its = {"ours": [0] * n, "ours_cold": [0] * n}
+    def run_ours(key: str, warm_start: bool) -> None:
+        for r in range(runs):
+            warm = cc.new_warm(1)[0]
+            for k in range(steps):
+                i, x = r * steps + k, S[r, k]
+                c, dt = cc.solve_state_warm_timed(x, warm) if warm_start else cc.solve_state_timed(x)
+                best[key][i] = min(best[key][i], dt)
+                answers[key][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
+                its[key][i] = int(c.iterations)
+
+    sink = io.StringIO()
+    with contextlib.redirect_stdout(sink):
+        for _ in range(repeats):
+            # solver by solver, each over the whole trajectory set: as in a loop that runs one solver
+            # (its data stays in cache between samples, warm starts carry over)
+            run_ours("ours", True)
+            run_ours("ours_cold", False)
+            for nm in names:
+                for i, x in enumerate(S.reshape(n, -1)):
+                    a = active[nm].solve(x)
+                    best[nm][i] = min(best[nm][i], a.seconds)
+                    answers[nm][i] = a
+    out: dict[str, Any] = {}
+    for k in keys:
+        ans = [a for a in answers[k] if a is not None]
+        out[k] = {**_stats(best[k]), **_errors(ans, refs)}
+        if k in its:
+            out[k].update(median_iterations=float(np.median(its[k])), max_iterations=int(max(its[k])),
+                          mean_iterations=float(np.mean(its[k])))
+    out["ours"]["timing"] = ("ctypes call of smpc_solve_state_next (shift + smpc_solve_state_warm from the previous "
+                             "sample's active set: the rig loop's way; cold at each run's start)")
+    out["ours_cold"]["timing"] = "ctypes call of smpc_solve_state (cold start at every sample)"
+    out["ours"]["exit_codes"] = {str(k): v for k, v in sorted(Counter(a.exit_code for a in answers["ours"]
+                                                                       if a is not None).items())}
+    for nm in names:
+        out[nm]["timing"] = (f"{nm} Python interface: update + solve per level tried, in trajectory order "
+                             f"({'warm-started from the previous solution' if nm == 'osqp' else 'no warm start'})")
+    return out
+
+
 def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tuple[float, ...] = DEFAULT_SCALE,
               build: Any = None, native_solves: int = 20000, solvers: tuple[str, ...] = COMPETITORS,
-              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+              progress: Callable[[str], None] | None = None, closed_loop_runs: int = 10,
+              closed_loop_steps: int = 250) -> dict[str, Any]:
     """Build the bundle in a temporary directory and time every solver on the same states.
 
     Parameters
@@ -365,6 +464,9 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
         Competitors among :data:`COMPETITORS`; one that is not installed is reported as skipped.
     progress : callable, optional
         Called with short status lines.
+    closed_loop_runs, closed_loop_steps : int
+        The second problem set, ``closed_loop`` (:func:`closed_loop_states`): the states of this
+        many runs of the chapter 6 manoeuvre, solved in order (0 runs: skip it).
 
     Returns
     -------
@@ -373,7 +475,9 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
         "reference": {...}}``; each solver entry has ``median_us``, ``p99_us``, ``max_us``,
         ``max_abs_err``, ``max_abs_err_z``, ``exit_code_mismatches`` (a skipped one: ``None``
         values and ``skipped``); ``ours`` also ``median_iterations``, ``max_iterations``,
-        ``native`` and ``exit_codes``.
+        ``native`` and ``exit_codes``. ``closed_loop`` holds the same entries for the
+        closed-loop states (``ours`` warm-started as the rig's loop, ``ours_cold`` from scratch,
+        ``ours["native"]`` from ``smpc_rt --bench-warm``) and its ``config``.
 
     Raises
     ------
@@ -387,6 +491,10 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
 
     if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
         raise ValidationError("repeats", f"expected a positive integer, got {repeats!r}")
+    if isinstance(closed_loop_runs, bool) or not isinstance(closed_loop_runs, int) or closed_loop_runs < 0:
+        raise ValidationError("closed_loop_runs", f"expected a nonnegative integer, got {closed_loop_runs!r}")
+    if isinstance(closed_loop_steps, bool) or not isinstance(closed_loop_steps, int) or closed_loop_steps < 1:
+        raise ValidationError("closed_loop_steps", f"expected a positive integer, got {closed_loop_steps!r}")
     if isinstance(native_solves, bool) or not isinstance(native_solves, int) or not 0 <= native_solves <= 200000:
         raise ValidationError("native_solves", f"expected an integer in 0..200000, got {native_solves!r}")
     unknown = [s for s in solvers if s not in COMPETITORS]
@@ -457,6 +565,27 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
             elif n in solvers:
                 out[n] = {"median_us": None, "p99_us": None, "max_abs_err": None,
                           "skipped": skipped.get(n, f"{n} was not run")}
+        if closed_loop_runs:
+            say(f"closed loop: {closed_loop_runs} runs x {closed_loop_steps} steps of the chapter 6 manoeuvre")
+            S = closed_loop_states(cc, res.controller, closed_loop_runs, closed_loop_steps, seed, cfg.problem.W)
+            flat = S.reshape(-1, S.shape[2])
+            crefs = []
+            for x in flat:
+                r, _ = reference_ladder(piqp_s, x)
+                crefs.append(r)
+            cl = _time_closed_loop(cc, active, names, S, repeats, crefs)
+            if native_solves:
+                cl["ours"]["native"] = _native(res.executable, flat, max(native_solves, flat.shape[0]),
+                                               seq=closed_loop_steps)
+            for n in COMPETITORS:
+                if n in solvers and n not in names:
+                    cl[n] = {"median_us": None, "p99_us": None, "max_abs_err": None,
+                             "skipped": skipped.get(n, f"{n} was not run")}
+            cl["config"] = {"runs": closed_loop_runs, "steps": closed_loop_steps, "seed": seed, "theta0_deg": -90.0,
+                            "W": cfg.problem.W, "states": int(flat.shape[0]),
+                            "what": "states of closed-loop runs of the chapter 6 manoeuvre (state feedback through "
+                                    "the compiled ladder, torque noise N(0, W)), solved in trajectory order"}
+            out["closed_loop"] = cl
     out["config"] = {"states": states, "seed": seed, "repeats": repeats, "scale": list(map(float, scale)),
                      "native_solves": native_solves, "problem": "chapter6 arm (smpc rt build defaults)"
                      if build is None else "given BuildConfig", "nv": cc.nv, "nc": cc.nc,
@@ -468,20 +597,31 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
     return out
 
 
-def format_table(result: dict[str, Any]) -> str:
-    """A short human-readable table of :func:`run_bench`'s result."""
-    lines = [f"{'solver':<8} {'median_us':>10} {'p99_us':>10} {'max_abs_err':>12} {'code_mismatch':>14}"]
-    for n in ("ours", *COMPETITORS):
-        r = result.get(n)
+def _table_rows(section: dict[str, Any], names: tuple[str, ...], native_label: str) -> list[str]:
+    lines = []
+    for n in names:
+        r = section.get(n)
         if r is None:
             continue
         if r.get("median_us") is None:
-            lines.append(f"{n:<8} skipped: {r.get('skipped', '')}")
+            lines.append(f"{n:<9} skipped: {r.get('skipped', '')}")
             continue
-        lines.append(f"{n:<8} {r['median_us']:>10.2f} {r['p99_us']:>10.2f} {r['max_abs_err']:>12.3g} "
+        lines.append(f"{n:<9} {r['median_us']:>9.2f} {r['p99_us']:>10.2f} {r['max_abs_err']:>12.3g} "
                      f"{r.get('exit_code_mismatches', 0):>14d}")
-    nat = result.get("ours", {}).get("native", {})
+    nat = section.get("ours", {}).get("native", {})
     if "median_us" in nat:
-        lines.append(f"{'native':<8} {nat['median_us']:>10.2f} {nat['p99_us']:>10.2f}   (smpc_rt --bench, "
+        lines.append(f"{'native':<9} {nat['median_us']:>9.2f} {nat['p99_us']:>10.2f}   ({native_label}, "
                      f"{nat['solves']} solves)")
+    return lines
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A short human-readable table of :func:`run_bench`'s result."""
+    lines = [f"{'solver':<9} {'median_us':>9} {'p99_us':>10} {'max_abs_err':>12} {'code_mismatch':>14}"]
+    lines += _table_rows(result, ("ours", *COMPETITORS), "smpc_rt --bench")
+    cl = result.get("closed_loop")
+    if cl:
+        c = cl["config"]
+        lines.append(f"closed loop ({c['runs']} runs x {c['steps']} steps of the chapter 6 manoeuvre, in order):")
+        lines += _table_rows(cl, ("ours", "ours_cold", *COMPETITORS), f"smpc_rt --bench-warm {c['steps']}")
     return "\n".join(lines)

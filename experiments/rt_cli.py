@@ -5,7 +5,8 @@
     smpc rt build [--config FILE] --out DIR [--no-compile]
     smpc rt rig-server [--host 127.0.0.1] [--port 5600] [--params NAME] [--effects ID ...]
                        [--Ts 0.02] [--W 4e-4] [--seed 0] [--duration S] [--quiet]
-    smpc rt bench [--states N] [--repeats R] [--seed S] [--native-solves N] [--json FILE]
+    smpc rt bench [--states N] [--repeats R] [--seed S] [--native-solves N] [--closed-loop-runs R]
+                  [--closed-loop-steps K] [--json FILE]
     smpc rt run [--rig inprocess|udp] [--host H] [--port P] [--primary none|sdp] [--fallback c|python]
                 [--bundle DIR] [--duration S] [--Ts S] [--budget S] [--log FILE] [--theta0 RAD]
                 [--rt-priority P] [--json FILE]
@@ -70,6 +71,7 @@ def _bench(args: argparse.Namespace) -> int:
 
     try:
         out = run_bench(args.states, seed=args.seed, repeats=args.repeats, native_solves=args.native_solves,
+                        closed_loop_runs=args.closed_loop_runs, closed_loop_steps=args.closed_loop_steps,
                         progress=None if args.quiet else (lambda m: print(m, file=sys.stderr)))
     except ValidationError as exc:
         print(f"smpc rt bench: {exc}", file=sys.stderr)
@@ -204,6 +206,10 @@ def register(subparsers: Any) -> None:
     be.add_argument("--repeats", type=int, default=3, help="solves per state; the fastest counts (default 3)")
     be.add_argument("--seed", type=int, default=0)
     be.add_argument("--native-solves", type=int, default=20000, help="smpc_rt --bench solves (0: skip)")
+    be.add_argument("--closed-loop-runs", type=int, default=10,
+                    help="runs of the chapter 6 manoeuvre whose states form the second problem set, solved in "
+                         "order with warm starts ('closed_loop' in the JSON; 0: skip)")
+    be.add_argument("--closed-loop-steps", type=int, default=250, help="samples per closed-loop run")
     be.add_argument("--json", default=None, help="also write the JSON here")
     be.add_argument("--quiet", action="store_true", help="no progress or table on stderr")
     be.set_defaults(func=_bench)

@@ -84,10 +84,11 @@ class _Ctrl(ctypes.Structure):
     pass
 
 
-def _ctrl_struct(nx: int, nu: int) -> type[ctypes.Structure]:
+def _ctrl_struct(nx: int, nu: int, nv: int) -> type[ctypes.Structure]:
     class Ctrl(ctypes.Structure):
         _fields_ = [("xhat", ctypes.c_double * nx), ("u_prev", ctypes.c_double * nu), ("initialized", ctypes.c_int),
-                    ("bad_count", ctypes.c_int), ("fail_count", ctypes.c_int), ("latched", ctypes.c_int)]
+                    ("bad_count", ctypes.c_int), ("fail_count", ctypes.c_int), ("latched", ctypes.c_int),
+                    ("warm_n", ctypes.c_int), ("warm_rows", ctypes.c_int * nv)]
     return Ctrl
 
 
@@ -148,13 +149,17 @@ class CController:
         self.lib.smpc_dims(*[ctypes.byref(d) for d in dims])
         self.nx, self.nu, self.ny, self.nv, self.nc, self.nlevels = (d.value for d in dims)
         self._Step = _step_struct(self.nu, self.nv, self.nx)
-        self._Ctrl = _ctrl_struct(self.nx, self.nu)
+        self._Ctrl = _ctrl_struct(self.nx, self.nu, self.nv)
         if self.lib.smpc_sizeof_step() != ctypes.sizeof(self._Step) or self.lib.smpc_sizeof_ctrl() != ctypes.sizeof(self._Ctrl):
             raise BuildError("the library's struct layout differs from the binding's")
         dbl = ctypes.POINTER(ctypes.c_double)
         self.lib.smpc_solve_state.argtypes = [dbl, ctypes.POINTER(self._Step)]
         self.lib.smpc_ctrl_step.argtypes = [ctypes.POINTER(self._Ctrl), dbl, ctypes.c_int, ctypes.POINTER(self._Step)]
         self.lib.smpc_ctrl_reset.argtypes = [ctypes.POINTER(self._Ctrl)]
+        ip = ctypes.POINTER(ctypes.c_int)
+        self.lib.smpc_solve_state_warm.argtypes = [dbl, ip, ctypes.POINTER(self._Step)]
+        self.lib.smpc_warm_shift.argtypes = [ip]
+        self.lib.smpc_solve_state_next.argtypes = [dbl, ip, ctypes.POINTER(self._Step)]
         self._state = self._Ctrl()
         self._out = self._Step()
         self._x = (ctypes.c_double * self.nx)()
@@ -193,6 +198,43 @@ class CController:
         fn, xb, ob = self.lib.smpc_solve_state, self._x, ctypes.byref(self._out)
         t0 = time.perf_counter_ns()
         fn(xb, ob)
+        dt = time.perf_counter_ns() - t0
+        return self._result(), dt / 1e9
+
+    def solve_state_warm_timed(self, x: ArrayLike, warm: NDArray[np.int32], *, shift: bool = True
+                               ) -> tuple[CStep, float]:
+        """:meth:`solve_state_timed` from a warm start, as the rig's loop solves its next sample.
+
+        Parameters
+        ----------
+        x : (nx,) array
+            State estimate.
+        warm : (warm_width,) int32 array
+            The working set (:meth:`new_warm` ``(1)[0]`` for a cold start), updated in place with
+            the active rows of the level that solved.
+        shift : bool
+            Move the warm start one prediction step on first, as between two samples
+            (``smpc_solve_state_next`` = ``smpc_warm_shift`` + ``smpc_solve_state_warm``, one call);
+            False: ``smpc_solve_state_warm`` alone.
+
+        Returns
+        -------
+        (CStep, float)
+            The answer and the seconds of the C call plus the ctypes overhead (about 1 us).
+        """
+        xv = np.asarray(x, dtype=float).reshape(-1)
+        if xv.shape != (self.nx,):
+            raise ValidationError("x", f"expected {self.nx} values, got shape {np.shape(x)}")
+        if (not isinstance(warm, np.ndarray) or warm.dtype != np.int32 or not warm.flags.c_contiguous
+                or warm.shape != (self.warm_width,)):
+            raise ValidationError("warm", f"expected a C-contiguous int32 array of shape ({self.warm_width},), got "
+                                          f"{getattr(warm, 'dtype', type(warm))} {np.shape(warm)}")
+        self._x[:] = xv.tolist()
+        wp = warm.ctypes.data_as(ctypes.POINTER(ctypes.c_int))
+        fn = self.lib.smpc_solve_state_next if shift else self.lib.smpc_solve_state_warm
+        xb, ob = self._x, ctypes.byref(self._out)
+        t0 = time.perf_counter_ns()
+        fn(xb, wp, ob)
         dt = time.perf_counter_ns() - t0
         return self._result(), dt / 1e9
 

@@ -13,11 +13,24 @@ The bundle written by :func:`generate_bundle` is self-contained C11::
 
 Exported data (row order and meaning as in :class:`smpc.tightened.TightenedQP`)::
 
-    SMPC_J0[nv][nv]    L^-T with H = L L' (the solver's initial J)
+    SMPC_J0[nv][nv]    L^-T with H = L L' (the solver's initial J); SMPC_JT0 its transpose (the
+                       solver keeps J transposed)
     SMPC_ZUNC[nv][nx]  -H^-1 F_x: unconstrained minimiser z_unc = ZUNC x (f = F_x x)
     SMPC_H, SMPC_F     H and F_x themselves (documentation, tests)
     SMPC_A[nc][nv]     rows, unit norm; b(x) = B0 + E x (B0_MEAN for mean-only levels)
+    SMPC_ROW_LO/HI     the nonzero span [lo, hi) of each row (condensed rows are prefixes)
+    slack-scan layout  rows with one nonzero (input boxes) as SMPC_SING_ROW/COL/VAL; the others
+                       ("dense", SMPC_NDENSE of them, row indices SMPC_DENSE_ROW) in blocks of
+                       8 rows, zero-padded to SMPC_NDP rows: SMPC_DB[block][8 k + r] is row r of
+                       the block at column k, and the block's columns [SMPC_BLK_LO, SMPC_BLK_HI)
+                       hold all its nonzeros. The scan accumulates the 8 rows of a block in
+                       registers (independent chains, vectorisable at -O2, no floating-point
+                       reassociation) and skips the zero columns of the condensed prediction
+                       matrices. SMPC_ROW_POS[i]: row i's dense position, or -1 - its
+                       singleton index.
     SMPC_LEVEL_*       the relaxation ladder (mask, exit code, mean-only, never-feasible skip)
+    SMPC_SHIFT[nc]     row -> the same constraint one prediction step earlier (-1: none): the
+                       warm start of the next sample (smpc_warm_shift)
     SMPC_KLQ, ULO/UHI  saturated LQR fallback on the untightened input box
     SMPC_AD, BD, CD    estimator model; SMPC_LK steady-state Kalman gain (current-estimate
                        form (5.13)); SMPC_CPINV initial estimate pinv(C) y
@@ -39,9 +52,9 @@ from numpy.typing import NDArray
 
 from smpc.errors import ValidationError
 from smpc.kalman import KalmanGains
-from smpc.tightened import TightenedSMPC
+from smpc.tightened import ROW_TERMINAL, TightenedSMPC
 
-__all__ = ["CodegenOptions", "generate_bundle", "TEMPLATE_DIR", "TEMPLATE_FILES"]
+__all__ = ["CodegenOptions", "generate_bundle", "shift_map", "TEMPLATE_DIR", "TEMPLATE_FILES"]
 
 TEMPLATE_DIR = Path(__file__).with_name("templates")
 TEMPLATE_FILES = ("smpc_qp.h", "smpc_qp.c", "smpc_ctrl.h", "smpc_ctrl.c", "smpc_batch.h", "smpc_batch.c", "rig_udp.h", "rig_udp.c", "main.c", "Makefile")
@@ -114,6 +127,79 @@ def _array(name: str, a: NDArray, ctype: str = "double") -> tuple[str, str]:
     return f"extern const {ctype} {name}[{rr}][{cc}];", f"const {ctype} {name}[{rr}][{cc}] = {{\n    {rows}\n}};"
 
 
+_BLOCK = 8
+
+
+def _padded_rows(nc: int, block: int = 4) -> int:
+    """``nc`` rounded up to a multiple of ``block`` (>= ``block``)."""
+    return max(block, -(-nc // block) * block)
+
+
+def _scan_layout(A: NDArray[np.float64]) -> dict[str, tuple[NDArray, str]]:
+    """The slack-scan layout of the rows ``A`` (module docstring): singleton rows apart, the
+    others in blocks of ``_BLOCK`` rows with their column ranges."""
+    nc, nv = A.shape
+    nz = A != 0.0
+    sing = np.flatnonzero(nz.sum(axis=1) == 1)
+    dense = np.flatnonzero(nz.sum(axis=1) != 1)
+    ndp = _padded_rows(dense.size, _BLOCK)
+    D = np.zeros((ndp, nv))
+    D[:dense.size] = A[dense]
+    nb = ndp // _BLOCK
+    DB = D.reshape(nb, _BLOCK, nv).transpose(0, 2, 1).reshape(nb, nv * _BLOCK)
+    lo = np.zeros(nb, dtype=int)
+    hi = np.zeros(nb, dtype=int)
+    for bk in range(nb):
+        cols = np.flatnonzero(D[bk * _BLOCK:(bk + 1) * _BLOCK].any(axis=0))
+        if cols.size:
+            lo[bk], hi[bk] = int(cols[0]), int(cols[-1]) + 1
+    scol = np.array([int(np.flatnonzero(nz[r])[0]) for r in sing], dtype=int)
+    pos = np.zeros(nc, dtype=int)
+    pos[dense] = np.arange(dense.size)
+    pos[sing] = -1 - np.arange(sing.size)
+    return {
+        "SMPC_ROW_POS": (pos, "int"),
+        "SMPC_DENSE_ROW": (dense.astype(int), "int"),
+        "SMPC_DB": (DB, "double"),
+        "SMPC_BLK_LO": (lo, "int"),
+        "SMPC_BLK_HI": (hi, "int"),
+        "SMPC_SING_ROW": (sing.astype(int), "int"),
+        "SMPC_SING_COL": (scol, "int"),
+        "SMPC_SING_VAL": (A[sing, scol] if sing.size else np.zeros(0), "double"),
+    }
+
+
+def shift_map(base: TightenedSMPC) -> NDArray[np.int32]:
+    """Row ``r`` of the QP -> the row of the same constraint one prediction step earlier (-1: none).
+
+    Between two samples the horizon moves by one step, so the constraint active at predicted
+    step ``i`` is, at the next sample, the same constraint at step ``i - 1``; terminal rows stay.
+    Rows are identified by (kind, step, position within the step's block) of
+    :class:`smpc.tightened.TightenedQP`. Exported as ``SMPC_SHIFT`` (``smpc_warm_shift``).
+    """
+    kind, step = np.asarray(base.qp.kind), np.asarray(base.qp.step)
+    pos: dict[tuple[int, int, int], int] = {}
+    where = np.zeros(kind.size, dtype=np.int64)
+    count: dict[tuple[int, int], int] = {}
+    for r, (k, st) in enumerate(zip(kind.tolist(), step.tolist())):
+        j = count.get((k, st), 0)
+        count[(k, st)] = j + 1
+        pos[(k, st, j)] = r
+        where[r] = j
+    out = np.full(kind.size, -1, dtype=np.int32)
+    for r, (k, st) in enumerate(zip(kind.tolist(), step.tolist())):
+        if k == ROW_TERMINAL:
+            out[r] = r
+        else:
+            out[r] = pos.get((k, st - 1, int(where[r])), -1)
+    return out
+
+
+def _scan_sizes(A: NDArray[np.float64]) -> dict[str, int]:
+    nd = int(np.count_nonzero((A != 0.0).sum(axis=1) != 1))
+    return {"SMPC_NDENSE": nd, "SMPC_NDP": _padded_rows(nd, _BLOCK), "SMPC_NSING": A.shape[0] - nd}
+
+
 def problem_arrays(ctrl: TightenedSMPC, kalman: KalmanGains) -> dict[str, tuple[NDArray, str]]:
     """The exported arrays by C name: ``{name: (array, ctype)}``."""
     qp = ctrl.qp
@@ -123,13 +209,21 @@ def problem_arrays(ctrl: TightenedSMPC, kalman: KalmanGains) -> dict[str, tuple[
     Zunc = -np.linalg.solve(H, np.asarray(qp.F_x))
     sysd = ctrl.system
     C = np.asarray(sysd.C)
+    A = np.asarray(qp.A, dtype=float).reshape(qp.n_constraints, qp.n_variables)
+    nzr = [np.flatnonzero(row) for row in A]
+    lo = np.array([int(nz[0]) if nz.size else 0 for nz in nzr], dtype=int)
+    hi = np.array([int(nz[-1]) + 1 if nz.size else 0 for nz in nzr], dtype=int)
     masks = np.array([m.astype(np.uint8) for _, m, _ in qp.levels]) if qp.n_constraints else np.zeros((len(qp.levels), 0))
     return {
         "SMPC_J0": (J0, "double"),
+        "SMPC_JT0": (J0.T.copy(), "double"),
         "SMPC_ZUNC": (Zunc, "double"),
         "SMPC_H": (H, "double"),
         "SMPC_F": (np.asarray(qp.F_x), "double"),
-        "SMPC_A": (np.asarray(qp.A), "double"),
+        "SMPC_A": (A, "double"),
+        **_scan_layout(A),
+        "SMPC_ROW_LO": (lo, "int"),
+        "SMPC_ROW_HI": (hi, "int"),
         "SMPC_B0": (np.asarray(qp.b0), "double"),
         "SMPC_B0_MEAN": (np.asarray(qp.b0_mean), "double"),
         "SMPC_E": (np.asarray(qp.E), "double"),
@@ -137,6 +231,7 @@ def problem_arrays(ctrl: TightenedSMPC, kalman: KalmanGains) -> dict[str, tuple[
         "SMPC_LEVEL_CODE": (np.array([c for c, _, _ in qp.levels]), "int"),
         "SMPC_LEVEL_MEAN": (np.array([int(mo) for _, _, mo in qp.levels]), "int"),
         "SMPC_LEVEL_SKIP": (np.array([int(nf) for nf in qp.never_feasible]), "int"),
+        "SMPC_SHIFT": (shift_map(ctrl), "int"),
         "SMPC_KLQ": (np.asarray(ctrl.K_lq), "double"),
         "SMPC_ULO": (np.where(np.isfinite(ctrl.u_lo), ctrl.u_lo, -1e300), "double"),
         "SMPC_UHI": (np.where(np.isfinite(ctrl.u_hi), ctrl.u_hi, 1e300), "double"),
@@ -157,7 +252,8 @@ def render_problem_data(ctrl: TightenedSMPC, kalman: KalmanGains, options: Codeg
         raise ValidationError("kalman", f"expected a gain of shape {(sysd.n_states, sysd.n_outputs)}, got {np.shape(kalman.L)}")
     defs = {
         "SMPC_NX": sysd.n_states, "SMPC_NU": sysd.n_inputs, "SMPC_NY": sysd.n_outputs, "SMPC_N": qp.N,
-        "SMPC_NV": qp.n_variables, "SMPC_NC": qp.n_constraints, "SMPC_NLEVELS": len(qp.levels),
+        "SMPC_NV": qp.n_variables, "SMPC_NC": qp.n_constraints,
+        **_scan_sizes(np.asarray(qp.A, dtype=float).reshape(qp.n_constraints, qp.n_variables)), "SMPC_NLEVELS": len(qp.levels),
         "SMPC_QP_ITER_CAP": options.max_iter, "SMPC_MAX_BAD": options.max_bad, "SMPC_MAX_FAIL": options.max_fail,
     }
     fdefs = {"SMPC_TS": ctrl.Ts, "SMPC_TAU_MAX": options.tau_max, "SMPC_QP_TOL_FEAS": options.tol_feas,

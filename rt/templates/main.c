@@ -3,9 +3,11 @@
  *
  *   smpc_rt [--host 127.0.0.1] [--port 5600] [--steps 1000] [--theta0 RAD] [--log run.csv]
  *           [--timing timing.csv] [--read-timeout-ms T] [--give-up N]
- *   smpc_rt --bench N [--bench-states FILE]
+ *   smpc_rt --bench N [--bench-states FILE] [--bench-warm SEQ]
  *                          time N solves (no rig) at pseudo-random states or at the rows of FILE
- *                          (SMPC_NX numbers per row, cycled); prints median / p99 / max [us]
+ *                          (SMPC_NX numbers per row, cycled); prints median / p99 / max [us];
+ *                          --bench-warm SEQ: the rows are runs of SEQ consecutive samples, each
+ *                          solved from the previous one's shifted active set (the loop's way)
  *
  * Period k starts at t_k = t_first + k Ts - 1 ms (t_first: arrival of the first measurement),
  * waits for a new measurement until t_k + read timeout (default Ts/2), runs the controller
@@ -62,10 +64,14 @@ static int cmp_i64(const void *a, const void *b)
 
 /* Time n solves of smpc_solve_state. States: the rows of states_path (SMPC_NX numbers per
  * row, cycled when n exceeds their count) or, without a file, pseudo-random in [-0.1, 0.1].
- * Prints one JSON line: solves, mean_us, min_us, median_us, p99_us, max_us, states. */
-static int bench(int n, const char *states_path)
+ * seq > 0: the states are consecutive samples of runs of seq samples each, solved as the rig's
+ * loop does (smpc_warm_shift + smpc_solve_state_warm from the previous sample's active set, cold
+ * at the start of each run; the shift is timed too).
+ * Prints one JSON line: solves, mean_us, min_us, median_us, p99_us, max_us, states, warm_seq. */
+static int bench(int n, const char *states_path, int seq)
 {
     static smpc_step_t out;
+    static smpc_qp_warm_t warm;
     int nstates = 0;
     if (n < 1 || n > SMPC_BENCH_MAX) {
         fprintf(stderr, "smpc_rt: --bench N needs 1 <= N <= %d\n", SMPC_BENCH_MAX);
@@ -88,9 +94,15 @@ static int bench(int n, const char *states_path)
     }
     int64_t total = 0;
     for (int k = 0; k < n; ++k) {
-        const double *x = bench_x[k % nstates];
+        const int ks = k % nstates;
+        const double *x = bench_x[ks];
+        if (seq > 0 && ks % seq == 0) warm.n = 0;
         int64_t t0 = rig_now_ns();
-        smpc_solve_state(x, &out);
+        if (seq > 0) {
+            smpc_solve_state_next(x, &warm, &out);
+        } else {
+            smpc_solve_state(x, &out);
+        }
         int64_t dt = rig_now_ns() - t0;
         bench_dt[k] = dt;
         total += dt;
@@ -100,8 +112,8 @@ static int bench(int n, const char *states_path)
     if (i99 < 0) i99 = 0;
     double median = n % 2 ? bench_dt[n / 2] / 1e3 : 0.5 * (bench_dt[n / 2 - 1] + bench_dt[n / 2]) / 1e3;
     printf("{\"solves\": %d, \"mean_us\": %.3f, \"min_us\": %.3f, \"median_us\": %.3f, \"p99_us\": %.3f, "
-           "\"max_us\": %.3f, \"states\": %d}\n", n, total / 1e3 / n, bench_dt[0] / 1e3, median,
-           bench_dt[i99] / 1e3, bench_dt[n - 1] / 1e3, nstates);
+           "\"max_us\": %.3f, \"states\": %d, \"warm_seq\": %d}\n", n, total / 1e3 / n, bench_dt[0] / 1e3, median,
+           bench_dt[i99] / 1e3, bench_dt[n - 1] / 1e3, nstates, seq);
     return 0;
 }
 
@@ -112,11 +124,13 @@ int main(int argc, char **argv)
     double theta0 = 0.0, read_timeout_ms = SMPC_TS * 500.0;
     int bench_n = 0, do_bench = 0;
     const char *bench_states = NULL;
+    int bench_seq = 0;
     for (int i = 1; i < argc; ++i) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
         if (!strcmp(a, "--bench") && v) { bench_n = atoi(argv[++i]); do_bench = 1; }
         else if (!strcmp(a, "--bench-states") && v) bench_states = argv[++i];
+        else if (!strcmp(a, "--bench-warm") && v) bench_seq = atoi(argv[++i]);
         else if (!strcmp(a, "--host") && v) host = argv[++i];
         else if (!strcmp(a, "--port") && v) port = atoi(argv[++i]);
         else if (!strcmp(a, "--steps") && v) steps = atoi(argv[++i]);
@@ -127,7 +141,10 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--give-up") && v) give_up = atoi(argv[++i]);
         else { fprintf(stderr, "smpc_rt: unknown or incomplete option %s\n", a); return 2; }
     }
-    if (do_bench) return bench(bench_n, bench_states);
+    if (do_bench) {
+        if (bench_seq < 0) { fprintf(stderr, "smpc_rt: --bench-warm SEQ needs SEQ >= 0\n"); return 2; }
+        return bench(bench_n, bench_states, bench_seq);
+    }
     if (steps < 1 || give_up < 1) { fprintf(stderr, "smpc_rt: --steps and --give-up must be >= 1\n"); return 2; }
     int fd = rig_open(host, port);
     if (fd < 0) { fprintf(stderr, "smpc_rt: cannot open UDP %s:%d\n", host, port); return 2; }

@@ -98,6 +98,26 @@ int smpc_solve_state_warm(const double *x, smpc_qp_warm_t *warm, smpc_step_t *ou
     return out->exit_code;
 }
 
+void smpc_warm_shift(smpc_qp_warm_t *warm)
+{
+    if (warm == NULL) return;
+    if (!(warm->n >= 0 && warm->n <= SMPC_NV)) { warm->n = 0; return; }
+    int m = 0;
+    for (int j = 0; j < warm->n; ++j) {
+        const int r = warm->rows[j];
+        if (r < 0 || r >= SMPC_NC) continue;
+        const int t = SMPC_SHIFT[r];
+        if (t >= 0) warm->rows[m++] = t;
+    }
+    warm->n = m;
+}
+
+int smpc_solve_state_next(const double *x, smpc_qp_warm_t *warm, smpc_step_t *out)
+{
+    smpc_warm_shift(warm);
+    return smpc_solve_state_warm(x, warm, out);
+}
+
 void smpc_ctrl_reset(smpc_ctrl_t *c)
 {
     memset(c, 0, sizeof(*c));
@@ -156,9 +176,10 @@ int smpc_ctrl_step(smpc_ctrl_t *c, const double *y, int fresh, smpc_step_t *out)
         out->safety = flags | (c->latched ? SMPC_SAFE_LATCHED : 0)
                       | (c->fail_count >= SMPC_MAX_FAIL ? SMPC_SAFE_REPEATED_FAIL : 0);
         for (int j = 0; j < SMPC_NU; ++j) { out->u[j] = 0.0; c->u_prev[j] = 0.0; }
+        c->warm.n = 0;
         return out->exit_code;
     }
-    smpc_solve_state(c->xhat, out);
+    smpc_solve_state_next(c->xhat, &c->warm, out);
     out->safety |= flags;
     if (out->exit_code == SMPC_EXIT_FALLBACK) {
         c->fail_count += 1;

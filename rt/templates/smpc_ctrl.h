@@ -49,6 +49,7 @@ typedef struct {
     int bad_count;
     int fail_count;
     int latched;
+    smpc_qp_warm_t warm;    /* the last sample's active set, shifted one step before each solve */
 } smpc_ctrl_t;
 
 /* Problem dimensions and constants, for the binding's checks. */
@@ -63,9 +64,19 @@ int smpc_solve_state(const double *x, smpc_step_t *out);
  * when consecutive states are close (a Monte Carlo run, the loop's next sample). */
 int smpc_solve_state_warm(const double *x, smpc_qp_warm_t *warm, smpc_step_t *out);
 
+/* Move a warm start one prediction step on (between two samples): every row becomes the same
+ * constraint one step earlier (SMPC_SHIFT); rows without one are dropped. */
+void smpc_warm_shift(smpc_qp_warm_t *warm);
+
+/* The next sample's solve as the loop does it: smpc_warm_shift(warm), then
+ * smpc_solve_state_warm(x, warm, out). */
+int smpc_solve_state_next(const double *x, smpc_qp_warm_t *warm, smpc_step_t *out);
+
 void smpc_ctrl_reset(smpc_ctrl_t *c);
 
-/* One sample: measurement y (SMPC_NY), fresh = 1 when it is a new measurement. */
+/* One sample: measurement y (SMPC_NY), fresh = 1 when it is a new measurement. The QP ladder
+ * starts from the previous sample's active set (c->warm, shifted): the same answer as a cold
+ * start to round-off, fewer iterations. */
 int smpc_ctrl_step(smpc_ctrl_t *c, const double *y, int fresh, smpc_step_t *out);
 
 /* sizeof checks for the binding */

@@ -1,11 +1,12 @@
 /* Goldfarb-Idnani dual active-set method; see smpc_qp.h. Rows are A z <= b; internally
  * n_i = -a_i, n_i'z >= -b_i as in the original paper. Invariant: J'N = [R; 0] with N the
- * normals of the active rows, J = L^-T Q, so H^-1 = J J'. */
+ * normals of the active rows, J = L^-T Q, so H^-1 = J J'. J is stored transposed (JT[k] is column k
+ * of J), so that the rotations and the products with J run over contiguous memory. */
 #include <math.h>
 #include <string.h>
 #include "smpc_qp.h"
 
-static double J[SMPC_NV][SMPC_NV];
+static double JT[SMPC_NV][SMPC_NV];
 static double Rm[SMPC_NV][SMPC_NV];
 static double dvec[SMPC_NV];
 static double zdir[SMPC_NV];
@@ -13,32 +14,128 @@ static double rdir[SMPC_NV];
 static double uact[SMPC_NV + 1];
 static int active[SMPC_NV];
 static unsigned char is_active[SMPC_NC > 0 ? SMPC_NC : 1];
+/* Per-solve scan data in scan order: right-hand sides and an offset that is 0 for a selected,
+ * inactive row and +inf otherwise (so the scan needs no branches on the mask or the set). */
+static double bd[SMPC_NDP];
+static double offd[SMPC_NDP];
+static double bs[SMPC_NSING > 0 ? SMPC_NSING : 1];
+static double offs[SMPC_NSING > 0 ? SMPC_NSING : 1];
+static unsigned char blk_on[SMPC_NDP / 8]; /* the block holds a selected row */
+static const unsigned char *cur_mask;
 
+static void scan_setup(const double *b, const unsigned char *mask)
+{
+    cur_mask = mask;
+    for (int bk = 0; bk < SMPC_NDP / 8; ++bk) blk_on[bk] = 0;
+    for (int j = 0; j < SMPC_NDP; ++j) { bd[j] = 0.0; offd[j] = INFINITY; }
+    for (int j = 0; j < SMPC_NDENSE; ++j) {
+        const int i = SMPC_DENSE_ROW[j];
+        if (!mask[i]) continue;
+        bd[j] = b[i];
+        offd[j] = 0.0;
+        blk_on[j / 8] = 1;
+    }
+    for (int j = 0; j < SMPC_NSING; ++j) {
+        const int i = SMPC_SING_ROW[j];
+        bs[j] = mask[i] ? b[i] : 0.0;
+        offs[j] = mask[i] ? 0.0 : INFINITY;
+    }
+}
+
+/* row i enters (on = 1) or leaves the active set */
+static void set_active(int i, int on)
+{
+    is_active[i] = (unsigned char)on;
+    const double off = (on || !cur_mask[i]) ? INFINITY : 0.0;
+    const int pos = SMPC_ROW_POS[i];
+    if (pos >= 0) offd[pos] = off;
+    else offs[-pos - 1] = off;
+}
+
+/* a_i'z over the row's nonzero span, four independent partial sums (no reassociation needed) */
 static double row_dot(int i, const double *z)
 {
-    double s = 0.0;
     const double *a = SMPC_A[i];
-    for (int k = 0; k < SMPC_NV; ++k) s += a[k] * z[k];
-    return s;
+    int k = SMPC_ROW_LO[i];
+    const int hi = SMPC_ROW_HI[i];
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    for (; k + 4 <= hi; k += 4) {
+        s0 += a[k] * z[k];
+        s1 += a[k + 1] * z[k + 1];
+        s2 += a[k + 2] * z[k + 2];
+        s3 += a[k + 3] * z[k + 3];
+    }
+    for (; k < hi; ++k) s0 += a[k] * z[k];
+    return (s0 + s1) + (s2 + s3);
 }
 
 /* slack of row i as n'z - (-b) = b - a'z (>= 0 when satisfied) */
 static double slack(int i, const double *z, const double *b) { return b[i] - row_dot(i, z); }
 
+/* The most violated selected, inactive row (slack < -SMPC_QP_TOL_FEAS) into *p (-1: none),
+ * its slack into *sp. The dense rows' slacks are accumulated block by block (8 rows in
+ * registers, independent chains, only the block's nonzero columns); the singleton rows
+ * (input boxes) directly. */
+static void most_violated(const double *z, int *p, double *sp)
+{
+    int best = -1;
+    double worst = -SMPC_QP_TOL_FEAS;
+    for (int bk = 0; bk < SMPC_NDP / 8; ++bk) {
+        if (!blk_on[bk]) continue;
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0, s5 = 0.0, s6 = 0.0, s7 = 0.0;
+        const double *c = SMPC_DB[bk];
+        for (int k = SMPC_BLK_LO[bk]; k < SMPC_BLK_HI[bk]; ++k) {
+            const double zk = z[k];
+            const double *ck = c + 8 * k;
+            s0 += ck[0] * zk;
+            s1 += ck[1] * zk;
+            s2 += ck[2] * zk;
+            s3 += ck[3] * zk;
+            s4 += ck[4] * zk;
+            s5 += ck[5] * zk;
+            s6 += ck[6] * zk;
+            s7 += ck[7] * zk;
+        }
+        const int j = 8 * bk;
+        const double acc[8] = {s0, s1, s2, s3, s4, s5, s6, s7};
+        for (int r = 0; r < 8; ++r) {
+            const double v = (bd[j + r] - acc[r]) + offd[j + r];
+            if (v < worst) { worst = v; best = j + r; }
+        }
+    }
+    if (best >= 0) best = SMPC_DENSE_ROW[best];
+    for (int j = 0; j < SMPC_NSING; ++j) {
+        const double v = (bs[j] - SMPC_SING_VAL[j] * z[SMPC_SING_COL[j]]) + offs[j];
+        if (v < worst) { worst = v; best = SMPC_SING_ROW[j]; }
+    }
+    *p = best;
+    *sp = worst;
+}
+
 static void givens(double a, double b, double *c, double *s)
 {
-    double h = hypot(a, b);
-    if (h == 0.0) { *c = 1.0; *s = 0.0; return; }
+    double m = fmax(fabs(a), fabs(b));
+    if (m == 0.0) { *c = 1.0; *s = 0.0; return; }
+    double h;
+    if (m < 1e150 && m > 1e-150) {
+        h = sqrt(a * a + b * b); /* in range: no overflow or underflow, cheaper than hypot */
+    } else {
+        double ar = a / m, br = b / m;
+        h = m * sqrt(ar * ar + br * br);
+    }
     *c = a / h;
     *s = b / h;
 }
 
+/* rotate columns k0 != k1 of J */
 static void rotate_J(int k0, int k1, double c, double s)
 {
+    double *restrict r0 = JT[k0];
+    double *restrict r1 = JT[k1];
     for (int j = 0; j < SMPC_NV; ++j) {
-        double a = J[j][k0], b = J[j][k1];
-        J[j][k0] = c * a + s * b;
-        J[j][k1] = -s * a + c * b;
+        double a = r0[j], b = r1[j];
+        r0[j] = c * a + s * b;
+        r1[j] = -s * a + c * b;
     }
 }
 
@@ -47,6 +144,7 @@ static void add_constraint(int q, int p)
 {
     for (int k = SMPC_NV - 1; k > q; --k) {
         double c, s;
+        if (dvec[k] == 0.0) continue; /* nothing to annihilate */
         givens(dvec[k - 1], dvec[k], &c, &s);
         double a = dvec[k - 1], b = dvec[k];
         dvec[k - 1] = c * a + s * b;
@@ -56,13 +154,13 @@ static void add_constraint(int q, int p)
     for (int i = 0; i <= q; ++i) Rm[i][q] = dvec[i];
     for (int i = q + 1; i < SMPC_NV; ++i) Rm[i][q] = 0.0;
     active[q] = p;
-    is_active[p] = 1;
+    set_active(p, 1);
 }
 
 /* drop active number l of q; returns the new q */
 static int drop_constraint(int l, int q)
 {
-    is_active[active[l]] = 0;
+    set_active(active[l], 0);
     for (int j = l; j < q - 1; ++j) {
         active[j] = active[j + 1];
         uact[j] = uact[j + 1];
@@ -71,6 +169,7 @@ static int drop_constraint(int l, int q)
     uact[q - 1] = uact[q]; /* the multiplier of the constraint being added moves down */
     for (int j = l; j < q - 1; ++j) {
         double c, s;
+        if (Rm[j + 1][j] == 0.0) continue; /* already triangular in this column */
         givens(Rm[j][j], Rm[j + 1][j], &c, &s);
         for (int k = j; k < q - 1; ++k) {
             double a = Rm[j][k], b = Rm[j + 1][k];
@@ -88,10 +187,17 @@ static int drop_constraint(int l, int q)
 static void normal_in_J(int p)
 {
     const double *a = SMPC_A[p];
+    const int lo = SMPC_ROW_LO[p], hi = SMPC_ROW_HI[p];
     for (int k = 0; k < SMPC_NV; ++k) {
-        double s = 0.0;
-        for (int j = 0; j < SMPC_NV; ++j) s -= J[j][k] * a[j];
-        dvec[k] = s;
+        const double *r = JT[k];
+        double s0 = 0.0, s1 = 0.0;
+        int j = lo;
+        for (; j + 2 <= hi; j += 2) {
+            s0 += r[j] * a[j];
+            s1 += r[j + 1] * a[j + 1];
+        }
+        if (j < hi) s0 += r[j] * a[j];
+        dvec[k] = -(s0 + s1);
     }
 }
 
@@ -105,10 +211,11 @@ static void active_minimiser(int q, const double *z_unc, const double *b, double
         for (int k = 0; k < i; ++k) s -= Rm[k][i] * v[k];
         v[i] = s / Rm[i][i];
     }
-    for (int j = 0; j < SMPC_NV; ++j) {
-        double s = z_unc[j];
-        for (int k = 0; k < q; ++k) s += J[j][k] * v[k];
-        z[j] = s;
+    for (int j = 0; j < SMPC_NV; ++j) z[j] = z_unc[j];
+    for (int k = 0; k < q; ++k) {
+        const double vk = v[k];
+        const double *r = JT[k];
+        for (int j = 0; j < SMPC_NV; ++j) z[j] += r[j] * vk;
     }
     for (int i = q - 1; i >= 0; --i) {
         double s = v[i];
@@ -128,12 +235,13 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
 {
     double *z = res->z;
     int q = 0, it = 0;
-    memcpy(J, SMPC_J0, sizeof(J));
+    memcpy(JT, SMPC_JT0, sizeof(JT));
     memset(Rm, 0, sizeof(Rm));
     memset(is_active, 0, sizeof(is_active));
     memset(res->y, 0, sizeof(res->y));
     for (int k = 0; k < SMPC_NV; ++k) z[k] = z_unc[k];
     res->status = SMPC_QP_MAX_ITER;
+    scan_setup(b, mask);
     for (int k = 0; k < SMPC_NV; ++k) if (!isfinite(z[k])) { res->status = SMPC_QP_NONFINITE; goto done; }
     for (int i = 0; i < SMPC_NC; ++i) if (mask[i] && !isfinite(b[i])) { res->status = SMPC_QP_NONFINITE; goto done; }
 
@@ -167,13 +275,9 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
 
     while (it < SMPC_QP_ITER_CAP) {
         /* most violated selected row */
-        int p = -1;
-        double sp = -SMPC_QP_TOL_FEAS;
-        for (int i = 0; i < SMPC_NC; ++i) {
-            if (!mask[i] || is_active[i]) continue;
-            double si = slack(i, z, b);
-            if (si < sp) { sp = si; p = i; }
-        }
+        int p;
+        double sp;
+        most_violated(z, &p, &sp);
         if (p < 0) { res->status = SMPC_QP_OPTIMAL; goto done; }
         uact[q] = 0.0;
         for (;;) {
@@ -183,12 +287,15 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
             normal_in_J(p);
             /* primal direction z = J2 d2, dual direction r = R^-1 d1 */
             double zn = 0.0, znorm = 0.0;
+            for (int j = 0; j < SMPC_NV; ++j) zdir[j] = 0.0;
+            for (int k = q; k < SMPC_NV; ++k) {
+                const double dk = dvec[k];
+                const double *r = JT[k];
+                for (int j = 0; j < SMPC_NV; ++j) zdir[j] += r[j] * dk;
+            }
             for (int j = 0; j < SMPC_NV; ++j) {
-                double s = 0.0;
-                for (int k = q; k < SMPC_NV; ++k) s += J[j][k] * dvec[k];
-                zdir[j] = s;
-                zn -= s * a[j];
-                if (fabs(s) > znorm) znorm = fabs(s);
+                zn -= zdir[j] * a[j];
+                if (fabs(zdir[j]) > znorm) znorm = fabs(zdir[j]);
             }
             for (int i = q - 1; i >= 0; --i) {
                 double s = dvec[i];

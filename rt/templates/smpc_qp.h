@@ -12,6 +12,12 @@
  * Infeasibility certificate: a violated row that is a nonnegative combination of active rows
  * whose multipliers cannot decrease (the dual step is unbounded), the classical GI test.
  *
+ * Cost: the step's main cost is the search for the most violated row, a product with every
+ * selected row. problem_data lays the rows out for it (rt/codegen.py): the one-nonzero rows
+ * (input boxes) apart, the others in blocks of 8 accumulated in registers over the columns that
+ * hold nonzeros only (condensed rows are prefixes), blocks without a selected row skipped; J is
+ * kept transposed so that rotations and products with it run over contiguous memory.
+ *
  * Warm start (smpc_qp_solve_warm): the rows of a guessed working set (e.g. the active set of the
  * previous sample) are factorised first (linearly dependent or unselected rows are skipped), the
  * equality-constrained minimiser on them and its multipliers are computed, and rows with negative

@@ -26,7 +26,7 @@ def test_cli_bench_50_states(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     reference to 1e-7 and with each other's exit codes; osqp (first order, polished, eps 1e-7) to 1e-5."""
     out = tmp_path / "bench.json"
     args = _parser().parse_args(["rt", "bench", "--states", "50", "--repeats", "1", "--native-solves", "2000",
-                                 "--json", str(out), "--quiet"])
+                                 "--closed-loop-runs", "2", "--closed-loop-steps", "60", "--json", str(out), "--quiet"])
     assert args.func(args) == 0
     res = json.loads(out.read_text())
     assert json.loads(capsys.readouterr().out) == res
@@ -44,6 +44,16 @@ def test_cli_bench_50_states(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     nat = res["ours"]["native"]
     assert nat["solves"] == 2000 and nat["states"] == 50 and 0 < nat["median_us"] <= nat["p99_us"]
     assert set(res["ours"]["exit_codes"]) <= {"3", "4"}  # the arm's ladder: levels 0 and 1 never feasible
+    # closed loop: the same certified-reference agreement along the manoeuvre, warm and cold alike
+    cl = res["closed_loop"]
+    assert cl["config"]["states"] == 120
+    for name in ("ours", "ours_cold", "daqp", "piqp"):
+        r = cl[name]
+        assert 0 < r["median_us"] <= r["p99_us"], (name, r)
+        assert r["max_abs_err"] <= 1e-7 and r["exit_code_mismatches"] == 0, (name, r)
+    # the first sample of each run is a cold start, later ones are warm: fewer iterations in total
+    assert cl["ours"]["mean_iterations"] < cl["ours_cold"]["mean_iterations"], cl
+    assert cl["ours"]["native"]["warm_seq"] == 60 and cl["ours"]["native"]["states"] == 120
 
 
 def test_cli_run_inprocess_python_and_compiled_fallback(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import math
 import shutil
 import subprocess
@@ -156,3 +157,50 @@ def test_exported_example_is_the_chapter6_study() -> None:
     assert len(a) == len(b)
     for ca, cb in zip(a, b):
         assert np.array_equal(ca.direction, cb.direction) and ca.bound == cb.bound and ca.probability == cb.probability
+
+
+def test_c_warm_shift_is_the_python_shift_map(arm_bundle) -> None:
+    """smpc_warm_shift moves each row through SMPC_SHIFT = rt.codegen.shift_map and drops the -1s."""
+    from rt.codegen import shift_map
+
+    res, cc = arm_bundle
+    shift = shift_map(res.controller)
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        n = int(rng.integers(0, cc.nv + 1))
+        rows = rng.choice(cc.nc, size=n, replace=False).astype(np.int32)
+        w = cc.new_warm(1)[0]
+        w[0] = n
+        w[1:1 + n] = rows
+        cc.lib.smpc_warm_shift(w.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+        want = [int(shift[r]) for r in rows if shift[r] >= 0]
+        assert int(w[0]) == len(want)
+        assert w[1:1 + len(want)].tolist() == want
+
+
+def test_rig_step_warm_start_gives_the_cold_answer_with_fewer_iterations(arm_bundle) -> None:
+    """smpc_ctrl_step starts from the last sample's shifted active set: along a closed-loop run its
+    command equals the cold ladder's at the same estimate (strictly convex QPs: round-off), and on
+    the chapter 6 manoeuvre (from -90 deg, many active rows for the first second) the total
+    iteration count falls (the point of the warm start)."""
+    res, cc = arm_bundle
+    ctrl = res.controller
+    sysd = ctrl.system
+    A, B, C = np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C)
+    rng = np.random.default_rng(11)
+    cc.reset()
+    x = np.array([-math.pi / 2, 0.0, 0.0, 0.0])
+    cold = CController(Path(res.out) / "libsmpc_ctrl.so")
+    warm_its = cold_its = 0
+    worst = 0.0
+    for _ in range(150):
+        y = C @ x + rng.normal(size=C.shape[0]) * 1e-3
+        st = cc.step(y)
+        ref = cold.solve_state(st.xhat)
+        assert st.exit_code == ref.exit_code
+        worst = max(worst, float(np.max(np.abs(st.u - ref.u))))
+        warm_its += st.iterations
+        cold_its += ref.iterations
+        x = A @ x + B @ st.u + rng.normal(size=4) * [1e-5, 1e-6, 1e-4, 1e-5]
+    assert worst <= 1e-9, worst
+    assert warm_its < 0.7 * cold_its, (warm_its, cold_its)
