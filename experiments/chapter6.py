@@ -31,7 +31,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy import stats
@@ -41,7 +41,12 @@ from plants.flexible_arm.model import ArmModel
 from plants.flexible_arm.params import get_parameters
 from smpc.constraints import ChanceConstraint
 from smpc.nominal import NominalMPC
-from smpc.stochastic import SMPCConfig, StochasticMPC
+
+if TYPE_CHECKING:
+    from smpc.stochastic import StochasticMPC
+
+# smpc.stochastic (the SDP controller) imports cvxpy, about 3 s: only the functions that build an SDP
+# controller import it, so the QP kinds of this module start their Monte Carlo workers without it.
 
 __all__ = ["Chapter6Config", "chapter6_constraints", "build_controllers", "run_one", "run_chapter6", "summarize"]
 
@@ -99,6 +104,8 @@ def _model(cfg: Chapter6Config) -> Any:
 
 def build_controllers(cfg: Chapter6Config) -> dict[str, Any]:
     """``{"smpc": StochasticMPC, "nominal": NominalMPC}`` for the configuration."""
+    from smpc.stochastic import SMPCConfig, StochasticMPC
+
     sysd = _model(cfg)
     Q = np.diag(cfg.Qdiag)
     cons = chapter6_constraints(cfg)
@@ -282,6 +289,8 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
     ``params``: ``Q`` (diagonal), ``R``, ``W`` (noise variance), ``N``, ``eps``, ``mu``, ``p_xf``,
     ``terminal``, ``stability``, ``formulation``, ``solver``.
     """
+    from smpc.stochastic import SMPCConfig, StochasticMPC
+
     n, m = system.n_states, system.n_inputs
     cfg = SMPCConfig(N=int(params.get("N", 20)), eps=float(params.get("eps", 0.2)), mu=float(params.get("mu", 1.1)),
                      p_xf=float(params.get("p_xf", 0.6)), terminal=str(params.get("terminal", "mpi")),

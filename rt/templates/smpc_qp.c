@@ -7,6 +7,7 @@
 #include "smpc_qp.h"
 
 static double JT[SMPC_NV][SMPC_NV];
+static int jt_ready; /* JT holds this solve's J (every use of J follows a normal_in_J) */
 static double Rm[SMPC_NV][SMPC_NV];
 static double dvec[SMPC_NV];
 static double zdir[SMPC_NV];
@@ -186,6 +187,10 @@ static int drop_constraint(int l, int q)
 /* d = J'n with n = -a_p, into dvec */
 static void normal_in_J(int p)
 {
+    if (!jt_ready) {
+        memcpy(JT, SMPC_JT0, sizeof(JT));
+        jt_ready = 1;
+    }
     const double *a = SMPC_A[p];
     const int lo = SMPC_ROW_LO[p], hi = SMPC_ROW_HI[p];
     for (int k = 0; k < SMPC_NV; ++k) {
@@ -235,8 +240,8 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
 {
     double *z = res->z;
     int q = 0, it = 0;
-    memcpy(JT, SMPC_JT0, sizeof(JT));
-    memset(Rm, 0, sizeof(Rm));
+    jt_ready = 0; /* J = L^-T is copied in at the first use (a solve without an active row never needs it) */
+    /* Rm needs no clearing: every column is written by add_constraint before it is read */
     memset(is_active, 0, sizeof(is_active));
     memset(res->y, 0, sizeof(res->y));
     for (int k = 0; k < SMPC_NV; ++k) z[k] = z_unc[k];

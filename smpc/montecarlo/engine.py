@@ -14,9 +14,11 @@ Runners (``runner=``)
 ``batch``
     :mod:`smpc.montecarlo.batch`, for memoryless controllers that answer many states in one call
     (``controller.batch_policy()``, e.g. the compiled offline-tightened QP SMPC) on a linear plant:
-    runs in groups of ``chunk_size`` (default 64, a constant: run ``i`` is in group ``i // chunk_size``,
-    padded, as for ``jax``), one policy call per time step of a group; with ``workers > 1`` the
-    groups are spread over a process pool (one compiled controller per worker).
+    runs in groups of ``chunk_size`` (run ``i`` is in group ``i // chunk_size``, padded, as for ``jax``;
+    default: :func:`_batch_chunk`, at most 256, fixed when the study is created), one policy call per
+    time step of a group; with ``workers > 1`` the groups are spread over a process pool (one compiled
+    controller per worker). A study's group sizes are recorded in study.json (``chunk_sizes``) and
+    reused when it is resumed or extended, whatever ``workers`` is then.
 ``process``
     A :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` context and ``workers``
     processes; each worker builds (compiles) every controller of the study once, in its
@@ -79,7 +81,17 @@ __all__ = ["RUNNERS", "ResolvedStudy", "StudyOutcome", "resolve_study", "run_stu
 
 RUNNERS = ("auto", "serial", "jax", "batch", "process", "dask")
 JAX_CHUNK = 256  #: default runs per JAX batch (a constant, see the module docstring)
-BATCH_CHUNK = 64  #: default runs per group of the ``batch`` runner (a constant, see the module docstring)
+BATCH_CHUNK = 256  #: largest default group of the ``batch`` runner (see :func:`_batch_chunk`)
+#: group sizes of studies whose study.json predates the recorded ``chunk_sizes``
+_LEGACY_CHUNKS = {"jax": 256, "batch": 64}
+
+
+def _batch_chunk(runs: int, workers: int) -> int:
+    """Default group size of the batch runner for a new study: large groups amortise the per-step
+    Python work over more runs (64 -> 256 runs: about 1.5x the steps per second of a worker), but
+    every worker should get two groups or more. Fixed when the study is created (study.json
+    ``chunk_sizes``), so that resuming with other workers keeps the grouping."""
+    return int(min(BATCH_CHUNK, max(32, math.ceil(runs / (2 * max(1, workers))))))
 _NA = list(SolverStatus).index(SolverStatus.NOT_APPLICABLE)
 
 
@@ -322,13 +334,14 @@ def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: Stud
         out = batched_linear_loop(A, B, C, F, law, X0, W, V, ref=loop.reference, L=L, xprior0=xprior0)
         per_step = (time.perf_counter() - t0) / (len(idx) * K)
         YT = out["x"] @ C.T
+        recs = []
         for i in idx:
             j = i - g * chunk
-            rec = RunRecord(i, out["x"][j], out["u"][j], out["x_hat"][j], out["y"][j], YT[j],
-                            np.full(K, _NA, dtype=np.int8), np.full(K, -1, dtype=np.int8), np.full(K, per_step),
-                            False, "")
-            store.write_run(loop.name, i, rec.arrays())
-            bar.update(1)
+            recs.append(RunRecord(i, out["x"][j], out["u"][j], out["x_hat"][j], out["y"][j], YT[j],
+                                  np.full(K, _NA, dtype=np.int8), np.full(K, -1, dtype=np.int8), np.full(K, per_step),
+                                  False, "").arrays())
+        store.write_runs(loop.name, recs)
+        bar.update(len(idx))
 
 
 def _batch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,
@@ -338,9 +351,8 @@ def _batch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str
         tasks += [(name, g, gi) for g, gi in _groups(idx, chunk)]
     if workers <= 1 or len(tasks) <= 1:
         for name, g, gi in tasks:
-            for arr in _batch_group(resolved, name, g, gi, chunk, loops[name]):
-                store.write_run(name, int(arr["index"]), arr)
-                bar.update(1)
+            store.write_runs(name, _batch_group(resolved, name, g, gi, chunk, loops[name]))
+            bar.update(len(gi))
         return
     _pool_run(resolved, loops, store, bar, workers, context,
               [((_pool_batch_task, resolved, name, g, gi, chunk), name, gi) for name, g, gi in tasks])
@@ -367,9 +379,8 @@ def _pool_run(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], store: Stud
                     n, m, p, _ = _sizes(loops[name], study)
                     results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
                                               f"{type(exc).__name__}: {exc}") for i in idx]
-                for arr in results:
-                    store.write_run(name, int(arr["index"]), arr)
-                    bar.update(1)
+                store.write_runs(name, results)
+                bar.update(len(results))
         except BaseException:
             ex.shutdown(wait=False, cancel_futures=True)
             raise
@@ -421,9 +432,8 @@ def _dask(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str,
                 n, m, p, _ = _sizes(loops[name], study)
                 results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
                                           f"{type(exc).__name__}: {exc}") for i in c]
-            for arr in results:
-                store.write_run(name, int(arr["index"]), arr)
-                bar.update(1)
+            store.write_runs(name, results)
+            bar.update(len(results))
     finally:
         if own:
             client.close()
@@ -504,9 +514,19 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
 
     store = StudyStore(out)
     backends = {name: ("jax" if r == "jax" else "numpy") for name, r in chosen.items()}
+    # group sizes: given, else those the study was created with (a resumed or extended study keeps its
+    # grouping, hence its results bit for bit), else the defaults for a new study
+    old = store.previous_meta()
+    if old is None:
+        chunks = {"jax": JAX_CHUNK, "batch": _batch_chunk(study.runs, workers or 1)}
+    else:
+        chunks = dict(old.get("chunk_sizes", _LEGACY_CHUNKS))
+    if chunk_size is not None:
+        chunks = {"jax": chunk_size, "batch": chunk_size}
     meta = {"identity": study.identity(), "fingerprint": study.fingerprint(), "study": study.to_dict(),
             "runs": study.runs, "seed": study.seed, "plant_target": resolved.plant_target,
-            "controller_targets": dict(resolved.controller_targets), "runners": chosen, "versions": vers}
+            "controller_targets": dict(resolved.controller_targets), "runners": chosen, "versions": vers,
+            "chunk_sizes": chunks}
     store.open(meta)
     todo = {name: sorted(set(range(study.runs)) - store.finished(name)) for name in loops}
     total = sum(len(v) for v in todo.values())
@@ -522,7 +542,7 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
             if r == "serial":
                 _serial(resolved, loop, todo[name], store, bar)
             elif r == "jax":
-                _jax(resolved, loop, todo[name], store, bar, chunk_size or JAX_CHUNK)
+                _jax(resolved, loop, todo[name], store, bar, int(chunks["jax"]))
             elif r == "batch":
                 batch_todo[name] = todo[name]
             elif r == "process":
@@ -530,7 +550,7 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
             else:
                 dask_todo[name] = todo[name]
         if batch_todo:
-            _batch(resolved, loops, batch_todo, store, bar, workers or 1, chunk_size or BATCH_CHUNK, mp_context)
+            _batch(resolved, loops, batch_todo, store, bar, workers or 1, int(chunks["batch"]), mp_context)
         if pool_todo:
             _process(resolved, loops, pool_todo, store, bar, workers or (os.cpu_count() or 1), chunk_size, mp_context)
         if dask_todo:
@@ -684,8 +704,10 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
         status_counts[name] = {STATUS_NAMES[i]: int(np.sum(st == i)) for i in range(len(STATUS_NAMES)) if np.any(st == i)}
         failed_runs[name] = [{"run": int(i), "error": str(errors[i])} for i in np.flatnonzero(failed)]
         solve[name] = distribution_summary(stack["solve_time_s"][valid])
-    write_npz(store.results_path, arrays, compress=True)
-    write_npz(store.timings_path, timings, compress=True)
+    # stored, not deflated: trajectories of floats shrink by about 10 % for 30x the time (2048 runs of
+    # the arm: 57 MB in 0.14 s stored, 51 MB in 4.1 s deflated)
+    write_npz(store.results_path, arrays, compress=False)
+    write_npz(store.timings_path, timings, compress=False)
     # the chance constraints (6.2) bound the probability at each time step: flag per step
     flagged = []
     for v in violation:

@@ -32,8 +32,12 @@ __all__ = ["clopper_pearson", "ViolationEstimate", "estimate_violation", "Bootst
 
 @functools.lru_cache(maxsize=65536)
 def _cp(k: int, n: int, confidence: float) -> tuple[float, float]:
-    ci = scipy.stats.binomtest(k, n).proportion_ci(confidence_level=confidence, method="exact")
-    return float(ci.low), float(ci.high)
+    # the Clopper-Pearson bounds are beta quantiles (the same interval as scipy's
+    # binomtest(...).proportion_ci(method="exact"), which finds them by root search, ~100x slower)
+    a = 1.0 - confidence
+    low = 0.0 if k == 0 else float(scipy.stats.beta.ppf(a / 2, k, n - k + 1))
+    high = 1.0 if k == n else float(scipy.stats.beta.ppf(1 - a / 2, k + 1, n - k))
+    return low, high
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -4,13 +4,18 @@ Layout of a study directory ``DIR``::
 
     DIR/study.json                  configuration, seed, resolved factories, versions (written first)
     DIR/runs/<controller>/run_<i>.npz   one finished run (atomic: temporary file + os.replace)
+    DIR/runs/<controller>/pack_<i>_<n>.npz  n finished runs from i on, stored together (the batch,
+                                    process and Dask runners: one file per task); each field
+                                    stacked over the runs, ``index`` says which runs
     DIR/results.npz                 the final results file (assembled from the runs, in index order)
     DIR/timings.npz                 wall-clock solve times (not deterministic, so not in results.npz)
     DIR/summary.json                estimates (violation, exit codes, metrics, solve times)
 
-A run file exists only once complete (``os.replace`` is atomic on POSIX and
+A run or pack file exists only once complete (``os.replace`` is atomic on POSIX and
 Windows), so after a crash, a Ctrl-C or a SIGKILL the finished runs are exactly
-the files present; left-over ``*.tmp`` files are removed on restart.
+those of the files present; left-over ``*.tmp`` files are removed on restart. Packs exist
+because a file per run costs about 3 ms to write and 4 ms to read back (eleven zip
+members each), more than a batched run of 250 steps takes to compute.
 
 Why NPZ
 -------
@@ -56,7 +61,7 @@ def write_npz(path: str | Path, arrays: Mapping[str, Any], *, compress: bool = T
     arrays : mapping name -> array_like
         Names may contain ``/``. Object arrays are refused (``allow_pickle=False``).
     compress : bool
-        ``ZIP_DEFLATED`` (deterministic for a given zlib) or ``ZIP_STORED``.
+        ``ZIP_DEFLATED`` at level 1 (deterministic for a given zlib) or ``ZIP_STORED``.
     durable : bool
         ``fsync`` before the rename (survives an operating-system crash or power loss). Without
         it the file is still atomic for any crash or kill of *this process* (the rename happens
@@ -75,6 +80,8 @@ def write_npz(path: str | Path, arrays: Mapping[str, Any], *, compress: bool = T
                         raise ValidationError(name, "object arrays cannot be stored (allow_pickle=False)")
                     info = zipfile.ZipInfo(f"{name}.npy", date_time=_EPOCH)
                     info.compress_type = method
+                    if compress:  # the member's own level (ZipFile's compresslevel only reaches str names)
+                        setattr(info, "compress_level" if hasattr(info, "compress_level") else "_compresslevel", 1)
                     info.external_attr = 0o644 << 16
                     with zf.open(info, "w", force_zip64=True) as member:
                         np.lib.format.write_array(member, arr, allow_pickle=False)
@@ -155,6 +162,12 @@ class StudyStore:
     def run_path(self, controller: str, index: int) -> Path:
         return self.run_dir(controller) / f"run_{index:07d}.npz"
 
+    def previous_meta(self) -> dict[str, Any] | None:
+        """The stored ``study.json`` (None for a new directory)."""
+        if not self.meta_path.exists():
+            return None
+        return json.loads(self.meta_path.read_text(encoding="utf-8"))
+
     def open(self, meta: dict[str, Any]) -> None:
         """Create the directory or check that it holds the same study.
 
@@ -177,11 +190,11 @@ class StudyStore:
             tmp.unlink(missing_ok=True)
 
     def finished(self, controller: str) -> set[int]:
-        """Indices of the runs already stored for ``controller``."""
+        """Indices of the runs already stored for ``controller`` (run files and packs)."""
         d = self.run_dir(controller)
         if not d.is_dir():
             return set()
-        out = set()
+        out = set(self._packs(controller))
         for f in d.glob("run_*.npz"):
             try:
                 out.add(int(f.stem.split("_", 1)[1]))
@@ -195,9 +208,59 @@ class StudyStore:
         d.mkdir(parents=True, exist_ok=True)
         write_npz(self.run_path(controller, index), arrays, compress=False, durable=False)
 
+    def write_runs(self, controller: str, runs: list[Mapping[str, NDArray[Any]]]) -> None:
+        """Store several finished runs atomically as one pack (one run: a run file).
+
+        The runs must have the same fields and shapes (one controller of one study); each field is
+        stacked over the runs (strings to a common width), ``index`` holds their indices.
+        """
+        if not runs:
+            return
+        if len(runs) == 1:
+            self.write_run(controller, int(runs[0]["index"]), runs[0])
+            return
+        d = self.run_dir(controller)
+        d.mkdir(parents=True, exist_ok=True)
+        keys = sorted(runs[0])
+        packed = {k: np.stack([np.asarray(r[k]) for r in runs]) for k in keys}
+        first = int(packed["index"][0])
+        write_npz(d / f"pack_{first:07d}_{len(runs)}.npz", packed, compress=False, durable=False)
+
+    def _packs(self, controller: str) -> dict[int, Path]:
+        """Run index -> the pack file that holds it."""
+        out: dict[int, Path] = {}
+        d = self.run_dir(controller)
+        if not d.is_dir():
+            return out
+        for f in sorted(d.glob("pack_*.npz")):
+            with np.load(f, allow_pickle=False) as z:
+                for i in z["index"].tolist():
+                    out[int(i)] = f
+        return out
+
     def read_run(self, controller: str, index: int) -> dict[str, NDArray[Any]]:
-        with np.load(self.run_path(controller, index), allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        """One stored run (from its run file or its pack)."""
+        (run,) = self.read_runs(controller, [index])
+        return run
 
     def read_runs(self, controller: str, indices: Iterable[int]) -> list[dict[str, NDArray[Any]]]:
-        return [self.read_run(controller, i) for i in indices]
+        """Stored runs in the order of ``indices`` (each pack opened once)."""
+        idx = [int(i) for i in indices]
+        packs = self._packs(controller)
+        got: dict[int, dict[str, NDArray[Any]]] = {}
+        for f in sorted({packs[i] for i in idx if i in packs and not self.run_path(controller, i).exists()}):
+            with np.load(f, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+            for j, i in enumerate(data["index"].tolist()):
+                got[int(i)] = {k: v[j].copy() if v.ndim > 1 else np.array(v[j]) for k, v in data.items()}
+        out = []
+        for i in idx:
+            if i in got:
+                out.append(got[i])
+                continue
+            path = self.run_path(controller, i)
+            if not path.exists():
+                raise FileNotFoundError(f"run {i} of {controller!r} is not stored in {self.run_dir(controller)}")
+            with np.load(path, allow_pickle=False) as z:
+                out.append({k: z[k] for k in z.files})
+        return out

@@ -13,14 +13,16 @@ from smpc.montecarlo import bootstrap_mean, clopper_pearson, run_study, study_fr
 from smpc.montecarlo.stats import exit_code_histogram
 
 
-@pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (10, 10), (17, 250), (1, 1)])
-def test_clopper_pearson_equals_beta_quantiles(k: int, n: int) -> None:
-    # reference: the exact interval is [Beta(a/2; k, n-k+1), Beta(1-a/2; k+1, n-k)] (Clopper & Pearson 1934)
-    lo, hi = clopper_pearson(k, n, 0.95)
-    ref_lo = 0.0 if k == 0 else scipy.stats.beta.ppf(0.025, k, n - k + 1)
-    ref_hi = 1.0 if k == n else scipy.stats.beta.ppf(0.975, k + 1, n - k)
-    assert lo == pytest.approx(ref_lo, abs=1e-9)
-    assert hi == pytest.approx(ref_hi, abs=1e-9)
+@pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (10, 10), (17, 250), (1, 1), (0, 1000), (999, 1000)])
+@pytest.mark.parametrize("conf", [0.9, 0.95, 0.99])
+def test_clopper_pearson_equals_scipys_root_search(k: int, n: int, conf: float) -> None:
+    # the implementation takes the beta quantiles [Beta(a/2; k, n-k+1), Beta(1-a/2; k+1, n-k)]
+    # (Clopper & Pearson 1934); the reference finds the same bounds by root search on the binomial
+    # tails (scipy's binomtest exact interval), an independent computation
+    lo, hi = clopper_pearson(k, n, conf)
+    ref = scipy.stats.binomtest(k, n).proportion_ci(confidence_level=conf, method="exact")
+    assert lo == pytest.approx(ref.low, abs=1e-10)
+    assert hi == pytest.approx(ref.high, abs=1e-10)
 
 
 def _open_loop(noise: dict, constraint: dict, runs: int, steps: int, seed: int) -> dict:

@@ -89,3 +89,53 @@ def test_other_study_refused_and_more_runs_extend(tmp_path) -> None:
     assert b.computed == {"lqr": 2}  # only the two new runs
     with np.load(a.results_path) as z5, np.load(run_study(s.with_runs(5), tmp_path / "fresh", progress=False).results_path) as f5:
         assert np.array_equal(z5["lqr/x"], f5["lqr/x"])
+
+
+def test_packs_read_back_exactly_and_mix_with_run_files(tmp_path) -> None:
+    """write_runs stores several runs in one pack; read_runs returns each run's arrays exactly as a
+    run file would (values, dtypes, shapes, strings), in the order asked, packs and run files mixed."""
+    from smpc.montecarlo.store import StudyStore
+
+    rng = np.random.default_rng(3)
+
+    def run(i: int, err: str = "") -> dict[str, np.ndarray]:
+        return {"x": rng.normal(size=(6, 2)), "status": rng.integers(0, 5, 5).astype(np.int8),
+                "failed": np.array(bool(err)), "error": np.array(err), "index": np.array(i)}
+
+    st = StudyStore(tmp_path)
+    packed = [run(i, "SolverError: boom" if i == 5 else "") for i in (4, 5, 7)]
+    single = run(2)
+    st.write_runs("c", packed)
+    st.write_runs("c", [single])  # one run: a plain run file
+    assert st.finished("c") == {2, 4, 5, 7}
+    assert len(list((tmp_path / "runs" / "c").glob("pack_*.npz"))) == 1
+    got = st.read_runs("c", [7, 2, 4, 5])
+    for want, have in zip([packed[2], single, packed[0], packed[1]], got):
+        assert set(have) == set(want)
+        for k in want:
+            assert have[k].shape == want[k].shape and have[k].dtype.kind == want[k].dtype.kind, k
+            if want[k].dtype.kind == "U":
+                assert str(have[k]) == str(want[k])
+            else:
+                np.testing.assert_array_equal(have[k], want[k])
+    with pytest.raises(FileNotFoundError, match="run 3"):
+        st.read_runs("c", [3])
+
+
+def test_batch_runner_packs_extend_to_the_uninterrupted_results(tmp_path) -> None:
+    """Half a study by the batch runner (packs; run 2 alone in its half-filled group), then extended to
+    all runs (run 3 joins group 1 in a second pack): byte-identical results to one uninterrupted run."""
+    pytest.importorskip("experiments.compiled_qp")
+    import experiments.studies  # noqa: F401  (registers the kinds)
+    from smpc.montecarlo import study_from_dict
+
+    ctrl = [{"name": "qp", "kind": "smpc_qp_c", "params": {"N": 10}}]
+    d = arm_study(runs=6, steps=30, controllers=ctrl).to_dict()
+    half = study_from_dict({**d, "runs": 3})
+    full = study_from_dict(d)
+    run_study(half, tmp_path / "mixed", runner="batch", chunk_size=2, progress=False)
+    assert list((tmp_path / "mixed" / "runs" / "qp").glob("pack_*.npz"))
+    mixed = run_study(full, tmp_path / "mixed", runner="batch", chunk_size=2, progress=False)
+    assert mixed.computed == {"qp": 3}
+    alone = run_study(full, tmp_path / "alone", runner="batch", chunk_size=2, progress=False)
+    assert mixed.results_path.read_bytes() == alone.results_path.read_bytes()
