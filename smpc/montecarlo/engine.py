@@ -22,7 +22,9 @@ Runners (``runner=``)
 ``process``
     A :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` context and ``workers``
     processes; each worker builds (compiles) every controller of the study once, in its
-    initializer, and runs chunks of run indices; the parent stores each run as its chunk returns.
+    initializer, and runs chunks of run indices; the parent stores each chunk's runs as it returns.
+    Without ``chunk_size`` the chunks follow the runs' cost (:class:`_AdaptiveRuns`: one run first,
+    then about :data:`TASK_TARGET_S` seconds of runs per chunk), so a kill loses little work.
 ``dask``
     The same tasks on a Dask distributed cluster (``scheduler`` = its address, e.g.
     ``tcp://10.0.0.5:8786``, or a ``distributed.Client``); needs the optional ``dask`` and
@@ -51,7 +53,7 @@ import os
 import platform
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from importlib import metadata
@@ -355,32 +357,117 @@ def _batch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str
             bar.update(len(gi))
         return
     _pool_run(resolved, loops, store, bar, workers, context,
-              [((_pool_batch_task, resolved, name, g, gi, chunk), name, gi) for name, g, gi in tasks])
+              _TaskSource([((_pool_batch_task, resolved, name, g, gi, chunk), name, gi) for name, g, gi in tasks]))
+
+
+class _TaskSource:
+    """Tasks for :func:`_pool_run`: ``next()`` gives ``(call, name, indices)`` or None when none is left;
+    ``observe(name, runs, seconds)`` hears how long a finished task took in its worker."""
+
+    def __init__(self, tasks: list[tuple[tuple[Any, ...], str, list[int]]]) -> None:
+        self._tasks = list(tasks)
+
+    def next(self) -> tuple[tuple[Any, ...], str, list[int]] | None:
+        return self._tasks.pop(0) if self._tasks else None
+
+    def observe(self, name: str, runs: int, seconds: float) -> None:
+        pass
+
+
+#: aim of the adaptive chunks of the process runner: seconds of work per task
+TASK_TARGET_S = 5.0
+#: largest adaptive chunk (runs per task)
+TASK_MAX_RUNS = 32
+
+
+class _AdaptiveRuns(_TaskSource):
+    """Per-run tasks whose size follows the runs' cost (the process runner without ``chunk_size``).
+
+    The first task of each controller holds one run; afterwards a task holds about
+    :data:`TASK_TARGET_S` seconds of runs (mean per-run time so far, 1 to :data:`TASK_MAX_RUNS`).
+    Cheap runs (a fixed law: milliseconds) travel in chunks that amortise the task overhead; costly
+    ones (an SDP per step: a minute per run) one by one, so an interrupted study loses at most the
+    runs in flight. Which runs share a task does not change any run's result.
+    """
+
+    def __init__(self, resolved: ResolvedStudy, todo: dict[str, list[int]]) -> None:
+        self._resolved = resolved
+        self._left = {name: list(idx) for name, idx in todo.items() if idx}
+        self._secs = {name: 0.0 for name in self._left}
+        self._runs = {name: 0 for name in self._left}
+        self._probed: set[str] = set()
+
+    def next(self) -> tuple[tuple[Any, ...], str, list[int]] | None:
+        for name, left in self._left.items():
+            if not left:
+                continue
+            if name not in self._probed:
+                self._probed.add(name)
+                size = 1
+            else:
+                secs, runs = self._secs[name], self._runs[name]
+                if runs == 0:
+                    continue  # wait for the probe of this controller unless another has work
+                size = int(min(TASK_MAX_RUNS, max(1, round(TASK_TARGET_S / max(secs / runs, 1e-6)))))
+            idx, self._left[name] = left[:size], left[size:]
+            return (_timed_pool_task, self._resolved, name, idx), name, idx
+        for name, left in self._left.items():  # only controllers waiting for their probe remain: one run
+            if left:
+                idx, self._left[name] = left[:1], left[1:]
+                return (_timed_pool_task, self._resolved, name, idx), name, idx
+        return None
+
+    def observe(self, name: str, runs: int, seconds: float) -> None:
+        self._secs[name] += seconds
+        self._runs[name] += runs
+
+
+def _timed_pool_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> tuple[list[dict[str, NDArray[Any]]], float]:
+    t0 = time.perf_counter()
+    out = _run_indices(resolved, name, indices)
+    return out, time.perf_counter() - t0
 
 
 def _pool_run(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], store: StudyStore, bar: Any, workers: int,
-              context: str, tasks: list[tuple[tuple[Any, ...], str, list[int]]]) -> None:
-    """Submit ``(fn, *args)`` tasks (each returning the store arrays of its runs) to a process pool and store
-    the runs as the tasks finish; a task that raises records its runs as failed, a dead worker stops the study
-    (rerun to resume)."""
+              context: str, source: _TaskSource) -> None:
+    """Run the tasks of ``source`` (``(fn, *args)`` calls returning the store arrays of their runs, or
+    ``(arrays, seconds)``) in a process pool, ``2 * workers`` in flight, and store the runs as each task
+    finishes; a task that raises records its runs as failed, a dead worker stops the study (rerun to
+    resume)."""
     study = resolved.study
     ctx = multiprocessing.get_context(context)
     with single_thread_workers(), ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                                                       initargs=(resolved,)) as ex:
-        futs = {ex.submit(*call): (name, idx) for call, name, idx in tasks}
+        futs: dict[Any, tuple[str, list[int]]] = {}
+
+        def fill() -> None:
+            while len(futs) < 2 * workers:
+                task = source.next()
+                if task is None:
+                    return
+                call, name, idx = task
+                futs[ex.submit(*call)] = (name, idx)
+
+        fill()
         try:
-            for fut in as_completed(futs):
-                name, idx = futs[fut]
-                try:
-                    results = fut.result()
-                except BrokenProcessPool as exc:
-                    raise RuntimeError(f"a worker process died ({exc}); rerun to resume the remaining runs") from exc
-                except Exception as exc:  # the task itself failed (e.g. a factory error): record its runs
-                    n, m, p, _ = _sizes(loops[name], study)
-                    results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
-                                              f"{type(exc).__name__}: {exc}") for i in idx]
-                store.write_runs(name, results)
-                bar.update(len(results))
+            while futs:
+                done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    name, idx = futs.pop(fut)
+                    try:
+                        results = fut.result()
+                        if isinstance(results, tuple):
+                            results, secs = results
+                            source.observe(name, len(idx), secs)
+                    except BrokenProcessPool as exc:
+                        raise RuntimeError(f"a worker process died ({exc}); rerun to resume the remaining runs") from exc
+                    except Exception as exc:  # the task itself failed (e.g. a factory error): record its runs
+                        n, m, p, _ = _sizes(loops[name], study)
+                        results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
+                                                  f"{type(exc).__name__}: {exc}") for i in idx]
+                    store.write_runs(name, results)
+                    bar.update(len(results))
+                fill()
         except BaseException:
             ex.shutdown(wait=False, cancel_futures=True)
             raise
@@ -397,13 +484,14 @@ def _input_width(loop: ClosedLoop, n: int) -> int:
 
 def _process(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,
              bar: Any, workers: int, chunk: int | None, context: str) -> None:
-    tasks = []
-    for name, idx in todo.items():
-        size = chunk or max(1, min(32, len(idx) // (4 * workers) or 1))
-        tasks += [(name, c) for c in _chunks(idx, size)]
-    if not tasks:
+    if not any(todo.values()):
         return
-    _pool_run(resolved, loops, store, bar, workers, context, [((_pool_task, resolved, name, c), name, c) for name, c in tasks])
+    if chunk is None:
+        source: _TaskSource = _AdaptiveRuns(resolved, todo)
+    else:
+        source = _TaskSource([((_pool_task, resolved, name, c), name, c) for name, idx in todo.items()
+                              for c in _chunks(idx, chunk)])
+    _pool_run(resolved, loops, store, bar, workers, context, source)
 
 
 def _dask(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,

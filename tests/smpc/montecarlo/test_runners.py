@@ -56,3 +56,22 @@ def test_dask_local_cluster_matches_serial(tmp_path) -> None:
         d = run_study(study, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
     assert d.runners == {"w": "dask"}
     assert s.results_path.read_bytes() == d.results_path.read_bytes()
+
+
+def test_adaptive_process_chunks_follow_the_run_cost() -> None:
+    """The process runner's default tasks: one run first, then TASK_TARGET_S worth of runs (cheap runs
+    in chunks of TASK_MAX_RUNS, minute-long runs one by one); every run handed out once, in order."""
+    from smpc.montecarlo.engine import TASK_MAX_RUNS, TASK_TARGET_S, _AdaptiveRuns
+
+    src = _AdaptiveRuns(None, {"cheap": list(range(100)), "costly": list(range(10))})  # type: ignore[arg-type]
+    sizes: dict[str, list[int]] = {"cheap": [], "costly": []}
+    seen: dict[str, list[int]] = {"cheap": [], "costly": []}
+    per_run = {"cheap": 0.01, "costly": 60.0}
+    while (task := src.next()) is not None:
+        _, name, idx = task
+        sizes[name].append(len(idx))
+        seen[name] += idx
+        src.observe(name, len(idx), per_run[name] * len(idx))
+    assert seen == {"cheap": list(range(100)), "costly": list(range(10))}
+    assert sizes["costly"] == [1] * 10
+    assert sizes["cheap"][0] == 1 and max(sizes["cheap"]) == min(TASK_MAX_RUNS, round(TASK_TARGET_S / 0.01))
