@@ -280,7 +280,7 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 4
+DIAGNOSIS_VERSION = 5  # 5: values at a sensor's range end are censored (GapData.valid)
 
 
 def _digest(cfg: ExperimentConfig, gap_cfg: GapConfig) -> str:

@@ -378,8 +378,8 @@ def _improvements(loc: Localization, before: Sequence[Prediction], after: Sequen
     chans = {f.channel for f in loc.flagged() if f.kind in ("whiteness", "input_xcorr")}
     for ch in sorted(chans):
         c = names.index(ch)
-        b = sum(float(np.sum(p.residual[:, c] ** 2)) for p in before) / sum(p.residual.shape[0] for p in before)
-        a = sum(float(np.sum(p.residual[:, c] ** 2)) for p in after) / sum(p.residual.shape[0] for p in after)
+        b = sum(float(np.sum(p.residual[:, c] ** 2)) for p in before) / max(1, sum(int(np.count_nonzero(p.valid[:, c])) for p in before))
+        a = sum(float(np.sum(p.residual[:, c] ** 2)) for p in after) / max(1, sum(int(np.count_nonzero(p.valid[:, c])) for p in after))
         if b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
             out.append(f"channel {ch}")
     if not out and not (loc.flagged("band") or regs or chans):

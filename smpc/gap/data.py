@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
 
-__all__ = ["GapData", "estimate_noise_std"]
+__all__ = ["GapData", "estimate_noise_std", "range_censored"]
 
 _MAD_TO_STD = 1.4826  # MAD of a standard normal is 1/1.4826
 _D4_GAIN = float(np.sqrt(70.0))
@@ -48,6 +48,10 @@ class GapData:
         One name per output channel.
     metadata : dict
         Free-form (the log's sidecar).
+    valid : (K, p) bool array, optional
+        False where a measurement is censored: the sensor was at the end of its range (clipped), so
+        the value only bounds the true one. Censored values take no part in the state fits and add
+        nothing to the gap (:mod:`smpc.gap.prediction`). Default: every value valid.
     """
 
     name: str
@@ -56,6 +60,7 @@ class GapData:
     y: NDArray[np.float64]
     output_names: tuple[str, ...] = ()
     metadata: dict[str, Any] = field(default_factory=dict)
+    valid: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float).reshape(-1)
@@ -84,8 +89,17 @@ class GapData:
         names = tuple(self.output_names) or tuple(f"y{i}" for i in range(y.shape[1]))
         if len(names) != y.shape[1]:
             raise ValidationError("output_names", f"expected {y.shape[1]} names, got {len(names)}")
-        for a in (t, u, y):
+        if self.valid is None:
+            valid = np.ones(y.shape, dtype=bool)
+        else:
+            valid = np.asarray(self.valid)
+            if valid.shape != y.shape or valid.dtype != bool:
+                raise ValidationError("valid", f"expected a boolean array of shape {y.shape}, got "
+                                               f"{valid.dtype} {valid.shape}")
+            valid = valid.copy()
+        for a in (t, u, y, valid):
             a.setflags(write=False)
+        object.__setattr__(self, "valid", valid)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "u", u)
         object.__setattr__(self, "y", y)
@@ -100,6 +114,34 @@ class GapData:
     def K(self) -> int:
         """Number of samples."""
         return int(self.t.size)
+
+
+def range_censored(y: ArrayLike, lower: ArrayLike, upper: ArrayLike, tol: ArrayLike = 0.0) -> NDArray[np.bool_]:
+    """True where a measurement sits at the end of its sensor's range (within ``tol``).
+
+    Parameters
+    ----------
+    y : (K, p) array
+        Measurements.
+    lower, upper : (p,) arrays
+        Range of each channel in the units of ``y`` (``-inf`` / ``inf``: unbounded).
+    tol : scalar or (p,) array
+        Distance from an end that still counts as clipped (e.g. one quantisation step).
+
+    Returns
+    -------
+    (K, p) bool array
+        The censored values; ``~range_censored(...)`` is :attr:`GapData.valid`.
+    """
+    a = np.asarray(y, dtype=float)
+    if a.ndim == 1:
+        a = a[:, None]
+    lo = np.broadcast_to(np.asarray(lower, dtype=float), (a.shape[1],))
+    hi = np.broadcast_to(np.asarray(upper, dtype=float), (a.shape[1],))
+    tl = np.broadcast_to(np.asarray(tol, dtype=float), (a.shape[1],))
+    if np.any(lo >= hi):
+        raise ValidationError("lower", f"expected lower < upper per channel, got {lo} and {hi}")
+    return (a <= lo + tl) | (a >= hi - tl)
 
 
 def estimate_noise_std(y: ArrayLike) -> NDArray[np.float64]:

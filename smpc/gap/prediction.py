@@ -12,7 +12,9 @@ follow on the full model. The state's sensitivities are finite differences,
 all segments and perturbations simulated in one batch.
 
 The residual ``r = (y_measured - y_predicted) / sigma`` (per channel, units of
-its noise floor) is what every statistic of the diagnosis uses.
+its noise floor) is what every statistic of the diagnosis uses. Censored values
+(:attr:`GapData.valid` False: a sensor at the end of its range) have weight 0 in
+the state fit and residual 0, and are not counted in :attr:`Prediction.n_values`.
 """
 
 from __future__ import annotations
@@ -70,9 +72,14 @@ class Prediction:
         return float(np.sum(self.residual ** 2))
 
     @property
+    def valid(self) -> NDArray[np.bool_]:
+        """(S * length, p): the values that count (not censored, :attr:`GapData.valid`)."""
+        return self.data.valid[self.index]
+
+    @property
     def n_values(self) -> int:
-        """Number of residual values (samples x channels)."""
-        return int(self.residual.size)
+        """Number of residual values that count (samples x channels, censored ones left out)."""
+        return int(np.count_nonzero(self.valid))
 
     @property
     def gap(self) -> float:
@@ -138,39 +145,42 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
     idx = (starts[:, None] + np.arange(L)[None, :])  # (S, L)
     ymeas = data.y[idx]  # (S, L, p)
     w = 1.0 / sigma
+    wm = w * data.valid[idx]  # (S, L, p): the weights, 0 for censored values
     x0 = np.zeros((S, n))
     linear = bool(family.is_linear(theta))
 
     def jac_and_res(x: NDArray[np.float64], lin: bool, step: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         X = np.concatenate([x] + [x + step[i] * np.eye(n)[i] for i in range(n)], axis=0)
         Y = family.simulate_segments(theta, data, np.tile(starts, n + 1), L, X, linearize=lin).reshape(n + 1, S, L, p)
-        J = np.moveaxis(((Y[1:] - Y[0][None]) / step[:, None, None, None]) * w, 0, -1).reshape(S, L * p, n)
-        r = ((ymeas - Y[0]) * w).reshape(S, L * p)
-        return J, r, Y[0]
+        D = (Y[1:] - Y[0][None]) / step[:, None, None, None]
+        J = np.moveaxis(D * wm, 0, -1).reshape(S, L * p, n)
+        r = ((ymeas - Y[0]) * wm).reshape(S, L * p)
+        return J, r, Y[0], D
 
     def gn_step(J: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.float64]:
         cn = np.linalg.norm(J, axis=1)  # column scaling, (S, n)
         cn = np.where(cn > 0, cn, 1.0)
         return np.einsum("snl,sl->sn", np.linalg.pinv(J / cn[:, None, :], rcond=1e-9), r) / cn
 
-    J, r, Y0 = jac_and_res(x0, True, scale)
+    J, r, Y0, D = jac_and_res(x0, True, scale)
     dx = gn_step(J, r)
     x0 = x0 + dx
     y_lin: NDArray[np.float64] | None = None
-    if linear:
-        y_lin = Y0 + np.einsum("slpn,sn->slp", J.reshape(S, L, p, n), dx) / w
+    if linear:  # the prediction at every sample, censored ones included (their weight is 0 only in the fit)
+        Jw = np.moveaxis(D * w, 0, -1).reshape(S, L * p, n)
+        y_lin = Y0 + np.einsum("slpn,sn->slp", Jw.reshape(S, L, p, n), dx) / w
     else:
         # Gauss-Newton on the full model with a per-segment backtracking line search, and chaining:
         # the end state of segment s-1 is tried as the start of segment s (a good guess when the
         # model is right, where a non-smooth model defeats the local Jacobian)
         Yc, Xend = family.simulate_segments(theta, data, starts, L, x0, linearize=False, return_state=True)
-        sse = np.sum(((ymeas - Yc) * w) ** 2, axis=(1, 2))
+        sse = np.sum(((ymeas - Yc) * wm) ** 2, axis=(1, 2))
 
         def adopt(Xt: NDArray[np.float64], reps: int) -> None:
             nonlocal Xend
             Yt, Xe = family.simulate_segments(theta, data, np.tile(starts, reps), L, Xt, linearize=False, return_state=True)
             Yt = Yt.reshape(reps, S, L, p)
-            st = np.sum(((ymeas[None] - Yt) * w) ** 2, axis=(2, 3))  # (reps, S)
+            st = np.sum(((ymeas[None] - Yt) * wm) ** 2, axis=(2, 3))  # (reps, S)
             best = np.argmin(st, axis=0)
             Xt3, Xe3 = Xt.reshape(reps, S, n), Xe.reshape(reps, S, n)
             for s_ in np.flatnonzero(st[best, np.arange(S)] < sse):
@@ -183,13 +193,13 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
                     guess = x0.copy()
                     guess[1:] = Xend[:-1]
                     adopt(guess, 1)
-            J, r, _ = jac_and_res(x0, False, 1e-2 * scale)
+            J, r, _, _ = jac_and_res(x0, False, 1e-2 * scale)
             dx = gn_step(J, r)
             alphas = (1.0, 0.5, 0.2)
             adopt(np.concatenate([x0 + a * dx for a in alphas], axis=0), len(alphas))
         y_lin = Yc
     ypred = y_lin.reshape(S * L, p)
-    res = (ymeas.reshape(S * L, p) - ypred) * w
+    res = (ymeas.reshape(S * L, p) - ypred) * wm.reshape(S * L, p)
     return Prediction(data, sigma, starts, L, idx.reshape(-1), ypred, res, x0, n)
 
 

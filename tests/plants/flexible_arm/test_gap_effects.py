@@ -117,3 +117,25 @@ def test_compiled_nonlinear_recurrence_equals_numpy(effects: tuple[str, ...], th
     Ys, Xs = fam.simulate_segments(th, d, starts, 250, x0, return_state=True, stepped=True)
     assert np.max(np.abs(Yj - Ys)) <= 1e-9 * np.max(np.abs(Ys))
     assert np.max(np.abs(Xj - Xs)) <= 1e-9 * max(1.0, np.max(np.abs(Xs)))
+
+def test_log_values_at_the_strain_gauge_range_end_are_censored() -> None:
+    """The 16-bit +-10 V converter ends the tip channel at +-75.06 mm (7.506 mm/V): a deflection the
+    strain gauge measures beyond that reads the first or last code. gap_data_from_log marks exactly
+    those values censored (and none of a log inside the range)."""
+    from plants.flexible_arm.gap_effects import gap_data_from_log, sensor_ranges
+    from plants.flexible_arm.logs import RigLog
+    from plants.flexible_arm.sensors import strain_gauge
+
+    lo, hi, step = sensor_ranges()
+    assert lo[1] == pytest.approx(-0.07506, abs=1e-9) and hi[1] == pytest.approx(0.07506, abs=3e-6)
+    K = 500
+    t = np.arange(K) * 0.002
+    w_true = 0.1 * np.sin(2 * np.pi * 2.0 * t)  # +-100 mm: beyond the range at the peaks
+    w_meas = strain_gauge().measure(w_true)
+    log = RigLog(t, np.zeros(K), np.zeros(K), w_meas)
+    d = gap_data_from_log(log, "clipped")
+    beyond = np.abs(w_true) > 0.07506 + step[1]
+    inside = np.abs(w_true) < 0.07506 - step[1]
+    assert np.all(~d.valid[beyond, 1]) and np.all(d.valid[inside, 1]) and np.all(d.valid[:, 0])
+    small = gap_data_from_log(RigLog(t, np.zeros(K), np.zeros(K), strain_gauge().measure(0.5 * w_true)), "inside")
+    assert small.valid.all()

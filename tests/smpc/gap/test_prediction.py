@@ -93,3 +93,45 @@ def test_fit_recovers_input_gain_and_closes_the_gap() -> None:
     assert fit.params["gain"] == pytest.approx(1.3, rel=0.01)
     assert base.test_gap > 100.0
     assert fit.test_gap == pytest.approx(0.98, abs=0.15)
+
+
+def test_censored_values_take_no_part_in_fit_or_gap() -> None:
+    # reason: a sensor at the end of its range reports its limit, not the value; clipping the peaks of
+    # a noise-free log leaves the right model exact on every valid value (the state fits use the valid
+    # values only) and the gap counts valid values only; the same clipped log without the mask is far
+    # off (the clipped samples act as outliers of hundreds of sigma)
+    from smpc.gap.data import range_censored
+
+    d = _log(1.0, 0.0, 3)
+    lim = 0.85 * float(np.max(np.abs(d.y)))
+    yc = np.clip(d.y, -lim, lim)
+    cens = range_censored(yc, [-lim], [lim])
+    assert 0 < int(cens.sum()) < d.K // 4
+    masked = GapData("clipped", d.t, d.u, yc, ("pos",), valid=~cens)
+    p = predict(ToyFamily(False), np.zeros(0), masked, np.array([1e-6]), segment_samples=100)
+    assert p.n_values == d.K - int(cens.sum())
+    assert np.all(p.residual[cens[p.index]] == 0.0)
+    assert np.max(np.abs(p.residual)) < 1e-3
+    # the prediction covers the censored samples too (beyond the limit, where the true value was) in
+    # every segment whose valid values determine its state (two or more of them); a segment with none
+    # has no state estimate (the minimum-norm fit, zero)
+    seg_valid = p.valid.reshape(p.starts.size, p.length).sum(axis=1)
+    ok = np.repeat(seg_valid >= 2, p.length) & cens[p.index, 0]
+    assert ok.sum() > 0
+    assert np.max(np.abs(p.y_pred[ok, 0] - d.y[p.index][ok, 0])) < 1e-8
+    unmasked = predict(ToyFamily(False), np.zeros(0), GapData("raw", d.t, d.u, yc, ("pos",)), np.array([1e-6]),
+                       segment_samples=100)
+    assert unmasked.gap > 1e4
+
+
+def test_range_censored_marks_both_ends_and_validates() -> None:
+    from smpc.errors import ValidationError
+    from smpc.gap.data import range_censored
+
+    y = np.array([[-2.0, 0.0], [-1.0, 5.0], [0.0, 9.95], [1.0, 10.0]])
+    c = range_censored(y, [-1.0, -np.inf], [1.0, 10.0], [0.0, 0.1])
+    assert c.tolist() == [[True, False], [True, False], [False, True], [True, True]]
+    with pytest.raises(ValidationError, match="lower"):
+        range_censored(y, [1.0, 0.0], [1.0, 1.0])
+    with pytest.raises(ValidationError, match="valid"):
+        GapData("x", np.arange(10) * TS, np.zeros(10), np.zeros(10), valid=np.ones(9, dtype=bool))
