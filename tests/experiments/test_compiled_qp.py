@@ -85,12 +85,13 @@ def test_batch_runner_resumes_bit_identically_with_a_pool(tmp_path: Path, pair) 
     # reason: run i always sits in group i // chunk at the same row: a study resumed after losing runs, on a
     # process pool, writes the same results file as the uninterrupted single-process one
     study = arm_study(runs=6, steps=50, controllers=[{"name": "qp", "kind": "smpc_qp_c", "params": PARAMS}])
-    full = run_study(study, tmp_path / "full", runner="batch", chunk_size=4, progress=False)
-    part = run_study(study, tmp_path / "part", runner="batch", chunk_size=4, progress=False)
-    for i in (1, 4, 5):  # as if killed before these runs were stored
-        (tmp_path / "part" / "runs" / "qp" / f"run_{i:07d}.npz").unlink()
-    again = run_study(study, tmp_path / "part", runner="batch", chunk_size=4, workers=2, progress=False)
-    assert again.computed == {"qp": 3}
+    full = run_study(study, tmp_path / "full", runner="batch", chunk_size=2, progress=False)
+    part = run_study(study, tmp_path / "part", runner="batch", chunk_size=2, progress=False)
+    runs = tmp_path / "part" / "runs" / "qp"
+    for first in (0, 4):  # as if killed before groups {0, 1} and {4, 5} were stored (one pack per group)
+        (runs / f"pack_{first:07d}_2.npz").unlink()
+    again = run_study(study, tmp_path / "part", runner="batch", chunk_size=2, workers=2, progress=False)
+    assert again.computed == {"qp": 4}
     assert full.results_path.read_bytes() == again.results_path.read_bytes()
     assert part.results_path.read_bytes() == full.results_path.read_bytes()
 
