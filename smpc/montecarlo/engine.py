@@ -24,7 +24,8 @@ Runners (``runner=``)
     processes; each worker builds (compiles) every controller of the study once, in its
     initializer, and runs chunks of run indices; the parent stores each chunk's runs as it returns.
     Without ``chunk_size`` the chunks follow the runs' cost (:class:`_AdaptiveRuns`: one run first,
-    then about :data:`TASK_TARGET_S` seconds of runs per chunk), so a kill loses little work.
+    then about :data:`TASK_TARGET_S` seconds of runs per chunk), so a kill loses little work; the
+    ``dask`` runner sizes its tasks the same way.
 ``dask``
     The same tasks on a Dask distributed cluster (``scheduler`` = its address, e.g.
     ``tcp://10.0.0.5:8786``, or a ``distributed.Client``); needs the optional ``dask`` and
@@ -506,22 +507,40 @@ def _dask(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str,
     study = resolved.study
     try:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-        futs = {}
-        for name, idx in todo.items():
-            size = chunk or max(1, min(32, len(idx) // (4 * n_workers) or 1))
-            for c in _chunks(idx, size):
-                f = client.submit(_dask_task, resolved, name, c, pure=False)
-                futs[f] = (name, c)
-        for fut in distributed.as_completed(list(futs)):
-            name, c = futs[fut]
+        if chunk is None:  # chunks that follow the runs' cost, as in the process runner
+            source: _TaskSource = _AdaptiveRuns(resolved, todo)
+        else:
+            source = _TaskSource([((_dask_task, resolved, name, c), name, c) for name, idx in todo.items()
+                                  for c in _chunks(idx, chunk)])
+        futs: dict[Any, tuple[str, list[int]]] = {}
+
+        def submit() -> Any:
+            task = source.next()
+            if task is None:
+                return None
+            (fn, *args), name, idx = task
+            f = client.submit(fn, *args, pure=False)
+            futs[f] = (name, idx)
+            return f
+
+        first = [f for f in (submit() for _ in range(2 * n_workers)) if f is not None]
+        ac = distributed.as_completed(first)
+        for fut in ac:
+            name, c = futs.pop(fut)
             try:
                 results = fut.result()
+                if isinstance(results, tuple):
+                    results, secs = results
+                    source.observe(name, len(c), secs)
             except Exception as exc:
                 n, m, p, _ = _sizes(loops[name], study)
                 results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
                                           f"{type(exc).__name__}: {exc}") for i in c]
             store.write_runs(name, results)
             bar.update(len(results))
+            nxt = submit()
+            if nxt is not None:
+                ac.add(nxt)
     finally:
         if own:
             client.close()
