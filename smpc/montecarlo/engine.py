@@ -388,7 +388,7 @@ class _AdaptiveRuns(_TaskSource):
     :data:`TASK_TARGET_S` seconds of runs (mean per-run time so far, 1 to :data:`TASK_MAX_RUNS`).
     Cheap runs (a fixed law: milliseconds) travel in chunks that amortise the task overhead; costly
     ones (an SDP per step: a minute per run) one by one, so an interrupted study loses at most the
-    runs in flight. Which runs share a task does not change any run's result.
+    runs in flight. Controllers take turns. Which runs share a task does not change any run's result.
     """
 
     def __init__(self, resolved: ResolvedStudy, todo: dict[str, list[int]]) -> None:
@@ -397,9 +397,16 @@ class _AdaptiveRuns(_TaskSource):
         self._secs = {name: 0.0 for name in self._left}
         self._runs = {name: 0 for name in self._left}
         self._probed: set[str] = set()
+        self._turn = -1
 
     def next(self) -> tuple[tuple[Any, ...], str, list[int]] | None:
-        for name, left in self._left.items():
+        names = list(self._left)
+        if not names:
+            return None
+        # round robin over the controllers, so that a mixed study's controllers progress together
+        self._turn = (self._turn + 1) % len(names)
+        for name in names[self._turn:] + names[:self._turn]:
+            left = self._left[name]
             if not left:
                 continue
             if name not in self._probed:

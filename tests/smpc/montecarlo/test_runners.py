@@ -67,11 +67,15 @@ def test_adaptive_process_chunks_follow_the_run_cost() -> None:
     sizes: dict[str, list[int]] = {"cheap": [], "costly": []}
     seen: dict[str, list[int]] = {"cheap": [], "costly": []}
     per_run = {"cheap": 0.01, "costly": 60.0}
+    order: list[str] = []
     while (task := src.next()) is not None:
         _, name, idx = task
+        order.append(name)
         sizes[name].append(len(idx))
         seen[name] += idx
         src.observe(name, len(idx), per_run[name] * len(idx))
     assert seen == {"cheap": list(range(100)), "costly": list(range(10))}
     assert sizes["costly"] == [1] * 10
+    # controllers take turns: the costly one is not left until the cheap one is done
+    assert len(seen["costly"]) == 10 and order.index("costly") < 3 and order[:6].count("costly") >= 2
     assert sizes["cheap"][0] == 1 and max(sizes["cheap"]) == min(TASK_MAX_RUNS, round(TASK_TARGET_S / 0.01))
