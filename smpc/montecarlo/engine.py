@@ -436,6 +436,24 @@ def _timed_pool_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> 
     return out, time.perf_counter() - t0
 
 
+def _task_results(fut: Any, name: str, idx: list[int], source: _TaskSource, loops: dict[str, ClosedLoop],
+                  study: Study) -> list[dict[str, NDArray[Any]]]:
+    """The store arrays of a finished task (its timing reported to ``source``); a task that raised records
+    its runs as failed. A dead process pool's error (``BrokenProcessPool``) propagates."""
+    try:
+        results = fut.result()
+    except BrokenProcessPool:
+        raise
+    except Exception as exc:  # the task itself failed (e.g. a factory error): record its runs
+        n, m, p, _ = _sizes(loops[name], study)
+        return [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n), f"{type(exc).__name__}: {exc}")
+                for i in idx]
+    if isinstance(results, tuple):
+        results, secs = results
+        source.observe(name, len(idx), secs)
+    return results
+
+
 def _pool_run(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], store: StudyStore, bar: Any, workers: int,
               context: str, source: _TaskSource) -> None:
     """Run the tasks of ``source`` (``(fn, *args)`` calls returning the store arrays of their runs, or
@@ -463,16 +481,9 @@ def _pool_run(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], store: Stud
                 for fut in done:
                     name, idx = futs.pop(fut)
                     try:
-                        results = fut.result()
-                        if isinstance(results, tuple):
-                            results, secs = results
-                            source.observe(name, len(idx), secs)
+                        results = _task_results(fut, name, idx, source, loops, study)
                     except BrokenProcessPool as exc:
                         raise RuntimeError(f"a worker process died ({exc}); rerun to resume the remaining runs") from exc
-                    except Exception as exc:  # the task itself failed (e.g. a factory error): record its runs
-                        n, m, p, _ = _sizes(loops[name], study)
-                        results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
-                                                  f"{type(exc).__name__}: {exc}") for i in idx]
                     store.write_runs(name, results)
                     bar.update(len(results))
                 fill()
@@ -534,15 +545,7 @@ def _dask(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str,
         ac = distributed.as_completed(first)
         for fut in ac:
             name, c = futs.pop(fut)
-            try:
-                results = fut.result()
-                if isinstance(results, tuple):
-                    results, secs = results
-                    source.observe(name, len(c), secs)
-            except Exception as exc:
-                n, m, p, _ = _sizes(loops[name], study)
-                results = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n),
-                                          f"{type(exc).__name__}: {exc}") for i in c]
+            results = _task_results(fut, name, c, source, loops, study)
             store.write_runs(name, results)
             bar.update(len(results))
             nxt = submit()
