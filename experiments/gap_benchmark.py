@@ -273,6 +273,8 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
             "correct": right, "accepted": list(d.accepted), "gap_before": d.gap_before, "gap_floor": d.gap_floor,
             "top": top.effect if top else None, "top_shrink": top.shrink if top else None, "shrink": shrink,
             "closure": next((r.closure for r in d.ranking if r.effect == d.verdict), None),
+            "top_channel_closure": top.channel_closure if top else None,
+            "top_cannot_reach": list(top.cannot_reach) if top else None,
             "significant": d.significant, "confounded": [list(c) for c in d.confounded],
             "true_params": case.params,
             "fitted": next((r.params for r in d.ranking if r.effect == case.effect), None),
@@ -280,7 +282,7 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 5  # 5: values at a sensor's range end are censored (GapData.valid)
+DIAGNOSIS_VERSION = 6  # 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage
 
 
 def _digest(cfg: ExperimentConfig, gap_cfg: GapConfig) -> str:

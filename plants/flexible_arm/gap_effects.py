@@ -98,6 +98,10 @@ class EffectSpec:
         Finite-difference step of the least-squares Jacobian, as a fraction of each parameter's range.
     signature : str
         What the effect looks like in the residual (for reports).
+    channels : tuple of str or None
+        The output channels the effect can change by its physics (``None``: every channel, because it acts
+        on the dynamics or has a parameter per sensor). A gauge-only torsional mode cannot produce a
+        hub-angle residual; the verdict rule uses this (:func:`smpc.gap.attribution.diagnose`).
     """
 
     id: str
@@ -105,6 +109,7 @@ class EffectSpec:
     grid: tuple[tuple[float, ...], ...] = ()
     diff_step: float = 1e-4
     signature: str = ""
+    channels: tuple[str, ...] | None = None
 
 
 _deg = math.pi / 180.0
@@ -131,7 +136,7 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
     EffectSpec("torsional_mode", (FitParameter("frequency_hz", 5.0, 150.0, 30.0, "Hz"), FitParameter("zeta", 0.002, 0.3, 0.02, ""),
                                   FitParameter("gain", -0.02, 0.02, 1e-3, "m/(N m)")),
                grid=((20.0, 0.02, 1e-3), (45.0, 0.02, 1e-3)), diff_step=1e-3,
-               signature="narrow-band tip-deflection residual with no hub-angle counterpart"),
+               signature="narrow-band tip-deflection residual with no hub-angle counterpart", channels=("w_tip",)),
     EffectSpec("stiffness_softening", (FitParameter("epsilon", 0.0, 0.9, 0.2, ""),), grid=((0.05,), (0.5,)), diff_step=1e-3,
                signature="residual growing with deflection amplitude (frequency drop at large deflection)"),
     EffectSpec("payload_mismatch", (FitParameter("delta_mass", -0.1, 0.3, 0.0, "kg"),), grid=((0.03,), (-0.03,), (0.1,)),
@@ -693,6 +698,10 @@ class ArmCandidateLibrary:
 
     def separating_experiment(self, a: str, b: str) -> str:
         return _separating(a, b)
+
+    def effect_channels(self, effect: str) -> tuple[str, ...] | None:
+        """Output channels ``effect`` can change (``None``: all); see :attr:`EffectSpec.channels`."""
+        return EFFECT_SPECS[effect].channels
 
     def hints(self, residual_peak_hz: dict[str, float]) -> dict[str, float]:
         return {f"peak_hz.{k}": v for k, v in residual_peak_hz.items()}

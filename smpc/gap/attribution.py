@@ -20,7 +20,14 @@ Acceptance of an effect (all three):
 
 Verdict: ``none`` when the localisation flags nothing; otherwise the best
 accepted effect by held-out gap if it closes at least ``min_closure`` of the
-gap down to the noise floor, else ``unexplained``. Candidates whose held-out
+gap down to the noise floor *and* it can, by its physics, act on every output
+channel where the localisation flagged structure with an excess of at least
+``channel_min_excess`` over the floor (the library's ``effect_channels``: a
+gauge-only torsional mode tuned onto the second flexural mode closes the
+gauge's gap but cannot produce the second mode's hub-angle residual), else
+``unexplained``. The share of each flagged channel's excess that a candidate
+closes is reported (``channel_closure``) but not used: on short logs a
+correct stick-slip friction fit can leave most of a small hub-angle excess. Candidates whose held-out
 gaps are within ``confound_tol`` of the best's reduction are *confounded*: the
 held-out data cannot prefer one of them, so the verdict among them is the one
 with the fewest fitted parameters (the "one standard error" rule of model
@@ -75,6 +82,11 @@ class GapConfig:
         leaves more than a tenth of the excess unexplained is at most part of the cause, and naming it would
         mislead; the ranking still lists it. (Set after the first benchmark run, where correct verdicts closed
         >= 0.93 and wrong ones on library-withheld logs 0.61-0.87; checked on a second run with fresh seeds.)
+    channel_min_excess : float
+        Held-out excess over the floor (mean squared normalised residual, floor units) of a flagged channel
+        above which the verdict must be able to act on that channel. 0.1: the benchmark's library-withheld
+        second-mode logs leave 0.2-0.3 on the hub angle, which a gauge-only torsional mode cannot touch;
+        logs of a true torsional mode have at most 0.03 there.
     add_closure : float
         Share of the *remaining* gap a further effect must close to be added by forward selection.
     confound_tol : float
@@ -101,6 +113,7 @@ class GapConfig:
     correction: str = "holm"
     margin: float = 1.25
     min_closure: float = 0.9
+    channel_min_excess: float = 0.1
     add_closure: float = 0.5
     confound_tol: float = 0.1
     improve_fraction: float = 0.3
@@ -120,6 +133,8 @@ class GapConfig:
             raise ValidationError("correction", f"expected 'holm' or 'bh', got {self.correction!r}")
         if not 0 <= self.min_closure <= 1:
             raise ValidationError("min_closure", f"must be in [0, 1], got {self.min_closure}")
+        if not self.channel_min_excess >= 0:
+            raise ValidationError("channel_min_excess", f"must be >= 0, got {self.channel_min_excess}")
         if not 0 <= self.add_closure <= 1:
             raise ValidationError("add_closure", f"must be in [0, 1], got {self.add_closure}")
         if self.max_effects < 1:
@@ -171,10 +186,15 @@ class RankedEffect:
     improves: tuple[str, ...]
     accepted: bool
     seconds: float
+    channel_closure: dict[str, float] = field(default_factory=dict)
+    """Share of the excess of each flagged channel (excess >= ``channel_min_excess``) this effect closes."""
+    cannot_reach: tuple[str, ...] = ()
+    """Flagged channels (excess >= ``channel_min_excess``) the effect cannot act on: it is not the verdict."""
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["improves"] = list(self.improves)
+        d["cannot_reach"] = list(self.cannot_reach)
         return d
 
 
@@ -390,6 +410,32 @@ def _improvements(loc: Localization, before: Sequence[Prediction], after: Sequen
     return tuple(out)
 
 
+def channel_gaps(predictions: Sequence[Prediction]) -> NDArray[np.float64]:
+    """Per output channel: mean squared normalised residual over the valid samples (1 = noise floor)."""
+    p = predictions[0].residual.shape[1]
+    sse = np.zeros(p)
+    cnt = np.zeros(p)
+    for pr in predictions:
+        sse += np.sum(pr.residual ** 2, axis=0)
+        cnt += np.count_nonzero(pr.valid, axis=0)
+    return sse / np.maximum(cnt, 1)
+
+
+def _channel_closure(loc: Localization, before: Sequence[Prediction], after: Sequence[Prediction], floor: float,
+                     cfg: GapConfig) -> dict[str, float]:
+    """Share of each flagged channel's excess over ``floor`` closed by ``after`` (channels whose excess is at
+    least ``cfg.channel_min_excess``)."""
+    names = before[0].data.output_names
+    flagged = {f.channel for f in loc.flagged() if f.channel in names}
+    b, a = channel_gaps(before), channel_gaps(after)
+    out: dict[str, float] = {}
+    for c, ch in enumerate(names):
+        ex = float(b[c]) - floor
+        if ch in flagged and ex >= cfg.channel_min_excess:
+            out[ch] = float((b[c] - a[c]) / ex)
+    return out
+
+
 def _closure(before: float, after: float, floor: float) -> float:
     d = before - floor
     return float((before - after) / d) if d > 0 else 0.0
@@ -438,6 +484,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
         if f:
             peak[ch] = f
     hints = library.hints(peak)
+    channels_of = getattr(library, "effect_channels", lambda effect: None)
     fits: dict[str, CandidateFit] = {}
     ranked: list[RankedEffect] = []
     for eid in library.effect_ids:
@@ -448,8 +495,11 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
         wins = fit.bic < bic_base
         shrink = 1.0 - fit.test_gap / gap_before if gap_before > 0 else 0.0
         acc = bool(loc.significant and fit.test_gap < gap_before and wins and imp)
+        chc = _channel_closure(loc, base_te, fit.test_predictions, floor, cfg) if loc.significant else {}
+        reach = channels_of(eid)
+        unreached = tuple(ch for ch in chc if reach is not None and ch not in reach)
         ranked.append(RankedEffect(eid, fit.test_gap, shrink, _closure(gap_before, fit.test_gap, floor), fit.params,
-                                   fit.bic, fit.bic - bic_base, wins, imp, acc, fit.seconds))
+                                   fit.bic, fit.bic - bic_base, wins, imp, acc, fit.seconds, chc, unreached))
     ranked.sort(key=lambda r: r.gap_after)
     confounded: list[tuple[str, str]] = []
     separating: dict[str, str] = {}
@@ -468,7 +518,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                 confounded.append((best.effect, r.effect))
                 separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
             choice = min(group, key=lambda r: (len(r.params), r.bic))
-            if choice.closure >= cfg.min_closure:
+            if choice.closure >= cfg.min_closure and not choice.cannot_reach:
                 verdict = choice.effect
         if verdict not in ("none", "unexplained"):
             # greedy forward selection

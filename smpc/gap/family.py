@@ -139,3 +139,7 @@ class CandidateLibrary(Protocol):
     def hints(self, residual_peak_hz: dict[str, float]) -> dict[str, float]:
         """Data-driven hints for the starting points (e.g. the residual's spectral peak per channel) [Hz]."""
         ...
+
+    # Optional: ``effect_channels(effect) -> tuple[str, ...] | None``, the output channels an effect can
+    # change by its physics (``None``: all). A library without it declares every effect as acting on every
+    # channel; :func:`smpc.gap.attribution.diagnose` reads it with ``getattr``.
