@@ -274,7 +274,7 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
             "top": top.effect if top else None, "top_shrink": top.shrink if top else None, "shrink": shrink,
             "closure": next((r.closure for r in d.ranking if r.effect == d.verdict), None),
             "top_channel_closure": top.channel_closure if top else None,
-            "top_cannot_reach": list(top.cannot_reach) if top else None,
+            "top_cannot_reach": list(top.cannot_reach) if top else None, "reason": d.reason,
             "significant": d.significant, "confounded": [list(c) for c in d.confounded],
             "true_params": case.params,
             "fitted": next((r.params for r in d.ranking if r.effect == case.effect), None),

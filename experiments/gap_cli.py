@@ -47,6 +47,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     doc["test"] = [str(p) for p in test_paths]
     doc["versions"] = versions()
     print(f"verdict: {d.verdict}")
+    print(f"why: {d.reason}")
     print(f"held-out gap before: {d.gap_before:.4g} (noise floor {d.gap_floor:.3g}; {d.metric})")
     for s in d.steps:
         print(f"after {' + '.join(s.effects)}: {s.gap_after:.4g} (shrink {100 * s.shrink:.1f} %, closes {100 * s.closure:.1f} % to the floor)")

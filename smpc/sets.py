@@ -2,8 +2,11 @@
 
 Everything here is generic (no plant is imported). A :class:`Polytope` is the set
 ``{x : H x <= h}``; the linear programmes (emptiness, Chebyshev ball, redundancy,
-the invariance checks of the MPI algorithm) are solved with
-:func:`scipy.optimize.linprog` (HiGHS).
+the invariance checks of the MPI algorithm) are solved by HiGHS through its own
+Python interface ``highspy`` (one solver object per thread, reused: the same
+simplex as :func:`scipy.optimize.linprog`'s ``method="highs"``, without the
+wrapper's per-call option checks and matrix conversions, about 5x less time per
+LP on these small dense problems; tested against ``linprog`` on random LPs).
 
 Terminal ingredients of chapter 6
 ---------------------------------
@@ -32,6 +35,7 @@ HiGHS is run with primal/dual feasibility tolerances of 1e-10 (its defaults are
 from __future__ import annotations
 
 import math
+import threading
 import warnings
 from dataclasses import dataclass, field
 from typing import Literal
@@ -39,7 +43,7 @@ from typing import Literal
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linprog
+import highspy
 
 from smpc.errors import SMPCError, ValidationError
 from smpc.validation import as_matrix, positive_int, real_scalar, symmetric_psd, square_matrix
@@ -80,21 +84,64 @@ class _LPOutcome:
     x: NDArray[np.float64] | None
 
 
+_LOCAL = threading.local()
+_HS = highspy.HighsModelStatus
+
+
+def _highs() -> highspy.Highs:
+    """This thread's HiGHS instance (quiet, with the module's tolerances)."""
+    hs = getattr(_LOCAL, "highs", None)
+    if hs is None:
+        hs = highspy.Highs()
+        hs.setOptionValue("output_flag", False)
+        for k, v in _HIGHS_OPTIONS.items():
+            hs.setOptionValue(k, v)
+        _LOCAL.highs = hs
+    return hs
+
+
 def _lp_max(c: NDArray, H: NDArray, h: NDArray) -> _LPOutcome:
     """``max c'x  s.t.  H x <= h`` with free variables (HiGHS)."""
     n = c.shape[0]
-    if H.shape[0] == 0:
+    m = H.shape[0]
+    if m == 0:
         if np.allclose(c, 0.0):
             return _LPOutcome("optimal", 0.0, np.zeros(n))
         return _LPOutcome("unbounded", math.inf, None)
-    res = linprog(-c, A_ub=H, b_ub=h, bounds=[(None, None)] * n, method="highs", options=_HIGHS_OPTIONS)
-    if res.status == 0:
-        return _LPOutcome("optimal", float(-res.fun), np.asarray(res.x, dtype=float))
-    if res.status == 2:
+    inf = highspy.kHighsInf
+    lp = highspy.HighsLp()
+    lp.num_col_ = n
+    lp.num_row_ = m
+    lp.col_cost_ = -np.asarray(c, dtype=float)
+    lp.col_lower_ = np.full(n, -inf)
+    lp.col_upper_ = np.full(n, inf)
+    lp.row_lower_ = np.full(m, -inf)
+    lp.row_upper_ = np.asarray(h, dtype=float)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    lp.a_matrix_.start_ = np.arange(0, m * n + 1, n, dtype=np.int32)
+    lp.a_matrix_.index_ = np.tile(np.arange(n, dtype=np.int32), m)
+    lp.a_matrix_.value_ = np.ascontiguousarray(H, dtype=float).ravel()
+    hs = _highs()
+    hs.clearSolver()
+    hs.passModel(lp)
+    hs.run()
+    st = hs.getModelStatus()
+    if st == _HS.kUnboundedOrInfeasible:
+        # presolve could not tell which: decide without it (as scipy's wrapper does)
+        hs.setOptionValue("presolve", "off")
+        try:
+            hs.run()
+        finally:
+            hs.setOptionValue("presolve", "choose")
+        st = hs.getModelStatus()
+    if st == _HS.kOptimal:
+        return _LPOutcome("optimal", float(-hs.getInfo().objective_function_value),
+                          np.array(hs.getSolution().col_value, dtype=float))
+    if st == _HS.kInfeasible:
         return _LPOutcome("infeasible", math.nan, None)
-    if res.status == 3:
+    if st == _HS.kUnbounded:
         return _LPOutcome("unbounded", math.inf, None)
-    raise LPError(f"linprog (HiGHS) failed: status {res.status}: {res.message}")
+    raise LPError(f"HiGHS failed: model status {hs.modelStatusToString(st)}")
 
 
 def _normalise_rows(H: NDArray, h: NDArray) -> tuple[NDArray, NDArray, bool]:

@@ -239,6 +239,8 @@ class GapDiagnosis:
     base_predictions, final_predictions : tuple of Prediction
         Held-out predictions (for the report).
     seconds : float
+    reason : str
+        Why the verdict is what it is (one sentence).
     """
 
     metric: str
@@ -257,12 +259,14 @@ class GapDiagnosis:
     base_predictions: tuple[Prediction, ...] = field(repr=False, default=())
     final_predictions: tuple[Prediction, ...] = field(repr=False, default=())
     seconds: float = 0.0
+    reason: str = ""
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (keys of the issue: metric, gap_before, verdict, ranking, accepted, localization)."""
         return {
             "metric": self.metric, "gap_before": self.gap_before, "gap_floor": self.gap_floor,
             "train_gap_before": self.train_gap_before, "significant": self.significant, "verdict": self.verdict,
+            "reason": self.reason,
             "ranking": [r.as_dict() for r in self.ranking], "accepted": list(self.accepted),
             "steps": [{"effects": list(s.effects), "effect": s.effect, "gap_after": s.gap_after, "shrink": s.shrink,
                        "closure_to_floor": s.closure, "params": s.params} for s in self.steps],
@@ -505,6 +509,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     separating: dict[str, str] = {}
     accepted_rows = [r for r in ranked if r.accepted]
     verdict = "none"
+    reason = "the localisation flagged nothing: the gap is at the noise floor"
     steps: list[SelectionStep] = []
     final_preds: list[Prediction] = list(base_te)
     loc_after: Localization | None = None
@@ -518,8 +523,19 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                 confounded.append((best.effect, r.effect))
                 separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
             choice = min(group, key=lambda r: (len(r.params), r.bic))
-            if choice.closure >= cfg.min_closure and not choice.cannot_reach:
+            if choice.closure < cfg.min_closure:
+                reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the gap "
+                          f"down to the noise floor (< {100 * cfg.min_closure:.0f} %): at most part of the cause")
+            elif choice.cannot_reach:
+                reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the pooled "
+                          f"gap but cannot act on {', '.join(choice.cannot_reach)}, where the localisation flagged "
+                          "structure: it is not the cause")
+            else:
                 verdict = choice.effect
+                reason = (f"{choice.effect} is accepted (lower held-out gap, lower BIC, improves what was flagged) and "
+                          f"closes {100 * choice.closure:.1f} % of the gap down to the noise floor")
+        else:
+            reason = "no candidate lowers the held-out gap, wins on BIC and improves what the localisation flagged"
         if verdict not in ("none", "unexplained"):
             # greedy forward selection
             current = (verdict,)
@@ -558,4 +574,4 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
             loc_after = localize(_predict_all(fam, cur_fit.theta, train, ts, cfg) + final_preds, library.regimes, **loc_kw)
     return GapDiagnosis(METRIC, gap_before, floor, pooled_gap(base_tr), loc.significant, verdict, tuple(ranked),
                         tuple(s.effect for s in steps), tuple(steps), tuple(confounded), separating, loc, loc_after,
-                        tuple(base_te), tuple(final_preds), time.perf_counter() - t0)
+                        tuple(base_te), tuple(final_preds), time.perf_counter() - t0, reason)

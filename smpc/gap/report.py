@@ -118,6 +118,8 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
         fn(diag, out / name)
     L: list[str] = ["# Sim-to-real gap diagnosis", ""]
     L.append(f"**Verdict: `{diag.verdict}`**" + (f" (forward selection: {' + '.join(diag.accepted)})" if diag.accepted else ""))
+    if diag.reason:
+        L += ["", f"Why: {diag.reason}."]
     L += ["", f"Gap metric: {diag.metric}.", "",
           f"- held-out gap before: {diag.gap_before:.4g} (noise floor {diag.gap_floor:.3g})"]
     for s in diag.steps:
@@ -136,10 +138,13 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
         L.append("| (nothing flagged) | | | | | |")
     L += ["", f"Tests corrected together by {'Holm' if diag.localization.correction == 'holm' else 'Benjamini-Hochberg'} "
           f"at alpha = {diag.localization.alpha}.", "", "## Which (ranking, held-out)", "", "![ranking](ranking.png)", "",
-          "| effect | gap after | shrink | closure | dBIC | improves | accepted | parameters |", "|---|---|---|---|---|---|---|---|"]
+          "| effect | gap after | shrink | closure | per flagged channel | dBIC | improves | accepted | parameters |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for r in diag.ranking:
         pars = ", ".join(f"{k.split('.', 1)[1]}={v:.4g}" for k, v in r.params.items())
-        L.append(f"| {r.effect} | {r.gap_after:.4g} | {100 * r.shrink:.1f} % | {100 * r.closure:.1f} % | {r.delta_bic:.4g} | "
+        chans = ", ".join(f"{c} {100 * v:.0f} %" + (" (cannot act on it)" if c in r.cannot_reach else "")
+                          for c, v in r.channel_closure.items())
+        L.append(f"| {r.effect} | {r.gap_after:.4g} | {100 * r.shrink:.1f} % | {100 * r.closure:.1f} % | {chans} | {r.delta_bic:.4g} | "
                  f"{'; '.join(r.improves)} | {'yes' if r.accepted else 'no'} | {pars} |")
     md = out / "report.md"
     md.write_text("\n".join(L) + "\n", encoding="utf-8")

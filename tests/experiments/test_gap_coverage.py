@@ -31,6 +31,7 @@ def test_gauge_only_effect_cannot_explain_a_hub_angle_residual(library: tuple[st
         assert r["top_shrink"] > 0.9
         assert r["top_cannot_reach"] == ["theta"]
         assert r["top_channel_closure"]["theta"] < 0.1
+        assert "cannot act on theta" in r["reason"]
     else:
         # reason: the right effect acts on both sensors and closes the hub angle's excess too
         assert r["top_cannot_reach"] == []

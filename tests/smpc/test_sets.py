@@ -397,3 +397,31 @@ def test_arm_terminal_chance_constraint_is_empty_under_lq_covariance(arm_termina
     assert tighten_polytope(res.set, Xc, 0.6).is_empty()
     assert tighten_polytope(res.set, Xc, 0.6, allocation="per_face").is_empty()
     assert not tighten_polytope(res.set, Xc, 1.0).is_empty()
+
+
+def test_lp_max_agrees_with_scipy_linprog_on_random_lps() -> None:
+    # reason: the module's LPs go to HiGHS through highspy directly; scipy's linprog(method="highs") is an
+    # independent wrapper of the same solver: statuses must agree and optimal values to 1e-8 (relative),
+    # over feasible, infeasible and unbounded instances
+    import math
+
+    from scipy.optimize import linprog
+
+    from smpc.sets import _HIGHS_OPTIONS, _lp_max
+
+    rng = np.random.default_rng(12)
+    seen = set()
+    for t in range(300):
+        n, m = int(rng.integers(2, 6)), int(rng.integers(1, 30))
+        H = rng.normal(size=(m, n))
+        h = rng.normal(size=m) + (1.0 if t % 3 else -1.0)
+        c = rng.normal(size=n)
+        ours = _lp_max(c, H, h)
+        ref = linprog(-c, A_ub=H, b_ub=h, bounds=[(None, None)] * n, method="highs", options=_HIGHS_OPTIONS)
+        status = {0: "optimal", 2: "infeasible", 3: "unbounded"}[ref.status]
+        seen.add(status)
+        assert ours.status == status, t
+        if status == "optimal":
+            assert math.isclose(ours.value, -ref.fun, rel_tol=1e-8, abs_tol=1e-8)
+            assert np.all(H @ ours.x <= h + 1e-8 * np.maximum(1, np.abs(h)))
+    assert seen == {"optimal", "infeasible", "unbounded"}
