@@ -282,7 +282,9 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 6  # 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage
+DIAGNOSIS_VERSION = 8  # 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
+#                        7: a model of smooth effects must reach margin x the noise floor;
+#                        8: localisation energies (windows, regimes) count only the values that count
 
 
 def _digest(cfg: ExperimentConfig, gap_cfg: GapConfig) -> str:

@@ -102,6 +102,10 @@ class EffectSpec:
         The output channels the effect can change by its physics (``None``: every channel, because it acts
         on the dynamics or has a parameter per sensor). A gauge-only torsional mode cannot produce a
         hub-angle residual; the verdict rule uses this (:func:`smpc.gap.attribution.diagnose`).
+    smooth : bool
+        The augmented model's outputs depend smoothly on the inputs and states (``False`` for stick-slip
+        friction and backlash, whose predictions jump with the timing of a stick or a gap crossing). A
+        fitted model of smooth effects must reach the noise floor to be a verdict.
     """
 
     id: str
@@ -110,6 +114,7 @@ class EffectSpec:
     diff_step: float = 1e-4
     signature: str = ""
     channels: tuple[str, ...] | None = None
+    smooth: bool = True
 
 
 _deg = math.pi / 180.0
@@ -117,10 +122,10 @@ _deg = math.pi / 180.0
 EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
     EffectSpec("friction", (FitParameter("tau_c", 0.0, 0.05, 0.0055, "N m"), FitParameter("tau_s", 0.0, 0.2, 0.065, "N m")),
                grid=((0.002, 0.002), (0.01, 0.03), (0.02, 0.1)), diff_step=2e-3,
-               signature="residual concentrated near zero hub velocity and at reversals"),
+               signature="residual concentrated near zero hub velocity and at reversals", smooth=False),
     EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),),
                grid=((0.03 * _deg,), (0.3 * _deg,), (1.0 * _deg,)), diff_step=1e-3,
-               signature="hub-angle steps at torque reversals"),
+               signature="hub-angle steps at torque reversals", smooth=False),
     EffectSpec("time_delay", (FitParameter("delay", 0.0, 0.05, 0.003, "s"),),
                grid=((0.001,), (0.008,), (0.02,)), diff_step=1e-3,
                signature="input cross-correlation peak at a lag, residual growing with frequency"),
@@ -702,6 +707,10 @@ class ArmCandidateLibrary:
     def effect_channels(self, effect: str) -> tuple[str, ...] | None:
         """Output channels ``effect`` can change (``None``: all); see :attr:`EffectSpec.channels`."""
         return EFFECT_SPECS[effect].channels
+
+    def effect_is_smooth(self, effect: str) -> bool:
+        """Whether the model augmented with ``effect`` is smooth; see :attr:`EffectSpec.smooth`."""
+        return EFFECT_SPECS[effect].smooth
 
     def hints(self, residual_peak_hz: dict[str, float]) -> dict[str, float]:
         return {f"peak_hz.{k}": v for k, v in residual_peak_hz.items()}

@@ -25,7 +25,18 @@ channel where the localisation flagged structure with an excess of at least
 ``channel_min_excess`` over the floor (the library's ``effect_channels``: a
 gauge-only torsional mode tuned onto the second flexural mode closes the
 gauge's gap but cannot produce the second mode's hub-angle residual), else
-``unexplained``. The share of each flagged channel's excess that a candidate
+``unexplained``. After forward selection, a model made only of *smooth*
+effects (the library's ``effect_is_smooth``: everything but stick-slip
+friction and backlash on the arm) must also bring the held-out gap below
+``margin`` times the noise floor, the level below which the localisation
+flags no excess: fitted by least squares, such a model reproduces a rig with
+that effect to the noise, so what it leaves above the floor is something the
+library lacks (measured on the benchmark's second seed set: a payload change
+imitating a withheld cable spring closed 97.9 % of the gap but left 116 floor
+units, while every correct smooth verdict ended at most 1.05 times the floor).
+Nonsmooth effects keep only the closure test: their predictions jump with the
+timing of each stick or gap crossing, and correct friction fits leave up to a
+few percent of a large gap. The share of each flagged channel's excess that a candidate
 closes is reported (``channel_closure``) but not used: on short logs a
 correct stick-slip friction fit can leave most of a small hub-angle excess. Candidates whose held-out
 gaps are within ``confound_tol`` of the best's reduction are *confounded*: the
@@ -569,9 +580,19 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                 screened.remove(eid)
                 steps.append(SelectionStep(current, eid, fit.test_gap, 1 - fit.test_gap / gap_before,
                                            _closure(gap_before, fit.test_gap, floor), fit.params))
-            final_preds = list(cur_fit.test_predictions)
-            fam = library.family(current)
-            loc_after = localize(_predict_all(fam, cur_fit.theta, train, ts, cfg) + final_preds, library.regimes, **loc_kw)
+            smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+            if all(smooth_of(e) for e in current) and cur_fit.test_gap > cfg.margin * floor:
+                reason = (f"the best model the library offers, base + {' + '.join(current)} (smooth effects, which "
+                          f"reproduce a rig with them to the noise), closes {100 * steps[-1].closure:.1f} % of the gap "
+                          f"but leaves a held-out gap of {cur_fit.test_gap:.4g}, above {cfg.margin:g} x the noise "
+                          f"floor ({floor:.3g}): the rest is an effect the library lacks")
+                verdict = "unexplained"
+                steps = []
+            else:
+                final_preds = list(cur_fit.test_predictions)
+                fam = library.family(current)
+                loc_after = localize(_predict_all(fam, cur_fit.theta, train, ts, cfg) + final_preds, library.regimes,
+                                     **loc_kw)
     return GapDiagnosis(METRIC, gap_before, floor, pooled_gap(base_tr), loc.significant, verdict, tuple(ranked),
                         tuple(s.effect for s in steps), tuple(steps), tuple(confounded), separating, loc, loc_after,
                         tuple(base_te), tuple(final_preds), time.perf_counter() - t0, reason)

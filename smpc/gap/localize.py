@@ -332,17 +332,20 @@ def band_energy(preds: Sequence[Prediction], band: tuple[float, float], channel:
     return (tot / nb if nb else float("nan")), nb
 
 
-def regime_energy(preds: Sequence[Prediction], spec: RegimeSpec, deflection_max: float | None = None) -> dict[str, tuple[float, int]]:
-    """Pooled mean squared normalised residual (all channels) and sample count per regime."""
+def regime_energy(preds: Sequence[Prediction], spec: RegimeSpec,
+                  deflection_max: float | None = None) -> dict[str, tuple[float, int, int]]:
+    """Per regime: pooled mean squared normalised residual over the values that count (all channels,
+    censored values left out), the number of samples and the number of values that count."""
     acc: dict[str, list[float]] = {}
     for p in preds:
         e = np.sum(p.residual ** 2, axis=1)
+        nv = np.count_nonzero(p.valid, axis=1)
         for name, m in regime_masks(p, spec, deflection_max).items():
-            a = acc.setdefault(name, [0.0, 0.0])
+            a = acc.setdefault(name, [0.0, 0.0, 0.0])
             a[0] += float(np.sum(e[m]))
             a[1] += float(np.count_nonzero(m))
-    P = preds[0].residual.shape[1]
-    return {k: ((v[0] / (v[1] * P)) if v[1] else float("nan"), int(v[1])) for k, v in acc.items()}
+            a[2] += float(np.sum(nv[m]))
+    return {k: ((v[0] / v[2]) if v[2] else float("nan"), int(v[1]), int(v[2])) for k, v in acc.items()}
 
 
 def localize(preds: Sequence[Prediction], spec: RegimeSpec, *, alpha: float = 0.01, correction: str = "holm",
@@ -390,18 +393,20 @@ def localize(preds: Sequence[Prediction], spec: RegimeSpec, *, alpha: float = 0.
             r = p.residual[:, c]
             Q, pq = ljung_box(r, lb_lags)
             fit = fit_percent(p.y_meas[:, c], p.y_pred[:, c])
+            nvc = max(1, int(np.count_nonzero(p.valid[:, c])))
             raw.append(("whiteness", ch, p.data.name, ch, Q, pq, False,
-                        {"fit_percent": fit, "gap": float(np.mean(r ** 2)), "noise_std": float(p.sigma[c])}))
+                        {"fit_percent": fit, "gap": float(np.sum(r ** 2)) / nvc, "noise_std": float(p.sigma[c])}))
             rho, lag, px = input_cross_correlation(r, p.u[:, 0], M)
             raw.append(("input_xcorr", ch, p.data.name, ch, float(math.sqrt(r.size) * np.max(np.abs(rho))), px, False,
                         {"peak_lag_samples": lag, "peak_lag_s": lag * p.data.Ts, "peak_rho": float(rho[lag - 1])}))
         # windows = shooting segments
         L = p.length
         e = np.sum(p.residual ** 2, axis=1)
+        nv = np.count_nonzero(p.valid, axis=1)
         tot = float(np.sum(e))
-        dof = L * len(names) - p.n_states
         for s, st in enumerate(p.starts):
             es = float(np.sum(e[s * L:(s + 1) * L]))
+            dof = int(np.sum(nv[s * L:(s + 1) * L])) - p.n_states  # censored values carry no residual
             ratio = es / max(dof, 1)
             pv = float(scipy.stats.chi2.sf(es, max(dof, 1)))
             t0, t1 = float(p.data.t[st]), float(p.data.t[min(st + L, p.data.K) - 1])
@@ -442,18 +447,16 @@ def localize(preds: Sequence[Prediction], spec: RegimeSpec, *, alpha: float = 0.
                 det.update({"h1_measured_mag": float(np.mean(mags_m)), "h1_model_mag": float(np.mean(mags_p)),
                             "coherence": float(np.mean(cohs))})
             raw.append(("band", f"{lo:g}-{hi:g} Hz", "*", ch, ratio, pv, True, det))
-    # regimes, pooled over logs and channels
-    P = len(names)
+    # regimes, pooled over logs and channels (counts are values that count: censored ones left out)
     reg = regime_energy(preds, spec, deflection_max)
     total_e = sum(float(np.sum(p.residual ** 2)) for p in preds)
-    total_n = sum(p.residual.shape[0] for p in preds)
-    for name, (ratio, count) in reg.items():
-        if count == 0:
-            raw.append(("regime", name, "*", "*", float("nan"), 1.0, True, {"samples": 0}))
+    total_n = sum(int(np.count_nonzero(p.valid)) for p in preds)
+    for name, (ratio, count, nu) in reg.items():
+        if nu == 0:
+            raw.append(("regime", name, "*", "*", float("nan"), 1.0, True, {"samples": count}))
             continue
-        nu = count * P
         pv = float(scipy.stats.chi2.sf(ratio * nu, nu))
-        rest_n = (total_n - count) * P
+        rest_n = total_n - nu
         rest = (total_e - ratio * nu) / rest_n if rest_n > 0 else float("nan")
         pf = float(scipy.stats.f.sf(ratio / rest, nu, rest_n)) if rest_n > 0 and rest > 0 else 1.0
         raw.append(("regime", name, "*", "*", ratio, pv, True,

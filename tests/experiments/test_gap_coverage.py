@@ -36,3 +36,21 @@ def test_gauge_only_effect_cannot_explain_a_hub_angle_residual(library: tuple[st
         # reason: the right effect acts on both sensors and closes the hub angle's excess too
         assert r["top_cannot_reach"] == []
         assert r["top_channel_closure"]["theta"] > 0.5
+
+
+@pytest.mark.parametrize("effect,library,expected", [("cable_spring", ("payload_mismatch",), "unexplained"),
+                                                     ("payload_mismatch", ("payload_mismatch",), "payload_mismatch")])
+def test_smooth_model_must_reach_the_noise_floor(effect: str, library: tuple[str, ...], expected: str) -> None:
+    # reason: a payload change imitates a cable spring over most of the gap but, being smooth and fitted by
+    # least squares, would reproduce a payload rig to the noise floor; what it leaves above margin x floor is
+    # an effect the library lacks. With the true effect the fitted model ends at the floor.
+    case = BenchmarkCase(f"{effect}", effect, dict(MAGNITUDES[effect][1]), 3005, library, expected, "withheld")
+    r = run_case(case, CFG, GCFG)
+    assert r["verdict"] == expected, r
+    gap_after = r["gap_before"] * (1 - r["top_shrink"])
+    if expected == "unexplained":
+        assert r["top"] == "payload_mismatch" and r["top_shrink"] > 0.5
+        assert gap_after > GCFG.margin * r["gap_floor"]
+        assert "an effect the library lacks" in r["reason"]
+    else:
+        assert gap_after <= GCFG.margin * r["gap_floor"]

@@ -144,3 +144,33 @@ def test_noise_std_estimate_screens_spikes_and_steps() -> None:
     y[N // 3:] += 2.0
     y[2 * N // 3:] -= 3.0
     assert estimate_noise_std(y)[0] == pytest.approx(0.01, rel=0.06)
+
+
+def test_censored_values_do_not_dilute_regime_and_window_energies() -> None:
+    # reason: a censored value (a sensor at its range end) carries no residual (zero by construction); the
+    # regime and window energies are means over the values that count, so censoring a third of channel b
+    # leaves a constant residual of 2 at energy 4 (a dilution would give 4 * (1 - 1/6) = 3.33)
+    from smpc.gap.localize import regime_energy
+
+    K = 5000
+    r = np.full((K, 2), 2.0)
+    t = np.arange(K) / FS
+    y = np.column_stack([np.sin(2 * np.pi * 0.3 * t), 0.02 * np.sin(2 * np.pi * 1.1 * t)])
+    valid = np.ones((K, 2), dtype=bool)
+    valid[: K // 3, 1] = False
+    d = GapData("censored", t, np.random.default_rng(3).standard_normal(K), y, ("a", "b"), valid=valid)
+    r[~valid] = 0.0
+    L = 250
+    S = K // L
+    idx = np.arange(S * L)
+    p = Prediction(d, np.ones(2), np.arange(S) * L, L, idx, y[idx] - r[idx], r[idx], np.zeros((S, 4)), 0)
+    spec = RegimeSpec(input_limit=10.0)
+    for name, (mean, samples, values) in regime_energy([p], spec).items():
+        if values:
+            assert mean == pytest.approx(4.0, rel=1e-12), name
+            assert samples <= values <= 2 * samples
+    loc = localize([p], spec)
+    for f in loc.of_kind("window"):
+        assert f.statistic == pytest.approx(4.0, rel=1e-12)
+    for f in loc.of_kind("regime"):
+        assert f.details["samples"] <= K
