@@ -36,10 +36,11 @@ imitating a withheld cable spring closed 97.9 % of the gap but left 116 floor
 units, while every correct smooth verdict ended at most 1.05 times the floor).
 Nonsmooth effects keep only the closure test: their predictions jump with the
 timing of each stick or gap crossing, and correct friction fits leave up to a
-few percent of a large gap. The share of each flagged channel's excess that a candidate
-closes is reported (``channel_closure``) but not used: on short logs a
-correct stick-slip friction fit can leave most of a small hub-angle excess. Candidates whose held-out
-gaps are within ``confound_tol`` of the best's reduction are *confounded*: the
+few percent of a large gap. The share of each flagged channel's excess that a
+candidate closes is reported (``channel_closure``) but not used: a correct
+stick-slip friction fit can leave most of a small hub-angle excess.
+
+Candidates whose held-out gaps are within ``confound_tol`` of the best's reduction are *confounded*: the
 held-out data cannot prefer one of them, so the verdict among them is the one
 with the fewest fitted parameters (the "one standard error" rule of model
 selection: the simplest model within the noise of the best), ties broken by
@@ -411,10 +412,11 @@ def _improvements(loc: Localization, before: Sequence[Prediction], after: Sequen
             if math.isfinite(b) and b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
                 out.append(f"regime {f.name}")
     chans = {f.channel for f in loc.flagged() if f.kind in ("whiteness", "input_xcorr")}
+    if chans:
+        gb, ga = _channel_gaps(before), _channel_gaps(after)
     for ch in sorted(chans):
         c = names.index(ch)
-        b = sum(float(np.sum(p.residual[:, c] ** 2)) for p in before) / max(1, sum(int(np.count_nonzero(p.valid[:, c])) for p in before))
-        a = sum(float(np.sum(p.residual[:, c] ** 2)) for p in after) / max(1, sum(int(np.count_nonzero(p.valid[:, c])) for p in after))
+        b, a = float(gb[c]), float(ga[c])
         if b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
             out.append(f"channel {ch}")
     if not out and not (loc.flagged("band") or regs or chans):
@@ -425,7 +427,7 @@ def _improvements(loc: Localization, before: Sequence[Prediction], after: Sequen
     return tuple(out)
 
 
-def channel_gaps(predictions: Sequence[Prediction]) -> NDArray[np.float64]:
+def _channel_gaps(predictions: Sequence[Prediction]) -> NDArray[np.float64]:
     """Per output channel: mean squared normalised residual over the valid samples (1 = noise floor)."""
     p = predictions[0].residual.shape[1]
     sse = np.zeros(p)
@@ -442,7 +444,7 @@ def _channel_closure(loc: Localization, before: Sequence[Prediction], after: Seq
     least ``cfg.channel_min_excess``)."""
     names = before[0].data.output_names
     flagged = {f.channel for f in loc.flagged() if f.channel in names}
-    b, a = channel_gaps(before), channel_gaps(after)
+    b, a = _channel_gaps(before), _channel_gaps(after)
     out: dict[str, float] = {}
     for c, ch in enumerate(names):
         ex = float(b[c]) - floor
