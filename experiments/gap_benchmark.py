@@ -282,9 +282,10 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 8  # 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
+DIAGNOSIS_VERSION = 9  # 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
 #                        7: a model of smooth effects must reach margin x the noise floor;
-#                        8: localisation energies (windows, regimes) count only the values that count
+#                        8: localisation energies (windows, regimes) count only the values that count;
+#                        9: 5 Gauss-Newton steps of the nonlinear segment-state fits (was 2)
 
 
 def _digest(cfg: ExperimentConfig, gap_cfg: GapConfig) -> str:

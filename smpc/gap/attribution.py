@@ -111,7 +111,10 @@ class GapConfig:
     screen_top : int
         Candidates (by single-effect held-out gap) tried at each later selection step.
     nonlinear_steps : int
-        Gauss-Newton steps of the segment-state fit on nonlinear candidates.
+        Gauss-Newton steps of the segment-state fit on nonlinear candidates. 5: with 2, the segment states of
+        a stick-slip friction model had not converged on logs with large stiction (tau_s = 0.065 N m), and the
+        held-out gap of the right, well-fitted friction model stayed at 78-87 % closure (three friction cases of
+        the benchmark's two seed sets went to ``unexplained``); with 5 they close 99.5-100 %.
     max_nfev : int
         Least-squares evaluations per start.
     n_starts : int
@@ -131,7 +134,7 @@ class GapConfig:
     improve_fraction: float = 0.3
     max_effects: int = 3
     screen_top: int = 3
-    nonlinear_steps: int = 2
+    nonlinear_steps: int = 5
     max_nfev: int = 20
     n_starts: int = 1
     noise_std: tuple[float, ...] | None = None
