@@ -40,10 +40,10 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Literal
 
+import highspy
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
-import highspy
 
 from smpc.errors import SMPCError, ValidationError
 from smpc.validation import as_matrix, positive_int, real_scalar, symmetric_psd, square_matrix

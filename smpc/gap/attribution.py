@@ -441,19 +441,24 @@ def _channel_gaps(predictions: Sequence[Prediction]) -> NDArray[np.float64]:
     return sse / np.maximum(cnt, 1)
 
 
-def _channel_closure(loc: Localization, before: Sequence[Prediction], after: Sequence[Prediction], floor: float,
-                     cfg: GapConfig) -> dict[str, float]:
-    """Share of each flagged channel's excess over ``floor`` closed by ``after`` (channels whose excess is at
-    least ``cfg.channel_min_excess``)."""
+def _material_channels(loc: Localization, before: Sequence[Prediction], floor: float,
+                       cfg: GapConfig) -> dict[int, tuple[str, float, float]]:
+    """Flagged channels whose held-out excess over ``floor`` is at least ``cfg.channel_min_excess``:
+    ``{index: (name, gap before, excess)}`` (computed once per diagnosis)."""
     names = before[0].data.output_names
     flagged = {f.channel for f in loc.flagged() if f.channel in names}
-    b, a = _channel_gaps(before), _channel_gaps(after)
-    out: dict[str, float] = {}
-    for c, ch in enumerate(names):
-        ex = float(b[c]) - floor
-        if ch in flagged and ex >= cfg.channel_min_excess:
-            out[ch] = float((b[c] - a[c]) / ex)
-    return out
+    b = _channel_gaps(before)
+    return {c: (ch, float(b[c]), float(b[c]) - floor) for c, ch in enumerate(names)
+            if ch in flagged and float(b[c]) - floor >= cfg.channel_min_excess}
+
+
+def _channel_closure(material: dict[int, tuple[str, float, float]],
+                     after: Sequence[Prediction]) -> dict[str, float]:
+    """Share of each material channel's excess (:func:`_material_channels`) closed by ``after``."""
+    if not material:
+        return {}
+    a = _channel_gaps(after)
+    return {ch: (b - float(a[c])) / ex for c, (ch, b, ex) in material.items()}
 
 
 def _closure(before: float, after: float, floor: float) -> float:
@@ -505,6 +510,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
             peak[ch] = f
     hints = library.hints(peak)
     channels_of = getattr(library, "effect_channels", lambda effect: None)
+    material = _material_channels(loc, base_te, floor, cfg) if loc.significant else {}
     fits: dict[str, CandidateFit] = {}
     ranked: list[RankedEffect] = []
     for eid in library.effect_ids:
@@ -515,7 +521,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
         wins = fit.bic < bic_base
         shrink = 1.0 - fit.test_gap / gap_before if gap_before > 0 else 0.0
         acc = bool(loc.significant and fit.test_gap < gap_before and wins and imp)
-        chc = _channel_closure(loc, base_te, fit.test_predictions, floor, cfg) if loc.significant else {}
+        chc = _channel_closure(material, fit.test_predictions)
         reach = channels_of(eid)
         unreached = tuple(ch for ch in chc if reach is not None and ch not in reach)
         ranked.append(RankedEffect(eid, fit.test_gap, shrink, _closure(gap_before, fit.test_gap, floor), fit.params,
