@@ -287,7 +287,8 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
     """Monte Carlo factory: the stochastic MPC (P4 via Algorithm 1) on the study's chance constraints.
 
     ``params``: ``Q`` (diagonal), ``R``, ``W`` (noise variance), ``N``, ``eps``, ``mu``, ``p_xf``,
-    ``terminal``, ``stability``, ``formulation``, ``solver``.
+    ``terminal``, ``stability``, ``formulation``, ``solver``, ``solver_options`` (a table of the SDP
+    solver's settings, e.g. ``{equilibrate_enable = false}`` for Clarabel).
     """
     from smpc.stochastic import SMPCConfig, StochasticMPC
 
@@ -295,7 +296,7 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
     cfg = SMPCConfig(N=int(params.get("N", 20)), eps=float(params.get("eps", 0.2)), mu=float(params.get("mu", 1.1)),
                      p_xf=float(params.get("p_xf", 0.6)), terminal=str(params.get("terminal", "mpi")),
                      stability=bool(params.get("stability", True)), formulation=str(params.get("formulation", "reduced")),
-                     solver=str(params.get("solver", "CLARABEL")),
+                     solver=str(params.get("solver", "CLARABEL")), solver_options=dict(params.get("solver_options", {})),
                      feedback_horizon=None if params.get("feedback_horizon") is None else int(params["feedback_horizon"]))
     W = np.atleast_2d(np.asarray(params.get("W", [4e-4]), dtype=float))
     return StochasticMPC(system, W, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),

@@ -62,6 +62,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.controllers import SolverStatus
@@ -260,6 +261,93 @@ def _sym(M: NDArray[np.float64]) -> NDArray[np.float64]:
     return 0.5 * (M + M.T)
 
 
+class _DirectClarabel:
+    """One P4 level solved by Clarabel directly: cvxpy compiles the problem once, then each solve
+    only maps the parameters to ``(q, A, b)`` (cvxpy's own DPP tensors), updates the Clarabel
+    solver in place (its symbolic factorisation is reused) and reads the primal variables by
+    precomputed indices. This skips cvxpy's per-solve solution recovery (every primal and dual
+    variable, the PSD duals through ``tri_to_full``), about 10-15 ms of a 70-90 ms step on the
+    chapter 6 problem; the plan is the one ``Problem.solve`` returns (tested to 1e-9).
+    """
+
+    def __init__(self, prob: cp.Problem, variables: dict[str, Any], settings: dict[str, Any]) -> None:
+        import clarabel
+        from cvxpy.reductions.cvx_attr2constr import CvxAttr2Constr
+        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
+
+        data, chain, inverse = prob.get_problem_data(cp.CLARABEL)
+        self._pp = data["param_prob"]
+        self._cones = dims_to_solver_cones(data["dims"])
+        self._P = scipy.sparse.triu(data["P"]).tocsc() if "P" in data else None
+        self._n = int(data["c"].size)
+        self._status_map = dict(CLARABEL.STATUS_MAP)
+        self._settings = clarabel.DefaultSettings()
+        self._settings.verbose = False
+        for k, v in settings.items():
+            if not hasattr(self._settings, k):
+                raise ValidationError("solver_options", f"{k!r} is not a Clarabel setting")
+            setattr(self._settings, k, v)
+        id2new: dict[int, Any] = {}
+        for red, inv in zip(chain.reductions, inverse):
+            if isinstance(red, CvxAttr2Constr) and inv:
+                id2new = inv[0]
+        self._index: dict[int, NDArray[np.intp]] = {}
+        for v in _leaves(variables):
+            new = id2new.get(v.id, v)
+            col = self._pp.var_id_to_col[new.id]
+            if v.attributes.get("symmetric") or v.attributes.get("PSD") or v.attributes.get("NSD"):
+                k = v.shape[-1]
+                iu = np.triu_indices(k)
+                pos = np.empty((k, k), dtype=np.intp)
+                pos[iu] = np.arange(iu[0].size)
+                pos[iu[1], iu[0]] = np.arange(iu[0].size)
+                self._index[v.id] = col + pos
+            else:
+                self._index[v.id] = col + np.arange(v.size).reshape(v.shape, order="F")
+        self._solver: Any = None
+        self.iterations: int | None = None
+
+    def solve(self) -> tuple[str, dict[int, NDArray[np.float64]] | None]:
+        """Solve at the parameters' current values: (cvxpy status string, {variable id: value})."""
+        import clarabel
+
+        if self._P is not None:
+            _, q, _, A, b = self._pp.apply_parameters(quad_obj=True, keep_zeros=True)
+        else:
+            q, _, A, b = self._pp.apply_parameters(keep_zeros=True)
+        A = -A.tocsc()
+        q = np.asarray(q, dtype=float).reshape(-1)
+        b = np.asarray(b, dtype=float).reshape(-1)
+        P = self._P if self._P is not None else scipy.sparse.csc_matrix((self._n, self._n))
+        if self._solver is not None and self._solver.is_data_update_allowed():
+            try:
+                self._solver.update(q=q, A=A, b=b)
+            except Exception:  # noqa: BLE001 - a changed sparsity pattern: set up afresh
+                self._solver = None
+        else:
+            self._solver = None
+        if self._solver is None:
+            self._solver = clarabel.DefaultSolver(P, q, A, b, self._cones, self._settings)
+        sol = self._solver.solve()
+        self.iterations = int(sol.iterations)
+        status = self._status_map.get(str(sol.status), cp.SOLVER_ERROR)
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return status, None
+        x = np.asarray(sol.x, dtype=float)
+        return status, {vid: x[idx] for vid, idx in self._index.items()}
+
+
+def _leaves(variables: dict[str, Any]) -> list[Any]:
+    """The cvxpy Variables among the level's named objects (lists flattened, data entries skipped)."""
+    out = []
+    for key in ("ub", "xb", "X", "G", "U"):
+        obj = variables.get(key)
+        for v in obj if isinstance(obj, list) else [obj]:
+            if isinstance(v, cp.Variable):
+                out.append(v)
+    return out
+
+
 class P4Problem:
     """All levels of P4 for one configuration; each compiled once, then re-solved with new parameters.
 
@@ -269,18 +357,37 @@ class P4Problem:
     solver : str
         cvxpy solver name (``"CLARABEL"`` default, ``"SCS"``, ``"MOSEK"`` when licensed).
     solver_options : dict, optional
-        Passed to ``Problem.solve``.
+        Solver settings (Clarabel's defaults otherwise). Clarabel's Ruiz equilibration
+        (``equilibrate_enable``) is problem-dependent here: P4 is already scaled (see "Numerics"),
+        and on the chapter 6 closed loop (W = 4e-4) switching it off saves 20 % of the
+        interior-point iterations (21.7 -> 17.4 per solve over 250 steps), while at W = 0 (no noise,
+        LMIs held up by ``eta`` only) it doubles them (16 -> 35) and loses accuracy; so it stays on
+        unless a study switches it off (the shipped ``chapter6`` study does).
+    interface : {"direct", "cvxpy"}, optional
+        ``"direct"`` (default with Clarabel): cvxpy compiles each level once and Clarabel is then
+        driven directly (:class:`_DirectClarabel`); ``"cvxpy"``: ``Problem.solve`` every time
+        (the only choice for other solvers, and the independent check of the direct path).
     """
 
-    def __init__(self, data: P4Data, *, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None) -> None:
+    def __init__(self, data: P4Data, *, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None,
+                 interface: str | None = None) -> None:
         if solver not in cp.installed_solvers():
             raise ValidationError("solver", f"{solver!r} is not installed; available: {cp.installed_solvers()}")
+        if interface is None:
+            interface = "direct" if solver == "CLARABEL" else "cvxpy"
+        if interface not in ("direct", "cvxpy"):
+            raise ValidationError("interface", f"expected 'direct' or 'cvxpy', got {interface!r}")
+        if interface == "direct" and solver != "CLARABEL":
+            raise ValidationError("interface", f"'direct' drives Clarabel only; use interface='cvxpy' for {solver!r}")
         self.data = data
         self.solver = solver
+        self.interface = interface
         self.solver_options = dict(solver_options or {})
         self._scale()
         self._levels: dict[Level, tuple[cp.Problem, dict[str, Any]]] = {}
+        self._direct: dict[Level, _DirectClarabel] = {}
         self.compile_count = 0
+        self.last_iterations: int | None = None
 
     # ------------------------------------------------------------------ scaling
     def _scale(self) -> None:
@@ -509,32 +616,53 @@ class P4Problem:
         else:
             P["stab"].value = bound - x_cost
         t0 = time.perf_counter()
-        try:
-            with warnings.catch_warnings():  # cvxpy warns on inaccurate answers; we report them as INACCURATE
-                warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
-                prob.solve(solver=self.solver, **self.solver_options)
-            raw = prob.status
-        except cp.error.SolverError as exc:
-            raw = f"solver_error: {exc}"
+        values: dict[int, NDArray[np.float64]] | None = None
+        if self.interface == "direct":
+            if level not in self._direct:
+                self._direct[level] = _DirectClarabel(prob, P, self.solver_options)
+            raw, values = self._direct[level].solve()
+            self.last_iterations = self._direct[level].iterations
+        else:
+            try:
+                with warnings.catch_warnings():  # cvxpy warns on inaccurate answers; we report them as INACCURATE
+                    warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+                    prob.solve(solver=self.solver, **self.solver_options)
+                raw = prob.status
+            except cp.error.SolverError as exc:
+                raw = f"solver_error: {exc}"
+            self.last_iterations = None if prob.solver_stats is None else prob.solver_stats.num_iters
+            if P["ub"].value is not None:
+                values = {v.id: np.asarray(v.value) for v in _leaves(P)}
         dt = time.perf_counter() - t0
         status = map_cvxpy_status(raw if not str(raw).startswith("solver_error") else None)
-        if status not in (SolverStatus.OPTIMAL, SolverStatus.INACCURATE) or P["ub"].value is None:
+        if status not in (SolverStatus.OPTIMAL, SolverStatus.INACCURATE) or values is None:
             return P4Solution(status, None, None, None, None, None, math.nan, math.nan, dt, str(raw))
-        return self._unscale(P, xs, status, dt, str(raw))
+        return self._unscale(P, values, xs, status, dt, str(raw))
 
-    def _unscale(self, P: dict[str, Any], xs: NDArray[np.float64], status: SolverStatus, dt: float, raw: str) -> P4Solution:
+    def _unscale(self, P: dict[str, Any], values: dict[int, NDArray[np.float64]], xs: NDArray[np.float64],
+                 status: SolverStatus, dt: float, raw: str) -> P4Solution:
         d = self.data
         n, m, N = d.n, d.m, d.N
         Tx, Tu = self.Tx, self.Tu
-        ubs = np.asarray(P["ub"].value)
-        xbs = np.vstack([xs, np.asarray(P["xb"].value)])
-        Xs = [np.zeros((n, n)), self.X1s] + [np.asarray(P["X"][i].value) for i in range(2, N + 1)]
+
+        def val(obj: Any) -> NDArray[np.float64]:  # a variable's value, or an affine expression of them
+            if isinstance(obj, cp.Variable):
+                return values[obj.id]
+            if isinstance(obj, np.ndarray):
+                return obj
+            for v in obj.variables():
+                v.value = _sym(values[v.id]) if v.attributes.get("symmetric") else values[v.id]
+            return np.asarray(obj.value)
+
+        ubs = val(P["ub"])
+        xbs = np.vstack([xs, val(P["xb"])])
+        Xs = [np.zeros((n, n)), self.X1s] + [val(P["X"][i]) for i in range(2, N + 1)]
         Ks = [np.zeros((m, n))]
         Us = [np.zeros((m, m))]
         for i in range(1, N):
-            Gi = np.asarray(P["G"][i].value)
+            Gi = val(P["G"][i])
             Ks.append(np.linalg.solve(_sym(Xs[i]).T, Gi.T).T)
-            Us.append(np.asarray(P["U"][i].value))
+            Us.append(val(P["U"][i]))
         ubar = ubs @ Tu.T
         xbar = xbs @ Tx.T
         X = np.array([Tx @ _sym(Xi) @ Tx.T for Xi in Xs])

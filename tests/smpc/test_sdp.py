@@ -160,3 +160,45 @@ def test_feedback_horizon_is_a_restriction() -> None:
     assert b.objective >= a.objective * (1 - 1e-7)
     with pytest.raises(ValidationError, match="^feedback_horizon"):
         replace(full, feedback_horizon=8)
+
+
+@pytest.mark.parametrize("options", [{}, {"equilibrate_enable": False}])
+def test_direct_clarabel_equals_cvxpy_solve(arm_d: LTISystem, options: dict) -> None:
+    """The direct Clarabel path (cvxpy compiles once, Clarabel updated in place, primal read by
+    index) returns the plan of cvxpy's own ``Problem.solve`` with the same settings, over states
+    that change the parameters and probabilities that change the constraint matrix (kappa). The
+    same solver on the same data, except that the direct path keeps explicit zeros in A (a fixed
+    sparsity pattern for the in-place update), which changes the rounding of the factorisation:
+    hence 1e-7 of each quantity's scale, 10x inside Clarabel's 1e-8 gap tolerance on the cost,
+    not bit for bit (measured: 4e-9 relative at worst)."""
+    data = _data(arm_d, 4e-4, feedback_horizon=None)
+    direct = P4Problem(data, solver_options=options)
+    ref = P4Problem(data, solver_options=options, interface="cvxpy")
+    assert direct.interface == "direct"
+    rng = np.random.default_rng(3)
+    for k in range(4):
+        x0 = np.array([-math.pi / 2 * rng.uniform(0.2, 1), rng.normal(0, 1e-4), rng.normal(0, 0.3), rng.normal(0, 1e-3)])
+        p = np.full(6, 0.6 + 0.1 * k)
+        a = direct.solve(Level.P3p, x0, p, np.full(2, 0.6))
+        b = ref.solve(Level.P3p, x0, p, np.full(2, 0.6))
+        assert a.status is b.status is SolverStatus.OPTIMAL
+        assert abs(direct.last_iterations - ref.last_iterations) <= 1
+        for f in ("ubar", "xbar", "X", "K", "U"):
+            ref_f = getattr(b, f)
+            np.testing.assert_allclose(getattr(a, f), ref_f, rtol=0, atol=1e-7 * np.max(np.abs(ref_f)))
+        assert a.objective == pytest.approx(b.objective, rel=1e-8)
+    # an infeasible level reports the same status on both paths (no plan)
+    x_far = np.array([2.0, 0.0, 0.0, 0.0])
+    a = direct.solve(Level.P3, x_far, np.full(6, 0.6), np.full(2, 0.6))
+    b = ref.solve(Level.P3, x_far, np.full(6, 0.6), np.full(2, 0.6))
+    assert a.status is b.status and a.ubar is None
+
+
+def test_interface_validation(arm_d: LTISystem) -> None:
+    with pytest.raises(ValidationError, match="^interface"):
+        P4Problem(_data(arm_d, 4e-4), interface="fast")
+    with pytest.raises(ValidationError, match="^interface"):
+        P4Problem(_data(arm_d, 4e-4), solver="SCS", interface="direct")
+    with pytest.raises(ValidationError, match="^solver_options"):
+        P4Problem(_data(arm_d, 4e-4), solver_options={"no_such_setting": 1}).solve(
+            Level.P3p, np.zeros(4), np.full(6, 0.6), np.full(2, 0.6))
