@@ -106,6 +106,10 @@ class CompiledTightenedSMPC:
         start of a run) forgets it.
     """
 
+    #: the batch call runs in C through ctypes, which releases the GIL: the batch runner can spread
+    #: groups over threads of one process (each controller loads its own copy of the library)
+    releases_gil = True
+
     def __init__(self, base: TightenedSMPC, options: CodegenOptions | None = None, *, warm_start: bool = True) -> None:
         if not isinstance(base, TightenedSMPC):
             raise ValidationError("base", f"expected a TightenedSMPC, got {type(base).__name__}")

@@ -400,7 +400,12 @@ def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: 
     best = {k: [math.inf] * n for k in keys}
     answers: dict[str, list[LadderAnswer | None]] = {k: [None] * n for k in keys}
     its = {"ours": [0] * n, "ours_cold": [0] * n}
+    certified_total = [0]
+
     def run_ours(key: str, warm_start: bool) -> None:
+        cc.certificates(True, reset=True)  # learnt along the trajectories of this pass only, as on the rig
+        if key == "ours":
+            certified_total[0] = 0  # levels skipped in one pass (the last)
         for r in range(runs):
             warm = cc.new_warm(1)[0]
             for k in range(steps):
@@ -409,6 +414,8 @@ def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: 
                 best[key][i] = min(best[key][i], dt)
                 answers[key][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
                 its[key][i] = int(c.iterations)
+                if key == "ours":
+                    certified_total[0] += int(c.certified)
 
     sink = io.StringIO()
     with contextlib.redirect_stdout(sink):
@@ -430,7 +437,9 @@ def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: 
             out[k].update(median_iterations=float(np.median(its[k])), max_iterations=int(max(its[k])),
                           mean_iterations=float(np.mean(its[k])))
     out["ours"]["timing"] = ("ctypes call of smpc_solve_state_next (shift + smpc_solve_state_warm from the previous "
-                             "sample's active set: the rig loop's way; cold at each run's start)")
+                             "sample's active set: the rig loop's way; cold at each run's start; Farkas certificates "
+                             "of infeasible levels learnt along this pass)")
+    out["ours"]["certified_levels"] = int(certified_total[0])
     out["ours_cold"]["timing"] = "ctypes call of smpc_solve_state (cold start at every sample)"
     out["ours"]["exit_codes"] = {str(k): v for k, v in sorted(Counter(a.exit_code for a in answers["ours"]
                                                                        if a is not None).items())}
@@ -531,6 +540,8 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
         answers: dict[str, list[LadderAnswer | None]] = {n: [None] * states for n in ["ours", *names]}
         its: list[int] = [0] * states
         say(f"timing {['ours', *names]} x {repeats} repeats")
+        # the certificate cache off: a repeated state would be proved infeasible by its own certificate
+        cc.certificates(False, reset=True)
         # warm-up (caches, lazy imports), not timed
         for x in X[: min(states, 20)]:
             cc.solve_state_timed(x)
@@ -554,7 +565,8 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
         out["ours"] = {**_stats(best["ours"]), **_errors(ours_ans, refs),
                        "median_iterations": float(np.median(its)), "max_iterations": int(max(its)),
                        "exit_codes": {str(k): v for k, v in sorted(Counter(a.exit_code for a in ours_ans).items())},
-                       "timing": "ctypes call of smpc_solve_state (C ladder + ~1 us ctypes overhead)"}
+                       "timing": "ctypes call of smpc_solve_state (C ladder + ~1 us ctypes overhead; no certificate "
+                                 "cache)"}
         if native_solves:
             say(f"native smpc_rt --bench {native_solves}")
             out["ours"]["native"] = _native(res.executable, X, native_solves)

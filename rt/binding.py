@@ -76,7 +76,7 @@ def _step_struct(nu: int, nv: int, nx: int) -> type[ctypes.Structure]:
     class Step(ctypes.Structure):
         _fields_ = [("u", ctypes.c_double * nu), ("z", ctypes.c_double * nv), ("xhat", ctypes.c_double * nx),
                     ("qp_status", ctypes.c_int), ("exit_code", ctypes.c_int), ("level", ctypes.c_int),
-                    ("iterations", ctypes.c_int), ("safety", ctypes.c_int)]
+                    ("iterations", ctypes.c_int), ("certified", ctypes.c_int), ("safety", ctypes.c_int)]
     return Step
 
 
@@ -114,6 +114,8 @@ class CStep:
         QP iterations over the levels tried.
     safety : int
         ``SMPC_SAFE_*`` flags (:mod:`rt.safety`).
+    certified : int
+        Levels skipped because a stored Farkas certificate proved them infeasible at this state.
     """
 
     u: NDArray[np.float64]
@@ -124,6 +126,7 @@ class CStep:
     level: int
     iterations: int
     safety: int
+    certified: int = 0
 
 
 class CController:
@@ -173,7 +176,25 @@ class CController:
     def _result(self) -> CStep:
         o = self._out
         return CStep(np.array(o.u[:]), np.array(o.z[:]), np.array(o.xhat[:]), o.qp_status, o.exit_code, o.level,
-                     o.iterations, o.safety)
+                     o.iterations, o.safety, o.certified)
+
+    def certificates(self, on: bool | None = None, *, reset: bool = False) -> bool:
+        """The Farkas-certificate cache of infeasible levels (:mod:`rt.codegen`, ``certificates``).
+
+        ``on``: switch the test and the storing on or off (``None``: leave it); ``reset``: forget
+        every stored certificate. Returns whether the cache is on (after the call)."""
+        if reset:
+            self.lib.smpc_cert_reset()
+        if on is None:
+            prev = bool(self.lib.smpc_cert_enable(1))
+            self.lib.smpc_cert_enable(int(prev))
+            return prev
+        self.lib.smpc_cert_enable(int(bool(on)))
+        return bool(on)
+
+    def certificate_count(self, level: int) -> int:
+        """Certificates level ``level`` holds (-1 for a level that does not exist)."""
+        return int(self.lib.smpc_cert_count(int(level)))
 
     def solve_state(self, x: ArrayLike) -> CStep:
         """QP ladder and fallback at the state ``x`` (no estimator, no latching)."""

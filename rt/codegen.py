@@ -78,6 +78,11 @@ class CodegenOptions:
         Consecutive non-finite / stale measurements before the safe state latches.
     max_fail : int
         Consecutive fallbacks (exit code 7) before the safe state latches.
+    certificates : int
+        Farkas certificates kept per ladder level (0: none). A level found infeasible leaves its
+        certificate ``y >= 0, A'y = 0, b(x)'y < 0``; since ``b(x) = b0 + E x`` is affine in the
+        state, ``c0 + g'x < 0`` (``c0 = y'b0``, ``g = E'y``) proves the level infeasible at a
+        later state at the cost of ``SMPC_NX`` products, and the ladder skips its solve.
     """
 
     tau_max: float = 0.124
@@ -86,8 +91,11 @@ class CodegenOptions:
     tol_dep: float = 1e-13
     max_bad: int = 3
     max_fail: int = 25
+    certificates: int = 8
 
     def __post_init__(self) -> None:
+        if isinstance(self.certificates, bool) or not isinstance(self.certificates, int) or not 0 <= self.certificates <= 1024:
+            raise ValidationError("certificates", f"expected an integer in [0, 1024], got {self.certificates!r}")
         if not (isinstance(self.tau_max, (int, float)) and np.isfinite(self.tau_max) and self.tau_max > 0):
             raise ValidationError("tau_max", f"expected a positive finite torque [N m], got {self.tau_max!r}")
         for name in ("max_iter", "max_bad", "max_fail"):
@@ -255,6 +263,7 @@ def render_problem_data(ctrl: TightenedSMPC, kalman: KalmanGains, options: Codeg
         "SMPC_NV": qp.n_variables, "SMPC_NC": qp.n_constraints,
         **_scan_sizes(np.asarray(qp.A, dtype=float).reshape(qp.n_constraints, qp.n_variables)), "SMPC_NLEVELS": len(qp.levels),
         "SMPC_QP_ITER_CAP": options.max_iter, "SMPC_MAX_BAD": options.max_bad, "SMPC_MAX_FAIL": options.max_fail,
+        "SMPC_NCERT": options.certificates,
     }
     fdefs = {"SMPC_TS": ctrl.Ts, "SMPC_TAU_MAX": options.tau_max, "SMPC_QP_TOL_FEAS": options.tol_feas,
              "SMPC_QP_TOL_DEP": options.tol_dep}

@@ -12,7 +12,9 @@ Cases (the arm of the shipped studies: one mode, Ts = 0.02 s, torque noise W = 4
 (b) the offline-tightened QP SMPC (chapter 6 weights, probabilities and noise): the plain loop
     with the Python controller and DAQP (baseline), the plain loop with the compiled C ladder
     (``smpc_qp_c``, one ctypes call per step), and the engine's ``batch`` runner (one C call per time
-    step for a group of runs) in 1 and ``--workers`` processes, end to end. Target >= 1e5 steps/s.
+    step for a group of runs) with 1 and ``--workers`` workers, end to end (the C ladder releases the
+    GIL, so the workers are threads of one process, each with its own copy of the library). Target
+    >= 1e5 steps/s.
 (c) the SDP SMPC via Algorithm 1: the plain loop against the process pool. Target: 100 runs x 250
     steps in < 15 min.
     Parameters come from the ``chapter6`` study unless ``--qp-params`` / ``--sdp-params`` (JSON) are
@@ -239,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{lm:11.4g} steps/s  ratio {lb / base:6.1f}x")
         print(f"(b) batch runner (one C call per step of a group), engine end to end, 1 process, {rb} runs: "
               f"{b_one:11.4g} steps/s  ratio {b_one / base:6.1f}x")
-        print(f"(b) batch runner, {args.workers} processes (engine end to end, incl. start-up and store): "
+        print(f"(b) batch runner, {args.workers} workers (threads, one library copy each; engine end to end, incl. "
+              f"start-up and store): "
               f"{b_pool:11.4g} steps/s  ratio {b_pool / base:6.1f}x  target 1e5: {'met' if b_pool >= 1e5 else 'NOT met'}")
         out["b"] = {"plain_daqp": base, "plain_compiled": c_plain, "loop_only_best": lb, "loop_only_median": lm,
                     "batch_1": b_one, "batch_pool": b_pool,

@@ -7,7 +7,9 @@
  *                          time N solves (no rig) at pseudo-random states or at the rows of FILE
  *                          (SMPC_NX numbers per row, cycled); prints median / p99 / max [us];
  *                          --bench-warm SEQ: the rows are runs of SEQ consecutive samples, each
- *                          solved from the previous one's shifted active set (the loop's way)
+ *                          solved from the previous one's shifted active set (the loop's way);
+ *                          the Farkas-certificate cache is off for random states and starts
+ *                          empty at each pass over a sequence file
  *
  * Period k starts at t_k = t_first + k Ts - 1 ms (t_first: arrival of the first measurement),
  * waits for a new measurement until t_k + read timeout (default Ts/2), runs the controller
@@ -93,9 +95,14 @@ static int bench(int n, const char *states_path, int seq)
         for (int k = 0; k < n; ++k) for (int i = 0; i < SMPC_NX; ++i) bench_x[k][i] = urand() * 0.1;
     }
     int64_t total = 0;
+    /* random states: no certificate cache (a repeated state would be proved by its own
+     * certificate); sequences: the cache starts empty at each pass and learns from the samples
+     * already solved in it, as on the rig */
+    if (seq == 0) smpc_cert_enable(0);
     for (int k = 0; k < n; ++k) {
         const int ks = k % nstates;
         const double *x = bench_x[ks];
+        if (seq > 0 && ks == 0) smpc_cert_reset();
         if (seq > 0 && ks % seq == 0) warm.n = 0;
         int64_t t0 = rig_now_ns();
         if (seq > 0) {

@@ -7,6 +7,85 @@ static double zunc[SMPC_NV];
 static double bvec[SMPC_NC > 0 ? SMPC_NC : 1];
 static smpc_qp_result_t qpres;
 
+/* ---- Farkas certificates of infeasible levels (see smpc_ctrl.h) */
+#define SMPC_NCERT_ (SMPC_NCERT > 0 ? SMPC_NCERT : 1)
+static double cert_c0[SMPC_NLEVELS][SMPC_NCERT_];
+static double cert_g[SMPC_NLEVELS][SMPC_NCERT_][SMPC_NX];
+static double cert_sum[SMPC_NLEVELS][SMPC_NCERT_];   /* sum(y): the solver's tolerance margin */
+static double cert_mag0[SMPC_NLEVELS][SMPC_NCERT_];  /* sum(y |b0|) */
+static double cert_magg[SMPC_NLEVELS][SMPC_NCERT_][SMPC_NX]; /* sum(y |E|) per state */
+static int cert_n[SMPC_NLEVELS];
+static int cert_next[SMPC_NLEVELS];
+static int cert_on = 1;
+
+int smpc_cert_enable(int on)
+{
+    int prev = cert_on;
+    cert_on = on ? 1 : 0;
+    return prev;
+}
+
+void smpc_cert_reset(void)
+{
+    for (int lv = 0; lv < SMPC_NLEVELS; ++lv) { cert_n[lv] = 0; cert_next[lv] = 0; }
+}
+
+int smpc_cert_count(int level)
+{
+    return (level >= 0 && level < SMPC_NLEVELS) ? cert_n[level] : -1;
+}
+
+static int cert_proves(int lv, const double *x)
+{
+    for (int k = 0; k < cert_n[lv]; ++k) {
+        double v = cert_c0[lv][k], mag = cert_mag0[lv][k];
+        for (int i = 0; i < SMPC_NX; ++i) {
+            v += cert_g[lv][k][i] * x[i];
+            mag += cert_magg[lv][k][i] * fabs(x[i]);
+        }
+        if (v < -(SMPC_QP_TOL_FEAS * cert_sum[lv][k] + 1e-9 * mag)) return 1;
+    }
+    return 0;
+}
+
+/* store the ray y of an infeasible solve of level lv (b = b0 + E x) when A'y = 0 holds to 1e-9 */
+static void cert_store(int lv, const double *y, const double *b0)
+{
+    if (SMPC_NCERT <= 0) return;
+    double sum = 0.0, amag = 0.0, res[SMPC_NV];
+    for (int k = 0; k < SMPC_NV; ++k) res[k] = 0.0;
+    for (int r = 0; r < SMPC_NC; ++r) {
+        const double yr = y[r];
+        if (yr == 0.0) continue;
+        if (!(yr > 0.0) || !isfinite(yr)) return;
+        sum += yr;
+        const double *a = SMPC_A[r];
+        for (int k = SMPC_ROW_LO[r]; k < SMPC_ROW_HI[r]; ++k) {
+            res[k] += yr * a[k];
+            amag += yr * fabs(a[k]);
+        }
+    }
+    if (!(sum > 0.0)) return;
+    for (int k = 0; k < SMPC_NV; ++k) if (!(fabs(res[k]) <= 1e-9 * amag)) return; /* not a ray to round-off */
+    const int slot = cert_next[lv];
+    double c0 = 0.0, m0 = 0.0;
+    double g[SMPC_NX], mg[SMPC_NX];
+    for (int i = 0; i < SMPC_NX; ++i) { g[i] = 0.0; mg[i] = 0.0; }
+    for (int r = 0; r < SMPC_NC; ++r) {
+        const double yr = y[r];
+        if (yr == 0.0) continue;
+        c0 += yr * b0[r];
+        m0 += yr * fabs(b0[r]);
+        for (int i = 0; i < SMPC_NX; ++i) { g[i] += yr * SMPC_E[r][i]; mg[i] += yr * fabs(SMPC_E[r][i]); }
+    }
+    cert_c0[lv][slot] = c0;
+    cert_mag0[lv][slot] = m0;
+    cert_sum[lv][slot] = sum;
+    for (int i = 0; i < SMPC_NX; ++i) { cert_g[lv][slot][i] = g[i]; cert_magg[lv][slot][i] = mg[i]; }
+    cert_next[lv] = (slot + 1) % SMPC_NCERT_;
+    if (cert_n[lv] < SMPC_NCERT) cert_n[lv] += 1;
+}
+
 int smpc_dims(int *nx, int *nu, int *ny, int *nv, int *nc, int *nlevels)
 {
     *nx = SMPC_NX; *nu = SMPC_NU; *ny = SMPC_NY; *nv = SMPC_NV; *nc = SMPC_NC; *nlevels = SMPC_NLEVELS;
@@ -62,6 +141,7 @@ int smpc_solve_state_warm(const double *x, smpc_qp_warm_t *warm, smpc_step_t *ou
     }
     for (int lv = 0; lv < SMPC_NLEVELS; ++lv) {
         if (SMPC_LEVEL_SKIP[lv]) continue;
+        if (cert_on && cert_proves(lv, x)) { out->certified += 1; continue; }
         const double *b0 = SMPC_LEVEL_MEAN[lv] ? SMPC_B0_MEAN : SMPC_B0;
         for (int r = 0; r < SMPC_NC; ++r) {
             double s = b0[r];
@@ -71,6 +151,7 @@ int smpc_solve_state_warm(const double *x, smpc_qp_warm_t *warm, smpc_step_t *ou
         int st = smpc_qp_solve_warm(zunc, bvec, SMPC_LEVEL_MASK[lv], warm, &qpres);
         out->iterations += qpres.iterations;
         out->qp_status = st;
+        if (st == SMPC_QP_INFEASIBLE && cert_on) cert_store(lv, qpres.y, b0);
         if (st == SMPC_QP_OPTIMAL) {
             memcpy(out->z, qpres.z, sizeof(out->z));
             for (int j = 0; j < SMPC_NU; ++j) out->u[j] = qpres.z[j];

@@ -39,6 +39,7 @@ typedef struct {
     int exit_code;          /* see above */
     int level;              /* ladder level used (-1: none) */
     int iterations;         /* QP iterations, all levels tried */
+    int certified;          /* levels skipped because a stored Farkas certificate proved them infeasible */
     int safety;             /* SMPC_SAFE_* flags */
 } smpc_step_t;
 
@@ -78,6 +79,17 @@ void smpc_ctrl_reset(smpc_ctrl_t *c);
  * starts from the previous sample's active set (c->warm, shifted): the same answer as a cold
  * start to round-off, fewer iterations. */
 int smpc_ctrl_step(smpc_ctrl_t *c, const double *y, int fresh, smpc_step_t *out);
+
+/* Farkas certificates of infeasible levels (SMPC_NCERT per level, round-robin): a level proved
+ * infeasible at x by a stored certificate (c0 + g'x < -margin, margin = SMPC_QP_TOL_FEAS sum(y)
+ * plus 1e-9 of the terms' magnitude, so the solver could not have found a point within its
+ * tolerance either) is skipped without a solve. Same answers as without them (a certified level
+ * would have failed), less time where levels fail (far from the origin, random states).
+ * smpc_cert_enable(0) turns the test and the storing off (returns the previous setting);
+ * smpc_cert_reset() forgets every certificate; smpc_cert_count(level) how many a level holds. */
+int smpc_cert_enable(int on);
+void smpc_cert_reset(void);
+int smpc_cert_count(int level);
 
 /* sizeof checks for the binding */
 int smpc_sizeof_step(void);

@@ -317,7 +317,13 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
             }
             double t2 = (zn > SMPC_QP_TOL_DEP && znorm > 0.0) ? -sp / zn : INFINITY;
             double t = t1 < t2 ? t1 : t2;
-            if (!isfinite(t)) { res->status = SMPC_QP_INFEASIBLE; goto done; }
+            if (!isfinite(t)) {
+                /* n_p = N r with r <= 0: a_p - sum_j r_j a_j = 0, the ray y_p = 1, y_j = -r_j */
+                res->y[p] = 1.0;
+                for (int j = 0; j < q; ++j) res->y[active[j]] = rdir[j] < 0.0 ? -rdir[j] : 0.0;
+                res->status = SMPC_QP_INFEASIBLE;
+                goto done;
+            }
             if (!isfinite(t2)) {
                 /* n_p depends on the active rows: dual step only, then drop l */
                 for (int j = 0; j < q; ++j) uact[j] -= t * rdir[j];

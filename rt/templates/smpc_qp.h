@@ -10,7 +10,9 @@
  * a_i'z <= b_i + SMPC_QP_TOL_FEAS and the multipliers of the active rows are >= 0 (dual
  * feasibility is maintained by the algorithm, primal feasibility is checked on exit).
  * Infeasibility certificate: a violated row that is a nonnegative combination of active rows
- * whose multipliers cannot decrease (the dual step is unbounded), the classical GI test.
+ * whose multipliers cannot decrease (the dual step is unbounded), the classical GI test. On
+ * SMPC_QP_INFEASIBLE, y holds that combination as a Farkas ray: y >= 0 on selected rows only,
+ * A'y = 0 (to round-off) and b'y < 0, so no z satisfies A z <= b (y'Az = 0 > y'b).
  *
  * Cost: the step's main cost is the search for the most violated row, a product with every
  * selected row. problem_data lays the rows out for it (rt/codegen.py): the one-nonzero rows
@@ -39,7 +41,7 @@ enum smpc_qp_status {
 
 typedef struct {
     double z[SMPC_NV];       /* minimiser (last iterate when not optimal) */
-    double y[SMPC_NC];       /* multipliers of the rows (>= 0, 0 for inactive rows) */
+    double y[SMPC_NC];       /* multipliers of the rows (>= 0, 0 for inactive rows); a Farkas ray when infeasible */
     int status;              /* enum smpc_qp_status */
     int iterations;          /* adds + drops */
     int n_active;

@@ -64,7 +64,10 @@ class BatchPolicy(Protocol):
         """Answers for the states ``X`` (B, n); row ``r`` of every call belongs to the same run.
 
         A policy may also define ``begin_batch(rows)``, called when a batch of runs starts (to
-        reset per-run state such as a solver's warm start).
+        reset per-run state such as a solver's warm start), and ``releases_gil = True`` when
+        ``solve_batch`` spends its time outside the GIL (compiled code called through ctypes) and
+        separate instances share no state: the engine then runs groups on threads, one
+        instance each, instead of worker processes.
         """
         ...
 

@@ -357,8 +357,69 @@ def _batch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str
             store.write_runs(name, _batch_group(resolved, name, g, gi, chunk, loops[name]))
             bar.update(len(gi))
         return
+    if all(getattr(batch_policy_of(loops[name].controller), "releases_gil", False) for name in todo if todo[name]):
+        _batch_threads(resolved, loops, tasks, store, bar, workers, chunk)
+        return
     _pool_run(resolved, loops, store, bar, workers, context,
               _TaskSource([((_pool_batch_task, resolved, name, g, gi, chunk), name, gi) for name, g, gi in tasks]))
+
+
+def _batch_threads(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], tasks: list[tuple[str, int, list[int]]],
+                   store: StudyStore, bar: Any, workers: int, chunk: int) -> None:
+    """The groups of batch policies whose solve runs outside the GIL (the compiled C ladder, called
+    through ctypes) on ``workers`` threads of this process: no worker start-up (imports, controller
+    build: about 2 s per process) and no pickling of the results. Each thread has its own closed loop,
+    i.e. its own copy of the compiled library (the C code keeps static state): the first thread uses
+    the study's, the others build theirs when they start; the groups are the same as in every other runner, so the results are bit-identical.
+    The main thread stores the runs as groups finish.
+    """
+    import queue
+    import threading
+
+    study = resolved.study
+    names = sorted({name for name, _, _ in tasks})
+    own: list[dict[str, ClosedLoop] | None] = [{name: loops[name] for name in names}] + [None] * (workers - 1)
+    pending: queue.Queue[tuple[str, int, list[int]] | None] = queue.Queue()
+    for t in tasks:
+        pending.put(t)
+    done: queue.Queue[tuple[str, list[int], Any]] = queue.Queue()
+    stop = threading.Event()
+
+    def work(mine: dict[str, ClosedLoop] | None) -> None:
+        if mine is None:  # built here, while the first thread computes (the bundle is compiled already)
+            try:
+                mine = {name: build_closed_loop(study, name, build_plant(study, resolved.plant_target),
+                                                resolved.target(name)) for name in names}
+            except BaseException:  # noqa: BLE001 - leave the groups to the other threads
+                return
+        while not stop.is_set():
+            try:
+                task = pending.get_nowait()
+            except queue.Empty:
+                return
+            name, g, gi = task
+            try:
+                done.put((name, gi, _batch_group(resolved, name, g, gi, chunk, mine[name])))
+            except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+                done.put((name, gi, exc))
+
+    threads = [threading.Thread(target=work, args=(mine,), name=f"smpc-batch-{k}", daemon=True)
+               for k, mine in enumerate(own)]
+    for t in threads:
+        t.start()
+    try:
+        for _ in range(len(tasks)):
+            name, gi, res = done.get()
+            if isinstance(res, BaseException):
+                n, m, p, _ = _sizes(loops[name], study)
+                res = [_failed_arrays(i, study.steps, n, m, p, _input_width(loops[name], n), f"{type(res).__name__}: {res}")
+                       for i in gi]
+            store.write_runs(name, res)
+            bar.update(len(res))
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
 
 
 class _TaskSource:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -94,10 +94,13 @@ class ViolationEstimate:
     step: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
+        d = {f: getattr(self, f) for f in _VIOLATION_FIELDS}  # asdict's deep copy is 10x slower here
         if self.step is None:
             d.pop("step")
         return d
+
+
+_VIOLATION_FIELDS = tuple(f.name for f in fields(ViolationEstimate))
 
 
 def estimate_violation(controller: str, constraint: str, p_design: float, k: int, n: int, *,

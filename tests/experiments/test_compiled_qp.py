@@ -82,8 +82,8 @@ def test_batch_runner_equals_plain_loop(tmp_path: Path, pair, estimator: str) ->
 
 
 def test_batch_runner_resumes_bit_identically_with_a_pool(tmp_path: Path, pair) -> None:
-    # reason: run i always sits in group i // chunk at the same row: a study resumed after losing runs, on a
-    # process pool, writes the same results file as the uninterrupted single-process one
+    # reason: run i always sits in group i // chunk at the same row: a study resumed after losing runs, on two
+    # worker threads (one library copy each), writes the same results file as the uninterrupted single-worker one
     study = arm_study(runs=6, steps=50, controllers=[{"name": "qp", "kind": "smpc_qp_c", "params": PARAMS}])
     full = run_study(study, tmp_path / "full", runner="batch", chunk_size=2, progress=False)
     part = run_study(study, tmp_path / "part", runner="batch", chunk_size=2, progress=False)

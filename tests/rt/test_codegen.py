@@ -204,3 +204,36 @@ def test_rig_step_warm_start_gives_the_cold_answer_with_fewer_iterations(arm_bun
         x = A @ x + B @ st.u + rng.normal(size=4) * [1e-5, 1e-6, 1e-4, 1e-5]
     assert worst <= 1e-9, worst
     assert warm_its < 0.7 * cold_its, (warm_its, cold_its)
+
+
+def test_farkas_certificates_skip_only_infeasible_levels(arm_bundle) -> None:
+    """The certificate cache changes no answer: on 1500 random arm states (a quarter of them
+    with the mean-only level infeasible), a controller with the cache and one without give the
+    same level, exit code and command bit for bit (a certified level would have failed; the
+    level that solves is solved by the same code from the same data). Certificates are stored
+    and prove most of the infeasible levels, never more levels than the solver finds infeasible."""
+    res, _ = arm_bundle
+    lib = compile_shared(res.out)
+    on, off = CController(lib), CController(lib)
+    assert on.certificates() is True
+    off.certificates(False)
+    rng = np.random.default_rng(77)
+    X = rng.normal(size=(1500, 4)) * [0.8, 1e-3, 0.5, 0.03]
+    failed_levels = certified = 0
+    for x in X:
+        a, b = on.solve_state(x), off.solve_state(x)
+        assert (a.level, a.exit_code, a.qp_status) == (b.level, b.exit_code, b.qp_status)
+        assert np.array_equal(a.u, b.u) and np.array_equal(a.z, b.z)
+        assert b.certified == 0
+        tried = [lv for lv in range(on.nlevels) if lv < (b.level if b.level >= 0 else on.nlevels)]
+        failed = sum(1 for lv in tried if not res.controller.qp.never_feasible[lv])
+        assert a.certified <= failed
+        failed_levels += failed
+        certified += a.certified
+    assert failed_levels > 200
+    assert certified >= 0.8 * failed_levels, (certified, failed_levels)
+    assert 0 < sum(on.certificate_count(lv) for lv in range(on.nlevels)) <= 8 * on.nlevels
+    # reset forgets them; off stays off
+    on.certificates(reset=True)
+    assert sum(on.certificate_count(lv) for lv in range(on.nlevels)) == 0
+    assert off.certificates() is False
