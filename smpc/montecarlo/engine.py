@@ -370,8 +370,9 @@ def _batch_threads(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], tasks:
     through ctypes) on ``workers`` threads of this process: no worker start-up (imports, controller
     build: about 2 s per process) and no pickling of the results. Each thread has its own closed loop,
     i.e. its own copy of the compiled library (the C code keeps static state): the first thread uses
-    the study's, the others build theirs when they start; the groups are the same as in every other runner, so the results are bit-identical.
-    The main thread stores the runs as groups finish.
+    the study's, the others build theirs when they start. The groups are the same as in every other
+    runner, so the results are bit-identical. The main thread stores the runs as groups finish; on
+    Ctrl-C the threads stop after their current group (the stored groups are kept).
     """
     import queue
     import threading
@@ -379,7 +380,7 @@ def _batch_threads(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], tasks:
     study = resolved.study
     names = sorted({name for name, _, _ in tasks})
     own: list[dict[str, ClosedLoop] | None] = [{name: loops[name] for name in names}] + [None] * (workers - 1)
-    pending: queue.Queue[tuple[str, int, list[int]] | None] = queue.Queue()
+    pending: queue.Queue[tuple[str, int, list[int]]] = queue.Queue()
     for t in tasks:
         pending.put(t)
     done: queue.Queue[tuple[str, list[int], Any]] = queue.Queue()

@@ -267,7 +267,9 @@ class _DirectClarabel:
     solver in place (its symbolic factorisation is reused) and reads the primal variables by
     precomputed indices. This skips cvxpy's per-solve solution recovery (every primal and dual
     variable, the PSD duals through ``tri_to_full``), about 10-15 ms of a 70-90 ms step on the
-    chapter 6 problem; the plan is the one ``Problem.solve`` returns (tested to 1e-9).
+    chapter 6 problem; the plan is the one ``Problem.solve`` returns to round-off (4e-9 relative
+    measured; the explicit zeros kept in A for the in-place update change the factorisation's
+    rounding). A solver that raises is reported as ``solver_error``, as on the cvxpy path.
     """
 
     def __init__(self, prob: cp.Problem, variables: dict[str, Any], settings: dict[str, Any]) -> None:
@@ -326,9 +328,14 @@ class _DirectClarabel:
                 self._solver = None
         else:
             self._solver = None
-        if self._solver is None:
-            self._solver = clarabel.DefaultSolver(P, q, A, b, self._cones, self._settings)
-        sol = self._solver.solve()
+        try:
+            if self._solver is None:
+                self._solver = clarabel.DefaultSolver(P, q, A, b, self._cones, self._settings)
+            sol = self._solver.solve()
+        except Exception as exc:  # noqa: BLE001 - a solver failure is a status, never fatal to the caller
+            self._solver = None
+            self.iterations = None
+            return f"solver_error: {type(exc).__name__}: {exc}", None
         self.iterations = int(sol.iterations)
         status = self._status_map.get(str(sol.status), cp.SOLVER_ERROR)
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
