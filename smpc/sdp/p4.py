@@ -390,6 +390,13 @@ class P4Problem:
         self.solver = solver
         self.interface = interface
         self.solver_options = dict(solver_options or {})
+        if interface == "direct":  # named up front, not at the first solve
+            import clarabel
+
+            known = clarabel.DefaultSettings()
+            for k in self.solver_options:
+                if not hasattr(known, k):
+                    raise ValidationError("solver_options", f"{k!r} is not a Clarabel setting")
         self._scale()
         self._levels: dict[Level, tuple[cp.Problem, dict[str, Any]]] = {}
         self._direct: dict[Level, _DirectClarabel] = {}

@@ -57,3 +57,23 @@ def test_resume_reuses_finished_runs(study: tuple[Path, dict]) -> None:
     assert {p: p.stat().st_mtime_ns for p in rundir.glob("run_*.npz")} == mtimes
     first = dict(np.load(sorted(rundir.glob("run_3_0000.npz"))[0]))
     np.testing.assert_array_equal(again[0]["smpc_x"], first["smpc_x"])
+
+
+def test_shipped_mc_study_builds_the_sdp_controller_with_its_solver_options() -> None:
+    # reason: the chapter6 Monte Carlo study declares Clarabel without equilibration (its measured speed-up);
+    # the factory must hand the table to P4 (direct Clarabel interface), and a wrong setting must be named
+    from experiments.chapter6 import smpc_sdp_controller
+    from experiments.studies import get_study
+    from smpc.errors import ValidationError
+    from smpc.montecarlo.engine import build_plant, resolve_study
+
+    study = get_study("chapter6")
+    spec = next(c for c in study.controllers if c.kind == "smpc_sdp")
+    params = spec.param_dict()
+    assert params["solver_options"] == {"equilibrate_enable": False}
+    model = build_plant(study, resolve_study(study).plant_target)
+    ctrl = smpc_sdp_controller(params, model.system, study)
+    assert ctrl.problem.interface == "direct"
+    assert ctrl.problem.solver_options == {"equilibrate_enable": False}
+    with pytest.raises(ValidationError, match="^solver_options"):
+        smpc_sdp_controller({**params, "solver_options": {"equilibrate": False}}, model.system, study)

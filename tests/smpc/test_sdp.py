@@ -200,5 +200,4 @@ def test_interface_validation(arm_d: LTISystem) -> None:
     with pytest.raises(ValidationError, match="^interface"):
         P4Problem(_data(arm_d, 4e-4), solver="SCS", interface="direct")
     with pytest.raises(ValidationError, match="^solver_options"):
-        P4Problem(_data(arm_d, 4e-4), solver_options={"no_such_setting": 1}).solve(
-            Level.P3p, np.zeros(4), np.full(6, 0.6), np.full(2, 0.6))
+        P4Problem(_data(arm_d, 4e-4), solver_options={"no_such_setting": 1})
