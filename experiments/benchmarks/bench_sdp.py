@@ -8,7 +8,9 @@ Measures, on the states of one closed-loop run (seeded noise), in the same proce
   updated (our controller), against a baseline that rebuilds and recompiles the cvxpy
   problem at every step (what a straightforward cvxpy implementation does);
 * the reduced formulation against the thesis's Gamma/Phi LMIs;
-* the whole Algorithm 1 chain per step, with the bisection and the sequential relaxation search.
+* the whole Algorithm 1 chain per step, with the bisection and the sequential relaxation search;
+* Clarabel driven directly (``interface="direct"``, ours) against cvxpy's ``Problem.solve`` on the
+  same compiled problem, each with and without Clarabel's equilibration, interleaved state by state.
 
 Prints median, p95, p99 [ms] and the ratios, and how far the step is from Ts = 20 ms.
 """
@@ -59,6 +61,21 @@ def main() -> None:
         t0 = time.perf_counter()
         prob.solve(Level.P3p, s, px, pu, ctrl.iss.lmax_P * float(s @ s))
         t_dpp.append(time.perf_counter() - t0)
+    # the same problem through cvxpy's Problem.solve each step (interface="cvxpy"), and both without
+    # Clarabel's equilibration (the chapter6 Monte Carlo study's setting); interleaved state by state
+    variants = {"direct": prob, "cvxpy": P4Problem(data, interface="cvxpy"),
+                "direct_noeq": P4Problem(data, solver_options={"equilibrate_enable": False}),
+                "cvxpy_noeq": P4Problem(data, interface="cvxpy", solver_options={"equilibrate_enable": False})}
+    t_var: dict[str, list[float]] = {k: [] for k in variants}
+    it_var: dict[str, list[int]] = {k: [] for k in variants}
+    for v in variants.values():
+        v.solve(Level.P3p, states[0], px, pu, 1e9)
+    for s in states:
+        for k, v in variants.items():
+            t0 = time.perf_counter()
+            v.solve(Level.P3p, s, px, pu, ctrl.iss.lmax_P * float(s @ s))
+            t_var[k].append(time.perf_counter() - t0)
+            it_var[k].append(v.last_iterations or 0)
     # baseline: rebuild every step
     t_re = []
     for s in states[: max(5, args.steps // 3)]:
@@ -93,9 +110,14 @@ def main() -> None:
             ("SDP, thesis Gamma/Phi formulation", t_th),
             (f"Algorithm 1 chain, bisection ({chains['bisection'][1]:.2f} SDPs/step)", chains["bisection"][0]),
             (f"Algorithm 1 chain, sequential ({chains['sequential'][1]:.2f} SDPs/step)", chains["sequential"][0])]
+    rows += [(f"SDP, {k} ({np.mean(it_var[k]):.1f} iterations)", t_var[k]) for k in variants]
     for name, ts in rows:
         m, p95, p99 = _stats(ts)
         print(f"{name:45s} {m:9.1f} {p95:9.1f} {p99:9.1f}")
+    mean = {k: float(np.mean(v)) for k, v in t_var.items()}
+    print(f"mean per solve: cvxpy Problem.solve / direct Clarabel {mean['cvxpy'] / mean['direct']:.2f}x; "
+          f"without equilibration: cvxpy / direct {mean['cvxpy_noeq'] / mean['direct_noeq']:.2f}x, "
+          f"direct with / without {mean['direct'] / mean['direct_noeq']:.2f}x")
     md, mr, mt = np.median(t_dpp), np.median(t_re), np.median(t_th)
     mc = np.median(chains["bisection"][0])
     print(f"ratio rebuilt / compiled-once: {mr / md:.2f}x; thesis / reduced formulation: {mt / md:.2f}x")
