@@ -400,12 +400,13 @@ def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: 
     best = {k: [math.inf] * n for k in keys}
     answers: dict[str, list[LadderAnswer | None]] = {k: [None] * n for k in keys}
     its = {"ours": [0] * n, "ours_cold": [0] * n}
-    certified_total = [0]
+    certified = 0  # levels skipped by a certificate in the last pass of "ours"
 
     def run_ours(key: str, warm_start: bool) -> None:
+        nonlocal certified
         cc.certificates(True, reset=True)  # learnt along the trajectories of this pass only, as on the rig
         if key == "ours":
-            certified_total[0] = 0  # levels skipped in one pass (the last)
+            certified = 0
         for r in range(runs):
             warm = cc.new_warm(1)[0]
             for k in range(steps):
@@ -415,7 +416,7 @@ def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: 
                 answers[key][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
                 its[key][i] = int(c.iterations)
                 if key == "ours":
-                    certified_total[0] += int(c.certified)
+                    certified += int(c.certified)
 
     sink = io.StringIO()
     with contextlib.redirect_stdout(sink):
@@ -439,7 +440,7 @@ def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: 
     out["ours"]["timing"] = ("ctypes call of smpc_solve_state_next (shift + smpc_solve_state_warm from the previous "
                              "sample's active set: the rig loop's way; cold at each run's start; Farkas certificates "
                              "of infeasible levels learnt along this pass)")
-    out["ours"]["certified_levels"] = int(certified_total[0])
+    out["ours"]["certified_levels"] = certified
     out["ours_cold"]["timing"] = "ctypes call of smpc_solve_state (cold start at every sample)"
     out["ours"]["exit_codes"] = {str(k): v for k, v in sorted(Counter(a.exit_code for a in answers["ours"]
                                                                        if a is not None).items())}

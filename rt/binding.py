@@ -185,12 +185,8 @@ class CController:
         every stored certificate. Returns whether the cache is on (after the call)."""
         if reset:
             self.lib.smpc_cert_reset()
-        if on is None:
-            prev = bool(self.lib.smpc_cert_enable(1))
-            self.lib.smpc_cert_enable(int(prev))
-            return prev
-        self.lib.smpc_cert_enable(int(bool(on)))
-        return bool(on)
+        self.lib.smpc_cert_enable(-1 if on is None else int(bool(on)))
+        return bool(self.lib.smpc_cert_enable(-1))
 
     def certificate_count(self, level: int) -> int:
         """Certificates level ``level`` holds (-1 for a level that does not exist)."""

@@ -21,7 +21,7 @@ static int cert_on = 1;
 int smpc_cert_enable(int on)
 {
     int prev = cert_on;
-    cert_on = on ? 1 : 0;
+    if (on >= 0) cert_on = on ? 1 : 0;
     return prev;
 }
 

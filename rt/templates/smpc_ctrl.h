@@ -85,7 +85,8 @@ int smpc_ctrl_step(smpc_ctrl_t *c, const double *y, int fresh, smpc_step_t *out)
  * plus 1e-9 of the terms' magnitude, so the solver could not have found a point within its
  * tolerance either) is skipped without a solve. Same answers as without them (a certified level
  * would have failed), less time where levels fail (far from the origin, random states).
- * smpc_cert_enable(0) turns the test and the storing off (returns the previous setting);
+ * smpc_cert_enable(0) turns the test and the storing off, (1) on, (-1) changes nothing; each returns
+ * the setting before the call;
  * smpc_cert_reset() forgets every certificate; smpc_cert_count(level) how many a level holds. */
 int smpc_cert_enable(int on);
 void smpc_cert_reset(void);

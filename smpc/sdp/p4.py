@@ -280,14 +280,13 @@ class _DirectClarabel:
         data, chain, inverse = prob.get_problem_data(cp.CLARABEL)
         self._pp = data["param_prob"]
         self._cones = dims_to_solver_cones(data["dims"])
-        self._P = scipy.sparse.triu(data["P"]).tocsc() if "P" in data else None
-        self._n = int(data["c"].size)
+        self._quad = "P" in data
+        n = int(data["c"].size)
+        self._P = scipy.sparse.triu(data["P"]).tocsc() if self._quad else scipy.sparse.csc_matrix((n, n))
         self._status_map = dict(CLARABEL.STATUS_MAP)
         self._settings = clarabel.DefaultSettings()
         self._settings.verbose = False
-        for k, v in settings.items():
-            if not hasattr(self._settings, k):
-                raise ValidationError("solver_options", f"{k!r} is not a Clarabel setting")
+        for k, v in settings.items():  # names checked by P4Problem
             setattr(self._settings, k, v)
         id2new: dict[int, Any] = {}
         for red, inv in zip(chain.reductions, inverse):
@@ -313,14 +312,13 @@ class _DirectClarabel:
         """Solve at the parameters' current values: (cvxpy status string, {variable id: value})."""
         import clarabel
 
-        if self._P is not None:
+        if self._quad:
             _, q, _, A, b = self._pp.apply_parameters(quad_obj=True, keep_zeros=True)
         else:
             q, _, A, b = self._pp.apply_parameters(keep_zeros=True)
         A = -A.tocsc()
         q = np.asarray(q, dtype=float).reshape(-1)
         b = np.asarray(b, dtype=float).reshape(-1)
-        P = self._P if self._P is not None else scipy.sparse.csc_matrix((self._n, self._n))
         if self._solver is not None and self._solver.is_data_update_allowed():
             try:
                 self._solver.update(q=q, A=A, b=b)
@@ -330,7 +328,7 @@ class _DirectClarabel:
             self._solver = None
         try:
             if self._solver is None:
-                self._solver = clarabel.DefaultSolver(P, q, A, b, self._cones, self._settings)
+                self._solver = clarabel.DefaultSolver(self._P, q, A, b, self._cones, self._settings)
             sol = self._solver.solve()
         except Exception as exc:  # noqa: BLE001 - a solver failure is a status, never fatal to the caller
             self._solver = None
