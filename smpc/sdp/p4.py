@@ -629,9 +629,16 @@ class P4Problem:
             P["stab"].value = bound - x_cost
         t0 = time.perf_counter()
         values: dict[int, NDArray[np.float64]] | None = None
-        if self.interface == "direct":
-            if level not in self._direct:
+        if self.interface == "direct" and level not in self._direct:
+            try:
                 self._direct[level] = _DirectClarabel(prob, P, self.solver_options)
+            except (AttributeError, KeyError, TypeError, ValueError) as exc:
+                # the direct path reads cvxpy's compiled problem (its DPP tensors and variable offsets), which
+                # are not public API: if a cvxpy release changes them, solve through Problem.solve instead
+                warnings.warn(f"P4: the direct Clarabel interface is unavailable with cvxpy {cp.__version__} "
+                              f"({type(exc).__name__}: {exc}); using Problem.solve", RuntimeWarning, stacklevel=2)
+                self.interface = "cvxpy"
+        if self.interface == "direct":
             raw, values = self._direct[level].solve()
             self.last_iterations = self._direct[level].iterations
         else:

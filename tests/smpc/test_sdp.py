@@ -201,3 +201,22 @@ def test_interface_validation(arm_d: LTISystem) -> None:
         P4Problem(_data(arm_d, 4e-4), solver="SCS", interface="direct")
     with pytest.raises(ValidationError, match="^solver_options"):
         P4Problem(_data(arm_d, 4e-4), solver_options={"no_such_setting": 1})
+
+
+def test_direct_interface_falls_back_to_problem_solve(arm_d: LTISystem, monkeypatch: pytest.MonkeyPatch) -> None:
+    """If cvxpy's compiled-problem internals change (simulated: the variable offsets are missing), the
+    direct path warns once and solves through Problem.solve: the plan equals the cvxpy interface's
+    to 1e-7 of its scale (same solver, same settings; see the direct-vs-cvxpy test)."""
+    import smpc.sdp.p4 as p4
+
+    def broken(self, prob, variables, settings):  # noqa: ANN001, ANN202
+        raise KeyError("var_id_to_col")
+
+    x0 = np.array([-math.pi / 4, 0.0, 0.1, 0.0])
+    ref = P4Problem(_data(arm_d, 4e-4), interface="cvxpy").solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))
+    monkeypatch.setattr(p4._DirectClarabel, "__init__", broken)
+    prob = P4Problem(_data(arm_d, 4e-4))
+    with pytest.warns(RuntimeWarning, match="direct Clarabel interface is unavailable"):
+        sol = prob.solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))
+    assert prob.interface == "cvxpy" and sol.status is SolverStatus.OPTIMAL
+    np.testing.assert_allclose(sol.ubar, ref.ubar, rtol=0, atol=1e-7 * np.max(np.abs(ref.ubar)))
