@@ -74,7 +74,7 @@ class Chapter6Config:
     chi2_max: float = 0.0021
     chi4_max: float = 0.02
     tau_max: float = 0.124
-    formulation: str = "reduced"
+    formulation: str = "joint"
     solver: str = "CLARABEL"
     terminal: str = "mpi"
     stability: bool = True
@@ -295,7 +295,7 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
     n, m = system.n_states, system.n_inputs
     cfg = SMPCConfig(N=int(params.get("N", 20)), eps=float(params.get("eps", 0.2)), mu=float(params.get("mu", 1.1)),
                      p_xf=float(params.get("p_xf", 0.6)), terminal=str(params.get("terminal", "mpi")),
-                     stability=bool(params.get("stability", True)), formulation=str(params.get("formulation", "reduced")),
+                     stability=bool(params.get("stability", True)), formulation=str(params.get("formulation", "joint")),
                      solver=str(params.get("solver", "CLARABEL")), solver_options=dict(params.get("solver_options", {})),
                      feedback_horizon=None if params.get("feedback_horizon") is None else int(params["feedback_horizon"]))
     W = np.atleast_2d(np.asarray(params.get("W", [4e-4]), dtype=float))

@@ -60,7 +60,7 @@ class SMPCConfig:
         Terminal set (6.17) or none.
     stability : bool
         Include the ISS constraint (6.33).
-    formulation : {"reduced", "thesis"}
+    formulation : {"joint", "reduced", "thesis"}
         See :mod:`smpc.sdp.p4`.
     solver : str
         cvxpy SDP solver ("CLARABEL", "SCS", "MOSEK").
@@ -78,7 +78,7 @@ class SMPCConfig:
     p_xf: float = 0.6
     terminal: str = "mpi"
     stability: bool = True
-    formulation: str = "reduced"
+    formulation: str = "joint"
     solver: str = "CLARABEL"
     solver_options: dict[str, Any] = field(default_factory=dict)
     relaxation_search: str = "bisection"

@@ -7,7 +7,8 @@ Measures, on the states of one closed-loop run (seeded noise), in the same proce
 * one SDP (level P3', p = 0.6) with the problem compiled once and only its parameters
   updated (our controller), against a baseline that rebuilds and recompiles the cvxpy
   problem at every step (what a straightforward cvxpy implementation does);
-* the reduced formulation against the thesis's Gamma/Phi LMIs;
+* the formulations: ``joint`` (ours, default: n x n covariance LMIs on Cov([x; u])), ``reduced``
+  (2n x 2n LMIs) and the thesis's Gamma/Phi LMIs;
 * the whole Algorithm 1 chain per step, with the bisection and the sequential relaxation search;
 * Clarabel driven directly (``interface="direct"``, ours) against cvxpy's ``Problem.solve`` on the
   same compiled problem, each with and without Clarabel's equilibration, interleaved state by state.
@@ -21,6 +22,7 @@ import argparse
 import math
 import time
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
@@ -65,7 +67,8 @@ def main() -> None:
     # Clarabel's equilibration (the chapter6 Monte Carlo study's setting); interleaved state by state
     variants = {"direct": prob, "cvxpy": P4Problem(data, interface="cvxpy"),
                 "direct_noeq": P4Problem(data, solver_options={"equilibrate_enable": False}),
-                "cvxpy_noeq": P4Problem(data, interface="cvxpy", solver_options={"equilibrate_enable": False})}
+                "cvxpy_noeq": P4Problem(data, interface="cvxpy", solver_options={"equilibrate_enable": False}),
+                "reduced_noeq": P4Problem(replace(data, formulation="reduced"), solver_options={"equilibrate_enable": False})}
     t_var: dict[str, list[float]] = {k: [] for k in variants}
     it_var: dict[str, list[int]] = {k: [] for k in variants}
     for v in variants.values():
@@ -83,8 +86,6 @@ def main() -> None:
         P4Problem(data).solve(Level.P3p, s, px, pu, ctrl.iss.lmax_P * float(s @ s))
         t_re.append(time.perf_counter() - t0)
     # thesis formulation
-    from dataclasses import replace
-
     th = P4Problem(replace(data, formulation="thesis"))
     th.solve(Level.P3p, states[0], px, pu, 1e9)
     t_th = []
@@ -117,10 +118,11 @@ def main() -> None:
     mean = {k: float(np.mean(v)) for k, v in t_var.items()}
     print(f"mean per solve: cvxpy Problem.solve / direct Clarabel {mean['cvxpy'] / mean['direct']:.2f}x; "
           f"without equilibration: cvxpy / direct {mean['cvxpy_noeq'] / mean['direct_noeq']:.2f}x, "
-          f"direct with / without {mean['direct'] / mean['direct_noeq']:.2f}x")
+          f"direct with / without {mean['direct'] / mean['direct_noeq']:.2f}x; "
+          f"reduced / joint formulation (no equilibration) {mean['reduced_noeq'] / mean['direct_noeq']:.2f}x")
     md, mr, mt = np.median(t_dpp), np.median(t_re), np.median(t_th)
     mc = np.median(chains["bisection"][0])
-    print(f"ratio rebuilt / compiled-once: {mr / md:.2f}x; thesis / reduced formulation: {mt / md:.2f}x")
+    print(f"ratio rebuilt / compiled-once: {mr / md:.2f}x; thesis / joint formulation: {mt / md:.2f}x")
     print(f"Algorithm 1 step median {mc * 1e3:.0f} ms = {mc / cfg.Ts:.1f} x the 20 ms sample time")
 
 

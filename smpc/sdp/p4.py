@@ -19,14 +19,31 @@ Constraints:
   (``p_j = p_xf / rows``) and the linearised Cantelli bound of each row (conservative);
 * stability (6.33): the mean cost of the plan ``Vm <= bound`` (a Parameter).
 
-Cost (6.26)-(6.29) = mean cost (6.9) + variance cost (6.10). Two equivalent
-formulations are available: ``"thesis"`` (the Gamma and Phi LMIs (6.27)-(6.29),
-(6.31)-(6.32) exactly as printed) and ``"reduced"`` (default), which writes the
-mean parts as convex quadratics (second-order cones) and the variance part as
-``tr(Q X(i)) + tr(R U(i))``, using that at the optimum
-``Gamma = Cov([x; u]) + mean mean'`` and ``Phi = mean mean'`` are tight; the
-covariance LMI drops the W block by a Schur step (``X(i+1) - F W F' >= ...``).
-Both give the same optimum (tested); the reduced one is several times faster.
+Cost (6.26)-(6.29) = mean cost (6.9) + variance cost (6.10). Three formulations
+with the same optimum are available:
+
+* ``"thesis"``: the Gamma and Phi LMIs (6.27)-(6.29), (6.31)-(6.32) exactly as printed;
+* ``"reduced"``: the mean parts as convex quadratics (second-order cones), the
+  variance part as ``tr(Q X(i)) + tr(R U(i))`` (at the optimum
+  ``Gamma = Cov([x; u]) + mean mean'`` and ``Phi = mean mean'`` are tight), and the
+  covariance LMI (6.23) without its W block by a Schur step,
+  ``[[X(i+1) - F W F', A X(i) + B G(i)], [*, X(i)]] >= 0`` (size 2n);
+* ``"joint"`` (default): as ``"reduced"``, but the covariance LMI is written on the
+  joint covariance ``Sigma(i) = [[X(i), G(i)'], [G(i), U(i)]]`` of ``[x(i); u(i)]``,
+  which the input LMI (6.25) already constrains to be PSD:
+  ``X(i+1) - F W F' - [A B] Sigma(i) [A B]' >= 0`` (size n, linear in the variables).
+
+Why ``"joint"`` loses nothing (the lossless relaxation used in covariance steering):
+``Sigma(i) >= 0`` gives ``U(i) >= K X K'`` with ``K = G X^-1``, so
+``[A B] Sigma [A B]' = (A + B K) X (A + B K)' + B (U - K X K') B'`` is at least the
+covariance (6.7) of the plan: every ``"joint"`` point is feasible for ``"reduced"``.
+Conversely ``U(i)`` enters only through ``tr(R U(i))`` with ``R > 0`` and the input
+chance constraints, which both favour a smaller ``U``; so at the optimum of ``"reduced"``
+``U(i) = K X K'``, a point feasible for ``"joint"`` with the same cost. The optimal values are
+equal and the optimum of ``"joint"`` has ``U = K X K'`` (tested: the two agree, and agree with
+``"thesis"``). The n x n cones instead of 2n x 2n halve the PSD rows (969 -> 475 on the
+chapter 6 example, N = 20, n = 4) and the solver's work per iteration; measured there, 59 ms vs
+129 ms per solve (20.9 vs 24.5 interior-point iterations, ``experiments/benchmarks/bench_sdp.py``).
 
 Numerics
 --------
@@ -122,7 +139,9 @@ class P4Data:
         Linearisation knob of (6.15), ``0 < eps <= 1``.
     stability : bool
         Include the stability constraint (6.33).
-    formulation : {"reduced", "thesis"}
+    formulation : {"joint", "reduced", "thesis"}
+        How the covariance LMIs are written (same optimum; see the module notes). ``"joint"``
+        is the fastest.
     eta : float
         Regularisation of the process noise in scaled coordinates: ``F W F' + eta I``
         at every step (so ``X(i) >= eta I``).
@@ -154,7 +173,7 @@ class P4Data:
     p_xf: float = 0.6
     eps: float = 0.2
     stability: bool = True
-    formulation: str = "reduced"
+    formulation: str = "joint"
     eta: float = 1e-6
     x_scale: NDArray[np.float64] | None = None
     u_scale: NDArray[np.float64] | None = None
@@ -186,8 +205,8 @@ class P4Data:
                                             "bound x >= -a as P(-x >= a))")
         eps = real_scalar("eps", self.eps, positive=True, high=1.0)
         p_xf = real_scalar("p_xf", self.p_xf, positive=True, high=1.0)
-        if self.formulation not in ("reduced", "thesis"):
-            raise ValidationError("formulation", f"expected 'reduced' or 'thesis', got {self.formulation!r}")
+        if self.formulation not in ("reduced", "thesis", "joint"):
+            raise ValidationError("formulation", f"expected 'joint', 'reduced' or 'thesis', got {self.formulation!r}")
         real_scalar("eta", self.eta, nonnegative=True)
         if self.feedback_horizon is not None:
             fh = positive_int("feedback_horizon", self.feedback_horizon)
@@ -364,8 +383,9 @@ class P4Problem:
     solver_options : dict, optional
         Solver settings (Clarabel's defaults otherwise). Clarabel's Ruiz equilibration
         (``equilibrate_enable``) is problem-dependent here: P4 is already scaled (see "Numerics"),
-        and on the chapter 6 closed loop (W = 4e-4) switching it off saves 20 % of the
-        interior-point iterations (21.7 -> 17.4 per solve over 250 steps), while at W = 0 (no noise,
+        and on the chapter 6 closed loop (W = 4e-4) switching it off saves a third of the
+        interior-point iterations (joint formulation, first 30 states: 31.4 -> 21.4 per solve; the
+        reduced one over 250 steps: 21.7 -> 17.4), while at W = 0 (no noise,
         LMIs held up by ``eta`` only) it doubles them (16 -> 35) and loses accuracy; so it stays on
         unless a study switches it off (the shipped ``chapter6`` study does).
     interface : {"direct", "cvxpy"}, optional
@@ -493,6 +513,10 @@ class P4Problem:
                 FW = self.Fs @ d.W
                 M = cp.bmat([[X[i + 1] - d.eta * np.eye(n), AXBG, FW], [AXBG.T, X[i], np.zeros((n, q))],
                              [FW.T, np.zeros((q, n)), d.W]])
+            elif d.formulation == "joint":
+                AGB = A @ G[i].T @ B.T
+                M = X[i + 1] - FWFs - A @ X[i] @ A.T - AGB - AGB.T - B @ U[i] @ B.T
+                M = 0.5 * (M + M.T)
             else:
                 M = cp.bmat([[X[i + 1] - FWFs, AXBG], [AXBG.T, X[i]]])
             cons.append(M >> 0)

@@ -279,7 +279,7 @@ def test_log_of_a_killed_loop_is_readable(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_real_sdp_primary_is_caught_by_the_fallback(tmp_path: Path) -> None:
-    """StochasticMPC (P4 via Algorithm 1, 0.2-0.7 s per step here) as primary, TightenedSMPC fallback, 1.5 s."""
+    """StochasticMPC (P4 via Algorithm 1, 60-700 ms per step here) as primary, TightenedSMPC fallback, 1.5 s."""
     from experiments.chapter6 import Chapter6Config, build_controllers
 
     sdp = build_controllers(Chapter6Config())["smpc"]
@@ -289,7 +289,7 @@ def test_real_sdp_primary_is_caught_by_the_fallback(tmp_path: Path) -> None:
                  log_path=tmp_path / "run.csv", estimator=make_estimator(tight.system, 4e-4))
     assert r.steps == 75 and r.primary_steps == 0, r.summary()  # no SDP step fits 12 ms
     assert r.fallback_steps == 75 and r.safe_steps == 0 and not r.latched
-    assert r.primary_solve_times.size >= 2 and np.min(r.primary_solve_times) > 10 * BUDGET  # the SDP did run, slowly
+    assert r.primary_solve_times.size >= 2 and np.min(r.primary_solve_times) > 2 * BUDGET  # the SDP did run, slowly
     assert r.primary_late >= 2 and r.primary_busy >= 50  # one sample per SDP solve, the rest found it busy
     # The thread worker's limit, not hidden: the SDP's compiled parts (cvxpy canonicalisation, the
     # solver) hold the GIL for up to ~200 ms at a time, so the loop's own thread is stalled and

@@ -109,6 +109,36 @@ def test_thesis_and_reduced_formulations_agree(arm_d: LTISystem, arm_solution) -
     np.testing.assert_allclose(th.ubar, sol.ubar, atol=1e-4 * 0.124)
 
 
+@pytest.mark.parametrize("x0", [np.array([-math.pi / 2, 0, 0, 0]), np.array([-0.4, 0.0015, 1.2, -0.015]),
+                                np.array([0.1, -0.001, -0.3, 0.01])])
+def test_joint_covariance_formulation_is_lossless(arm_d: LTISystem, x0: np.ndarray) -> None:
+    """The default "joint" formulation (n x n covariance LMIs on Sigma = Cov([x; u])) against the
+    "reduced" one (2n x 2n LMIs), which it relaxes: same optimal cost (1e-6 relative, both at
+    Clarabel's 1e-8 gap) and plan (1e-4 of the input bound, the thesis-vs-reduced tolerance), and
+    at its optimum U(i) = K X K' (the equality that makes the relaxation lossless; the module notes
+    give the argument), within 1e-6 of U's scale."""
+    ps = (0.6, 0.6)
+    joint = P4Problem(_data(arm_d, 4e-4, formulation="joint")).solve(Level.P3p, x0, np.full(6, ps[0]), np.full(2, ps[1]))
+    red = P4Problem(_data(arm_d, 4e-4, formulation="reduced")).solve(Level.P3p, x0, np.full(6, ps[0]), np.full(2, ps[1]))
+    assert joint.status is SolverStatus.OPTIMAL and red.status is SolverStatus.OPTIMAL
+    assert joint.objective == pytest.approx(red.objective, rel=1e-6)
+    np.testing.assert_allclose(joint.ubar, red.ubar, atol=1e-4 * 0.124)
+    KXK = np.einsum("imn,inp,iqp->imq", joint.K[1:], joint.X[1:-1], joint.K[1:])
+    assert np.max(np.abs(joint.U[1:] - KXK)) < 1e-6 * np.max(joint.U[1:])
+    np.testing.assert_array_less(-1e-8 * np.max(joint.U[1:]), joint.U[1:, 0, 0] - KXK[:, 0, 0])  # Sigma >= 0
+
+
+def test_joint_formulation_has_half_the_cone_rows(arm_d: LTISystem) -> None:
+    """What makes "joint" faster: its covariance cones are n x n (10 rows) instead of 2n x 2n
+    (36 rows); the input LMIs (n + m = 5, 15 rows) are shared. N = 20, all 19 gains free."""
+    rows = {}
+    for f in ("joint", "reduced"):
+        prob, _ = P4Problem(_data(arm_d, 4e-4, formulation=f)).level(Level.P3p)
+        data, _, _ = prob.get_problem_data("CLARABEL")
+        rows[f] = sum(k * (k + 1) // 2 for k in data["dims"].psd)
+    assert rows == {"joint": 19 * 10 + 19 * 15, "reduced": 19 * 36 + 19 * 15}
+
+
 def _double_integrator() -> LTISystem:
     A = np.array([[1.0, 0.1], [0.0, 1.0]])
     B = np.array([[0.005], [0.1]])
