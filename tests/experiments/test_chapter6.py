@@ -75,5 +75,6 @@ def test_shipped_mc_study_builds_the_sdp_controller_with_its_solver_options() ->
     ctrl = smpc_sdp_controller(params, model.system, study)
     assert ctrl.problem.interface == "direct"
     assert ctrl.problem.solver_options == {"equilibrate_enable": False}
+    assert ctrl.problem.data.formulation == "joint"  # the n x n covariance LMIs (smpc.sdp.p4), 2x faster
     with pytest.raises(ValidationError, match="^solver_options"):
         smpc_sdp_controller({**params, "solver_options": {"equilibrate": False}}, model.system, study)
