@@ -5,8 +5,9 @@ Cases (the arm of the shipped studies: one mode, Ts = 0.02 s, torque noise W = 4
 (a) LQR (Q = diag(50,1,1,1), R = 100, |tau| <= 0.214) + steady-state Kalman filter: the plain
     numpy loop (:func:`smpc.montecarlo.simulate_run`, the reference runner) against the JAX batched
     runner (vmap over runs, scan over time, jit once; float64). JAX is timed twice: the batched
-    simulation alone (inputs already drawn) and end to end (drawing every run's inputs from its
-    seed, as the engine does). Target >= 2e6 steps/s.
+    simulation alone (inputs already drawn, one batch of ``--jax-runs``) and end to end as the
+    engine's JAX runner computes (batches of ``_jax_chunk(runs)``, every run's inputs drawn from its
+    seed while the previous batch computes; without the store's file writes). Target >= 2e6 steps/s.
 (n) nominal MPC (N = 20, DAQP) as a solver-based reference: plain loop against the process pool
     (``workers`` processes, spawn, one compiled controller per worker; start-up included).
 (b) the offline-tightened QP SMPC (chapter 6 weights, probabilities and noise): the plain loop
@@ -140,20 +141,36 @@ def main(argv: list[str] | None = None) -> int:
             batched_linear_loop(*mats, law, X0, W, V, ref=loop.reference, L=L, xprior0=xp)
             return R * args.steps
 
+        from smpc.montecarlo.engine import _groups, _jax_chunk, _padded_inputs
+        from smpc.montecarlo.jax_runner import collect_linear_loop, dispatch_linear_loop
+
+        chunk = _jax_chunk(R)
+        # compile for the engine's batch size outside the clock, as the first call above
+        batched_linear_loop(*mats, law, *_padded_inputs(study, 0, [0], chunk, n, q, p), ref=loop.reference, L=L,
+                            xprior0=xp)
+
         def jax_e2e() -> int:
-            rs = [draw_run_inputs(study, i, run_seed(study.seed, i), n, q, p) for i in range(R)]
-            batched_linear_loop(*mats, law, *(np.stack([getattr(r, k) for r in rs]) for k in ("x0", "w", "v")),
-                                ref=loop.reference, L=L, xprior0=xp)
+            # the engine's JAX runner without its store: batches of _jax_chunk(R) runs, each batch's inputs
+            # drawn from the runs' seeds while the previous batch computes
+            prev = None
+            for g, idx in _groups(list(range(R)), chunk):
+                pend = dispatch_linear_loop(*mats, law, *_padded_inputs(study, g, idx, chunk, n, q, p),
+                                            ref=loop.reference, L=L, xprior0=xp)
+                if prev is not None:
+                    collect_linear_loop(prev)
+                prev = pend
+            collect_linear_loop(prev)
             return R * args.steps
 
         jb, jm, _ = _repeat(jax_only, args.repeats)
         eb, em, _ = _repeat(jax_e2e, args.repeats)
         print(f"(a) JAX batched (sim only): best {jb:11.4g} steps/s, median {jm:11.4g}  ({R} runs; first call incl. "
               f"compile {compile_s:.2f} s)  ratio {jb / pb:8.1f}x  target 2e6: {'met' if jb >= 2e6 else 'NOT met'}")
-        print(f"(a) JAX end to end        : best {eb:11.4g} steps/s, median {em:11.4g}  (drawing inputs from seeds)  "
-              f"ratio {eb / pb:8.1f}x")
+        print(f"(a) JAX end to end        : best {eb:11.4g} steps/s, median {em:11.4g}  (drawing inputs from seeds, "
+              f"batches of {chunk}, pipelined as in the engine; no store)  ratio {eb / pb:8.1f}x  "
+              f"target 2e6: {'met' if eb >= 2e6 else 'NOT met'}")
         out["a"] = {"plain_best": pb, "plain_median": pm, "jax_best": jb, "jax_median": jm, "jax_e2e_best": eb,
-                    "jax_e2e_median": em, "jax_compile_s": compile_s, "ratio_jax_plain": jb / pb,
+                    "jax_e2e_median": em, "jax_e2e_chunk": chunk, "jax_compile_s": compile_s, "ratio_jax_plain": jb / pb,
                     "ratio_jax_e2e_plain": eb / pb, "jax_runs": R, "plain_runs": args.plain_runs}
 
     # ---------------------------------------------------------------- (n) nominal MPC

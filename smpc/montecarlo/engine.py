@@ -7,10 +7,10 @@ Runners (``runner=``)
 ``jax``
     :mod:`smpc.montecarlo.jax_runner`, for fixed-computation controllers (a saturated linear law,
     e.g. LQR, with a steady-state Kalman filter or the true state) on a linear plant. Runs are
-    simulated in batches of ``chunk_size`` runs (default 256, a constant: run ``i`` is always in batch
-    ``i // chunk_size``, padded, so that resumed or extended studies with the same chunk size are
-    bit-identical) and each batch's runs are
-    stored as it ends.
+    simulated in batches of ``chunk_size`` runs (default: :func:`_jax_chunk`, 256 to 2048, fixed when
+    the study is created; run ``i`` is always in batch ``i // chunk_size``, padded, so that resumed or
+    extended studies are bit-identical), pipelined (a batch computes while the next one's inputs
+    are drawn), and each batch's runs are stored as it ends.
 ``batch``
     :mod:`smpc.montecarlo.batch`, for memoryless controllers that answer many states in one call
     (``controller.batch_policy()``, e.g. the compiled offline-tightened QP SMPC) on a linear plant:
@@ -83,10 +83,19 @@ from smpc.workers import single_thread_workers
 __all__ = ["RUNNERS", "ResolvedStudy", "StudyOutcome", "resolve_study", "run_study", "assemble", "default_versions"]
 
 RUNNERS = ("auto", "serial", "jax", "batch", "process", "dask")
-JAX_CHUNK = 256  #: default runs per JAX batch (a constant, see the module docstring)
+JAX_CHUNK = 256  #: smallest default runs per JAX batch (see :func:`_jax_chunk`)
+JAX_CHUNK_MAX = 2048  #: largest default runs per JAX batch
 BATCH_CHUNK = 256  #: largest default group of the ``batch`` runner (see :func:`_batch_chunk`)
 #: group sizes of studies whose study.json predates the recorded ``chunk_sizes``
 _LEGACY_CHUNKS = {"jax": 256, "batch": 64}
+
+
+def _jax_chunk(runs: int) -> int:
+    """Default JAX batch size of a new study: XLA's time per step falls with the batch (on 2 cores,
+    arm LQR + Kalman: 3.8e6 steps/s at 256 runs, 6.8e6 at 2048), and four batches or more let the
+    engine draw one batch's inputs while the previous one runs. 256 up to 1024 runs, then
+    ``runs / 4`` up to 2048. Fixed when the study is created (study.json ``chunk_sizes``)."""
+    return int(min(JAX_CHUNK_MAX, max(JAX_CHUNK, math.ceil(runs / 4))))
 
 
 def _batch_chunk(runs: int, workers: int) -> int:
@@ -318,7 +327,7 @@ def _serial(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: S
 
 
 def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: StudyStore, bar: Any, chunk: int) -> None:
-    from smpc.montecarlo.jax_runner import batched_linear_loop
+    from smpc.montecarlo.jax_runner import collect_linear_loop, dispatch_linear_loop
 
     study = resolved.study
     s = loop.model.system
@@ -328,13 +337,9 @@ def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: Stud
     L, xprior0 = _filter_gain(loop)
     A, B, C, F = (np.asarray(M) for M in (s.A, s.B, s.C, s.F))
     K = study.steps
-    # XLA's results depend (at rounding level) on the batch size, not on the other rows' values:
-    # run i is always computed in batch i // chunk, at row i % chunk, of a batch padded to `chunk`
-    # rows, so a resumed or extended study reproduces an uninterrupted one bit for bit.
-    for g, idx in _groups(todo, chunk):
-        X0, W, V = _padded_inputs(study, g, idx, chunk, n, q, p)
-        t0 = time.perf_counter()
-        out = batched_linear_loop(A, B, C, F, law, X0, W, V, ref=loop.reference, L=L, xprior0=xprior0)
+
+    def finish(g: int, idx: list[int], pending: Any, t0: float) -> None:
+        out = collect_linear_loop(pending)
         per_step = (time.perf_counter() - t0) / (len(idx) * K)
         YT = out["x"] @ C.T
         recs = []
@@ -345,6 +350,22 @@ def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: Stud
                                   False, "").arrays())
         store.write_runs(loop.name, recs)
         bar.update(len(idx))
+
+    # XLA's results depend (at rounding level) on the batch size, not on the other rows' values:
+    # run i is always computed in batch i // chunk, at row i % chunk, of a batch padded to `chunk`
+    # rows, so a resumed or extended study reproduces an uninterrupted one bit for bit.
+    # Pipelined: group g is dispatched (JAX returns at once and computes on its own threads), then
+    # group g - 1 is collected and stored and group g + 1's inputs are drawn while g runs.
+    prev: tuple[int, list[int], Any, float] | None = None
+    for g, idx in _groups(todo, chunk):
+        X0, W, V = _padded_inputs(study, g, idx, chunk, n, q, p)
+        t0 = time.perf_counter()
+        pending = dispatch_linear_loop(A, B, C, F, law, X0, W, V, ref=loop.reference, L=L, xprior0=xprior0)
+        if prev is not None:
+            finish(*prev)
+        prev = (g, list(idx), pending, t0)
+    if prev is not None:
+        finish(*prev)
 
 
 def _batch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,
@@ -697,7 +718,7 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
     # grouping, hence its results bit for bit), else the defaults for a new study
     old = store.previous_meta()
     if old is None:
-        chunks = {"jax": JAX_CHUNK, "batch": _batch_chunk(study.runs, workers or 1)}
+        chunks = {"jax": _jax_chunk(study.runs), "batch": _batch_chunk(study.runs, workers or 1)}
     else:
         chunks = dict(old.get("chunk_sizes", _LEGACY_CHUNKS))
     if chunk_size is not None:

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from smpc.montecarlo.registry import LinearFeedback
 
-__all__ = ["jax_available", "batched_linear_loop"]
+__all__ = ["jax_available", "batched_linear_loop", "collect_linear_loop", "dispatch_linear_loop"]
 
 
 def jax_available() -> bool:
@@ -67,6 +67,34 @@ def _compiled(kalman: bool) -> Any:
     return jax.jit(batched)
 
 
+def dispatch_linear_loop(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.float64],
+                         F: NDArray[np.float64], law: LinearFeedback, X0: NDArray[np.float64], W: NDArray[np.float64],
+                         V: NDArray[np.float64], *, ref: NDArray[np.float64] | None = None,
+                         L: NDArray[np.float64] | None = None,
+                         xprior0: NDArray[np.float64] | None = None) -> tuple[Any, Any, Any, Any]:
+    """Start the simulation of :func:`batched_linear_loop` and return at once (JAX's asynchronous
+    dispatch): the device arrays ``(X, U, XH, Y)``, still being computed, for :func:`collect_linear_loop`.
+    The caller may do other work meanwhile (the engine draws the next group's inputs); the
+    computation and its result are those of :func:`batched_linear_loop`."""
+    import jax.numpy as jnp
+
+    fn = _compiled(L is not None)
+    n = A.shape[0]
+    p = C.shape[0]
+    args = [jnp.asarray(a, dtype=jnp.float64) for a in (X0, W, V, A, B, C, F, law.K, law.u0, law.u_min, law.u_max)]
+    args.append(jnp.asarray(np.zeros(n) if ref is None else ref, dtype=jnp.float64))
+    args.append(jnp.asarray(np.zeros((n, p)) if L is None else L, dtype=jnp.float64))
+    args.append(jnp.asarray(np.zeros(n) if xprior0 is None else xprior0, dtype=jnp.float64))
+    return fn(*args)
+
+
+def collect_linear_loop(pending: tuple[Any, Any, Any, Any]) -> dict[str, NDArray[np.float64]]:
+    """Wait for a :func:`dispatch_linear_loop` and return its arrays as numpy (see :func:`batched_linear_loop`)."""
+    X, U, XH, Y = pending
+    X.block_until_ready()
+    return {"x": np.asarray(X), "u": np.asarray(U), "x_hat": np.asarray(XH), "y": np.asarray(Y)}
+
+
 def batched_linear_loop(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.float64], F: NDArray[np.float64],
                         law: LinearFeedback, X0: NDArray[np.float64], W: NDArray[np.float64], V: NDArray[np.float64], *,
                         ref: NDArray[np.float64] | None = None, L: NDArray[np.float64] | None = None,
@@ -96,15 +124,4 @@ def batched_linear_loop(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArr
     dict
         ``x`` (R, K+1, n), ``u`` (R, K, m), ``x_hat`` (R, K, n), ``y`` (R, K, p) as numpy arrays.
     """
-    import jax.numpy as jnp
-
-    fn = _compiled(L is not None)
-    n = A.shape[0]
-    p = C.shape[0]
-    args = [jnp.asarray(a, dtype=jnp.float64) for a in (X0, W, V, A, B, C, F, law.K, law.u0, law.u_min, law.u_max)]
-    args.append(jnp.asarray(np.zeros(n) if ref is None else ref, dtype=jnp.float64))
-    args.append(jnp.asarray(np.zeros((n, p)) if L is None else L, dtype=jnp.float64))
-    args.append(jnp.asarray(np.zeros(n) if xprior0 is None else xprior0, dtype=jnp.float64))
-    X, U, XH, Y = fn(*args)
-    X.block_until_ready()
-    return {"x": np.asarray(X), "u": np.asarray(U), "x_hat": np.asarray(XH), "y": np.asarray(Y)}
+    return collect_linear_loop(dispatch_linear_loop(A, B, C, F, law, X0, W, V, ref=ref, L=L, xprior0=xprior0))

@@ -33,6 +33,26 @@ def test_jax_batched_equals_plain_loop(tmp_path, estimator: str) -> None:
     assert np.array_equal(ra["lqr/violated"], rb["lqr/violated"])
 
 
+def test_pipelined_jax_batches_equal_one_batch_and_the_plain_loop(tmp_path) -> None:
+    # 7 runs in batches of 3 (the last one padded): the engine dispatches batch g and draws batch g + 1's
+    # inputs while g computes; every run must still get its own inputs and rows (plain loop to 1e-10),
+    # and the new-study default batch size follows _jax_chunk (recorded in study.json)
+    import json
+
+    from smpc.montecarlo.engine import JAX_CHUNK, JAX_CHUNK_MAX, _jax_chunk
+
+    study = arm_study(runs=7, steps=60, estimator="kalman")
+    a = run_study(study, tmp_path / "loop", runner="serial", progress=False)
+    b = run_study(study, tmp_path / "jax3", runner="jax", chunk_size=3, progress=False)
+    ra, rb = _load(a.results_path), _load(b.results_path)
+    for k in TRAJ:
+        assert np.max(np.abs(ra[f"lqr/{k}"] - rb[f"lqr/{k}"])) <= 1e-10, k
+    assert len({float(v) for v in rb["lqr/x"][:, -1, 0]}) == 7  # seven different runs, none repeated
+    meta = json.loads((tmp_path / "jax3" / "study.json").read_text())
+    assert meta["chunk_sizes"]["jax"] == 3
+    assert [_jax_chunk(r) for r in (7, 1024, 1025, 4000, 10**6)] == [JAX_CHUNK, 256, 257, 1000, JAX_CHUNK_MAX]
+
+
 def test_process_pool_is_bit_identical_to_serial_and_records_failures(tmp_path) -> None:
     # a controller that is not a fixed law (runs in the plain loop) and fails in run 2
     ctrl = [{"name": "fail", "kind": "tests.smpc.montecarlo.helpers:failing_lqr",
