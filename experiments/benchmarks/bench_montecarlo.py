@@ -16,8 +16,10 @@ Cases (the arm of the shipped studies: one mode, Ts = 0.02 s, torque noise W = 4
     step for a group of runs) with 1 and ``--workers`` workers, end to end (the C ladder releases the
     GIL, so the workers are threads of one process, each with its own copy of the library). Target
     >= 1e5 steps/s.
-(c) the SDP SMPC via Algorithm 1: the plain loop against the process pool. Target: 100 runs x 250
-    steps in < 15 min.
+(c) the SDP SMPC via Algorithm 1: the plain loop against the process pool, timed on ``workers`` and
+    ``3 workers`` runs to separate its start-up from its time per run. Target: 100 runs x 250 steps in
+    < 15 min (projected: start-up + 100 runs; ``smpc mc run chapter6 --runs 100 --workers 2`` is the
+    real thing).
     Parameters come from the ``chapter6`` study unless ``--qp-params`` / ``--sdp-params`` (JSON) are
     given; a case whose controller kind is not registered is skipped with a message.
 
@@ -275,12 +277,22 @@ def main(argv: list[str] | None = None) -> int:
     else:
         rc = args.sdp_runs
         c1 = plain_rate(study_for(args.sdp_kind, sp, rc), rc)
-        cp_ = engine_rate(study_for(args.sdp_kind, sp, max(rc, args.workers)), max(rc, args.workers), runner="process",
-                          workers=args.workers)
-        print(f"(c) SDP SMPC (Algorithm 1): plain loop {c1:11.4g} steps/s; process pool x{args.workers} {cp_:11.4g} "
-              f"steps/s  ratio {cp_ / c1:5.2f}x")
-        print(f"    100 runs x 250 steps would take about {25000 / cp_ / 60:.1f} min (target < 15 min)")
-        out["c"] = {"plain": c1, "engine": cp_, "workers": args.workers, "runs": rc}
+        # the pool twice (w and 3w runs): its start-up (spawn, imports, one cvxpy compilation per worker
+        # and level) and its time per run, so that the 100-run projection counts the start-up once
+        w = max(1, args.workers)
+        r1, r2 = w, 3 * w
+        t1 = r1 * args.steps / engine_rate(study_for(args.sdp_kind, sp, r1), r1, runner="process", workers=w)
+        t2 = r2 * args.steps / engine_rate(study_for(args.sdp_kind, sp, r2), r2, runner="process", workers=w)
+        per_run = max(1e-9, (t2 - t1) / (r2 - r1))
+        start = max(0.0, t1 - r1 * per_run)
+        cp_ = args.steps / per_run
+        proj = start + 100 * per_run
+        print(f"(c) SDP SMPC (Algorithm 1): plain loop {c1:11.4g} steps/s; process pool x{w} {cp_:11.4g} steps/s "
+              f"once started (start-up {start:.1f} s; {r1} and {r2} runs: {t1:.1f} s, {t2:.1f} s)  ratio {cp_ / c1:5.2f}x")
+        print(f"    100 runs x {args.steps} steps: about {proj / 60:.1f} min (start-up + 100 runs; target < 15 min: "
+              f"{'met' if proj < 900 else 'NOT met'})")
+        out["c"] = {"plain": c1, "engine": cp_, "startup_s": start, "projected_100_runs_s": proj, "workers": w,
+                    "runs": rc, "pool_runs": [r1, r2], "pool_s": [t1, t2]}
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0
