@@ -42,8 +42,9 @@ chance constraints, which both favour a smaller ``U``; so at the optimum of ``"r
 ``U(i) = K X K'``, a point feasible for ``"joint"`` with the same cost. The optimal values are
 equal and the optimum of ``"joint"`` has ``U = K X K'`` (tested: the two agree, and agree with
 ``"thesis"``). The n x n cones instead of 2n x 2n halve the PSD rows (969 -> 475 on the
-chapter 6 example, N = 20, n = 4) and the solver's work per iteration; measured there, 59 ms vs
-129 ms per solve (20.9 vs 24.5 interior-point iterations, ``experiments/benchmarks/bench_sdp.py``).
+chapter 6 example, N = 20, n = 4) and the solver's work per iteration; measured there
+(``experiments/benchmarks/bench_sdp.py --steps 30``, Clarabel without equilibration), 59 ms vs
+121 ms median per solve, 21.4 vs 24.3 interior-point iterations.
 
 Numerics
 --------
