@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
 
-__all__ = ["settling_time", "overshoot", "peak_abs", "violation_fraction", "violation_time_fraction"]
+__all__ = ["settling_time", "settling_times", "overshoot", "peak_abs", "violation_fraction", "violation_time_fraction"]
 
 
 def _pair(t: ArrayLike, y: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -56,6 +56,42 @@ def settling_time(t: ArrayLike, y: ArrayLike, target: float, *, start: float | N
         return 0.0
     last = int(np.flatnonzero(outside)[-1])
     return float(t[last + 1] - t[0])
+
+
+
+def settling_times(t: ArrayLike, Y: ArrayLike, target: float, *, band: float = 0.02) -> NDArray[np.float64]:
+    """:func:`settling_time` of every row of ``Y`` at once (start = each row's first value).
+
+    Parameters
+    ----------
+    t : (K,) array
+        Times, strictly increasing [s].
+    Y : (R, K) array
+        One trajectory per row.
+    target : float
+    band : float
+
+    Returns
+    -------
+    (R,) array
+        As :func:`settling_time` row by row (the same comparisons and the same ``t[last + 1] - t[0]``),
+        with ``nan`` where it raises (a zero step ``target == y(0)``).
+    """
+    t = np.asarray(t, dtype=float).reshape(-1)
+    Y = np.asarray(Y, dtype=float)
+    if Y.ndim != 2 or Y.shape[1] != t.size:
+        raise ValidationError("Y", f"expected an (R, {t.size}) array (one row per trajectory), got shape {Y.shape}")
+    if t.size < 2 or np.any(np.diff(t) <= 0):
+        raise ValidationError("t", "expected at least 2 strictly increasing times")
+    tol = band * np.abs(target - Y[:, 0])
+    outside = np.abs(Y - target) > tol[:, None]
+    K = t.size
+    # index of the last sample outside the band (-1: none)
+    last = K - 1 - np.argmax(outside[:, ::-1], axis=1)
+    last = np.where(outside.any(axis=1), last, -1)
+    out = np.where(last < 0, 0.0, t[np.clip(last + 1, 0, K - 1)] - t[0])
+    out = np.where(outside[:, -1], np.inf, out)
+    return np.where(tol <= 0, np.nan, out)  # settling_time raises exactly there (a NaN tol does not)
 
 
 def overshoot(y: ArrayLike, target: float, start: float) -> float:

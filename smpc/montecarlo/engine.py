@@ -67,7 +67,7 @@ from tqdm.auto import tqdm
 
 from smpc.controllers import SolverStatus
 from smpc.errors import ValidationError
-from smpc.metrics import settling_time
+from smpc.metrics import settling_times
 from smpc.montecarlo.batch import batch_policy_of, batched_policy_loop
 from smpc.montecarlo.builtins import linear_feedback_of
 from smpc.montecarlo.config import Study
@@ -775,16 +775,14 @@ def _signal(c: Any, x: NDArray[np.float64], u: NDArray[np.float64], yt: NDArray[
 
 
 def _settling(study: Study, x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """(R,) settling times [s] of the valid runs' settling signal (:func:`smpc.metrics.settling_times`)."""
     ms = study.metrics
     idx = ms.settling_index
     target = 0.0 if study.reference is None else float(study.reference[idx])
     t = study.Ts * np.arange(study.steps + 1)
     out = np.full(x.shape[0], np.nan)
-    for r in np.flatnonzero(valid):
-        try:
-            out[r] = settling_time(t, x[r, :, idx], target, band=ms.settling_band)
-        except ValidationError:
-            out[r] = np.nan
+    if np.any(valid):
+        out[valid] = settling_times(t, x[valid, :, idx], target, band=ms.settling_band)
     return out
 
 
@@ -833,10 +831,8 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
     ref = np.zeros(model.system.n_states) if study.reference is None else np.array(study.reference)
     for ci, ctrl in enumerate(study.controllers):
         name = ctrl.name
-        runs = store.read_runs(name, range(R))
-        stack = {k: np.stack([r[k] for r in runs]) for k in ("x", "u", "x_hat", "y", "y_true", "status", "exit_code",
-                                                             "solve_time_s", "failed")}
-        errors = np.array([str(r["error"]) for r in runs])
+        stack = store.read_stacked(name, R)
+        errors = np.array([str(e) for e in stack["error"]])
         x, u, yt = stack["x"], stack["u"], stack["y_true"]
         failed = stack["failed"].astype(bool)
         valid = ~failed

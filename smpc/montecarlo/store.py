@@ -238,6 +238,63 @@ class StudyStore:
                     out[int(i)] = f
         return out
 
+    def read_stacked(self, controller: str, runs: int) -> dict[str, NDArray[Any]]:
+        """Runs ``0..runs-1`` stacked field by field (what ``np.stack`` of :meth:`read_runs` gives, with
+        the same values, order and dtypes), each file opened once and without per-run copies: the
+        study's assembly reads every run, and for 8192 short runs the per-run path took 2 s.
+
+        A run file takes precedence over a pack holding the same run (as in :meth:`read_runs`).
+        String fields (``error``) are returned as they are stored; callers convert them with ``str``.
+
+        Raises
+        ------
+        FileNotFoundError
+            A run in ``0..runs-1`` is not stored.
+        """
+        d = self.run_dir(controller)
+        blocks: list[tuple[NDArray[np.intp], dict[str, NDArray[Any]]]] = []
+        have = np.zeros(runs, dtype=bool)
+        files: list[tuple[int, Path]] = []
+        packs: list[Path] = []
+        if d.is_dir():
+            for e in os.scandir(d):
+                name = e.name
+                if name.startswith("run_") and name.endswith(".npz"):
+                    try:
+                        files.append((int(name[4:-4]), Path(e.path)))
+                    except ValueError:
+                        continue
+                elif name.startswith("pack_") and name.endswith(".npz"):
+                    packs.append(Path(e.path))
+        for i, f in sorted(files):
+            if 0 <= i < runs:
+                with np.load(f, allow_pickle=False) as z:
+                    blocks.append((np.array([i], dtype=np.intp), {k: z[k][None] for k in z.files}))
+                have[i] = True
+        for f in sorted(packs):
+            with np.load(f, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+            idx = data["index"].astype(np.intp).reshape(-1)
+            keep = (idx >= 0) & (idx < runs)
+            keep[keep] = ~have[idx[keep]]  # run files win
+            if np.any(keep):
+                blocks.append((idx[keep], {k: v[keep] for k, v in data.items()}))
+                have[idx[keep]] = True
+        if not np.all(have):
+            i = int(np.flatnonzero(~have)[0])
+            raise FileNotFoundError(f"run {i} of {controller!r} is not stored in {d}")
+        out: dict[str, NDArray[Any]] = {}
+        if not blocks:
+            return out
+        for k in blocks[0][1]:
+            parts = [b[k] for _, b in blocks]
+            dtype = np.result_type(*[p.dtype for p in parts])
+            arr = np.empty((runs, *parts[0].shape[1:]), dtype=dtype)
+            for (idx, _), part in zip(blocks, parts):
+                arr[idx] = part
+            out[k] = arr
+        return out
+
     def read_run(self, controller: str, index: int) -> dict[str, NDArray[Any]]:
         """One stored run (from its run file or its pack)."""
         (run,) = self.read_runs(controller, [index])
@@ -248,11 +305,13 @@ class StudyStore:
         idx = [int(i) for i in indices]
         packs = self._packs(controller)
         got: dict[int, dict[str, NDArray[Any]]] = {}
-        for f in sorted({packs[i] for i in idx if i in packs and not self.run_path(controller, i).exists()}):
+        from_packs = {i for i in idx if i in packs and not self.run_path(controller, i).exists()}  # run files win
+        for f in sorted({packs[i] for i in from_packs}):
             with np.load(f, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
             for j, i in enumerate(data["index"].tolist()):
-                got[int(i)] = {k: v[j].copy() if v.ndim > 1 else np.array(v[j]) for k, v in data.items()}
+                if int(i) in from_packs:
+                    got[int(i)] = {k: v[j].copy() if v.ndim > 1 else np.array(v[j]) for k, v in data.items()}
         out = []
         for i in idx:
             if i in got:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from smpc.errors import ValidationError
-from smpc.metrics import overshoot, peak_abs, settling_time, violation_fraction, violation_time_fraction
+from smpc.metrics import overshoot, peak_abs, settling_time, settling_times, violation_fraction, violation_time_fraction
 
 
 def test_settling_time_first_order() -> None:
@@ -44,3 +44,26 @@ def test_errors_name_the_argument() -> None:
         violation_time_fraction([0, 0], [1, 1], 0.5)
     with pytest.raises(ValidationError, match="^target"):
         overshoot([0, 1], 0.0, 0.0)
+
+
+def test_settling_times_equal_settling_time_row_by_row() -> None:
+    """The vectorised form the Monte Carlo assembly uses: the same float as settling_time for every
+    row (first-order responses with noise), and the edge cases: always inside (0), ending outside
+    (inf), a zero step (settling_time raises: nan), a NaN start (settling_time: 0)."""
+    rng = np.random.default_rng(2)
+    t = 0.02 * np.arange(251)
+    Y = -1.0 * np.exp(-t / rng.uniform(0.1, 2.0, (64, 1))) + rng.normal(0, 0.01, (64, t.size))
+    Y[0] = 0.001 * np.sin(t) - 1.0  # ends outside the 2 % band of 0
+    Y[1] = 0.0  # zero step
+    Y[2, 0] = np.nan
+    Y[3] = np.linspace(-1.0, 0.0, t.size) ** 3  # inside only at the very end
+    got = settling_times(t, Y, 0.0)
+    for r in range(Y.shape[0]):
+        try:
+            want = settling_time(t, Y[r], 0.0)
+        except ValidationError:
+            want = np.nan
+        assert (np.isnan(got[r]) and np.isnan(want)) or got[r] == want, r
+    assert got[0] == np.inf and np.isnan(got[1]) and got[2] == 0.0 and 0 < got[3] < t[-1]
+    with pytest.raises(ValidationError, match="^Y"):
+        settling_times(t, Y[:, :10], 0.0)

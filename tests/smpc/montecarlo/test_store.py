@@ -122,6 +122,35 @@ def test_packs_read_back_exactly_and_mix_with_run_files(tmp_path) -> None:
         st.read_runs("c", [3])
 
 
+def test_read_stacked_equals_stacking_the_runs(tmp_path) -> None:
+    """read_stacked (the assembly's reader: each file opened once) gives what np.stack of read_runs
+    gives, field by field, byte for byte and with the same dtypes: packs and run files mixed, a run
+    stored both ways (the run file wins, as in read_runs), runs beyond the requested range ignored."""
+    from smpc.montecarlo.store import StudyStore
+
+    rng = np.random.default_rng(5)
+
+    def run(i: int, err: str = "") -> dict[str, np.ndarray]:
+        return {"x": rng.normal(size=(6, 2)), "status": rng.integers(0, 5, 5).astype(np.int8),
+                "failed": np.array(bool(err)), "error": np.array(err), "index": np.array(i)}
+
+    st = StudyStore(tmp_path)
+    st.write_runs("c", [run(i, "SolverError: a long message" if i == 1 else "") for i in (0, 1, 2)])
+    st.write_runs("c", [run(i) for i in (3, 4, 5, 6)])
+    st.write_runs("c", [run(4, "RuntimeError: again")])  # run 4 also as a run file: that one wins
+    st.write_runs("c", [run(7)])
+    got = st.read_stacked("c", 7)  # run 7 stored but not asked for
+    want_runs = st.read_runs("c", range(7))
+    assert set(got) == set(want_runs[0])
+    for k in got:
+        want = np.stack([r[k] for r in want_runs])
+        assert got[k].dtype == want.dtype and got[k].shape == want.shape, k
+        assert got[k].tobytes() == want.tobytes(), k
+    assert [str(e) for e in got["error"]] == ["", "SolverError: a long message", "", "", "RuntimeError: again", "", ""]
+    with pytest.raises(FileNotFoundError, match="run 8"):
+        st.read_stacked("c", 9)
+
+
 def test_batch_runner_packs_extend_to_the_uninterrupted_results(tmp_path) -> None:
     """Half a study by the batch runner (packs; run 2 alone in its half-filled group), then extended to
     all runs (run 3 joins group 1 in a second pack): byte-identical results to one uninterrupted run."""
