@@ -243,7 +243,8 @@ class StudyStore:
         the same values, order and dtypes), each file opened once and without per-run copies: the
         study's assembly reads every run, and for 8192 short runs the per-run path took 2 s.
 
-        A run file takes precedence over a pack holding the same run (as in :meth:`read_runs`).
+        A run file takes precedence over a pack holding the same run, and of two packs the later one
+        in name order (as in :meth:`read_runs`).
         String fields (``error``) are returned as they are stored; callers convert them with ``str``.
 
         Raises
@@ -271,7 +272,7 @@ class StudyStore:
                 with np.load(f, allow_pickle=False) as z:
                     blocks.append((np.array([i], dtype=np.intp), {k: z[k][None] for k in z.files}))
                 have[i] = True
-        for f in sorted(packs):
+        for f in sorted(packs, reverse=True):  # of two packs holding a run, the later one wins (as in _packs)
             with np.load(f, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
             idx = data["index"].astype(np.intp).reshape(-1)

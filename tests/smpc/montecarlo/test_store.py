@@ -125,7 +125,8 @@ def test_packs_read_back_exactly_and_mix_with_run_files(tmp_path) -> None:
 def test_read_stacked_equals_stacking_the_runs(tmp_path) -> None:
     """read_stacked (the assembly's reader: each file opened once) gives what np.stack of read_runs
     gives, field by field, byte for byte and with the same dtypes: packs and run files mixed, a run
-    stored both ways (the run file wins, as in read_runs), runs beyond the requested range ignored."""
+    stored both ways (the run file wins, as in read_runs), runs in two packs (the later pack wins), runs
+    beyond the requested range ignored."""
     from smpc.montecarlo.store import StudyStore
 
     rng = np.random.default_rng(5)
@@ -138,6 +139,7 @@ def test_read_stacked_equals_stacking_the_runs(tmp_path) -> None:
     st.write_runs("c", [run(i, "SolverError: a long message" if i == 1 else "") for i in (0, 1, 2)])
     st.write_runs("c", [run(i) for i in (3, 4, 5, 6)])
     st.write_runs("c", [run(4, "RuntimeError: again")])  # run 4 also as a run file: that one wins
+    st.write_runs("c", [run(i) for i in (5, 6)])  # runs 5, 6 in a second, later pack: that one wins
     st.write_runs("c", [run(7)])
     got = st.read_stacked("c", 7)  # run 7 stored but not asked for
     want_runs = st.read_runs("c", range(7))
