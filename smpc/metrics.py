@@ -46,21 +46,15 @@ def settling_time(t: ArrayLike, y: ArrayLike, target: float, *, start: float | N
     """
     t, y = _pair(t, y)
     y0 = float(y[0]) if start is None else float(start)
-    tol = band * abs(target - y0)
-    if tol <= 0:
+    if band * abs(target - y0) <= 0:
         raise ValidationError("target", "the step size is zero: settling time undefined")
-    outside = np.abs(y - target) > tol
-    if outside[-1]:
-        return float("inf")
-    if not np.any(outside):
-        return 0.0
-    last = int(np.flatnonzero(outside)[-1])
-    return float(t[last + 1] - t[0])
+    return float(settling_times(t, y[None, :], target, band=band, start=[y0])[0])
 
 
 
-def settling_times(t: ArrayLike, Y: ArrayLike, target: float, *, band: float = 0.02) -> NDArray[np.float64]:
-    """:func:`settling_time` of every row of ``Y`` at once (start = each row's first value).
+def settling_times(t: ArrayLike, Y: ArrayLike, target: float, *, band: float = 0.02,
+                   start: ArrayLike | None = None) -> NDArray[np.float64]:
+    """:func:`settling_time` of every row of ``Y`` at once (the computation behind it).
 
     Parameters
     ----------
@@ -70,12 +64,14 @@ def settling_times(t: ArrayLike, Y: ArrayLike, target: float, *, band: float = 0
         One trajectory per row.
     target : float
     band : float
+    start : (R,) array, optional
+        Initial values defining each row's step size (default: each row's first value).
 
     Returns
     -------
     (R,) array
-        As :func:`settling_time` row by row (the same comparisons and the same ``t[last + 1] - t[0]``),
-        with ``nan`` where it raises (a zero step ``target == y(0)``).
+        Per row, the time from ``t[0]`` to the last exit from the band (0 if always inside, ``inf``
+        if the row ends outside), ``nan`` where :func:`settling_time` raises (a zero step).
     """
     t = np.asarray(t, dtype=float).reshape(-1)
     Y = np.asarray(Y, dtype=float)
@@ -83,7 +79,10 @@ def settling_times(t: ArrayLike, Y: ArrayLike, target: float, *, band: float = 0
         raise ValidationError("Y", f"expected an (R, {t.size}) array (one row per trajectory), got shape {Y.shape}")
     if t.size < 2 or np.any(np.diff(t) <= 0):
         raise ValidationError("t", "expected at least 2 strictly increasing times")
-    tol = band * np.abs(target - Y[:, 0])
+    y0 = Y[:, 0] if start is None else np.asarray(start, dtype=float).reshape(-1)
+    if y0.shape != (Y.shape[0],):
+        raise ValidationError("start", f"expected {Y.shape[0]} values (one per row), got {y0.size}")
+    tol = band * np.abs(target - y0)
     outside = np.abs(Y - target) > tol[:, None]
     K = t.size
     # index of the last sample outside the band (-1: none)

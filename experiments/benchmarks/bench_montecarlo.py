@@ -143,8 +143,7 @@ def main(argv: list[str] | None = None) -> int:
             batched_linear_loop(*mats, law, X0, W, V, ref=loop.reference, L=L, xprior0=xp)
             return R * args.steps
 
-        from smpc.montecarlo.engine import _groups, _jax_chunk, _padded_inputs
-        from smpc.montecarlo.jax_runner import collect_linear_loop, dispatch_linear_loop
+        from smpc.montecarlo.engine import _jax_batches, _jax_chunk, _padded_inputs
 
         chunk = _jax_chunk(R)
         # compile for the engine's batch size outside the clock, as the first call above
@@ -152,16 +151,10 @@ def main(argv: list[str] | None = None) -> int:
                             xprior0=xp)
 
         def jax_e2e() -> int:
-            # the engine's JAX runner without its store: batches of _jax_chunk(R) runs, each batch's inputs
-            # drawn from the runs' seeds while the previous batch computes
-            prev = None
-            for g, idx in _groups(list(range(R)), chunk):
-                pend = dispatch_linear_loop(*mats, law, *_padded_inputs(study, g, idx, chunk, n, q, p),
-                                            ref=loop.reference, L=L, xprior0=xp)
-                if prev is not None:
-                    collect_linear_loop(prev)
-                prev = pend
-            collect_linear_loop(prev)
+            # the engine's JAX runner (its pipelined batches of _jax_chunk(R) runs, each batch's inputs drawn
+            # from the runs' seeds while the previous batch computes) without its store
+            for _ in _jax_batches(res, loop, list(range(R)), chunk):
+                pass
             return R * args.steps
 
         jb, jm, _ = _repeat(jax_only, args.repeats)

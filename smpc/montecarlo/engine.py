@@ -59,7 +59,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -326,21 +326,46 @@ def _serial(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: S
         bar.update(1)
 
 
-def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: StudyStore, bar: Any, chunk: int) -> None:
+def _jax_batches(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int],
+                 chunk: int) -> Iterator[tuple[int, list[int], dict[str, NDArray[np.float64]], float]]:
+    """The JAX runner's batches of ``todo``, pipelined: ``(group, run indices, arrays, seconds per step)``.
+
+    Batch ``g`` is dispatched (JAX returns at once and computes on its own threads); while it runs,
+    the caller handles batch ``g - 1`` (the engine stores it) and batch ``g + 1``'s inputs are drawn.
+    XLA's results depend (at rounding level) on the batch size, not on the other rows' values: run
+    ``i`` is always computed in batch ``i // chunk``, at row ``i % chunk``, of a batch padded to
+    ``chunk`` rows, so a resumed or extended study reproduces an uninterrupted one bit for bit.
+    """
     from smpc.montecarlo.jax_runner import collect_linear_loop, dispatch_linear_loop
 
     study = resolved.study
     s = loop.model.system
-    n, m, p, q = _sizes(loop, study)
+    n, _, p, q = _sizes(loop, study)
     law = linear_feedback_of(loop.controller)
     assert law is not None
     L, xprior0 = _filter_gain(loop)
     A, B, C, F = (np.asarray(M) for M in (s.A, s.B, s.C, s.F))
-    K = study.steps
 
-    def finish(g: int, idx: list[int], pending: Any, t0: float) -> None:
+    def collect(g: int, idx: list[int], pending: Any, t0: float) -> tuple[int, list[int], dict[str, Any], float]:
         out = collect_linear_loop(pending)
-        per_step = (time.perf_counter() - t0) / (len(idx) * K)
+        return g, idx, out, (time.perf_counter() - t0) / (len(idx) * study.steps)
+
+    prev: tuple[int, list[int], Any, float] | None = None
+    for g, idx in _groups(todo, chunk):
+        X0, W, V = _padded_inputs(study, g, idx, chunk, n, q, p)
+        t0 = time.perf_counter()
+        pending = dispatch_linear_loop(A, B, C, F, law, X0, W, V, ref=loop.reference, L=L, xprior0=xprior0)
+        if prev is not None:
+            yield collect(*prev)
+        prev = (g, list(idx), pending, t0)
+    if prev is not None:
+        yield collect(*prev)
+
+
+def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: StudyStore, bar: Any, chunk: int) -> None:
+    K = resolved.study.steps
+    C = np.asarray(loop.model.system.C)
+    for g, idx, out, per_step in _jax_batches(resolved, loop, todo, chunk):
         YT = out["x"] @ C.T
         recs = []
         for i in idx:
@@ -350,22 +375,6 @@ def _jax(resolved: ResolvedStudy, loop: ClosedLoop, todo: list[int], store: Stud
                                   False, "").arrays())
         store.write_runs(loop.name, recs)
         bar.update(len(idx))
-
-    # XLA's results depend (at rounding level) on the batch size, not on the other rows' values:
-    # run i is always computed in batch i // chunk, at row i % chunk, of a batch padded to `chunk`
-    # rows, so a resumed or extended study reproduces an uninterrupted one bit for bit.
-    # Pipelined: group g is dispatched (JAX returns at once and computes on its own threads), then
-    # group g - 1 is collected and stored and group g + 1's inputs are drawn while g runs.
-    prev: tuple[int, list[int], Any, float] | None = None
-    for g, idx in _groups(todo, chunk):
-        X0, W, V = _padded_inputs(study, g, idx, chunk, n, q, p)
-        t0 = time.perf_counter()
-        pending = dispatch_linear_loop(A, B, C, F, law, X0, W, V, ref=loop.reference, L=L, xprior0=xprior0)
-        if prev is not None:
-            finish(*prev)
-        prev = (g, list(idx), pending, t0)
-    if prev is not None:
-        finish(*prev)
 
 
 def _batch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]], store: StudyStore,

@@ -517,7 +517,7 @@ class P4Problem:
             elif d.formulation == "joint":
                 AGB = A @ G[i].T @ B.T
                 M = X[i + 1] - FWFs - A @ X[i] @ A.T - AGB - AGB.T - B @ U[i] @ B.T
-                M = 0.5 * (M + M.T)
+                M = 0.5 * (M + M.T)  # symmetric as written (cvxpy constrains the symmetric part anyway)
             else:
                 M = cp.bmat([[X[i + 1] - FWFs, AXBG], [AXBG.T, X[i]]])
             cons.append(M >> 0)

@@ -46,10 +46,24 @@ def test_errors_name_the_argument() -> None:
         overshoot([0, 1], 0.0, 0.0)
 
 
+def _settling_reference(t: np.ndarray, y: np.ndarray, target: float, band: float = 0.02) -> float:
+    """The definition, sample by sample from the end: the last sample outside the band."""
+    tol = band * abs(target - y[0])
+    if tol <= 0:
+        return float("nan")
+    if abs(y[-1] - target) > tol:
+        return float("inf")
+    for k in range(len(y) - 2, -1, -1):
+        if abs(y[k] - target) > tol:
+            return float(t[k + 1] - t[0])
+    return 0.0
+
+
 def test_settling_times_equal_settling_time_row_by_row() -> None:
-    """The vectorised form the Monte Carlo assembly uses: the same float as settling_time for every
-    row (first-order responses with noise), and the edge cases: always inside (0), ending outside
-    (inf), a zero step (settling_time raises: nan), a NaN start (settling_time: 0)."""
+    """The vectorised form (behind settling_time, and the Monte Carlo assembly's): the same float as a
+    sample-by-sample reference for every row (first-order responses with noise) and as settling_time,
+    and the edge cases: always inside (0), ending outside (inf), a zero step (settling_time raises:
+    nan), a NaN start (0: no comparison with a NaN band is true)."""
     rng = np.random.default_rng(2)
     t = 0.02 * np.arange(251)
     Y = -1.0 * np.exp(-t / rng.uniform(0.1, 2.0, (64, 1))) + rng.normal(0, 0.01, (64, t.size))
@@ -59,11 +73,13 @@ def test_settling_times_equal_settling_time_row_by_row() -> None:
     Y[3] = np.linspace(-1.0, 0.0, t.size) ** 3  # inside only at the very end
     got = settling_times(t, Y, 0.0)
     for r in range(Y.shape[0]):
+        ref = _settling_reference(t, Y[r], 0.0)
         try:
-            want = settling_time(t, Y[r], 0.0)
+            one = settling_time(t, Y[r], 0.0)
         except ValidationError:
-            want = np.nan
-        assert (np.isnan(got[r]) and np.isnan(want)) or got[r] == want, r
+            one = np.nan
+        for want in (ref, one):
+            assert (np.isnan(got[r]) and np.isnan(want)) or got[r] == want, r
     assert got[0] == np.inf and np.isnan(got[1]) and got[2] == 0.0 and 0 < got[3] < t[-1]
     with pytest.raises(ValidationError, match="^Y"):
         settling_times(t, Y[:, :10], 0.0)
