@@ -394,40 +394,36 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
                         float(sse + q * math.log(n_tr)), nfev, time.perf_counter() - t0, tuple(te))
 
 
-def _improvements(loc: Localization, before: Sequence[Prediction], after: Sequence[Prediction], spec: Any,
-                  cfg: GapConfig) -> tuple[str, ...]:
-    """Flagged bands, regimes and channels whose held-out excess energy falls by ``improve_fraction``."""
-    out: list[str] = []
-    names = before[0].data.output_names
+def _flagged_energies(loc: Localization, preds: Sequence[Prediction], spec: Any) -> list[tuple[str, float]]:
+    """``(label, held-out excess energy)`` of what the localisation flagged, in report order: each
+    flagged band (``band NAME CHANNEL``), regime (``regime NAME``) and whitened channel (``channel
+    CH``, sorted); ``overall`` (the pooled gap) when only windows were flagged. :func:`_improvements`
+    compares two of these; the base's is computed once per localisation, not once per candidate."""
+    out: list[tuple[str, float]] = []
+    names = preds[0].data.output_names
     for f in loc.flagged("band"):
-        c = names.index(f.channel)
         band = (float(f.details["f_lo_hz"]), float(f.details["f_hi_hz"]))
-        b, _ = band_energy(before, band, c)
-        a, _ = band_energy(after, band, c)
-        if math.isfinite(b) and b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
-            out.append(f"band {f.name} {f.channel}")
+        out.append((f"band {f.name} {f.channel}", float(band_energy(preds, band, names.index(f.channel))[0])))
     regs = loc.flagged("regime")
     if regs:
-        rb = regime_energy(before, spec)
-        ra = regime_energy(after, spec)
-        for f in regs:
-            b, a = rb.get(f.name, (math.nan, 0))[0], ra.get(f.name, (math.nan, 0))[0]
-            if math.isfinite(b) and b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
-                out.append(f"regime {f.name}")
-    chans = {f.channel for f in loc.flagged() if f.kind in ("whiteness", "input_xcorr")}
+        re_ = regime_energy(preds, spec)
+        out += [(f"regime {f.name}", float(re_.get(f.name, (math.nan, 0))[0])) for f in regs]
+    chans = sorted({f.channel for f in loc.flagged() if f.kind in ("whiteness", "input_xcorr")})
     if chans:
-        gb, ga = _channel_gaps(before), _channel_gaps(after)
-    for ch in sorted(chans):
-        c = names.index(ch)
-        b, a = float(gb[c]), float(ga[c])
-        if b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
-            out.append(f"channel {ch}")
-    if not out and not (loc.flagged("band") or regs or chans):
-        # only windows were flagged: the overall gap stands for them
-        b, a = pooled_gap(before), pooled_gap(after)
-        if b > 1 and (b - a) / (b - 1) >= cfg.improve_fraction:
-            out.append("overall")
-    return tuple(out)
+        g = _channel_gaps(preds)
+        out += [(f"channel {ch}", float(g[names.index(ch)])) for ch in chans]
+    if not out:  # only windows were flagged: the overall gap stands for them
+        out.append(("overall", float(pooled_gap(preds))))
+    return out
+
+
+def _improvements(loc: Localization, before: list[tuple[str, float]], after: Sequence[Prediction], spec: Any,
+                  cfg: GapConfig) -> tuple[str, ...]:
+    """Flagged bands, regimes and channels (:func:`_flagged_energies` of the base, ``before``) whose
+    held-out excess energy falls by ``improve_fraction`` with ``after``."""
+    now = dict(_flagged_energies(loc, after, spec))
+    return tuple(label for label, b in before
+                 if math.isfinite(b) and b > 1 and (b - now[label]) / (b - 1) >= cfg.improve_fraction)
 
 
 def _channel_gaps(predictions: Sequence[Prediction]) -> NDArray[np.float64]:
@@ -511,13 +507,14 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     hints = library.hints(peak)
     channels_of = getattr(library, "effect_channels", lambda effect: None)
     material = _material_channels(loc, base_te, floor, cfg) if loc.significant else {}
+    base_energies = _flagged_energies(loc, base_te, library.regimes) if loc.significant else []
     fits: dict[str, CandidateFit] = {}
     ranked: list[RankedEffect] = []
     for eid in library.effect_ids:
         fam = library.family((eid,))
         fit = fit_candidate(fam, train, test, cfg, train_sigma=ts, test_sigma=vs, starts=fam.starts(hints), effects=(eid,))
         fits[eid] = fit
-        imp = _improvements(loc, base_te, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
+        imp = _improvements(loc, base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
         wins = fit.bic < bic_base
         shrink = 1.0 - fit.test_gap / gap_before if gap_before > 0 else 0.0
         acc = bool(loc.significant and fit.test_gap < gap_before and wins and imp)
@@ -570,6 +567,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                 loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **loc_kw)
                 if not loc_cur.significant:
                     break
+                cur_energies = _flagged_energies(loc_cur, list(cur_fit.test_predictions), library.regimes)
                 best_add: tuple[CandidateFit, str] | None = None
                 for eid in screened:
                     fam = library.family(current + (eid,))
@@ -582,7 +580,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                 if best_add is None:
                     break
                 fit, eid = best_add
-                imp = _improvements(loc_cur, list(cur_fit.test_predictions), fit.test_predictions, library.regimes, cfg)
+                imp = _improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
                 if not (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
                         and _closure(cur_fit.test_gap, fit.test_gap, floor) >= cfg.add_closure):
                     break
