@@ -8,7 +8,9 @@
 
 static double JT[SMPC_NV][SMPC_NV];
 static int jt_ready; /* JT holds this solve's J (every use of J follows a normal_in_J) */
-static double Rm[SMPC_NV][SMPC_NV];
+/* R of J'N = [R; 0], stored by columns: RT[j][i] = R(i, j) (upper triangular: i <= j), and 1 / R(j, j) */
+static double RT[SMPC_NV][SMPC_NV];
+static double rinv[SMPC_NV];
 static double dvec[SMPC_NV];
 static double zdir[SMPC_NV];
 static double rdir[SMPC_NV];
@@ -77,31 +79,38 @@ static double slack(int i, const double *z, const double *b) { return b[i] - row
  * its slack into *sp. The dense rows' slacks are accumulated block by block (8 rows in
  * registers, independent chains, only the block's nonzero columns); the singleton rows
  * (input boxes) directly. */
+/* two doubles: SSE2 on x86-64, NEON on aarch64, scalar code elsewhere (GCC/Clang vector extension) */
+typedef double smpc_v2 __attribute__((vector_size(16)));
+
+static inline smpc_v2 load2(const double *p)
+{
+    smpc_v2 v;
+    memcpy(&v, p, sizeof v); /* an unaligned load */
+    return v;
+}
+
 static void most_violated(const double *z, int *p, double *sp)
 {
     int best = -1;
     double worst = -SMPC_QP_TOL_FEAS;
     for (int bk = 0; bk < SMPC_NDP / 8; ++bk) {
         if (!blk_on[bk]) continue;
-        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0, s5 = 0.0, s6 = 0.0, s7 = 0.0;
+        smpc_v2 s0 = {0.0, 0.0}, s1 = {0.0, 0.0}, s2 = {0.0, 0.0}, s3 = {0.0, 0.0};
         const double *c = SMPC_DB[bk];
         for (int k = SMPC_BLK_LO[bk]; k < SMPC_BLK_HI[bk]; ++k) {
-            const double zk = z[k];
+            const smpc_v2 zv = {z[k], z[k]};
             const double *ck = c + 8 * k;
-            s0 += ck[0] * zk;
-            s1 += ck[1] * zk;
-            s2 += ck[2] * zk;
-            s3 += ck[3] * zk;
-            s4 += ck[4] * zk;
-            s5 += ck[5] * zk;
-            s6 += ck[6] * zk;
-            s7 += ck[7] * zk;
+            s0 += load2(ck) * zv;
+            s1 += load2(ck + 2) * zv;
+            s2 += load2(ck + 4) * zv;
+            s3 += load2(ck + 6) * zv;
         }
         const int j = 8 * bk;
-        const double acc[8] = {s0, s1, s2, s3, s4, s5, s6, s7};
-        for (int r = 0; r < 8; ++r) {
-            const double v = (bd[j + r] - acc[r]) + offd[j + r];
-            if (v < worst) { worst = v; best = j + r; }
+        const smpc_v2 v[4] = {(load2(bd + j) - s0) + load2(offd + j), (load2(bd + j + 2) - s1) + load2(offd + j + 2),
+                              (load2(bd + j + 4) - s2) + load2(offd + j + 4), (load2(bd + j + 6) - s3) + load2(offd + j + 6)};
+        for (int r = 0; r < 4; ++r) {
+            if (v[r][0] < worst) { worst = v[r][0]; best = j + 2 * r; }
+            if (v[r][1] < worst) { worst = v[r][1]; best = j + 2 * r + 1; }
         }
     }
     if (best >= 0) best = SMPC_DENSE_ROW[best];
@@ -140,20 +149,49 @@ static void rotate_J(int k0, int k1, double c, double s)
     }
 }
 
-/* add the row whose d = J'n is in dvec as active number q */
-static void add_constraint(int q, int p)
+/* add the row whose d = J'n is in dvec as active number q (jd: J2 d2 when the caller has it,
+ * else NULL): one Householder reflection
+ * P = I - beta v v' of columns q..nv-1 of J maps d[q..] onto its first entry, so that
+ * J'N stays upper triangular (the columns of J before q, and so J1'N, are unchanged). */
+static void add_constraint(int q, int p, const double *jd)
 {
-    for (int k = SMPC_NV - 1; k > q; --k) {
-        double c, s;
-        if (dvec[k] == 0.0) continue; /* nothing to annihilate */
-        givens(dvec[k - 1], dvec[k], &c, &s);
-        double a = dvec[k - 1], b = dvec[k];
-        dvec[k - 1] = c * a + s * b;
-        dvec[k] = 0.0;
-        rotate_J(k - 1, k, c, s);
+    double tail = 0.0;
+    for (int k = q + 1; k < SMPC_NV; ++k) tail += dvec[k] * dvec[k];
+    if (tail > 0.0) {
+        const double x0 = dvec[q];
+        const double sigma = sqrt(x0 * x0 + tail);
+        const double v0 = x0 >= 0.0 ? x0 + sigma : x0 - sigma; /* no cancellation */
+        const double beta = 1.0 / (sigma * fabs(v0));          /* 2 / v'v with v'v = 2 sigma |v0| */
+        double w[SMPC_NV]; /* w = J2 v = J2 d2 + (v0 - x0) J e_q */
+        if (jd != NULL) {
+            const double *r = JT[q];
+            const double g = v0 - x0;
+            for (int j = 0; j < SMPC_NV; ++j) w[j] = jd[j] + g * r[j];
+        } else {
+            const double *r = JT[q];
+            for (int j = 0; j < SMPC_NV; ++j) w[j] = v0 * r[j];
+            for (int k = q + 1; k < SMPC_NV; ++k) {
+                const double vk = dvec[k];
+                const double *rk = JT[k];
+                for (int j = 0; j < SMPC_NV; ++j) w[j] += vk * rk[j];
+            }
+        }
+        {
+            const double c = beta * v0;
+            double *r = JT[q];
+            for (int j = 0; j < SMPC_NV; ++j) r[j] -= c * w[j];
+        }
+        for (int k = q + 1; k < SMPC_NV; ++k) {
+            const double c = beta * dvec[k];
+            double *r = JT[k];
+            for (int j = 0; j < SMPC_NV; ++j) r[j] -= c * w[j];
+            dvec[k] = 0.0;
+        }
+        dvec[q] = x0 >= 0.0 ? -sigma : sigma;
     }
-    for (int i = 0; i <= q; ++i) Rm[i][q] = dvec[i];
-    for (int i = q + 1; i < SMPC_NV; ++i) Rm[i][q] = 0.0;
+    for (int i = 0; i <= q; ++i) RT[q][i] = dvec[i];
+    for (int i = q + 1; i < SMPC_NV; ++i) RT[q][i] = 0.0;
+    rinv[q] = 1.0 / dvec[q];
     active[q] = p;
     set_active(p, 1);
 }
@@ -165,22 +203,23 @@ static int drop_constraint(int l, int q)
     for (int j = l; j < q - 1; ++j) {
         active[j] = active[j + 1];
         uact[j] = uact[j + 1];
-        for (int i = 0; i < SMPC_NV; ++i) Rm[i][j] = Rm[i][j + 1];
+        memcpy(RT[j], RT[j + 1], sizeof(RT[j]));
     }
     uact[q - 1] = uact[q]; /* the multiplier of the constraint being added moves down */
     for (int j = l; j < q - 1; ++j) {
         double c, s;
-        if (Rm[j + 1][j] == 0.0) continue; /* already triangular in this column */
-        givens(Rm[j][j], Rm[j + 1][j], &c, &s);
+        if (RT[j][j + 1] == 0.0) { rinv[j] = 1.0 / RT[j][j]; continue; } /* already triangular in this column */
+        givens(RT[j][j], RT[j][j + 1], &c, &s);
         for (int k = j; k < q - 1; ++k) {
-            double a = Rm[j][k], b = Rm[j + 1][k];
-            Rm[j][k] = c * a + s * b;
-            Rm[j + 1][k] = -s * a + c * b;
+            double a = RT[k][j], b = RT[k][j + 1];
+            RT[k][j] = c * a + s * b;
+            RT[k][j + 1] = -s * a + c * b;
         }
-        Rm[j + 1][j] = 0.0;
+        RT[j][j + 1] = 0.0;
+        rinv[j] = 1.0 / RT[j][j];
         rotate_J(j, j + 1, c, s);
     }
-    for (int i = 0; i < SMPC_NV; ++i) Rm[i][q - 1] = 0.0;
+    for (int i = 0; i < SMPC_NV; ++i) RT[q - 1][i] = 0.0;
     return q - 1;
 }
 
@@ -213,8 +252,9 @@ static void active_minimiser(int q, const double *z_unc, const double *b, double
     double v[SMPC_NV];
     for (int i = 0; i < q; ++i) {
         double s = row_dot(active[i], z_unc) - b[active[i]];
-        for (int k = 0; k < i; ++k) s -= Rm[k][i] * v[k];
-        v[i] = s / Rm[i][i];
+        const double *r = RT[i];
+        for (int k = 0; k < i; ++k) s -= r[k] * v[k];
+        v[i] = s * rinv[i];
     }
     for (int j = 0; j < SMPC_NV; ++j) z[j] = z_unc[j];
     for (int k = 0; k < q; ++k) {
@@ -223,9 +263,10 @@ static void active_minimiser(int q, const double *z_unc, const double *b, double
         for (int j = 0; j < SMPC_NV; ++j) z[j] += r[j] * vk;
     }
     for (int i = q - 1; i >= 0; --i) {
-        double s = v[i];
-        for (int k = i + 1; k < q; ++k) s -= Rm[i][k] * uact[k];
-        uact[i] = s / Rm[i][i];
+        const double u = v[i] * rinv[i];
+        const double *r = RT[i];
+        uact[i] = u;
+        for (int k = 0; k < i; ++k) v[k] -= r[k] * u;
     }
 }
 
@@ -241,7 +282,7 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
     double *z = res->z;
     int q = 0, it = 0;
     jt_ready = 0; /* J = L^-T is copied in at the first use (a solve without an active row never needs it) */
-    /* Rm needs no clearing: every column is written by add_constraint before it is read */
+    /* RT needs no clearing: every column is written by add_constraint before it is read */
     memset(is_active, 0, sizeof(is_active));
     memset(res->y, 0, sizeof(res->y));
     for (int k = 0; k < SMPC_NV; ++k) z[k] = z_unc[k];
@@ -260,7 +301,7 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
             for (int k = q; k < SMPC_NV; ++k) tail += dvec[k] * dvec[k];
             for (int k = 0; k < SMPC_NV; ++k) head += dvec[k] * dvec[k];
             if (!(tail > SMPC_QP_TOL_DEP * SMPC_QP_TOL_DEP * (1.0 + head))) continue; /* dependent row */
-            add_constraint(q, p);
+            add_constraint(q, p, NULL);
             ++q;
             ++it;
         }
@@ -302,10 +343,13 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
                 zn -= zdir[j] * a[j];
                 if (fabs(zdir[j]) > znorm) znorm = fabs(zdir[j]);
             }
+            /* r = R^-1 d1 by columns: rdir holds d1, then each solved entry is eliminated */
+            for (int i = 0; i < q; ++i) rdir[i] = dvec[i];
             for (int i = q - 1; i >= 0; --i) {
-                double s = dvec[i];
-                for (int k = i + 1; k < q; ++k) s -= Rm[i][k] * rdir[k];
-                rdir[i] = s / Rm[i][i];
+                const double ri = rdir[i] * rinv[i];
+                const double *r = RT[i];
+                rdir[i] = ri;
+                for (int k = 0; k < i; ++k) rdir[k] -= r[k] * ri;
             }
             double t1 = INFINITY;
             int l = -1;
@@ -337,7 +381,7 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
             uact[q] += t;
             sp = slack(p, z, b);
             if (t2 <= t1) {
-                add_constraint(q, p);
+                add_constraint(q, p, zdir); /* zdir = J2 d2 of this J and d */
                 ++q;
                 ++it;
                 break;
