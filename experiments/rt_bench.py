@@ -21,10 +21,18 @@ first one solved wins, the saturated LQR law when none is (exit code 7).
   settings are the project's (:mod:`smpc.qp.backends`: tight tolerances). The clock brackets
   the updates and solves of the levels tried (the Python-side ``f``, ``b`` products are outside).
 
-Solvers are interleaved state by state (a slow patch of the shared machine hits all alike) and
-every state is solved ``repeats`` times; a state's time is the fastest of its repeats. Reported
-per solver: ``median_us``, ``p99_us`` and ``max_us`` over the states, ``max_abs_err`` and
-``exit_code_mismatches``.
+Every state is solved ``repeats`` times by every solver; a state's time is the fastest of its
+repeats. Two orders are timed:
+
+- the headline figures (``median_us``, ``p99_us``, ``max_us``): each repeat runs every solver
+  over all the states in turn, one solver at a time (as a controller loop that runs one solver:
+  its data stays in cache between solves). The repeats alternate the solvers, so a slow patch of
+  the shared machine is spread over all of them;
+- ``interleaved``: the solvers take turns state by state, so that each solve starts with caches
+  the other solvers' runs have just filled with their own data (a cold-cache figure).
+
+Reported per solver: ``median_us``, ``p99_us`` and ``max_us`` over the states, ``max_abs_err``,
+``exit_code_mismatches``, and ``interleaved`` (``median_us``, ``p99_us``, ``max_us``).
 
 The closed-loop problem set (``closed_loop``)
 --------------------------------------------
@@ -537,10 +545,12 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
             refs.append(r)
             certified += ok
         names = [s for s in solvers if s in active]
-        best: dict[str, list[float]] = {n: [math.inf] * states for n in ["ours", *names]}
-        answers: dict[str, list[LadderAnswer | None]] = {n: [None] * states for n in ["ours", *names]}
+        keys = ["ours", *names]
+        best: dict[str, list[float]] = {n: [math.inf] * states for n in keys}
+        best_il: dict[str, list[float]] = {n: [math.inf] * states for n in keys}
+        answers: dict[str, list[LadderAnswer | None]] = {n: [None] * states for n in keys}
         its: list[int] = [0] * states
-        say(f"timing {['ours', *names]} x {repeats} repeats")
+        say(f"timing {keys} x {repeats} repeats, solver by solver and interleaved")
         # the certificate cache off: a repeated state would be proved infeasible by its own certificate
         cc.certificates(False, reset=True)
         # warm-up (caches, lazy imports), not timed
@@ -549,21 +559,32 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
             for n in names:
                 with contextlib.redirect_stdout(io.StringIO()):  # OSQP 1.x prints a polishing notice
                     active[n].solve(x)
+
+        def one(n: str, i: int, x: NDArray[np.float64], into: dict[str, list[float]]) -> None:
+            if n == "ours":
+                c, dt = cc.solve_state_timed(x)
+                answers[n][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
+                its[i] = int(c.iterations)
+            else:
+                a = active[n].solve(x)
+                dt = a.seconds
+                answers[n][i] = a
+            into[n][i] = min(into[n][i], dt)
+
         sink = io.StringIO()
         with contextlib.redirect_stdout(sink):
-            for _ in range(repeats):
+            for rep in range(repeats):
+                # solver by solver (the headline), in an order that alternates between repeats
+                for n in (keys if rep % 2 == 0 else keys[::-1]):
+                    for i, x in enumerate(X):
+                        one(n, i, x, best)
+                # interleaved state by state
                 for i, x in enumerate(X):
-                    c, dt = cc.solve_state_timed(x)
-                    best["ours"][i] = min(best["ours"][i], dt)
-                    answers["ours"][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
-                    its[i] = int(c.iterations)
-                    for n in names:
-                        a = active[n].solve(x)
-                        best[n][i] = min(best[n][i], a.seconds)
-                        answers[n][i] = a
+                    for n in keys:
+                        one(n, i, x, best_il)
         out: dict[str, Any] = {}
         ours_ans = [a for a in answers["ours"] if a is not None]
-        out["ours"] = {**_stats(best["ours"]), **_errors(ours_ans, refs),
+        out["ours"] = {**_stats(best["ours"]), **_errors(ours_ans, refs), "interleaved": _stats(best_il["ours"]),
                        "median_iterations": float(np.median(its)), "max_iterations": int(max(its)),
                        "exit_codes": {str(k): v for k, v in sorted(Counter(a.exit_code for a in ours_ans).items())},
                        "timing": "ctypes call of smpc_solve_state (C ladder + ~1 us ctypes overhead; no certificate "
@@ -574,6 +595,7 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
         for n in COMPETITORS:
             if n in active and n in names:
                 out[n] = {**_stats(best[n]), **_errors([a for a in answers[n] if a is not None], refs),
+                          "interleaved": _stats(best_il[n]),
                           "timing": f"{n} Python interface: update + solve per level tried"}
             elif n in solvers:
                 out[n] = {"median_us": None, "p99_us": None, "max_abs_err": None,
@@ -619,8 +641,10 @@ def _table_rows(section: dict[str, Any], names: tuple[str, ...], native_label: s
         if r.get("median_us") is None:
             lines.append(f"{n:<9} skipped: {r.get('skipped', '')}")
             continue
+        il = r.get("interleaved")
+        tail = f" {il['median_us']:>9.2f} / {il['p99_us']:.2f}" if il else ""
         lines.append(f"{n:<9} {r['median_us']:>9.2f} {r['p99_us']:>10.2f} {r['max_abs_err']:>12.3g} "
-                     f"{r.get('exit_code_mismatches', 0):>14d}")
+                     f"{r.get('exit_code_mismatches', 0):>14d}{tail}")
     nat = section.get("ours", {}).get("native", {})
     if "median_us" in nat:
         lines.append(f"{'native':<9} {nat['median_us']:>9.2f} {nat['p99_us']:>10.2f}   ({native_label}, "
@@ -630,7 +654,8 @@ def _table_rows(section: dict[str, Any], names: tuple[str, ...], native_label: s
 
 def format_table(result: dict[str, Any]) -> str:
     """A short human-readable table of :func:`run_bench`'s result."""
-    lines = [f"{'solver':<9} {'median_us':>9} {'p99_us':>10} {'max_abs_err':>12} {'code_mismatch':>14}"]
+    lines = [f"{'solver':<9} {'median_us':>9} {'p99_us':>10} {'max_abs_err':>12} {'code_mismatch':>14} "
+             f"{'interleaved median / p99':>24}"]
     lines += _table_rows(result, ("ours", *COMPETITORS), "smpc_rt --bench")
     cl = result.get("closed_loop")
     if cl:

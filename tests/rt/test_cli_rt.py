@@ -36,6 +36,7 @@ def test_cli_bench_50_states(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     for name in ("ours", "daqp", "piqp"):
         r = res[name]
         assert 0 < r["median_us"] <= r["p99_us"], (name, r)
+        assert 0 < r["interleaved"]["median_us"] <= r["interleaved"]["p99_us"], (name, r)
         assert r["max_abs_err"] <= 1e-7 and r["exit_code_mismatches"] == 0, (name, r)
     if res["osqp"]["median_us"] is None:  # the optional qp extra is not installed
         assert "not installed" in res["osqp"]["skipped"]
