@@ -108,6 +108,12 @@ static void most_violated(const double *z, int *p, double *sp)
         const int j = 8 * bk;
         const smpc_v2 v[4] = {(load2(bd + j) - s0) + load2(offd + j), (load2(bd + j + 2) - s1) + load2(offd + j + 2),
                               (load2(bd + j + 4) - s2) + load2(offd + j + 4), (load2(bd + j + 6) - s3) + load2(offd + j + 6)};
+        /* the block's least slack first (branch-free minima); the rows only when it is the worst yet */
+        double m0 = v[0][0] < v[0][1] ? v[0][0] : v[0][1], m1 = v[1][0] < v[1][1] ? v[1][0] : v[1][1];
+        double m2 = v[2][0] < v[2][1] ? v[2][0] : v[2][1], m3 = v[3][0] < v[3][1] ? v[3][0] : v[3][1];
+        m0 = m0 < m1 ? m0 : m1;
+        m2 = m2 < m3 ? m2 : m3;
+        if (!((m0 < m2 ? m0 : m2) < worst)) continue;
         for (int r = 0; r < 4; ++r) {
             if (v[r][0] < worst) { worst = v[r][0]; best = j + 2 * r; }
             if (v[r][1] < worst) { worst = v[r][1]; best = j + 2 * r + 1; }
@@ -245,6 +251,27 @@ static void normal_in_J(int p)
     }
 }
 
+/* zdir = J2 d2 = sum over k >= q of dvec[k] J e_k, accumulated in registers four entries at a time */
+static void primal_direction(int q)
+{
+    int j = 0;
+    for (; j + 4 <= SMPC_NV; j += 4) {
+        smpc_v2 a0 = {0.0, 0.0}, a1 = {0.0, 0.0};
+        for (int k = q; k < SMPC_NV; ++k) {
+            const smpc_v2 dk = {dvec[k], dvec[k]};
+            a0 += load2(&JT[k][j]) * dk;
+            a1 += load2(&JT[k][j + 2]) * dk;
+        }
+        memcpy(&zdir[j], &a0, sizeof a0);
+        memcpy(&zdir[j + 2], &a1, sizeof a1);
+    }
+    for (; j < SMPC_NV; ++j) {
+        double s = 0.0;
+        for (int k = q; k < SMPC_NV; ++k) s += JT[k][j] * dvec[k];
+        zdir[j] = s;
+    }
+}
+
 /* Equality-constrained minimiser on the q active rows and its multipliers (into z, uact):
  * v = R^-T e with e_i = a_i'z_unc - b_i, z = z_unc + J1 v, u = R^-1 v. */
 static void active_minimiser(int q, const double *z_unc, const double *b, double *z)
@@ -333,12 +360,7 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
             normal_in_J(p);
             /* primal direction z = J2 d2, dual direction r = R^-1 d1 */
             double zn = 0.0, znorm = 0.0;
-            for (int j = 0; j < SMPC_NV; ++j) zdir[j] = 0.0;
-            for (int k = q; k < SMPC_NV; ++k) {
-                const double dk = dvec[k];
-                const double *r = JT[k];
-                for (int j = 0; j < SMPC_NV; ++j) zdir[j] += r[j] * dk;
-            }
+            primal_direction(q);
             for (int j = 0; j < SMPC_NV; ++j) {
                 zn -= zdir[j] * a[j];
                 if (fabs(zdir[j]) > znorm) znorm = fabs(zdir[j]);
