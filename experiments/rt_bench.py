@@ -550,9 +550,12 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
         best_il: dict[str, list[float]] = {n: [math.inf] * states for n in keys}
         answers: dict[str, list[LadderAnswer | None]] = {n: [None] * states for n in keys}
         its: list[int] = [0] * states
+        certs: list[int] = [0] * states
         say(f"timing {keys} x {repeats} repeats, solver by solver and interleaved")
-        # the certificate cache off: a repeated state would be proved infeasible by its own certificate
+        # the certificate cache off: a repeated state would be proved infeasible by its own certificate;
+        # the offline certificates compiled into the bundle (computed from the problem, not from states) on
         cc.certificates(False, reset=True)
+        cc.offline_certificates(True)
         # warm-up (caches, lazy imports), not timed
         for x in X[: min(states, 20)]:
             cc.solve_state_timed(x)
@@ -565,6 +568,7 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
                 c, dt = cc.solve_state_timed(x)
                 answers[n][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
                 its[i] = int(c.iterations)
+                certs[i] = int(c.certified)
             else:
                 a = active[n].solve(x)
                 dt = a.seconds
@@ -583,12 +587,15 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
                     for n in keys:
                         one(n, i, x, best_il)
         out: dict[str, Any] = {}
+        certified_random = sum(certs)
         ours_ans = [a for a in answers["ours"] if a is not None]
         out["ours"] = {**_stats(best["ours"]), **_errors(ours_ans, refs), "interleaved": _stats(best_il["ours"]),
                        "median_iterations": float(np.median(its)), "max_iterations": int(max(its)),
                        "exit_codes": {str(k): v for k, v in sorted(Counter(a.exit_code for a in ours_ans).items())},
+                       "offline_certificates": [cc.offline_certificate_count(lv) for lv in range(cc.nlevels)],
+                       "certified_levels": int(certified_random),
                        "timing": "ctypes call of smpc_solve_state (C ladder + ~1 us ctypes overhead; no certificate "
-                                 "cache)"}
+                                 "cache; the bundle's offline certificates on)"}
         if native_solves:
             say(f"native smpc_rt --bench {native_solves}")
             out["ours"]["native"] = _native(res.executable, X, native_solves)

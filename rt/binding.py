@@ -188,6 +188,24 @@ class CController:
         self.lib.smpc_cert_enable(-1 if on is None else int(bool(on)))
         return bool(self.lib.smpc_cert_enable(-1))
 
+    def offline_certificates(self, on: bool | None = None) -> bool:
+        """The offline certificates compiled into the bundle (``SMPC_CERT0_*``, :mod:`rt.certificates`).
+
+        ``on``: test them or not (``None``: leave it; on by default). Returns whether they are
+        tested (after the call)."""
+        fn = getattr(self.lib, "smpc_cert_offline_enable", None)
+        if fn is None:
+            raise BuildError("the library has no offline certificates: rebuild the bundle")
+        fn(-1 if on is None else int(bool(on)))
+        return bool(fn(-1))
+
+    def offline_certificate_count(self, level: int) -> int:
+        """Offline certificates of level ``level`` (-1 for a level that does not exist)."""
+        fn = getattr(self.lib, "smpc_cert_offline_count", None)
+        if fn is None:
+            raise BuildError("the library has no offline certificates: rebuild the bundle")
+        return int(fn(int(level)))
+
     def certificate_count(self, level: int) -> int:
         """Certificates level ``level`` holds (-1 for a level that does not exist)."""
         return int(self.lib.smpc_cert_count(int(level)))

@@ -29,6 +29,7 @@ Exported data (row order and meaning as in :class:`smpc.tightened.TightenedQP`):
                        matrices. SMPC_ROW_POS[i]: row i's dense position, or -1 - its
                        singleton index.
     SMPC_LEVEL_*       the relaxation ladder (mask, exit code, mean-only, never-feasible skip)
+    SMPC_CERT0_*       offline Farkas certificates per level (rt.certificates; certificate_arrays)
     SMPC_SHIFT[nc]     row -> the same constraint one prediction step earlier (-1: none): the
                        warm start of the next sample (smpc_warm_shift)
     SMPC_KLQ, ULO/UHI  saturated LQR fallback on the untightened input box
@@ -50,11 +51,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rt.certificates import LevelCertificates, learn_certificates
 from smpc.errors import ValidationError
 from smpc.kalman import KalmanGains
 from smpc.tightened import ROW_TERMINAL, TightenedSMPC
 
-__all__ = ["CodegenOptions", "generate_bundle", "shift_map", "TEMPLATE_DIR", "TEMPLATE_FILES"]
+__all__ = ["CodegenOptions", "certificate_arrays", "generate_bundle", "shift_map", "TEMPLATE_DIR", "TEMPLATE_FILES"]
 
 TEMPLATE_DIR = Path(__file__).with_name("templates")
 TEMPLATE_FILES = ("smpc_qp.h", "smpc_qp.c", "smpc_ctrl.h", "smpc_ctrl.c", "smpc_batch.h", "smpc_batch.c", "rig_udp.h", "rig_udp.c", "main.c", "Makefile")
@@ -83,6 +85,14 @@ class CodegenOptions:
         certificate ``y >= 0, A'y = 0, b(x)'y < 0``; since ``b(x) = b0 + E x`` is affine in the
         state, ``c0 + g'x < 0`` (``c0 = y'b0``, ``g = E'y``) proves the level infeasible at a
         later state at the cost of ``SMPC_NX`` products, and the ladder skips its solve.
+    offline_certificates : int
+        Certificates per level computed at build time (:mod:`rt.certificates`: the facets of
+        the level's feasible-state set seen from an interior point) and compiled in as
+        ``SMPC_CERT0_*``; tested before the runtime ones, never overwritten (0: none).
+    certificate_rays : int
+        Random directions :func:`rt.certificates.learn_certificates` tries per level.
+    certificate_seed : int
+        Seed of those directions.
     """
 
     tau_max: float = 0.124
@@ -92,10 +102,19 @@ class CodegenOptions:
     max_bad: int = 3
     max_fail: int = 25
     certificates: int = 8
+    offline_certificates: int = 32
+    certificate_rays: int = 128
+    certificate_seed: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.certificates, bool) or not isinstance(self.certificates, int) or not 0 <= self.certificates <= 1024:
             raise ValidationError("certificates", f"expected an integer in [0, 1024], got {self.certificates!r}")
+        for name, cap in (("offline_certificates", 256), ("certificate_rays", 100000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= cap:
+                raise ValidationError(name, f"expected an integer in [0, {cap}], got {v!r}")
+        if isinstance(self.certificate_seed, bool) or not isinstance(self.certificate_seed, int):
+            raise ValidationError("certificate_seed", f"expected an integer, got {self.certificate_seed!r}")
         if not (isinstance(self.tau_max, (int, float)) and np.isfinite(self.tau_max) and self.tau_max > 0):
             raise ValidationError("tau_max", f"expected a positive finite torque [N m], got {self.tau_max!r}")
         for name in ("max_iter", "max_bad", "max_fail"):
@@ -208,8 +227,30 @@ def _scan_sizes(A: NDArray[np.float64]) -> dict[str, int]:
     return {"SMPC_NDENSE": nd, "SMPC_NDP": _padded_rows(nd, _BLOCK), "SMPC_NSING": A.shape[0] - nd}
 
 
-def problem_arrays(ctrl: TightenedSMPC, kalman: KalmanGains) -> dict[str, tuple[NDArray, str]]:
-    """The exported arrays by C name: ``{name: (array, ctype)}``."""
+def certificate_arrays(certs: list[LevelCertificates] | None, nlevels: int, nx: int) -> dict[str, tuple[NDArray, str]]:
+    """The offline certificates as ``SMPC_CERT0_*`` arrays (``certs`` None: none).
+
+    ``SMPC_CERT0_N[level]`` certificates per level; level ``lv``'s ``k``-th is entry ``[lv][k]``
+    of ``C0``, ``SUM``, ``MAG0`` and row ``lv * SMPC_NCERT0 + k`` of ``G``, ``MAGG``."""
+    counts = [c.count for c in certs] if certs is not None else [0] * nlevels
+    if len(counts) != nlevels:
+        raise ValidationError("certificates", f"expected one entry per level ({nlevels}), got {len(counts)}")
+    k = max([1, *counts])
+    c0, sm, m0 = np.zeros((nlevels, k)), np.zeros((nlevels, k)), np.zeros((nlevels, k))
+    g, mg = np.zeros((nlevels * k, nx)), np.zeros((nlevels * k, nx))
+    for lv, c in enumerate(certs or []):
+        n = c.count
+        c0[lv, :n], sm[lv, :n], m0[lv, :n] = c.c0, c.sum, c.mag0
+        g[lv * k:lv * k + n], mg[lv * k:lv * k + n] = c.g, c.magg
+    return {"SMPC_CERT0_N": (np.array(counts, dtype=int), "int"), "SMPC_CERT0_C0": (c0, "double"),
+            "SMPC_CERT0_SUM": (sm, "double"), "SMPC_CERT0_MAG0": (m0, "double"), "SMPC_CERT0_G": (g, "double"),
+            "SMPC_CERT0_MAGG": (mg, "double")}
+
+
+def problem_arrays(ctrl: TightenedSMPC, kalman: KalmanGains, certs: list[LevelCertificates] | None = None
+                   ) -> dict[str, tuple[NDArray, str]]:
+    """The exported arrays by C name: ``{name: (array, ctype)}`` (``certs``: the offline
+    certificates, :func:`rt.certificates.learn_certificates`; None: none)."""
     qp = ctrl.qp
     H = np.asarray(qp.H)
     L = np.linalg.cholesky(H)
@@ -248,14 +289,16 @@ def problem_arrays(ctrl: TightenedSMPC, kalman: KalmanGains) -> dict[str, tuple[
         "SMPC_CD": (C, "double"),
         "SMPC_LK": (np.asarray(kalman.L), "double"),
         "SMPC_CPINV": (np.linalg.pinv(C), "double"),
+        **certificate_arrays(certs, len(qp.levels), sysd.n_states),
     }
 
 
-def render_problem_data(ctrl: TightenedSMPC, kalman: KalmanGains, options: CodegenOptions) -> tuple[str, str]:
-    """Text of ``problem_data.h`` and ``problem_data.c``."""
+def render_problem_data(ctrl: TightenedSMPC, kalman: KalmanGains, options: CodegenOptions,
+                        certs: list[LevelCertificates] | None = None) -> tuple[str, str]:
+    """Text of ``problem_data.h`` and ``problem_data.c`` (``certs``: the offline certificates)."""
     qp = ctrl.qp
     sysd = ctrl.system
-    arrays = problem_arrays(ctrl, kalman)
+    arrays = problem_arrays(ctrl, kalman, certs)
     if np.asarray(kalman.L).shape != (sysd.n_states, sysd.n_outputs):
         raise ValidationError("kalman", f"expected a gain of shape {(sysd.n_states, sysd.n_outputs)}, got {np.shape(kalman.L)}")
     defs = {
@@ -264,6 +307,7 @@ def render_problem_data(ctrl: TightenedSMPC, kalman: KalmanGains, options: Codeg
         **_scan_sizes(np.asarray(qp.A, dtype=float).reshape(qp.n_constraints, qp.n_variables)), "SMPC_NLEVELS": len(qp.levels),
         "SMPC_QP_ITER_CAP": options.max_iter, "SMPC_MAX_BAD": options.max_bad, "SMPC_MAX_FAIL": options.max_fail,
         "SMPC_NCERT": options.certificates,
+        "SMPC_NCERT0": max([1, *[c.count for c in certs]]) if certs is not None else 1,
     }
     fdefs = {"SMPC_TS": ctrl.Ts, "SMPC_TAU_MAX": options.tau_max, "SMPC_QP_TOL_FEAS": options.tol_feas,
              "SMPC_QP_TOL_DEP": options.tol_dep}
@@ -307,7 +351,9 @@ def generate_bundle(ctrl: TightenedSMPC, kalman: KalmanGains, out: str | Path, o
         raise ValidationError("ctrl", f"expected a TightenedSMPC, got {type(ctrl).__name__}")
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
-    hdr, src = render_problem_data(ctrl, kalman, options)
+    certs = learn_certificates(ctrl.qp, max_per_level=options.offline_certificates, rays=options.certificate_rays,
+                               seed=options.certificate_seed)
+    hdr, src = render_problem_data(ctrl, kalman, options, certs)
     (outp / "problem_data.h").write_text(hdr)
     (outp / "problem_data.c").write_text(src)
     for name in TEMPLATE_FILES:
@@ -318,6 +364,9 @@ def generate_bundle(ctrl: TightenedSMPC, kalman: KalmanGains, out: str | Path, o
             "levels": [{"exit_code": int(cd), "rows": int(m.sum()), "mean_only": bool(mo), "skip": bool(nf)}
                        for (cd, m, mo), nf in zip(ctrl.qp.levels, ctrl.qp.never_feasible)],
             "terminal_mean_only": ctrl.terminal_mean_only, "options": options.__dict__,
+            "offline_certificates": [{"count": c.count, "rays_found": c.rays_found,
+                                      "probes_proved": None if np.isnan(c.probes_proved) else c.probes_proved}
+                                     for c in certs],
             "problem_data_sha256": digest, "metadata": metadata or {}}
     (outp / "bundle.json").write_text(json.dumps(info, indent=2, default=str))
     return outp

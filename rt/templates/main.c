@@ -96,8 +96,8 @@ static int bench(int n, const char *states_path, int seq)
     }
     int64_t total = 0;
     /* random states: no certificate cache (a repeated state would be proved by its own
-     * certificate); sequences: the cache starts empty at each pass and learns from the samples
-     * already solved in it, as on the rig */
+     * certificate), the offline certificates of the bundle on; sequences: the cache starts empty
+     * at each pass and learns from the samples already solved in it, as on the rig */
     if (seq == 0) smpc_cert_enable(0);
     for (int k = 0; k < n; ++k) {
         const int ks = k % nstates;

@@ -17,6 +17,7 @@ static double cert_magg[SMPC_NLEVELS][SMPC_NCERT_][SMPC_NX]; /* sum(y |E|) per s
 static int cert_n[SMPC_NLEVELS];
 static int cert_next[SMPC_NLEVELS];
 static int cert_on = 1;
+static int cert0_on = 1;
 
 int smpc_cert_enable(int on)
 {
@@ -35,15 +36,44 @@ int smpc_cert_count(int level)
     return (level >= 0 && level < SMPC_NLEVELS) ? cert_n[level] : -1;
 }
 
+int smpc_cert_offline_enable(int on)
+{
+    int prev = cert0_on;
+    if (on >= 0) cert0_on = on ? 1 : 0;
+    return prev;
+}
+
+int smpc_cert_offline_count(int level)
+{
+    return (level >= 0 && level < SMPC_NLEVELS) ? SMPC_CERT0_N[level] : -1;
+}
+
+/* c0 + g'x < -(SMPC_QP_TOL_FEAS sum + 1e-9 (mag0 + magg'|x|)); the margin only when v < 0 */
+static int cert_test(double c0, const double *g, double sum, double mag0, const double *magg, const double *x)
+{
+    double v = c0;
+    for (int i = 0; i < SMPC_NX; ++i) v += g[i] * x[i];
+    if (!(v < 0.0)) return 0;
+    double mag = mag0;
+    for (int i = 0; i < SMPC_NX; ++i) mag += magg[i] * fabs(x[i]);
+    return v < -(SMPC_QP_TOL_FEAS * sum + 1e-9 * mag);
+}
+
+/* the offline certificates first (SMPC_CERT0_*, when on), then the stored ones (when on) */
 static int cert_proves(int lv, const double *x)
 {
-    for (int k = 0; k < cert_n[lv]; ++k) {
-        double v = cert_c0[lv][k], mag = cert_mag0[lv][k];
-        for (int i = 0; i < SMPC_NX; ++i) {
-            v += cert_g[lv][k][i] * x[i];
-            mag += cert_magg[lv][k][i] * fabs(x[i]);
+    if (cert0_on) {
+        for (int k = 0; k < SMPC_CERT0_N[lv]; ++k) {
+            const int r = lv * SMPC_NCERT0 + k;
+            if (cert_test(SMPC_CERT0_C0[lv][k], SMPC_CERT0_G[r], SMPC_CERT0_SUM[lv][k], SMPC_CERT0_MAG0[lv][k],
+                          SMPC_CERT0_MAGG[r], x))
+                return 1;
         }
-        if (v < -(SMPC_QP_TOL_FEAS * cert_sum[lv][k] + 1e-9 * mag)) return 1;
+    }
+    if (cert_on) {
+        for (int k = 0; k < cert_n[lv]; ++k)
+            if (cert_test(cert_c0[lv][k], cert_g[lv][k], cert_sum[lv][k], cert_mag0[lv][k], cert_magg[lv][k], x))
+                return 1;
     }
     return 0;
 }
@@ -141,7 +171,7 @@ int smpc_solve_state_warm(const double *x, smpc_qp_warm_t *warm, smpc_step_t *ou
     }
     for (int lv = 0; lv < SMPC_NLEVELS; ++lv) {
         if (SMPC_LEVEL_SKIP[lv]) continue;
-        if (cert_on && cert_proves(lv, x)) { out->certified += 1; continue; }
+        if (cert_proves(lv, x)) { out->certified += 1; continue; }
         const double *b0 = SMPC_LEVEL_MEAN[lv] ? SMPC_B0_MEAN : SMPC_B0;
         for (int r = 0; r < SMPC_NC; ++r) {
             double s = b0[r];

@@ -87,10 +87,15 @@ int smpc_ctrl_step(smpc_ctrl_t *c, const double *y, int fresh, smpc_step_t *out)
  * would have failed), less time where levels fail (far from the origin, random states).
  * smpc_cert_enable(0) turns the test and the storing off, (1) on, (-1) changes nothing; each returns
  * the setting before the call;
- * smpc_cert_reset() forgets every certificate; smpc_cert_count(level) how many a level holds. */
+ * smpc_cert_reset() forgets every certificate; smpc_cert_count(level) how many a level holds.
+ * The offline certificates of problem_data.c (SMPC_CERT0_*, computed at build time by
+ * rt/certificates.py) are tested first, never overwritten: smpc_cert_offline_enable(on) as
+ * smpc_cert_enable for them (on by default), smpc_cert_offline_count(level) their number. */
 int smpc_cert_enable(int on);
 void smpc_cert_reset(void);
 int smpc_cert_count(int level);
+int smpc_cert_offline_enable(int on);
+int smpc_cert_offline_count(int level);
 
 /* sizeof checks for the binding */
 int smpc_sizeof_step(void);

@@ -217,6 +217,8 @@ def test_farkas_certificates_skip_only_infeasible_levels(arm_bundle) -> None:
     on, off = CController(lib), CController(lib)
     assert on.certificates() is True
     off.certificates(False)
+    for c in (on, off):  # the runtime cache alone (tests/rt/test_certificates.py: the offline ones)
+        assert c.offline_certificates(False) is False
     rng = np.random.default_rng(77)
     X = rng.normal(size=(1500, 4)) * [0.8, 1e-3, 0.5, 0.03]
     failed_levels = certified = 0
