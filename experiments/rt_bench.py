@@ -15,7 +15,9 @@ first one solved wins, the saturated LQR law when none is (exit code 7).
   ``smpc_solve_state`` (:meth:`rt.binding.CController.solve_state_timed`), i.e. the C ladder
   (``z_unc = ZUNC x``, ``b = b0 + E x``, the dual active-set solves) plus about 1 us of ctypes
   overhead. ``ours["native"]`` is the same code timed inside C by ``smpc_rt --bench N
-  --bench-states FILE`` on the same states (cycled to ``native_solves`` solves), without Python.
+  --bench-states FILE`` on the same states (cycled to ``native_solves`` solves), without Python:
+  ``median_us``/``p99_us`` over all solves, ``state_median_us``/``state_p99_us`` over the states
+  of each state's fastest solve (the measure of the ctypes figures, without the ctypes call).
 - ``daqp``, ``piqp``, ``osqp``: each solver's own Python interface, set up once per ladder level
   (not timed) and then, per state and level, the vector update (``f``, ``b``) and the solve;
   settings are the project's (:mod:`smpc.qp.backends`: tight tolerances). The clock brackets
@@ -655,7 +657,10 @@ def _table_rows(section: dict[str, Any], names: tuple[str, ...], native_label: s
     nat = section.get("ours", {}).get("native", {})
     if "median_us" in nat:
         lines.append(f"{'native':<9} {nat['median_us']:>9.2f} {nat['p99_us']:>10.2f}   ({native_label}, "
-                     f"{nat['solves']} solves)")
+                     f"{nat['solves']} solves, over all solves)")
+    if "state_median_us" in nat:
+        lines.append(f"{'native':<9} {nat['state_median_us']:>9.2f} {nat['state_p99_us']:>10.2f}   (the same, "
+                     f"each state's fastest of its {nat['solves'] // max(1, nat['states'])} solves)")
     return lines
 
 

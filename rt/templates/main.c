@@ -56,6 +56,7 @@ static double urand(void)
 
 #define SMPC_BENCH_MAX 200000
 static int64_t bench_dt[SMPC_BENCH_MAX];
+static int64_t bench_best[SMPC_BENCH_MAX]; /* per state: its fastest solve */
 static double bench_x[SMPC_BENCH_MAX][SMPC_NX];
 
 static int cmp_i64(const void *a, const void *b)
@@ -69,7 +70,9 @@ static int cmp_i64(const void *a, const void *b)
  * seq > 0: the states are consecutive samples of runs of seq samples each, solved as the rig's
  * loop does (smpc_warm_shift + smpc_solve_state_warm from the previous sample's active set, cold
  * at the start of each run; the shift is timed too).
- * Prints one JSON line: solves, mean_us, min_us, median_us, p99_us, max_us, states, warm_seq. */
+ * Prints one JSON line: solves, mean_us, min_us, median_us, p99_us, max_us (over all solves),
+ * states, warm_seq, and state_median_us, state_p99_us: the median and p99 over the states of each
+ * state's fastest solve (the Python benchmark's measure: best of its repeats). */
 static int bench(int n, const char *states_path, int seq)
 {
     static smpc_step_t out;
@@ -95,6 +98,7 @@ static int bench(int n, const char *states_path, int seq)
         for (int k = 0; k < n; ++k) for (int i = 0; i < SMPC_NX; ++i) bench_x[k][i] = urand() * 0.1;
     }
     int64_t total = 0;
+    for (int k = 0; k < nstates; ++k) bench_best[k] = INT64_MAX;
     /* random states: no certificate cache (a repeated state would be proved by its own
      * certificate), the offline certificates of the bundle on; sequences: the cache starts empty
      * at each pass and learns from the samples already solved in it, as on the rig */
@@ -112,15 +116,22 @@ static int bench(int n, const char *states_path, int seq)
         }
         int64_t dt = rig_now_ns() - t0;
         bench_dt[k] = dt;
+        if (dt < bench_best[ks]) bench_best[ks] = dt;
         total += dt;
     }
+    const int ns = nstates < n ? nstates : n; /* states solved at least once */
+    qsort(bench_best, (size_t)ns, sizeof(bench_best[0]), cmp_i64);
+    int s99 = (int)ceil(0.99 * ns) - 1;
+    if (s99 < 0) s99 = 0;
+    double smed = ns % 2 ? bench_best[ns / 2] / 1e3 : 0.5 * (bench_best[ns / 2 - 1] + bench_best[ns / 2]) / 1e3;
     qsort(bench_dt, (size_t)n, sizeof(bench_dt[0]), cmp_i64);
     int i99 = (int)ceil(0.99 * n) - 1;
     if (i99 < 0) i99 = 0;
     double median = n % 2 ? bench_dt[n / 2] / 1e3 : 0.5 * (bench_dt[n / 2 - 1] + bench_dt[n / 2]) / 1e3;
     printf("{\"solves\": %d, \"mean_us\": %.3f, \"min_us\": %.3f, \"median_us\": %.3f, \"p99_us\": %.3f, "
-           "\"max_us\": %.3f, \"states\": %d, \"warm_seq\": %d}\n", n, total / 1e3 / n, bench_dt[0] / 1e3, median,
-           bench_dt[i99] / 1e3, bench_dt[n - 1] / 1e3, nstates, seq);
+           "\"max_us\": %.3f, \"states\": %d, \"warm_seq\": %d, \"state_median_us\": %.3f, \"state_p99_us\": %.3f}\n",
+           n, total / 1e3 / n, bench_dt[0] / 1e3, median, bench_dt[i99] / 1e3, bench_dt[n - 1] / 1e3, nstates, seq, smed,
+           bench_best[s99] / 1e3);
     return 0;
 }
 

@@ -44,6 +44,8 @@ def test_cli_bench_50_states(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         assert res["osqp"]["max_abs_err"] <= 1e-5, res["osqp"]
     nat = res["ours"]["native"]
     assert nat["solves"] == 2000 and nat["states"] == 50 and 0 < nat["median_us"] <= nat["p99_us"]
+    # each state's fastest of its 40 solves: no slower than the median over all solves
+    assert 0 < nat["state_median_us"] <= nat["state_p99_us"] and nat["state_median_us"] <= nat["median_us"]
     assert set(res["ours"]["exit_codes"]) <= {"3", "4"}  # the arm's ladder: levels 0 and 1 never feasible
     # closed loop: the same certified-reference agreement along the manoeuvre, warm and cold alike
     cl = res["closed_loop"]
