@@ -13,7 +13,7 @@ first one solved wins, the saturated LQR law when none is (exit code 7).
 
 - ``ours``: the C library of the bundle through ctypes; the clock brackets only the call of
   ``smpc_solve_state`` (:meth:`rt.binding.CController.solve_state_timed`), i.e. the C ladder
-  (``z_unc = ZUNC x``, ``b = b0 + E x``, the dual active-set solves) plus about 1 us of ctypes
+  (``z_unc = ZUNC x``, ``b = b0 + E x``, the dual active-set solves) plus about 0.5 us of ctypes
   overhead. ``ours["native"]`` is the same code timed inside C by ``smpc_rt --bench N
   --bench-states FILE`` on the same states (cycled to ``native_solves`` solves), without Python:
   ``median_us``/``p99_us`` over all solves, ``state_median_us``/``state_p99_us`` over the states
@@ -596,7 +596,7 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
                        "exit_codes": {str(k): v for k, v in sorted(Counter(a.exit_code for a in ours_ans).items())},
                        "offline_certificates": [cc.offline_certificate_count(lv) for lv in range(cc.nlevels)],
                        "certified_levels": int(certified_random),
-                       "timing": "ctypes call of smpc_solve_state (C ladder + ~1 us ctypes overhead; no certificate "
+                       "timing": "ctypes call of smpc_solve_state (C ladder + ~0.5 us ctypes overhead; no certificate "
                                  "cache; the bundle's offline certificates on)"}
         if native_solves:
             say(f"native smpc_rt --bench {native_solves}")

@@ -167,6 +167,14 @@ class CController:
         self._out = self._Step()
         self._x = (ctypes.c_double * self.nx)()
         self._y = (ctypes.c_double * self.ny)()
+        # the timed calls: void* prototypes called with plain addresses (about half the ctypes
+        # overhead of typed pointers; the clock brackets the call alone)
+        vp = ctypes.c_void_p
+        proto2, proto3 = ctypes.CFUNCTYPE(ctypes.c_int, vp, vp), ctypes.CFUNCTYPE(ctypes.c_int, vp, vp, vp)
+        self._raw_solve = proto2(("smpc_solve_state", self.lib))
+        self._raw_warm = proto3(("smpc_solve_state_warm", self.lib))
+        self._raw_next = proto3(("smpc_solve_state_next", self.lib))
+        self._xa, self._oa = ctypes.addressof(self._x), ctypes.addressof(self._out)
         self.reset()
 
     def reset(self) -> None:
@@ -224,15 +232,16 @@ class CController:
 
         The clock (``time.perf_counter_ns``) brackets only the ctypes call of
         ``smpc_solve_state`` (argument conversion and the result's copy are outside it), so the
-        figure is the C ladder plus the ctypes call overhead (about 1 us).
+        figure is the C ladder plus the ctypes call overhead (about 0.5 us: a void* prototype
+        called with plain addresses).
         """
         xv = np.asarray(x, dtype=float).reshape(-1)
         if xv.shape != (self.nx,):
             raise ValidationError("x", f"expected {self.nx} values, got shape {np.shape(x)}")
         self._x[:] = xv.tolist()
-        fn, xb, ob = self.lib.smpc_solve_state, self._x, ctypes.byref(self._out)
+        fn, xa, oa = self._raw_solve, self._xa, self._oa
         t0 = time.perf_counter_ns()
-        fn(xb, ob)
+        fn(xa, oa)
         dt = time.perf_counter_ns() - t0
         return self._result(), dt / 1e9
 
@@ -255,7 +264,7 @@ class CController:
         Returns
         -------
         (CStep, float)
-            The answer and the seconds of the C call plus the ctypes overhead (about 1 us).
+            The answer and the seconds of the C call plus the ctypes overhead (about 0.5 us).
         """
         xv = np.asarray(x, dtype=float).reshape(-1)
         if xv.shape != (self.nx,):
@@ -265,11 +274,11 @@ class CController:
             raise ValidationError("warm", f"expected a C-contiguous int32 array of shape ({self.warm_width},), got "
                                           f"{getattr(warm, 'dtype', type(warm))} {np.shape(warm)}")
         self._x[:] = xv.tolist()
-        wp = warm.ctypes.data_as(ctypes.POINTER(ctypes.c_int))
-        fn = self.lib.smpc_solve_state_next if shift else self.lib.smpc_solve_state_warm
-        xb, ob = self._x, ctypes.byref(self._out)
+        wa = int(warm.ctypes.data)
+        fn = self._raw_next if shift else self._raw_warm
+        xa, oa = self._xa, self._oa
         t0 = time.perf_counter_ns()
-        fn(xb, wp, ob)
+        fn(xa, wa, oa)
         dt = time.perf_counter_ns() - t0
         return self._result(), dt / 1e9
 
