@@ -203,7 +203,7 @@ static void add_constraint(int q, int p, const double *jd)
 }
 
 /* drop active number l of q; returns the new q */
-static int drop_constraint(int l, int q)
+static int drop_constraint(int l, int q, int rotate_d)
 {
     set_active(active[l], 0);
     for (int j = l; j < q - 1; ++j) {
@@ -224,6 +224,11 @@ static int drop_constraint(int l, int q)
         RT[j][j + 1] = 0.0;
         rinv[j] = 1.0 / RT[j][j];
         rotate_J(j, j + 1, c, s);
+        if (rotate_d) { /* d = J'n follows the rotation of J's columns */
+            const double a = dvec[j], b = dvec[j + 1];
+            dvec[j] = c * a + s * b;
+            dvec[j + 1] = -s * a + c * b;
+        }
     }
     for (int i = 0; i < SMPC_NV; ++i) RT[q - 1][i] = 0.0;
     return q - 1;
@@ -338,7 +343,7 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
             double worst = 0.0;
             for (int j = 0; j < q; ++j) if (uact[j] < worst - SMPC_QP_TOL_DEP) { worst = uact[j]; l = j; }
             if (l < 0 || it >= SMPC_QP_ITER_CAP) break;
-            q = drop_constraint(l, q);
+            q = drop_constraint(l, q, 0);
             ++it;
         }
         for (int j = 0; j < q; ++j) if (uact[j] < 0.0) uact[j] = 0.0; /* round-off: dual feasible */
@@ -353,11 +358,13 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
         most_violated(z, &p, &sp);
         if (p < 0) { res->status = SMPC_QP_OPTIMAL; goto done; }
         uact[q] = 0.0;
+        int have_d = 0; /* dvec = J'n for this J: after a drop, rotated with J's columns */
         for (;;) {
             if (it >= SMPC_QP_ITER_CAP) { res->status = SMPC_QP_MAX_ITER; goto done; }
             /* d = J'n, n = -a_p */
             const double *a = SMPC_A[p];
-            normal_in_J(p);
+            if (!have_d) normal_in_J(p);
+            have_d = 0;
             /* primal direction z = J2 d2, dual direction r = R^-1 d1 */
             double zn = 0.0, znorm = 0.0;
             primal_direction(q);
@@ -365,13 +372,16 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
                 zn -= zdir[j] * a[j];
                 if (fabs(zdir[j]) > znorm) znorm = fabs(zdir[j]);
             }
-            /* r = R^-1 d1 by columns: rdir holds d1, then each solved entry is eliminated */
-            for (int i = 0; i < q; ++i) rdir[i] = dvec[i];
+            /* r = R^-1 d1 by rows (two partial sums: a short dependency chain per entry) */
             for (int i = q - 1; i >= 0; --i) {
-                const double ri = rdir[i] * rinv[i];
-                const double *r = RT[i];
-                rdir[i] = ri;
-                for (int k = 0; k < i; ++k) rdir[k] -= r[k] * ri;
+                double s0 = dvec[i], s1 = 0.0;
+                int k = i + 1;
+                for (; k + 2 <= q; k += 2) {
+                    s0 -= RT[k][i] * rdir[k];
+                    s1 -= RT[k + 1][i] * rdir[k + 1];
+                }
+                if (k < q) s0 -= RT[k][i] * rdir[k];
+                rdir[i] = (s0 + s1) * rinv[i];
             }
             double t1 = INFINITY;
             int l = -1;
@@ -394,7 +404,8 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
                 /* n_p depends on the active rows: dual step only, then drop l */
                 for (int j = 0; j < q; ++j) uact[j] -= t * rdir[j];
                 uact[q] += t;
-                q = drop_constraint(l, q);
+                q = drop_constraint(l, q, 1);
+                have_d = 1;
                 ++it;
                 continue;
             }
@@ -408,7 +419,8 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
                 ++it;
                 break;
             }
-            q = drop_constraint(l, q);
+            q = drop_constraint(l, q, 1);
+            have_d = 1;
             ++it;
         }
     }
