@@ -18,10 +18,11 @@
  * selected row. problem_data lays the rows out for it (rt/codegen.py): the one-nonzero rows
  * (input boxes) apart, the others in blocks of 8 accumulated in registers over the columns that
  * hold nonzeros only (condensed rows are prefixes, two-double vectors), blocks without a selected
- * row skipped; J is kept transposed and R by columns so that the updates, the products with J and
- * the triangular solves run over contiguous memory, with 1/R(j,j) kept (no division per solve).
- * Adding a row is one Householder reflection of J's trailing columns (its vector built from the
- * primal direction already at hand); dropping a row restores R by Givens rotations.
+ * row skipped; J is kept transposed and R by columns so that the updates and the products with J
+ * run over contiguous memory, with 1/R(j,j) kept (no division per solve). Adding a row is one
+ * Householder reflection of J's trailing columns (its vector built from the primal direction
+ * already at hand); dropping a row restores R by Givens rotations, and the candidate's d = J'n
+ * follows them (no new product with J after a partial step).
  *
  * Warm start (smpc_qp_solve_warm): the rows of a guessed working set (e.g. the active set of the
  * previous sample) are factorised first (linearly dependent or unselected rows are skipped), the
