@@ -124,7 +124,9 @@ def level_certificates(A: NDArray[np.float64], E: NDArray[np.float64], b0: NDArr
     """
     m, nz = A.shape
     nx = E.shape[1]
-    if m == 0 or max_count == 0 or rays == 0:
+    if m == 0 or max_count == 0 or rays == 0 or not np.any(E):
+        # no rows, none wanted, or a right-hand side that does not depend on the state (the
+        # level is feasible everywhere or nowhere: no half-space of states to prove)
         return np.zeros((0, m)), float("nan"), 0
     M = np.hstack([A, -E])
     free = [(None, None)] * (nz + nx)
@@ -191,7 +193,8 @@ def learn_certificates(qp: TightenedQP, *, max_per_level: int = 32, rays: int = 
                        ) -> list[LevelCertificates]:
     """Offline certificates of every level of the ladder (module docstring).
 
-    Levels that are never feasible (``qp.never_feasible``, skipped by the ladder) get none.
+    Levels that are never feasible (``qp.never_feasible``, skipped by the ladder) get none, and so
+    do levels whose right-hand side does not depend on the state (feasible everywhere or nowhere).
 
     Parameters
     ----------
