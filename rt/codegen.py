@@ -20,14 +20,19 @@ Exported data (row order and meaning as in :class:`smpc.tightened.TightenedQP`):
     SMPC_A[nc][nv]     rows, unit norm; b(x) = B0 + E x (B0_MEAN for mean-only levels)
     SMPC_ROW_LO/HI     the nonzero span [lo, hi) of each row (condensed rows are prefixes)
     slack-scan layout  rows with one nonzero (input boxes) as SMPC_SING_ROW/COL/VAL; the others
-                       ("dense", SMPC_NDENSE of them, row indices SMPC_DENSE_ROW) in blocks of
-                       8 rows, zero-padded to SMPC_NDP rows: SMPC_DB[block][8 k + r] is row r of
+                       ("dense") in blocks of 8 scan vectors, zero-padded to SMPC_NDP:
+                       a scan vector is a row (SMPC_DENSE_ROW) and, when the QP has it, the row's
+                       exact negative (SMPC_DENSE_ROWB, -1: none; the other side of a two-sided
+                       bound), so one product gives both slacks; SMPC_NDENSE vectors in all (the
+                       singletons are paired the same way, SMPC_SING_ROWB).
+                       SMPC_DB[block][8 k + r] is vector r of
                        the block at column k, and the block's columns [SMPC_BLK_LO, SMPC_BLK_HI)
                        hold all its nonzeros. The scan accumulates the 8 rows of a block in
                        registers (independent chains, vectorisable at -O2, no floating-point
                        reassociation) and skips the zero columns of the condensed prediction
-                       matrices. SMPC_ROW_POS[i]: row i's dense position, or -1 - its
-                       singleton index.
+                       matrices. SMPC_ROW_POS[i]: row i's dense vector j (j, or SMPC_NDP + j
+                       for the negated row), or its singleton vector j (-1 - j, or
+                       -1 - (SMPC_NSING + j) for the negated row).
     SMPC_LEVEL_*       the relaxation ladder (mask, exit code, mean-only, never-feasible skip)
     SMPC_CERT0_*       offline Farkas certificates per level (rt.certificates; certificate_arrays)
     SMPC_SHIFT[nc]     row -> the same constraint one prediction step earlier (-1: none): the
@@ -162,13 +167,38 @@ def _padded_rows(nc: int, block: int = 4) -> int:
     return max(block, -(-nc // block) * block)
 
 
+def _pair_rows(A: NDArray[np.float64], rows: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Rows ``rows`` as scan vectors: (first row, its exact negative or -1) in the order of the
+    first rows. Two-sided bounds (``c'z <= u``, ``-c'z <= -l``) give the pairs: one product with
+    ``z`` serves both slacks (``b_a - a'z`` and ``b_b + a'z``)."""
+    first: list[int] = []
+    second: list[int] = []
+    used: set[int] = set()
+    index: dict[bytes, list[int]] = {}  # the exact values (+ 0.0: -0.0 and 0.0 alike) -> rows
+    for r in rows.tolist():
+        index.setdefault((A[r] + 0.0).tobytes(), []).append(r)
+    for r in rows.tolist():
+        if r in used:
+            continue
+        used.add(r)
+        partner = next((r2 for r2 in index.get((-A[r] + 0.0).tobytes(), []) if r2 not in used), -1)
+        if partner >= 0:
+            used.add(partner)
+        first.append(r)
+        second.append(partner)
+    return np.array(first, dtype=np.int64), np.array(second, dtype=np.int64)
+
+
 def _scan_layout(A: NDArray[np.float64]) -> dict[str, tuple[NDArray, str]]:
     """The slack-scan layout of the rows ``A`` (module docstring): singleton rows apart, the
-    others in blocks of ``_BLOCK`` rows with their column ranges."""
+    others in blocks of ``_BLOCK`` scan vectors with their column ranges; a row and its exact
+    negative share a vector (:func:`_pair_rows`)."""
     nc, nv = A.shape
     nz = A != 0.0
-    sing = np.flatnonzero(nz.sum(axis=1) == 1)
-    dense = np.flatnonzero(nz.sum(axis=1) != 1)
+    sing_rows = np.flatnonzero(nz.sum(axis=1) == 1)
+    dense_rows = np.flatnonzero(nz.sum(axis=1) != 1)
+    dense, dense_b = _pair_rows(A, dense_rows)
+    sing, sing_b = _pair_rows(A, sing_rows)
     ndp = _padded_rows(dense.size, _BLOCK)
     D = np.zeros((ndp, nv))
     D[:dense.size] = A[dense]
@@ -181,19 +211,37 @@ def _scan_layout(A: NDArray[np.float64]) -> dict[str, tuple[NDArray, str]]:
         if cols.size:
             lo[bk], hi[bk] = int(cols[0]), int(cols[-1]) + 1
     scol = np.array([int(np.flatnonzero(nz[r])[0]) for r in sing], dtype=int)
+    # row -> scan position: dense vector j (first row) j, (second row) ndp + j; singleton vector j:
+    # (first row) -1 - j, (second row) -1 - (nsv + j)
+    nsv = sing.size
     pos = np.zeros(nc, dtype=int)
     pos[dense] = np.arange(dense.size)
-    pos[sing] = -1 - np.arange(sing.size)
+    pb = np.flatnonzero(dense_b >= 0)
+    pos[dense_b[pb]] = ndp + pb
+    pos[sing] = -1 - np.arange(nsv)
+    sb = np.flatnonzero(sing_b >= 0)
+    pos[sing_b[sb]] = -1 - (nsv + sb)
+    db = np.full(ndp, -1, dtype=int)
+    db[:dense.size] = dense_b
     return {
         "SMPC_ROW_POS": (pos, "int"),
         "SMPC_DENSE_ROW": (dense.astype(int), "int"),
+        "SMPC_DENSE_ROWB": (db, "int"),
         "SMPC_DB": (DB, "double"),
         "SMPC_BLK_LO": (lo, "int"),
         "SMPC_BLK_HI": (hi, "int"),
         "SMPC_SING_ROW": (sing.astype(int), "int"),
+        "SMPC_SING_ROWB": (sing_b.astype(int), "int"),
         "SMPC_SING_COL": (scol, "int"),
         "SMPC_SING_VAL": (A[sing, scol] if sing.size else np.zeros(0), "double"),
     }
+
+
+def _scan_sizes(A: NDArray[np.float64]) -> dict[str, int]:
+    nz = A != 0.0
+    nd = int(_pair_rows(A, np.flatnonzero(nz.sum(axis=1) != 1))[0].size)
+    ns = int(_pair_rows(A, np.flatnonzero(nz.sum(axis=1) == 1))[0].size)
+    return {"SMPC_NDENSE": nd, "SMPC_NDP": _padded_rows(nd, _BLOCK), "SMPC_NSING": ns}
 
 
 def shift_map(base: TightenedSMPC) -> NDArray[np.int32]:
@@ -220,11 +268,6 @@ def shift_map(base: TightenedSMPC) -> NDArray[np.int32]:
         else:
             out[r] = pos.get((k, st - 1, int(where[r])), -1)
     return out
-
-
-def _scan_sizes(A: NDArray[np.float64]) -> dict[str, int]:
-    nd = int(np.count_nonzero((A != 0.0).sum(axis=1) != 1))
-    return {"SMPC_NDENSE": nd, "SMPC_NDP": _padded_rows(nd, _BLOCK), "SMPC_NSING": A.shape[0] - nd}
 
 
 def certificate_arrays(certs: list[LevelCertificates] | None, nlevels: int, nx: int) -> dict[str, tuple[NDArray, str]]:

@@ -18,11 +18,13 @@ static double uact[SMPC_NV + 1];
 static int active[SMPC_NV];
 static unsigned char is_active[SMPC_NC > 0 ? SMPC_NC : 1];
 /* Per-solve scan data in scan order: right-hand sides and an offset that is 0 for a selected,
- * inactive row and +inf otherwise (so the scan needs no branches on the mask or the set). */
-static double bd[SMPC_NDP];
-static double offd[SMPC_NDP];
-static double bs[SMPC_NSING > 0 ? SMPC_NSING : 1];
-static double offs[SMPC_NSING > 0 ? SMPC_NSING : 1];
+ * inactive row and +inf otherwise (so the scan needs no branches on the mask or the set). Index
+ * j: the scan vector's row; SMPC_NDP + j (SMPC_NSING + j for the singletons): its negated
+ * partner (+inf offset when there is none). */
+static double bd[2 * SMPC_NDP];
+static double offd[2 * SMPC_NDP];
+static double bs[SMPC_NSING > 0 ? 2 * SMPC_NSING : 1];
+static double offs[SMPC_NSING > 0 ? 2 * SMPC_NSING : 1];
 static unsigned char blk_on[SMPC_NDP / 8]; /* the block holds a selected row */
 static const unsigned char *cur_mask;
 
@@ -30,18 +32,26 @@ static void scan_setup(const double *b, const unsigned char *mask)
 {
     cur_mask = mask;
     for (int bk = 0; bk < SMPC_NDP / 8; ++bk) blk_on[bk] = 0;
-    for (int j = 0; j < SMPC_NDP; ++j) { bd[j] = 0.0; offd[j] = INFINITY; }
+    for (int j = 0; j < 2 * SMPC_NDP; ++j) { bd[j] = 0.0; offd[j] = INFINITY; }
     for (int j = 0; j < SMPC_NDENSE; ++j) {
-        const int i = SMPC_DENSE_ROW[j];
-        if (!mask[i]) continue;
-        bd[j] = b[i];
-        offd[j] = 0.0;
-        blk_on[j / 8] = 1;
+        const int i = SMPC_DENSE_ROW[j], i2 = SMPC_DENSE_ROWB[j];
+        if (mask[i]) {
+            bd[j] = b[i];
+            offd[j] = 0.0;
+            blk_on[j / 8] = 1;
+        }
+        if (i2 >= 0 && mask[i2]) {
+            bd[SMPC_NDP + j] = b[i2];
+            offd[SMPC_NDP + j] = 0.0;
+            blk_on[j / 8] = 1;
+        }
     }
     for (int j = 0; j < SMPC_NSING; ++j) {
-        const int i = SMPC_SING_ROW[j];
+        const int i = SMPC_SING_ROW[j], i2 = SMPC_SING_ROWB[j];
         bs[j] = mask[i] ? b[i] : 0.0;
         offs[j] = mask[i] ? 0.0 : INFINITY;
+        bs[SMPC_NSING + j] = (i2 >= 0 && mask[i2]) ? b[i2] : 0.0;
+        offs[SMPC_NSING + j] = (i2 >= 0 && mask[i2]) ? 0.0 : INFINITY;
     }
 }
 
@@ -51,7 +61,7 @@ static void set_active(int i, int on)
     is_active[i] = (unsigned char)on;
     const double off = (on || !cur_mask[i]) ? INFINITY : 0.0;
     const int pos = SMPC_ROW_POS[i];
-    if (pos >= 0) offd[pos] = off;
+    if (pos >= 0) offd[pos] = off; /* pos >= SMPC_NDP: the negated side */
     else offs[-pos - 1] = off;
 }
 
@@ -105,24 +115,32 @@ static void most_violated(const double *z, int *p, double *sp)
             s2 += load2(ck + 4) * zv;
             s3 += load2(ck + 6) * zv;
         }
-        const int j = 8 * bk;
-        const smpc_v2 v[4] = {(load2(bd + j) - s0) + load2(offd + j), (load2(bd + j + 2) - s1) + load2(offd + j + 2),
-                              (load2(bd + j + 4) - s2) + load2(offd + j + 4), (load2(bd + j + 6) - s3) + load2(offd + j + 6)};
+        const int j = 8 * bk, jb = SMPC_NDP + j;
+        /* slacks b - a'z of the vectors' rows, and b + a'z of their negated partners */
+        const smpc_v2 v[8] = {(load2(bd + j) - s0) + load2(offd + j), (load2(bd + j + 2) - s1) + load2(offd + j + 2),
+                              (load2(bd + j + 4) - s2) + load2(offd + j + 4), (load2(bd + j + 6) - s3) + load2(offd + j + 6),
+                              (load2(bd + jb) + s0) + load2(offd + jb), (load2(bd + jb + 2) + s1) + load2(offd + jb + 2),
+                              (load2(bd + jb + 4) + s2) + load2(offd + jb + 4), (load2(bd + jb + 6) + s3) + load2(offd + jb + 6)};
         /* the block's least slack first (branch-free minima); the rows only when it is the worst yet */
-        double m0 = v[0][0] < v[0][1] ? v[0][0] : v[0][1], m1 = v[1][0] < v[1][1] ? v[1][0] : v[1][1];
-        double m2 = v[2][0] < v[2][1] ? v[2][0] : v[2][1], m3 = v[3][0] < v[3][1] ? v[3][0] : v[3][1];
-        m0 = m0 < m1 ? m0 : m1;
-        m2 = m2 < m3 ? m2 : m3;
-        if (!((m0 < m2 ? m0 : m2) < worst)) continue;
-        for (int r = 0; r < 4; ++r) {
-            if (v[r][0] < worst) { worst = v[r][0]; best = j + 2 * r; }
-            if (v[r][1] < worst) { worst = v[r][1]; best = j + 2 * r + 1; }
+        double m = INFINITY;
+        for (int r = 0; r < 8; ++r) {
+            const double a = v[r][0] < v[r][1] ? v[r][0] : v[r][1];
+            m = a < m ? a : m;
+        }
+        if (!(m < worst)) continue;
+        for (int r = 0; r < 8; ++r) {
+            const int at = (r < 4 ? j : jb) + 2 * (r & 3);
+            if (v[r][0] < worst) { worst = v[r][0]; best = at; }
+            if (v[r][1] < worst) { worst = v[r][1]; best = at + 1; }
         }
     }
-    if (best >= 0) best = SMPC_DENSE_ROW[best];
+    if (best >= 0) best = best < SMPC_NDP ? SMPC_DENSE_ROW[best] : SMPC_DENSE_ROWB[best - SMPC_NDP];
     for (int j = 0; j < SMPC_NSING; ++j) {
-        const double v = (bs[j] - SMPC_SING_VAL[j] * z[SMPC_SING_COL[j]]) + offs[j];
+        const double az = SMPC_SING_VAL[j] * z[SMPC_SING_COL[j]];
+        const double v = (bs[j] - az) + offs[j];
+        const double w = (bs[SMPC_NSING + j] + az) + offs[SMPC_NSING + j];
         if (v < worst) { worst = v; best = SMPC_SING_ROW[j]; }
+        if (w < worst) { worst = w; best = SMPC_SING_ROWB[j]; }
     }
     *p = best;
     *sp = worst;

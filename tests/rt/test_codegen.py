@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from rt.binding import CController, compile_shared
-from rt.build import BuildConfig, build_bundle, load_build_config
+from rt.build import BuildConfig, build_bundle, load_build_config, make_controller
 from rt.codegen import CodegenOptions, generate_bundle
 from smpc.constraints import ChanceConstraint
 from smpc.errors import ValidationError
@@ -239,3 +239,36 @@ def test_farkas_certificates_skip_only_infeasible_levels(arm_bundle) -> None:
     on.certificates(reset=True)
     assert sum(on.certificate_count(lv) for lv in range(on.nlevels)) == 0
     assert off.certificates() is False
+
+
+def test_scan_layout_pairs_each_row_with_its_exact_negative() -> None:
+    """The slack-scan layout (rt/codegen.py): every row of the arm's QP sits at exactly one scan
+    position (SMPC_ROW_POS is one-to-one and points back to the row); a pair's second row is the
+    exact negative of its first (one product serves both slacks); the arm's two-sided bounds pair
+    up: 80 dense pairs of 163 dense rows (3 terminal rows have no partner) and 23 singleton pairs
+    of 46 (the input box and the first step's state bounds)."""
+    from rt.codegen import _scan_layout
+
+    ctrl, _ = make_controller(BuildConfig())
+    A = np.asarray(ctrl.qp.A)
+    lay = {k: v for k, (v, _) in _scan_layout(A).items()}
+    first, second = lay["SMPC_DENSE_ROW"], lay["SMPC_DENSE_ROWB"]
+    sfirst, ssecond = lay["SMPC_SING_ROW"], lay["SMPC_SING_ROWB"]
+    nsv = sfirst.size
+    ndp = -(-first.size // 8) * 8  # vectors padded to whole blocks
+    assert (first.size, int(np.sum(second >= 0))) == (83, 80)
+    assert (nsv, int(np.sum(ssecond >= 0))) == (23, 23)
+    rows = np.concatenate([first, second[second >= 0], sfirst, ssecond[ssecond >= 0]])
+    assert np.array_equal(np.sort(rows), np.arange(A.shape[0]))  # each row once
+    for j, (r, r2) in enumerate(zip(first, second[:first.size])):
+        assert lay["SMPC_ROW_POS"][r] == j
+        if r2 >= 0:
+            assert lay["SMPC_ROW_POS"][r2] == ndp + j and np.array_equal(A[r2], -A[r])
+    for j, (r, r2) in enumerate(zip(sfirst, ssecond)):
+        assert lay["SMPC_ROW_POS"][r] == -1 - j
+        if r2 >= 0:
+            assert lay["SMPC_ROW_POS"][r2] == -1 - (nsv + j) and np.array_equal(A[r2], -A[r])
+    # the blocks hold the first rows, 8 per block, column k at [8 k + r]
+    DB = lay["SMPC_DB"].reshape(-1, A.shape[1], 8)
+    for j, r in enumerate(first):
+        np.testing.assert_array_equal(DB[j // 8, :, j % 8], A[r])
