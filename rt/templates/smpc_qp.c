@@ -6,6 +6,9 @@
 #include <string.h>
 #include "smpc_qp.h"
 
+/* inputs beyond this magnitude are treated as non-finite (SMPC_QP_NONFINITE) */
+#define SMPC_QP_BIG 1e100
+
 static double JT[SMPC_NV][SMPC_NV];
 static int jt_ready; /* JT holds this solve's J (every use of J follows a normal_in_J) */
 /* R of J'N = [R; 0], stored by columns: RT[j][i] = R(i, j) (upper triangular: i <= j), and 1 / R(j, j) */
@@ -92,11 +95,28 @@ static double slack(int i, const double *z, const double *b) { return b[i] - row
 /* two doubles: SSE2 on x86-64, NEON on aarch64, scalar code elsewhere (GCC/Clang vector extension) */
 typedef double smpc_v2 __attribute__((vector_size(16)));
 
+typedef long long smpc_m2 __attribute__((vector_size(16)));
+
 static inline smpc_v2 load2(const double *p)
 {
     smpc_v2 v;
     memcpy(&v, p, sizeof v); /* an unaligned load */
     return v;
+}
+
+/* lane-wise minimum without branches (minpd). The slacks it compares are never NaN: b and
+ * z_unc are finite and within SMPC_QP_BIG (checked on entry), so every product with z is finite
+ * and an offset of +inf gives +inf, not inf - inf. */
+static inline smpc_v2 min2(smpc_v2 a, smpc_v2 b)
+{
+    const smpc_m2 lt = a < b;
+    smpc_m2 ai, bi, r;
+    smpc_v2 out;
+    memcpy(&ai, &a, sizeof ai);
+    memcpy(&bi, &b, sizeof bi);
+    r = (ai & lt) | (bi & ~lt);
+    memcpy(&out, &r, sizeof out);
+    return out;
 }
 
 static void most_violated(const double *z, int *p, double *sp)
@@ -122,12 +142,8 @@ static void most_violated(const double *z, int *p, double *sp)
                               (load2(bd + jb) + s0) + load2(offd + jb), (load2(bd + jb + 2) + s1) + load2(offd + jb + 2),
                               (load2(bd + jb + 4) + s2) + load2(offd + jb + 4), (load2(bd + jb + 6) + s3) + load2(offd + jb + 6)};
         /* the block's least slack first (branch-free minima); the rows only when it is the worst yet */
-        double m = INFINITY;
-        for (int r = 0; r < 8; ++r) {
-            const double a = v[r][0] < v[r][1] ? v[r][0] : v[r][1];
-            m = a < m ? a : m;
-        }
-        if (!(m < worst)) continue;
+        const smpc_v2 m4 = min2(min2(min2(v[0], v[1]), min2(v[2], v[3])), min2(min2(v[4], v[5]), min2(v[6], v[7])));
+        if (!((m4[0] < m4[1] ? m4[0] : m4[1]) < worst)) continue;
         for (int r = 0; r < 8; ++r) {
             const int at = (r < 4 ? j : jb) + 2 * (r & 3);
             if (v[r][0] < worst) { worst = v[r][0]; best = at; }
@@ -135,12 +151,23 @@ static void most_violated(const double *z, int *p, double *sp)
         }
     }
     if (best >= 0) best = best < SMPC_NDP ? SMPC_DENSE_ROW[best] : SMPC_DENSE_ROWB[best - SMPC_NDP];
+    /* the singletons: both slacks of each, their minimum branch-free; the rows only when it is the worst */
+    double vs[SMPC_NSING > 0 ? 2 * SMPC_NSING : 1];
+    double ms = INFINITY;
     for (int j = 0; j < SMPC_NSING; ++j) {
         const double az = SMPC_SING_VAL[j] * z[SMPC_SING_COL[j]];
         const double v = (bs[j] - az) + offs[j];
         const double w = (bs[SMPC_NSING + j] + az) + offs[SMPC_NSING + j];
-        if (v < worst) { worst = v; best = SMPC_SING_ROW[j]; }
-        if (w < worst) { worst = w; best = SMPC_SING_ROWB[j]; }
+        vs[j] = v;
+        vs[SMPC_NSING + j] = w;
+        const double a = v < w ? v : w;
+        ms = a < ms ? a : ms;
+    }
+    if (ms < worst) {
+        for (int j = 0; j < SMPC_NSING; ++j) {
+            if (vs[j] < worst) { worst = vs[j]; best = SMPC_SING_ROW[j]; }
+            if (vs[SMPC_NSING + j] < worst) { worst = vs[SMPC_NSING + j]; best = SMPC_SING_ROWB[j]; }
+        }
     }
     *p = best;
     *sp = worst;
@@ -338,8 +365,9 @@ int smpc_qp_solve_warm(const double *z_unc, const double *b, const unsigned char
     for (int k = 0; k < SMPC_NV; ++k) z[k] = z_unc[k];
     res->status = SMPC_QP_MAX_ITER;
     scan_setup(b, mask);
-    for (int k = 0; k < SMPC_NV; ++k) if (!isfinite(z[k])) { res->status = SMPC_QP_NONFINITE; goto done; }
-    for (int i = 0; i < SMPC_NC; ++i) if (mask[i] && !isfinite(b[i])) { res->status = SMPC_QP_NONFINITE; goto done; }
+    /* non-finite or absurdly large data (|.| > SMPC_QP_BIG): no solve (the scan's arithmetic stays finite) */
+    for (int k = 0; k < SMPC_NV; ++k) if (!(fabs(z[k]) <= SMPC_QP_BIG)) { res->status = SMPC_QP_NONFINITE; goto done; }
+    for (int i = 0; i < SMPC_NC; ++i) if (mask[i] && !(fabs(b[i]) <= SMPC_QP_BIG)) { res->status = SMPC_QP_NONFINITE; goto done; }
 
     if (warm != NULL && warm->n > 0) {
         int nw = warm->n < SMPC_NV ? warm->n : SMPC_NV;

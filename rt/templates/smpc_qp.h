@@ -40,7 +40,7 @@ enum smpc_qp_status {
     SMPC_QP_OPTIMAL = 0,
     SMPC_QP_INFEASIBLE = 1,
     SMPC_QP_MAX_ITER = 2,
-    SMPC_QP_NONFINITE = 3
+    SMPC_QP_NONFINITE = 3    /* a non-finite or absurd (|value| > 1e100) z_unc or selected b: no solve */
 };
 
 typedef struct {

@@ -100,6 +100,23 @@ def test_nonfinite_and_stale_measurements_reach_the_safe_state(arm_bundle) -> No
     assert np.all(np.isfinite(huge.u)) and abs(huge.u[0]) <= 0.124
 
 
+def test_absurd_finite_states_skip_the_solver_and_get_the_saturated_lqr_law(arm_bundle) -> None:
+    """A finite state whose unconstrained plan or right-hand side exceeds 1e100 in magnitude is not
+    solved (QP status NONFINITE at every level, smpc_qp.h), so the scan's arithmetic never overflows;
+    the ladder answers with its documented fallback: exit code 7 and u = clip(K_lq x) on the input
+    box (1e-12), within tau_max. A state just inside the range is solved as usual."""
+    res, cc = arm_bundle
+    ctrl = res.controller
+    for x in ([1e120, 0.0, 0.0, 0.0], [0.0, -1e101, 0.0, 0.0], [3e150, -2e140, 1e130, -1e200]):
+        c = cc.solve_state(x)
+        assert (c.exit_code, c.qp_status, c.level) == (EXIT_FALLBACK, 3, -1), (x, c)
+        want = np.clip(ctrl.K_lq @ np.asarray(x), ctrl.u_lo, ctrl.u_hi)
+        np.testing.assert_allclose(c.u, want, rtol=0, atol=1e-12)
+        assert abs(c.u[0]) <= 0.124
+    ok = cc.solve_state([-math.pi / 2, 0.0, 0.0, 0.0])
+    assert ok.qp_status == 0 and ok.exit_code in (3, 4)
+
+
 @pytest.mark.skipif(shutil.which("make") is None, reason="make is not installed")
 def test_makefile_builds_with_werror(tmp_path: Path) -> None:
     """`make` builds smpc_rt and libsmpc_ctrl.so with -O2 -Wall -Wextra -Werror; the C bench runs."""
