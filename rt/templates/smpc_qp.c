@@ -184,8 +184,9 @@ static void givens(double a, double b, double *c, double *s)
         double ar = a / m, br = b / m;
         h = m * sqrt(ar * ar + br * br);
     }
-    *c = a / h;
-    *s = b / h;
+    const double ih = 1.0 / h;
+    *c = a * ih;
+    *s = b * ih;
 }
 
 /* rotate columns k0 != k1 of J */
@@ -288,16 +289,26 @@ static void normal_in_J(int p)
     }
     const double *a = SMPC_A[p];
     const int lo = SMPC_ROW_LO[p], hi = SMPC_ROW_HI[p];
-    for (int k = 0; k < SMPC_NV; ++k) {
-        const double *r = JT[k];
-        double s0 = 0.0, s1 = 0.0;
+    int k = 0;
+    for (; k + 2 <= SMPC_NV; k += 2) {
+        const double *r0 = JT[k], *r1 = JT[k + 1];
+        smpc_v2 s0 = {0.0, 0.0}, s1 = {0.0, 0.0};
         int j = lo;
         for (; j + 2 <= hi; j += 2) {
-            s0 += r[j] * a[j];
-            s1 += r[j + 1] * a[j + 1];
+            const smpc_v2 aj = load2(a + j);
+            s0 += load2(r0 + j) * aj;
+            s1 += load2(r1 + j) * aj;
         }
-        if (j < hi) s0 += r[j] * a[j];
-        dvec[k] = -(s0 + s1);
+        double t0 = s0[0] + s0[1], t1 = s1[0] + s1[1];
+        if (j < hi) { t0 += r0[j] * a[j]; t1 += r1[j] * a[j]; }
+        dvec[k] = -t0;
+        dvec[k + 1] = -t1;
+    }
+    for (; k < SMPC_NV; ++k) {
+        const double *r = JT[k];
+        double t = 0.0;
+        for (int j = lo; j < hi; ++j) t += r[j] * a[j];
+        dvec[k] = -t;
     }
 }
 
