@@ -15,10 +15,11 @@
  * A'y = 0 (to round-off) and b'y < 0, so no z satisfies A z <= b (y'Az = 0 > y'b).
  *
  * Cost: the step's main cost is the search for the most violated row, a product with every
- * selected row. problem_data lays the rows out for it (rt/codegen.py): the one-nonzero rows
- * (input boxes) apart, the others in blocks of 8 accumulated in registers over the columns that
- * hold nonzeros only (condensed rows are prefixes, two-double vectors), blocks without a selected
- * row skipped; J is kept transposed and R by columns so that the updates and the products with J
+ * selected row. problem_data lays the rows out for it (rt/codegen.py): a row and its exact
+ * negative (the two sides of a bound) share one product; the one-nonzero rows (input boxes)
+ * apart, the others in blocks of 8 accumulated in registers over the columns that hold nonzeros
+ * only (condensed rows are prefixes, two-double vectors), blocks without a selected row skipped,
+ * each block's least slack found by a branch-free minimum first; J is kept transposed and R by columns so that the updates and the products with J
  * run over contiguous memory, with 1/R(j,j) kept (no division per solve). Adding a row is one
  * Householder reflection of J's trailing columns (its vector built from the primal direction
  * already at hand); dropping a row restores R by Givens rotations, and the candidate's d = J'n
