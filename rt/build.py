@@ -21,6 +21,10 @@ Configuration (every table and key optional; the defaults are the arm example of
     max_iter = 400           # QP iteration cap per level
     max_bad = 3              # stale / non-finite samples before the safe state latches
     max_fail = 25            # consecutive fallbacks before the safe state latches
+    certificates = 8         # Farkas certificates the ladder stores per level at run time
+    offline_certificates = 32  # at most this many per level computed at build time (rt/certificates.py)
+    certificate_rays = 128   # directions tried per level for them
+    certificate_seed = 0     # seed of those directions
 
 An unknown table or key, or a bad value, is refused with a :class:`~smpc.errors.ValidationError`
 naming it (``problem.W``).
