@@ -173,7 +173,9 @@ int smpc_solve_state_warm(const double *x, smpc_qp_warm_t *warm, smpc_step_t *ou
         if (SMPC_LEVEL_SKIP[lv]) continue;
         if (cert_proves(lv, x)) { out->certified += 1; continue; }
         const double *b0 = SMPC_LEVEL_MEAN[lv] ? SMPC_B0_MEAN : SMPC_B0;
+        const unsigned char *mask = SMPC_LEVEL_MASK[lv];
         for (int r = 0; r < SMPC_NC; ++r) {
+            if (!mask[r]) { bvec[r] = 0.0; continue; } /* the solver reads selected rows only */
             double s = b0[r];
             for (int i = 0; i < SMPC_NX; ++i) s += SMPC_E[r][i] * x[i];
             bvec[r] = s;
