@@ -156,19 +156,16 @@ class CController:
         if self.lib.smpc_sizeof_step() != ctypes.sizeof(self._Step) or self.lib.smpc_sizeof_ctrl() != ctypes.sizeof(self._Ctrl):
             raise BuildError("the library's struct layout differs from the binding's")
         dbl = ctypes.POINTER(ctypes.c_double)
-        self.lib.smpc_solve_state.argtypes = [dbl, ctypes.POINTER(self._Step)]
         self.lib.smpc_ctrl_step.argtypes = [ctypes.POINTER(self._Ctrl), dbl, ctypes.c_int, ctypes.POINTER(self._Step)]
         self.lib.smpc_ctrl_reset.argtypes = [ctypes.POINTER(self._Ctrl)]
         ip = ctypes.POINTER(ctypes.c_int)
-        self.lib.smpc_solve_state_warm.argtypes = [dbl, ip, ctypes.POINTER(self._Step)]
         self.lib.smpc_warm_shift.argtypes = [ip]
-        self.lib.smpc_solve_state_next.argtypes = [dbl, ip, ctypes.POINTER(self._Step)]
         self._state = self._Ctrl()
         self._out = self._Step()
         self._x = (ctypes.c_double * self.nx)()
         self._y = (ctypes.c_double * self.ny)()
-        # the timed calls: void* prototypes called with plain addresses (about half the ctypes
-        # overhead of typed pointers; the clock brackets the call alone)
+        # the solves: void* prototypes called with plain addresses (about half the ctypes overhead
+        # of typed pointers, which matters for the timed calls: the clock brackets the call alone)
         vp = ctypes.c_void_p
         proto2, proto3 = ctypes.CFUNCTYPE(ctypes.c_int, vp, vp), ctypes.CFUNCTYPE(ctypes.c_int, vp, vp, vp)
         self._raw_solve = proto2(("smpc_solve_state", self.lib))
@@ -224,7 +221,7 @@ class CController:
         if xv.shape != (self.nx,):
             raise ValidationError("x", f"expected {self.nx} values, got shape {np.shape(x)}")
         self._x[:] = xv.tolist()
-        self.lib.smpc_solve_state(self._x, ctypes.byref(self._out))
+        self._raw_solve(self._xa, self._oa)
         return self._result()
 
     def solve_state_timed(self, x: ArrayLike) -> tuple[CStep, float]:

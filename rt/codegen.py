@@ -237,11 +237,10 @@ def _scan_layout(A: NDArray[np.float64]) -> dict[str, tuple[NDArray, str]]:
     }
 
 
-def _scan_sizes(A: NDArray[np.float64]) -> dict[str, int]:
-    nz = A != 0.0
-    nd = int(_pair_rows(A, np.flatnonzero(nz.sum(axis=1) != 1))[0].size)
-    ns = int(_pair_rows(A, np.flatnonzero(nz.sum(axis=1) == 1))[0].size)
-    return {"SMPC_NDENSE": nd, "SMPC_NDP": _padded_rows(nd, _BLOCK), "SMPC_NSING": ns}
+def _scan_sizes(arrays: dict[str, tuple[NDArray, str]]) -> dict[str, int]:
+    """SMPC_NDENSE / SMPC_NDP / SMPC_NSING of the layout in ``arrays`` (:func:`_scan_layout`)."""
+    return {"SMPC_NDENSE": int(arrays["SMPC_DENSE_ROW"][0].size), "SMPC_NDP": int(arrays["SMPC_DENSE_ROWB"][0].size),
+            "SMPC_NSING": int(arrays["SMPC_SING_ROW"][0].size)}
 
 
 def shift_map(base: TightenedSMPC) -> NDArray[np.int32]:
@@ -347,7 +346,7 @@ def render_problem_data(ctrl: TightenedSMPC, kalman: KalmanGains, options: Codeg
     defs = {
         "SMPC_NX": sysd.n_states, "SMPC_NU": sysd.n_inputs, "SMPC_NY": sysd.n_outputs, "SMPC_N": qp.N,
         "SMPC_NV": qp.n_variables, "SMPC_NC": qp.n_constraints,
-        **_scan_sizes(np.asarray(qp.A, dtype=float).reshape(qp.n_constraints, qp.n_variables)), "SMPC_NLEVELS": len(qp.levels),
+        **_scan_sizes(arrays), "SMPC_NLEVELS": len(qp.levels),
         "SMPC_QP_ITER_CAP": options.max_iter, "SMPC_MAX_BAD": options.max_bad, "SMPC_MAX_FAIL": options.max_fail,
         "SMPC_NCERT": options.certificates,
         "SMPC_NCERT0": max([1, *[c.count for c in certs]]) if certs is not None else 1,
