@@ -276,7 +276,7 @@ def certificate_arrays(certs: list[LevelCertificates] | None, nlevels: int, nx: 
     of ``C0``, ``SUM``, ``MAG0`` and row ``lv * SMPC_NCERT0 + k`` of ``G``, ``MAGG``."""
     counts = [c.count for c in certs] if certs is not None else [0] * nlevels
     if len(counts) != nlevels:
-        raise ValidationError("certificates", f"expected one entry per level ({nlevels}), got {len(counts)}")
+        raise ValidationError("offline_certificates", f"expected one entry per level ({nlevels}), got {len(counts)}")
     k = max([1, *counts])
     c0, sm, m0 = np.zeros((nlevels, k)), np.zeros((nlevels, k)), np.zeros((nlevels, k))
     g, mg = np.zeros((nlevels * k, nx)), np.zeros((nlevels * k, nx))

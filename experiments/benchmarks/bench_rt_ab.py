@@ -49,11 +49,12 @@ static int cmp(const void *a, const void *b) { double x = *(const double *)a, y 
 static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec * 1e9 + t.tv_nsec; }
 int main(int argc, char **argv)
 {
-    int nx = atoi(argv[2]), R = atoi(argv[3]), n = 0;
+    int nx = atoi(argv[2]), R = atoi(argv[3]), cap = atoi(argv[4]), n = 0;
     FILE *f = fopen(argv[1], "r");
-    if (!f) return 2;
-    static double X[100000 * 8];
-    while (n < 100000) { int i = 0; for (; i < nx; ++i) if (fscanf(f, "%lf", &X[n * nx + i]) != 1) break; if (i < nx) break; ++n; }
+    double *X = malloc(sizeof(double) * (size_t)cap * (size_t)nx);
+    if (!f || !X || nx < 1 || cap < 1) return 2;
+    while (n < cap) { int i = 0; for (; i < nx; ++i) if (fscanf(f, "%lf", &X[n * nx + i]) != 1) break; if (i < nx) break; ++n; }
+    if (n != cap) return 3; /* every state read */
     double *ta = malloc(sizeof(double) * n), *tb = malloc(sizeof(double) * n);
     A_cert(0); B_cert(0);
     for (int k = 0; k < n; ++k) ta[k] = tb[k] = 1e300;
@@ -144,7 +145,7 @@ def main() -> int:
         exe = work / "ab"
         _run(["gcc", "-O2", "-o", str(exe), str(harness), str(_object(base, "A", work)), str(_object(head, "B", work)),
               "-lm"])
-        res = json.loads(_run([str(exe), str(states), str(nx), str(a.repeats)]).strip().splitlines()[-1])
+        res = json.loads(_run([str(exe), str(states), str(nx), str(a.repeats), str(a.states)]).strip().splitlines()[-1])
     res["ratio_A_over_B"] = {k: round(res["A"][k] / res["B"][k], 3) for k in res["A"]}
     res["config"] = {"A": str(a.base_bundle) if a.base_bundle is not None else f"git {base_rev}",
                      "B": "working tree", "states": a.states, "seed": a.seed, "repeats": a.repeats,

@@ -61,8 +61,9 @@ def test_offline_certificates_are_rays_that_prove_only_infeasible_states(arm_qp)
 
 def test_compiled_offline_certificates_skip_solves_and_change_no_answer(tmp_path: Path) -> None:
     """The C ladder with the offline certificates on and off: bit-identical commands, plans and exit
-    codes on 600 random states; with them on, levels are skipped (certified > 0) and the counts
-    match bundle.json."""
+    codes on 600 random states; with them on, the counts match bundle.json and they prove at least
+    95 % of the level-3 solves that fail (every exit-4 state's level 3 is infeasible; the Python test
+    above measures the same coverage against an independent LP), and never a level that solves."""
     out = tmp_path / "b"
     build_bundle(BuildConfig(), out, compile=False)
     cc = CController(compile_shared(out))
@@ -75,7 +76,11 @@ def test_compiled_offline_certificates_skip_solves_and_change_no_answer(tmp_path
     for on in (True, False):
         assert cc.offline_certificates(on) is on
         runs[on] = [cc.solve_state(x) for x in X]
-    assert sum(s.certified for s in runs[True]) >= 100
+    failed = sum(s.exit_code == 4 for s in runs[False])  # level 3 infeasible, level 4 solved
+    assert failed >= 100, failed  # the random states do reach the boundary (about 30 %)
+    proved = sum(s.certified for s in runs[True])
+    assert 0.95 * failed <= proved <= failed, (proved, failed)
+    assert all(s.certified == 0 for s in runs[True] if s.exit_code == 3)
     assert sum(s.certified for s in runs[False]) == 0
     for a, b in zip(runs[True], runs[False]):
         assert a.exit_code == b.exit_code and np.array_equal(a.u, b.u) and np.array_equal(a.z, b.z)
