@@ -79,6 +79,12 @@ class Chapter6Config:
     terminal: str = "mpi"
     stability: bool = True
     feedback_horizon: int | None = None
+    #: the terminal chance constraint (6.4): per facet at p_xf, as the thesis reformulates it (smpc.sdp.p4)
+    terminal_form: str = "facet"
+    #: the chance constraints whose covariance is data (i = 1 states, i = 0 input): (6.15), the thesis's P2/P3
+    first_stage: str = "linearised"
+    terminal_fallback: str = "mean"
+    relaxation_search: str = "bisection"
 
     @property
     def steps(self) -> int:
@@ -112,7 +118,9 @@ def build_controllers(cfg: Chapter6Config) -> dict[str, Any]:
     smpc = StochasticMPC(sysd, [[cfg.W]], Q, [[cfg.R]], cons,
                          SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, terminal=cfg.terminal,
                                     stability=cfg.stability, formulation=cfg.formulation, solver=cfg.solver,
-                                    feedback_horizon=cfg.feedback_horizon))
+                                    feedback_horizon=cfg.feedback_horizon, terminal_form=cfg.terminal_form,
+                                    first_stage=cfg.first_stage, terminal_fallback=cfg.terminal_fallback,
+                                    relaxation_search=cfg.relaxation_search))
     nominal = NominalMPC(sysd, Q, [[cfg.R]], cfg.N, cons)
     return {"smpc": smpc, "nominal": nominal}
 
@@ -126,16 +134,31 @@ def run_one(cfg: Chapter6Config, seed: np.random.SeedSequence, controllers: dict
     x0 = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
     out: dict[str, np.ndarray] = {"w": w, "x0": x0}
     for name in CONTROLLERS:
-        c = ctrls[name]
+        out.update({f"{name}_{k}": v for k, v in _run_controller(ctrls[name], sysd, x0, w).items()})
+    return out
+
+
+def _run_controller(c: Any, sysd: Any, x0: np.ndarray, w: np.ndarray) -> dict[str, np.ndarray]:
+    """One controller over one realisation; a failure (a solver panic included) is recorded, not raised:
+    ``failed``, ``error`` (type, message, step) and ``traceback``; the steps it did not reach are NaN."""
+    from smpc.guard import PASS_THROUGH, describe_exception
+
+    K = w.size
+    X = np.full((K + 1, 4), np.nan)
+    U = np.full(K, np.nan)
+    codes = np.full(K, -1, dtype=np.int64)
+    st = np.full(K, np.nan)
+    status = np.full(K, "failed", dtype="U16")
+    nsolves = np.zeros(K, dtype=np.int64)
+    errs = np.zeros(K, dtype=np.int64)
+    retries = np.zeros(K, dtype=np.int64)
+    slack = np.full(K, np.nan)
+    active = np.zeros(K, dtype=bool)
+    x = x0.copy()
+    X[0] = x
+    err, tb, k, form = "", "", -1, ""
+    try:
         c.reset()
-        x = x0.copy()
-        X = np.empty((K + 1, 4))
-        U = np.empty(K)
-        codes = np.full(K, -1, dtype=np.int64)
-        st = np.empty(K)
-        status = np.empty(K, dtype="U16")
-        nsolves = np.zeros(K, dtype=np.int64)
-        X[0] = x
         for k in range(K):
             t0 = time.perf_counter()
             r = c.step(x)
@@ -145,11 +168,22 @@ def run_one(cfg: Chapter6Config, seed: np.random.SeedSequence, controllers: dict
             codes[k] = -1 if r.exit_code is None else int(r.exit_code)
             status[k] = r.status.value
             nsolves[k] = int(r.info.get("solves", 1))
+            errs[k] = int(r.info.get("solver_errors", 0))
+            retries[k] = int(r.info.get("retries", 0))
+            slack[k] = float(r.info.get("stability_slack", np.nan))
+            active[k] = bool(r.info.get("stability_active", False))
+            form = form or str(r.info.get("terminal_form", ""))
             x = sysd.A @ x + sysd.B[:, 0] * u + sysd.F[:, 0] * w[k]
             X[k + 1] = x
-        out.update({f"{name}_x": X, f"{name}_u": U, f"{name}_exit": codes, f"{name}_solve_s": st,
-                    f"{name}_status": status, f"{name}_solves": nsolves})
-    return out
+    except PASS_THROUGH:
+        raise
+    except BaseException as exc:  # noqa: BLE001 - one failed run never ends the study
+        import traceback
+
+        err, tb = f"{describe_exception(exc)} (step {max(k, 0)})", traceback.format_exc()
+    return {"x": X, "u": U, "exit": codes, "solve_s": st, "status": status, "solves": nsolves, "solver_errors": errs,
+            "retries": retries, "stability_slack": slack, "stability_active": active, "failed": np.array(bool(err)),
+            "error": np.array(err), "traceback": np.array(tb), "terminal_form": np.array(form)}
 
 
 _WORKER: dict[str, Any] = {}
@@ -211,15 +245,41 @@ def _ci(k: int, n: int) -> tuple[float, float]:
     return (float(ci.low), float(ci.high))
 
 
+def _stability_summary(runs: list[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """How often the ISS constraint (6.33) binds along the SMPC's closed loops, and its slack."""
+    slack = np.concatenate([np.asarray(r.get("smpc_stability_slack", np.full(r["smpc_exit"].size, np.nan))) for r in runs])
+    active = np.concatenate([np.asarray(r.get("smpc_stability_active", np.zeros(r["smpc_exit"].size, bool))) for r in runs])
+    fin = slack[np.isfinite(slack)]
+    k = int(np.sum(active))
+    lo, hi = _ci(k, int(active.size))
+    return {"steps": int(active.size), "active_steps": k, "active_fraction": k / max(1, active.size),
+            "active_fraction_ci95": [lo, hi],
+            "slack": ({"min": float(np.min(fin)), "median": float(np.median(fin)), "max": float(np.max(fin))}
+                      if fin.size else {}),
+            "steps_without_bound": int(np.sum(np.isinf(slack)))}
+
+
 def summarize(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], seed: int, gain_tip: float) -> dict[str, Any]:
-    """The JSON summary (keys named by the issue) from the stored runs."""
+    """The JSON summary (keys named by the issue) from the stored runs.
+
+    A run in which a controller failed is left out of every statistic of both controllers (the
+    comparison is paired) and counted in ``failed_runs``; the intervals are on the finished runs.
+    """
+    ok = [all(not bool(r.get(f"{c}_failed", False)) for c in CONTROLLERS) for r in runs]
+    failed = {c: [{"run": i, "error": str(r.get(f"{c}_error", ""))} for i, r in enumerate(runs)
+                  if bool(r.get(f"{c}_failed", False))] for c in CONTROLLERS}
+    runs = [r for r, good in zip(runs, ok) if good]
     R = len(runs)
-    out: dict[str, Any] = {"runs": R, "seed": seed, "config": asdict(cfg), "versions": versions(),
-                           "exit_code_counts": {}, "controllers": {}}
+    out: dict[str, Any] = {"runs": R, "runs_requested": len(ok), "seed": seed, "config": asdict(cfg), "versions": versions(),
+                           "exit_code_counts": {}, "controllers": {}, "failed_runs": failed}
+    if R == 0:
+        out["thesis_findings"] = {}
+        return out
     per_run: dict[str, dict[str, np.ndarray]] = {}
     for name in CONTROLLERS:
         codes = np.concatenate([r[f"{name}_exit"] for r in runs])
-        out["exit_code_counts"][name] = {str(c): int(np.sum(codes == c)) for c in range(7)}
+        out["exit_code_counts"][name] = {**{str(c): int(np.sum(codes == c)) for c in range(7)},
+                                         "failed": int(np.sum(codes == 7))}
         over = np.array([max(0.0, math.degrees(float(np.max(r[f"{name}_x"][:, 0])))) for r in runs])
         defl = np.array([abs(gain_tip) * float(np.max(np.abs(r[f"{name}_x"][:, 1]))) * 1e3 for r in runs])
         viol_steps = np.concatenate([np.abs(r[f"{name}_x"][1:, 1]) > cfg.chi2_max for r in runs])
@@ -238,7 +298,13 @@ def summarize(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], seed: int,
             "solve_time_ms": {"median": float(np.median(st)), "p95": float(np.percentile(st, 95)), "max": float(np.max(st))},
             "mean_solves_per_step": float(np.mean(np.concatenate([r[f"{name}_solves"] for r in runs]))),
             "input_bound_exceeded_steps": int(np.sum(np.concatenate([np.abs(r[f"{name}_u"]) > cfg.tau_max + 1e-6 for r in runs]))),
+            "solver_errors": int(sum(int(np.sum(r.get(f"{name}_solver_errors", 0))) for r in runs)),
+            "steps_with_solver_errors": int(sum(int(np.sum(np.asarray(r.get(f"{name}_solver_errors", 0)) > 0)) for r in runs)),
+            "retries": int(sum(int(np.sum(r.get(f"{name}_retries", 0))) for r in runs)),
+            "failed_runs": len(failed[name]),
         }
+    out["stability"] = _stability_summary(runs)
+    out["terminal_form_used"] = sorted({str(r.get("smpc_terminal_form", "")) for r in runs} - {""})
     s, n = per_run["smpc"], per_run["nominal"]
     less = int(np.sum(s["overshoot"] < n["overshoot"]))
     lo, hi = _ci(less, R)
@@ -288,8 +354,11 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
 
     ``params``: ``Q`` (diagonal), ``R``, ``W`` (noise variance), ``N``, ``eps``, ``mu``, ``p_xf``,
     ``terminal``, ``stability``, ``formulation``, ``solver``, ``solver_options`` (a table of the SDP
-    solver's settings, e.g. ``{equilibrate_enable = false}`` for Clarabel).
+    solver's settings, e.g. ``{equilibrate_enable = false}`` for Clarabel), ``terminal_form``
+    (``"union"``, ``"facet"``, ``"mean"``), ``terminal_fallback``, ``first_stage`` (``"exact"``,
+    ``"linearised"``), ``relaxation_search``, ``fallback_chain`` (a list), ``time_limit_s``.
     """
+    from smpc.sdp.fallback import DEFAULT_CHAIN
     from smpc.stochastic import SMPCConfig, StochasticMPC
 
     n, m = system.n_states, system.n_inputs
@@ -297,7 +366,13 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
                      p_xf=float(params.get("p_xf", 0.6)), terminal=str(params.get("terminal", "mpi")),
                      stability=bool(params.get("stability", True)), formulation=str(params.get("formulation", "joint")),
                      solver=str(params.get("solver", "CLARABEL")), solver_options=dict(params.get("solver_options", {})),
-                     feedback_horizon=None if params.get("feedback_horizon") is None else int(params["feedback_horizon"]))
+                     feedback_horizon=None if params.get("feedback_horizon") is None else int(params["feedback_horizon"]),
+                     terminal_form=str(params.get("terminal_form", "union")),
+                     terminal_fallback=str(params.get("terminal_fallback", "mean")),
+                     first_stage=str(params.get("first_stage", "exact")),
+                     relaxation_search=str(params.get("relaxation_search", "bisection")),
+                     fallback_chain=tuple(params.get("fallback_chain", DEFAULT_CHAIN)),
+                     time_limit_s=None if params.get("time_limit_s") is None else float(params["time_limit_s"]))
     W = np.atleast_2d(np.asarray(params.get("W", [4e-4]), dtype=float))
     return StochasticMPC(system, W, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),
                          _study_constraints(study, n, m), cfg)

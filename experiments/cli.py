@@ -57,6 +57,22 @@ def _cmd_study_chapter6(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study_chapter6_options(args: argparse.Namespace) -> int:
+    from experiments.chapter6_options import cmd
+
+    return cmd(args)
+
+
+def _realisation_args(p: argparse.ArgumentParser, runs: int, out: str, json_help: str) -> None:
+    """The options every realisation study shares: --runs, --seed, --out, --json, --workers, --quiet."""
+    p.add_argument("--runs", type=int, default=runs, metavar="R", help="noise realisations (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: %(default)s)")
+    p.add_argument("--out", default=out, metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--json", default=None, metavar="FILE", help=json_help)
+    p.add_argument("--workers", type=int, default=None, metavar="W", help="processes (default: one per core)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and documentation)."""
     parser = argparse.ArgumentParser(
@@ -99,13 +115,14 @@ def build_parser() -> argparse.ArgumentParser:
     ch6 = study_sub.add_parser(
         "chapter6", help="stochastic vs nominal MPC on the arm (Figures 6.1-6.5, exit codes, thesis findings)",
         description="The example of thesis 6.6 over several noise realisations; resumable (finished runs are kept).")
-    ch6.add_argument("--runs", type=int, default=2, metavar="R", help="noise realisations (default: %(default)s)")
-    ch6.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: %(default)s)")
-    ch6.add_argument("--out", default="outputs/chapter6", metavar="DIR", help="output folder (default: %(default)s)")
-    ch6.add_argument("--json", default=None, metavar="FILE", help="JSON summary (default: DIR/chapter6.json)")
-    ch6.add_argument("--workers", type=int, default=None, metavar="W", help="processes (default: one per core)")
-    ch6.add_argument("--quiet", action="store_true", help="no progress bar")
+    _realisation_args(ch6, 2, "outputs/chapter6", "JSON summary (default: DIR/chapter6.json)")
     ch6.set_defaults(func=_cmd_study_chapter6)
+    opts = study_sub.add_parser(
+        "chapter6-options", help="exit-code histograms of the terminal / first-stage options of chapter 6",
+        description="Runs the flagship's SMPC under each form of the terminal and first-stage chance constraints "
+                    "(experiments.chapter6_options) and writes the evidence JSON the flagship's default rests on.")
+    _realisation_args(opts, 100, "outputs/chapter6_options", "evidence JSON (default: DIR/evidence.json)")
+    opts.set_defaults(func=_cmd_study_chapter6_options)
 
     from experiments.gap_cli import register as register_gap
     from experiments.mc_cli import register as register_mc

@@ -70,12 +70,13 @@ def _figures(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], summary: di
     names.append("fig6_4_deflection.png")
     # 6.5 exit codes over all steps of all runs
     fig, ax = new_figure(1, height=3.0)
-    codes = np.arange(7)
+    codes = np.arange(8)  # 0-6 of Table 6.1, then "failed" (no level solved: the saturated LQ law)
     w = 0.4
     for j, c in enumerate(CONTROLLERS):
-        counts = [summary["exit_code_counts"][c][str(k)] for k in codes]
+        ec = summary["exit_code_counts"][c]
+        counts = [ec[str(k)] for k in range(7)] + [ec.get("failed", 0)]
         ax[0, 0].bar(codes + (j - 0.5) * w, counts, width=w, color=_STYLE[c]["color"], label=_STYLE[c]["label"])
-    ax[0, 0].set_xticks(codes)
+    ax[0, 0].set_xticks(codes, [str(k) for k in range(7)] + ["failed"])
     ax[0, 0].set_xlabel("Exit code")
     ax[0, 0].set_ylabel("# instances")
     ax[0, 0].set_title(f"Figure 6.5: exit codes, {summary['runs']} run(s) x {cfg.steps} steps")
@@ -99,28 +100,67 @@ def _markdown(cfg: Chapter6Config, summary: dict[str, Any], figs: list[str], ela
                      f"{m['deflection_violation_fraction']:.3f} (CI {m['deflection_violation_ci95'][0]:.3f}-{m['deflection_violation_ci95'][1]:.3f}) | "
                      f"{m['runs_with_deflection_violation']} / {summary['runs']} | {st['median']:.1f} / {st['p95']:.1f} / {st['max']:.1f} | "
                      f"{m['mean_solves_per_step']:.2f} |")
-    lines += ["", "Exit codes (all steps of all runs):", "", "| controller | " + " | ".join(str(k) for k in range(7)) + " |",
-              "|---|" + "---|" * 7]
+    keys = [str(k) for k in range(7)] + ["failed"]
+    lines += ["", "Exit codes (all steps of all runs; `failed`: no level gave a plan, the saturated LQ law acted):", "",
+              "| controller | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
     for c in CONTROLLERS:
-        lines.append(f"| {c} | " + " | ".join(str(summary["exit_code_counts"][c][str(k)]) for k in range(7)) + " |")
-    lines += ["", "The nominal MPC reports 0 (all constraints) or 4 (its state constraints dropped because its QP was infeasible).", "",
-              "## The thesis's findings, judged over the realisations", ""]
+        lines.append(f"| {c} | " + " | ".join(str(summary["exit_code_counts"][c].get(k, 0)) for k in keys) + " |")
+    lines += ["", "The nominal MPC reports 0 (all constraints) or 4 (its state constraints dropped because its QP was infeasible).", ""]
+    lines += _fault_lines(summary)
+    lines += ["## The thesis's findings, judged over the realisations", ""]
     for f, v in summary["thesis_findings"].items():
         lines.append(f"- **{'holds' if v['holds'] else 'does NOT hold'}**: {f}. {v['evidence']}.")
     lines += ["", "## Choices the thesis leaves open (what the findings may depend on)", "",
               "- Initial state -90 deg at rest, regulation to 0 (suggested by the figures, not stated).",
-              "- Terminal set: the maximal positively invariant set of A + B K_LQ under the mean bounds, with (6.4) "
-              "by a union bound over its facets at p_xf = 0.6. With torque noise of variance 4e-4 even X(N) = F W F' "
-              "violates some facet's tightened bound, so P3 is infeasible from every state (decided once, see "
-              "`StochasticMPC.terminal_never_feasible`): every step has exit code >= 1 by construction.",
-              "- Input constraint at i = 0 in its exact form (the input is deterministic there), the linearised (6.15) "
-              "elsewhere; at p = 1 the exact mean constraint (Remark 1).",
+              f"- Terminal set: the maximal positively invariant set of A + B K_LQ under the mean bounds, with (6.4) "
+              f"written `{cfg.terminal_form}` (`facet`: each facet by (6.15) at p_xf, as the thesis reformulates it; "
+              f"`union`: a union bound over the facets at p_xf / rows; `mean`: xbar(N) in Xf, Remark 1) at p_xf = {cfg.p_xf}; "
+              f"form in force: {', '.join(summary.get('terminal_form_used', [])) or 'n/a'} (a form that can hold from no "
+              f"state, an LP emptiness test, is replaced by `{cfg.terminal_fallback}`).",
+              f"- Chance constraints whose covariance is data (the states at i = 1, the input at i = 0): "
+              f"`{cfg.first_stage}` ({'(6.15), as the thesis P2/P3 everywhere: u(0) <= (1 - eps/2) umax' if cfg.first_stage == 'linearised' else '(6.14), exact: u(0) <= umax'}); "
+              "at p = 1 the exact mean constraint (Remark 1).",
+              f"- Relaxation search `{cfg.relaxation_search}` (bisection and the thesis's sequential loop give the same exit "
+              "code and probabilities; tested on the closed loop).",
               "- Nominal MPC: the same bounds as hard constraints without back-off; when infeasible, its state constraints "
               "are dropped for that step.",
-              "- The ISS constants (6.40), (6.41) computed with |A^k|^2 (see `smpc.stability`): for this arm they are "
-              "so large (C1' ~ 9e6) that (6.33) reduces to V <= lambda_max(P) |x|^2 in practice.",
+              *_stability_lines(summary),
+              *_option_evidence_lines(),
               "", "Figures: " + ", ".join(f"`{f}`" for f in figs), ""]
     return "\n".join(lines)
+
+
+def _fault_lines(summary: dict[str, Any]) -> list[str]:
+    out = []
+    for c in CONTROLLERS:
+        m = summary["controllers"][c]
+        out.append(f"- {c}: {m.get('solver_errors', 0)} solver errors at {m.get('steps_with_solver_errors', 0)} steps, "
+                   f"{m.get('retries', 0)} retries along the fallback chain, {m.get('failed_runs', 0)} failed run(s).")
+    if summary.get("runs_requested", summary["runs"]) != summary["runs"]:
+        out.append(f"- Statistics on the {summary['runs']} of {summary['runs_requested']} runs that both controllers finished.")
+    return out + [""]
+
+
+def _stability_lines(summary: dict[str, Any]) -> list[str]:
+    st = summary.get("stability")
+    if not st:
+        return []
+    lo, hi = st["active_fraction_ci95"]
+    return [f"- ISS constraint (6.33): active (slack below 1e-5 of the bound) at {st['active_steps']} of {st['steps']} SMPC "
+            f"steps (95 % CI {lo:.2%}-{hi:.2%}); median slack {st['slack'].get('median', float('nan')):.4g}. The ISS "
+            "constants (6.40), (6.41) computed with |A^k|^2 (see `smpc.stability`) are so large for this arm "
+            "(C1' ~ 9e6) that the bound reduces to V <= lambda_max(P) |x|^2 in practice: the stability claim rests on a "
+            "constraint that does not shape the closed loop here, so the thesis's stability result is not exercised "
+            "by this example (it holds vacuously)."]
+
+
+def _option_evidence_lines() -> list[str]:
+    """The measured exit-code histograms of the terminal and first-stage options (shipped evidence file)."""
+    from experiments.chapter6_options import EVIDENCE_PATH, evidence_markdown
+
+    if not EVIDENCE_PATH.exists():
+        return []
+    return ["", *evidence_markdown(json.loads(EVIDENCE_PATH.read_text(encoding="utf-8")))]
 
 
 def make_chapter6(out: Path, json_path: Path | None = None, *, runs: int = 2, seed: int = 0, cfg: Chapter6Config = Chapter6Config(),

@@ -16,6 +16,14 @@ Steps, exactly as in 6.4::
 
 The stability constraint (6.33) is part of every problem and never removed.
 
+Solver failures: a level is relaxed only when it is *infeasible*. The callback is expected to
+retry a level whose solver failed (:class:`smpc.sdp.fallback.FallbackP4` does, along a chain of
+solvers and an infeasibility certificate); a level still undecided after that (status ``ERROR`` /
+``MAX_ITERATIONS``) is *unknown*: Algorithm 1 moves on as if it were infeasible (it has no plan),
+and the result counts it (``unknown``), with the solver errors and retries of the step. When not
+even P3v gives a plan the exit code is ``FAILED`` (7, beyond Table 6.1, the same number as the C
+ladder's): the caller applies its documented fallback (``StochasticMPC``: the saturated LQ law).
+
 Steps 3-4 test the probabilities ``p_k = min(1, mu^k p0)`` for k = 1, 2, ...
 until the smallest reaches 1. Feasibility of P3' is monotone in p (a larger p
 only loosens (6.15)), so the first feasible k can be found by search
@@ -37,6 +45,7 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from smpc.controllers import SolverStatus
 from smpc.errors import ValidationError
 from smpc.sdp.p4 import Level, P4Solution
 from smpc.validation import real_scalar
@@ -54,6 +63,7 @@ class ExitCode(enum.IntEnum):
     STATE_CONSTRAINTS_REMOVED = 4   #: state constraints removed
     FUTURE_INPUTS_FREED = 5         #: constraints on u(t+i), i > 0, removed
     INPUT_CONSTRAINTS_REMOVED = 6   #: constraint on u(t) removed
+    FAILED = 7                      #: no level gave a plan (beyond Table 6.1): the caller's fallback law
 
 
 _RELAXED = {
@@ -64,6 +74,7 @@ _RELAXED = {
     ExitCode.STATE_CONSTRAINTS_REMOVED: ("terminal", "probabilities", "variance", "state"),
     ExitCode.FUTURE_INPUTS_FREED: ("terminal", "probabilities", "variance", "state", "future_inputs"),
     ExitCode.INPUT_CONSTRAINTS_REMOVED: ("terminal", "probabilities", "variance", "state", "future_inputs", "current_input"),
+    ExitCode.FAILED: ("terminal", "probabilities", "variance", "state", "future_inputs", "current_input"),
 }
 
 
@@ -85,6 +96,14 @@ class RelaxationResult:
         Number of SDPs solved.
     log : tuple
         ``(level name, min probability, status value)`` per solve.
+    solver_errors : int
+        Failed solver attempts over the step (a primary's error and every failed retry).
+    retries : int
+        Fallback attempts over the step.
+    unknown : int
+        Levels left undecided after their retries (treated as infeasible).
+    sdp_time_s : float
+        Time of all the step's solves and retries [s].
     """
 
     exit_code: ExitCode
@@ -94,6 +113,10 @@ class RelaxationResult:
     relaxed: tuple[str, ...]
     solves: int
     log: tuple[tuple[str, float, str], ...] = field(default_factory=tuple)
+    solver_errors: int = 0
+    retries: int = 0
+    unknown: int = 0
+    sdp_time_s: float = 0.0
 
 
 def relaxed_probabilities(p0: ArrayLike, mu: float, k: int) -> NDArray[np.float64]:
@@ -155,6 +178,7 @@ def algorithm1(
     pu0 = np.asarray(pu0, dtype=float).reshape(-1)
     log: list[tuple[str, float, str]] = []
     n_solves = 0
+    tally = {"errors": 0, "retries": 0, "unknown": 0, "time": 0.0}
 
     def run(level: Level, px: NDArray[np.float64], pu: NDArray[np.float64]) -> P4Solution:
         nonlocal n_solves
@@ -162,10 +186,18 @@ def algorithm1(
         sol = solve(level, px, pu)
         pm = float(np.min(np.concatenate([px, pu]))) if (px.size + pu.size) else 1.0
         log.append((level.name, pm, sol.status.value))
+        unknown = sol.status in (SolverStatus.ERROR, SolverStatus.MAX_ITERATIONS)
+        tally["errors"] += int(sol.info.get("solver_errors", int(unknown)))
+        tally["retries"] += int(sol.info.get("retries", 0))
+        tally["unknown"] += int(unknown)
+        tally["time"] += float(sol.info.get("chain_time_s", sol.solve_time_s))
         return sol
 
     def done(code: ExitCode, sol: P4Solution, px: NDArray[np.float64], pu: NDArray[np.float64]) -> RelaxationResult:
-        return RelaxationResult(code, sol, px, pu, _RELAXED[code], n_solves, tuple(log))
+        if code is ExitCode.INPUT_CONSTRAINTS_REMOVED and not sol.feasible:
+            code = ExitCode.FAILED
+        return RelaxationResult(code, sol, px, pu, _RELAXED[code], n_solves, tuple(log), int(tally["errors"]),
+                                int(tally["retries"]), int(tally["unknown"]), float(tally["time"]))
 
     ones_x, ones_u = np.ones_like(px0), np.ones_like(pu0)
     # step 1

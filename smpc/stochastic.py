@@ -11,8 +11,18 @@
 Terminal ingredients: ``S = P`` of (6.16) with ``K_LQ`` from Q, R, and the
 terminal set Xf of (6.17), the maximal positively invariant set of
 ``A + B K_LQ`` under the mean state and input bounds (:func:`smpc.sets.terminal_set`);
-its chance version (6.4) uses a union bound over the facets (documented in
-:mod:`smpc.sdp.p4`).
+its chance version (6.4) is written per facet at ``p_xf`` (``terminal_form="facet"``, the
+thesis), with a union bound over the facets (``"union"``) or on the mean only (``"mean"``,
+Remark 1), see :mod:`smpc.sdp.p4`. When the chosen chance form can hold from no state (an LP
+emptiness test, :meth:`StochasticMPC.terminal_never_feasible`), the controller uses the mean form
+instead, as :class:`smpc.tightened.TightenedSMPC` does (``terminal_fallback="mean"``, the
+default), or keeps it and skips P3 (``"none"``); :attr:`StochasticMPC.terminal_form_used` says
+which form is in force.
+
+Solver failures never escape a step: each level goes through :class:`smpc.sdp.fallback.FallbackP4`
+(the primary solver, then a fallback chain); a step at which no level gives a plan (exit code
+``FAILED`` = 7) applies the saturated LQ law ``clip(K_LQ x)`` on the input box, as the C ladder
+does, with ``info["fallback"] = "saturated_lqr"``.
 
 The controller regulates to the origin: shift the model so that the target is
 the origin (the arm's hub angle: regulate ``chi1`` to 0, as the thesis does).
@@ -33,13 +43,28 @@ from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.lqr import dlqr, terminal_cost
 from smpc.relaxation import ExitCode, RelaxationResult, algorithm1
-from smpc.sdp.p4 import Level, P4Data, P4Problem, P4Solution
+from smpc.sdp.fallback import DEFAULT_CHAIN, FALLBACKS, FallbackP4
+from smpc.sdp.p4 import FIRST_STAGE_FORMS, TERMINAL_FORMS, Level, P4Data, P4Problem, P4Solution
 from smpc.sets import Polytope, terminal_set
 from smpc.stability import ISSConstants, StabilityMemory, iss_constants, stability_bound
 from smpc.systems import LTISystem
 from smpc.validation import positive_int, real_scalar, symmetric_psd
 
-__all__ = ["SMPCConfig", "SMPCPlan", "StochasticMPC"]
+__all__ = ["STABILITY_ACTIVE_TOL", "SMPCConfig", "SMPCPlan", "StochasticMPC", "best_terminal_means"]
+
+#: the ISS constraint (6.33) counts as active at a step when its slack ``bound - V`` is below this
+#: share of ``max(1, |bound|)`` (the interior-point solvers' relative accuracy is about 1e-8)
+STABILITY_ACTIVE_TOL = 1e-5
+
+
+def best_terminal_means(H: ArrayLike, kf: ArrayLike, rf: ArrayLike, FWF: ArrayLike) -> Polytope:
+    """The terminal means ``xbar(N)`` that the terminal chance rows allow at the smallest covariance.
+
+    ``{x : H x <= rf - kf diag(H FWF H')}``: with ``X(N) >= F W F'`` and ``kf >= 0`` every plan's
+    ``xbar(N)`` lies in it, so when it is empty P3 is infeasible from every state.
+    """
+    H = np.asarray(H, dtype=float)
+    return Polytope(H, np.asarray(rf, dtype=float) - np.asarray(kf, dtype=float) * np.einsum("ij,jk,ik->i", H, np.asarray(FWF, dtype=float), H))
 
 
 @dataclass(frozen=True)
@@ -70,6 +95,17 @@ class SMPCConfig:
         Covariance regularisation (scaled coordinates).
     feedback_horizon : int, optional
         Optimise K(1..Nk) only, K_LQ afterwards (a faster restriction of P4; ``None``: the thesis's P4).
+    terminal_form : {"union", "facet", "mean"}
+        Form of the terminal chance constraint (6.4) (:mod:`smpc.sdp.p4`).
+    terminal_fallback : {"mean", "none"}
+        What to do when that form can hold from no state: the mean form (as ``TightenedSMPC``) or
+        keep it (P3 then never feasible and skipped).
+    first_stage : {"exact", "linearised"}
+        Form of the chance constraints whose covariance is data ((6.14) or (6.15), :mod:`smpc.sdp.p4`).
+    fallback_chain : tuple of str
+        Retries of a level whose solver failed (:data:`smpc.sdp.fallback.FALLBACKS`).
+    time_limit_s : float, optional
+        Wall-time limit of one SDP solve [s] (``None``: the solver's own iteration cap only).
     """
 
     N: int = 20
@@ -84,9 +120,25 @@ class SMPCConfig:
     relaxation_search: str = "bisection"
     eta: float = 1e-6
     feedback_horizon: int | None = None
+    terminal_form: str = "union"
+    terminal_fallback: str = "mean"
+    first_stage: str = "exact"
+    fallback_chain: tuple[str, ...] = DEFAULT_CHAIN
+    time_limit_s: float | None = None
 
     def __post_init__(self) -> None:
         positive_int("N", self.N, minimum=2)
+        if self.terminal_form not in TERMINAL_FORMS:
+            raise ValidationError("terminal_form", f"expected one of {TERMINAL_FORMS}, got {self.terminal_form!r}")
+        if self.terminal_fallback not in ("mean", "none"):
+            raise ValidationError("terminal_fallback", f"expected 'mean' or 'none', got {self.terminal_fallback!r}")
+        if self.first_stage not in FIRST_STAGE_FORMS:
+            raise ValidationError("first_stage", f"expected one of {FIRST_STAGE_FORMS}, got {self.first_stage!r}")
+        bad = [c for c in self.fallback_chain if c not in FALLBACKS]
+        if isinstance(self.fallback_chain, str) or bad:
+            raise ValidationError("fallback_chain", f"expected a tuple of entries of {FALLBACKS}, got {self.fallback_chain!r}")
+        if self.time_limit_s is not None:
+            real_scalar("time_limit_s", self.time_limit_s, positive=True)
         real_scalar("eps", self.eps, positive=True, high=1.0)
         if real_scalar("mu", self.mu) <= 1.0:
             raise ValidationError("mu", f"must be > 1, got {self.mu}")
@@ -156,34 +208,43 @@ class StochasticMPC:
             self.terminal = res.set
             self.terminal_result = res
         self.iss: ISSConstants = iss_constants(A, B, lq.K, self.Q, self.R, self.P, config.N)
+        self.terminal_form_used = config.terminal_form if self.terminal is not None else "none"
+        self.problem = self._problem(config.terminal_form)
+        self.p3_never_feasible = self.terminal_never_feasible()
+        if self.p3_never_feasible and config.terminal_fallback == "mean":
+            self.terminal_form_used = "mean"
+            self.problem = self._problem("mean")
+            self.p3_never_feasible = False
+        self.reset()
+
+    def _problem(self, terminal_form: str) -> FallbackP4:
+        config, system, A, B = self.config, self.system, self.system.A, self.system.B
         data = P4Data(A, B, system.F, self.W, self.Q, self.R, self.P, config.N,
                       self.sx.directions, self.sx.bounds, self.su.directions, self.su.bounds,
                       None if self.terminal is None else self.terminal.H, None if self.terminal is None else self.terminal.h,
                       config.p_xf, config.eps, config.stability, config.formulation, config.eta,
-                      feedback_horizon=config.feedback_horizon)
-        self.problem = P4Problem(data, solver=config.solver, solver_options=config.solver_options)
-        self.p3_never_feasible = self.terminal_never_feasible()
-        self.reset()
+                      feedback_horizon=config.feedback_horizon, terminal_form=terminal_form,
+                      first_stage=config.first_stage)
+        primary = P4Problem(data, solver=config.solver, solver_options=config.solver_options,
+                            time_limit_s=config.time_limit_s)
+        return FallbackP4(primary, config.fallback_chain)
 
     def terminal_never_feasible(self) -> bool:
-        """True when the terminal chance constraint (6.4) cannot hold from any state.
+        """True when the terminal chance constraint (6.4), in the form in force, can hold from no state.
 
-        Whatever the gains, ``X(N) >= F W F'`` (the last disturbance cannot be
-        compensated), and each facet's linearised constraint needs
-        ``h' xbar + kappa h' X(N) h <= (1 - eps/2) hf`` with ``h' xbar`` free at best
-        (the mean at the origin is only better for the other facets). If
-        ``kappa h' F W F' h > (1 - eps/2) hf`` for some facet, even the best mean cannot
-        satisfy it: P3 is infeasible for every state and step 1 of Algorithm 1 can be
-        skipped without changing any result. This is decided once, here.
+        Whatever the gains, ``X(N) >= F W F'`` (the last disturbance cannot be compensated), and
+        the slopes of (6.15) are >= 0, so every facet's constraint
+        ``h_j' xbar(N) + kf_j h_j' X(N) h_j <= rf_j`` implies
+        ``h_j' xbar(N) <= rf_j - kf_j h_j' F W F' h_j``. When these bounds together admit no
+        ``xbar(N)`` at all (an LP emptiness test, HiGHS; the set need not contain the origin:
+        the arm's Xf is asymmetric), P3 is infeasible for every state and step 1 of Algorithm 1
+        can be skipped without changing any result. Decided once, here.
         """
-        if self.terminal is None or self.config.p_xf >= 1.0:
+        rows = None if self.terminal is None else self.problem.terminal_rows()
+        if rows is None or not np.any(rows[0]):
             return False
-        H, h = self.terminal.H, self.terminal.h
-        pj = self.config.p_xf / H.shape[0]
-        kappa = (1 - pj) / (2 * self.config.eps * h * pj)
         FWF = self.system.F @ self.W @ self.system.F.T
-        var = np.einsum("ij,jk,ik->i", H, FWF, H)
-        return bool(np.any(kappa * var > (1 - self.config.eps / 2) * h))
+        return best_terminal_means(self.terminal.H, rows[0], rows[1], FWF).is_empty()  # type: ignore[union-attr]
 
     def _input_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return input_box(self.su, self.system.n_inputs)
@@ -213,13 +274,21 @@ class StochasticMPC:
         self.last = res
         sol = res.solution
         info: dict[str, Any] = {"solves": res.solves, "log": res.log, "stability_bound": bound, "norm_Fw_prev": nfw,
-                                "sdp_time_s": sum(0.0 for _ in ()), "relaxed": res.relaxed}
-        if not sol.feasible:
-            u = np.full(self.n_inputs, np.nan)
+                                "sdp_time_s": res.sdp_time_s, "relaxed": res.relaxed, "solver_errors": res.solver_errors,
+                                "retries": res.retries, "unknown_levels": res.unknown,
+                                "answered_by": sol.info.get("answered_by", "primary"),
+                                "terminal_form": self.terminal_form_used}
+        if not sol.feasible:  # exit code FAILED: no level gave a plan; the saturated LQ law (as the C ladder)
+            lo, hi = self._input_box()
+            u = np.clip(self.K_lq @ xv, lo, hi)
             self.memory = None
+            info.update(fallback="saturated_lqr", stability_slack=math.nan, stability_active=False)
+            u.setflags(write=False)
             return StepResult(u, sol.status, time.perf_counter() - t0, int(res.exit_code), None, info)
         u = np.array(sol.ubar[0])
         plan = SMPCPlan(sol.ubar, sol.K, sol.xbar, sol.X, res.px, res.pu, res.relaxed, sol.mean_cost)
         self.memory = StabilityMemory(xv.copy(), u.copy(), sol.mean_cost)
+        slack = bound - sol.mean_cost if math.isfinite(bound) else math.inf
+        info.update(stability_slack=slack, stability_active=bool(slack <= STABILITY_ACTIVE_TOL * max(1.0, abs(bound))))
         u.setflags(write=False)
         return StepResult(u, sol.status, time.perf_counter() - t0, int(res.exit_code), plan, info)

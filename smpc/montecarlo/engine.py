@@ -795,6 +795,17 @@ def _settling(study: Study, x: NDArray[np.float64], valid: NDArray[np.bool_]) ->
     return out
 
 
+def _fault_counts(stack: dict[str, NDArray[Any]], failed: NDArray[np.bool_]) -> dict[str, int]:
+    """Per controller: runs finished / failed, and the solver errors and retries of all steps."""
+    R = int(failed.size)
+    errs = stack.get("solver_errors")
+    retr = stack.get("retries")
+    return {"runs_finished": int(R - failed.sum()), "runs_failed": int(failed.sum()),
+            "solver_errors": 0 if errs is None else int(errs.sum()),
+            "steps_with_solver_errors": 0 if errs is None else int(np.sum(errs > 0)),
+            "retries": 0 if retr is None else int(retr.sum())}
+
+
 def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, ClosedLoop], model: PlantModel, *,
              versions: dict[str, str], backends: dict[str, str], confidence: float = 0.95) -> dict[str, Any]:
     """Read every stored run (index order), write ``results.npz`` and ``timings.npz``; return the summary.
@@ -833,6 +844,7 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
     exit_counts: dict[str, Any] = {}
     status_counts: dict[str, Any] = {}
     failed_runs: dict[str, Any] = {}
+    faults: dict[str, Any] = {}
     metrics: dict[str, Any] = {}
     solve: dict[str, Any] = {}
     Q = None if study.metrics.cost_Q is None else np.array(study.metrics.cost_Q)
@@ -908,6 +920,7 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
         st = stack["status"][valid]
         status_counts[name] = {STATUS_NAMES[i]: int(np.sum(st == i)) for i in range(len(STATUS_NAMES)) if np.any(st == i)}
         failed_runs[name] = [{"run": int(i), "error": str(errors[i])} for i in np.flatnonzero(failed)]
+        faults[name] = _fault_counts(stack, failed)
         solve[name] = distribution_summary(stack["solve_time_s"][valid])
     # stored, not deflated: trajectories of floats shrink by about 10 % for 30x the time (2048 runs of
     # the arm: 57 MB in 0.14 s stored, 51 MB in 4.1 s deflated)
@@ -937,6 +950,7 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
         "exit_code_counts": exit_counts,
         "status_counts": status_counts,
         "failed_runs": failed_runs,
+        "solver_faults": faults,
         "metrics": metrics,
         "solve_time_s": solve,
         "backends": backends,

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from smpc.controllers import SolverStatus
 from smpc.errors import ValidationError
+from smpc.guard import PASS_THROUGH, describe_exception
 from smpc.montecarlo.builtins import build_estimator
 from smpc.montecarlo.config import Study
 from smpc.montecarlo.noise import RunInputs
@@ -91,6 +92,11 @@ class RunRecord:
     failed : bool
     error : str
         ``"ExceptionType: message (step k)"`` for a failed run, else ``""``.
+    solver_errors, retries : (K,) int32 arrays, optional
+        Failed solver attempts and fallback retries per step (``info["solver_errors"]``,
+        ``info["retries"]`` of the controller's step; zeros where it reports none).
+    traceback : str
+        The full traceback of a failed run ("" otherwise).
     """
 
     index: int
@@ -104,17 +110,28 @@ class RunRecord:
     solve_time_s: NDArray[np.float64]
     failed: bool
     error: str
+    solver_errors: NDArray[np.int32] | None = None
+    retries: NDArray[np.int32] | None = None
+    traceback: str = ""
 
     def arrays(self) -> dict[str, NDArray[Any]]:
         """The record as named arrays (the per-run store file)."""
+        K = self.status.shape[0]
+        zeros = np.zeros(K, dtype=np.int32)
         return {"x": self.x, "u": self.u, "x_hat": self.x_hat, "y": self.y, "y_true": self.y_true,
                 "status": self.status, "exit_code": self.exit_code, "solve_time_s": self.solve_time_s,
-                "failed": np.array(self.failed), "error": np.array(self.error), "index": np.array(self.index)}
+                "failed": np.array(self.failed), "error": np.array(self.error), "index": np.array(self.index),
+                "solver_errors": zeros if self.solver_errors is None else np.asarray(self.solver_errors, dtype=np.int32),
+                "retries": zeros if self.retries is None else np.asarray(self.retries, dtype=np.int32),
+                "traceback": np.array(self.traceback)}
 
     @classmethod
     def from_arrays(cls, a: Any) -> "RunRecord":
+        keys = set(a.files if hasattr(a, "files") else a.keys())  # files stored before these fields lack them
+        opt = {k: a[k] for k in ("solver_errors", "retries") if k in keys}
         return cls(int(a["index"]), a["x"], a["u"], a["x_hat"], a["y"], a["y_true"], a["status"], a["exit_code"],
-                   a["solve_time_s"], bool(a["failed"]), str(a["error"]))
+                   a["solve_time_s"], bool(a["failed"]), str(a["error"]), opt.get("solver_errors"), opt.get("retries"),
+                   str(a["traceback"]) if "traceback" in keys else "")
 
 
 def build_plant(study: Study, plant_target: str) -> PlantModel:
@@ -195,6 +212,8 @@ def simulate_run(loop: ClosedLoop, inputs: RunInputs, seed: np.random.SeedSequen
     status = np.full(K, FAILED_CODE, dtype=np.int8)
     codes = np.full(K, -1, dtype=np.int8)
     st = np.full(K, np.nan)
+    errs = np.zeros(K, dtype=np.int32)
+    retries = np.zeros(K, dtype=np.int32)
     ref = loop.reference
     k = -1
     try:
@@ -235,6 +254,9 @@ def simulate_run(loop: ClosedLoop, inputs: RunInputs, seed: np.random.SeedSequen
             status[k] = _STATUS_CODE.get(res.status, _STATUS_CODE[SolverStatus.ERROR])
             if res.exit_code is not None:
                 codes[k] = int(res.exit_code)
+            if res.info:
+                errs[k] = int(res.info.get("solver_errors", 0))
+                retries[k] = int(res.info.get("retries", 0))
             st[k] = res.solve_time_s if res.solve_time_s > 0 else dt
             if plant is not None:
                 plant.advance(u, inputs.w[k], Ts)
@@ -245,10 +267,13 @@ def simulate_run(loop: ClosedLoop, inputs: RunInputs, seed: np.random.SeedSequen
                 YT[k + 1] = C @ x
             X[k + 1] = x
             u_prev = u
-    except Exception as exc:  # a failing run is recorded, never fatal to the study
+    except PASS_THROUGH:  # an interrupt stops the study (finished runs are stored); it is no run failure
+        raise
+    except BaseException as exc:  # noqa: BLE001 - a failing run (a solver panic too) is recorded, never fatal
         last = traceback.extract_tb(exc.__traceback__)[-1]
-        err = f"{type(exc).__name__}: {exc} (step {max(k, 0)}; {last.filename.rsplit('/', 1)[-1]}:{last.lineno})"
+        err = f"{describe_exception(exc)} (step {max(k, 0)}; {last.filename.rsplit('/', 1)[-1]}:{last.lineno})"
         if k >= 0:
             status[k:] = FAILED_CODE
-        return RunRecord(inputs.index, X, U, XH, Y, YT, status, codes, st, True, err)
-    return RunRecord(inputs.index, X, U, XH, Y, YT, status, codes, st, False, "")
+        return RunRecord(inputs.index, X, U, XH, Y, YT, status, codes, st, True, err, errs, retries,
+                         traceback.format_exc())
+    return RunRecord(inputs.index, X, U, XH, Y, YT, status, codes, st, False, "", errs, retries)

@@ -102,9 +102,9 @@ def make_report(out_dir: str | Path) -> Path:
         fig, ax = plt.subplots(figsize=(6, 3))
         width = 0.8 / len(with_codes)
         for i, c in enumerate(with_codes):
-            counts = [ec[c][str(k)] for k in range(7)]
-            ax.bar(np.arange(7) + i * width, counts, width, label=c)
-        ax.set_xticks(np.arange(7) + 0.4 - width / 2, [str(k) for k in range(7)])
+            counts = [ec[c][str(k)] for k in range(7)] + [ec[c].get("failed", 0)]
+            ax.bar(np.arange(8) + i * width, counts, width, label=c)
+        ax.set_xticks(np.arange(8) + 0.4 - width / 2, [str(k) for k in range(7)] + ["failed"])
         ax.set_xlabel("exit code (Table 6.1)")
         ax.set_ylabel("steps")
         ax.legend(fontsize=8)
@@ -193,13 +193,22 @@ def make_report(out_dir: str | Path) -> Path:
     lines += ["", "## Step statuses", ""]
     for c in ctrls:
         lines.append(f"- {c}: " + ", ".join(f"{k}: {n}" for k, n in summary["status_counts"][c].items()))
-    lines += ["", "## Failed runs", ""]
+    lines += ["", "## Failed runs and solver faults", ""]
     fr = summary.get("failed_runs", {})
     if not any(fr.get(c) for c in ctrls):
-        lines.append("none")
+        lines.append("No run failed.")
     for c in ctrls:
         for f in fr.get(c, []):
             lines.append(f"- {c} run {f['run']}: {f['error']}")
+    sf = summary.get("solver_faults", {})
+    if sf:
+        lines += ["", "The intervals above are computed on the finished runs only.", "",
+                  "| controller | runs finished | runs failed | solver errors | steps with errors | retries |",
+                  "|---|---|---|---|---|---|"]
+        for c in ctrls:
+            f = sf.get(c, {})
+            lines.append(f"| {c} | {f.get('runs_finished', '')} | {f.get('runs_failed', '')} | {f.get('solver_errors', '')} | "
+                         f"{f.get('steps_with_solver_errors', '')} | {f.get('retries', '')} |")
     lines += ["", "## Metrics (mean, bootstrap 95 % interval)", "", "| controller | metric | mean | CI low | CI high | n |",
               "|---|---|---|---|---|---|"]
     for c in ctrls:

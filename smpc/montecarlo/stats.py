@@ -147,13 +147,16 @@ def bootstrap_mean(values: ArrayLike, *, seed: int = 0, confidence: float = 0.95
 
 
 def exit_code_histogram(codes: NDArray[np.integer], valid: NDArray[np.bool_] | None = None) -> dict[str, int] | None:
-    """Counts of the exit codes 0-6 over all steps (of the valid runs); ``None`` when no step reported one."""
+    """Counts of the exit codes 0-6 over all steps (of the valid runs), and ``"failed"``: steps with code 7
+    (no level gave a plan; the controller's fallback law acted); ``None`` when no step reported one."""
     c = np.asarray(codes)
     if valid is not None:
         c = c[np.asarray(valid, dtype=bool)]
     if not np.any(c >= 0):
         return None
-    return {str(i): int(np.sum(c == i)) for i in range(7)}
+    out = {str(i): int(np.sum(c == i)) for i in range(7)}
+    out["failed"] = int(np.sum(c == 7))
+    return out
 
 
 def distribution_summary(values: ArrayLike) -> dict[str, float | int]:

@@ -287,8 +287,12 @@ class StudyStore:
         out: dict[str, NDArray[Any]] = {}
         if not blocks:
             return out
-        for k in blocks[0][1]:
-            parts = [b[k] for _, b in blocks]
+        keys = list(blocks[0][1])
+        for _, b in blocks[1:]:  # a field added in a later version: older files lack it (filled with zeros / "")
+            keys += [k for k in b if k not in keys]
+        for k in keys:
+            like = next(b[k] for _, b in blocks if k in b)
+            parts = [b[k] if k in b else np.zeros((len(idx), *like.shape[1:]), dtype=like.dtype) for idx, b in blocks]
             dtype = np.result_type(*[p.dtype for p in parts])
             arr = np.empty((runs, *parts[0].shape[1:]), dtype=dtype)
             for (idx, _), part in zip(blocks, parts):

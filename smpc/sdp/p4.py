@@ -14,9 +14,13 @@ Constraints:
 * chance constraints (6.2): linearised Cantelli (6.15)
   ``b' xbar(i) + kappa b' X(i) b <= (1 - eps/2) xmax`` with ``kappa = (1-p)/(2 eps xmax p)``
   where the covariance is a decision variable; where it is data (states at i = 1, the input
-  at i = 0, whose variance is zero) the exact form (6.14) is used, which is convex there;
-* terminal constraint (6.4) on ``Xf = {H x <= h}``: union bound over the rows
-  (``p_j = p_xf / rows``) and the linearised Cantelli bound of each row (conservative);
+  at i = 0, whose variance is zero) ``first_stage`` chooses: ``"exact"`` (6.14), convex there
+  (``b' xbar(1) <= xmax - sqrt(b' X(1) b) sqrt((1-p)/p)``, ``u(0) <= umax``), or ``"linearised"``
+  (6.15) as everywhere else, the thesis's P2/P3 (``u(0) <= (1 - eps/2) umax``);
+* terminal constraint (6.4) on ``Xf = {H x <= h}``, ``terminal_form`` chooses: ``"facet"`` (the
+  thesis: each facet ``h_j' x <= hf_j`` with the linearised Cantelli bound (6.15) at ``p_xf``),
+  ``"union"`` (a union bound over the rows, ``p_j = p_xf / rows``, so that the whole set holds with
+  ``p_xf``: conservative), ``"mean"`` (Remark 1: ``xbar(N)`` in Xf); ``p_xf = 1`` is ``"mean"``;
 * stability (6.33): the mean cost of the plan ``Vm <= bound`` (a Parameter).
 
 Cost (6.26)-(6.29) = mean cost (6.9) + variance cost (6.10). Three formulations
@@ -85,9 +89,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.controllers import SolverStatus
 from smpc.errors import ValidationError
+from smpc.guard import all_finite, call_guarded
 from smpc.validation import as_matrix, positive_int, real_scalar, symmetric_psd
 
-__all__ = ["Level", "P4Data", "P4Problem", "P4Solution", "map_cvxpy_status"]
+__all__ = ["FIRST_STAGE_FORMS", "TERMINAL_FORMS", "Level", "P4Data", "P4Problem", "P4Solution", "map_cvxpy_status"]
+
+#: forms of the terminal chance constraint (6.4): per facet at p_xf (thesis), union bound, mean only (Remark 1)
+TERMINAL_FORMS = ("union", "facet", "mean")
+#: forms of the chance constraints whose covariance is data (i = 1 states, i = 0 input): (6.14) or (6.15)
+FIRST_STAGE_FORMS = ("exact", "linearised")
 
 
 class Level(enum.Enum):
@@ -155,6 +165,12 @@ class P4Data:
         ``Nk`` then follows (6.7) as an affine expression, without LMIs: a restriction
         of P4 (every plan it finds is feasible for P4, its optimum is no better),
         several times faster for small ``Nk``.
+    terminal_form : {"union", "facet", "mean"}
+        Form of the terminal chance constraint (6.4) (module notes); ``"union"`` by default
+        (conservative; studies choose, the chapter 6 study records its choice).
+    first_stage : {"exact", "linearised"}
+        Form of the chance constraints whose covariance is data (the states at i = 1, the input
+        at i = 0): exact (6.14) or linearised (6.15) (module notes).
     """
 
     A: NDArray[np.float64]
@@ -179,8 +195,14 @@ class P4Data:
     x_scale: NDArray[np.float64] | None = None
     u_scale: NDArray[np.float64] | None = None
     feedback_horizon: int | None = None
+    terminal_form: str = "union"
+    first_stage: str = "exact"
 
     def __post_init__(self) -> None:
+        if self.terminal_form not in TERMINAL_FORMS:
+            raise ValidationError("terminal_form", f"expected one of {TERMINAL_FORMS}, got {self.terminal_form!r}")
+        if self.first_stage not in FIRST_STAGE_FORMS:
+            raise ValidationError("first_stage", f"expected one of {FIRST_STAGE_FORMS}, got {self.first_stage!r}")
         A = as_matrix("A", self.A)
         n = A.shape[0]
         B = as_matrix("B", self.B, rows=n)
@@ -289,10 +311,13 @@ class _DirectClarabel:
     variable, the PSD duals through ``tri_to_full``), about 10-15 ms of a 70-90 ms step on the
     chapter 6 problem; the plan is the one ``Problem.solve`` returns to round-off (4e-9 relative
     measured; the explicit zeros kept in A for the in-place update change the factorisation's
-    rounding). A solver that raises is reported as ``solver_error``, as on the cvxpy path.
+    rounding). A solver that raises or panics (``pyo3_runtime.PanicException``, a ``BaseException``) or
+    outlives ``time_limit_s`` is reported as ``solver_error`` (:func:`smpc.guard.call_guarded`), as on
+    the cvxpy path, and the solver is set up afresh at the next solve.
     """
 
-    def __init__(self, prob: cp.Problem, variables: dict[str, Any], settings: dict[str, Any]) -> None:
+    def __init__(self, prob: cp.Problem, variables: dict[str, Any], settings: dict[str, Any],
+                 time_limit_s: float | None = None) -> None:
         import clarabel
         from cvxpy.reductions.cvx_attr2constr import CvxAttr2Constr
         from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
@@ -327,6 +352,9 @@ class _DirectClarabel:
                 self._index[v.id] = col + np.arange(v.size).reshape(v.shape, order="F")
         self._solver: Any = None
         self.iterations: int | None = None
+        self.time_limit_s = time_limit_s
+        if time_limit_s is not None and "time_limit" not in settings:  # Clarabel's own limit, and the guard's
+            self._settings.time_limit = float(time_limit_s)
 
     def solve(self) -> tuple[str, dict[int, NDArray[np.float64]] | None]:
         """Solve at the parameters' current values: (cvxpy status string, {variable id: value})."""
@@ -346,16 +374,21 @@ class _DirectClarabel:
                 self._solver = None
         else:
             self._solver = None
-        try:
+        def run() -> Any:
             if self._solver is None:
                 self._solver = clarabel.DefaultSolver(self._P, q, A, b, self._cones, self._settings)
-            sol = self._solver.solve()
-        except Exception as exc:  # noqa: BLE001 - a solver failure is a status, never fatal to the caller
-            self._solver = None
+            return self._solver.solve()
+
+        call = call_guarded(run, time_limit_s=self.time_limit_s)
+        if not call.ok:  # a panic, an exception or a hang: a status, never fatal to the caller
+            self._solver = None  # its state after a panic is unknown: set up afresh next time
             self.iterations = None
-            return f"solver_error: {type(exc).__name__}: {exc}", None
+            return f"solver_error: {call.error}", None
+        sol = call.value
         self.iterations = int(sol.iterations)
         status = self._status_map.get(str(sol.status), cp.SOLVER_ERROR)
+        if status == cp.SOLVER_ERROR:  # keep Clarabel's own word (NumericalError, InsufficientProgress, ...)
+            return f"solver_error: Clarabel status {sol.status}", None
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return status, None
         x = np.asarray(sol.x, dtype=float)
@@ -393,10 +426,19 @@ class P4Problem:
         ``"direct"`` (default with Clarabel): cvxpy compiles each level once and Clarabel is then
         driven directly (:class:`_DirectClarabel`); ``"cvxpy"``: ``Problem.solve`` every time
         (the only choice for other solvers, and the independent check of the direct path).
+    time_limit_s : float, optional
+        Wall-time limit of one solve [s]: passed to the solver where it has one (Clarabel's
+        ``time_limit``, SCS's ``time_limit_secs``) and enforced at the boundary as well (the caller
+        stops waiting; the answer is ``MAX_ITERATIONS`` with ``raw_status`` "solver_error: timed out ...").
+
+    Failures: :meth:`solve` never raises for a solver's sake. A panic, an exception anywhere in the
+    solve (the solver, cvxpy, the recovery of the gains), a time-out or a non-finite plan gives a
+    :class:`P4Solution` with status ``ERROR`` (``MAX_ITERATIONS`` for a time-out), no plan and the
+    message in ``raw_status`` and ``info["error"]``. Invalid arguments still raise ``ValidationError``.
     """
 
     def __init__(self, data: P4Data, *, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None,
-                 interface: str | None = None) -> None:
+                 interface: str | None = None, time_limit_s: float | None = None) -> None:
         if solver not in cp.installed_solvers():
             raise ValidationError("solver", f"{solver!r} is not installed; available: {cp.installed_solvers()}")
         if interface is None:
@@ -405,6 +447,9 @@ class P4Problem:
             raise ValidationError("interface", f"expected 'direct' or 'cvxpy', got {interface!r}")
         if interface == "direct" and solver != "CLARABEL":
             raise ValidationError("interface", f"'direct' drives Clarabel only; use interface='cvxpy' for {solver!r}")
+        if time_limit_s is not None:
+            time_limit_s = real_scalar("time_limit_s", time_limit_s, positive=True)
+        self.time_limit_s = time_limit_s
         self.data = data
         self.solver = solver
         self.interface = interface
@@ -421,6 +466,7 @@ class P4Problem:
         self._direct: dict[Level, _DirectClarabel] = {}
         self.compile_count = 0
         self.last_iterations: int | None = None
+        self._relaxed: Any = None
 
     # ------------------------------------------------------------------ scaling
     def _scale(self) -> None:
@@ -537,20 +583,19 @@ class P4Problem:
             if s:
                 P["ku"] = cp.Parameter(s, nonneg=True, name="kappa_u")
                 P["ru"] = cp.Parameter(s, name="rhs_u")
-                cons.append(self.Cus @ ub[0] <= d.umax)
+                P["ru0"] = cp.Parameter(s, name="rhs_u0")
+                cons.append(self.Cus @ ub[0] <= P["ru0"])
                 linu = P["ru"]
                 for i in range(1, N):
                     varu = cp.sum(cp.multiply(self.Cus @ U[i], self.Cus), axis=1)
                     cons.append(self.Cus @ ub[i] + cp.multiply(P["ku"], varu) <= linu)
             if level is Level.P3 and self.Hfs is not None:
-                f = self.Hfs.shape[0]
-                if d.p_xf >= 1.0:  # mean-only terminal constraint (Remark 1)
-                    cons.append(self.Hfs @ xb[N - 1] <= d.hf)
+                kf, rf = self.terminal_rows()
+                if not np.any(kf):  # mean-only terminal constraint (Remark 1)
+                    cons.append(self.Hfs @ xb[N - 1] <= rf)
                 else:
-                    pj = d.p_xf / f  # union bound over the facets
-                    kf = (1 - pj) / (2 * d.eps * d.hf * pj)
                     varf = cp.sum(cp.multiply(self.Hfs @ X[N], self.Hfs), axis=1)
-                    cons.append(self.Hfs @ xb[N - 1] + cp.multiply(kf, varf) <= (1 - d.eps / 2) * d.hf)
+                    cons.append(self.Hfs @ xb[N - 1] + cp.multiply(kf, varf) <= rf)
         else:
             if level in (Level.P3pp,) and self.Bxs.shape[0]:
                 for i in range(1, N + 1):
@@ -600,6 +645,26 @@ class P4Problem:
         self.compile_count += 1
         return prob, P
 
+    def terminal_form_in_force(self) -> str:
+        """The terminal constraint's form in force: ``data.terminal_form``, or ``"mean"`` when ``p_xf = 1``."""
+        return "mean" if self.data.p_xf >= 1.0 else self.data.terminal_form
+
+    def terminal_rows(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """Slopes and right sides of the terminal rows, ``Hf xbar(N) + kf * diag(Hf X(N) Hf') <= rf``.
+
+        ``kf = (1 - p) / (2 eps hf p)`` and ``rf = (1 - eps/2) hf`` (6.15) with ``p = p_xf``
+        (``"facet"``) or ``p_xf / rows`` (``"union"``); ``kf = 0``, ``rf = hf`` for ``"mean"``.
+        ``None`` without a terminal set.
+        """
+        d = self.data
+        if d.Hf is None or d.hf is None:
+            return None
+        form = self.terminal_form_in_force()
+        if form == "mean":
+            return np.zeros_like(d.hf), d.hf.copy()
+        pj = d.p_xf / d.Hf.shape[0] if form == "union" else d.p_xf
+        return (1 - pj) / (2 * d.eps * d.hf * pj), (1 - d.eps / 2) * d.hf
+
     def level(self, level: Level) -> tuple[cp.Problem, dict[str, Any]]:
         """The compiled problem of a level (built on first use)."""
         if level not in self._levels:
@@ -607,6 +672,16 @@ class P4Problem:
         return self._levels[level]
 
     # ------------------------------------------------------------------ solving
+    def certify_infeasible(self, level: Level, x: ArrayLike, px: ArrayLike, pu: ArrayLike,
+                           stability_bound: float = math.inf) -> Any:
+        """Try to prove ``level`` infeasible at ``x`` without the SDP solver
+        (:class:`smpc.sdp.certify.RelaxedLevels`; an :class:`~smpc.sdp.certify.InfeasibilityCertificate`)."""
+        if self._relaxed is None:
+            from smpc.sdp.certify import RelaxedLevels
+
+            self._relaxed = RelaxedLevels(self)
+        return self._relaxed.certify(level, x, px, pu, stability_bound)
+
     def kappas(self, px: ArrayLike, pu: ArrayLike) -> dict[str, NDArray[np.float64]]:
         """Parameter values for probabilities ``px`` (r,), ``pu`` (s,): (6.15) slopes and the exact i = 1 bound."""
         d = self.data
@@ -618,24 +693,54 @@ class P4Problem:
             out["kx"] = (1 - px) / (2 * d.eps * d.xmax * px)
             out["rx"] = np.where(px >= 1.0, d.xmax, (1 - d.eps / 2) * d.xmax)
             var1 = np.einsum("ij,jk,ik->i", self.Bxs, self.X1s, self.Bxs)
-            out["rx1"] = d.xmax - np.sqrt(np.clip(var1, 0, None)) * np.sqrt((1 - px) / px)
+            if d.first_stage == "exact":  # (6.14): convex where the covariance is data
+                out["rx1"] = d.xmax - np.sqrt(np.clip(var1, 0, None)) * np.sqrt((1 - px) / px)
+            else:  # (6.15), as at every other stage
+                out["rx1"] = out["rx"] - out["kx"] * var1
         if d.Cu.shape[0]:
             out["ku"] = (1 - pu) / (2 * d.eps * d.umax * pu)
             out["ru"] = np.where(pu >= 1.0, d.umax, (1 - d.eps / 2) * d.umax)
+            # u(0) has zero variance: exact (6.14) is u(0) <= umax, linearised (6.15) (1 - eps/2) umax
+            out["ru0"] = d.umax.copy() if d.first_stage == "exact" else out["ru"].copy()
         return out
 
     def solve(self, level: Level, x: ArrayLike, px: ArrayLike, pu: ArrayLike, stability_bound: float = math.inf) -> P4Solution:
         """Solve one level at state ``x`` (unscaled) with probabilities ``px``, ``pu``.
 
         ``stability_bound`` is the right side of (6.33) in the model's cost units
-        (``inf``: no bound this step, e.g. stability disabled).
+        (``inf``: no bound this step, e.g. stability disabled). Never raises for the solver's sake
+        (see the class notes): a failure is a status.
         """
+        t0 = time.perf_counter()
+        xv = np.asarray(x, dtype=float).reshape(-1)
+        if xv.shape != (self.data.n,):
+            raise ValidationError("x", f"expected {self.data.n} states, got shape {np.shape(x)}")
+        if not np.all(np.isfinite(xv)):
+            return self._failed(SolverStatus.ERROR, "solver_error: non-finite state (no solve)", t0)
+        call = call_guarded(self._solve, level, xv, px, pu, stability_bound)
+        if not call.ok:
+            return self._failed(SolverStatus.ERROR, f"solver_error: {call.error}", t0, call.traceback)
+        sol = call.value
+        if sol.feasible and not all_finite(sol.ubar, sol.K, sol.xbar, sol.X, sol.U, sol.objective):
+            return self._failed(SolverStatus.ERROR, f"solver_error: non-finite plan (solver said {sol.raw_status})", t0)
+        if str(sol.raw_status).startswith("solver_error: timed out"):
+            return self._failed(SolverStatus.MAX_ITERATIONS, sol.raw_status, t0)
+        return sol
+
+    @staticmethod
+    def _failed(status: SolverStatus, message: str, t0: float, tb: str = "") -> P4Solution:
+        info: dict[str, Any] = {"error": message}
+        if tb:
+            info["traceback"] = tb
+        return P4Solution(status, None, None, None, None, None, math.nan, math.nan, time.perf_counter() - t0, message, info)
+
+    def _solve(self, level: Level, x: NDArray[np.float64], px: ArrayLike, pu: ArrayLike, stability_bound: float) -> P4Solution:
         d = self.data
         prob, P = self.level(level)
         xs = np.linalg.solve(self.Tx, np.asarray(x, dtype=float).reshape(d.n))
         P["x"].value = xs
         vals = self.kappas(px, pu)
-        for k in ("kx", "rx1", "rx", "ku", "ru"):
+        for k in ("kx", "rx1", "rx", "ku", "ru", "ru0"):
             if k in P:
                 P[k].value = vals[k]
         x_cost = float(xs @ self.Qs @ xs)
@@ -656,7 +761,7 @@ class P4Problem:
         values: dict[int, NDArray[np.float64]] | None = None
         if self.interface == "direct" and level not in self._direct:
             try:
-                self._direct[level] = _DirectClarabel(prob, P, self.solver_options)
+                self._direct[level] = _DirectClarabel(prob, P, self.solver_options, self.time_limit_s)
             except (AttributeError, KeyError, TypeError, ValueError) as exc:
                 # the direct path reads cvxpy's compiled problem (its DPP tensors and variable offsets), which
                 # are not public API: if a cvxpy release changes them, solve through Problem.solve instead
@@ -667,21 +772,27 @@ class P4Problem:
             raw, values = self._direct[level].solve()
             self.last_iterations = self._direct[level].iterations
         else:
-            try:
-                with warnings.catch_warnings():  # cvxpy warns on inaccurate answers; we report them as INACCURATE
-                    warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
-                    prob.solve(solver=self.solver, **self.solver_options)
-                raw = prob.status
-            except cp.error.SolverError as exc:
-                raw = f"solver_error: {exc}"
-            self.last_iterations = None if prob.solver_stats is None else prob.solver_stats.num_iters
-            if P["ub"].value is not None:
+            call = call_guarded(self._cvxpy_solve, prob, time_limit_s=self.time_limit_s)
+            raw = prob.status if call.ok else f"solver_error: {call.error}"
+            self.last_iterations = None if (not call.ok or prob.solver_stats is None) else prob.solver_stats.num_iters
+            if call.ok and P["ub"].value is not None:
                 values = {v.id: np.asarray(v.value) for v in _leaves(P)}
         dt = time.perf_counter() - t0
         status = map_cvxpy_status(raw if not str(raw).startswith("solver_error") else None)
         if status not in (SolverStatus.OPTIMAL, SolverStatus.INACCURATE) or values is None:
-            return P4Solution(status, None, None, None, None, None, math.nan, math.nan, dt, str(raw))
+            info = {"error": str(raw)} if str(raw).startswith("solver_error") else {}
+            return P4Solution(status, None, None, None, None, None, math.nan, math.nan, dt, str(raw), info)
         return self._unscale(P, values, xs, status, dt, str(raw))
+
+    def _cvxpy_solve(self, prob: cp.Problem) -> None:
+        opts = dict(self.solver_options)
+        if self.time_limit_s is not None:  # the solver's own limit as well as the guard's
+            key = {"CLARABEL": "time_limit", "SCS": "time_limit_secs"}.get(self.solver)
+            if key is not None:
+                opts.setdefault(key, self.time_limit_s)
+        with warnings.catch_warnings():  # cvxpy warns on inaccurate answers; we report them as INACCURATE
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+            prob.solve(solver=self.solver, **opts)
 
     def _unscale(self, P: dict[str, Any], values: dict[int, NDArray[np.float64]], xs: NDArray[np.float64],
                  status: SolverStatus, dt: float, raw: str) -> P4Solution:

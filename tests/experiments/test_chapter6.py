@@ -26,7 +26,7 @@ def test_json_interface(study: tuple[Path, dict]) -> None:
     on_disk = json.loads((out / "s.json").read_text())
     assert on_disk["runs"] == 2 and on_disk["seed"] == 3
     for c in ("smpc", "nominal"):
-        assert set(on_disk["exit_code_counts"][c]) == {str(k) for k in range(7)}
+        assert set(on_disk["exit_code_counts"][c]) == {str(k) for k in range(7)} | {"failed"}
         assert sum(on_disk["exit_code_counts"][c].values()) == 2 * 15
         m = on_disk["controllers"][c]
         for k in ("max_overshoot_deg", "max_abs_deflection_mm", "deflection_violation_fraction"):

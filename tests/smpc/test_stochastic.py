@@ -65,12 +65,43 @@ def test_reference_must_be_the_origin(smpc: StochasticMPC) -> None:
         SMPCConfig(mu=1.0)
 
 
-def test_terminal_never_feasible_is_right(smpc: StochasticMPC) -> None:
+@pytest.fixture(scope="module")
+def smpc_union_kept(arm1) -> StochasticMPC:  # noqa: ANN001
+    return StochasticMPC(arm1.discrete(0.02), [[4e-4]], np.diag([50.0, 1, 1, 1]), [[100.0]], chapter6_constraints(),
+                         SMPCConfig(terminal_form="union", terminal_fallback="none"))
+
+
+def test_terminal_never_feasible_is_right(smpc_union_kept: StochasticMPC) -> None:
     """The one-off test that lets Algorithm 1 skip P3 agrees with solving P3: at the origin itself
-    (the most favourable mean) the union-bound terminal chance constraint cannot hold."""
+    (the most favourable mean) the union-bound terminal chance constraint cannot hold, and the SDP
+    solver (or the relaxation certificate of the fallback chain) says infeasible too."""
     from smpc.sdp.p4 import Level
 
-    assert smpc.p3_never_feasible
-    sol = smpc.problem.solve(Level.P3, np.zeros(4), smpc.sx.probabilities, smpc.su.probabilities)
-    assert not sol.feasible
-    assert smpc.problem.solve(Level.P3p, np.zeros(4), smpc.sx.probabilities, smpc.su.probabilities).feasible
+    c = smpc_union_kept
+    assert c.p3_never_feasible and c.terminal_form_used == "union"
+    sol = c.problem.solve(Level.P3, np.zeros(4), c.sx.probabilities, c.su.probabilities)
+    assert sol.status is SolverStatus.INFEASIBLE
+    assert c.problem.solve(Level.P3p, np.zeros(4), c.sx.probabilities, c.su.probabilities).feasible
+
+
+def test_union_terminal_falls_back_to_the_mean_form_like_the_tightened_qp(smpc: StochasticMPC) -> None:
+    """Default ``terminal_fallback="mean"``: the union form can never hold on the arm, so the mean
+    form (Remark 1) is used, as TightenedSMPC does, and P3 is then feasible at the origin."""
+    from smpc.sdp.p4 import Level
+
+    assert smpc.terminal_form_used == "mean" and not smpc.p3_never_feasible
+    assert smpc.problem.solve(Level.P3, np.zeros(4), smpc.sx.probabilities, smpc.su.probabilities).feasible
+
+
+def test_best_terminal_means_is_an_lp_emptiness_test_not_an_origin_test() -> None:
+    """Known answers in 1-D: ``x <= 1 - 0.2`` and ``-x <= 0.1 - 0.3`` leave ``0.2 <= x <= 0.8``, a non-empty
+    set without the origin (the old origin test called it infeasible); with ``rf = 0.3`` on the first
+    row the bounds cross (``x <= 0.1``, ``x >= 0.2``): empty."""
+    from smpc.stochastic import best_terminal_means
+
+    H = np.array([[1.0], [-1.0]])
+    kf = np.array([0.2, 0.3])  # with FWF = 1 the back-off of each row is kf
+    s = best_terminal_means(H, kf, [1.0, 0.1], [[1.0]])
+    assert not s.is_empty() and not s.contains(np.zeros(1))
+    assert s.contains(np.array([0.5]))
+    assert best_terminal_means(H, kf, [0.3, 0.1], [[1.0]]).is_empty()

@@ -87,7 +87,8 @@ def test_bootstrap_interval_matches_normal_theory() -> None:
 
 
 def test_exit_code_histogram_counts() -> None:
-    codes = np.array([[0, 0, 2, -1], [6, 1, 1, 3]])
+    codes = np.array([[0, 0, 2, -1, 7], [6, 1, 1, 3, 7]])
     h = exit_code_histogram(codes, np.array([True, False]))
-    assert h == {"0": 2, "1": 0, "2": 1, "3": 0, "4": 0, "5": 0, "6": 0}  # the second run is excluded
+    # the second run is excluded; code 7 (no level solved, fallback law) is its own outcome "failed"
+    assert h == {"0": 2, "1": 0, "2": 1, "3": 0, "4": 0, "5": 0, "6": 0, "failed": 1}
     assert exit_code_histogram(np.full((2, 3), -1)) is None  # controllers without exit codes report none

@@ -1,0 +1,103 @@
+"""Which forms of the terminal and first-stage chance constraints make chapter 6 mean what the thesis says?
+
+The thesis reformulates the terminal constraint (6.4) like the state constraints, by (6.15) per facet,
+and uses (6.15) everywhere in P2/P3; its Figure 6.5 shows exit code 0 as well as relaxations, and no
+code 6. This module runs the flagship study's stochastic MPC under each option (the same noise
+realisations: the same seed) and records the exit-code histograms, so that the flagship's default is
+chosen on evidence, by fidelity to the thesis: codes 0 and >= 1 both present, code 6 never.
+
+Variants (:data:`VARIANTS`): ``facet`` + ``linearised`` (the thesis), ``union`` kept as it is
+(``terminal_fallback="none"``: the project's former default, P3 infeasible from every state),
+``mean`` (Remark 1), and ``facet`` + ``exact`` first stage. Runs are stored per configuration under
+``OUT/runs/`` (resumable, as ``smpc study chapter6``); the evidence JSON carries each variant's
+configuration, the seed and the versions. ``EVIDENCE_PATH`` is the shipped measurement that
+``chapter6.md`` quotes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.chapter6 import Chapter6Config, _ci, run_chapter6
+from experiments.versions import versions
+
+__all__ = ["EVIDENCE_PATH", "VARIANTS", "cmd", "evidence_markdown", "exit_histograms", "run_options"]
+
+EVIDENCE_PATH = Path(__file__).resolve().parent / "studies" / "chapter6_options_evidence.json"
+
+#: name -> the fields of :class:`Chapter6Config` that differ from the flagship's defaults
+VARIANTS: dict[str, dict[str, Any]] = {
+    "facet_linearised": {"terminal_form": "facet", "first_stage": "linearised"},
+    "union_kept_linearised": {"terminal_form": "union", "terminal_fallback": "none", "first_stage": "linearised"},
+    "mean_linearised": {"terminal_form": "mean", "first_stage": "linearised"},
+    "facet_exact": {"terminal_form": "facet", "first_stage": "exact"},
+}
+
+
+def exit_histograms(runs: list[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """Exit-code counts of the SMPC over all steps of the finished runs, with the shares' 95 % intervals."""
+    done = [r for r in runs if not bool(r.get("smpc_failed", False))]
+    codes = np.concatenate([r["smpc_exit"] for r in done]) if done else np.zeros(0, dtype=int)
+    counts = {**{str(k): int(np.sum(codes == k)) for k in range(7)}, "failed": int(np.sum(codes == 7))}
+    n = int(codes.size)
+    k0 = counts["0"]
+    k6 = counts["6"]
+    u0 = np.concatenate([r["smpc_u"][:1] for r in done]) if done else np.zeros(0)
+    return {"runs": len(done), "runs_failed": len(runs) - len(done), "steps": n, "counts": counts,
+            "code0_share_ci95": list(_ci(k0, n)), "code6_share_ci95": list(_ci(k6, n)),
+            "faithful": bool(k0 > 0 and n - k0 > 0 and k6 == 0),
+            "mean_first_input": float(np.mean(u0)) if u0.size else math.nan}
+
+
+def run_options(runs: int, seed: int, out: Path, *, base: Chapter6Config = Chapter6Config(),
+                variants: dict[str, dict[str, Any]] | None = None, workers: int | None = None,
+                progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) every variant and return the evidence document."""
+    doc: dict[str, Any] = {"runs": runs, "seed": seed, "versions": versions(), "variants": {}}
+    for name, fields in (variants or VARIANTS).items():
+        cfg = dataclasses.replace(base, **fields)
+        data = run_chapter6(cfg, runs, seed, out, workers=workers, progress=progress)
+        doc["variants"][name] = {"config": dataclasses.asdict(cfg), **exit_histograms(data)}
+    return doc
+
+
+def evidence_markdown(doc: dict[str, Any]) -> list[str]:
+    """The evidence as markdown lines (a table of the histograms and the rule that picks the default)."""
+    keys = [str(k) for k in range(7)] + ["failed"]
+    lines = [f"### Terminal and first-stage options: SMPC exit codes over {doc['runs']} realisations (seed {doc['seed']})", "",
+             "| variant | terminal | first stage | " + " | ".join(keys) + " | code 0 share (95 % CI) | faithful |",
+             "|---|---|---|" + "---|" * len(keys) + "---|---|"]
+    for name, v in doc["variants"].items():
+        c = v["config"]
+        lo, hi = v["code0_share_ci95"]
+        term = c["terminal_form"] + (" (kept)" if c.get("terminal_fallback") == "none" else "")
+        lines.append(f"| {name} | {term} | {c['first_stage']} | " + " | ".join(str(v["counts"][k]) for k in keys)
+                     + f" | {v['counts']['0'] / max(1, v['steps']):.1%} ({lo:.1%}-{hi:.1%}) | {'yes' if v['faithful'] else 'no'} |")
+    lines += ["", "Faithful to the thesis (Figure 6.5): codes 0 and >= 1 both occur, code 6 never. The flagship uses the "
+              "thesis's own forms where they are faithful (`facet` per (6.15), `linearised` first stage).", ""]
+    return lines
+
+
+def cmd(args: argparse.Namespace) -> int:
+    """``smpc study chapter6-options``: run the variants, write the evidence JSON, print its table."""
+    if args.runs < 1:
+        from smpc.errors import ValidationError
+
+        raise ValidationError("--runs", f"must be >= 1, got {args.runs}")
+    out = Path(args.out)
+    doc = run_options(args.runs, args.seed, out, workers=args.workers, progress=not args.quiet)
+    path = Path(args.json) if args.json else out / "evidence.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2), encoding="utf-8")
+    tmp.replace(path)
+    print("\n".join(evidence_markdown(doc)))
+    print(f"wrote {path}")
+    return 0
