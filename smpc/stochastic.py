@@ -106,6 +106,11 @@ class SMPCConfig:
         Retries of a level whose solver failed (:data:`smpc.sdp.fallback.FALLBACKS`).
     time_limit_s : float, optional
         Wall-time limit of one SDP solve [s] (``None``: the solver's own iteration cap only).
+    precheck : bool
+        Try the relaxation certificate of :mod:`smpc.sdp.certify` before each SDP: a level it proves
+        infeasible is not solved (same exit codes; on the chapter 6 closed loop with the facet
+        terminal form, 147 instead of 214 ms per step, identical histogram; see
+        :class:`smpc.sdp.fallback.FallbackP4`).
     """
 
     N: int = 20
@@ -125,6 +130,7 @@ class SMPCConfig:
     first_stage: str = "exact"
     fallback_chain: tuple[str, ...] = DEFAULT_CHAIN
     time_limit_s: float | None = None
+    precheck: bool = True
 
     def __post_init__(self) -> None:
         positive_int("N", self.N, minimum=2)
@@ -227,7 +233,7 @@ class StochasticMPC:
                       first_stage=config.first_stage)
         primary = P4Problem(data, solver=config.solver, solver_options=config.solver_options,
                             time_limit_s=config.time_limit_s)
-        return FallbackP4(primary, config.fallback_chain)
+        return FallbackP4(primary, config.fallback_chain, precheck=config.precheck)
 
     def terminal_never_feasible(self) -> bool:
         """True when the terminal chance constraint (6.4), in the form in force, can hold from no state.

@@ -17,7 +17,8 @@ shipped chapter 6 study's Clarabel failed, 119 levels of the seed-3 study, 4 run
     Clarabel with Ruiz equilibration on (the shipped study switches it off, which saves a third of
     the iterations on ordinary levels): answered 90 of the 119 (all infeasible), 65 ms median.
 ``"clarabel_plain"``
-    Clarabel with equilibration off (the counterpart when the primary has it on).
+    Clarabel with equilibration off (the counterpart when the primary has it on; in the default
+    chain, so that either primary setting has the other one as its retry).
 ``"reduced"``
     The ``"reduced"`` formulation with the primary's solver settings: answered 10 of 119.
 ``"scs"``
@@ -44,7 +45,7 @@ from smpc.sdp.p4 import Level, P4Problem, P4Solution
 __all__ = ["DEFAULT_CHAIN", "FALLBACKS", "FallbackP4", "is_unknown"]
 
 FALLBACKS = ("certificate", "clarabel_equilibrated", "clarabel_plain", "reduced", "scs")
-DEFAULT_CHAIN = ("certificate", "clarabel_equilibrated")
+DEFAULT_CHAIN = ("certificate", "clarabel_equilibrated", "clarabel_plain")
 
 #: statuses that say nothing about feasibility
 _UNKNOWN = (SolverStatus.ERROR, SolverStatus.MAX_ITERATIONS)
@@ -68,6 +69,10 @@ class FallbackP4:
     primary : P4Problem
     chain : sequence of str
         Entries of :data:`FALLBACKS`, tried in order after a primary failure.
+    precheck : bool
+        Try the relaxation certificate *before* the primary: a level it proves infeasible is not
+        handed to the SDP solver at all (the verdict the solver would give, or fail to give, near
+        the edge of feasibility; the certificate never calls a feasible level infeasible).
 
     ``solve`` has the primary's signature and returns a :class:`P4Solution` whose ``info`` holds
     ``answered_by`` (``"primary"``, an entry name, or ``"none"``), ``solver_errors`` (failed
@@ -75,7 +80,7 @@ class FallbackP4:
     (``(name, status, raw_status)`` per attempt).
     """
 
-    def __init__(self, primary: P4Problem, chain: Sequence[str] = DEFAULT_CHAIN) -> None:
+    def __init__(self, primary: P4Problem, chain: Sequence[str] = DEFAULT_CHAIN, *, precheck: bool = False) -> None:
         chain = tuple(chain)
         for c in chain:
             if c not in FALLBACKS:
@@ -87,6 +92,7 @@ class FallbackP4:
         self.chain = tuple(c for c in chain if not (primary.solver == "CLARABEL" and primary.data.formulation != "thesis"
                                                      and (c, eq) in skip))
         self._built: dict[str, P4Problem] = {}
+        self.precheck = bool(precheck)
 
     def _problem(self, name: str) -> P4Problem:
         if name not in self._built:
@@ -110,12 +116,20 @@ class FallbackP4:
     def solve(self, level: Level, x: ArrayLike, px: ArrayLike, pu: ArrayLike,
               stability_bound: float = math.inf) -> P4Solution:
         """Solve ``level`` with the primary, then the chain while the answer is unknown."""
+        if self.precheck:
+            pre = self._attempt("certificate", level, x, px, pu, stability_bound)
+            if pre.status is SolverStatus.INFEASIBLE:
+                info = {**pre.info, "answered_by": "precheck", "solver_errors": 0, "retries": 0,
+                        "attempts": (("precheck", pre.status.value, pre.raw_status),), "chain_time_s": pre.solve_time_s}
+                return dataclasses.replace(pre, info=info)
         sol = self.primary.solve(level, x, px, pu, stability_bound)
         attempts: list[tuple[str, str, str]] = [("primary", sol.status.value, sol.raw_status)]
         answered = "primary" if _decisive(sol) else "none"
         spent = sol.solve_time_s
         if answered == "none":
             for name in self.chain:
+                if name == "certificate" and self.precheck:  # tried already
+                    continue
                 alt = self._attempt(name, level, x, px, pu, stability_bound)
                 attempts.append((name, alt.status.value, alt.raw_status))
                 spent += alt.solve_time_s

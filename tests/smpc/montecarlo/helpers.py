@@ -24,6 +24,7 @@ class WrappedLQR:
 
     fail_run: int | None = None
     fail_step: int = 5
+    panic: bool = False
     sleep_s: float = 0.0
 
     def __init__(self, inner: LQRController) -> None:
@@ -44,6 +45,8 @@ class WrappedLQR:
     def step(self, x: np.ndarray, ref: np.ndarray | None = None) -> Any:
         self._k += 1
         if self._fail and self._k > self.fail_step:
+            if self.panic:  # as pyo3's PanicException: a BaseException, not an Exception
+                raise FakePanic("injected panic: Eigval error: Eigen(1)")
             raise RuntimeError("injected solver failure")
         return self.inner.step(x, ref)
 
@@ -54,10 +57,15 @@ def _lqr(params: dict[str, Any], system: Any) -> LQRController:
                          u_min=params.get("u_min"), u_max=params.get("u_max"))
 
 
+class FakePanic(BaseException):
+    """Stands in for ``pyo3_runtime.PanicException`` (derives from BaseException)."""
+
+
 def failing_lqr(params: dict[str, Any], system: Any, study: Study) -> WrappedLQR:
-    """LQR whose run ``params['fail_run']`` raises at step 6."""
+    """LQR whose run ``params['fail_run']`` raises at step 6 (a BaseException when ``params['panic']``)."""
     c = WrappedLQR(_lqr(params, system))
     c.fail_run = int(params["fail_run"])
+    c.panic = bool(params.get("panic", False))
     return c
 
 

@@ -99,3 +99,25 @@ def test_adaptive_process_chunks_follow_the_run_cost() -> None:
     # controllers take turns: the costly one is not left until the cheap one is done
     assert len(seen["costly"]) == 10 and order.index("costly") < 3 and order[:6].count("costly") >= 2
     assert sizes["cheap"][0] == 1 and max(sizes["cheap"]) == min(TASK_MAX_RUNS, round(TASK_TARGET_S / 0.01))
+
+
+def test_a_panicking_controller_fails_its_run_only(tmp_path) -> None:
+    """A BaseException (as pyo3's PanicException, which ``except Exception`` misses) in run 1 is
+    recorded as that run's failure, with the step and the full traceback; the other runs finish, the
+    summary counts the failed run, the intervals are on the finished runs, the report lists it."""
+    from smpc.montecarlo.report import make_report
+    from smpc.montecarlo.store import StudyStore
+
+    ctrl = [{"name": "fail", "kind": "tests.smpc.montecarlo.helpers:failing_lqr",
+             "params": {"Q": [50, 1, 1, 1], "R": [100], "u_min": -0.214, "u_max": 0.214, "fail_run": 1, "panic": True}}]
+    study = arm_study(runs=4, steps=30, controllers=ctrl)
+    out = run_study(study, tmp_path / "s", runner="serial", progress=False)
+    (f,) = out.summary["failed_runs"]["fail"]
+    assert f["run"] == 1 and "FakePanic: injected panic" in f["error"] and "(step 5;" in f["error"]
+    assert out.summary["solver_faults"]["fail"] == {"runs_finished": 3, "runs_failed": 1, "solver_errors": 0,
+                                                     "steps_with_solver_errors": 0, "retries": 0}
+    assert all(v["n"] == 3 for v in out.summary["violation"])
+    run1 = StudyStore(tmp_path / "s").read_run("fail", 1)
+    assert "FakePanic" in str(run1["traceback"]) and "helpers.py" in str(run1["traceback"])
+    text = make_report(tmp_path / "s").read_text()
+    assert "FakePanic" in text and "runs failed" in text
