@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One script behind the README's two Quickstart commands and .ci/run, so they cannot drift.
 #   bash scripts/quickstart.sh run    install the package in .venv and run the main job
-#   bash scripts/quickstart.sh test   install the package with its test extras and run the whole suite
+#   bash scripts/quickstart.sh test   install the package with its test and docs extras and run the whole suite
+#                                     (the documentation build with warnings as errors is one of its tests)
 # Needs only python3 (>= 3.11, with venv) and gcc. Set SMPC_VENV to use another environment folder.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,7 +27,7 @@ case "${1:-}" in
     ;;
   test)
     ensure_venv
-    "$VENV/bin/python" -m pip install --quiet -e '.[test,control,qp,mc]'
+    "$VENV/bin/python" -m pip install --quiet -e '.[test,control,qp,mc,docs]'
     shift
     exec "$VENV/bin/python" -m pytest "$@"
     ;;
