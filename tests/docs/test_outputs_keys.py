@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
+
+import pytest
 
 import smpc
 
@@ -31,3 +34,15 @@ def test_mc_summary_keys_are_the_documented_ones(tmp_path: Path) -> None:
     })
     summary = smpc.run_study(study, tmp_path / "study", runner="serial", progress=False).summary
     assert set(summary) == _documented("`smpc mc run` / `smpc mc report`: `DIR/summary.json`")
+
+
+def test_arm_info_keys_are_the_documented_ones(capsys: pytest.CaptureFixture[str]) -> None:
+    # reason: `smpc arm info --json` is cheap; its top-level and per-mode keys must be the documented ones
+    from experiments.cli import build_parser
+
+    args = build_parser().parse_args(["arm", "info", "--json"])
+    assert args.func(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc) == _documented("`smpc arm info --json`")
+    assert set(doc["modes"][0]) == {"index", "lambda", "omega_rad_s", "frequency_hz", "phi_p_prime_0", "phi_c_L"}
+    assert set(doc["params"]) == {"name", "values", "units", "provenance"}
