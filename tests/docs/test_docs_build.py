@@ -80,3 +80,17 @@ def test_cli_page_lists_every_command_of_the_parser(html: Path) -> None:
                 if opt.startswith("--"):
                     assert opt in text, (path, opt)
     assert load_parser("experiments.cli:build_parser").prog == build_parser().prog
+
+
+@needs_docs
+def test_prose_pages_link_every_api_reference(html: Path) -> None:
+    # reason: -W does not flag an unresolved {class}/{func} role (nitpicky is off, because the docstrings name
+    # internal modules); in the prose pages every such reference must resolve to the API page. An unresolved
+    # one renders as a bare <code class="xref ..."> without the enclosing link.
+    prose = ["getting-started", "concepts/propagation", "concepts/cantelli", "concepts/sdp", "concepts/algorithm1",
+             "concepts/iss", "howto/own-plant", "howto/monte-carlo-toml", "howto/sim-to-real-gap", "reference/arm",
+             "reference/outputs", "reproduction", "about"]
+    for page in prose:
+        text = (html / f"{page}.html").read_text(encoding="utf-8")
+        unresolved = re.findall(r'(?<!">)<code class="xref py[^"]*"><span class="pre">([^<]*)', text)
+        assert not unresolved, (page, unresolved)
