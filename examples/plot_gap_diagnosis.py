@@ -8,7 +8,7 @@ whose drive gives 10 % less torque than commanded. The diagnosis compares each l
 control model driven by the logged input (multiple shooting), fits each candidate effect of
 the arm's library on the training log and ranks the candidates by how far they shrink the
 held-out gap (``smpc gap diagnose`` on the command line). ``SMPC_EXAMPLE_SIZE=small``
-restricts the library to three candidates.
+restricts the library to two candidates.
 """
 import os
 from pathlib import Path
@@ -27,7 +27,7 @@ except NameError:                                     # run by the gallery: the 
     data = Path("data").resolve()
 train = [gap_data_from_log(read_log(data / "gap_train.csv"), "steps_chirp")]
 test = [gap_data_from_log(read_log(data / "gap_test.csv"), "multisine")]
-candidates = ("torque_gain", "sensor_scale", "payload_mismatch") if small else None
+candidates = ("torque_gain", "sensor_offset") if small else None
 d = smpc.diagnose(train, test, ArmCandidateLibrary("default", "linear", candidates), smpc.GapConfig())
 print(f"verdict: {d.verdict} ({d.reason})")
 print(f"held-out gap {d.gap_before:.3g} -> {d.ranking[0].gap_after:.3g} (noise floor {d.gap_floor:.3g})")
