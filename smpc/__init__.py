@@ -26,6 +26,8 @@ Groups (the documentation's API reference follows them):
   :class:`TightenedSMPC`, :class:`TightenedConfig`, :class:`LinearMPC`,
   :class:`LQRController`, :func:`dlqr`, :func:`terminal_cost`, :class:`KalmanFilter`,
   :func:`steady_state_kalman`
+- the solver boundary: :class:`FallbackP4` (a P4 level whose solver failed is retried along a
+  chain, never read as infeasible), :func:`call_guarded` (any third-party call: a panic is a status)
 - simulation: :func:`simulate`, :class:`LinearPlant`, :class:`SimulationResult`,
   :class:`Plant`, :class:`Estimator`
 - Monte Carlo: :class:`Study`, :func:`load_study`, :func:`study_from_dict`,
@@ -85,6 +87,9 @@ _LAZY: dict[str, str] = {
     "terminal_cost": "smpc.lqr",
     "KalmanFilter": "smpc.kalman",
     "steady_state_kalman": "smpc.kalman",
+    # the solver boundary
+    "FallbackP4": "smpc.sdp.fallback",
+    "call_guarded": "smpc.guard",
     # simulation
     "simulate": "smpc.simulate",
     "LinearPlant": "smpc.simulate",

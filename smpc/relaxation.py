@@ -17,7 +17,7 @@ Steps, exactly as in 6.4::
 The stability constraint (6.33) is part of every problem and never removed.
 
 Solver failures: a level is relaxed only when it is *infeasible*. The callback is expected to
-retry a level whose solver failed (:class:`smpc.sdp.fallback.FallbackP4` does, along a chain of
+retry a level whose solver failed (:class:`smpc.FallbackP4` does, along a chain of
 solvers and an infeasibility certificate); a level still undecided after that (status ``ERROR`` /
 ``MAX_ITERATIONS``) is *unknown*: Algorithm 1 moves on as if it were infeasible (it has no plan),
 and the result counts it (``unknown``), with the solver errors and retries of the step. When not

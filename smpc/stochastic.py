@@ -19,7 +19,7 @@ instead, as :class:`smpc.tightened.TightenedSMPC` does (``terminal_fallback="mea
 default), or keeps it and skips P3 (``"none"``); :attr:`StochasticMPC.terminal_form_used` says
 which form is in force.
 
-Solver failures never escape a step: each level goes through :class:`smpc.sdp.fallback.FallbackP4`
+Solver failures never escape a step: each level goes through :class:`smpc.FallbackP4`
 (the primary solver, then a fallback chain); a step at which no level gives a plan (exit code
 ``FAILED`` = 7) applies the saturated LQ law ``clip(K_LQ x)`` on the input box, as the C ladder
 does, with ``info["fallback"] = "saturated_lqr"``.
@@ -110,7 +110,7 @@ class SMPCConfig:
         Try the relaxation certificate of :mod:`smpc.sdp.certify` before each SDP: a level it proves
         infeasible is not solved (same exit codes; on the chapter 6 closed loop with the facet
         terminal form, 147 instead of 214 ms per step, identical histogram; see
-        :class:`smpc.sdp.fallback.FallbackP4`).
+        :class:`smpc.FallbackP4`).
     """
 
     N: int = 20
