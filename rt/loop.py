@@ -81,6 +81,7 @@ from numpy.typing import ArrayLike, NDArray
 from rt.rig import Measurement, Rig
 from rt.safety import SAFE_LATCHED, SAFE_NONFINITE, SafetyConfig, SafetySupervisor, describe_flags
 from smpc.errors import SMPCError, ValidationError
+from smpc.guard import PASS_THROUGH, describe_exception
 
 __all__ = ["ACTED_PRIMARY", "ACTED_FALLBACK", "ACTED_SAFE", "ACTED_NAMES", "FallbackAnswer", "Fallback", "CFallback",
            "PyFallback", "as_fallback", "LoopEstimator", "make_estimator", "LoopConfig", "LoopResult", "run_loop",
@@ -612,8 +613,10 @@ def _primary_child(conn: Any, factory: Callable[[], Any], nice: int) -> None:
             if reset:
                 ctrl.reset()
             payload = _reduce_step(ctrl.step(x))
-        except Exception as exc:  # noqa: BLE001 - any failure of the primary is the fallback's cue
-            err = f"{type(exc).__name__}: {exc}"
+        except PASS_THROUGH:
+            raise
+        except BaseException as exc:  # noqa: BLE001 - any failure of the primary (a solver panic too) is the fallback's cue
+            err = describe_exception(exc)
         dt = time.perf_counter() - t0
         try:
             conn.send(("result", k, payload, err, dt))

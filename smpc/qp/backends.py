@@ -76,6 +76,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.controllers import SolverStatus
 from smpc.errors import ValidationError
+from smpc.guard import all_finite, call_guarded
 
 __all__ = [
     "DEFAULT_BACKEND",
@@ -288,23 +289,33 @@ class QPBackend(abc.ABC):
         pattern = tuple(np.isfinite(v).tobytes() for v in (d.l, d.u, d.lb, d.ub))
         need_setup = not (self._same(self._H, d.H) and self._same(self._A, d.A) and pattern == self._pattern)
         ws = None if warm_start is None else _vec("warm_start", warm_start, n, 0.0)
-        try:
-            if need_setup:
-                self._drop()
-                self._setup(d)
-                self.setup_count += 1
-                self._H, self._A, self._pattern = d.H, d.A, pattern
-            else:
-                self._update(d)
-            raw = self._solve(d, ws)
-        except ValidationError:
+
+        def run() -> RawResult | ValidationError:
+            try:
+                if need_setup:
+                    self._drop()
+                    self._setup(d)
+                    self.setup_count += 1
+                    self._H, self._A, self._pattern = d.H, d.A, pattern
+                else:
+                    self._update(d)
+                return self._solve(d, ws)
+            except ValidationError as exc:  # our own checks (settings names): raised to the caller below
+                return exc
+
+        call = call_guarded(run)  # any failure inside the solver (a Rust panic too) is a status
+        if call.ok and isinstance(call.value, ValidationError):
             self.reset()
-            raise
-        except (ValueError, RuntimeError, ArithmeticError, TypeError) as exc:
+            raise call.value
+        if not call.ok:
             self.reset()
-            return self._result(d, None, np.zeros(k), np.zeros(n), f"exception: {exc!r}", SolverStatus.ERROR, -1, t0,
-                                need_setup)
+            return self._result(d, None, np.zeros(k), np.zeros(n), f"exception: {call.error}", SolverStatus.ERROR, -1,
+                                t0, need_setup)
+        raw = call.value
         status = self.map_status(raw.raw_status)
+        if status in (SolverStatus.OPTIMAL, SolverStatus.INACCURATE) and not all_finite(raw.x):
+            return self._result(d, None, np.zeros(k), np.zeros(n), f"non-finite answer ({self._status_key(raw.raw_status)})",
+                                SolverStatus.ERROR, raw.iterations, t0, need_setup)
         y_i = np.zeros(k) if raw.y_ineq is None else raw.y_ineq
         y_b = np.zeros(n) if raw.y_bounds is None else raw.y_bounds
         return self._result(d, raw.x, y_i, y_b, self._status_key(raw.raw_status), status, raw.iterations, t0, need_setup)

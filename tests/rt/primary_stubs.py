@@ -65,3 +65,35 @@ class FailingFactory:
 
     def __call__(self) -> Any:
         raise RuntimeError("injected construction failure")
+
+
+class FakePanic(BaseException):
+    """As pyo3's PanicException (a Rust solver's panic): a BaseException, which ``except Exception`` misses."""
+
+
+class _Panicking:
+    """Answers zero torque, then panics at every step from ``panic_at`` on (a solver that keeps failing)."""
+
+    n_inputs = 1
+
+    def __init__(self, panic_at: int) -> None:
+        self.panic_at, self.calls = panic_at, 0
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, x: Any, ref: Any = None) -> StepResult:
+        self.calls += 1
+        if self.calls >= self.panic_at:
+            raise FakePanic("Eigval error: Eigen(1)")
+        return StepResult(np.zeros(1), SolverStatus.OPTIMAL, 0.0, 0)
+
+
+@dataclass(frozen=True)
+class PanickingPrimary:
+    """Factory of :class:`_Panicking`."""
+
+    panic_at: int = 5
+
+    def __call__(self) -> _Panicking:
+        return _Panicking(self.panic_at)

@@ -37,7 +37,7 @@ from experiments.rt_primaries import Chapter6SDP, Slowed, Tightened
 from rt.rig import InProcessRig
 from smpc.errors import ValidationError
 from tests.rt.machine import STEAL_DISTURBED, cpu_ticks, steal_share
-from tests.rt.primary_stubs import DyingPrimary, FailingFactory, ZeroPrimary
+from tests.rt.primary_stubs import DyingPrimary, FailingFactory, PanickingPrimary, ZeroPrimary
 
 TS, BUDGET = 0.02, 0.012
 ATTEMPTS = 3  # see the module docstring
@@ -131,6 +131,18 @@ def test_primary_process_dies_mid_run(arm, tmp_path: Path) -> None:
     assert 1 <= r.primary_steps <= 4  # it answered its first steps (zero torque), then died
     assert r.fallback_steps == 50 - r.primary_steps and r.safe_steps == 0 and not r.latched
     assert json.loads(r.log_path.with_suffix(".json").read_text())["summary"]["primary_died"] is True
+    assert not multiprocessing.active_children()
+
+
+def test_a_panicking_primary_keeps_its_process_and_the_fallback_acts(arm, tmp_path: Path) -> None:
+    """A BaseException (as a Rust solver's panic) at every step from the 5th on: each is a primary error,
+    the child process lives on (not counted as died), the fallback answers those steps to the end."""
+    r = _run(arm, PanickingPrimary(5), tmp_path / "run.csv", duration=1.0)
+    assert not r.primary_died and r.stop_reason == "duration" and r.steps == 50
+    # every later sample failed, or found the child late or busy (the machine is shared): the errors dominate
+    assert 1 <= r.primary_steps <= 4 and r.primary_errors >= 10
+    assert r.primary_errors + r.primary_late + r.primary_busy >= 50 - r.primary_steps - 2
+    assert r.fallback_steps == 50 - r.primary_steps and r.safe_steps == 0 and not r.latched
     assert not multiprocessing.active_children()
 
 

@@ -301,3 +301,33 @@ def test_piqp_vs_cvxpy_uncondensed(arm1, comparison2: CondensedQP) -> None:  # t
         assert np.isclose(prob.value * 1e4, s.objective + c, rtol=1e-8), "J (5.4) = QP objective (5.12) + constant term (5.11)"
         compared += 1
     assert compared >= 4, "enough feasible states compared"
+
+
+class _FakePanic(BaseException):
+    """As pyo3's PanicException (Clarabel's QP interface is Rust): a BaseException."""
+
+
+@pytest.mark.parametrize("fault", ["panic", "nan"])
+def test_a_failing_backend_is_an_error_status_never_an_exception(monkeypatch: pytest.MonkeyPatch, fault: str) -> None:
+    """A panic inside the solver, or a 'solved' answer with NaN entries, gives status ERROR and a NaN
+    solution; the backend is usable again afterwards (the same QP solved for real: z = -f / h)."""
+    from smpc.qp.backends import RawResult, get_backend
+
+    b = get_backend("clarabel")
+    H, f = np.diag([2.0, 4.0]), np.array([-2.0, 4.0])
+    real = b._solve
+
+    def broken(d, ws):  # noqa: ANN001, ANN202
+        if fault == "panic":
+            raise _FakePanic("thread panicked: index out of bounds")
+        good = real(d, ws)
+        return RawResult(np.full(2, np.nan), None, None, good.raw_status, good.iterations)
+
+    monkeypatch.setattr(b, "_solve", broken)
+    sol = b.solve(H, f)
+    assert sol.status is SolverStatus.ERROR and np.all(np.isnan(sol.x))
+    assert ("_FakePanic" in sol.raw_status) if fault == "panic" else ("non-finite" in sol.raw_status)
+    monkeypatch.undo()
+    again = b.solve(H, f)
+    assert again.status is SolverStatus.OPTIMAL
+    np.testing.assert_allclose(again.x, [1.0, -1.0], atol=1e-7)
