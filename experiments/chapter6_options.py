@@ -30,6 +30,7 @@ from experiments.versions import versions
 
 __all__ = ["EVIDENCE_PATH", "VARIANTS", "cmd", "evidence_markdown", "exit_histograms", "run_options"]
 
+CHI2_MAX = Chapter6Config().chi2_max
 EVIDENCE_PATH = Path(__file__).resolve().parent / "studies" / "chapter6_options_evidence.json"
 
 #: name -> the fields of :class:`Chapter6Config` that differ from the flagship's defaults
@@ -50,10 +51,15 @@ def exit_histograms(runs: list[dict[str, np.ndarray]]) -> dict[str, Any]:
     k0 = counts["0"]
     k6 = counts["6"]
     u0 = np.concatenate([r["smpc_u"][:1] for r in done]) if done else np.zeros(0)
+    over = [max(0.0, math.degrees(float(np.max(r["smpc_x"][:, 0])))) for r in done]
+    chi2 = np.concatenate([np.abs(r["smpc_x"][1:, 1]) for r in done]) if done else np.zeros(0)
     return {"runs": len(done), "runs_failed": len(runs) - len(done), "steps": n, "counts": counts,
             "code0_share_ci95": list(_ci(k0, n)), "code6_share_ci95": list(_ci(k6, n)),
             "faithful": bool(k0 > 0 and n - k0 > 0 and k6 == 0),
-            "mean_first_input": float(np.mean(u0)) if u0.size else math.nan}
+            "mean_first_input": float(np.mean(u0)) if u0.size else math.nan,
+            "mean_overshoot_deg": float(np.mean(over)) if over else math.nan,
+            "chi2_violation_fraction": float(np.mean(chi2 > CHI2_MAX)) if chi2.size else math.nan,
+            "mean_solve_ms": float(1e3 * np.mean(np.concatenate([r["smpc_solve_s"] for r in done]))) if done else math.nan}
 
 
 def run_options(runs: int, seed: int, out: Path, *, base: Chapter6Config = Chapter6Config(),
@@ -72,14 +78,17 @@ def evidence_markdown(doc: dict[str, Any]) -> list[str]:
     """The evidence as markdown lines (a table of the histograms and the rule that picks the default)."""
     keys = [str(k) for k in range(7)] + ["failed"]
     lines = [f"### Terminal and first-stage options: SMPC exit codes over {doc['runs']} realisations (seed {doc['seed']})", "",
-             "| variant | terminal | first stage | " + " | ".join(keys) + " | code 0 share (95 % CI) | faithful |",
-             "|---|---|---|" + "---|" * len(keys) + "---|---|"]
+             "| variant | terminal | first stage | " + " | ".join(keys)
+             + " | code 0 share (95 % CI) | faithful | mean overshoot [deg] | steps abs chi2 > bound | mean step [ms] |",
+             "|---|---|---|" + "---|" * len(keys) + "---|---|---|---|---|"]
     for name, v in doc["variants"].items():
         c = v["config"]
         lo, hi = v["code0_share_ci95"]
         term = c["terminal_form"] + (" (kept)" if c.get("terminal_fallback") == "none" else "")
         lines.append(f"| {name} | {term} | {c['first_stage']} | " + " | ".join(str(v["counts"][k]) for k in keys)
-                     + f" | {v['counts']['0'] / max(1, v['steps']):.1%} ({lo:.1%}-{hi:.1%}) | {'yes' if v['faithful'] else 'no'} |")
+                     + f" | {v['counts']['0'] / max(1, v['steps']):.1%} ({lo:.1%}-{hi:.1%}) | {'yes' if v['faithful'] else 'no'} | "
+                     f"{v.get('mean_overshoot_deg', math.nan):.2f} | {v.get('chi2_violation_fraction', math.nan):.3f} | "
+                     f"{v.get('mean_solve_ms', math.nan):.0f} |")
     lines += ["", "Faithful to the thesis (Figure 6.5): codes 0 and >= 1 both occur, code 6 never. The flagship uses the "
               "thesis's own forms where they are faithful (`facet` per (6.15), `linearised` first stage).", ""]
     return lines

@@ -470,6 +470,10 @@ class TightenedSMPC:
                 self.terminal_mean_only = True
             else:
                 self.terminal_constraint = tight
+        #: the terminal constraint's form in force, in :class:`smpc.stochastic.StochasticMPC`'s words
+        #: (``"union"``: bonferroni, ``"facet"``: per face, ``"mean"``: the fallback; ``"none"``)
+        self.terminal_form_used = ("none" if self.terminal is None else "mean" if self.terminal_mean_only
+                                   else {"bonferroni": "union", "per_face": "facet"}[config.terminal_allocation])
         self.qp = build_tightened_qp(A, B, self.Q, self.R, self.P, N, self.sx, self.su, self.tight_x, self.tight_u,
                                      self.terminal_constraint, config.relax)
         self._level_data = [(code, _ro(self.qp.A[mask]), mask, mo, nf)

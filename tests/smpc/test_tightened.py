@@ -110,6 +110,18 @@ def test_qp_rows_are_the_tightened_constraints_on_the_predicted_means(arm_ctrl: 
     assert np.all(ratios > 0)
     np.testing.assert_allclose(ratios, np.broadcast_to(ratios[0], ratios.shape), rtol=1e-8)
     assert arm_ctrl.terminal_mean_only  # the union bound over 49 facets leaves nothing (6.6 example)
+    assert arm_ctrl.terminal_form_used == "mean"  # reported in StochasticMPC's words, which falls back alike
+
+
+def test_both_smpc_controllers_fall_back_to_the_mean_terminal_form_alike(arm_ctrl: TightenedSMPC, arm_sys: LTISystem) -> None:
+    """Union bound over the arm's 49 facets: the tightened QP and the SDP controller both use the
+    mean form and say so with the same word; per facet (the thesis) the SDP controller keeps it."""
+    from smpc.stochastic import SMPCConfig, StochasticMPC
+
+    cons = arm_ctrl.constraints
+    mk = lambda form: StochasticMPC(arm_sys, [[4e-4]], arm_ctrl.Q, arm_ctrl.R, cons, SMPCConfig(terminal_form=form))  # noqa: E731
+    assert mk("union").terminal_form_used == arm_ctrl.terminal_form_used == "mean"
+    assert mk("facet").terminal_form_used == "facet"
 
 
 def test_closed_loop_violation_frequency_below_p(arm_ctrl: TightenedSMPC, arm_sys: LTISystem) -> None:
@@ -171,7 +183,7 @@ def test_terminal_chance_set_nonempty_for_small_noise() -> None:
     """With tiny noise the Cantelli-tightened Xf is nonempty and used (terminal_mean_only False)."""
     sys, cons = _double_integrator()
     c = TightenedSMPC(sys, 1e-8, np.eye(2), 1.0, cons, TightenedConfig(N=10))
-    assert not c.terminal_mean_only
+    assert not c.terminal_mean_only and c.terminal_form_used == "union"
     assert np.all(c.terminal_constraint.h < c.terminal.normalized().h + 1e-15)
 
 
