@@ -110,3 +110,27 @@ def test_bisection_and_sequential_search_agree_along_the_closed_loop() -> None:
         x = sysd.A @ x + sysd.B[:, 0] * float(b.u[0]) + sysd.F[:, 0] * w[k]
     assert {1, 2, 3} <= set(codes)
     assert solves["bisection"] <= solves["sequential"]
+
+
+@pytest.mark.slow
+def test_the_shipped_mc_study_at_seed_3_finishes_every_run_and_repeats_exactly(tmp_path: Path) -> None:
+    """The seed whose first run once died of a Clarabel panic (``smpc mc run chapter6 --seed 3``), here
+    2 runs x 20 steps: every run of both controllers finishes, solver faults are counted rather than
+    fatal, and a second study from scratch writes the same summary (timings aside) and results."""
+    import tomllib
+
+    import experiments.studies as studies
+    from smpc.montecarlo import run_study, study_from_dict
+
+    path = Path(studies.__file__).parent / "chapter6.toml"
+    data = tomllib.loads(path.read_text())
+    data.update(runs=2, seed=3, duration=0.4)
+    study = study_from_dict(data, base_dir=path.parent)
+    a = run_study(study, tmp_path / "a", runner="serial", progress=False)
+    b = run_study(study, tmp_path / "b", runner="serial", progress=False)
+    for s in (a.summary, b.summary):
+        assert s["failed_runs"] == {"smpc": [], "nominal": []}
+        assert s["solver_faults"]["smpc"]["runs_finished"] == 2 and s["solver_faults"]["nominal"]["runs_failed"] == 0
+    strip = lambda s: {k: v for k, v in s.items() if k not in ("solve_time_s", "versions")}  # noqa: E731
+    assert strip(a.summary) == strip(b.summary)
+    assert a.results_path.read_bytes() == b.results_path.read_bytes()
