@@ -75,9 +75,10 @@ class FallbackP4:
         the edge of feasibility; the certificate never calls a feasible level infeasible).
 
     ``solve`` has the primary's signature and returns a :class:`P4Solution` whose ``info`` holds
-    ``answered_by`` (``"primary"``, an entry name, or ``"none"``), ``solver_errors`` (failed
-    attempts at this level, primary included), ``retries`` (fallback attempts) and ``attempts``
-    (``(name, status, raw_status)`` per attempt).
+    ``answered_by`` (``"primary"``, ``"precheck"``, an entry name, or ``"none"``), ``solver_errors``
+    (failed solver attempts at this level, primary included; a certificate that proves nothing is
+    not one), ``retries`` (fallback attempts), ``attempts`` (``(name, status, raw_status)`` per
+    attempt) and ``chain_time_s`` (all of it, the precheck included).
     """
 
     def __init__(self, primary: P4Problem, chain: Sequence[str] = DEFAULT_CHAIN, *, precheck: bool = False) -> None:
@@ -97,7 +98,7 @@ class FallbackP4:
     def _problem(self, name: str) -> P4Problem:
         if name not in self._built:
             p = self.primary
-            opts = {k: v for k, v in p.solver_options.items()} if p.solver == "CLARABEL" else {}
+            opts = dict(p.solver_options) if p.solver == "CLARABEL" else {}
             if name == "clarabel_equilibrated":
                 self._built[name] = P4Problem(p.data, solver_options={**opts, "equilibrate_enable": True},
                                               time_limit_s=p.time_limit_s)
@@ -116,16 +117,18 @@ class FallbackP4:
     def solve(self, level: Level, x: ArrayLike, px: ArrayLike, pu: ArrayLike,
               stability_bound: float = math.inf) -> P4Solution:
         """Solve ``level`` with the primary, then the chain while the answer is unknown."""
+        pre_time = 0.0
         if self.precheck:
             pre = self._attempt("certificate", level, x, px, pu, stability_bound)
             if pre.status is SolverStatus.INFEASIBLE:
                 info = {**pre.info, "answered_by": "precheck", "solver_errors": 0, "retries": 0,
                         "attempts": (("precheck", pre.status.value, pre.raw_status),), "chain_time_s": pre.solve_time_s}
                 return dataclasses.replace(pre, info=info)
+            pre_time = pre.solve_time_s
         sol = self.primary.solve(level, x, px, pu, stability_bound)
         attempts: list[tuple[str, str, str]] = [("primary", sol.status.value, sol.raw_status)]
         answered = "primary" if _decisive(sol) else "none"
-        spent = sol.solve_time_s
+        spent = pre_time + sol.solve_time_s
         if answered == "none":
             for name in self.chain:
                 if name == "certificate" and self.precheck:  # tried already
@@ -136,7 +139,8 @@ class FallbackP4:
                 if _decisive(alt):
                     sol, answered = alt, name
                     break
-        errors = sum(1 for _, st, _ in attempts if st in _UNKNOWN_VALUES)
+        # a certificate that proves nothing is no solver error (it can only ever prove infeasibility)
+        errors = sum(1 for name, st, _ in attempts if st in _UNKNOWN_VALUES and name != "certificate")
         info = dict(sol.info)
         info.update(answered_by=answered, solver_errors=errors, retries=len(attempts) - 1, attempts=tuple(attempts),
                     chain_time_s=spent)

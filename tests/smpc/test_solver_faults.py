@@ -110,7 +110,7 @@ def test_the_chain_answers_a_level_the_primary_cannot(fake_clarabel, monkeypatch
     fb = FallbackP4(P4Problem(_data()), ("certificate", "scs"))
     sol = fb.solve(Level.P3p, X0, PX, PU)
     assert sol.feasible and sol.info["answered_by"] == "scs"
-    assert sol.info["solver_errors"] == 2 and sol.info["retries"] == 2  # primary + certificate (feasible: no proof)
+    assert sol.info["solver_errors"] == 1 and sol.info["retries"] == 2  # the primary failed; the certificate proved nothing
     monkeypatch.undo()
     assert clarabel.DefaultSolver is not _Fake
     ref = healthy.solve(Level.P3p, X0, PX, PU)
