@@ -7,8 +7,9 @@ Measures, on the states of one closed-loop run (seeded noise), in the same proce
 * one SDP (level P3', p = 0.6) with the problem compiled once and only its parameters
   updated (our controller), against a baseline that rebuilds and recompiles the cvxpy
   problem at every step (what a straightforward cvxpy implementation does);
-* the formulations: ``joint`` (ours, default: n x n covariance LMIs on Cov([x; u])), ``reduced``
-  (2n x 2n LMIs) and the thesis's Gamma/Phi LMIs;
+* the formulations: ``joint`` (n x n covariance LMIs on Cov([x; u])), ``equality`` (the covariance
+  recursion as an equality on Cov([x; u]), no n x n LMIs), ``reduced`` (2n x 2n LMIs) and the
+  thesis's Gamma/Phi LMIs;
 * the whole Algorithm 1 chain per step, with the bisection and the sequential relaxation search;
 * Clarabel driven directly (``interface="direct"``, ours) against cvxpy's ``Problem.solve`` on the
   same compiled problem, each with and without Clarabel's equilibration, interleaved state by state.
@@ -68,7 +69,9 @@ def main() -> None:
     variants = {"direct": prob, "cvxpy": P4Problem(data, interface="cvxpy"),
                 "direct_noeq": P4Problem(data, solver_options={"equilibrate_enable": False}),
                 "cvxpy_noeq": P4Problem(data, interface="cvxpy", solver_options={"equilibrate_enable": False}),
-                "reduced_noeq": P4Problem(replace(data, formulation="reduced"), solver_options={"equilibrate_enable": False})}
+                "reduced_noeq": P4Problem(replace(data, formulation="reduced"), solver_options={"equilibrate_enable": False}),
+                "equality": P4Problem(replace(data, formulation="equality")),
+                "equality_noeq": P4Problem(replace(data, formulation="equality"), solver_options={"equilibrate_enable": False})}
     t_var: dict[str, list[float]] = {k: [] for k in variants}
     it_var: dict[str, list[int]] = {k: [] for k in variants}
     for v in variants.values():
@@ -120,6 +123,9 @@ def main() -> None:
           f"without equilibration: cvxpy / direct {mean['cvxpy_noeq'] / mean['direct_noeq']:.2f}x, "
           f"direct with / without {mean['direct'] / mean['direct_noeq']:.2f}x; "
           f"reduced / joint formulation (no equilibration) {mean['reduced_noeq'] / mean['direct_noeq']:.2f}x")
+    med = {k: float(np.median(v)) for k, v in t_var.items()}
+    print(f"equality / joint formulation, median per solve: {med['equality'] / med['direct']:.2f}x (equilibration on), "
+          f"{med['equality_noeq'] / med['direct_noeq']:.2f}x (off)")
     md, mr, mt = np.median(t_dpp), np.median(t_re), np.median(t_th)
     mc = np.median(chains["bisection"][0])
     print(f"ratio rebuilt / compiled-once: {mr / md:.2f}x; thesis / joint formulation: {mt / md:.2f}x")

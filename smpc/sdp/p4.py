@@ -46,6 +46,15 @@ chapter 6 example, N = 20, n = 4) and the solver's work per iteration; measured 
 (``experiments/benchmarks/bench_sdp.py --steps 30``, Clarabel without equilibration), 59 ms vs
 121 ms median per solve, 21.4 vs 24.3 interior-point iterations.
 
+``"equality"``: as ``"joint"``, with the covariance recursion written as an equality
+``X(i+1) = F W F' + [A B] Sigma(i) [A B]'`` (upper triangle), so the only cones are the
+``Sigma(i) >= 0``. Lossless by monotonicity: from a ``"joint"`` point take ``K = G X^-1`` and
+propagate (6.7) with equality; every ``X``, ``U = K X K'`` is no larger, so every cost term and
+chance constraint is no worse. Measured on the chapter 6 closed loop
+(``experiments/benchmarks/bench_sdp.py --steps 30``, same run): median per solve 0.99x joint with
+Clarabel's equilibration off (21.4 -> 28.5 iterations, each cheaper), 1.14x with it on
+(31.4 -> 40.9): no faster here, so ``"joint"`` stays the default.
+
 Numerics
 --------
 * States and inputs are scaled (``x = Tx x_s``, ``u = Tu u_s``) so that every
@@ -140,9 +149,8 @@ class P4Data:
         Linearisation knob of (6.15), ``0 < eps <= 1``.
     stability : bool
         Include the stability constraint (6.33).
-    formulation : {"joint", "reduced", "thesis"}
-        How the covariance LMIs are written (same optimum; see the module notes). ``"joint"``
-        is the fastest.
+    formulation : {"joint", "equality", "reduced", "thesis"}
+        How the covariance LMIs are written (same optimum; see the module notes).
     eta : float
         Regularisation of the process noise in scaled coordinates: ``F W F' + eta I``
         at every step (so ``X(i) >= eta I``).
@@ -206,8 +214,8 @@ class P4Data:
                                             "bound x >= -a as P(-x >= a))")
         eps = real_scalar("eps", self.eps, positive=True, high=1.0)
         p_xf = real_scalar("p_xf", self.p_xf, positive=True, high=1.0)
-        if self.formulation not in ("reduced", "thesis", "joint"):
-            raise ValidationError("formulation", f"expected 'joint', 'reduced' or 'thesis', got {self.formulation!r}")
+        if self.formulation not in ("reduced", "thesis", "joint", "equality"):
+            raise ValidationError("formulation", f"expected 'joint', 'equality', 'reduced' or 'thesis', got {self.formulation!r}")
         real_scalar("eta", self.eta, nonnegative=True)
         if self.feedback_horizon is not None:
             fh = positive_int("feedback_horizon", self.feedback_horizon)
@@ -514,10 +522,15 @@ class P4Problem:
                 FW = self.Fs @ d.W
                 M = cp.bmat([[X[i + 1] - d.eta * np.eye(n), AXBG, FW], [AXBG.T, X[i], np.zeros((n, q))],
                              [FW.T, np.zeros((q, n)), d.W]])
-            elif d.formulation == "joint":
+            elif d.formulation in ("joint", "equality"):
                 AGB = A @ G[i].T @ B.T
                 M = X[i + 1] - FWFs - A @ X[i] @ A.T - AGB - AGB.T - B @ U[i] @ B.T
                 M = 0.5 * (M + M.T)  # symmetric as written (cvxpy constrains the symmetric part anyway)
+                if d.formulation == "equality":  # the upper triangle only: no redundant equality rows
+                    iu = np.triu_indices(n)
+                    cons.append(M[iu] == 0)
+                    cons.append(cp.bmat([[U[i], G[i]], [G[i].T, X[i]]]) >> 0)
+                    continue
             else:
                 M = cp.bmat([[X[i + 1] - FWFs, AXBG], [AXBG.T, X[i]]])
             cons.append(M >> 0)

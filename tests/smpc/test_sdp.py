@@ -250,3 +250,53 @@ def test_direct_interface_falls_back_to_problem_solve(arm_d: LTISystem, monkeypa
         sol = prob.solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))
     assert prob.interface == "cvxpy" and sol.status is SolverStatus.OPTIMAL
     np.testing.assert_allclose(sol.ubar, ref.ubar, rtol=0, atol=1e-7 * np.max(np.abs(ref.ubar)))
+
+
+def _random_data(seed: int, formulation: str) -> tuple[P4Data, np.ndarray]:
+    """A random P4 (n = 3, m = 1, N = 8; A possibly unstable) with box chance constraints on every
+    state and the input, a small terminal box and the stability constraint, and a state inside it."""
+    rng = np.random.default_rng(seed)
+    n = 3
+    A = rng.normal(0, 0.6, (n, n)) + 0.5 * np.eye(n)
+    B = rng.normal(0, 1, (n, 1))
+    F = np.eye(n)
+    Qd, Rd = np.eye(n), np.array([[0.5]])
+    lq = dlqr(A, B, Qd, Rd)
+    Bx = np.vstack([np.eye(n), -np.eye(n)])
+    data = P4Data(A, B, F, 1e-3 * np.eye(n), Qd, Rd, lq.P, 8, Bx, np.full(2 * n, 2.0), np.array([[1.0], [-1.0]]),
+                  np.full(2, 2.0), Hf=Bx, hf=np.full(2 * n, 1.0), stability=True, formulation=formulation)
+    return data, rng.uniform(-0.3, 0.3, n)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_equality_formulation_matches_joint_on_random_problems(seed: int) -> None:
+    """The covariance recursion as an equality on Sigma = Cov([x; u]) (no n x n LMIs) has the optimum
+    of "joint" (lossless by the monotonicity of (6.7) in X; module notes): on random problems with a
+    terminal set and the stability constraint, every level, the same status and the optimal cost to
+    1e-6 relative (both at Clarabel's 1e-8 gap), the plan to 1e-4 of the input bound."""
+    for level in (Level.P3, Level.P3p):
+        sols = []
+        for f in ("joint", "equality"):
+            data, x0 = _random_data(seed, f)
+            sols.append(P4Problem(data).solve(level, x0, np.full(6, 0.8), np.full(2, 0.8), stability_bound=1e3))
+        a, b = sols
+        assert a.status is b.status, (level, a.status, b.status)
+        if a.feasible:
+            assert b.objective == pytest.approx(a.objective, rel=1e-6)
+            np.testing.assert_allclose(b.ubar, a.ubar, atol=1e-4 * 2.0)
+
+
+@pytest.mark.parametrize("x0", [np.array([-math.pi / 2, 0, 0, 0]), np.array([-0.4, 0.0015, 1.2, -0.015])])
+def test_equality_formulation_matches_joint_on_the_arm(arm_d: LTISystem, x0: np.ndarray) -> None:
+    """Chapter 6's arm (N = 20, W = 4e-4): "equality" and "joint" give the same optimal cost (1e-6
+    relative) and plan (1e-4 of the input bound, the tolerance of the other formulation tests), and
+    the equality's X(i+1) is the covariance (6.7) of its recovered gains (its U = K X K' at the
+    optimum, so [A B] Sigma [A B]' = (A + B K) X (A + B K)')."""
+    p = (np.full(6, 0.6), np.full(2, 0.6))
+    joint = P4Problem(_data(arm_d, 4e-4, formulation="joint")).solve(Level.P3p, x0, *p)
+    eq = P4Problem(_data(arm_d, 4e-4, formulation="equality")).solve(Level.P3p, x0, *p)
+    assert joint.status is SolverStatus.OPTIMAL and eq.status is SolverStatus.OPTIMAL
+    assert eq.objective == pytest.approx(joint.objective, rel=1e-6)
+    np.testing.assert_allclose(eq.ubar, joint.ubar, atol=1e-4 * 0.124)
+    KXK = np.einsum("imn,inp,iqp->imq", eq.K[1:], eq.X[1:-1], eq.K[1:])
+    assert np.max(np.abs(eq.U[1:] - KXK)) < 1e-6 * np.max(eq.U[1:])
