@@ -405,6 +405,11 @@ class P4Problem:
 
     def __init__(self, data: P4Data, *, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None,
                  interface: str | None = None) -> None:
+        structured = solver == "structured"
+        if structured:  # the structured solver answers, Clarabel (direct) is its reference and fallback
+            solver = "CLARABEL"
+        elif solver in ("clarabel", "scs"):
+            solver = solver.upper()
         if solver not in cp.installed_solvers():
             raise ValidationError("solver", f"{solver!r} is not installed; available: {cp.installed_solvers()}")
         if interface is None:
@@ -429,6 +434,11 @@ class P4Problem:
         self._direct: dict[Level, _DirectClarabel] = {}
         self.compile_count = 0
         self.last_iterations: int | None = None
+        self.structured: Any = None
+        if structured and data.feedback_horizon is None:  # K_LQ after Nk is not its structure: Clarabel answers
+            from smpc.sdp.structured import StructuredP4
+
+            self.structured = StructuredP4(self)
 
     # ------------------------------------------------------------------ scaling
     def _scale(self) -> None:
@@ -644,14 +654,22 @@ class P4Problem:
         (``inf``: no bound this step, e.g. stability disabled).
         """
         d = self.data
-        prob, P = self.level(level)
         xs = np.linalg.solve(self.Tx, np.asarray(x, dtype=float).reshape(d.n))
-        P["x"].value = xs
-        vals = self.kappas(px, pu)
-        for k in ("kx", "rx1", "rx", "ku", "ru"):
-            if k in P:
-                P[k].value = vals[k]
+        if self.structured is not None:
+            sol = self._solve_structured(level, xs, px, pu, stability_bound)
+            if sol is not None:
+                return sol
+        sol = self._solve_clarabel(level, xs, px, pu, stability_bound)
+        sol.info.setdefault("solver", self.solver.lower())
+        if self.structured is not None:
+            sol.info.update(fallback=True, structured=self._structured_info)
+        return sol
+
+    def _stability_rhs(self, xs: NDArray[np.float64], stability_bound: float) -> float:
+        """The right side of the stability constraint as the level writes it (scaled state ``xs``)."""
+        d = self.data
         x_cost = float(xs @ self.Qs @ xs)
+        x = self.Tx @ xs
         if math.isfinite(stability_bound):
             bound = stability_bound
         else:  # inactive: any value above every plan's mean cost; a huge one hurts the solver
@@ -661,10 +679,37 @@ class P4Problem:
                 xi = d.A @ xi
             j0 += float(xi @ d.S @ xi)
             bound = 100.0 * max(1.0, j0 + float(np.max(np.linalg.eigvalsh(d.S))) * float(np.asarray(x) @ np.asarray(x)))
-        if d.formulation == "thesis":
-            P["stab"].value = bound
-        else:
-            P["stab"].value = bound - x_cost
+        return bound if d.formulation == "thesis" else bound - x_cost
+
+    def _solve_structured(self, level: Level, xs: NDArray[np.float64], px: ArrayLike, pu: ArrayLike,
+                          stability_bound: float) -> P4Solution | None:
+        """The structured solver's certified answer, or None (then Clarabel answers)."""
+        from smpc.sdp.structured import structured_solution
+
+        t0 = time.perf_counter()
+        try:
+            stab = self._stability_rhs(xs, stability_bound)
+            if self.data.formulation == "thesis":
+                stab -= float(xs @ self.Qs @ xs)
+            res = self.structured.solve(level, xs, np.asarray(px, dtype=float).reshape(-1),
+                                        np.asarray(pu, dtype=float).reshape(-1), stab)
+        except Exception as exc:  # noqa: BLE001 - a fault of the structured solver hands the level to Clarabel
+            self._structured_info = {"status": "error", "reason": f"{type(exc).__name__}: {exc}"}
+            return None
+        self._structured_info = {"status": res.status, "reason": res.reason, "iterations": res.iterations,
+                                 "evaluations": res.evaluations}
+        return structured_solution(self, res, time.perf_counter() - t0)
+
+    def _solve_clarabel(self, level: Level, xs: NDArray[np.float64], px: ArrayLike, pu: ArrayLike,
+                        stability_bound: float) -> P4Solution:
+        """The level solved by the cvxpy-compiled problem (Clarabel direct, or ``Problem.solve``)."""
+        prob, P = self.level(level)
+        P["x"].value = xs
+        vals = self.kappas(px, pu)
+        for k in ("kx", "rx1", "rx", "ku", "ru"):
+            if k in P:
+                P[k].value = vals[k]
+        P["stab"].value = self._stability_rhs(xs, stability_bound)
         t0 = time.perf_counter()
         values: dict[int, NDArray[np.float64]] | None = None
         if self.interface == "direct" and level not in self._direct:
@@ -720,14 +765,26 @@ class P4Problem:
             Gi = val(P["G"][i])
             Ks.append(np.linalg.solve(_sym(Xs[i]).T, Gi.T).T)
             Us.append(val(P["U"][i]))
+        return self.plan_solution(ubs, xbs, Xs, Ks, Us, status, dt, raw)
+
+    def plan_solution(self, ubs: NDArray[np.float64], xbs: NDArray[np.float64], Xs: Any, Ks: Any, Us: Any,
+                      status: SolverStatus, dt: float, raw: str) -> P4Solution:
+        """A :class:`P4Solution` (unscaled, with the plan's costs) from the scaled plan: ``ubs`` (N, m),
+        ``xbs`` (N+1, n), ``Xs`` (N+1) x (n, n), ``Ks`` (N) x (m, n), ``Us`` (N) x (m, m)."""
+        d = self.data
+        N = d.N
+        Tx, Tu = self.Tx, self.Tu
         ubar = ubs @ Tu.T
         xbar = xbs @ Tx.T
-        X = np.array([Tx @ _sym(Xi) @ Tx.T for Xi in Xs])
-        Tui, Txi = np.diag(1 / np.diag(Tu)), np.diag(1 / np.diag(Tx))
-        K = np.array([Tu @ Ki @ Txi for Ki in Ks])
-        U = np.array([Tu @ _sym(Ui) @ Tu.T for Ui in Us])
+        sx, su = np.diag(Tx), np.diag(Tu)  # the scales are diagonal: T M T' = M * outer(s, s)
+        Xa = np.asarray(Xs, dtype=float)
+        X = 0.5 * (Xa + Xa.transpose(0, 2, 1)) * np.outer(sx, sx)
+        K = np.asarray(Ks, dtype=float) * np.outer(su, 1 / sx)
+        Ua = np.asarray(Us, dtype=float)
+        U = 0.5 * (Ua + Ua.transpose(0, 2, 1)) * np.outer(su, su)
         Q, R, S = d.Q, d.R, d.S
-        mean = sum(float(xbar[i] @ Q @ xbar[i] + ubar[i] @ R @ ubar[i]) for i in range(N)) + float(xbar[N] @ S @ xbar[N])
-        var = sum(float(np.trace(Q @ X[i]) + np.trace(R @ K[i] @ X[i] @ K[i].T)) for i in range(N)) + float(np.trace(S @ X[N]))
-        del Tui
+        mean = float(np.einsum("ij,jk,ik->", xbar[:N], Q, xbar[:N]) + np.einsum("ij,jk,ik->", ubar, R, ubar)
+                     + xbar[N] @ S @ xbar[N])
+        KXK = np.einsum("imn,inp,iqp->imq", K, X[:N], K)
+        var = float(np.einsum("jk,ikj->", Q, X[:N]) + np.einsum("jk,ikj->", R, KXK) + np.trace(S @ X[N]))
         return P4Solution(status, ubar, K, xbar, X, U, mean + var, mean, dt, raw)

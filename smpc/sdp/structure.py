@@ -1,0 +1,146 @@
+"""The constraint rows of one P4 level, without cvxpy: what a structure-exploiting solver reads.
+
+Every chance, terminal and mean constraint of a level (thesis 6.5; :mod:`smpc.sdp.p4`) is a row
+
+    ``c' z(i) + kappa c' Cov(z(i)) c <= rhs``
+
+on the mean ``z(i)`` of the state ``x(i)`` (``kind = STATE``, ``i = 1..N``) or the input ``u(i)``
+(``kind = INPUT``, ``i = 0..N-1``) in P4's scaled coordinates, where ``Cov(x(i)) = X(i)`` and
+``Cov(u(i)) = U(i) = K(i) X(i) K(i)'``. ``kappa`` is the slope of the linearised Cantelli bound
+(6.15); it is 0 where the covariance is data (``X(1) = F W F' + eta I``, ``U(0) = 0``: the exact
+form (6.14) or the linearised one is then a shift of ``rhs``) and for mean-only rows (p = 1,
+levels P3'' and below). Terminal rows (6.4) are ``STATE`` rows at ``i = N`` with the terminal
+set's facets as ``c``; how their probability is split follows ``P4Data.terminal`` when the data
+has that option (``"union"``: ``p_xf / f`` per facet, today's form; ``"facet"``: ``p_xf`` per
+facet; ``"mean"``: ``Hf xbar(N) <= hf``), and the first stage follows ``P4Data.first_stage``
+(``"exact"``: (6.14), today's form; ``"linearised"``: (6.15) with the data ``X(1)``).
+
+The stability constraint (6.33) is not a row: it is the quadratic ``Vm(plan) <= bound``
+(flag ``stability``), handled by the solver.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["INPUT", "STATE", "LevelRows", "level_rows"]
+
+STATE = 0  #: a row on x(i)
+INPUT = 1  #: a row on u(i)
+
+
+@dataclass(frozen=True, eq=False)
+class LevelRows:
+    """The rows of one level (scaled coordinates).
+
+    Attributes
+    ----------
+    kind : (nr,) int array
+        :data:`STATE` or :data:`INPUT`.
+    stage : (nr,) int array
+        ``i`` of the row (``1..N`` for states, ``0..N-1`` for inputs).
+    block : (nr,) int array
+        Index of the row within its family (state rows, input rows, terminal rows) at its
+        stage: ``(family, stage, block)`` names a row across samples (the warm start shifts it).
+    family : (nr,) int array
+        0 state chance rows, 1 input chance rows, 2 terminal rows.
+    coef : (nr, max(n, m)) array
+        ``c`` (padded with zeros).
+    kappa : (nr,) array
+        Slope of the covariance term (0: mean-only or covariance data).
+    rhs : (nr,) array
+    stability : bool
+        The level has the stability constraint (6.33).
+    """
+
+    kind: NDArray[np.int64]
+    stage: NDArray[np.int64]
+    block: NDArray[np.int64]
+    family: NDArray[np.int64]
+    coef: NDArray[np.float64]
+    kappa: NDArray[np.float64]
+    rhs: NDArray[np.float64]
+    stability: bool
+
+    @property
+    def size(self) -> int:
+        return int(self.kind.size)
+
+
+def _terminal(problem: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """(kappa, rhs) of the terminal rows, or None without a terminal set."""
+    d = problem.data
+    if problem.Hfs is None:
+        return None
+    f = problem.Hfs.shape[0]
+    mode = getattr(d, "terminal", "union")
+    if d.p_xf >= 1.0 or mode == "mean":  # mean-only terminal constraint (Remark 1)
+        return np.zeros(f), np.asarray(d.hf, dtype=float).copy()
+    pj = d.p_xf / f if mode == "union" else d.p_xf
+    return (1 - pj) / (2 * d.eps * d.hf * pj), (1 - d.eps / 2) * d.hf
+
+
+def _first_stage_rhs(problem: Any, vals: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+    """The rhs of the state rows at i = 1, where X(1) is data: exact (6.14) or linearised (6.15) shifted."""
+    if getattr(problem.data, "first_stage", "exact") == "linearised":
+        var1 = np.einsum("ij,jk,ik->i", problem.Bxs, problem.X1s, problem.Bxs)
+        return vals["rx"] - vals["kx"] * var1
+    return vals["rx1"]
+
+
+def level_rows(problem: Any, level: Any, px: ArrayLike, pu: ArrayLike) -> LevelRows:
+    """The rows of ``level`` of a :class:`smpc.sdp.p4.P4Problem` for probabilities ``px``, ``pu``.
+
+    Mirrors the constraints :meth:`P4Problem._build` writes for the level (same scaled matrices,
+    the same (6.15) slopes and bounds from :meth:`P4Problem.kappas`).
+    """
+    from smpc.sdp.p4 import Level
+
+    d = problem.data
+    n, m, N = d.n, d.m, d.N
+    p = max(n, m)
+    vals = problem.kappas(px, pu)
+    Bx, Cu = problem.Bxs, problem.Cus
+    r, s = Bx.shape[0], Cu.shape[0]
+    rows: list[tuple[int, int, int, int, NDArray[np.float64], float, float]] = []
+
+    def add(kind: int, stage: int, family: int, C: NDArray[np.float64], kappa: ArrayLike, rhs: ArrayLike) -> None:
+        kap = np.broadcast_to(np.asarray(kappa, dtype=float), (C.shape[0],))
+        rh = np.broadcast_to(np.asarray(rhs, dtype=float), (C.shape[0],))
+        for j in range(C.shape[0]):
+            c = np.zeros(p)
+            c[: C.shape[1]] = C[j]
+            rows.append((kind, stage, j, family, c, float(kap[j]), float(rh[j])))
+
+    if level in (Level.P3, Level.P3p):
+        if r:
+            add(STATE, 1, 0, Bx, 0.0, _first_stage_rhs(problem, vals))
+            for i in range(2, N + 1):
+                add(STATE, i, 0, Bx, vals["kx"], vals["rx"])
+        if s:
+            add(INPUT, 0, 1, Cu, 0.0, d.umax)
+            for i in range(1, N):
+                add(INPUT, i, 1, Cu, vals["ku"], vals["ru"])
+        term = _terminal(problem) if level is Level.P3 else None
+        if term is not None:
+            add(STATE, N, 2, problem.Hfs, *term)
+    else:
+        if level is Level.P3pp and r:
+            for i in range(1, N + 1):
+                add(STATE, i, 0, Bx, 0.0, d.xmax)
+        if level in (Level.P3pp, Level.P3ppp):
+            for i in range(N):
+                add(INPUT, i, 1, Cu, 0.0, d.umax)
+        elif level is Level.P3iv:
+            add(INPUT, 0, 1, Cu, 0.0, d.umax)
+    if not rows:
+        e = np.zeros(0, dtype=np.int64)
+        return LevelRows(e, e, e, e, np.zeros((0, p)), np.zeros(0), np.zeros(0), bool(d.stability))
+    kind, stage, block, family, coef, kappa, rhs = zip(*rows)
+    as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
+    return LevelRows(as_int(kind), as_int(stage), as_int(block), as_int(family), np.array(coef),
+                     np.asarray(kappa, dtype=float), np.asarray(rhs, dtype=float), bool(d.stability))

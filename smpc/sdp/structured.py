@@ -1,0 +1,437 @@
+"""A structure-exploiting solver for Problem P4: the Lagrangian dual with Riccati inner solves.
+
+Method (issue 15, route 1). Dualise every row of the level (:mod:`smpc.sdp.structure`) with
+``lambda >= 0`` and the stability constraint (6.33) with ``sigma >= 0``. For fixed multipliers the
+Lagrangian splits into
+
+* the mean part ``(1 + sigma) Vm(u) + lambda' (C u + E x)``: ``Vm`` is the condensed mean cost
+  ``u' H u + 2 f(x)' u + c0(x)`` (prediction (5.7), ``H`` constant), so its minimiser is
+  ``u = -H^-1 (f + C' lambda / (2 (1 + sigma)))``;
+* the covariance part, a covariance-steering problem with weights ``Q + sum lambda kappa c c'``,
+  ``R + ...``, solved exactly by a backward Riccati recursion (:mod:`smpc.sdp.structured_kernels`;
+  exact because of the lossless relaxation ``U >= K X K'``).
+
+The dual function ``g(lambda, sigma)`` is concave and smooth; its gradient is the rows' residuals
+at the inner minimiser. It is maximised by a projected Newton method (Bertsekas 1982): the
+epsilon-active multipliers at zero with negative residual are fixed at zero, Newton on the others
+with the exact Hessian (constant mean part ``C H^-1 C'``, the covariance part by forward-mode
+sensitivities of the Riccati recursion), projected Armijo line search, warm-started from the
+previous sample's multipliers moved one stage.
+
+Answers (never a plan that is not certified):
+
+* ``OPTIMAL``: the inner minimiser is primal feasible (every row and the stability bound within
+  ``feas_tol`` of its scale, scaled coordinates) and the duality gap ``-lambda' r - sigma r_s`` is
+  below ``gap_tol`` relative; the plan's cost is then within the gap of the SDP's optimum.
+* ``INFEASIBLE``: only with a Farkas-type certificate checked by :func:`farkas_value`: multipliers
+  ``y >= 0`` whose Lagrangian without the cost is positive at its minimum over all plans
+  (a lower bound computed independently of the Newton iteration), which no feasible plan allows.
+* ``None`` (unknown: iteration cap, stalled line search, non-finite data, multipliers diverging
+  without a certificate): :class:`smpc.sdp.p4.P4Problem` hands the level to Clarabel.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from smpc.sdp.structure import INPUT, STATE, LevelRows, level_rows
+from smpc.sdp.structured_kernels import HAVE_NUMBA, cov_hessian, cov_solve
+
+__all__ = ["StructuredP4", "StructuredResult", "farkas_value"]
+
+
+@dataclass
+class StructuredResult:
+    """Outcome of one structured solve (scaled coordinates).
+
+    ``status`` is ``"optimal"``, ``"infeasible"`` or ``"unknown"`` (with ``reason``); for an optimum
+    ``u`` (N, m), ``xbar`` (N+1, n), ``K`` (N, m, n), ``X`` (N+1, n, n); ``lam``, ``sigma`` the
+    multipliers; ``certificate`` the Farkas multipliers and their checked value when infeasible.
+    """
+
+    status: str
+    reason: str = ""
+    iterations: int = 0
+    evaluations: int = 0
+    u: NDArray[np.float64] | None = None
+    xbar: NDArray[np.float64] | None = None
+    K: NDArray[np.float64] | None = None
+    X: NDArray[np.float64] | None = None
+    lam: NDArray[np.float64] | None = None
+    sigma: float = 0.0
+    primal: float = math.nan
+    dual: float = math.nan
+    max_residual: float = math.nan
+    certificate: dict[str, Any] = field(default_factory=dict)
+
+
+class _Level:
+    """What a level needs that does not change between solves: rows' structure, mean maps, warm start."""
+
+    def __init__(self, solver: "StructuredP4", rows: LevelRows) -> None:
+        N, n, m = solver.N, solver.n, solver.m
+        nr = rows.size
+        C = np.zeros((nr, N * m))
+        E = np.zeros((nr, n))
+        for j in range(nr):
+            i = int(rows.stage[j])
+            if rows.kind[j] == STATE:
+                c = rows.coef[j, :n]
+                C[j] = c @ solver.Gam[(i - 1) * n:i * n]
+                E[j] = c @ solver.Phi[(i - 1) * n:i * n]
+            else:
+                C[j, i * m:(i + 1) * m] = rows.coef[j, :m]
+        self.C, self.E = C, E
+        self.L = scipy.linalg.cho_solve(solver.Hc, C.T) if nr else np.zeros((N * m, 0))  # H^-1 C'
+        self.Hcc = C @ self.L  # C H^-1 C'
+        self.kind = np.ascontiguousarray(rows.kind)
+        self.stage = np.ascontiguousarray(rows.stage)
+        self.coef = np.ascontiguousarray(rows.coef)
+        key = {(int(f), int(s), int(b)): j for j, (f, s, b) in enumerate(zip(rows.family, rows.stage, rows.block))}
+        self.shift = np.array([key.get((int(f), int(s) + 1, int(b)), j)
+                               for j, (f, s, b) in enumerate(zip(rows.family, rows.stage, rows.block))], dtype=np.int64)
+        self.warm: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None  # (x, lam, sigma)
+
+
+@dataclass
+class _Eval:
+    g: float
+    primal: float
+    r: NDArray[np.float64]
+    rs: float
+    u: NDArray[np.float64]
+    K: NDArray[np.float64]
+    X: NDArray[np.float64]
+    Minv: NDArray[np.float64]
+    Acl: NDArray[np.float64]
+
+
+class StructuredP4:
+    """The structured solver for the levels of one :class:`smpc.sdp.p4.P4Problem`.
+
+    Parameters
+    ----------
+    problem : P4Problem
+        Supplies the scaled model and weights (``As``, ``Bs``, ``Qs``, ... ``cost_scale``).
+    max_iter : int
+        Newton iterations per solve (each: one Riccati solve, one Hessian, a line search).
+    feas_tol, gap_tol : float
+        Certification: rows within ``feas_tol * max(1, |rhs|)``, gap within ``gap_tol * max(1, |cost|)``.
+    """
+
+    def __init__(self, problem: Any, *, max_iter: int = 60, feas_tol: float = 1e-9, gap_tol: float = 1e-10) -> None:
+        d = problem.data
+        self.problem = problem
+        self.N, self.n, self.m = d.N, d.n, d.m
+        self.max_iter, self.feas_tol, self.gap_tol = max_iter, feas_tol, gap_tol
+        c = problem.cost_scale
+        self.A, self.B = np.ascontiguousarray(problem.As), np.ascontiguousarray(problem.Bs)
+        self.Q, self.R, self.S = problem.Qs / c, problem.Rs / c, problem.Ss / c
+        self.FWF = _sym(problem.Fs @ d.W @ problem.Fs.T) + d.eta * np.eye(d.n)
+        self.X1 = np.ascontiguousarray(problem.X1s)
+        self.cost_scale = c
+        N, n, m = self.N, self.n, self.m
+        # condensed prediction xbar(1..N) = Phi x + Gam u (5.7)
+        Phi = np.zeros((N * n, n))
+        Gam = np.zeros((N * n, N * m))
+        Ai = np.eye(n)
+        for i in range(N):
+            Ai = self.A @ Ai
+            Phi[i * n:(i + 1) * n] = Ai
+            for k in range(i + 1):
+                Gam[i * n:(i + 1) * n, k * m:(k + 1) * m] = np.linalg.matrix_power(self.A, i - k) @ self.B
+        Qbar = scipy.linalg.block_diag(*([self.Q] * (N - 1) + [self.S]))
+        self.Phi, self.Gam = Phi, Gam
+        H = np.kron(np.eye(N), self.R) + Gam.T @ Qbar @ Gam
+        self.H = _sym(H)
+        self.Hc = scipy.linalg.cho_factor(self.H)
+        self.Fx = Gam.T @ Qbar @ Phi  # f(x) = Fx x
+        self.Cx = Phi.T @ Qbar @ Phi  # c0(x) = x' Cx x
+        self._levels: dict[Any, _Level] = {}
+        self.compiled = HAVE_NUMBA
+
+    # ------------------------------------------------------------------ one dual evaluation
+    def _evaluate(self, lv: _Level, rows: LevelRows, xs: NDArray[np.float64], f: NDArray[np.float64],
+                  c0: float, stab: float, lam: NDArray[np.float64], sig: float) -> _Eval:
+        w = 1.0 + sig
+        Hf = self._Hinv_f
+        u = -Hf - lv.L @ lam / (2 * w) if lam.size else -Hf
+        Jm = float(u @ self.H @ u + 2 * f @ u + c0)
+        K, X, Minv, Acl, covval, vcost = cov_solve(self.A, self.B, self.FWF, self.X1, self.Q, self.R, self.S, self.N,
+                                                   lv.kind, lv.stage, lv.coef, lam * rows.kappa)
+        r = lv.C @ u + lv.E @ xs + rows.kappa * covval - rows.rhs
+        rs = Jm - stab
+        primal = Jm + vcost
+        g = primal + float(lam @ r) + (sig * rs if rows.stability else 0.0)
+        return _Eval(g, primal, r, rs, u.reshape(self.N, self.m), K, X, Minv, Acl)
+
+    def _neg_hessian(self, lv: _Level, rows: LevelRows, ev: _Eval, free: NDArray[np.intp], lam: NDArray[np.float64],
+                     sig: float, with_sigma: bool, cov_rows: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
+        """``-Hessian`` of g on the rows ``free`` (and sigma last when ``with_sigma``): PSD. The covariance
+        part is computed on the rows of ``free`` that are in ``cov_rows`` (all: None)."""
+        w = 1.0 + sig
+        Hm = lv.Hcc[np.ix_(free, free)] / (2 * w)
+        kap = rows.kappa[free]
+        sel = kap > 0
+        if cov_rows is not None:
+            sel &= np.isin(free, cov_rows)
+        cov = np.flatnonzero(sel)
+        if cov.size:
+            J = cov_hessian(self.A, self.B, ev.K, ev.X, ev.Minv, ev.Acl, self.N, lv.kind, lv.stage, lv.coef,
+                            np.ascontiguousarray(free[cov]))
+            Hm[np.ix_(cov, cov)] -= np.outer(kap[cov], kap[cov]) * J
+        if not with_sigma:
+            return Hm
+        hl = lv.Hcc[free] @ lam
+        k = free.size
+        out = np.empty((k + 1, k + 1))
+        out[:k, :k] = Hm
+        out[:k, k] = out[k, :k] = -hl / (2 * w * w)
+        out[k, k] = float(lam @ lv.Hcc @ lam) / (2 * w**3)
+        return out
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, level: Any, x: NDArray[np.float64], px: NDArray[np.float64], pu: NDArray[np.float64],
+              stab: float) -> StructuredResult:
+        """Solve ``level`` at the scaled state ``x`` with the stability bound ``stab`` (scaled, ``x'Qx``
+        of the known state already subtracted, as :meth:`P4Problem.solve` writes it)."""
+        rows = level_rows(self.problem, level, px, pu)
+        if level not in self._levels:
+            self._levels[level] = _Level(self, rows)
+        lv = self._levels[level]
+        stab = stab / self.cost_scale
+        if not (np.all(np.isfinite(x)) and math.isfinite(stab) and np.all(np.isfinite(rows.rhs))
+                and np.all(np.isfinite(rows.kappa))):
+            return StructuredResult("unknown", "non-finite data")
+        f = self.Fx @ x
+        c0 = float(x @ self.Cx @ x)
+        self._Hinv_f = scipy.linalg.cho_solve(self.Hc, f)
+        lam, sig = self._warm(lv, x)
+        if not rows.stability:
+            sig = 0.0
+        return self._newton(lv, rows, x, f, c0, stab, lam, sig)
+
+    def _warm(self, lv: _Level, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+        nr = lv.C.shape[0]
+        if lv.warm is None:
+            return np.zeros(nr), 0.0
+        x0, lam0, sig0 = lv.warm
+        if np.array_equal(x0, x):  # the same sample (another probability of Algorithm 1's search)
+            return lam0.copy(), sig0
+        return lam0[lv.shift].copy(), sig0  # the previous sample's multipliers moved one stage
+
+    def _newton(self, lv: _Level, rows: LevelRows, x: NDArray[np.float64], f: NDArray[np.float64], c0: float,
+                stab: float, lam: NDArray[np.float64], sig: float) -> StructuredResult:
+        ev = self._evaluate(lv, rows, x, f, c0, stab, lam, sig)
+        nev = 1
+        row_scale = np.maximum(1.0, np.abs(rows.rhs))
+        stab_scale = max(1.0, abs(stab))
+        lam_big = 1e6 * max(1.0, abs(ev.primal))
+        next_cert = lam_big
+        for it in range(self.max_iter):
+            if not (math.isfinite(ev.g) and np.all(np.isfinite(ev.r))):
+                return StructuredResult("unknown", "non-finite iterate", it, nev)
+            viol = max(float(np.max(ev.r / row_scale, initial=-np.inf)), ev.rs / stab_scale if rows.stability else -np.inf)
+            gap = ev.primal - ev.g
+            if viol <= self.feas_tol and abs(gap) <= self.gap_tol * max(1.0, abs(ev.primal)):
+                lv.warm = (x.copy(), lam.copy(), sig)
+                return self._optimal(x, ev, lam, sig, it, nev, viol)
+            size = float(np.sum(lam)) + sig
+            if size > next_cert:
+                cert = farkas_value(self, lv, rows, x, stab, lam, sig)
+                if cert["proved"]:
+                    return StructuredResult("infeasible", "Farkas certificate", it, nev, certificate=cert)
+                next_cert *= 100.0
+                if size > 1e8 * lam_big:
+                    return StructuredResult("unknown", "multipliers diverge without a certificate", it, nev)
+            step = self._step(lv, rows, ev, lam, sig, row_scale)
+            if step is None:
+                return StructuredResult("unknown", "Newton model unbounded", it, nev)
+            lam_d, sig_d = step
+            # Armijo backtracking on g along the model's step (lam + alpha d >= 0 for alpha in [0, 1])
+            alpha, accepted = 1.0, False
+            slope = float(ev.r @ lam_d) + (ev.rs * sig_d if rows.stability else 0.0)
+            for _ in range(30):
+                lam_t = np.maximum(0.0, lam + alpha * lam_d)
+                sig_t = max(0.0, sig + alpha * sig_d) if rows.stability else 0.0
+                ev_t = self._evaluate(lv, rows, x, f, c0, stab, lam_t, sig_t)
+                nev += 1
+                if math.isfinite(ev_t.g) and ev_t.g >= ev.g + 1e-4 * alpha * slope - 1e-14 * max(1.0, abs(ev.g)):
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                return StructuredResult("unknown", "line search stalled", it, nev)
+            lam, sig, ev = lam_t, sig_t, ev_t
+        return StructuredResult("unknown", "iteration cap", self.max_iter, nev)
+
+    def _step(self, lv: _Level, rows: LevelRows, ev: _Eval, lam: NDArray[np.float64], sig: float,
+              row_scale: NDArray[np.float64]) -> tuple[NDArray[np.float64], float] | None:
+        """The step to the maximiser of g's quadratic model over ``lambda, sigma >= 0`` (a bound-constrained
+        QP, :func:`_box_qp`): the model's Hessian is exact for the mean part, and for the covariance part on
+        the rows that are active or nearly so (``lambda > 0`` or residual above -10 % of the bound)."""
+        nr = lam.size
+        allrows = np.arange(nr)
+        near = np.flatnonzero((lam > 0) | (ev.r > -0.1 * row_scale))
+        Hn = self._neg_hessian(lv, rows, ev, allrows, lam, sig, rows.stability, cov_rows=near)
+        z0 = np.concatenate([lam, [sig]]) if rows.stability else lam.copy()
+        grad = np.concatenate([ev.r, [ev.rs]]) if rows.stability else ev.r
+        z = _box_qp(Hn, grad, z0)
+        if z is None:
+            return None
+        d = z - z0
+        return (d[:nr], float(d[nr]) if rows.stability else 0.0)
+
+    def _optimal(self, xs: NDArray[np.float64], ev: _Eval, lam: NDArray[np.float64], sig: float, it: int, nev: int,
+                 viol: float) -> StructuredResult:
+        xbar = np.vstack([xs, (self.Phi @ xs + self.Gam @ ev.u.reshape(-1)).reshape(self.N, self.n)])
+        return StructuredResult("optimal", "", it, nev, ev.u, xbar, ev.K, ev.X, lam, sig, ev.primal, ev.g, viol)
+
+
+def _sym(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    return 0.5 * (M + M.T)
+
+
+def _box_qp(H: NDArray[np.float64], b: NDArray[np.float64], z0: NDArray[np.float64],
+            max_iter: int = 200) -> NDArray[np.float64] | None:
+    """``argmax_z  b' (z - z0) - (z - z0)' H (z - z0) / 2`` over ``z >= 0`` (``H`` PSD, possibly singular) by
+    a primal active-set method from the feasible ``z0``; None when the model is unbounded (a ray of
+    ascent: the dual may be unbounded, i.e. the level infeasible) or the iteration cap is reached.
+
+    In terms of ``min q(z) = (z - z0)' H (z - z0) / 2 - b' (z - z0)``: gradient ``H (z - z0) - b``; the
+    working set holds the variables at zero; the free ones take the Newton step (a tiny ridge keeps
+    the system definite), cut by the ratio test; a variable at zero is released when its gradient is
+    negative (releasing the most negative first).
+    """
+    z = z0.copy()
+    k = z.size
+    ridge = 1e-11 * max(1.0, float(np.max(np.abs(np.diag(H))))) if k else 0.0
+    fixed = z <= 0.0
+    z[fixed] = 0.0
+    big = 1e12 * max(1.0, float(np.max(np.abs(z0), initial=0.0)))
+    for _ in range(max_iter):
+        grad = H @ (z - z0) - b
+        F = np.flatnonzero(~fixed)
+        if F.size:
+            try:
+                cf = scipy.linalg.cho_factor(H[np.ix_(F, F)] + ridge * np.eye(F.size))
+            except (np.linalg.LinAlgError, ValueError):
+                return None
+            p = -scipy.linalg.cho_solve(cf, grad[F])
+            if not np.all(np.isfinite(p)):
+                return None
+            neg = p < 0
+            alpha = 1.0
+            block = -1
+            if np.any(neg):
+                ratios = -z[F][neg] / p[neg]
+                jm = int(np.argmin(ratios))
+                if ratios[jm] < 1.0:
+                    alpha, block = float(ratios[jm]), int(F[np.flatnonzero(neg)[jm]])
+            z[F] += alpha * p
+            if block >= 0:
+                z[block] = 0.0
+                fixed[block] = True
+                continue
+            if float(np.max(np.abs(z))) > big:
+                return None
+            grad = H @ (z - z0) - b
+        cand = np.flatnonzero(fixed & (grad < -1e-14 * max(1.0, float(np.max(np.abs(b), initial=0.0)))))
+        if cand.size == 0:
+            return z
+        fixed[cand[np.argmin(grad[cand])]] = False
+    return None
+
+
+def _cov_lower_bound(solver: StructuredP4, rows: LevelRows, y: NDArray[np.float64]) -> float:
+    """A lower bound on ``min_K sum_j y_j kappa_j c_j' Cov_j(K) c_j`` (plain numpy, independent of the
+    kernels): the Riccati recursion on the weights alone, where a stage's ``Rt + B'PB`` is
+    ill-conditioned the PSD term ``A'PA - A'PB M^-1 B'PA`` is dropped (a smaller ``P``)."""
+    N, n, m = solver.N, solver.n, solver.m
+    A, B = solver.A, solver.B
+    Qt = np.zeros((N + 1, n, n))
+    Rt = np.zeros((N, m, m))
+    wts = y * rows.kappa
+    for j in np.flatnonzero(wts > 0):
+        i = int(rows.stage[j])
+        if rows.kind[j] == STATE:
+            c = rows.coef[j, :n]
+            Qt[i] += wts[j] * np.outer(c, c)
+        else:
+            c = rows.coef[j, :m]
+            Rt[i] += wts[j] * np.outer(c, c)
+    P = Qt[N]
+    value = 0.0
+    for i in range(N - 1, 0, -1):
+        value += float(np.trace(P @ solver.FWF))
+        M = _sym(Rt[i] + B.T @ P @ B)
+        ev = np.linalg.eigvalsh(M)
+        if ev[0] > 1e-10 * max(ev[-1], 1e-300):
+            T = A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(M, B.T @ P @ A)
+            ew, V = np.linalg.eigh(_sym(T))
+            P = Qt[i] + (V * np.maximum(ew, 0.0)) @ V.T  # T is PSD in exact arithmetic
+        else:
+            P = Qt[i].copy()
+    return value + float(np.trace(P @ solver.X1))
+
+
+def farkas_value(solver: StructuredP4, lv: _Level, rows: LevelRows, x: NDArray[np.float64], stab: float,
+                 lam: NDArray[np.float64], sig: float) -> dict[str, Any]:
+    """Check the direction ``y = lam / |lam|`` as an infeasibility certificate of the level at ``x``.
+
+    ``y >= 0`` proves the level infeasible when ``min over all plans of  y' r(plan) + s (Vm - bound)``
+    is positive for some ``s >= 0`` (every feasible plan has ``r <= 0``, ``Vm <= bound``). The
+    minimum over the mean inputs is closed form with the best ``s``: with ``z = C' y``,
+    ``beta = bound - min_u Vm``, ``alpha = z' H^-1 z / 4``, it is
+    ``-2 sqrt(alpha beta) - f' H^-1 z + y' E x`` (``s = 0`` needs ``z = 0``); the minimum over the
+    gains is bounded below by :func:`_cov_lower_bound`. ``proved`` when the total exceeds
+    ``1e-9`` of the terms' magnitude. ``sig`` (the stability multiplier) is not needed: ``s`` is optimised.
+    """
+    scale = float(np.sum(lam))
+    if not scale > 0:
+        return {"proved": False, "value": -math.inf}
+    y = lam / scale
+    f = solver.Fx @ x
+    c0 = float(x @ solver.Cx @ x)
+    Hinv_f = scipy.linalg.cho_solve(solver.Hc, f)
+    z = lv.C.T @ y
+    alpha = 0.25 * float(z @ scipy.linalg.cho_solve(solver.Hc, z))
+    beta = stab - (c0 - float(f @ Hinv_f))
+    if rows.stability and beta < 0:  # the stability bound alone is below the least mean cost
+        return {"proved": True, "value": -beta, "y": np.zeros_like(y), "s": 1.0}
+    if rows.stability:
+        mean = -2.0 * math.sqrt(max(alpha, 0.0) * max(beta, 0.0))
+    else:
+        mean = 0.0 if alpha == 0.0 else -math.inf
+    mean += -float(Hinv_f @ z) + float(y @ (lv.E @ x))
+    cov = _cov_lower_bound(solver, rows, y)
+    value = mean + cov - float(y @ rows.rhs)
+    mag = float(np.sum(y * np.abs(rows.rhs))) + abs(mean) + abs(cov) + 1e-300
+    return {"proved": bool(value > 1e-9 * mag), "value": value, "y": y, "relative": value / mag}
+
+
+def structured_solution(problem: Any, res: StructuredResult, dt: float) -> Any:
+    """The :class:`smpc.sdp.p4.P4Solution` of a structured answer, or None when it is unknown
+    (the caller then hands the level to Clarabel)."""
+    from smpc.controllers import SolverStatus
+    from smpc.sdp.p4 import P4Solution
+
+    info = {"solver": "structured", "fallback": False, "iterations": res.iterations, "evaluations": res.evaluations}
+    if res.status == "infeasible":
+        info["certificate"] = res.certificate
+        return P4Solution(SolverStatus.INFEASIBLE, None, None, None, None, None, math.nan, math.nan, dt,
+                          "structured_infeasible", info)
+    if res.status != "optimal":
+        return None
+    U = np.einsum("imn,inp,iqp->imq", res.K, res.X[:-1], res.K)
+    sol = problem.plan_solution(res.u, res.xbar, res.X, res.K, U, SolverStatus.OPTIMAL, dt, "structured_optimal")
+    info.update(max_residual=res.max_residual, gap=res.primal - res.dual, lam=res.lam, sigma=res.sigma)
+    sol.info.update(info)
+    return sol
