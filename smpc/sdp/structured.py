@@ -276,10 +276,10 @@ class StructuredP4:
               row_scale: NDArray[np.float64]) -> tuple[NDArray[np.float64], float] | None:
         """The step to the maximiser of g's quadratic model over ``lambda, sigma >= 0`` (a bound-constrained
         QP, :func:`_box_qp`): the model's Hessian is exact for the mean part, and for the covariance part on
-        the rows that are active or nearly so (``lambda > 0`` or residual above -10 % of the bound)."""
+        the rows that are active or nearly so (``lambda > 0`` or residual above -0.1 % of the bound)."""
         nr = lam.size
         allrows = np.arange(nr)
-        near = np.flatnonzero((lam > 0) | (ev.r > -0.1 * row_scale))
+        near = np.flatnonzero((lam > 0) | (ev.r > -1e-3 * row_scale))
         Hn = self._neg_hessian(lv, rows, ev, allrows, lam, sig, rows.stability, cov_rows=near)
         z0 = np.concatenate([lam, [sig]]) if rows.stability else lam.copy()
         grad = np.concatenate([ev.r, [ev.rs]]) if rows.stability else ev.r

@@ -106,6 +106,39 @@ def cov_solve(A, B, FWF, X1, Q, R, S, N, kind, stage, coef, w):  # noqa: ANN001,
     return K, X, Minv, Acl, covval, cost
 
 
+@njit(cache=True, inline="always")
+def _mm(A, B, out):  # noqa: ANN001, ANN202
+    """out = A @ B (no allocation)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[1]):
+            acc = 0.0
+            for k in range(A.shape[1]):
+                acc += A[i, k] * B[k, j]
+            out[i, j] = acc
+
+
+@njit(cache=True, inline="always")
+def _tmm(A, B, out):  # noqa: ANN001, ANN202
+    """out = A' @ B (no allocation)."""
+    for i in range(A.shape[1]):
+        for j in range(B.shape[1]):
+            acc = 0.0
+            for k in range(A.shape[0]):
+                acc += A[k, i] * B[k, j]
+            out[i, j] = acc
+
+
+@njit(cache=True, inline="always")
+def _mmt(A, B, out):  # noqa: ANN001, ANN202
+    """out = A @ B' (no allocation)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[0]):
+            acc = 0.0
+            for k in range(A.shape[1]):
+                acc += A[i, k] * B[j, k]
+            out[i, j] = acc
+
+
 @njit(cache=True)
 def cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, idx):  # noqa: ANN001, ANN201
     """``J[a, b] = d covval[idx[a]] / d w[idx[b]]`` at the Riccati solution (symmetric, NSD).
@@ -113,50 +146,95 @@ def cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, idx):  # noqa: ANN0
     One forward-mode sweep per column: the weight of row ``idx[b]`` perturbs ``Qt``/``St`` (state
     row) or ``Rt`` (input row) by ``c c'``; backward ``dK = -Minv (B' dP Acl + dRt K)``,
     ``dP = dQt + Acl' dP Acl + K' dRt K`` (envelope theorem), forward
-    ``dX+ = Acl dX Acl' + B dK X Acl' + (.)'``.
+    ``dX+ = Acl dX Acl' + B dK X Acl' + (.)'``. Written without temporary arrays (the 4 x 4
+    products are dominated by allocation otherwise).
     """
     n, m = B.shape
     k = idx.size
     J = np.zeros((k, k))
     dK = np.zeros((N, m, n))
     dX = np.zeros((N + 1, n, n))
+    XAt = np.zeros((N, n, n))
+    for i in range(1, N):
+        _mmt(X[i], Acl[i], XAt[i])
+    dP = np.zeros((n, n))
+    T1 = np.zeros((n, n))
+    T2 = np.zeros((n, n))
+    v = np.zeros((m, n))
+    km = np.zeros((m, n))
+    bk = np.zeros((n, n))
+    smax = 0
+    for a in range(k):
+        smax = max(smax, stage[idx[a]])
     for b in range(k):
         jb = idx[b]
         sb = stage[jb]
-        dQc = np.zeros((n, n))
-        dRc = np.zeros((m, m))
-        if kind[jb] == 0:
-            c = coef[jb, :n]
-            dQc = np.outer(c, c)
-        else:
-            cu = coef[jb, :m]
-            dRc = np.outer(cu, cu)
-        dP = np.zeros((n, n))
-        if kind[jb] == 0 and sb == N:
-            dP = dQc.copy()
-        dK[:] = 0.0
-        for i in range(N - 1, 0, -1):
-            if i > sb:
-                continue
-            dR = dRc if (kind[jb] == 1 and i == sb) else np.zeros((m, m))
-            dK[i] = -Minv[i] @ (B.T @ dP @ Acl[i] + dR @ K[i])
-            dPn = Acl[i].T @ dP @ Acl[i] + K[i].T @ dR @ K[i]
-            if kind[jb] == 0 and i == sb:
-                dPn += dQc
-            dP = 0.5 * (dPn + dPn.T)
-        dX[:] = 0.0
-        for i in range(1, N):
-            T = B @ dK[i] @ X[i] @ Acl[i].T
-            dX[i + 1] = Acl[i] @ dX[i] @ Acl[i].T + T + T.T
+        state = kind[jb] == 0
+        c = coef[jb]
+        dP[:, :] = 0.0
+        if state and sb == N:
+            for p in range(n):
+                for q in range(n):
+                    dP[p, q] = c[p] * c[q]
+        dK[:, :, :] = 0.0
+        for i in range(min(sb, N - 1), 0, -1):
+            _mm(dP, Acl[i], T1)  # dP Acl
+            _tmm(B, T1, v)  # B' dP Acl
+            if not state and i == sb:  # + dR K, dR = c c'
+                for p in range(m):
+                    for q in range(n):
+                        acc = 0.0
+                        for r in range(m):
+                            acc += c[r] * K[i, r, q]
+                        v[p, q] += c[p] * acc
+            _mm(Minv[i], v, km)
+            for p in range(m):
+                for q in range(n):
+                    dK[i, p, q] = -km[p, q]
+            _tmm(Acl[i], T1, T2)  # Acl' dP Acl
+            if not state and i == sb:  # + K' dR K
+                for q in range(n):
+                    kc_q = 0.0
+                    for r in range(m):
+                        kc_q += c[r] * K[i, r, q]
+                    for p in range(n):
+                        kc_p = 0.0
+                        for r in range(m):
+                            kc_p += c[r] * K[i, r, p]
+                        T2[p, q] += kc_p * kc_q
+            if state and i == sb:
+                for p in range(n):
+                    for q in range(n):
+                        T2[p, q] += c[p] * c[q]
+            for p in range(n):
+                for q in range(n):
+                    dP[p, q] = 0.5 * (T2[p, q] + T2[q, p])
+        for i in range(1, min(smax, N - 1) + 1):
+            _mm(Acl[i], dX[i], T1)
+            _mmt(T1, Acl[i], T2)  # Acl dX Acl'
+            _mm(dK[i], XAt[i], v)  # dK X Acl'
+            _mm(B, v, bk)
+            for p in range(n):
+                for q in range(n):
+                    dX[i + 1, p, q] = T2[p, q] + bk[p, q] + bk[q, p]
         for a in range(k):
             ja = idx[a]
             i = stage[ja]
+            ca = coef[ja]
+            acc = 0.0
             if kind[ja] == 0:
-                c = coef[ja, :n]
-                J[a, b] = c @ dX[i] @ c
-            else:
-                cu = coef[ja, :m]
-                T2 = dK[i] @ X[i] @ K[i].T
-                dU = T2 + T2.T + K[i] @ dX[i] @ K[i].T
-                J[a, b] = cu @ dU @ cu
+                for p in range(n):
+                    for q in range(n):
+                        acc += ca[p] * dX[i, p, q] * ca[q]
+            else:  # c' (dK X K' + K X dK' + K dX K') c
+                kc = np.zeros(n)  # K' c
+                dkc = np.zeros(n)  # dK' c
+                for q in range(n):
+                    for r in range(m):
+                        kc[q] += ca[r] * K[i, r, q]
+                        dkc[q] += ca[r] * dK[i, r, q]
+                for p in range(n):
+                    for q in range(n):
+                        acc += 2.0 * dkc[p] * X[i, p, q] * kc[q] + kc[p] * dX[i, p, q] * kc[q]
+            J[a, b] = acc
     return 0.5 * (J + J.T)
