@@ -106,41 +106,47 @@ def level_rows(problem: Any, level: Any, px: ArrayLike, pu: ArrayLike) -> LevelR
     vals = problem.kappas(px, pu)
     Bx, Cu = problem.Bxs, problem.Cus
     r, s = Bx.shape[0], Cu.shape[0]
-    rows: list[tuple[int, int, int, int, NDArray[np.float64], float, float]] = []
+    blocks: list[tuple[int, NDArray[np.int64], int, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = []
 
-    def add(kind: int, stage: int, family: int, C: NDArray[np.float64], kappa: ArrayLike, rhs: ArrayLike) -> None:
-        kap = np.broadcast_to(np.asarray(kappa, dtype=float), (C.shape[0],))
-        rh = np.broadcast_to(np.asarray(rhs, dtype=float), (C.shape[0],))
-        for j in range(C.shape[0]):
-            c = np.zeros(p)
-            c[: C.shape[1]] = C[j]
-            rows.append((kind, stage, j, family, c, float(kap[j]), float(rh[j])))
+    def add(kind: int, stages: ArrayLike, family: int, C: NDArray[np.float64], kappa: ArrayLike, rhs: ArrayLike) -> None:
+        """The rows ``C`` at each of ``stages`` (the same slopes and bounds at every stage)."""
+        st = np.atleast_1d(np.asarray(stages, dtype=np.int64))
+        k = C.shape[0]
+        blocks.append((kind, st, family, C, np.broadcast_to(np.asarray(kappa, dtype=float), (k,)),
+                       np.broadcast_to(np.asarray(rhs, dtype=float), (k,))))
 
     if level in (Level.P3, Level.P3p):
         if r:
             add(STATE, 1, 0, Bx, 0.0, _first_stage_rhs(problem, vals))
-            for i in range(2, N + 1):
-                add(STATE, i, 0, Bx, vals["kx"], vals["rx"])
+            add(STATE, np.arange(2, N + 1), 0, Bx, vals["kx"], vals["rx"])
         if s:
             add(INPUT, 0, 1, Cu, 0.0, d.umax)
-            for i in range(1, N):
-                add(INPUT, i, 1, Cu, vals["ku"], vals["ru"])
+            add(INPUT, np.arange(1, N), 1, Cu, vals["ku"], vals["ru"])
         term = _terminal(problem) if level is Level.P3 else None
         if term is not None:
             add(STATE, N, 2, problem.Hfs, *term)
     else:
         if level is Level.P3pp and r:
-            for i in range(1, N + 1):
-                add(STATE, i, 0, Bx, 0.0, d.xmax)
-        if level in (Level.P3pp, Level.P3ppp):
-            for i in range(N):
-                add(INPUT, i, 1, Cu, 0.0, d.umax)
-        elif level is Level.P3iv:
+            add(STATE, np.arange(1, N + 1), 0, Bx, 0.0, d.xmax)
+        if level in (Level.P3pp, Level.P3ppp) and s:
+            add(INPUT, np.arange(N), 1, Cu, 0.0, d.umax)
+        elif level is Level.P3iv and s:
             add(INPUT, 0, 1, Cu, 0.0, d.umax)
-    if not rows:
+    parts: dict[str, list[NDArray[Any]]] = {k: [] for k in ("kind", "stage", "block", "family", "coef", "kappa", "rhs")}
+    for kind, st, family, C, kap, rh in blocks:
+        k, ns = C.shape[0], st.size
+        parts["kind"].append(np.full(k * ns, kind, dtype=np.int64))
+        parts["stage"].append(np.repeat(st, k))
+        parts["block"].append(np.tile(np.arange(k, dtype=np.int64), ns))
+        parts["family"].append(np.full(k * ns, family, dtype=np.int64))
+        coef = np.zeros((k, p))
+        coef[:, : C.shape[1]] = C
+        parts["coef"].append(np.tile(coef, (ns, 1)))
+        parts["kappa"].append(np.tile(kap, ns))
+        parts["rhs"].append(np.tile(rh, ns))
+    if not blocks:
         e = np.zeros(0, dtype=np.int64)
         return LevelRows(e, e, e, e, np.zeros((0, p)), np.zeros(0), np.zeros(0), bool(d.stability))
-    kind, stage, block, family, coef, kappa, rhs = zip(*rows)
-    as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
-    return LevelRows(as_int(kind), as_int(stage), as_int(block), as_int(family), np.array(coef),
-                     np.asarray(kappa, dtype=float), np.asarray(rhs, dtype=float), bool(d.stability))
+    cat = {k: np.concatenate(v) for k, v in parts.items()}
+    return LevelRows(cat["kind"], cat["stage"], cat["block"], cat["family"], cat["coef"], cat["kappa"], cat["rhs"],
+                     bool(d.stability))

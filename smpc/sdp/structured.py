@@ -42,7 +42,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from smpc.sdp.structure import INPUT, STATE, LevelRows, level_rows
-from smpc.sdp.structured_kernels import HAVE_NUMBA, cov_hessian, cov_solve
+from smpc.sdp.structured_kernels import HAVE_NUMBA, box_qp, cov_hessian, cov_solve
 
 __all__ = ["StructuredP4", "StructuredResult", "farkas_value"]
 
@@ -126,7 +126,7 @@ class StructuredP4:
         Certification: rows within ``feas_tol * max(1, |rhs|)``, gap within ``gap_tol * max(1, |cost|)``.
     """
 
-    def __init__(self, problem: Any, *, max_iter: int = 60, feas_tol: float = 1e-9, gap_tol: float = 1e-10) -> None:
+    def __init__(self, problem: Any, *, max_iter: int = 60, feas_tol: float = 1e-8, gap_tol: float = 1e-9) -> None:
         d = problem.data
         self.problem = problem
         self.N, self.n, self.m = d.N, d.n, d.m
@@ -181,7 +181,9 @@ class StructuredP4:
         kap = rows.kappa[free]
         sel = kap > 0
         if cov_rows is not None:
-            sel &= np.isin(free, cov_rows)
+            mark = np.zeros(rows.size, dtype=bool)
+            mark[cov_rows] = True
+            sel &= mark[free]
         cov = np.flatnonzero(sel)
         if cov.size:
             J = cov_hessian(self.A, self.B, ev.K, ev.X, ev.Minv, ev.Acl, self.N, lv.kind, lv.stage, lv.coef,
@@ -275,19 +277,22 @@ class StructuredP4:
     def _step(self, lv: _Level, rows: LevelRows, ev: _Eval, lam: NDArray[np.float64], sig: float,
               row_scale: NDArray[np.float64]) -> tuple[NDArray[np.float64], float] | None:
         """The step to the maximiser of g's quadratic model over ``lambda, sigma >= 0`` (a bound-constrained
-        QP, :func:`_box_qp`): the model's Hessian is exact for the mean part, and for the covariance part on
-        the rows that are active or nearly so (``lambda > 0`` or residual above -0.1 % of the bound)."""
+        QP, :func:`smpc.sdp.structured_kernels.box_qp`) on the candidate rows (``lambda > 0`` or residual
+        above -5 % of the bound; the others keep ``lambda = 0`` this step): the model's Hessian is exact
+        for the mean part, and for the covariance part on the rows with ``lambda > 0`` or violated."""
         nr = lam.size
-        allrows = np.arange(nr)
-        near = np.flatnonzero((lam > 0) | (ev.r > -1e-3 * row_scale))
-        Hn = self._neg_hessian(lv, rows, ev, allrows, lam, sig, rows.stability, cov_rows=near)
-        z0 = np.concatenate([lam, [sig]]) if rows.stability else lam.copy()
-        grad = np.concatenate([ev.r, [ev.rs]]) if rows.stability else ev.r
-        z = _box_qp(Hn, grad, z0)
-        if z is None:
+        cand = np.flatnonzero((lam > 0) | (ev.r > -0.05 * row_scale))
+        hot = np.flatnonzero((lam > 0) | (ev.r > 0))
+        Hn = self._neg_hessian(lv, rows, ev, cand, lam, sig, rows.stability, cov_rows=hot)
+        z0 = np.concatenate([lam[cand], [sig]]) if rows.stability else lam[cand]
+        grad = np.concatenate([ev.r[cand], [ev.rs]]) if rows.stability else ev.r[cand]
+        z, flag = box_qp(np.ascontiguousarray(Hn), np.ascontiguousarray(grad), np.ascontiguousarray(z0), 400)
+        if flag != 0:
             return None
         d = z - z0
-        return (d[:nr], float(d[nr]) if rows.stability else 0.0)
+        lam_d = np.zeros(nr)
+        lam_d[cand] = d[: cand.size]
+        return lam_d, (float(d[-1]) if rows.stability else 0.0)
 
     def _optimal(self, xs: NDArray[np.float64], ev: _Eval, lam: NDArray[np.float64], sig: float, it: int, nev: int,
                  viol: float) -> StructuredResult:
@@ -297,57 +302,6 @@ class StructuredP4:
 
 def _sym(M: NDArray[np.float64]) -> NDArray[np.float64]:
     return 0.5 * (M + M.T)
-
-
-def _box_qp(H: NDArray[np.float64], b: NDArray[np.float64], z0: NDArray[np.float64],
-            max_iter: int = 200) -> NDArray[np.float64] | None:
-    """``argmax_z  b' (z - z0) - (z - z0)' H (z - z0) / 2`` over ``z >= 0`` (``H`` PSD, possibly singular) by
-    a primal active-set method from the feasible ``z0``; None when the model is unbounded (a ray of
-    ascent: the dual may be unbounded, i.e. the level infeasible) or the iteration cap is reached.
-
-    In terms of ``min q(z) = (z - z0)' H (z - z0) / 2 - b' (z - z0)``: gradient ``H (z - z0) - b``; the
-    working set holds the variables at zero; the free ones take the Newton step (a tiny ridge keeps
-    the system definite), cut by the ratio test; a variable at zero is released when its gradient is
-    negative (releasing the most negative first).
-    """
-    z = z0.copy()
-    k = z.size
-    ridge = 1e-11 * max(1.0, float(np.max(np.abs(np.diag(H))))) if k else 0.0
-    fixed = z <= 0.0
-    z[fixed] = 0.0
-    big = 1e12 * max(1.0, float(np.max(np.abs(z0), initial=0.0)))
-    for _ in range(max_iter):
-        grad = H @ (z - z0) - b
-        F = np.flatnonzero(~fixed)
-        if F.size:
-            try:
-                cf = scipy.linalg.cho_factor(H[np.ix_(F, F)] + ridge * np.eye(F.size))
-            except (np.linalg.LinAlgError, ValueError):
-                return None
-            p = -scipy.linalg.cho_solve(cf, grad[F])
-            if not np.all(np.isfinite(p)):
-                return None
-            neg = p < 0
-            alpha = 1.0
-            block = -1
-            if np.any(neg):
-                ratios = -z[F][neg] / p[neg]
-                jm = int(np.argmin(ratios))
-                if ratios[jm] < 1.0:
-                    alpha, block = float(ratios[jm]), int(F[np.flatnonzero(neg)[jm]])
-            z[F] += alpha * p
-            if block >= 0:
-                z[block] = 0.0
-                fixed[block] = True
-                continue
-            if float(np.max(np.abs(z))) > big:
-                return None
-            grad = H @ (z - z0) - b
-        cand = np.flatnonzero(fixed & (grad < -1e-14 * max(1.0, float(np.max(np.abs(b), initial=0.0)))))
-        if cand.size == 0:
-            return z
-        fixed[cand[np.argmin(grad[cand])]] = False
-    return None
 
 
 def _cov_lower_bound(solver: StructuredP4, rows: LevelRows, y: NDArray[np.float64]) -> float:

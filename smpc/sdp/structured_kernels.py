@@ -72,37 +72,79 @@ def cov_solve(A, B, FWF, X1, Q, R, S, N, kind, stage, coef, w):  # noqa: ANN001,
     Minv = np.zeros((N, m, m))
     Acl = np.zeros((N, n, n))
     P = Qt[N].copy()
+    PB = np.zeros((n, m))
+    M = np.zeros((m, m))
+    G = np.zeros((m, n))
+    T1 = np.zeros((n, n))
+    T2 = np.zeros((n, n))
+    KR = np.zeros((n, m))
     for i in range(N - 1, 0, -1):
-        PB = P @ B
-        M = Rt[i] + B.T @ PB
-        Mi = np.linalg.inv(0.5 * (M + M.T))
-        Ki = -Mi @ (PB.T @ A)
-        Ac = A + B @ Ki
-        K[i] = Ki
+        _mm(P, B, PB)
+        _tmm(B, PB, M)
+        Mi = np.linalg.inv(0.5 * (M + M.T) + Rt[i])
+        _tmm(PB, A, G)  # B' P A
+        _mm(Mi, G, K[i])
+        for p in range(m):
+            for q in range(n):
+                K[i, p, q] = -K[i, p, q]
+        _mm(B, K[i], T1)
+        for p in range(n):
+            for q in range(n):
+                Acl[i, p, q] = A[p, q] + T1[p, q]
         Minv[i] = Mi
-        Acl[i] = Ac
-        P = Qt[i] + Ki.T @ Rt[i] @ Ki + Ac.T @ P @ Ac
-        P = 0.5 * (P + P.T)
-    Acl[0] = A
+        _tmm(K[i], Rt[i], KR)  # K' Rt
+        _mm(KR, K[i], T1)  # K' Rt K
+        _mm(P, Acl[i], T2)
+        _tmm(Acl[i], T2, P)  # Acl' P Acl
+        for p in range(n):
+            for q in range(n):
+                T2[p, q] = P[p, q] + T1[p, q] + Qt[i, p, q]
+        for p in range(n):
+            for q in range(n):
+                P[p, q] = 0.5 * (T2[p, q] + T2[q, p])
+    for p in range(n):
+        for q in range(n):
+            Acl[0, p, q] = A[p, q]
     X = np.zeros((N + 1, n, n))
     X[1] = X1
     cost = 0.0
+    U = np.zeros((m, m))
+    KX = np.zeros((m, n))
     for i in range(1, N):
-        Xi = X[i]
-        U = K[i] @ Xi @ K[i].T
-        cost += np.trace(Q @ Xi) + np.trace(R @ U)
-        Xn = Acl[i] @ Xi @ Acl[i].T + FWF
-        X[i + 1] = 0.5 * (Xn + Xn.T)
-    cost += np.trace(S @ X[N])
+        _mm(K[i], X[i], KX)
+        _mmt(KX, K[i], U)
+        for p in range(n):
+            for q in range(n):
+                cost += Q[p, q] * X[i, q, p]
+        for p in range(m):
+            for q in range(m):
+                cost += R[p, q] * U[q, p]
+        _mm(Acl[i], X[i], T1)
+        _mmt(T1, Acl[i], T2)
+        for p in range(n):
+            for q in range(n):
+                X[i + 1, p, q] = 0.5 * (T2[p, q] + T2[q, p]) + FWF[p, q]
+    for p in range(n):
+        for q in range(n):
+            cost += S[p, q] * X[N, q, p]
     covval = np.zeros(kind.size)
     for j in range(kind.size):
         i = stage[j]
+        c = coef[j]
+        acc = 0.0
         if kind[j] == 0:
-            c = coef[j, :n]
-            covval[j] = c @ X[i] @ c
+            for p in range(n):
+                for q in range(n):
+                    acc += c[p] * X[i, p, q] * c[q]
         else:
-            c = coef[j, :m]
-            covval[j] = c @ (K[i] @ X[i] @ K[i].T) @ c
+            kc = np.zeros(n)
+            for q in range(n):
+                for r in range(m):
+                    kc[q] += c[r] * K[i, r, q]
+            for p in range(n):
+                for q in range(n):
+                    acc += kc[p] * X[i, p, q] * kc[q]
+        covval[j] = acc
     return K, X, Minv, Acl, covval, cost
 
 
@@ -238,3 +280,95 @@ def cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, idx):  # noqa: ANN0
                         acc += 2.0 * dkc[p] * X[i, p, q] * kc[q] + kc[p] * dX[i, p, q] * kc[q]
             J[a, b] = acc
     return 0.5 * (J + J.T)
+
+
+@njit(cache=True)
+def _chol_solve(L, g):  # noqa: ANN001, ANN202
+    """``(L L')^-1 g`` by forward and back substitution."""
+    k = g.size
+    y = np.empty(k)
+    for i in range(k):
+        acc = g[i]
+        for j in range(i):
+            acc -= L[i, j] * y[j]
+        y[i] = acc / L[i, i]
+    for i in range(k - 1, -1, -1):
+        acc = y[i]
+        for j in range(i + 1, k):
+            acc -= L[j, i] * y[j]
+        y[i] = acc / L[i, i]
+    return y
+
+
+@njit(cache=True)
+def box_qp(H, b, z0, max_iter):  # noqa: ANN001, ANN201
+    """``argmin q(z) = (z - z0)' H (z - z0) / 2 - b' (z - z0)`` over ``z >= 0`` (``H`` PSD, possibly
+    singular) by a primal active-set method from ``z0 >= 0``.
+
+    The working set holds the variables at zero; the free ones take the Newton step (a ridge of
+    1e-11 of the largest diagonal keeps the system definite), cut by the ratio test; a variable at
+    zero is released when its gradient is negative (the most negative first). Returns ``(z, flag)``:
+    flag 0 optimal, 1 unbounded (the step grew beyond 1e12 of ``z0``: a ray of ascent of the dual),
+    2 iteration cap, 3 singular system.
+    """
+    k = z0.size
+    z = np.maximum(z0, 0.0)
+    fixed = z <= 0.0
+    dmax = 1.0
+    bmax = 0.0
+    zmax = 0.0
+    for i in range(k):
+        dmax = max(dmax, abs(H[i, i]))
+        bmax = max(bmax, abs(b[i]))
+        zmax = max(zmax, abs(z0[i]))
+    ridge = 1e-11 * dmax
+    big = 1e12 * max(1.0, zmax)
+    tol = 1e-14 * max(1.0, bmax)
+    for _ in range(max_iter):
+        grad = H @ (z - z0) - b
+        F = np.flatnonzero(~fixed)
+        nf = F.size
+        if nf > 0:
+            Hf = np.empty((nf, nf))
+            gf = np.empty(nf)
+            for a in range(nf):
+                gf[a] = grad[F[a]]
+                for c in range(nf):
+                    Hf[a, c] = H[F[a], F[c]]
+                Hf[a, a] += ridge
+            try:
+                L = np.linalg.cholesky(Hf)
+            except Exception:  # noqa: BLE001 - numba raises LinAlgError for a non-PD block
+                return z, 3
+            p = _chol_solve(L, gf)
+            for a in range(nf):
+                p[a] = -p[a]
+            alpha = 1.0
+            block = -1
+            for a in range(nf):
+                if not np.isfinite(p[a]):
+                    return z, 3
+                if p[a] < 0.0:
+                    ratio = -z[F[a]] / p[a]
+                    if ratio < alpha:
+                        alpha = ratio
+                        block = F[a]
+            for a in range(nf):
+                z[F[a]] += alpha * p[a]
+            if block >= 0:
+                z[block] = 0.0
+                fixed[block] = True
+                continue
+            if np.max(np.abs(z)) > big:
+                return z, 1
+            grad = H @ (z - z0) - b
+        best = -1
+        gbest = -tol
+        for i in range(k):
+            if fixed[i] and grad[i] < gbest:
+                gbest = grad[i]
+                best = i
+        if best < 0:
+            return z, 0
+        fixed[best] = False
+    return z, 2
