@@ -655,6 +655,9 @@ class P4Problem:
         """
         d = self.data
         xs = np.linalg.solve(self.Tx, np.asarray(x, dtype=float).reshape(d.n))
+        if not (np.all(np.isfinite(xs)) and not math.isnan(stability_bound)):  # a status, not an exception
+            return P4Solution(SolverStatus.ERROR, None, None, None, None, None, math.nan, math.nan, 0.0,
+                              "non-finite state or stability bound", {"solver": "none", "fallback": False})
         if self.structured is not None:
             sol = self._solve_structured(level, xs, px, pu, stability_bound)
             if sol is not None:
