@@ -19,12 +19,8 @@ from smpc.sdp.p4 import Level, P4Data, P4Problem
 from smpc.sdp.structure import level_rows
 from smpc.systems import LTISystem
 
-BX = np.array([[1, 0, 0, 0], [-1, 0, 0, 0], [0, 1, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1], [0, 0, 0, -1.0]])
-XMAX = np.array([0.5236, math.pi, 0.0021, 0.0021, 0.02, 0.02])
-CU = np.array([[1.0], [-1.0]])
-UMAX = np.array([0.124, 0.124])
-Q = np.diag([50.0, 1, 1, 1])
-R = np.array([[100.0]])
+from tests.smpc.test_sdp import BX, CU, UMAX, XMAX, Q, R  # the chapter 6 constraints and weights
+
 # the reference at tight tolerances (issue 15: "within 1e-6 relative of Clarabel at tight tolerances"); at its
 # defaults Clarabel's plan costs up to ~1e-6 more than the structured optimum, whose gap is certified to 1e-9
 TIGHT = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11, "tol_ktratio": 1e-9}
