@@ -75,7 +75,7 @@ class Chapter6Config:
     chi4_max: float = 0.02
     tau_max: float = 0.124
     formulation: str = "joint"
-    solver: str = "CLARABEL"
+    solver: str = "structured"
     terminal: str = "mpi"
     stability: bool = True
     feedback_horizon: int | None = None
@@ -296,7 +296,7 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
     cfg = SMPCConfig(N=int(params.get("N", 20)), eps=float(params.get("eps", 0.2)), mu=float(params.get("mu", 1.1)),
                      p_xf=float(params.get("p_xf", 0.6)), terminal=str(params.get("terminal", "mpi")),
                      stability=bool(params.get("stability", True)), formulation=str(params.get("formulation", "joint")),
-                     solver=str(params.get("solver", "CLARABEL")), solver_options=dict(params.get("solver_options", {})),
+                     solver=str(params.get("solver", "structured")), solver_options=dict(params.get("solver_options", {})),
                      feedback_horizon=None if params.get("feedback_horizon") is None else int(params["feedback_horizon"]))
     W = np.atleast_2d(np.asarray(params.get("W", [4e-4]), dtype=float))
     return StochasticMPC(system, W, np.diag(params.get("Q", [50.0, 1, 1, 1])), np.diag(params.get("R", [100.0])),

@@ -63,7 +63,8 @@ class SMPCConfig:
     formulation : {"joint", "reduced", "thesis"}
         See :mod:`smpc.sdp.p4`.
     solver : str
-        cvxpy SDP solver ("CLARABEL", "SCS", "MOSEK").
+        ``"structured"`` (default: :mod:`smpc.sdp.structured`, Clarabel as its fallback) or a cvxpy SDP
+        solver ("CLARABEL", "SCS", "MOSEK").
     solver_options : dict
     relaxation_search : {"bisection", "sequential"}
     eta : float
@@ -79,7 +80,7 @@ class SMPCConfig:
     terminal: str = "mpi"
     stability: bool = True
     formulation: str = "joint"
-    solver: str = "CLARABEL"
+    solver: str = "structured"
     solver_options: dict[str, Any] = field(default_factory=dict)
     relaxation_search: str = "bisection"
     eta: float = 1e-6

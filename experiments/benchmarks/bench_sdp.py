@@ -100,7 +100,7 @@ def main() -> None:
     chains = {}
     for search in ("bisection", "sequential"):
         c = StochasticMPC(sysd, [[cfg.W]], np.diag(cfg.Qdiag), [[cfg.R]], chapter6_constraints(cfg),
-                          SMPCConfig(relaxation_search=search))
+                          SMPCConfig(relaxation_search=search, solver="CLARABEL"))
         ts, solves = [], []
         for s in states:
             t0 = time.perf_counter()

@@ -14,7 +14,8 @@ unstable A, with and without terminal set and stability constraint) at ``--state
 states each, levels P3, P3', P3''. The structured solver alone (no fallback) against Clarabel:
 verdicts (feasible / infeasible / unknown), relative objective error, first-input error over the
 input bound, worst scaled residual of the structured plan, and the count of levels Clarabel
-solves that the structured solver called infeasible (must be 0). Timing ratio per solve.
+solves that the structured solver called infeasible (must be 0); accuracy against Clarabel at tight
+tolerances (1e-11), timing against Clarabel at its defaults (the controller's setting), per solve.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from plants.flexible_arm.params import get_parameters
 from smpc.controllers import SolverStatus
 from smpc.lqr import dlqr
 from smpc.sdp.p4 import Level, P4Data, P4Problem
-from smpc.sdp.structure import level_rows
+from smpc.sdp.structured import structured_solution
 from smpc.stochastic import SMPCConfig, StochasticMPC
 
 
@@ -133,36 +134,36 @@ def random_accuracy(problems: int, states: int, seed: int) -> None:
     verdicts: dict[tuple[str, str], int] = {}
     bad_infeasible = 0
     t_ref, t_str = [], []
+    tight = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11, "tol_ktratio": 1e-9}
     for _ in range(problems):
         data, ub = random_problem(rng)
-        ref, fast = P4Problem(data), P4Problem(data, solver="structured")
+        ref, acc, fast = P4Problem(data), P4Problem(data, solver_options=tight), P4Problem(data, solver="structured")
         for _ in range(states):
             x = rng.uniform(-1, 1, data.n) * 0.7 * data.xmax[: data.n]
             p = rng.uniform(0.4, 0.95)
             px, pu = np.full(2 * data.n, p), np.full(2 * data.m, p)
-            bound = 10.0 * float(x @ np.linalg.eigvalsh(data.S).max() * x) if data.stability else math.inf
+            bound = rng.uniform(0.5, 20.0) * float(x @ data.S @ x) if data.stability else math.inf
             for level in (Level.P3, Level.P3p, Level.P3pp):
+                ref.solve(level, x, px, pu, bound)  # compiles the level (not timed)
                 t0 = time.perf_counter()
                 a = ref.solve(level, x, px, pu, bound)
                 t_ref.append(time.perf_counter() - t0)
                 t0 = time.perf_counter()
                 xs = np.linalg.solve(fast.Tx, x)
-                stab = fast._stability_rhs(xs, bound)
-                res = fast.structured.solve(level, xs, px, pu, stab)
+                res = fast.structured.solve(level, xs, px, pu, fast._stability_rhs(xs, bound))
                 t_str.append(time.perf_counter() - t0)
                 va = "feasible" if a.status is SolverStatus.OPTIMAL else ("infeasible" if a.status is SolverStatus.INFEASIBLE else "other")
                 verdicts[(va, res.status)] = verdicts.get((va, res.status), 0) + 1
                 if res.status == "infeasible" and a.feasible:
                     bad_infeasible += 1
-                if res.status == "optimal" and a.status is SolverStatus.OPTIMAL:
-                    from smpc.sdp.structured import structured_solution
-
+                if res.status == "optimal":
+                    t = acc.solve(level, x, px, pu, bound)
+                    if t.status is not SolverStatus.OPTIMAL:
+                        continue
                     b = structured_solution(fast, res, 0.0)
-                    stats["obj"].append(abs(b.objective - a.objective) / max(1e-12, abs(a.objective)))
-                    stats["u0"].append(float(np.max(np.abs(b.ubar[0] - a.ubar[0]))) / ub)
-                    rows = level_rows(fast, level, px, pu)
+                    stats["obj"].append(abs(b.objective - t.objective) / max(1e-12, abs(t.objective)))
+                    stats["u0"].append(float(np.max(np.abs(b.ubar[0] - t.ubar[0]))) / ub)
                     stats["res"].append(res.max_residual)
-                    del rows
     print(f"random problems: {problems} x {states} states x 3 levels = {sum(verdicts.values())} level solves (seed {seed})")
     for (va, vb), c in sorted(verdicts.items()):
         print(f"  clarabel {va:10s} structured {vb:10s} {c:6d}")
