@@ -42,7 +42,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from smpc.sdp.structure import INPUT, STATE, LevelRows, level_rows
-from smpc.sdp.structured_kernels import HAVE_NUMBA, box_qp, cov_hessian, cov_solve
+from smpc.sdp.structured_kernels import HAVE_NUMBA, box_qp, cov_hessian, cov_solve, neg_hessian
 
 __all__ = ["StructuredP4", "StructuredResult", "farkas_value"]
 
@@ -90,7 +90,7 @@ class _Level:
                 C[j, i * m:(i + 1) * m] = rows.coef[j, :m]
         self.C, self.E = C, E
         self.L = scipy.linalg.cho_solve(solver.Hc, C.T) if nr else np.zeros((N * m, 0))  # H^-1 C'
-        self.Hcc = C @ self.L  # C H^-1 C'
+        self.Hcc = np.ascontiguousarray(C @ self.L)  # C H^-1 C'
         self.kind = np.ascontiguousarray(rows.kind)
         self.stage = np.ascontiguousarray(rows.stage)
         self.coef = np.ascontiguousarray(rows.coef)
@@ -176,8 +176,6 @@ class StructuredP4:
                      sig: float, with_sigma: bool, cov_rows: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
         """``-Hessian`` of g on the rows ``free`` (and sigma last when ``with_sigma``): PSD. The covariance
         part is computed on the rows of ``free`` that are in ``cov_rows`` (all: None)."""
-        w = 1.0 + sig
-        Hm = lv.Hcc[np.ix_(free, free)] / (2 * w)
         kap = rows.kappa[free]
         sel = kap > 0
         if cov_rows is not None:
@@ -185,19 +183,11 @@ class StructuredP4:
             mark[cov_rows] = True
             sel &= mark[free]
         cov = np.flatnonzero(sel)
+        J = np.zeros((0, 0))
         if cov.size:
             J = cov_hessian(self.A, self.B, ev.K, ev.X, ev.Minv, ev.Acl, self.N, lv.kind, lv.stage, lv.coef,
                             np.ascontiguousarray(free[cov]))
-            Hm[np.ix_(cov, cov)] -= np.outer(kap[cov], kap[cov]) * J
-        if not with_sigma:
-            return Hm
-        hl = lv.Hcc[free] @ lam
-        k = free.size
-        out = np.empty((k + 1, k + 1))
-        out[:k, :k] = Hm
-        out[:k, k] = out[k, :k] = -hl / (2 * w * w)
-        out[k, k] = float(lam @ lv.Hcc @ lam) / (2 * w**3)
-        return out
+        return neg_hessian(lv.Hcc, free, cov, J, rows.kappa, lam, 1.0 + sig, with_sigma)
 
     # ------------------------------------------------------------------ solve
     def solve(self, level: Any, x: NDArray[np.float64], px: NDArray[np.float64], pu: NDArray[np.float64],

@@ -185,101 +185,77 @@ def _mmt(A, B, out):  # noqa: ANN001, ANN202
 def cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, idx):  # noqa: ANN001, ANN201
     """``J[a, b] = d covval[idx[a]] / d w[idx[b]]`` at the Riccati solution (symmetric, NSD).
 
-    One forward-mode sweep per column: the weight of row ``idx[b]`` perturbs ``Qt``/``St`` (state
-    row) or ``Rt`` (input row) by ``c c'``; backward ``dK = -Minv (B' dP Acl + dRt K)``,
-    ``dP = dQt + Acl' dP Acl + K' dRt K`` (envelope theorem), forward
-    ``dX+ = Acl dX Acl' + B dK X Acl' + (.)'``. Written without temporary arrays (the 4 x 4
-    products are dominated by allocation otherwise).
+    Every perturbation is rank one: the weight of a state row ``c`` at stage ``s`` moves ``Qt(s)`` by
+    ``c c'``, so (envelope theorem) ``dP(i) = u(i) u(i)'`` with ``u(s) = c``, ``u(i) = Acl(i)' u(i+1)``,
+    and ``dK(i) = -Minv(i) beta(i) u(i)'`` with ``beta(i) = B' u(i+1)``; an input row moves ``Rt(s)``,
+    with ``u(s) = K(s)' c``, ``beta(s) = c``. The row's own derivative is the same recursion run as an
+    adjoint, which gives the closed form
+
+        ``J[a, b] = -2 sum_i (beta_a(i)' Minv(i) beta_b(i)) (u_a(i)' X(i) u_b(i))``,
+
+    O(N k^2 (n + m)) for k rows, with vectors only (checked against central differences of
+    :func:`cov_solve` in the tests).
     """
     n, m = B.shape
     k = idx.size
-    J = np.zeros((k, k))
-    dK = np.zeros((N, m, n))
-    dX = np.zeros((N + 1, n, n))
-    XAt = np.zeros((N, n, n))
-    for i in range(1, N):
-        _mmt(X[i], Acl[i], XAt[i])
-    dP = np.zeros((n, n))
-    T1 = np.zeros((n, n))
-    T2 = np.zeros((n, n))
-    v = np.zeros((m, n))
-    km = np.zeros((m, n))
-    bk = np.zeros((n, n))
-    smax = 0
+    U = np.zeros((N + 1, k, n))
+    Bt = np.zeros((N + 1, k, m))
     for a in range(k):
-        smax = max(smax, stage[idx[a]])
-    for b in range(k):
-        jb = idx[b]
-        sb = stage[jb]
-        state = kind[jb] == 0
-        c = coef[jb]
-        dP[:, :] = 0.0
-        if state and sb == N:
+        j = idx[a]
+        s = stage[j]
+        c = coef[j]
+        if kind[j] == 0:
             for p in range(n):
-                for q in range(n):
-                    dP[p, q] = c[p] * c[q]
-        dK[:, :, :] = 0.0
-        for i in range(min(sb, N - 1), 0, -1):
-            _mm(dP, Acl[i], T1)  # dP Acl
-            _tmm(B, T1, v)  # B' dP Acl
-            if not state and i == sb:  # + dR K, dR = c c'
-                for p in range(m):
-                    for q in range(n):
-                        acc = 0.0
-                        for r in range(m):
-                            acc += c[r] * K[i, r, q]
-                        v[p, q] += c[p] * acc
-            _mm(Minv[i], v, km)
-            for p in range(m):
-                for q in range(n):
-                    dK[i, p, q] = -km[p, q]
-            _tmm(Acl[i], T1, T2)  # Acl' dP Acl
-            if not state and i == sb:  # + K' dR K
-                for q in range(n):
-                    kc_q = 0.0
-                    for r in range(m):
-                        kc_q += c[r] * K[i, r, q]
-                    for p in range(n):
-                        kc_p = 0.0
-                        for r in range(m):
-                            kc_p += c[r] * K[i, r, p]
-                        T2[p, q] += kc_p * kc_q
-            if state and i == sb:
+                U[s, a, p] = c[p]
+        else:
+            for p in range(n):
+                acc = 0.0
+                for r in range(m):
+                    acc += K[s, r, p] * c[r]
+                U[s, a, p] = acc
+            for r in range(m):
+                Bt[s, a, r] = c[r]
+        for i in range(s - 1, 0, -1):
+            for r in range(m):
+                acc = 0.0
                 for p in range(n):
-                    for q in range(n):
-                        T2[p, q] += c[p] * c[q]
+                    acc += B[p, r] * U[i + 1, a, p]
+                Bt[i, a, r] = acc
             for p in range(n):
+                acc = 0.0
                 for q in range(n):
-                    dP[p, q] = 0.5 * (T2[p, q] + T2[q, p])
-        for i in range(1, min(smax, N - 1) + 1):
-            _mm(Acl[i], dX[i], T1)
-            _mmt(T1, Acl[i], T2)  # Acl dX Acl'
-            _mm(dK[i], XAt[i], v)  # dK X Acl'
-            _mm(B, v, bk)
+                    acc += Acl[i, q, p] * U[i + 1, a, q]
+                U[i, a, p] = acc
+    J = np.zeros((k, k))
+    MB = np.zeros((k, m))
+    XU = np.zeros((k, n))
+    for i in range(1, N):
+        for b in range(k):
+            for r in range(m):
+                acc = 0.0
+                for t in range(m):
+                    acc += Minv[i, r, t] * Bt[i, b, t]
+                MB[b, r] = acc
             for p in range(n):
+                acc = 0.0
                 for q in range(n):
-                    dX[i + 1, p, q] = T2[p, q] + bk[p, q] + bk[q, p]
+                    acc += X[i, p, q] * U[i, b, q]
+                XU[b, p] = acc
         for a in range(k):
-            ja = idx[a]
-            i = stage[ja]
-            ca = coef[ja]
-            acc = 0.0
-            if kind[ja] == 0:
+            for b in range(a, k):
+                t1 = 0.0
+                for r in range(m):
+                    t1 += Bt[i, a, r] * MB[b, r]
+                if t1 == 0.0:
+                    continue
+                t2 = 0.0
                 for p in range(n):
-                    for q in range(n):
-                        acc += ca[p] * dX[i, p, q] * ca[q]
-            else:  # c' (dK X K' + K X dK' + K dX K') c
-                kc = np.zeros(n)  # K' c
-                dkc = np.zeros(n)  # dK' c
-                for q in range(n):
-                    for r in range(m):
-                        kc[q] += ca[r] * K[i, r, q]
-                        dkc[q] += ca[r] * dK[i, r, q]
-                for p in range(n):
-                    for q in range(n):
-                        acc += 2.0 * dkc[p] * X[i, p, q] * kc[q] + kc[p] * dX[i, p, q] * kc[q]
-            J[a, b] = acc
-    return 0.5 * (J + J.T)
+                    t2 += U[i, a, p] * XU[b, p]
+                J[a, b] -= 2.0 * t1 * t2
+    for a in range(k):
+        for b in range(a):
+            J[a, b] = J[b, a]
+    return J
 
 
 @njit(cache=True)
@@ -372,3 +348,34 @@ def box_qp(H, b, z0, max_iter):  # noqa: ANN001, ANN201
             return z, 0
         fixed[best] = False
     return z, 2
+
+
+@njit(cache=True)
+def neg_hessian(Hcc, free, cov, J, kappa, lam, w, with_sigma):  # noqa: ANN001, ANN201
+    """``-Hessian`` of the dual on the rows ``free`` (sigma last when ``with_sigma``):
+    ``Hcc[free, free] / (2 w) - kappa kappa' J`` (``J`` on the positions ``cov`` of ``free``), and the
+    sigma row ``-Hcc[free] lam / (2 w^2)``, corner ``lam' Hcc lam / (2 w^3)`` (``w = 1 + sigma``)."""
+    k = free.size
+    size = k + 1 if with_sigma else k
+    out = np.empty((size, size))
+    for a in range(k):
+        for b in range(k):
+            out[a, b] = Hcc[free[a], free[b]] / (2.0 * w)
+    for a in range(cov.size):
+        ka = kappa[free[cov[a]]]
+        for b in range(cov.size):
+            out[cov[a], cov[b]] -= ka * kappa[free[cov[b]]] * J[a, b]
+    if with_sigma:
+        nz = np.flatnonzero(lam)
+        corner = 0.0
+        for a in range(nz.size):
+            for b in range(nz.size):
+                corner += lam[nz[a]] * Hcc[nz[a], nz[b]] * lam[nz[b]]
+        for a in range(k):
+            acc = 0.0
+            for b in range(nz.size):
+                acc += Hcc[free[a], nz[b]] * lam[nz[b]]
+            out[a, k] = -acc / (2.0 * w * w)
+            out[k, a] = out[a, k]
+        out[k, k] = corner / (2.0 * w**3)
+    return out

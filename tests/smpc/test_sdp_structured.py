@@ -221,3 +221,29 @@ def test_random_problems_match_clarabel(case) -> None:  # noqa: ANN001
     pair = _pair(data)
     for level in (Level.P3, Level.P3p, Level.P3pp):
         _compare(pair, level, x, px, pu, bound, ub)
+
+
+def test_covariance_hessian_equals_central_differences() -> None:
+    """The closed-form Hessian of the covariance part (rank-one perturbations, adjoint recursion) equals
+    central differences of the Riccati solve's row values (step 1e-6: error ~1e-9 relative)."""
+    from smpc.sdp.structured_kernels import cov_hessian, cov_solve
+
+    rng = np.random.default_rng(1)
+    n, m, N = 4, 2, 10
+    A, B = rng.normal(0, 0.5, (n, n)), rng.normal(0, 1, (n, m))
+    FWF = 0.1 * np.eye(n)
+    kind = np.array([0, 0, 1, 1, 0], dtype=np.int64)  # state rows at 3, N, 7; input rows at 2, 5
+    stage = np.array([3, N, 2, 5, 7], dtype=np.int64)
+    coef = rng.normal(0, 1, (5, n))
+    coef[2:4, m:] = 0
+    w = np.array([0.3, 0.2, 0.5, 0.1, 0.4])
+    args = (A, B, FWF, FWF.copy(), np.eye(n), np.eye(m), 2 * np.eye(n), N, kind, stage, coef)
+    K, X, Minv, Acl, _, _ = cov_solve(*args, w)
+    J = cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, np.arange(5, dtype=np.int64))
+    Jf = np.zeros((5, 5))
+    for b in range(5):
+        e = np.zeros(5)
+        e[b] = 1e-6
+        Jf[:, b] = (cov_solve(*args, w + e)[4] - cov_solve(*args, w - e)[4]) / 2e-6
+    assert np.max(np.abs(J - Jf)) < 1e-7 * np.max(np.abs(J))
+    assert np.max(np.linalg.eigvalsh(J)) < 0  # the covariance part of the dual is concave
