@@ -10,10 +10,11 @@ on the mean ``z(i)`` of the state ``x(i)`` (``kind = STATE``, ``i = 1..N``) or t
 (6.15); it is 0 where the covariance is data (``X(1) = F W F' + eta I``, ``U(0) = 0``: the exact
 form (6.14) or the linearised one is then a shift of ``rhs``) and for mean-only rows (p = 1,
 levels P3'' and below). Terminal rows (6.4) are ``STATE`` rows at ``i = N`` with the terminal
-set's facets as ``c``; how their probability is split follows ``P4Data.terminal`` when the data
-has that option (``"union"``: ``p_xf / f`` per facet, today's form; ``"facet"``: ``p_xf`` per
-facet; ``"mean"``: ``Hf xbar(N) <= hf``), and the first stage follows ``P4Data.first_stage``
-(``"exact"``: (6.14), today's form; ``"linearised"``: (6.15) with the data ``X(1)``).
+set's facets as ``c``, slopes and bounds from :meth:`P4Problem.terminal_rows`, i.e. per
+``P4Data.terminal_form`` (``"union"``: ``p_xf / f`` per facet; ``"facet"``: ``p_xf`` per facet;
+``"mean"``: ``Hf xbar(N) <= hf``, kappa = 0); the rows whose covariance is data follow
+``P4Data.first_stage`` through :meth:`P4Problem.kappas` (``"exact"``: (6.14); ``"linearised"``:
+(6.15) with the data ``X(1)``, ``U(0) = 0``), as right-hand sides.
 
 The stability constraint (6.33) is not a row: it is the quadratic ``Vm(plan) <= bound``
 (flag ``stability``), handled by the solver.
@@ -71,32 +72,11 @@ class LevelRows:
         return int(self.kind.size)
 
 
-def _terminal(problem: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-    """(kappa, rhs) of the terminal rows, or None without a terminal set."""
-    d = problem.data
-    if problem.Hfs is None:
-        return None
-    f = problem.Hfs.shape[0]
-    mode = getattr(d, "terminal", "union")
-    if d.p_xf >= 1.0 or mode == "mean":  # mean-only terminal constraint (Remark 1)
-        return np.zeros(f), np.asarray(d.hf, dtype=float).copy()
-    pj = d.p_xf / f if mode == "union" else d.p_xf
-    return (1 - pj) / (2 * d.eps * d.hf * pj), (1 - d.eps / 2) * d.hf
-
-
-def _first_stage_rhs(problem: Any, vals: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
-    """The rhs of the state rows at i = 1, where X(1) is data: exact (6.14) or linearised (6.15) shifted."""
-    if getattr(problem.data, "first_stage", "exact") == "linearised":
-        var1 = np.einsum("ij,jk,ik->i", problem.Bxs, problem.X1s, problem.Bxs)
-        return vals["rx"] - vals["kx"] * var1
-    return vals["rx1"]
-
-
 def level_rows(problem: Any, level: Any, px: ArrayLike, pu: ArrayLike) -> LevelRows:
     """The rows of ``level`` of a :class:`smpc.sdp.p4.P4Problem` for probabilities ``px``, ``pu``.
 
     Mirrors the constraints :meth:`P4Problem._build` writes for the level (same scaled matrices,
-    the same (6.15) slopes and bounds from :meth:`P4Problem.kappas`).
+    the same (6.15) slopes and bounds from :meth:`P4Problem.kappas` and :meth:`P4Problem.terminal_rows`).
     """
     from smpc.sdp.p4 import Level
 
@@ -117,12 +97,12 @@ def level_rows(problem: Any, level: Any, px: ArrayLike, pu: ArrayLike) -> LevelR
 
     if level in (Level.P3, Level.P3p):
         if r:
-            add(STATE, 1, 0, Bx, 0.0, _first_stage_rhs(problem, vals))
+            add(STATE, 1, 0, Bx, 0.0, vals["rx1"])  # X(1) is data: (6.14) or (6.15) per first_stage
             add(STATE, np.arange(2, N + 1), 0, Bx, vals["kx"], vals["rx"])
         if s:
-            add(INPUT, 0, 1, Cu, 0.0, d.umax)
+            add(INPUT, 0, 1, Cu, 0.0, vals["ru0"])  # U(0) = 0: umax (exact) or (1 - eps/2) umax
             add(INPUT, np.arange(1, N), 1, Cu, vals["ku"], vals["ru"])
-        term = _terminal(problem) if level is Level.P3 else None
+        term = problem.terminal_rows() if level is Level.P3 else None
         if term is not None:
             add(STATE, N, 2, problem.Hfs, *term)
     else:
