@@ -326,6 +326,31 @@ def _cov_lower_bound(solver: StructuredP4, rows: LevelRows, y: NDArray[np.float6
     return value + float(np.trace(P @ solver.X1))
 
 
+def _box_min(solver: StructuredP4, rows: LevelRows, z: NDArray[np.float64]) -> float:
+    """``min z'u`` over the box that the level's single-input rows ``c_k u_k(i) <= rhs`` give each mean
+    input (``-inf`` where ``z`` weighs an input without both bounds)."""
+    N, m = solver.N, solver.m
+    lo, hi = np.full(N * m, -np.inf), np.full(N * m, np.inf)
+    for j in np.flatnonzero(rows.kind == INPUT):
+        c = rows.coef[j, :m]
+        nz = np.flatnonzero(c)
+        if nz.size != 1:
+            continue
+        k = int(rows.stage[j]) * m + int(nz[0])
+        v = rows.rhs[j] / c[nz[0]]
+        if c[nz[0]] > 0:
+            hi[k] = min(hi[k], v)
+        else:
+            lo[k] = max(lo[k], v)
+    total = 0.0
+    for k in np.flatnonzero(z):
+        b = lo[k] if z[k] > 0 else hi[k]
+        if not math.isfinite(b):
+            return -math.inf
+        total += z[k] * b
+    return total
+
+
 def farkas_value(solver: StructuredP4, lv: _Level, rows: LevelRows, x: NDArray[np.float64], stab: float,
                  lam: NDArray[np.float64], sig: float) -> dict[str, Any]:
     """Check the direction ``y = lam / |lam|`` as an infeasibility certificate of the level at ``x``.
@@ -334,8 +359,9 @@ def farkas_value(solver: StructuredP4, lv: _Level, rows: LevelRows, x: NDArray[n
     is positive for some ``s >= 0`` (every feasible plan has ``r <= 0``, ``Vm <= bound``). The
     minimum over the mean inputs is closed form with the best ``s``: with ``z = C' y``,
     ``beta = bound - min_u Vm``, ``alpha = z' H^-1 z / 4``, it is
-    ``-2 sqrt(alpha beta) - f' H^-1 z + y' E x`` (``s = 0`` needs ``z = 0``); the minimum over the
-    gains is bounded below by :func:`_cov_lower_bound`. ``proved`` when the total exceeds
+    ``-2 sqrt(alpha beta) - f' H^-1 z + y' E x``; with ``s = 0`` it is bounded below by ``z``'s
+    minimum over the input box the level's rows imply (:func:`_box_min`); the larger bound counts. The
+    minimum over the gains is bounded below by :func:`_cov_lower_bound`. ``proved`` when the total exceeds
     ``1e-9`` of the terms' magnitude. ``sig`` (the stability multiplier) is not needed: ``s`` is optimised.
     """
     scale = float(np.sum(lam))
@@ -350,11 +376,11 @@ def farkas_value(solver: StructuredP4, lv: _Level, rows: LevelRows, x: NDArray[n
     beta = stab - (c0 - float(f @ Hinv_f))
     if rows.stability and beta < 0:  # the stability bound alone is below the least mean cost
         return {"proved": True, "value": -beta, "y": np.zeros_like(y), "s": 1.0}
+    # s = 0: no cost term; the mean inputs range over the box their own rows imply (c'u <= rhs holds for
+    # every feasible plan since kappa c' U c >= 0), so min z'u over that box bounds the mean part
+    mean = _box_min(solver, rows, z) + float(y @ (lv.E @ x))
     if rows.stability:
-        mean = -2.0 * math.sqrt(max(alpha, 0.0) * max(beta, 0.0))
-    else:
-        mean = 0.0 if alpha == 0.0 else -math.inf
-    mean += -float(Hinv_f @ z) + float(y @ (lv.E @ x))
+        mean = max(mean, -2.0 * math.sqrt(max(alpha, 0.0) * max(beta, 0.0)) - float(Hinv_f @ z) + float(y @ (lv.E @ x)))
     cov = _cov_lower_bound(solver, rows, y)
     value = mean + cov - float(y @ rows.rhs)
     mag = float(np.sum(y * np.abs(rows.rhs))) + abs(mean) + abs(cov) + 1e-300

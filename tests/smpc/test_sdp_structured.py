@@ -247,3 +247,16 @@ def test_covariance_hessian_equals_central_differences() -> None:
         Jf[:, b] = (cov_solve(*args, w + e)[4] - cov_solve(*args, w - e)[4]) / 2e-6
     assert np.max(np.abs(J - Jf)) < 1e-7 * np.max(np.abs(J))
     assert np.max(np.linalg.eigvalsh(J)) < 0  # the covariance part of the dual is concave
+
+
+@pytest.mark.parametrize("forms", [("facet", "linearised"), ("mean", "exact")])
+def test_terminal_and_first_stage_forms_map_onto_the_rows(arm_d: LTISystem, forms: tuple[str, str]) -> None:
+    """P4Data's terminal_form and first_stage (issue 16) reach the structured solver through the row
+    description (P4Problem.terminal_rows, kappas): the same answers as Clarabel at P3 and P3'."""
+    Hf = np.vstack([np.eye(4), -np.eye(4)])
+    data = _arm_data(arm_d, 4e-4, Hf=Hf, hf=np.array([0.3, 0.002, 0.8, 0.015] * 2), stability=False,
+                     terminal_form=forms[0], first_stage=forms[1])
+    pair = _pair(data)
+    x0 = np.array([-0.05, 0.0002, 0.1, -0.002])
+    verdicts = [_compare(pair, lev, x0, np.full(6, 0.7), np.full(2, 0.7), math.inf, 0.124) for lev in (Level.P3, Level.P3p)]
+    assert all("structured:" in v for v in verdicts), verdicts
