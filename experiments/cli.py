@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     ch6.add_argument("--workers", type=int, default=None, metavar="W", help="processes (default: one per core)")
     ch6.add_argument("--quiet", action="store_true", help="no progress bar")
     ch6.set_defaults(func=_cmd_study_chapter6)
+    from experiments.peer_report import register as register_peer
+
+    register_peer(study_sub)
 
     from experiments.gap_cli import register as register_gap
     from experiments.mc_cli import register as register_mc

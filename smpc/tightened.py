@@ -379,7 +379,8 @@ class TightenedSMPC:
     system : LTISystem
         Discrete model with disturbance matrix ``F`` (6.1).
     W : (q, q) array or float
-        Covariance of ``w`` [input units^2, (N m)^2 for the arm].
+        Covariance of ``w`` [units of ``w`` squared: (N m)^2 for the arm, whose ``F = B``; the states'
+        units when ``F = I``].
     Q : (n, n) array
         State weight (symmetric PSD).
     R : (m, m) array or float

@@ -1,0 +1,239 @@
+"""Summary, table, figure and JSON of ``smpc study peer`` (:mod:`experiments.peer_study`).
+
+Violation of a constraint ``d' v <= b`` at a step: ``d' v > b + 1e-4 max(1, |b|)`` (states at steps ``1..T``, inputs at
+``0..T-1``), counted over the runs; each step's probability has a Clopper-Pearson interval. The
+table gives per constraint the *worst step* (largest estimate; its interval), and ``joint`` the
+worst step of "some state constraint violated" (what ampyc's PRS bounds, ``P(x(k) notin X) <= p``).
+A controller *holds p* at a law when no interval lies wholly above ``p`` (the data do not reject
+it); the worst of ``T`` steps is biased upward, so a flag errs against the controller.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from experiments.peer_study import PeerConfig, load_runs, run_study
+from plants.ampyc_linear import segway_constraints, segway_weights
+from smpc.constraints import ChanceConstraint
+from smpc.montecarlo.stats import bootstrap_mean, clopper_pearson
+
+__all__ = ["violation_counts", "summarise_law", "make_peer", "format_markdown"]
+
+_LABELS = {"smpc_sdp": "ours: SDP SMPC (P4 + Alg. 1)", "smpc_qp": "ours: tightened QP SMPC",
+           "ampyc_prs_ri": "ampyc: PRS SMPC, recovery init.", "ampyc_prs_if": "ampyc: PRS SMPC, indirect feedback",
+           "ampyc_ct": "ampyc: constraint-tightening SMPC"}
+
+
+def violation_counts(x: NDArray, u: NDArray, constraints: Sequence[ChanceConstraint],
+                     tolerance: float = 0.0) -> tuple[NDArray, NDArray]:
+    """Per constraint and step, the number of runs violating it (``d' v > b + tolerance max(1, |b|)``).
+
+    Parameters
+    ----------
+    x : (R, T+1, n) array
+        States of ``R`` runs.
+    u : (R, T, m) array
+        Inputs.
+    constraints : sequence of ChanceConstraint
+        ``P(d' v >= b) <= p``.
+    tolerance : float
+        Relative slack that is not counted (a QP solver's accuracy: OSQP returns ``u = -5.00006`` on
+        ``|u| <= 5``).
+
+    Returns
+    -------
+    counts : (c, T) int array
+        Runs violating constraint ``j`` at its ``t``-th step (states: ``x(t+1)``; inputs: ``u(t)``).
+    joint : (T,) int array
+        Runs with some state constraint violated at ``x(t+1)``.
+    """
+    T = u.shape[1]
+    counts = np.zeros((len(constraints), T), dtype=np.int64)
+    joint = np.zeros((x.shape[0], T), dtype=bool)
+    for j, c in enumerate(constraints):
+        v = (x[:, 1:] if c.on == "state" else u) @ c.direction
+        viol = v > c.bound + tolerance * max(1.0, abs(c.bound))
+        counts[j] = viol.sum(axis=0)
+        if c.on == "state":
+            joint |= viol
+    return counts, joint.sum(axis=0)
+
+
+def _worst(counts: NDArray, n: int, p: float, conf: float) -> dict[str, Any]:
+    t = int(np.argmax(counts))
+    k = int(counts[t])
+    lo, hi = clopper_pearson(k, n, conf)
+    return {"step": t + 1, "k": k, "n": n, "p_hat": k / n, "ci_low": lo, "ci_high": hi, "above_design": bool(lo > p)}
+
+
+def summarise_law(config: PeerConfig, out: Path, law: str) -> dict[str, Any]:
+    """Per controller: violations (worst step and per step), cost, step times, relaxations and fallbacks."""
+    runs = list(load_runs(config, out, law))
+    n = len(runs)
+    cons = segway_constraints(config.plant, config.probability)
+    Q, R = segway_weights(config.plant)
+    p, conf = config.probability, config.confidence
+    res: dict[str, Any] = {}
+    for c in config.controllers:
+        x = np.stack([r[f"{c}_x"] for r in runs])
+        u = np.stack([r[f"{c}_u"] for r in runs])
+        t = np.concatenate([r[f"{c}_t"] for r in runs])
+        rel = np.stack([r[f"{c}_relaxed"] for r in runs])
+        fb = np.stack([r[f"{c}_fallback"] for r in runs])
+        counts, joint = violation_counts(x, u, cons, config.tolerance)
+        per = {cn.name: _worst(counts[j], n, p, conf) for j, cn in enumerate(cons)}
+        cost = (np.einsum("rti,ij,rtj->r", x[:, :-1], Q, x[:, :-1]) + np.einsum("rti,ij,rtj->r", u, R, u))
+        bs = bootstrap_mean(cost, seed=config.seed, confidence=conf)
+        jw = _worst(joint, n, p, conf)
+        res[c] = {
+            "violation": per, "joint_state": jw,
+            "holds_p": not (any(v["above_design"] for v in per.values()) or (c.startswith("ampyc_prs") and jw["above_design"])),
+            "per_step_counts": {cn.name: counts[j].tolist() for j, cn in enumerate(cons)},
+            "per_step_joint": joint.tolist(),
+            "cost": {"mean": bs.mean, "ci_low": bs.ci_low, "ci_high": bs.ci_high},
+            "step_time_ms": {"median": 1e3 * float(np.median(t)), "p99": 1e3 * float(np.percentile(t, 99)),
+                             "max": 1e3 * float(t.max())},
+            "relaxed_steps": float(rel.mean()), "fallback_steps": float(fb.mean()),
+            "runs_with_relaxation": float(rel.any(axis=1).mean()), "runs_with_fallback": float(fb.any(axis=1).mean()),
+            "position_max_deg": {"median": float(np.rad2deg(np.median(x[:, :, 0].max(axis=1)))),
+                                 "p99": float(np.rad2deg(np.percentile(x[:, :, 0].max(axis=1), 99)))},
+        }
+    return {"runs": n, "controllers": res}
+
+
+def _ci(v: dict[str, Any]) -> str:
+    return f"{v['p_hat']:.3f} [{v['ci_low']:.3f}, {v['ci_high']:.3f}]" + (" **>p**" if v["above_design"] else "")
+
+
+def format_markdown(doc: dict[str, Any]) -> str:
+    """The tables of the study (one per noise law)."""
+    cfg = doc["config"]
+    lines = [f"Design: P(violation) <= p = {cfg['probability']} per constraint and step (ampyc: P(x(k) in X) >= "
+             f"{1 - cfg['probability']:.2f} jointly); {cfg['runs']} runs per law, {cfg['plant']['steps']} steps, "
+             f"N = {cfg['plant']['horizon']}, seed {cfg['seed']}. Cells: worst-step violation probability "
+             f"[{cfg['confidence']:.0%} Clopper-Pearson]; **>p**: the interval lies above p.", ""]
+    for law, s in doc["laws"].items():
+        names = list(next(iter(s["controllers"].values()))["violation"])
+        lines += [f"### noise: {law} ({s['runs']} runs)", "",
+                  "| controller | " + " | ".join(names) + " | joint (states) | holds p | cost mean [CI] "
+                  "| step ms median / p99 | relaxed steps | fallback steps |",
+                  "|---" * (len(names) + 7) + "|"]
+        for c, r in s["controllers"].items():
+            cost = r["cost"]
+            cells = [_ci(r["violation"][nm]) for nm in names]
+            lines.append(f"| {_LABELS.get(c, c)} | " + " | ".join(cells) + f" | {_ci(r['joint_state'])} | "
+                         f"{'yes' if r['holds_p'] else '**no**'} | {cost['mean']:.2f} [{cost['ci_low']:.2f}, "
+                         f"{cost['ci_high']:.2f}] | {r['step_time_ms']['median']:.1f} / {r['step_time_ms']['p99']:.1f} | "
+                         f"{100 * r['relaxed_steps']:.1f} % | {100 * r['fallback_steps']:.2f} % |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _figure(doc: dict[str, Any], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    laws = list(doc["laws"])
+    p, conf = doc["config"]["probability"], doc["config"]["confidence"]
+    fig, axes = plt.subplots(1, len(laws), figsize=(4.6 * len(laws), 3.6), sharey=True, squeeze=False)
+    for ax, law in zip(axes[0], laws):
+        s = doc["laws"][law]
+        n = s["runs"]
+        for c, r in s["controllers"].items():
+            k = np.asarray(r["per_step_joint"])
+            steps = np.arange(1, k.size + 1)
+            ci = np.array([clopper_pearson(int(v), n, conf) for v in k])
+            line, = ax.step(steps, k / n, where="mid", label=_LABELS.get(c, c))
+            ax.fill_between(steps, ci[:, 0], ci[:, 1], step="mid", alpha=0.15, color=line.get_color())
+        ax.axhline(p, color="k", ls="--", lw=1, label=f"design p = {p}")
+        ax.set_title(f"{law} noise ({n} runs)")
+        ax.set_xlabel("step k")
+    axes[0][0].set_ylabel("P(some state constraint violated at x(k))")
+    axes[0][0].legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _versions() -> dict[str, str]:
+    from importlib import metadata
+
+    from experiments.versions import versions
+
+    v = versions()
+    for name in ("ampyc", "osqp", "casadi", "polytope"):
+        try:
+            v[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            v[name] = "not installed"
+    return v
+
+
+def make_peer(config: PeerConfig, out: Path, json_path: Path | None = None, *, workers: int = 1,
+              progress: bool = True) -> dict[str, Any]:
+    """Run (resuming) and summarise the study; writes ``peer.md``, ``peer.json`` and ``peer.png`` in ``out``."""
+    out = Path(out)
+    simulated = run_study(config, out, workers=workers, progress=progress)
+    doc: dict[str, Any] = {"config": config.to_dict(), "versions": _versions(),
+                           "seeds": {"root": config.seed, "run_seed": "SeedSequence(root, spawn_key=(law index, run))",
+                                     "law_index": {law: i for i, law in enumerate(("gaussian", "uniform", "two_point"))}},
+                           "simulated_now": simulated,
+                           "laws": {law: summarise_law(config, out, law) for law in config.laws}}
+    doc["figure"] = str(out / "peer.png")
+    _figure(doc, out / "peer.png")
+    (out / "peer.md").write_text(format_markdown(doc) + "\n")
+    jp = json_path or out / "peer.json"
+    jp.parent.mkdir(parents=True, exist_ok=True)
+    jp.write_text(json.dumps(doc, indent=1, default=_json_default))
+    return doc
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return None if math.isnan(o) else float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def register(study_sub: Any) -> None:
+    """Add ``smpc study peer`` to the ``study`` subcommands."""
+    p = study_sub.add_parser(
+        "peer", help="our SMPCs beside ampyc's on ampyc's own linear example (Gaussian, uniform, two-point noise)",
+        description="Our Cantelli SMPCs (SDP, tightened QP) and ampyc 0.0.3's PRS and constraint-tightening SMPCs "
+                    "on the segway of ampyc's sim_SMPC notebook, the same noise for all; resumable (finished runs "
+                    "are kept). Needs the optional extra 'peer' (ampyc).")
+    p.add_argument("--runs", type=int, default=500, metavar="R", help="runs per noise law (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: %(default)s)")
+    p.add_argument("--laws", default=",".join(PeerConfig().laws), metavar="L,..", help="noise laws (default: %(default)s)")
+    p.add_argument("--controllers", default=",".join(PeerConfig().controllers), metavar="C,..",
+                   help="controller kinds (default: %(default)s)")
+    p.add_argument("--out", default="outputs/peer", metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--json", default=None, metavar="FILE", help="JSON summary (default: DIR/peer.json)")
+    p.add_argument("--workers", type=int, default=1, metavar="W", help="processes (default: %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_study_peer)
+
+
+def _cmd_study_peer(args: Any) -> int:
+    config = PeerConfig(runs=args.runs, seed=args.seed, laws=tuple(s for s in args.laws.split(",") if s),
+                        controllers=tuple(s for s in args.controllers.split(",") if s))
+    doc = make_peer(config, Path(args.out), Path(args.json) if args.json else None, workers=args.workers,
+                    progress=not args.quiet)
+    for law, s in doc["laws"].items():
+        for c, r in s["controllers"].items():
+            print(f"[{law}] {c}: {'holds p' if r['holds_p'] else 'DOES NOT HOLD p'}; joint worst step "
+                  f"{r['joint_state']['p_hat']:.3f}; cost {r['cost']['mean']:.2f}; "
+                  f"step {r['step_time_ms']['median']:.1f} ms median; fallback {100 * r['fallback_steps']:.2f} %")
+    print(f"wrote {args.out}/peer.md, {args.out}/peer.png and {args.json or Path(args.out) / 'peer.json'}")
+    return 0
