@@ -1,7 +1,8 @@
 """Generic plant and controller factories shipped with the engine (see :mod:`smpc.montecarlo.registry`).
 
 Plant ``lti``
-    ``A``, ``B`` (required), ``C`` (default identity), ``F`` (default ``B``): matrices of a
+    ``A``, ``B`` (required), ``C`` (default identity), ``F`` (default identity: ``w`` enters every
+    state, ``x+ = A x + B u + w``; give ``F = B`` for noise at the inputs, as the arm has it): matrices of a
     *discrete* model at the study's ``Ts``; ``continuous = true`` reads them as a continuous
     model and discretises it exactly (ZOH, ``w`` held over the sample).
 Controller ``lqr``
@@ -79,7 +80,7 @@ def lti_plant(params: dict[str, Any], study: Study) -> PlantModel:
     if B.ndim == 1:
         B = B.reshape(n, -1)
     C = np.array(params["C"], dtype=float) if "C" in params else np.eye(n)
-    F = np.array(params["F"], dtype=float) if "F" in params else B.copy()
+    F = np.array(params["F"], dtype=float) if "F" in params else np.eye(n)
     if F.ndim == 1:
         F = F.reshape(n, -1)
     try:
