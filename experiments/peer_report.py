@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from experiments.peer_study import PeerConfig, load_runs, run_study
 from plants.ampyc_linear import segway_constraints, segway_weights
 from smpc.constraints import ChanceConstraint
+from smpc.errors import ValidationError
 from smpc.montecarlo.stats import bootstrap_mean, clopper_pearson
 
 __all__ = ["violation_counts", "summarise_law", "make_peer", "format_markdown"]
@@ -72,10 +73,12 @@ def _worst(counts: NDArray, n: int, p: float, conf: float) -> dict[str, Any]:
     return {"step": t + 1, "k": k, "n": n, "p_hat": k / n, "ci_low": lo, "ci_high": hi, "above_design": bool(lo > p)}
 
 
-def summarise_law(config: PeerConfig, out: Path, law: str) -> dict[str, Any]:
+def summarise_law(config: PeerConfig, out: Path, law: str, *, partial: bool = False) -> dict[str, Any]:
     """Per controller: violations (worst step and per step), cost, step times, relaxations and fallbacks."""
-    runs = list(load_runs(config, out, law))
+    runs = list(load_runs(config, out, law, partial=partial))
     n = len(runs)
+    if n == 0:
+        raise ValidationError("runs", f"no stored run of law {law!r} in {out}")
     cons = segway_constraints(config.plant, config.probability)
     Q, R = segway_weights(config.plant)
     p, conf = config.probability, config.confidence
@@ -104,6 +107,9 @@ def summarise_law(config: PeerConfig, out: Path, law: str) -> dict[str, Any]:
             "position_max_deg": {"median": float(np.rad2deg(np.median(x[:, :, 0].max(axis=1)))),
                                  "p99": float(np.rad2deg(np.percentile(x[:, :, 0].max(axis=1), 99)))},
         }
+    base = "ampyc_prs_ri" if "ampyc_prs_ri" in res else next(iter(res))
+    for c, r in res.items():  # interleaved in one process (every run steps every controller): ratios are fair
+        r["step_time_ratio"] = {"baseline": base, "median": r["step_time_ms"]["median"] / res[base]["step_time_ms"]["median"]}
     return {"runs": n, "controllers": res}
 
 
@@ -120,16 +126,17 @@ def format_markdown(doc: dict[str, Any]) -> str:
              f"[{cfg['confidence']:.0%} Clopper-Pearson]; **>p**: the interval lies above p.", ""]
     for law, s in doc["laws"].items():
         names = list(next(iter(s["controllers"].values()))["violation"])
-        lines += [f"### noise: {law} ({s['runs']} runs)", "",
+        lines += [f"### noise: {law} ({s['runs']} of {cfg['runs']} runs)", "",
                   "| controller | " + " | ".join(names) + " | joint (states) | holds p | cost mean [CI] "
-                  "| step ms median / p99 | relaxed steps | fallback steps |",
-                  "|---" * (len(names) + 7) + "|"]
+                  "| step ms median / p99 | median step time ratio | relaxed steps | fallback steps |",
+                  "|---" * (len(names) + 8) + "|"]
         for c, r in s["controllers"].items():
             cost = r["cost"]
             cells = [_ci(r["violation"][nm]) for nm in names]
             lines.append(f"| {_LABELS.get(c, c)} | " + " | ".join(cells) + f" | {_ci(r['joint_state'])} | "
                          f"{'yes' if r['holds_p'] else '**no**'} | {cost['mean']:.2f} [{cost['ci_low']:.2f}, "
                          f"{cost['ci_high']:.2f}] | {r['step_time_ms']['median']:.1f} / {r['step_time_ms']['p99']:.1f} | "
+                         f"{r['step_time_ratio']['median']:.3g} x {r['step_time_ratio']['baseline']} | "
                          f"{100 * r['relaxed_steps']:.1f} % | {100 * r['fallback_steps']:.2f} % |")
         lines.append("")
     return "\n".join(lines)
@@ -146,16 +153,22 @@ def _figure(doc: dict[str, Any], path: Path) -> None:
     for ax, law in zip(axes[0], laws):
         s = doc["laws"][law]
         n = s["runs"]
-        for c, r in s["controllers"].items():
-            k = np.asarray(r["per_step_joint"])
-            steps = np.arange(1, k.size + 1)
+        ctrls = list(s["controllers"].items())
+        k_all = np.array([r["per_step_joint"] for _, r in ctrls])
+        active = np.flatnonzero(k_all.any(axis=0))
+        last = int(active[-1]) + 1 if active.size else 1
+        shown = min(k_all.shape[1], max(last + 3, 8))
+        steps = np.arange(1, shown + 1)
+        for i, (c, r) in enumerate(ctrls):  # each controller's estimate and 95 % interval, side by side per step
+            k = k_all[i, :shown]
             ci = np.array([clopper_pearson(int(v), n, conf) for v in k])
-            line, = ax.step(steps, k / n, where="mid", label=_LABELS.get(c, c))
-            ax.fill_between(steps, ci[:, 0], ci[:, 1], step="mid", alpha=0.15, color=line.get_color())
+            dx = (i - (len(ctrls) - 1) / 2) * 0.14
+            ax.errorbar(steps + dx, k / n, yerr=[k / n - ci[:, 0], ci[:, 1] - k / n], fmt="o", ms=3, lw=1,
+                        capsize=1.5, label=_LABELS.get(c, c))
         ax.axhline(p, color="k", ls="--", lw=1, label=f"design p = {p}")
         ax.set_title(f"{law} noise ({n} runs)")
         ax.set_xlabel("step k")
-    axes[0][0].set_ylabel("P(some state constraint violated at x(k))")
+    axes[0][0].set_ylabel("P(some state constraint violated at x(k))\n(estimate, 95 % Clopper-Pearson)")
     axes[0][0].legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -178,15 +191,26 @@ def _versions() -> dict[str, str]:
 
 
 def make_peer(config: PeerConfig, out: Path, json_path: Path | None = None, *, workers: int = 1,
-              progress: bool = True) -> dict[str, Any]:
-    """Run (resuming) and summarise the study; writes ``peer.md``, ``peer.json`` and ``peer.png`` in ``out``."""
+              progress: bool = True, simulate: bool = True) -> dict[str, Any]:
+    """Run (resuming) and summarise the study; writes ``peer.md``, ``peer.json`` and ``peer.png`` in ``out``.
+
+    ``simulate=False`` summarises the runs stored so far (each law's count is in its table heading
+    and in ``laws.<law>.runs`` of the JSON, against ``config.runs``).
+    """
     out = Path(out)
-    simulated = run_study(config, out, workers=workers, progress=progress)
+    simulated = run_study(config, out, workers=workers, progress=progress) if simulate else 0
     doc: dict[str, Any] = {"config": config.to_dict(), "versions": _versions(),
                            "seeds": {"root": config.seed, "run_seed": "SeedSequence(root, spawn_key=(law index, run))",
                                      "law_index": {law: i for i, law in enumerate(("gaussian", "uniform", "two_point"))}},
                            "simulated_now": simulated,
-                           "laws": {law: summarise_law(config, out, law) for law in config.laws}}
+                           "laws": {}, "laws_without_runs": []}
+    for law in config.laws:
+        try:
+            doc["laws"][law] = summarise_law(config, out, law, partial=not simulate)
+        except ValidationError:
+            if simulate:
+                raise
+            doc["laws_without_runs"].append(law)
     doc["figure"] = str(out / "peer.png")
     _figure(doc, out / "peer.png")
     (out / "peer.md").write_text(format_markdown(doc) + "\n")
@@ -222,6 +246,7 @@ def register(study_sub: Any) -> None:
     p.add_argument("--json", default=None, metavar="FILE", help="JSON summary (default: DIR/peer.json)")
     p.add_argument("--workers", type=int, default=1, metavar="W", help="processes (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-run", action="store_true", help="summarise the runs stored so far, simulate nothing")
     p.set_defaults(func=_cmd_study_peer)
 
 
@@ -229,7 +254,7 @@ def _cmd_study_peer(args: Any) -> int:
     config = PeerConfig(runs=args.runs, seed=args.seed, laws=tuple(s for s in args.laws.split(",") if s),
                         controllers=tuple(s for s in args.controllers.split(",") if s))
     doc = make_peer(config, Path(args.out), Path(args.json) if args.json else None, workers=args.workers,
-                    progress=not args.quiet)
+                    progress=not args.quiet, simulate=not args.no_run)
     for law, s in doc["laws"].items():
         for c, r in s["controllers"].items():
             print(f"[{law}] {c}: {'holds p' if r['holds_p'] else 'DOES NOT HOLD p'}; joint worst step "

@@ -225,11 +225,17 @@ def run_study(config: PeerConfig, out: Path, *, workers: int = 1, progress: bool
     return len(tasks)
 
 
-def load_runs(config: PeerConfig, out: Path, law: str) -> Iterator[dict[str, NDArray]]:
-    """The stored runs of ``law`` in run order (every one must be complete)."""
+def load_runs(config: PeerConfig, out: Path, law: str, *, partial: bool = False) -> Iterator[dict[str, NDArray]]:
+    """The stored runs of ``law`` in run order.
+
+    ``partial=False``: every run of ``config.runs`` must be there; ``True``: the complete ones only
+    (an interrupted study summarised as far as it got; the count is reported, not hidden).
+    """
     for r in range(config.runs):
         path = _run_path(out, law, r)
         if not _is_complete(path, config):
+            if partial:
+                continue
             raise ValidationError("runs", f"run {r} of law {law!r} is missing in {path.parent}; run the study first")
         with np.load(path) as z:
             yield {k: z[k] for k in z.files}
