@@ -18,7 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.peer_study import PeerConfig, load_runs, run_study
+from experiments.peer_study import SCENARIOS, PeerConfig, load_runs, run_study
 from plants.ampyc_linear import segway_constraints, segway_weights
 from smpc.constraints import ChanceConstraint
 from smpc.errors import ValidationError
@@ -122,7 +122,9 @@ def format_markdown(doc: dict[str, Any]) -> str:
     cfg = doc["config"]
     lines = [f"Design: P(violation) <= p = {cfg['probability']} per constraint and step (ampyc: P(x(k) in X) >= "
              f"{1 - cfg['probability']:.2f} jointly); {cfg['runs']} runs per law, {cfg['plant']['steps']} steps, "
-             f"N = {cfg['plant']['horizon']}, seed {cfg['seed']}. Cells: worst-step violation probability "
+             f"N = {cfg['plant']['horizon']}, x0 = {tuple(cfg['plant']['x0_deg'])} deg, deg/s, bounds |x1| <= "
+             f"{cfg['plant']['position_bound_deg']} deg, |x2| <= {cfg['plant']['velocity_bound_deg']} deg/s, "
+             f"|u| <= {cfg['plant']['input_bound']}, two-point q = {cfg['two_point_q']}, seed {cfg['seed']}. Cells: worst-step violation probability "
              f"[{cfg['confidence']:.0%} Clopper-Pearson]; **>p**: the interval lies above p.", ""]
     for law, s in doc["laws"].items():
         names = list(next(iter(s["controllers"].values()))["violation"])
@@ -242,6 +244,10 @@ def register(study_sub: Any) -> None:
     p.add_argument("--laws", default=",".join(PeerConfig().laws), metavar="L,..", help="noise laws (default: %(default)s)")
     p.add_argument("--controllers", default=",".join(PeerConfig().controllers), metavar="C,..",
                    help="controller kinds (default: %(default)s)")
+    p.add_argument("--scenario", default="notebook", choices=sorted(SCENARIOS),
+                   help="plant: ampyc's notebook, or its variant with a binding velocity bound (default: %(default)s)")
+    p.add_argument("--two-point-q", type=float, default=0.1, metavar="Q",
+                   help="probability of the two-point law's kick sqrt((1-q)/q) sigma (default: %(default)s)")
     p.add_argument("--out", default="outputs/peer", metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--json", default=None, metavar="FILE", help="JSON summary (default: DIR/peer.json)")
     p.add_argument("--workers", type=int, default=1, metavar="W", help="processes (default: %(default)s)")
@@ -252,7 +258,8 @@ def register(study_sub: Any) -> None:
 
 def _cmd_study_peer(args: Any) -> int:
     config = PeerConfig(runs=args.runs, seed=args.seed, laws=tuple(s for s in args.laws.split(",") if s),
-                        controllers=tuple(s for s in args.controllers.split(",") if s))
+                        controllers=tuple(s for s in args.controllers.split(",") if s),
+                        two_point_q=args.two_point_q, plant=SCENARIOS[args.scenario])
     doc = make_peer(config, Path(args.out), Path(args.json) if args.json else None, workers=args.workers,
                     progress=not args.quiet, simulate=not args.no_run)
     for law, s in doc["laws"].items():

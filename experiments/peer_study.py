@@ -22,6 +22,7 @@ stopped. The summary (:mod:`experiments.peer_report`) is computed from the store
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import tempfile
@@ -38,9 +39,17 @@ from plants.ampyc_linear import NOTEBOOK, SegwayParameters, segway_system
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
 
-__all__ = ["LAWS", "PeerConfig", "standard_noise", "run_noise", "simulate_run", "run_study", "load_runs"]
+__all__ = ["LAWS", "SCENARIOS", "PeerConfig", "standard_noise", "run_noise", "simulate_run", "run_study", "load_runs"]
 
 LAWS = ("gaussian", "uniform", "two_point")
+
+#: named plants: the notebook's problem, and a variant whose velocity bound (20 deg/s instead of 45) binds one
+#: step ahead from x0 = (-27 deg, 14 deg/s) (without noise the QP's mean sits on the one-step back-off at
+#: x(2..4)): there a back-off meets a single disturbance and the law's tail decides (15 steps: it binds early)
+SCENARIOS = {
+    "notebook": NOTEBOOK,
+    "velocity_bound": dataclasses.replace(NOTEBOOK, velocity_bound_deg=20.0, x0_deg=(-27.0, 14.0), steps=15),
+}
 
 
 @dataclass(frozen=True)

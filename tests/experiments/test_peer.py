@@ -137,3 +137,15 @@ def test_bad_configuration_names_the_field():
         build_controllers(("mystery",), NOTEBOOK, 0.1, 40)
     with pytest.raises(ValidationError, match="^probability"):
         PeerConfig(probability=1.0)
+
+
+def test_velocity_scenario_binds_one_step_ahead():
+    from experiments.peer_study import SCENARIOS
+
+    plant = SCENARIOS["velocity_bound"]
+    ctrl = build_controllers(("smpc_qp",), plant, 0.1, plant.steps)["smpc_qp"]
+    out = simulate_run({"smpc_qp": ctrl}, plant, np.zeros((plant.steps, 2)))
+    # Cantelli one step ahead: X(1) = W, back-off sqrt(5e-4) sqrt(0.9/0.1) = 3 sigma = 3.843 deg/s below 20 deg/s;
+    # without noise the QP's velocity sits on it at x(2..4) (measured; x(5) = 16.12 is below it)
+    v = np.rad2deg(out["smpc_qp_x"][2:5, 1])
+    assert np.allclose(v, 20.0 - 3 * np.rad2deg(math.sqrt(5e-4)), rtol=0, atol=1e-6)
