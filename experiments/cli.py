@@ -123,6 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "(experiments.chapter6_options) and writes the evidence JSON the flagship's default rests on.")
     _realisation_args(opts, 100, "outputs/chapter6_options", "evidence JSON (default: DIR/evidence.json)")
     opts.set_defaults(func=_cmd_study_chapter6_options)
+    from experiments.peer_report import register as register_peer
+
+    register_peer(study_sub)
 
     from experiments.gap_cli import register as register_gap
     from experiments.mc_cli import register as register_mc

@@ -28,6 +28,9 @@ case "${1:-}" in
   test)
     ensure_venv
     "$VENV/bin/python" -m pip install --quiet -e '.[test,control,qp,mc,docs]'
+    # the peer study's tests run ampyc 0.0.3 itself: its two imports, without the jupyter / PyQt6 it declares
+    "$VENV/bin/python" -m pip install --quiet 'casadi>=3.6,<3.9' 'polytope>=0.2.5,<0.3'
+    "$VENV/bin/python" -m pip install --quiet --no-deps 'ampyc==0.0.3'
     shift
     exec "$VENV/bin/python" -m pytest "$@"
     ;;
