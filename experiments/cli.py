@@ -115,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     ch6 = study_sub.add_parser(
         "chapter6", help="stochastic vs nominal MPC on the arm (Figures 6.1-6.5, exit codes, thesis findings)",
         description="The example of thesis 6.6 over several noise realisations; resumable (finished runs are kept).")
-    _realisation_args(ch6, 2, "outputs/chapter6", "JSON summary (default: DIR/chapter6.json)")
+    _realisation_args(ch6, 20, "outputs/chapter6", "JSON summary (default: DIR/chapter6.json)")
     ch6.set_defaults(func=_cmd_study_chapter6)
     opts = study_sub.add_parser(
         "chapter6-options", help="exit-code histograms of the terminal / first-stage options of chapter 6",

@@ -22,7 +22,7 @@ case "${1:-}" in
     "$VENV/bin/python" -m pip install --quiet -e .
     shift
     # The main job: the flagship study (stochastic vs nominal MPC on the arm, thesis 6.6), with its
-    # embedded default of 2 noise realisations (a few minutes on 2 cores); outputs in outputs/chapter6.
+    # embedded default of 20 noise realisations (a few minutes on 2 cores); outputs in outputs/chapter6.
     exec "$VENV/bin/smpc" study chapter6 "$@"
     ;;
   test)
