@@ -107,11 +107,13 @@ class SMPCConfig:
         Retries of a level whose solver failed (:data:`smpc.sdp.fallback.FALLBACKS`).
     time_limit_s : float, optional
         Wall-time limit of one SDP solve [s] (``None``: the solver's own iteration cap only).
-    precheck : bool
+    precheck : bool or "auto"
         Try the relaxation certificate of :mod:`smpc.sdp.certify` before each SDP: a level it proves
-        infeasible is not solved (same exit codes; on the chapter 6 closed loop with the facet
-        terminal form, 147 instead of 214 ms per step, identical histogram; see
-        :class:`smpc.FallbackP4`).
+        infeasible is not solved (same exit codes). ``"auto"`` (default): on for the interior-point
+        solvers (on the chapter 6 closed loop with Clarabel and the facet terminal form, 147 instead
+        of 214 ms per step, identical histogram), off for ``solver="structured"``, which certifies
+        infeasibility itself (a checked Farkas direction) at a fraction of the LP's cost (the
+        precheck took 65 % of that solver's step time; see :class:`smpc.FallbackP4`).
     """
 
     N: int = 20
@@ -131,7 +133,7 @@ class SMPCConfig:
     first_stage: str = "exact"
     fallback_chain: tuple[str, ...] = DEFAULT_CHAIN
     time_limit_s: float | None = None
-    precheck: bool = True
+    precheck: bool | str = "auto"
 
     def __post_init__(self) -> None:
         positive_int("N", self.N, minimum=2)
@@ -144,6 +146,8 @@ class SMPCConfig:
         bad = [c for c in self.fallback_chain if c not in FALLBACKS]
         if isinstance(self.fallback_chain, str) or bad:
             raise ValidationError("fallback_chain", f"expected a tuple of entries of {FALLBACKS}, got {self.fallback_chain!r}")
+        if self.precheck not in (True, False, "auto"):
+            raise ValidationError("precheck", f"expected True, False or 'auto', got {self.precheck!r}")
         if self.time_limit_s is not None:
             real_scalar("time_limit_s", self.time_limit_s, positive=True)
         real_scalar("eps", self.eps, positive=True, high=1.0)
@@ -234,7 +238,8 @@ class StochasticMPC:
                       first_stage=config.first_stage)
         primary = P4Problem(data, solver=config.solver, solver_options=config.solver_options,
                             time_limit_s=config.time_limit_s)
-        return FallbackP4(primary, config.fallback_chain, precheck=config.precheck)
+        precheck = config.solver.lower() != "structured" if config.precheck == "auto" else bool(config.precheck)
+        return FallbackP4(primary, config.fallback_chain, precheck=precheck)
 
     def terminal_never_feasible(self) -> bool:
         """True when the terminal chance constraint (6.4), in the form in force, can hold from no state.

@@ -134,7 +134,7 @@ def test_levels_left_unknown_are_counted_and_the_controller_applies_the_saturate
     fake_clarabel.mode = "panic"
     sysd = LTISystem(A, B, np.eye(2), F=B, Ts=0.1)
     cons = ChanceConstraint.box(0, -2.0, 2.0, 0.8, size=2) + ChanceConstraint.box(0, -1.0, 1.0, 0.8, size=1, on="input")
-    c = StochasticMPC(sysd, [[0.01]], Q, R, cons, SMPCConfig(N=6, terminal="none", fallback_chain=("certificate",)))
+    c = StochasticMPC(sysd, [[0.01]], Q, R, cons, SMPCConfig(N=6, terminal="none", solver="CLARABEL", fallback_chain=("certificate",)))
     x = np.array([1.5, -0.3])
     r = c.step(x)
     assert r.exit_code == int(ExitCode.FAILED) == 7

@@ -63,6 +63,20 @@ def test_reference_must_be_the_origin(smpc: StochasticMPC) -> None:
         smpc.step(np.zeros(4), np.ones(4))
     with pytest.raises(ValidationError, match="^mu"):
         SMPCConfig(mu=1.0)
+    with pytest.raises(ValidationError, match="^precheck"):
+        SMPCConfig(precheck="always")
+
+
+@pytest.mark.parametrize(("solver", "precheck", "expected"), [("structured", "auto", False), ("CLARABEL", "auto", True),
+                                                              ("structured", True, True), ("CLARABEL", False, False)])
+def test_precheck_auto_is_off_for_the_solver_that_certifies_itself(arm1, solver: str, precheck: object,  # noqa: ANN001
+                                                                   expected: bool) -> None:
+    """``precheck="auto"``: the LP certificate runs before interior-point solves only; the structured
+    solver proves infeasibility with its own checked Farkas direction (bench_precheck.py: the LP cost
+    1.2-2x the step's CPU time for identical exit codes and inputs). An explicit bool is obeyed."""
+    c = StochasticMPC(arm1.discrete(0.02), [[4e-4]], np.diag([50.0, 1, 1, 1]), [[100.0]], chapter6_constraints(),
+                      SMPCConfig(solver=solver, precheck=precheck))
+    assert c.problem.precheck is expected
 
 
 @pytest.fixture(scope="module")
