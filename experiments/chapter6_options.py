@@ -52,12 +52,17 @@ def exit_histograms(runs: list[dict[str, np.ndarray]]) -> dict[str, Any]:
     k6 = counts["6"]
     u0 = np.concatenate([r["smpc_u"][:1] for r in done]) if done else np.zeros(0)
     over = [max(0.0, math.degrees(float(np.max(r["smpc_x"][:, 0])))) for r in done]
+    over_nom = [max(0.0, math.degrees(float(np.max(r["nominal_x"][:, 0])))) for r in done if "nominal_x" in r]
+    less = sum(a < b for a, b in zip(over, over_nom))
     chi2 = np.concatenate([np.abs(r["smpc_x"][1:, 1]) for r in done]) if done else np.zeros(0)
     return {"runs": len(done), "runs_failed": len(runs) - len(done), "steps": n, "counts": counts,
             "code0_share_ci95": list(_ci(k0, n)), "code6_share_ci95": list(_ci(k6, n)),
             "faithful": bool(k0 > 0 and n - k0 > 0 and k6 == 0),
             "mean_first_input": float(np.mean(u0)) if u0.size else math.nan,
             "mean_overshoot_deg": float(np.mean(over)) if over else math.nan,
+            "nominal_mean_overshoot_deg": float(np.mean(over_nom)) if over_nom else math.nan,
+            "runs_overshoot_less_than_nominal": int(less),
+            "overshoot_less_share_ci95": list(_ci(less, len(over_nom))) if over_nom else [math.nan, math.nan],
             "chi2_violation_fraction": float(np.mean(chi2 > CHI2_MAX)) if chi2.size else math.nan,
             "mean_solve_ms": float(1e3 * np.mean(np.concatenate([r["smpc_solve_s"] for r in done]))) if done else math.nan}
 
@@ -79,15 +84,17 @@ def evidence_markdown(doc: dict[str, Any]) -> list[str]:
     keys = [str(k) for k in range(7)] + ["failed"]
     lines = [f"### Terminal and first-stage options: SMPC exit codes over {doc['runs']} realisations (seed {doc['seed']})", "",
              "| variant | terminal | first stage | " + " | ".join(keys)
-             + " | code 0 share (95 % CI) | faithful | mean overshoot [deg] | steps abs chi2 > bound | mean step [ms] |",
-             "|---|---|---|" + "---|" * len(keys) + "---|---|---|---|---|"]
+             + " | code 0 share (95 % CI) | faithful | mean overshoot [deg] (nominal) | runs overshooting less than nominal"
+             " | steps abs chi2 > bound | mean step [ms] |",
+             "|---|---|---|" + "---|" * len(keys) + "---|---|---|---|---|---|"]
     for name, v in doc["variants"].items():
         c = v["config"]
         lo, hi = v["code0_share_ci95"]
         term = c["terminal_form"] + (" (kept)" if c.get("terminal_fallback") == "none" else "")
         lines.append(f"| {name} | {term} | {c['first_stage']} | " + " | ".join(str(v["counts"][k]) for k in keys)
                      + f" | {v['counts']['0'] / max(1, v['steps']):.1%} ({lo:.1%}-{hi:.1%}) | {'yes' if v['faithful'] else 'no'} | "
-                     f"{v.get('mean_overshoot_deg', math.nan):.2f} | {v.get('chi2_violation_fraction', math.nan):.3f} | "
+                     f"{v.get('mean_overshoot_deg', math.nan):.2f} ({v.get('nominal_mean_overshoot_deg', math.nan):.2f}) | "
+                     f"{v.get('runs_overshoot_less_than_nominal', '-')} of {v['runs']} | {v.get('chi2_violation_fraction', math.nan):.3f} | "
                      f"{v.get('mean_solve_ms', math.nan):.0f} |")
     lines += ["", "Faithful to the thesis (Figure 6.5): codes 0 and >= 1 both occur, code 6 never. The flagship uses the "
               "thesis's own forms where they are faithful (`facet` per (6.15), `linearised` first stage).", ""]
