@@ -98,7 +98,26 @@ def evidence_markdown(doc: dict[str, Any]) -> list[str]:
                      f"{v.get('mean_solve_ms', math.nan):.0f} |")
     lines += ["", "Faithful to the thesis (Figure 6.5): codes 0 and >= 1 both occur, code 6 never. The flagship uses the "
               "thesis's own forms where they are faithful (`facet` per (6.15), `linearised` first stage).", ""]
-    return lines
+    return lines + _first_stage_lines(doc)
+
+
+def _first_stage_lines(doc: dict[str, Any]) -> list[str]:
+    """What the first-stage form does to the figures: the two facet variants side by side."""
+    v = doc["variants"]
+    if not {"facet_linearised", "facet_exact"} <= set(v) or "runs_overshoot_less_than_nominal" not in v["facet_linearised"]:
+        return []
+    lin, ex = v["facet_linearised"], v["facet_exact"]
+
+    def said(h: dict[str, Any]) -> str:
+        return (f"code 0 at {h['counts']['0'] / max(1, h['steps']):.1%} of the steps, mean overshoot "
+                f"{h['mean_overshoot_deg']:.2f} deg (nominal {h['nominal_mean_overshoot_deg']:.2f}), less than the nominal "
+                f"MPC's in {h['runs_overshoot_less_than_nominal']} of {h['runs']} runs, mean u(0) {h['mean_first_input']:.4f} N m")
+
+    return ["What the first-stage form does to the figures: with `linearised` ((6.15) also where the covariance is data) "
+            f"{said(lin)}; with `exact` ((6.14) there) {said(ex)}. At i = 1 the covariance is F W F', far from the "
+            "tangent point of (6.15), so the linearised back-off of the deflection-rate bound is much larger than the "
+            "exact one; that bound is active nearly always during the manoeuvre, and it limits how hard the SMPC may "
+            "brake (Figure 6.1) and the input it applies (Figures 6.2, 6.3).", ""]
 
 
 def cmd(args: argparse.Namespace) -> int:
