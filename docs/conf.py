@@ -49,7 +49,7 @@ numpydoc_class_members_toctree = False
 numpydoc_xref_param_type = False
 intersphinx_mapping: dict[str, tuple[str, None]] = {}   # offline builds: no inventories fetched
 
-smpc_cli_parser = "experiments.cli:build_parser"        # the CLI reference is generated from this parser
+smpc_cli_parser = "smpc_cli:build_parser"        # the CLI reference is generated from this parser
 
 sphinx_gallery_conf = {
     "examples_dirs": str(ROOT / "examples"),

@@ -1,6 +1,6 @@
 """The ``smpc gap`` command group: ``gap diagnose`` and ``gap benchmark``.
 
-Wire it into :mod:`experiments.cli` with ``register(sub)`` on the top-level
+Wire it into :mod:`smpc_cli` with ``register(sub)`` on the top-level
 subparsers object. Each command returns an int exit code (0: done; user-input
 errors are raised as :class:`smpc.errors.ValidationError` for the CLI's
 one-line handler, exit 2).

@@ -1,4 +1,4 @@
-"""``smpc rt ...``: deployment commands (C bundle, rig server). Wired into experiments/cli.py by ``register``.
+"""``smpc rt ...``: deployment commands (C bundle, rig server). Wired into smpc_cli by ``register``.
 
 ::
 

@@ -106,6 +106,6 @@ class SmpcCliDirective(SphinxDirective):
 
 
 def setup(app: Sphinx) -> dict[str, Any]:
-    app.add_config_value("smpc_cli_parser", "experiments.cli:build_parser", "env")
+    app.add_config_value("smpc_cli_parser", "smpc_cli:build_parser", "env")
     app.add_directive("smpc-cli", SmpcCliDirective)
     return {"parallel_read_safe": True, "version": "1"}

@@ -66,7 +66,7 @@ def test_cli_page_lists_every_command_of_the_parser(html: Path) -> None:
         from cli_reference import leaf_commands, load_parser
     finally:
         sys.path.remove(str(DOCS / "_ext"))
-    from experiments.cli import build_parser
+    from smpc_cli import build_parser
 
     text = (html / "reference" / "cli.html").read_text(encoding="utf-8")
     leaves = list(leaf_commands(build_parser()))
@@ -79,7 +79,7 @@ def test_cli_page_lists_every_command_of_the_parser(html: Path) -> None:
             for opt in action.option_strings:
                 if opt.startswith("--"):
                     assert opt in text, (path, opt)
-    assert load_parser("experiments.cli:build_parser").prog == build_parser().prog
+    assert load_parser("smpc_cli:build_parser").prog == build_parser().prog
 
 
 @needs_docs

@@ -38,7 +38,7 @@ def test_mc_summary_keys_are_the_documented_ones(tmp_path: Path) -> None:
 
 def test_arm_info_keys_are_the_documented_ones(capsys: pytest.CaptureFixture[str]) -> None:
     # reason: `smpc arm info --json` is cheap; its top-level and per-mode keys must be the documented ones
-    from experiments.cli import build_parser
+    from smpc_cli import build_parser
 
     args = build_parser().parse_args(["arm", "info", "--json"])
     assert args.func(args) == 0

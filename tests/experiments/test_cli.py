@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from experiments.cli import main
+from smpc_cli import main
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "experiments.cli", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "smpc_cli", *args], capture_output=True, text=True)
 
 
 def test_help_lists_subcommands() -> None:
@@ -52,3 +52,19 @@ def test_arm_info_bad_file_names_the_field(tmp_path: Path) -> None:
     assert "Mp: must be >= 0" in r.stderr and "Traceback" not in r.stderr
     r = run("arm", "info", "--params", "no_such_set")
     assert r.returncode == 2 and "unknown parameter set" in r.stderr
+
+
+def test_experiments_imports_neither_paper_figs_nor_the_cli_package() -> None:
+    # reason: paper_figs draws the studies of experiments, so an import the other way (even a lazy one inside a
+    # function) is a cycle; the parser composing both lives in smpc_cli, above them (issue 18, "the house")
+    import ast
+
+    root = Path(__file__).resolve().parents[2] / "experiments"
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{path.name}:{node.lineno} {n}" for n in names
+                          if n.split(".")[0] in {"paper_figs", "smpc_cli"}]
+    assert len(list(root.rglob("*.py"))) >= 20 and offenders == []

@@ -112,7 +112,7 @@ def test_plans_that_must_coincide_without_noise():
 
 def test_study_resumes_and_writes_its_outputs(tmp_path):
     pytest.importorskip("ampyc")
-    from experiments.cli import main
+    from smpc_cli import main
 
     args = ["study", "peer", "--runs", "2", "--laws", "gaussian,two_point", "--controllers", "smpc_qp,ampyc_prs_ri",
             "--out", str(tmp_path), "--quiet"]
