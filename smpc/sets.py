@@ -667,6 +667,97 @@ def _k_bound(Az: NDArray, Hz: NDArray, hz: NDArray, box_z: NDArray) -> tuple[int
     return best
 
 
+def _mpi_scaling(scaling: ArrayLike | str | None, X: Polytope, n: int) -> NDArray[np.float64]:
+    """The diagonal ``D`` of ``x = D z`` chosen by ``scaling`` ("auto": the bounding box of ``X``; None: ones)."""
+    if isinstance(scaling, str):
+        if scaling != "auto":
+            raise ValidationError("scaling", f"expected 'auto', None or a vector of {n} positive entries, got {scaling!r}")
+        return _state_scaling(X)
+    if scaling is None:
+        return np.ones(n)
+    D = _vector("scaling", scaling, size=n, allow_inf=False)
+    if np.any(D <= 0):
+        raise ValidationError("scaling", "entries must be > 0")
+    return D
+
+
+def _block_margins(Hk: NDArray, G: NDArray, g: NDArray, bx: NDArray, tol: float) -> tuple[NDArray, list[int], int]:
+    """Redundancy of the block ``Hk z <= bx`` (rows ``H A^{k+1}``) over the working set ``G z <= g``.
+
+    Returns the margins ``b_i - max_{O_k} H_i A^{k+1} z`` in the units of the normalised rows of ``X``
+    (``-inf`` when unbounded), the rows that are not redundant, and the number of LPs solved.
+    """
+    r = Hk.shape[0]
+    norms = np.linalg.norm(Hk, axis=1)
+    margins = np.full(r, np.inf)
+    new_rows: list[int] = []
+    n_lps = 0
+    for i in range(r):
+        if norms[i] <= _ZERO_ROW:
+            # the row vanished numerically (A^{k+1} H_i' = 0): 0 <= b_i holds iff b_i >= 0
+            if bx[i] < -_slack_tol(bx[i], tol):
+                margins[i] = bx[i]
+                new_rows.append(i)
+            continue
+        c = Hk[i] / norms[i]
+        bi = bx[i] / norms[i]
+        out = _lp_max(c, G, g)
+        n_lps += 1
+        if out.status == "infeasible":  # pragma: no cover - O_k is checked non-empty below
+            raise LPError("maximal_positively_invariant_set: the working set became infeasible")
+        m_i = bi - out.value  # -inf when unbounded
+        margins[i] = m_i * norms[i]  # back to the units of row i of X (normalised)
+        if not m_i >= -_slack_tol(bi, tol):
+            new_rows.append(i)
+    return margins, new_rows, n_lps
+
+
+def _mpi_blocks(Az: NDArray, Hx: NDArray, bx: NDArray, *, max_iter: int, tol: float,
+                prune: bool) -> tuple[list[NDArray], list[NDArray], int, bool, NDArray, int]:
+    """The iteration ``O_{k+1} = O_k ∩ {H A^{k+1} z <= b}`` in scaled coordinates, until a block is redundant.
+
+    Returns the working set's row blocks ``(W_H, W_h)``, ``k``, whether it converged, the last block's
+    margins and the number of LPs solved.
+    """
+    r = Hx.shape[0]
+    # working set O_k (pruned rows), and the un-normalised current block H A^k
+    if prune and r:
+        Pz = Polytope(Hx, bx).remove_redundant(tol)
+        W_H, W_h = [Pz.H], [Pz.h]
+    else:
+        W_H, W_h = [Hx], [bx]
+    Hk = Hx.copy()
+    n_lps = 0
+    converged = False
+    k = 0
+    margins = np.full(r, np.inf)
+    while True:
+        Hk = Hk @ Az  # rows of block k + 1: H A^{k+1}
+        margins, new_rows, lps = _block_margins(Hk, np.vstack(W_H), np.concatenate(W_h), bx, tol)
+        n_lps += lps
+        if not new_rows:
+            converged = True
+            break
+        if k >= max_iter:
+            break
+        k += 1
+        norms = np.linalg.norm(Hk, axis=1)
+        if prune:
+            idx = np.array(new_rows)
+            W_H.append(Hk[idx] / norms[idx, None])
+            W_h.append(bx[idx] / norms[idx])
+        else:
+            nz = norms > _ZERO_ROW
+            W_H.append(Hk[nz] / norms[nz, None])
+            W_h.append(bx[nz] / norms[nz])
+        if Polytope(np.vstack(W_H), np.concatenate(W_h)).is_empty():
+            # O_k empty (the origin is not in X): O_inf is empty, and so are all later sets
+            converged = True
+            margins = np.full(r, np.inf)
+            break
+    return W_H, W_h, k, converged, margins, n_lps
+
+
 def maximal_positively_invariant_set(A: ArrayLike, X: Polytope, *, max_iter: int = 200, tol: float = 1e-9,
                                      prune: bool = True, scaling: ArrayLike | str | None = "auto",
                                      warn: bool = True) -> MPIResult:
@@ -749,23 +840,12 @@ def maximal_positively_invariant_set(A: ArrayLike, X: Polytope, *, max_iter: int
     if X.is_empty():
         raise ValidationError("X", "the constraint set is empty")
 
-    if isinstance(scaling, str):
-        if scaling != "auto":
-            raise ValidationError("scaling", f"expected 'auto', None or a vector of {n} positive entries, got {scaling!r}")
-        D = _state_scaling(X)
-    elif scaling is None:
-        D = np.ones(n)
-    else:
-        D = _vector("scaling", scaling, size=n, allow_inf=False)
-        if np.any(D <= 0):
-            raise ValidationError("scaling", "entries must be > 0")
-
+    D = _mpi_scaling(scaling, X, n)
     # scaled coordinates: x = D z;  X: H D z <= h;  z+ = D^-1 A D z
     Az = (A * D[None, :]) / D[:, None]
     Hx, bx, infeasible = _normalise_rows(X.H * D[None, :], X.h)
     if infeasible:  # pragma: no cover - caught by is_empty above
         raise ValidationError("X", "the constraint set is empty")
-    r = Hx.shape[0]
 
     box_z = np.full(n, np.inf)
     try:
@@ -774,61 +854,7 @@ def maximal_positively_invariant_set(A: ArrayLike, X: Polytope, *, max_iter: int
     except SMPCError:  # pragma: no cover
         pass
     k_bound, lam = _k_bound(Az, Hx, bx, box_z)
-
-    # working set O_k (pruned rows), and the un-normalised current block H A^k
-    if prune and r:
-        Pz = Polytope(Hx, bx).remove_redundant(tol)
-        W_H, W_h = [Pz.H], [Pz.h]
-    else:
-        W_H, W_h = [Hx], [bx]
-    Hk = Hx.copy()
-    n_lps = 0
-    converged = False
-    k = 0
-    margins = np.full(r, np.inf)
-    while True:
-        Hk = Hk @ Az  # rows of block k + 1: H A^{k+1}
-        G = np.vstack(W_H)
-        g = np.concatenate(W_h)
-        norms = np.linalg.norm(Hk, axis=1)
-        margins = np.full(r, np.inf)
-        new_rows: list[int] = []
-        for i in range(r):
-            if norms[i] <= _ZERO_ROW:
-                # the row vanished numerically (A^{k+1} H_i' = 0): 0 <= b_i holds iff b_i >= 0
-                if bx[i] < -_slack_tol(bx[i], tol):
-                    margins[i] = bx[i]
-                    new_rows.append(i)
-                continue
-            c = Hk[i] / norms[i]
-            bi = bx[i] / norms[i]
-            out = _lp_max(c, G, g)
-            n_lps += 1
-            if out.status == "infeasible":  # pragma: no cover - O_k is checked non-empty below
-                raise LPError("maximal_positively_invariant_set: the working set became infeasible")
-            m_i = bi - out.value  # -inf when unbounded
-            margins[i] = m_i * norms[i]  # back to the units of row i of X (normalised)
-            if not m_i >= -_slack_tol(bi, tol):
-                new_rows.append(i)
-        if not new_rows:
-            converged = True
-            break
-        if k >= max_iter:
-            break
-        k += 1
-        if prune:
-            idx = np.array(new_rows)
-            W_H.append(Hk[idx] / norms[idx, None])
-            W_h.append(bx[idx] / norms[idx])
-        else:
-            nz = norms > _ZERO_ROW
-            W_H.append(Hk[nz] / norms[nz, None])
-            W_h.append(bx[nz] / norms[nz])
-        if Polytope(np.vstack(W_H), np.concatenate(W_h)).is_empty():
-            # O_k empty (the origin is not in X): O_inf is empty, and so are all later sets
-            converged = True
-            margins = np.full(r, np.inf)
-            break
+    W_H, W_h, k, converged, margins, n_lps = _mpi_blocks(Az, Hx, bx, max_iter=max_iter, tol=tol, prune=prune)
 
     Oz = Polytope(np.vstack(W_H), np.concatenate(W_h)).remove_redundant(tol)
     # back to x = D z: H_z z <= h  <=>  (H_z D^-1) x <= h
