@@ -1,6 +1,6 @@
 """The LPs of :mod:`smpc.sets` through highspy directly against scipy's ``linprog(method="highs")``.
 
-Both call HiGHS; ours (``smpc.sets._lp_max``) passes the model to one reused ``highspy.Highs``
+Both call HiGHS; ours (``smpc.sets.lp._lp_max``) passes the model to one reused ``highspy.Highs``
 object, the baseline goes through scipy's wrapper (option validation, sparse conversion,
 result packing) at every call. Measured in the same run, on the chapter 6 setting (the
 offline-tightened QP SMPC of the shipped ``chapter6`` study: its terminal set, thesis (6.17),
@@ -31,7 +31,7 @@ try:
 except ImportError:  # run from a checkout without installing the package
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import smpc.sets as sets
+import smpc.sets.lp as sets  # every LP of smpc.sets goes through sets._lp_max
 from scipy.optimize import linprog
 
 
