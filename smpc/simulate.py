@@ -204,6 +204,94 @@ def _as_callable(name: str, value: ArrayLike | Callable[[float], ArrayLike] | No
     return lambda k: arr[k]
 
 
+def _loop_options(controller: Controller, duration: float, computation_delay: float, fine_steps: int,
+                  feedback: str, on_infeasible: str) -> tuple[float, float, float, int, int]:
+    """The checked options of :func:`simulate`: ``(Ts, duration, delay, fine_steps, K)``, ``K`` samples."""
+    Ts = real_scalar("controller.Ts", controller.Ts, positive=True)
+    duration = real_scalar("duration", duration, positive=True)
+    delay = real_scalar("computation_delay", computation_delay, nonnegative=True)
+    fine_steps = positive_int("fine_steps", fine_steps)
+    if feedback not in ("estimate", "true_state", "measurement"):
+        raise ValidationError("feedback", f"expected 'estimate', 'true_state' or 'measurement', got {feedback!r}")
+    if on_infeasible not in ("hold", "zero"):
+        raise ValidationError("on_infeasible", f"expected 'hold' or 'zero', got {on_infeasible!r}")
+    K = int(round(duration / Ts))
+    if K < 1:
+        raise ValidationError("duration", f"shorter than one sample (Ts={Ts})")
+    return Ts, duration, delay, fine_steps, K
+
+
+def _controller_input(plant: Plant, estimator: Estimator | None, feedback: str, y: NDArray[np.float64],
+                      u_prev: NDArray[np.float64]) -> NDArray[np.float64]:
+    """What the controller receives at a sample: the true state, the measurement ``y`` or the estimate."""
+    if feedback == "true_state":
+        return plant.state()
+    if feedback == "measurement" or estimator is None:
+        return y
+    return estimator.estimate(y, u_prev)
+
+
+def _control_step(controller: Controller, xin: ArrayLike, r: NDArray[np.float64] | None, u_prev: NDArray[np.float64],
+                  on_infeasible: str) -> tuple[StepResult, NDArray[np.float64], float]:
+    """One controller call: its result, the command sent (a non-finite one replaced per ``on_infeasible``)
+    and the wall time of the call [s]."""
+    m = u_prev.shape[0]
+    t0 = time.perf_counter()
+    res: StepResult = controller.step(np.asarray(xin, dtype=float), r)
+    dt_solve = time.perf_counter() - t0
+    u = np.asarray(res.u, dtype=float).reshape(-1)
+    if u.shape != (m,):
+        raise ValidationError("controller", f"step() returned u of shape {u.shape}, the plant has {m} input(s)")
+    if not np.all(np.isfinite(u)):
+        u = u_prev.copy() if on_infeasible == "hold" else np.zeros(m)
+    return res, u, dt_solve
+
+
+class _FineGrid:
+    """The inter-sample record: time [s], outputs, state, applied input and the plant's signals at each point."""
+
+    def __init__(self, plant: Plant, u: NDArray[np.float64]) -> None:
+        x_first = plant.state()
+        self.t: list[float] = [0.0]
+        self.y: list[NDArray[np.float64]] = [plant.outputs()]
+        self.x: list[NDArray[np.float64]] = [x_first]
+        self.u: list[NDArray[np.float64]] = [u.copy()]
+        self.signals: dict[str, list[float]] = {k: [v] for k, v in plant.signals().items()}
+
+    def record(self, t: float, plant: Plant, u: NDArray[np.float64]) -> None:
+        self.t.append(t)
+        self.y.append(plant.outputs())
+        self.x.append(plant.state())
+        self.u.append(u.copy())
+        for name, v in plant.signals().items():
+            self.signals.setdefault(name, []).append(v)
+
+
+def _advance_sample(plant: Plant, pending: list[tuple[float, NDArray[np.float64]]], u_applied: NDArray[np.float64],
+                    w: NDArray[np.float64], tk: float, Ts: float, fine_steps: int, t_now: float,
+                    fine: _FineGrid) -> tuple[NDArray[np.float64], float]:
+    """Integrate from ``tk`` to ``tk + Ts`` on the fine grid, splitting where the applied input changes.
+
+    ``pending`` holds ``(time it reaches the plant, command)`` in time order; the commands due are
+    applied (and removed) on the way. Returns the input applied at the end and the time reached.
+    """
+    for j in range(1, fine_steps + 1):
+        t_target = tk + Ts * j / fine_steps
+        while True:
+            nxt = pending[0][0] if pending else math.inf
+            if nxt <= t_now + 1e-15:
+                u_applied = pending.pop(0)[1]
+                continue
+            t_stop = min(t_target, nxt)
+            plant.advance(u_applied, w, t_stop - t_now)
+            t_now = t_stop
+            if t_stop >= t_target - 1e-15:
+                break
+        t_now = t_target
+        fine.record(t_now, plant, u_applied)
+    return u_applied, t_now
+
+
 def simulate(
     plant: Plant,
     controller: Controller,
@@ -256,17 +344,8 @@ def simulate(
         command (``hold``) or zero. A finite control is applied whatever the status (the
         controller's own fallback); the status is recorded either way.
     """
-    Ts = real_scalar("controller.Ts", controller.Ts, positive=True)
-    duration = real_scalar("duration", duration, positive=True)
-    delay = real_scalar("computation_delay", computation_delay, nonnegative=True)
-    fine_steps = positive_int("fine_steps", fine_steps)
-    if feedback not in ("estimate", "true_state", "measurement"):
-        raise ValidationError("feedback", f"expected 'estimate', 'true_state' or 'measurement', got {feedback!r}")
-    if on_infeasible not in ("hold", "zero"):
-        raise ValidationError("on_infeasible", f"expected 'hold' or 'zero', got {on_infeasible!r}")
-    K = int(round(duration / Ts))
-    if K < 1:
-        raise ValidationError("duration", f"shorter than one sample (Ts={Ts})")
+    Ts, duration, delay, fine_steps, K = _loop_options(controller, duration, computation_delay, fine_steps,
+                                                      feedback, on_infeasible)
     ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
     rng = np.random.default_rng(ss)
     plant.reset(None if x0 is None else np.asarray(x0, dtype=float), rng)
@@ -286,14 +365,8 @@ def simulate(
     solve_t = np.empty(K)
     codes = np.full(K, -1, dtype=np.int64)
 
-    x_first = plant.state()
-    t_f: list[float] = [0.0]
-    y_f: list[NDArray[np.float64]] = [plant.outputs()]
-    x_f: list[NDArray[np.float64]] = [x_first]
     u_applied = np.zeros(m)
-    u_f: list[NDArray[np.float64]] = [u_applied.copy()]
-    sig0 = plant.signals()
-    sig_f: dict[str, list[float]] = {k: [v] for k, v in sig0.items()}
+    fine = _FineGrid(plant, u_applied)
 
     pending: list[tuple[float, NDArray[np.float64]]] = []  # (time it reaches the plant, command)
     u_prev = np.zeros(m)
@@ -304,24 +377,12 @@ def simulate(
         y = plant.measure()
         y_meas[k] = y
         y_true[k] = plant.outputs()
-        if feedback == "true_state":
-            xin = plant.state()
-        elif feedback == "measurement" or estimator is None:
-            xin = y
-        else:
-            xin = estimator.estimate(y, u_prev)
+        xin = _controller_input(plant, estimator, feedback, y, u_prev)
         xh.append(np.asarray(xin, dtype=float))
         r = ref_at(k)
         if r is not None:
             refs.append(r)
-        t0 = time.perf_counter()
-        res: StepResult = controller.step(np.asarray(xin, dtype=float), r)
-        dt_solve = time.perf_counter() - t0
-        u = np.asarray(res.u, dtype=float).reshape(-1)
-        if u.shape != (m,):
-            raise ValidationError("controller", f"step() returned u of shape {u.shape}, the plant has {m} input(s)")
-        if not np.all(np.isfinite(u)):
-            u = u_prev.copy() if on_infeasible == "hold" else np.zeros(m)
+        res, u, dt_solve = _control_step(controller, xin, r, u_prev, on_infeasible)
         statuses.append(res.status)
         solve_t[k] = res.solve_time_s if res.solve_time_s > 0 else dt_solve
         if res.exit_code is not None:
@@ -331,26 +392,7 @@ def simulate(
         u_prev = u
         w = w_at(k)
         w = np.zeros(q) if w is None else w
-        # integrate to t_{k+1} on the fine grid, splitting where the applied input changes
-        for j in range(1, fine_steps + 1):
-            t_target = tk + Ts * j / fine_steps
-            while True:
-                nxt = pending[0][0] if pending else math.inf
-                if nxt <= t_now + 1e-15:
-                    u_applied = pending.pop(0)[1]
-                    continue
-                t_stop = min(t_target, nxt)
-                plant.advance(u_applied, w, t_stop - t_now)
-                t_now = t_stop
-                if t_stop >= t_target - 1e-15:
-                    break
-            t_now = t_target
-            t_f.append(t_now)
-            y_f.append(plant.outputs())
-            x_f.append(plant.state())
-            u_f.append(u_applied.copy())
-            for name, v in plant.signals().items():
-                sig_f.setdefault(name, []).append(v)
+        u_applied, t_now = _advance_sample(plant, pending, u_applied, w, tk, Ts, fine_steps, t_now, fine)
         bar.update(1)
     bar.close()
     return SimulationResult(
@@ -364,11 +406,11 @@ def simulate(
         status=tuple(statuses),
         solve_time_s=solve_t,
         exit_code=codes,
-        t_fine=np.array(t_f),
-        y_fine=np.array(y_f),
-        x_fine=np.array(x_f),
-        u_fine=np.array(u_f),
-        signals_fine={k: np.array(v) for k, v in sig_f.items()},
+        t_fine=np.array(fine.t),
+        y_fine=np.array(fine.y),
+        x_fine=np.array(fine.x),
+        u_fine=np.array(fine.u),
+        signals_fine={k: np.array(v) for k, v in fine.signals.items()},
         output_names=tuple(plant.output_names),
         metadata={"seed": ss.entropy, "computation_delay": delay, "fine_steps": fine_steps, "duration": duration},
     )
