@@ -414,6 +414,79 @@ class LQObserverIntegralDesign:
         return M
 
 
+def _observer_gain(system: LTISystem, observer_poles: ArrayLike) -> tuple[NDArray, NDArray]:
+    """Observer gain ``L`` with ``eig(A + L C) = observer_poles`` (place_poles on ``(A', C')``: ``eig(A' - C' G)``,
+    ``L = -G'``), and the eigenvalues placed (checked against the request to 1e-6)."""
+    n = system.n_states
+    poles = np.atleast_1d(np.asarray(observer_poles, dtype=complex)).reshape(-1)
+    if poles.size != n:
+        raise ValidationError("observer_poles", f"expected {n} poles (one per plant state), got {poles.size}")
+    if not np.all(np.isfinite(poles)):
+        raise ValidationError("observer_poles", "must be finite")
+    if np.any(poles.real >= 0):
+        raise ValidationError("observer_poles", "must lie in the open left half-plane")
+    rank_c = int(np.linalg.matrix_rank(system.C))
+    vals, counts = np.unique(np.round(poles, 12), return_counts=True)
+    if np.any(counts > rank_c):
+        raise ValidationError("observer_poles", f"a pole repeated {counts.max()} times cannot be placed with "
+                                                f"rank(C) = {rank_c} outputs (multiplicity must be <= rank C)")
+    place_arg = poles.real if np.all(poles.imag == 0) else poles
+    try:
+        res = scipy.signal.place_poles(system.A.T, system.C.T, place_arg)
+    except ValueError as exc:
+        raise ValidationError("observer_poles", f"cannot be placed: {exc}") from exc
+    L = -np.asarray(res.gain_matrix).T
+    placed = np.linalg.eigvals(system.A + L @ system.C)
+    if not _same_multiset(placed, poles, 1e-6):
+        raise SMPCError(f"observer_poles: placement inaccurate, got {np.sort_complex(placed)} for {np.sort_complex(poles)}")
+    return L, placed
+
+
+def _reference_feedforward(system: LTISystem, k: int, K_x: NDArray,
+                           reference: str) -> tuple[NDArray, NDArray, NDArray]:
+    """``(x_ss, u_ss, N_r)`` per unit reference: the equilibrium with output ``k`` at 1 and the feed-forward
+    ``N_r = u_ss - K_x x_ss`` (``reference="state"``), zeros for ``reference="integral"``."""
+    n, m = system.n_states, system.n_inputs
+    if reference == "state":
+        M = np.block([[system.A, system.B], [system.C[k:k + 1, :], np.zeros((1, m))]])
+        rhs = np.zeros(n + 1)
+        rhs[n] = 1.0
+        sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
+        if np.linalg.norm(M @ sol - rhs) > 1e-9 * max(1.0, np.linalg.norm(M)):
+            raise ValidationError("reference", "no equilibrium of the plant gives the controlled output 1; use reference='integral'")
+        x_ss, u_ss = sol[:n], sol[n:]
+        N_r = u_ss - K_x @ x_ss
+    else:
+        x_ss, u_ss = np.zeros(n), np.zeros(m)
+        N_r = np.zeros(m)
+    return x_ss, u_ss, N_r
+
+
+def _controller_system(system: LTISystem, k: int, K_x: NDArray, K_v: NDArray, L: NDArray, N_r: NDArray,
+                       integral_of: str) -> LTISystem:
+    """The continuous controller of 4.7.3: state ``[x_hat; v]``, inputs ``[y (p); r (1)]``, output ``u``."""
+    n, m, p = system.n_states, system.n_inputs, system.n_outputs
+    A, B, C = system.A, system.B, system.C
+    Ac = np.zeros((n + 1, n + 1))
+    Ac[:n, :n] = A + L @ C + B @ K_x
+    Ac[:n, n:] = B @ K_v
+    Bc = np.zeros((n + 1, p + 1))
+    Bc[:n, :p] = -L
+    Bc[:n, p] = B @ N_r
+    Bc[n, p] = 1.0
+    if integral_of == "measurement":
+        Bc[n, k] = -1.0
+    else:
+        Ac[n, :n] = -C[k, :]
+    Cc = np.hstack([K_x, K_v])
+    Dc = np.zeros((m, p + 1))
+    Dc[:, p] = N_r
+    ctl = LTISystem(Ac, Bc, Cc, Dc, None, None,
+                    tuple(f"{s}_hat" for s in system.state_names) + ("v",), system.output_names + ("ref",),
+                    system.input_names)
+    return ctl
+
+
 def design_lq_observer_integral(system: LTISystem, Q: ArrayLike, R: ArrayLike, observer_poles: ArrayLike, *,
                                 output_index: int = 0,
                                 integral_of: Literal["measurement", "estimate"] = "measurement",
@@ -488,62 +561,11 @@ def design_lq_observer_integral(system: LTISystem, Q: ArrayLike, R: ArrayLike, o
     K_x = lq.K[:, :n]
     K_v = lq.K[:, n:]
 
-    # --- observer: eig(A + L C) = poles, via place_poles on (A', C'): eig(A' - C' G) -> L = -G'
-    poles = np.atleast_1d(np.asarray(observer_poles, dtype=complex)).reshape(-1)
-    if poles.size != n:
-        raise ValidationError("observer_poles", f"expected {n} poles (one per plant state), got {poles.size}")
-    if not np.all(np.isfinite(poles)):
-        raise ValidationError("observer_poles", "must be finite")
-    if np.any(poles.real >= 0):
-        raise ValidationError("observer_poles", "must lie in the open left half-plane")
-    rank_c = int(np.linalg.matrix_rank(system.C))
-    vals, counts = np.unique(np.round(poles, 12), return_counts=True)
-    if np.any(counts > rank_c):
-        raise ValidationError("observer_poles", f"a pole repeated {counts.max()} times cannot be placed with "
-                                                f"rank(C) = {rank_c} outputs (multiplicity must be <= rank C)")
-    place_arg = poles.real if np.all(poles.imag == 0) else poles
-    try:
-        res = scipy.signal.place_poles(system.A.T, system.C.T, place_arg)
-    except ValueError as exc:
-        raise ValidationError("observer_poles", f"cannot be placed: {exc}") from exc
-    L = -np.asarray(res.gain_matrix).T
-    placed = np.linalg.eigvals(system.A + L @ system.C)
-    if not _same_multiset(placed, poles, 1e-6):
-        raise SMPCError(f"observer_poles: placement inaccurate, got {np.sort_complex(placed)} for {np.sort_complex(poles)}")
+    L, placed = _observer_gain(system, observer_poles)
 
-    # --- equilibrium per unit reference (reference="state")
-    if reference == "state":
-        M = np.block([[system.A, system.B], [system.C[k:k + 1, :], np.zeros((1, m))]])
-        rhs = np.zeros(n + 1)
-        rhs[n] = 1.0
-        sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
-        if np.linalg.norm(M @ sol - rhs) > 1e-9 * max(1.0, np.linalg.norm(M)):
-            raise ValidationError("reference", "no equilibrium of the plant gives the controlled output 1; use reference='integral'")
-        x_ss, u_ss = sol[:n], sol[n:]
-        N_r = u_ss - K_x @ x_ss
-    else:
-        x_ss, u_ss = np.zeros(n), np.zeros(m)
-        N_r = np.zeros(m)
+    x_ss, u_ss, N_r = _reference_feedforward(system, k, K_x, reference)
 
-    # --- continuous controller: state [x_hat; v], inputs [y (p); r (1)], output u
-    A, B, C = system.A, system.B, system.C
-    Ac = np.zeros((n + 1, n + 1))
-    Ac[:n, :n] = A + L @ C + B @ K_x
-    Ac[:n, n:] = B @ K_v
-    Bc = np.zeros((n + 1, p + 1))
-    Bc[:n, :p] = -L
-    Bc[:n, p] = B @ N_r
-    Bc[n, p] = 1.0
-    if integral_of == "measurement":
-        Bc[n, k] = -1.0
-    else:
-        Ac[n, :n] = -C[k, :]
-    Cc = np.hstack([K_x, K_v])
-    Dc = np.zeros((m, p + 1))
-    Dc[:, p] = N_r
-    ctl = LTISystem(Ac, Bc, Cc, Dc, None, None,
-                    tuple(f"{s}_hat" for s in system.state_names) + ("v",), system.output_names + ("ref",),
-                    system.input_names)
+    ctl = _controller_system(system, k, K_x, K_v, L, N_r, integral_of)
     f = _freeze
     return LQObserverIntegralDesign(lq, f(K_x), f(K_v), f(L), f(placed), f(lq.closed_loop_poles), f(x_ss), f(u_ss),
                                     f(N_r), ctl, system, k, integral_of, reference)
