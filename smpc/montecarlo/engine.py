@@ -806,6 +806,115 @@ def _fault_counts(stack: dict[str, NDArray[Any]], failed: NDArray[np.bool_]) -> 
             "retries": 0 if retr is None else int(retr.sum())}
 
 
+def _header_arrays(resolved: ResolvedStudy, model: PlantModel, *, versions: dict[str, str],
+                   backends: dict[str, str]) -> dict[str, Any]:
+    """The members of ``results.npz`` that describe the study: configuration, versions, seeds, names, ``t``."""
+    study = resolved.study
+    R, K = study.runs, study.steps
+    seeds = [run_seed(study.seed, i) for i in range(R)]
+    return {
+        "config_json": np.array(json.dumps({"study": study.to_dict(), "plant_target": resolved.plant_target,
+                                            "controller_targets": dict(resolved.controller_targets),
+                                            "plant_info": model.info, "backends": backends},
+                                           sort_keys=True, default=str)),
+        "versions_json": np.array(json.dumps(versions, sort_keys=True)),
+        "seed": np.array(study.seed, dtype=np.uint64) if study.seed >= 2**63 else np.array(study.seed, dtype=np.int64),
+        "seed_spawn_key": np.arange(R, dtype=np.int64),
+        "seed_state": np.stack([s.generate_state(4) for s in seeds]) if R else np.zeros((0, 4), np.uint32),
+        "controllers": np.array([c.name for c in study.controllers]),
+        "constraints": np.array([c.name for c in study.constraints], dtype=str),
+        "status_names": np.array(STATUS_NAMES),
+        "t": study.Ts * np.arange(K + 1),
+    }
+
+
+def _violation_arrays(study: Study, name: str, x: NDArray[np.float64], u: NDArray[np.float64],
+                      yt: NDArray[np.float64], valid: NDArray[np.bool_],
+                      confidence: float) -> tuple[dict[str, NDArray[Any]], NDArray[np.float64],
+                                                  list[dict[str, Any]], list[dict[str, Any]]]:
+    """One controller's constraint violations: the ``results.npz`` arrays (``violated`` (R, C, K), per-step
+    counts and Clopper-Pearson intervals, overall counts), ``peak`` (R, C) max |signal|, the overall
+    estimates and the per-step estimates (constraint by constraint, steps in order)."""
+    R, K, C = x.shape[0], study.steps, len(study.constraints)
+    nv = int(valid.sum())
+    violated = np.zeros((R, C, K), dtype=bool)
+    peak = np.full((R, C), np.nan)
+    for j, c in enumerate(study.constraints):
+        sig = _signal(c, x, u, yt)
+        with np.errstate(invalid="ignore"):
+            violated[:, j, :] = ((sig < c.lower - c.tol) | (sig > c.upper + c.tol)) & valid[:, None]
+            peak[valid, j] = np.max(np.abs(sig[valid]), axis=1) if nv else np.nan
+    kstep = violated.sum(axis=0)  # (C, K)
+    ph = np.full((C, K), np.nan)
+    lo = np.full((C, K), np.nan)
+    hi = np.full((C, K), np.nan)
+    ov = violated.any(axis=2).sum(axis=0)  # (C,)
+    ovci = np.full((C, 2), np.nan)
+    overall: list[dict[str, Any]] = []
+    per_step: list[dict[str, Any]] = []
+    for j, c in enumerate(study.constraints):
+        e = estimate_violation(name, c.name, c.p, int(ov[j]), nv, confidence=confidence)
+        overall.append(e.to_dict())
+        ovci[j] = (e.ci_low, e.ci_high)
+        for s in range(K):
+            es = estimate_violation(name, c.name, c.p, int(kstep[j, s]), nv, step=s, confidence=confidence)
+            ph[j, s], lo[j, s], hi[j, s] = es.p_hat, es.ci_low, es.ci_high
+            d = es.to_dict()
+            d["t_s"] = (s + 1) * study.Ts if c.signal != "input" else s * study.Ts
+            per_step.append(d)
+    arrays = {"violated": violated, "violation_k": kstep, "violation_n": np.full(K, nv, dtype=np.int64),
+              "violation_p_hat": ph, "violation_ci_low": lo, "violation_ci_high": hi, "overall_k": ov,
+              "overall_ci": ovci}
+    return arrays, peak, overall, per_step
+
+
+def _run_costs(study: Study, model: PlantModel, x: NDArray[np.float64], u: NDArray[np.float64],
+               failed: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """(R,) quadratic cost ``sum_k e' Q e + u' R u`` of each run (``e = x - reference``; NaN when failed or
+    without ``metrics.cost_Q`` / ``cost_R``)."""
+    R, K = x.shape[0], study.steps
+    Q = None if study.metrics.cost_Q is None else np.array(study.metrics.cost_Q)
+    Rw = None if study.metrics.cost_R is None else np.array(study.metrics.cost_R)
+    ref = np.zeros(model.system.n_states) if study.reference is None else np.array(study.reference)
+    cost = np.full(R, np.nan)
+    if Q is not None or Rw is not None:
+        e = x[:, :K, :] - ref[None, None, : x.shape[2]] if x.shape[2] == ref.size else x[:, :K, :]
+        cost = np.zeros(R)
+        if Q is not None:
+            cost = cost + np.einsum("rki,i,rki->r", e, Q, e)
+        if Rw is not None:
+            cost = cost + np.einsum("rki,i,rki->r", u, Rw, u)
+        cost[failed] = np.nan
+    return cost
+
+
+def _metric_summary(study: Study, ci: int, cost: NDArray[np.float64], ts: NDArray[np.float64],
+                    peak: NDArray[np.float64], valid: NDArray[np.bool_], confidence: float) -> dict[str, Any]:
+    """Bootstrap means of the cost, settling time and peaks of controller number ``ci`` (seeded per controller)."""
+    nv = int(valid.sum())
+    bseed = study.seed + 7919 * (ci + 1)
+    return {
+        "cost": vars(bootstrap_mean(cost, seed=bseed, confidence=confidence)),
+        "settling_time_s": {**vars(bootstrap_mean(ts[np.isfinite(ts)], seed=bseed + 1, confidence=confidence)),
+                            "settled_fraction": float(np.mean(np.isfinite(ts[valid]))) if nv else math.nan},
+        "peak": {c.name: vars(bootstrap_mean(peak[:, j], seed=bseed + 2 + j, confidence=confidence))
+                 for j, c in enumerate(study.constraints)},
+    }
+
+
+def _flagged(violation: list[dict[str, Any]], per_step: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The (controller, constraint) pairs above the design probability at some step: the chance constraints
+    (6.2) bound the probability at each time step, so they are flagged per step."""
+    flagged = []
+    for v in violation:
+        steps = [e["step"] for e in per_step
+                 if e["above_design"] and e["controller"] == v["controller"] and e["constraint"] == v["constraint"]]
+        if steps:
+            flagged.append({"controller": v["controller"], "constraint": v["constraint"], "p_design": v["p_design"],
+                            "steps_above_design": len(steps), "first_step": steps[0]})
+    return flagged
+
+
 def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, ClosedLoop], model: PlantModel, *,
              versions: dict[str, str], backends: dict[str, str], confidence: float = 0.95) -> dict[str, Any]:
     """Read every stored run (index order), write ``results.npz`` and ``timings.npz``; return the summary.
@@ -822,22 +931,7 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
     """
     study = resolved.study
     R, K = study.runs, study.steps
-    seeds = [run_seed(study.seed, i) for i in range(R)]
-    cnames = [c.name for c in study.constraints]
-    arrays: dict[str, Any] = {
-        "config_json": np.array(json.dumps({"study": study.to_dict(), "plant_target": resolved.plant_target,
-                                            "controller_targets": dict(resolved.controller_targets),
-                                            "plant_info": model.info, "backends": backends},
-                                           sort_keys=True, default=str)),
-        "versions_json": np.array(json.dumps(versions, sort_keys=True)),
-        "seed": np.array(study.seed, dtype=np.uint64) if study.seed >= 2**63 else np.array(study.seed, dtype=np.int64),
-        "seed_spawn_key": np.arange(R, dtype=np.int64),
-        "seed_state": np.stack([s.generate_state(4) for s in seeds]) if R else np.zeros((0, 4), np.uint32),
-        "controllers": np.array([c.name for c in study.controllers]),
-        "constraints": np.array(cnames, dtype=str),
-        "status_names": np.array(STATUS_NAMES),
-        "t": study.Ts * np.arange(K + 1),
-    }
+    arrays = _header_arrays(resolved, model, versions=versions, backends=backends)
     timings: dict[str, Any] = {}
     violation: list[dict[str, Any]] = []
     per_step: list[dict[str, Any]] = []
@@ -847,9 +941,6 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
     faults: dict[str, Any] = {}
     metrics: dict[str, Any] = {}
     solve: dict[str, Any] = {}
-    Q = None if study.metrics.cost_Q is None else np.array(study.metrics.cost_Q)
-    Rw = None if study.metrics.cost_R is None else np.array(study.metrics.cost_R)
-    ref = np.zeros(model.system.n_states) if study.reference is None else np.array(study.reference)
     for ci, ctrl in enumerate(study.controllers):
         name = ctrl.name
         stack = store.read_stacked(name, R)
@@ -861,61 +952,14 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
             arrays[f"{name}/{k}"] = stack[k]
         arrays[f"{name}/error"] = errors
         timings[f"{name}/solve_time_s"] = stack["solve_time_s"]
-        nv = int(valid.sum())
-        C = len(study.constraints)
-        violated = np.zeros((R, C, K), dtype=bool)
-        peak = np.full((R, C), np.nan)
-        for j, c in enumerate(study.constraints):
-            sig = _signal(c, x, u, yt)
-            with np.errstate(invalid="ignore"):
-                violated[:, j, :] = ((sig < c.lower - c.tol) | (sig > c.upper + c.tol)) & valid[:, None]
-                peak[valid, j] = np.max(np.abs(sig[valid]), axis=1) if nv else np.nan
-        arrays[f"{name}/violated"] = violated
-        kstep = violated.sum(axis=0)  # (C, K)
-        arrays[f"{name}/violation_k"] = kstep
-        arrays[f"{name}/violation_n"] = np.full(K, nv, dtype=np.int64)
-        ph = np.full((C, K), np.nan)
-        lo = np.full((C, K), np.nan)
-        hi = np.full((C, K), np.nan)
-        ov = violated.any(axis=2).sum(axis=0)  # (C,)
-        ovci = np.full((C, 2), np.nan)
-        for j, c in enumerate(study.constraints):
-            e = estimate_violation(name, c.name, c.p, int(ov[j]), nv, confidence=confidence)
-            violation.append(e.to_dict())
-            ovci[j] = (e.ci_low, e.ci_high)
-            for s in range(K):
-                es = estimate_violation(name, c.name, c.p, int(kstep[j, s]), nv, step=s, confidence=confidence)
-                ph[j, s], lo[j, s], hi[j, s] = es.p_hat, es.ci_low, es.ci_high
-                d = es.to_dict()
-                d["t_s"] = (s + 1) * study.Ts if c.signal != "input" else s * study.Ts
-                per_step.append(d)
-        arrays[f"{name}/violation_p_hat"] = ph
-        arrays[f"{name}/violation_ci_low"] = lo
-        arrays[f"{name}/violation_ci_high"] = hi
-        arrays[f"{name}/overall_k"] = ov
-        arrays[f"{name}/overall_ci"] = ovci
-        # per-run metrics
-        cost = np.full(R, np.nan)
-        if Q is not None or Rw is not None:
-            e = x[:, :K, :] - ref[None, None, : x.shape[2]] if x.shape[2] == ref.size else x[:, :K, :]
-            cost = np.zeros(R)
-            if Q is not None:
-                cost = cost + np.einsum("rki,i,rki->r", e, Q, e)
-            if Rw is not None:
-                cost = cost + np.einsum("rki,i,rki->r", u, Rw, u)
-            cost[failed] = np.nan
+        viol, peak, overall, steps = _violation_arrays(study, name, x, u, yt, valid, confidence)
+        violation += overall
+        per_step += steps
+        cost = _run_costs(study, model, x, u, failed)
         ts = _settling(study, x, valid)
-        arrays[f"{name}/cost"] = cost
-        arrays[f"{name}/settling_time_s"] = ts
-        arrays[f"{name}/peak"] = peak
-        bseed = study.seed + 7919 * (ci + 1)
-        metrics[name] = {
-            "cost": vars(bootstrap_mean(cost, seed=bseed, confidence=confidence)),
-            "settling_time_s": {**vars(bootstrap_mean(ts[np.isfinite(ts)], seed=bseed + 1, confidence=confidence)),
-                                "settled_fraction": float(np.mean(np.isfinite(ts[valid]))) if nv else math.nan},
-            "peak": {c.name: vars(bootstrap_mean(peak[:, j], seed=bseed + 2 + j, confidence=confidence))
-                     for j, c in enumerate(study.constraints)},
-        }
+        viol.update({"cost": cost, "settling_time_s": ts, "peak": peak})
+        arrays.update({f"{name}/{k}": v for k, v in viol.items()})
+        metrics[name] = _metric_summary(study, ci, cost, ts, peak, valid, confidence)
         exit_counts[name] = exit_code_histogram(stack["exit_code"], valid)
         st = stack["status"][valid]
         status_counts[name] = {STATUS_NAMES[i]: int(np.sum(st == i)) for i in range(len(STATUS_NAMES)) if np.any(st == i)}
@@ -926,14 +970,7 @@ def assemble(resolved: ResolvedStudy, store: StudyStore, loops: dict[str, Closed
     # the arm: 57 MB in 0.14 s stored, 51 MB in 4.1 s deflated)
     write_npz(store.results_path, arrays, compress=False)
     write_npz(store.timings_path, timings, compress=False)
-    # the chance constraints (6.2) bound the probability at each time step: flag per step
-    flagged = []
-    for v in violation:
-        steps = [e["step"] for e in per_step
-                 if e["above_design"] and e["controller"] == v["controller"] and e["constraint"] == v["constraint"]]
-        if steps:
-            flagged.append({"controller": v["controller"], "constraint": v["constraint"], "p_design": v["p_design"],
-                            "steps_above_design": len(steps), "first_step": steps[0]})
+    flagged = _flagged(violation, per_step)
     return {
         "study": study.name,
         "runs": R,
