@@ -108,7 +108,7 @@ def test_batch_runner_refuses_a_controller_without_batch_policy(tmp_path: Path) 
 def test_threaded_batch_runner_records_a_failing_group_and_completes(tmp_path: Path, pair, monkeypatch) -> None:
     # reason: a group that raises on a worker thread is recorded as failed runs with the error (as a failing task
     # of the process pool is), the other groups are stored, and the study completes with its summary
-    import smpc.montecarlo.engine as eng
+    import smpc.montecarlo.runners as eng  # the batch runner's threads call runners._batch_group
 
     study = arm_study(runs=6, steps=30, controllers=[{"name": "qp", "kind": "smpc_qp_c", "params": PARAMS}])
     real = eng._batch_group
