@@ -921,23 +921,32 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
             worker.stop(0.0)  # on an error before the loop's own clean-up
 
 
-def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, estimator: LoopEstimator,
-         log_path: str | Path, rt_priority: int | None, primary_join_timeout: float, metadata: dict[str, Any] | None,
-         stop: threading.Event | None, on_step: Callable[[int], None] | None, primary_name: str | None) -> LoopResult:
-    """The body of :func:`run_loop` (arguments validated, the process worker started)."""
-    m_in = fb.n_inputs
+def _release(rig: Rig | None, last_seq: int, sup: SafetySupervisor, worker: Any, primary_join_timeout: float,
+             old_switch: float, old_sched: tuple[int, int] | None, logs: tuple[_Lines, ...]) -> None:
+    """End of a run, whatever ended it: zero torque to a started ``rig`` (then closed), the primary's worker
+    stopped, the switch interval and scheduling policy restored, the logs flushed and closed (in this order;
+    an error of the rig ends the clean-up there, as it always did)."""
+    if rig is not None:
+        try:
+            rig.write(0.0, last_seq, SAFE_LATCHED if sup.latched else 0)  # leave the arm unpowered
+        finally:
+            rig.close()
+    if worker is not None:
+        worker.stop(primary_join_timeout)
+    sys.setswitchinterval(old_switch)
+    if old_sched is not None:
+        _restore_sched(old_sched)
+    for lines in logs:
+        lines.close()
+
+
+def _open_sidecar(log_path: str | Path, cfg: LoopConfig, fb: Fallback, primary: Any, primary_name: str | None,
+                  metadata: dict[str, Any] | None) -> tuple[Path, Path, Path, dict[str, Any]]:
+    """The output paths (rig log, timing CSV, JSON sidecar) and the sidecar, written with ``status: "running"``."""
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     timing_path = log_path.with_name(log_path.stem + "_timing.csv")
     sidecar = log_path.with_suffix(".json")
-    K = cfg.steps
-    n = estimator.n_states
-    p = int(estimator.C.shape[0])
-    Ts_ns = int(round(cfg.Ts * 1e9))
-    budget_ns, rto_ns = int(round(cfg.budget * 1e9)), int(round(cfg.read_timeout_s * 1e9))
-    flush_ns = int(round(cfg.flush_every * 1e9))
-    max_age = cfg.safety.max_age
-
     md: dict[str, Any] = {"Ts": cfg.Ts, "units": {"t": "s", "u": "N m", "theta": "rad", "w_tip": "m"},
                           "controller": {"primary": primary_name, "fallback": fb.name,
                                          "primary_worker": "none" if primary is None else cfg.primary_worker},
@@ -945,19 +954,132 @@ def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, est
                           "safety": asdict(cfg.safety), "timing_csv": timing_path.name, "status": "running",
                           **(metadata or {})}
     _atomic_json(sidecar, md)
+    return log_path, timing_path, sidecar, md
+
+
+def _command(worker: Any, fb: Fallback, sup: SafetySupervisor, rec: _StepRecords, k: int,
+             x: NDArray[np.float64] | None, flags: int, budget_end_ns: int,
+             m_in: int) -> tuple[NDArray[np.float64], int, int, int, int, float]:
+    """The command of sample ``k`` from the estimate ``x`` (recorded; None: none yet): :func:`_act` unless the
+    supervisor has latched or there is no estimate (then zero torque). Returns ``_act``'s tuple, with the
+    safety ``flags`` of the sample added to."""
+    acted, code, pcode, ptime = ACTED_SAFE, -1, -1, math.nan
+    if x is not None:
+        rec.xhat[k] = x
+        flags |= sup.check_estimate(x)
+    if x is not None and not sup.latched:
+        u_out, f2, acted, code, pcode, ptime = _act(worker, fb, sup, rec.counts, k, x, budget_end_ns, m_in)
+        flags |= f2
+    else:
+        u_out = np.zeros(m_in)  # no estimate yet, or latched: the safe output
+        if sup.latched:
+            flags |= SAFE_LATCHED
+    return u_out, flags, acted, code, pcode, ptime
+
+
+def _act(worker: Any, fb: Fallback, sup: SafetySupervisor, cnt: dict[str, int], k: int, x: NDArray[np.float64],
+         budget_end_ns: int, m_in: int) -> tuple[NDArray[np.float64], int, int, int, int, float]:
+    """Steps 4-6 of the module docstring for sample ``k`` (estimate ``x``, supervisor not latched).
+
+    The primary is handed ``x`` (when its worker is free), the fallback answers meanwhile, the
+    primary's answer is waited for until ``budget_end_ns`` (``t_k + budget``); the supervisor clamps
+    the command. Counts busy / late / failed / unusable primaries and failed fallbacks in ``cnt``.
+    Returns ``(u_out, safety flags, acted, exit code, primary exit code, primary time [s])``.
+    """
+    u_cmd: NDArray[np.float64] | None = None
+    usable = False
+    acted, code, pcode, ptime = ACTED_SAFE, -1, -1, math.nan
+    submitted = worker.submit(k, x) if worker is not None else False
+    if worker is not None and not submitted:
+        cnt["primary_busy"] += 1
+    try:
+        fa: FallbackAnswer | None = fb.solve(x)
+    except Exception:  # noqa: BLE001 - counted, the safe output answers
+        fa = None
+        cnt["fallback_errors"] += 1
+    ans = worker.wait(k, budget_end_ns) if submitted else None
+    if submitted and ans is None:
+        cnt["primary_late"] += 1
+    if ans is not None:
+        res, exc, ptime = ans
+        if exc is not None:
+            cnt["primary_errors"] += 1
+        else:
+            u_p, pcode = _primary_answer(res, m_in)
+            if u_p is None:
+                cnt["primary_unusable"] += 1
+            else:
+                u_cmd, usable, acted, code = u_p, True, ACTED_PRIMARY, pcode
+    if u_cmd is None and fa is not None:
+        u_cmd, usable, acted, code = fa.u, fa.usable, ACTED_FALLBACK, fa.exit_code
+    u_out, flags = sup.output(u_cmd, usable, m_in)
+    if sup.latched:
+        acted, u_out = ACTED_SAFE, np.zeros(m_in)
+    return u_out, flags, acted, code, pcode, ptime
+
+
+class _StepRecords:
+    """The loop's per-step records (``K`` steps; times in s relative to ``t_0``) and its counters."""
+
+    def __init__(self, K: int, n: int, p: int) -> None:
+        self.f = {name: np.full(K, np.nan) for name in ("t_wake", "t_write", "wake_late", "compute", "slack",
+                                                         "primary_time", "u")}
+        self.i = {name: np.full(K, -1, dtype=np.int64) for name in ("acted", "exit_code", "primary_exit", "safety",
+                                                                    "meas_seq")}
+        self.miss = np.zeros(K, dtype=bool)
+        self.fresh = np.zeros(K, dtype=bool)
+        self.y = np.full((K, p), np.nan)
+        self.xhat = np.full((K, n), np.nan)
+        self.counts = {"primary_late": 0, "primary_busy": 0, "primary_errors": 0, "primary_unusable": 0,
+                       "fallback_errors": 0}
+
+    def record(self, k: int, t0: int, tk: int, t_wake: int, t_write: int, deadline: int, ptime: float, u: float,
+               acted: int, code: int, pcode: int, flags: int, seq: int, fresh: bool) -> None:
+        """Step ``k``: the clock readings [ns] (``tk`` its start, ``deadline = tk + Ts``) and what acted."""
+        f, i = self.f, self.i
+        f["t_wake"][k] = (t_wake - t0) / 1e9
+        f["t_write"][k] = (t_write - t0) / 1e9
+        f["wake_late"][k] = (t_wake - tk) / 1e9
+        f["compute"][k] = (t_write - t_wake) / 1e9
+        f["slack"][k] = (deadline - t_write) / 1e9
+        f["primary_time"][k] = ptime
+        f["u"][k] = u
+        i["acted"][k], i["exit_code"][k], i["primary_exit"][k] = acted, code, pcode
+        i["safety"][k], i["meas_seq"][k] = flags, seq
+        self.miss[k] = t_write > deadline
+        self.fresh[k] = fresh
+
+    def result(self, done: int, Ts: float, **rest: Any) -> LoopResult:
+        """The :class:`LoopResult` of the first ``done`` steps (``rest``: its fields not recorded per step)."""
+        f, i = self.f, self.i
+        cut = slice(0, done)
+        acted_a = i["acted"][cut]
+        return LoopResult(
+            t=np.arange(done) * Ts, t_wake=f["t_wake"][cut], t_write=f["t_write"][cut],
+            wake_late=f["wake_late"][cut], compute=f["compute"][cut], slack=f["slack"][cut],
+            primary_time=f["primary_time"][cut], acted=acted_a, exit_code=i["exit_code"][cut],
+            primary_exit=i["primary_exit"][cut], safety=i["safety"][cut], miss=self.miss[cut], fresh=self.fresh[cut],
+            meas_seq=i["meas_seq"][cut], u=f["u"][cut], y=self.y[cut], xhat=self.xhat[cut], steps=done,
+            deadline_misses=int(self.miss[cut].sum()), primary_steps=int(np.sum(acted_a == ACTED_PRIMARY)),
+            fallback_steps=int(np.sum(acted_a == ACTED_FALLBACK)), safe_steps=int(np.sum(acted_a == ACTED_SAFE)),
+            **rest, **self.counts)
+
+
+def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, estimator: LoopEstimator,
+         log_path: str | Path, rt_priority: int | None, primary_join_timeout: float, metadata: dict[str, Any] | None,
+         stop: threading.Event | None, on_step: Callable[[int], None] | None, primary_name: str | None) -> LoopResult:
+    """The body of :func:`run_loop` (arguments validated, the process worker started)."""
+    m_in = fb.n_inputs
+    log_path, timing_path, sidecar, md = _open_sidecar(log_path, cfg, fb, primary, primary_name, metadata)
     log = _Lines(log_path, "t,u,theta,w_tip")
     tlog = _Lines(timing_path, _TIMING_HEADER)
-
-    # per-step records
-    rec_f = {name: np.full(K, np.nan) for name in ("t_wake", "t_write", "wake_late", "compute", "slack",
-                                                    "primary_time", "u")}
-    rec_i = {name: np.full(K, -1, dtype=np.int64) for name in ("acted", "exit_code", "primary_exit", "safety",
-                                                               "meas_seq")}
-    miss = np.zeros(K, dtype=bool)
-    fresh_a = np.zeros(K, dtype=bool)
-    Y = np.full((K, p), np.nan)
-    XH = np.full((K, n), np.nan)
-    cnt = {"primary_late": 0, "primary_busy": 0, "primary_errors": 0, "primary_unusable": 0, "fallback_errors": 0}
+    K = cfg.steps
+    n = estimator.n_states
+    p = int(estimator.C.shape[0])
+    Ts_ns = int(round(cfg.Ts * 1e9))
+    budget_ns, rto_ns = int(round(cfg.budget * 1e9)), int(round(cfg.read_timeout_s * 1e9))
+    flush_ns = int(round(cfg.flush_every * 1e9))
+    rec = _StepRecords(K, n, p)
 
     sup = SafetySupervisor(cfg.safety)
     estimator.reset()
@@ -997,70 +1119,24 @@ def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, est
             y = None if m is None else np.asarray(m.y, dtype=float).reshape(-1)
             if m is not None and fresh:
                 last_seq = m.seq
-                Y[k] = y
+                rec.y[k] = y
             age = 0.0 if m is None else (t_wake - m.t_ns) / 1e9
             verdict = sup.check_measurement(y, fresh, age)
             flags = verdict.flags
             if verdict.good and y is not None:
                 y_log = y
             x = estimator.step(y if verdict.good else None, u_prev)
-            u_cmd: NDArray[np.float64] | None = None
-            usable = False
-            acted, code, pcode, ptime = ACTED_SAFE, -1, -1, math.nan
-            if x is not None:
-                XH[k] = x
-                flags |= sup.check_estimate(x)
-            if x is not None and not sup.latched:
-                submitted = worker.submit(k, x) if worker is not None else False
-                if worker is not None and not submitted:
-                    cnt["primary_busy"] += 1
-                try:
-                    fa: FallbackAnswer | None = fb.solve(x)
-                except Exception:  # noqa: BLE001 - counted, the safe output answers
-                    fa = None
-                    cnt["fallback_errors"] += 1
-                ans = worker.wait(k, tk + budget_ns) if submitted else None  # type: ignore[union-attr]
-                if submitted and ans is None:
-                    cnt["primary_late"] += 1
-                if ans is not None:
-                    res, exc, ptime = ans
-                    if exc is not None:
-                        cnt["primary_errors"] += 1
-                    else:
-                        u_p, pcode = _primary_answer(res, m_in)
-                        if u_p is None:
-                            cnt["primary_unusable"] += 1
-                        else:
-                            u_cmd, usable, acted, code = u_p, True, ACTED_PRIMARY, pcode
-                if u_cmd is None and fa is not None:
-                    u_cmd, usable, acted, code = fa.u, fa.usable, ACTED_FALLBACK, fa.exit_code
-                u_out, f2 = sup.output(u_cmd, usable, m_in)
-                flags |= f2
-                if sup.latched:
-                    acted, u_out = ACTED_SAFE, np.zeros(m_in)
-            else:
-                u_out = np.zeros(m_in)  # no estimate yet, or latched: the safe output
-                if sup.latched:
-                    flags |= SAFE_LATCHED
+            u_out, flags, acted, code, pcode, ptime = _command(worker, fb, sup, rec, k, x, flags, tk + budget_ns, m_in)
             rig.write(float(u_out[0]), last_seq, flags)
             t_write = time.monotonic_ns()
             u_prev = u_out
             deadline = tk + Ts_ns
-            rec_f["t_wake"][k] = (t_wake - t0) / 1e9
-            rec_f["t_write"][k] = (t_write - t0) / 1e9
-            rec_f["wake_late"][k] = (t_wake - tk) / 1e9
-            rec_f["compute"][k] = (t_write - t_wake) / 1e9
-            rec_f["slack"][k] = (deadline - t_write) / 1e9
-            rec_f["primary_time"][k] = ptime
-            rec_f["u"][k] = float(u_out[0])
-            rec_i["acted"][k], rec_i["exit_code"][k], rec_i["primary_exit"][k] = acted, code, pcode
-            rec_i["safety"][k], rec_i["meas_seq"][k] = flags, last_seq
-            miss[k] = t_write > deadline
-            fresh_a[k] = fresh
+            rec.record(k, t0, tk, t_wake, t_write, deadline, ptime, float(u_out[0]), acted, code, pcode, flags,
+                       last_seq, fresh)
             done = k + 1
             log.add(f"{k * cfg.Ts:.17g},{float(u_out[0]):.17g},{float(y_log[0]):.17g},{float(y_log[1]):.17g}")
             tlog.add(f"{k},{(t_wake - t0) / 1e9:.9f},{(t_wake - tk) / 1e3:.3f},{(t_write - t_wake) / 1e3:.3f},"
-                     f"{(deadline - t_write) / 1e3:.3f},{int(miss[k])},{int(fresh)},{acted},{code},{pcode},"
+                     f"{(deadline - t_write) / 1e3:.3f},{int(rec.miss[k])},{int(fresh)},{acted},{code},{pcode},"
                      f"{ptime * 1e6 if math.isfinite(ptime) else float('nan'):.3f},{flags},{last_seq}")
             if t_write - last_flush >= flush_ns or k == 1:
                 log.flush()
@@ -1074,33 +1150,14 @@ def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, est
     except KeyboardInterrupt:
         stop_reason = "interrupted"
     finally:
-        if started:
-            try:
-                rig.write(0.0, last_seq, SAFE_LATCHED if sup.latched else 0)  # leave the arm unpowered
-            finally:
-                rig.close()
-        if worker is not None:
-            worker.stop(primary_join_timeout)
-        sys.setswitchinterval(old_switch)
-        if old_sched is not None:
-            _restore_sched(old_sched)
-        log.close()
-        tlog.close()
+        _release(rig if started else None, last_seq, sup, worker, primary_join_timeout, old_switch, old_sched,
+                 (log, tlog))
 
-    cut = slice(0, done)
-    acted_a = rec_i["acted"][cut]
-    result = LoopResult(
-        t=np.arange(done) * cfg.Ts, t_wake=rec_f["t_wake"][cut], t_write=rec_f["t_write"][cut],
-        wake_late=rec_f["wake_late"][cut], compute=rec_f["compute"][cut], slack=rec_f["slack"][cut],
-        primary_time=rec_f["primary_time"][cut], acted=acted_a, exit_code=rec_i["exit_code"][cut],
-        primary_exit=rec_i["primary_exit"][cut], safety=rec_i["safety"][cut], miss=miss[cut], fresh=fresh_a[cut],
-        meas_seq=rec_i["meas_seq"][cut], u=rec_f["u"][cut], y=Y[cut], xhat=XH[cut], steps=done,
-        deadline_misses=int(miss[cut].sum()), primary_steps=int(np.sum(acted_a == ACTED_PRIMARY)),
-        fallback_steps=int(np.sum(acted_a == ACTED_FALLBACK)), safe_steps=int(np.sum(acted_a == ACTED_SAFE)),
-        primary_solve_times=np.array(worker.solve_times if worker is not None else [], dtype=float),
+    result = rec.result(
+        done, cfg.Ts, primary_solve_times=np.array(worker.solve_times if worker is not None else [], dtype=float),
         latched=sup.latched, latch_reason=sup.latch_reason, stop_reason=stop_reason, log_path=log_path,
         timing_path=timing_path, primary_worker="none" if primary is None else cfg.primary_worker,
-        primary_died=bool(worker is not None and worker.dead), **cnt)
+        primary_died=bool(worker is not None and worker.dead))
     md.update({"status": "complete" if stop_reason == "duration" else stop_reason, "summary": result.summary(),
                "primary_running_at_end": worker is not None and worker.alive()})
     _atomic_json(sidecar, md)
