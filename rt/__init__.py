@@ -11,5 +11,7 @@
   and ``UDPRig`` (client of the rig server);
 * :mod:`rt.safety`: the safety supervisor (same flags as the C controller);
 * :mod:`rt.loop`: ``run_loop``, the periodic loop with absolute deadlines, a primary controller (the
-  SDP SMPC) within a time budget, the compiled QP as fallback, incremental flushed rig logs.
+  SDP SMPC) within a time budget, the compiled QP as fallback, incremental flushed rig logs; its parts are
+  :mod:`rt.loop_config`, :mod:`rt.fallback`, :mod:`rt.loop_estimator`, :mod:`rt.primary_workers` and
+  :mod:`rt.loop_log` (every public name importable from :mod:`rt.loop`).
 """
