@@ -460,6 +460,129 @@ def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: 
     return out
 
 
+def _check_bench_args(repeats: int, closed_loop_runs: int, closed_loop_steps: int, native_solves: int,
+                      solvers: tuple[str, ...]) -> None:
+    """The settings of :func:`run_bench` (errors name the field)."""
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValidationError("repeats", f"expected a positive integer, got {repeats!r}")
+    if isinstance(closed_loop_runs, bool) or not isinstance(closed_loop_runs, int) or closed_loop_runs < 0:
+        raise ValidationError("closed_loop_runs", f"expected a nonnegative integer, got {closed_loop_runs!r}")
+    if isinstance(closed_loop_steps, bool) or not isinstance(closed_loop_steps, int) or closed_loop_steps < 1:
+        raise ValidationError("closed_loop_steps", f"expected a positive integer, got {closed_loop_steps!r}")
+    if isinstance(native_solves, bool) or not isinstance(native_solves, int) or not 0 <= native_solves <= 200000:
+        raise ValidationError("native_solves", f"expected an integer in 0..200000, got {native_solves!r}")
+    unknown = [s for s in solvers if s not in COMPETITORS]
+    if unknown:
+        raise ValidationError("solvers", f"unknown {unknown}; expected some of {list(COMPETITORS)}")
+
+
+def _start_solvers(ladder: _Ladder, solvers: tuple[str, ...]) -> tuple[dict[str, _Solver], dict[str, str]]:
+    """PIQP (the reference's solver) and the competitors ``solvers`` on the ladder; those not installed skipped."""
+    active: dict[str, _Solver] = {}
+    skipped: dict[str, str] = {}
+    for name in ("piqp", *[s for s in solvers if s != "piqp"]):
+        try:
+            active[name] = _SOLVERS[name](ladder)
+        except ImportError as exc:
+            skipped[name] = f"{name} is not installed ({exc}); pip install 'smpc-arm[qp]' for osqp"
+    if "piqp" not in active:
+        raise ValidationError("solvers", "the reference needs piqp (a core dependency), which did not import")
+    return active, skipped
+
+
+def _time_random_states(cc: Any, active: dict[str, _Solver], names: list[str], X: NDArray[np.float64],
+                        repeats: int) -> tuple[dict[str, list[float]], dict[str, list[float]],
+                                               dict[str, list[LadderAnswer | None]], list[int], list[int]]:
+    """Time ours (``cc``) and the solvers ``names`` on the states ``X``: solver by solver (the headline, in an
+    order that alternates between repeats) and interleaved state by state; the fastest of ``repeats``.
+
+    Returns the best times [s] (solver by solver, interleaved), the answers, our iterations and our
+    certified levels per state.
+    """
+    keys = ["ours", *names]
+    states = X.shape[0]
+    best: dict[str, list[float]] = {n: [math.inf] * states for n in keys}
+    best_il: dict[str, list[float]] = {n: [math.inf] * states for n in keys}
+    answers: dict[str, list[LadderAnswer | None]] = {n: [None] * states for n in keys}
+    its: list[int] = [0] * states
+    certs: list[int] = [0] * states
+    # the certificate cache off: a repeated state would be proved infeasible by its own certificate;
+    # the offline certificates compiled into the bundle (computed from the problem, not from states) on
+    cc.certificates(False, reset=True)
+    cc.offline_certificates(True)
+    # warm-up (caches, lazy imports), not timed
+    for x in X[: min(states, 20)]:
+        cc.solve_state_timed(x)
+        for n in names:
+            with contextlib.redirect_stdout(io.StringIO()):  # OSQP 1.x prints a polishing notice
+                active[n].solve(x)
+
+    def one(n: str, i: int, x: NDArray[np.float64], into: dict[str, list[float]]) -> None:
+        if n == "ours":
+            c, dt = cc.solve_state_timed(x)
+            answers[n][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
+            its[i] = int(c.iterations)
+            certs[i] = int(c.certified)
+        else:
+            a = active[n].solve(x)
+            dt = a.seconds
+            answers[n][i] = a
+        into[n][i] = min(into[n][i], dt)
+
+    sink = io.StringIO()
+    with contextlib.redirect_stdout(sink):
+        for rep in range(repeats):
+            # solver by solver (the headline), in an order that alternates between repeats
+            for n in (keys if rep % 2 == 0 else keys[::-1]):
+                for i, x in enumerate(X):
+                    one(n, i, x, best)
+            # interleaved state by state
+            for i, x in enumerate(X):
+                for n in keys:
+                    one(n, i, x, best_il)
+    return best, best_il, answers, its, certs
+
+
+def _ours_entry(cc: Any, best: dict[str, list[float]], best_il: dict[str, list[float]],
+                answers: dict[str, list[LadderAnswer | None]], its: list[int], certs: list[int],
+                refs: list[LadderAnswer]) -> dict[str, Any]:
+    """The ``ours`` entry of the random states: times, errors against the reference, iterations, exit codes."""
+    certified_random = sum(certs)
+    ours_ans = [a for a in answers["ours"] if a is not None]
+    return {**_stats(best["ours"]), **_errors(ours_ans, refs), "interleaved": _stats(best_il["ours"]),
+            "median_iterations": float(np.median(its)), "max_iterations": int(max(its)),
+            "exit_codes": {str(k): v for k, v in sorted(Counter(a.exit_code for a in ours_ans).items())},
+            "offline_certificates": [cc.offline_certificate_count(lv) for lv in range(cc.nlevels)],
+            "certified_levels": int(certified_random),
+            "timing": "ctypes call of smpc_solve_state (C ladder + ~0.5 us ctypes overhead; no certificate "
+                      "cache; the bundle's offline certificates on)"}
+
+
+def _closed_loop_section(cc: Any, res: Any, active: dict[str, _Solver], names: list[str], skipped: dict[str, str],
+                         solvers: tuple[str, ...], piqp_s: _Solver, cfg: Any, seed: int, repeats: int,
+                         native_solves: int, closed_loop_runs: int, closed_loop_steps: int) -> dict[str, Any]:
+    """The ``closed_loop`` section: the states of closed-loop runs of the chapter 6 manoeuvre, solved in order."""
+    S = closed_loop_states(cc, res.controller, closed_loop_runs, closed_loop_steps, seed, cfg.problem.W)
+    flat = S.reshape(-1, S.shape[2])
+    crefs = []
+    for x in flat:
+        r, _ = reference_ladder(piqp_s, x)
+        crefs.append(r)
+    cl = _time_closed_loop(cc, active, names, S, repeats, crefs)
+    if native_solves:
+        cl["ours"]["native"] = _native(res.executable, flat, max(native_solves, flat.shape[0]),
+                                       seq=closed_loop_steps)
+    for n in COMPETITORS:
+        if n in solvers and n not in names:
+            cl[n] = {"median_us": None, "p99_us": None, "max_abs_err": None,
+                     "skipped": skipped.get(n, f"{n} was not run")}
+    cl["config"] = {"runs": closed_loop_runs, "steps": closed_loop_steps, "seed": seed, "theta0_deg": -90.0,
+                    "W": cfg.problem.W, "states": int(flat.shape[0]),
+                    "what": "states of closed-loop runs of the chapter 6 manoeuvre (state feedback through "
+                            "the compiled ladder, torque noise N(0, W)), solved in trajectory order"}
+    return cl
+
+
 def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tuple[float, ...] = DEFAULT_SCALE,
               build: Any = None, native_solves: int = 20000, solvers: tuple[str, ...] = COMPETITORS,
               progress: Callable[[str], None] | None = None, closed_loop_runs: int = 10,
@@ -509,17 +632,7 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
     from rt.binding import CController
     from rt.build import BuildConfig, build_bundle
 
-    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-        raise ValidationError("repeats", f"expected a positive integer, got {repeats!r}")
-    if isinstance(closed_loop_runs, bool) or not isinstance(closed_loop_runs, int) or closed_loop_runs < 0:
-        raise ValidationError("closed_loop_runs", f"expected a nonnegative integer, got {closed_loop_runs!r}")
-    if isinstance(closed_loop_steps, bool) or not isinstance(closed_loop_steps, int) or closed_loop_steps < 1:
-        raise ValidationError("closed_loop_steps", f"expected a positive integer, got {closed_loop_steps!r}")
-    if isinstance(native_solves, bool) or not isinstance(native_solves, int) or not 0 <= native_solves <= 200000:
-        raise ValidationError("native_solves", f"expected an integer in 0..200000, got {native_solves!r}")
-    unknown = [s for s in solvers if s not in COMPETITORS]
-    if unknown:
-        raise ValidationError("solvers", f"unknown {unknown}; expected some of {list(COMPETITORS)}")
+    _check_bench_args(repeats, closed_loop_runs, closed_loop_steps, native_solves, solvers)
     say = progress or (lambda s: None)
     X = sample_states(states, seed, scale)
     cfg = build if build is not None else BuildConfig()
@@ -530,16 +643,8 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
         ladder = _Ladder(res.controller)
         if X.shape[1] != cc.nx:
             raise ValidationError("scale", f"expected {cc.nx} standard deviations (one per state), got {X.shape[1]}")
-        active: dict[str, _Solver] = {}
-        skipped: dict[str, str] = {}
-        for name in ("piqp", *[s for s in solvers if s != "piqp"]):
-            try:
-                active[name] = _SOLVERS[name](ladder)
-            except ImportError as exc:
-                skipped[name] = f"{name} is not installed ({exc}); pip install 'smpc-arm[qp]' for osqp"
-        piqp_s = active["piqp"] if "piqp" in active else None
-        if piqp_s is None:
-            raise ValidationError("solvers", "the reference needs piqp (a core dependency), which did not import")
+        active, skipped = _start_solvers(ladder, solvers)
+        piqp_s = active["piqp"]
         say(f"reference solves of {states} states")
         refs, certified = [], 0
         for x in X:
@@ -547,57 +652,9 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
             refs.append(r)
             certified += ok
         names = [s for s in solvers if s in active]
-        keys = ["ours", *names]
-        best: dict[str, list[float]] = {n: [math.inf] * states for n in keys}
-        best_il: dict[str, list[float]] = {n: [math.inf] * states for n in keys}
-        answers: dict[str, list[LadderAnswer | None]] = {n: [None] * states for n in keys}
-        its: list[int] = [0] * states
-        certs: list[int] = [0] * states
-        say(f"timing {keys} x {repeats} repeats, solver by solver and interleaved")
-        # the certificate cache off: a repeated state would be proved infeasible by its own certificate;
-        # the offline certificates compiled into the bundle (computed from the problem, not from states) on
-        cc.certificates(False, reset=True)
-        cc.offline_certificates(True)
-        # warm-up (caches, lazy imports), not timed
-        for x in X[: min(states, 20)]:
-            cc.solve_state_timed(x)
-            for n in names:
-                with contextlib.redirect_stdout(io.StringIO()):  # OSQP 1.x prints a polishing notice
-                    active[n].solve(x)
-
-        def one(n: str, i: int, x: NDArray[np.float64], into: dict[str, list[float]]) -> None:
-            if n == "ours":
-                c, dt = cc.solve_state_timed(x)
-                answers[n][i] = LadderAnswer(c.u, c.z if c.level >= 0 else None, int(c.exit_code), dt)
-                its[i] = int(c.iterations)
-                certs[i] = int(c.certified)
-            else:
-                a = active[n].solve(x)
-                dt = a.seconds
-                answers[n][i] = a
-            into[n][i] = min(into[n][i], dt)
-
-        sink = io.StringIO()
-        with contextlib.redirect_stdout(sink):
-            for rep in range(repeats):
-                # solver by solver (the headline), in an order that alternates between repeats
-                for n in (keys if rep % 2 == 0 else keys[::-1]):
-                    for i, x in enumerate(X):
-                        one(n, i, x, best)
-                # interleaved state by state
-                for i, x in enumerate(X):
-                    for n in keys:
-                        one(n, i, x, best_il)
-        out: dict[str, Any] = {}
-        certified_random = sum(certs)
-        ours_ans = [a for a in answers["ours"] if a is not None]
-        out["ours"] = {**_stats(best["ours"]), **_errors(ours_ans, refs), "interleaved": _stats(best_il["ours"]),
-                       "median_iterations": float(np.median(its)), "max_iterations": int(max(its)),
-                       "exit_codes": {str(k): v for k, v in sorted(Counter(a.exit_code for a in ours_ans).items())},
-                       "offline_certificates": [cc.offline_certificate_count(lv) for lv in range(cc.nlevels)],
-                       "certified_levels": int(certified_random),
-                       "timing": "ctypes call of smpc_solve_state (C ladder + ~0.5 us ctypes overhead; no certificate "
-                                 "cache; the bundle's offline certificates on)"}
+        say(f"timing {['ours', *names]} x {repeats} repeats, solver by solver and interleaved")
+        best, best_il, answers, its, certs = _time_random_states(cc, active, names, X, repeats)
+        out: dict[str, Any] = {"ours": _ours_entry(cc, best, best_il, answers, its, certs, refs)}
         if native_solves:
             say(f"native smpc_rt --bench {native_solves}")
             out["ours"]["native"] = _native(res.executable, X, native_solves)
@@ -611,25 +668,8 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
                           "skipped": skipped.get(n, f"{n} was not run")}
         if closed_loop_runs:
             say(f"closed loop: {closed_loop_runs} runs x {closed_loop_steps} steps of the chapter 6 manoeuvre")
-            S = closed_loop_states(cc, res.controller, closed_loop_runs, closed_loop_steps, seed, cfg.problem.W)
-            flat = S.reshape(-1, S.shape[2])
-            crefs = []
-            for x in flat:
-                r, _ = reference_ladder(piqp_s, x)
-                crefs.append(r)
-            cl = _time_closed_loop(cc, active, names, S, repeats, crefs)
-            if native_solves:
-                cl["ours"]["native"] = _native(res.executable, flat, max(native_solves, flat.shape[0]),
-                                               seq=closed_loop_steps)
-            for n in COMPETITORS:
-                if n in solvers and n not in names:
-                    cl[n] = {"median_us": None, "p99_us": None, "max_abs_err": None,
-                             "skipped": skipped.get(n, f"{n} was not run")}
-            cl["config"] = {"runs": closed_loop_runs, "steps": closed_loop_steps, "seed": seed, "theta0_deg": -90.0,
-                            "W": cfg.problem.W, "states": int(flat.shape[0]),
-                            "what": "states of closed-loop runs of the chapter 6 manoeuvre (state feedback through "
-                                    "the compiled ladder, torque noise N(0, W)), solved in trajectory order"}
-            out["closed_loop"] = cl
+            out["closed_loop"] = _closed_loop_section(cc, res, active, names, skipped, solvers, piqp_s, cfg, seed,
+                                                      repeats, native_solves, closed_loop_runs, closed_loop_steps)
     out["config"] = {"states": states, "seed": seed, "repeats": repeats, "scale": list(map(float, scale)),
                      "native_solves": native_solves, "problem": "chapter6 arm (smpc rt build defaults)"
                      if build is None else "given BuildConfig", "nv": cc.nv, "nc": cc.nc,
