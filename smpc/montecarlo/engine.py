@@ -203,6 +203,88 @@ def _policy_batchable(loop: ClosedLoop) -> bool:
 
 
 # --------------------------------------------------------------------------- the study
+def _check_run_options(runner: str, mp_context: str, workers: int | None, chunk_size: int | None,
+                       scheduler: Any) -> None:
+    """The options of :func:`run_study` that do not depend on the study (errors name the field)."""
+    if runner not in RUNNERS:
+        raise ValidationError("runner", f"expected one of {', '.join(RUNNERS)}, got {runner!r}")
+    if mp_context not in ("spawn", "forkserver"):
+        raise ValidationError("mp_context", f"expected 'spawn' or 'forkserver', got {mp_context!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValidationError("workers", f"expected an integer >= 1, got {workers!r}")
+    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1):
+        raise ValidationError("chunk_size", f"expected an integer >= 1, got {chunk_size!r}")
+    if runner == "dask" and scheduler is None:
+        raise ValidationError("scheduler", "the dask runner needs a scheduler address (--scheduler)")
+
+
+def _choose_runners(loops: dict[str, ClosedLoop], runner: str, workers: int | None,
+                    scheduler: Any) -> dict[str, str]:
+    """Controller -> runner: the one asked for (checked against what the controller allows), or under
+    ``auto`` JAX, then batch, then Dask / process pool / serial (module docstring)."""
+    chosen: dict[str, str] = {}
+    for name, loop in loops.items():
+        if runner == "jax" and not _batchable(loop):
+            raise ValidationError("runner", f"controller {name!r} is not a fixed linear law on a linear plant "
+                                            "with a steady-state filter or the true state: it cannot run batched in JAX")
+        if runner == "batch" and not _policy_batchable(loop):
+            raise ValidationError("runner", f"controller {name!r} has no batch policy on a linear plant "
+                                            "(controller.batch_policy(), zero reference): it cannot use the batch runner")
+        if runner in ("jax", "auto") and _batchable(loop):
+            chosen[name] = "jax"
+        elif runner in ("batch", "auto") and _policy_batchable(loop):
+            chosen[name] = "batch"
+        elif runner == "auto":
+            chosen[name] = "dask" if scheduler is not None else ("process" if (workers or 1) > 1 else "serial")
+        else:
+            chosen[name] = runner
+    return chosen
+
+
+def _chunk_sizes(store: StudyStore, study: Study, workers: int | None, chunk_size: int | None) -> dict[str, int]:
+    """Group sizes of the JAX and batch runners: ``chunk_size`` when given, else those the study was created
+    with (a resumed or extended study keeps its grouping, hence its results bit for bit), else the defaults
+    for a new study."""
+    old = store.previous_meta()
+    if old is None:
+        chunks = {"jax": _jax_chunk(study.runs), "batch": _batch_chunk(study.runs, workers or 1)}
+    else:
+        chunks = dict(old.get("chunk_sizes", _LEGACY_CHUNKS))
+    if chunk_size is not None:
+        chunks = {"jax": chunk_size, "batch": chunk_size}
+    return chunks
+
+
+def _dispatch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]],
+              chosen: dict[str, str], chunks: dict[str, int], store: StudyStore, bar: Any, workers: int | None,
+              scheduler: Any, chunk_size: int | None, mp_context: str) -> None:
+    """Run the unfinished runs ``todo`` of each controller with its runner: serial and JAX in turn, then
+    the batch, process-pool and Dask runners, each over all the controllers it holds."""
+    pool_todo: dict[str, list[int]] = {}
+    dask_todo: dict[str, list[int]] = {}
+    batch_todo: dict[str, list[int]] = {}
+    for name, loop in loops.items():
+        if not todo[name]:
+            continue
+        r = chosen[name]
+        if r == "serial":
+            _serial(resolved, loop, todo[name], store, bar)
+        elif r == "jax":
+            _jax(resolved, loop, todo[name], store, bar, int(chunks["jax"]))
+        elif r == "batch":
+            batch_todo[name] = todo[name]
+        elif r == "process":
+            pool_todo[name] = todo[name]
+        else:
+            dask_todo[name] = todo[name]
+    if batch_todo:
+        _batch(resolved, loops, batch_todo, store, bar, workers or 1, int(chunks["batch"]), mp_context)
+    if pool_todo:
+        _process(resolved, loops, pool_todo, store, bar, workers or (os.cpu_count() or 1), chunk_size, mp_context)
+    if dask_todo:
+        _dask(resolved, loops, dask_todo, store, bar, scheduler, chunk_size)
+
+
 def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: int | None = None,
               scheduler: Any = None, chunk_size: int | None = None, progress: bool = True,
               versions: dict[str, str] | Callable[[], dict[str, str]] | None = None, confidence: float = 0.95,
@@ -242,50 +324,18 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
         A wrong study field, an unavailable runner (field ``runner``), a directory that holds
         another study (field ``out``).
     """
-    if runner not in RUNNERS:
-        raise ValidationError("runner", f"expected one of {', '.join(RUNNERS)}, got {runner!r}")
-    if mp_context not in ("spawn", "forkserver"):
-        raise ValidationError("mp_context", f"expected 'spawn' or 'forkserver', got {mp_context!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ValidationError("workers", f"expected an integer >= 1, got {workers!r}")
-    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1):
-        raise ValidationError("chunk_size", f"expected an integer >= 1, got {chunk_size!r}")
-    if runner == "dask" and scheduler is None:
-        raise ValidationError("scheduler", "the dask runner needs a scheduler address (--scheduler)")
+    _check_run_options(runner, mp_context, workers, chunk_size, scheduler)
     resolved = resolve_study(study)
     model = build_plant(study, resolved.plant_target)
     n, m, p, q = _validate(study, model)
     loops = {name: build_closed_loop(study, name, model, t) for name, t in resolved.controller_targets}
     vers = versions() if callable(versions) else (versions or default_versions())
 
-    chosen: dict[str, str] = {}
-    for name, loop in loops.items():
-        if runner == "jax" and not _batchable(loop):
-            raise ValidationError("runner", f"controller {name!r} is not a fixed linear law on a linear plant "
-                                            "with a steady-state filter or the true state: it cannot run batched in JAX")
-        if runner == "batch" and not _policy_batchable(loop):
-            raise ValidationError("runner", f"controller {name!r} has no batch policy on a linear plant "
-                                            "(controller.batch_policy(), zero reference): it cannot use the batch runner")
-        if runner in ("jax", "auto") and _batchable(loop):
-            chosen[name] = "jax"
-        elif runner in ("batch", "auto") and _policy_batchable(loop):
-            chosen[name] = "batch"
-        elif runner == "auto":
-            chosen[name] = "dask" if scheduler is not None else ("process" if (workers or 1) > 1 else "serial")
-        else:
-            chosen[name] = runner
+    chosen = _choose_runners(loops, runner, workers, scheduler)
 
     store = StudyStore(out)
     backends = {name: ("jax" if r == "jax" else "numpy") for name, r in chosen.items()}
-    # group sizes: given, else those the study was created with (a resumed or extended study keeps its
-    # grouping, hence its results bit for bit), else the defaults for a new study
-    old = store.previous_meta()
-    if old is None:
-        chunks = {"jax": _jax_chunk(study.runs), "batch": _batch_chunk(study.runs, workers or 1)}
-    else:
-        chunks = dict(old.get("chunk_sizes", _LEGACY_CHUNKS))
-    if chunk_size is not None:
-        chunks = {"jax": chunk_size, "batch": chunk_size}
+    chunks = _chunk_sizes(store, study, workers, chunk_size)
     meta = {"identity": study.identity(), "fingerprint": study.fingerprint(), "study": study.to_dict(),
             "runs": study.runs, "seed": study.seed, "plant_target": resolved.plant_target,
             "controller_targets": dict(resolved.controller_targets), "runners": chosen, "versions": vers,
@@ -295,29 +345,7 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
     total = sum(len(v) for v in todo.values())
     bar = tqdm(total=total, desc=f"mc {study.name}", unit="run", disable=not progress, dynamic_ncols=True)
     try:
-        pool_todo: dict[str, list[int]] = {}
-        dask_todo: dict[str, list[int]] = {}
-        batch_todo: dict[str, list[int]] = {}
-        for name, loop in loops.items():
-            if not todo[name]:
-                continue
-            r = chosen[name]
-            if r == "serial":
-                _serial(resolved, loop, todo[name], store, bar)
-            elif r == "jax":
-                _jax(resolved, loop, todo[name], store, bar, int(chunks["jax"]))
-            elif r == "batch":
-                batch_todo[name] = todo[name]
-            elif r == "process":
-                pool_todo[name] = todo[name]
-            else:
-                dask_todo[name] = todo[name]
-        if batch_todo:
-            _batch(resolved, loops, batch_todo, store, bar, workers or 1, int(chunks["batch"]), mp_context)
-        if pool_todo:
-            _process(resolved, loops, pool_todo, store, bar, workers or (os.cpu_count() or 1), chunk_size, mp_context)
-        if dask_todo:
-            _dask(resolved, loops, dask_todo, store, bar, scheduler, chunk_size)
+        _dispatch(resolved, loops, todo, chosen, chunks, store, bar, workers, scheduler, chunk_size, mp_context)
     finally:
         bar.close()
     summary = assemble(resolved, store, loops, model, versions=vers, backends=backends, confidence=confidence)
