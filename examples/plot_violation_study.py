@@ -29,7 +29,7 @@ runs = {runs}
 seed = 7
 Ts = 0.1
 duration = 4.0
-plant = {{ kind = "lti", continuous = true, A = [[0, 1], [0, 0]], B = [[0], [1]] }}
+plant = {{ kind = "lti", continuous = true, A = [[0, 1], [0, 0]], B = [[0], [1]], F = [[0], [1]] }}
 initial_state = {{ kind = "gaussian", mean = [-1.5, 0.0], std = [0.05, 0.0] }}
 process_noise = {{ kind = "gaussian", variance = [1e-3] }}
 estimator = {{ kind = "true_state" }}

@@ -25,7 +25,7 @@ def test_mc_summary_keys_are_the_documented_ones(tmp_path: Path) -> None:
     # double integrator) writes them all, and the reference page must list exactly those
     study = smpc.study_from_dict({
         "name": "keys", "runs": 3, "seed": 1, "Ts": 0.1, "steps": 5,
-        "plant": {"kind": "lti", "A": [[1.0, 0.1], [0.0, 1.0]], "B": [[0.005], [0.1]]},
+        "plant": {"kind": "lti", "A": [[1.0, 0.1], [0.0, 1.0]], "B": [[0.005], [0.1]], "F": [[0.005], [0.1]]},
         "initial_state": {"kind": "fixed", "mean": [1.0, 0.0]},
         "process_noise": {"kind": "gaussian", "variance": [1e-3]},
         "estimator": {"kind": "true_state"},
