@@ -88,14 +88,15 @@ def test_cli_run_inprocess_python_and_compiled_fallback(tmp_path: Path, capsys: 
 
 @pytest.mark.slow
 def test_cli_run_with_the_sdp_primary(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """--primary sdp: the chapter 6 SDP in the process worker for 1 s; the fallback answers (SDP too slow)."""
+    """--primary sdp: the chapter 6 SDP SMPC (structured solver) in the process worker for 1 s. Whether a
+    sample is answered by the primary or the fallback depends on the machine's load (timings are the
+    benchmarks' business: experiments/benchmarks/hil_loopback.py); what must hold on any machine is the
+    accounting: every step acted by exactly one of primary / fallback, none by the safe mode, the child
+    alive, every sample handed to the primary either answered, late or skipped because it was busy."""
     args = _parser().parse_args(["rt", "run", "--primary", "sdp", "--fallback", "python", "--duration", "1.0"])
     assert args.func(args) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["primary_worker"] == "process" and s["steps"] == 50 and not s["primary_died"]
     assert s["primary_steps"] + s["fallback_steps"] == 50 and s["safe_steps"] == 0
-    assert s["primary_late"] >= 1  # the SDP was handed a sample and did not answer within the budget
-    assert s["primary_late"] + s["primary_busy"] >= 45  # 0.2-0.7 s SDP solves against a 12 ms budget
-    # a solve finishes within the 1 s run only when the niced child gets the CPU (not on a loaded VM)
-    if s["primary_solves"]:
-        assert s["primary_solve_ms"]["median"] > 12.0
+    assert s["primary_steps"] + s["primary_late"] + s["primary_busy"] >= 1  # the primary was asked
+    assert s["primary_steps"] <= s["primary_solves"]  # an answer that acted is a finished solve
