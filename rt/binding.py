@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import SMPCError, ValidationError
 
-__all__ = ["CFLAGS", "BuildError", "compile_shared", "CStep", "CController", "QP_STATUS_NAMES"]
+__all__ = ["CFLAGS", "BuildError", "compile_shared", "compile_sources", "load_private", "CStep", "CController", "QP_STATUS_NAMES"]
 
 CFLAGS = ("-O2", "-Wall", "-Wextra", "-Werror", "-std=c11", "-D_POSIX_C_SOURCE=200809L")
 LIB_SOURCES = ("problem_data.c", "smpc_qp.c", "smpc_ctrl.c", "smpc_batch.c")
@@ -56,16 +56,33 @@ def compile_shared(bundle: str | Path, out: str | Path | None = None) -> Path:
     BuildError
         No compiler, or a compiler error/warning (``-Werror``).
     """
+    return compile_sources(bundle, LIB_SOURCES, Path(out) if out is not None else Path(bundle) / "libsmpc_ctrl.so")
+
+
+def compile_sources(bundle: str | Path, sources: tuple[str, ...], lib: Path) -> Path:
+    """``sources`` of ``bundle`` into the shared library ``lib`` with :data:`CFLAGS` (BuildError on any
+    compiler message: ``-Werror``)."""
     b = Path(bundle)
-    missing = [s for s in LIB_SOURCES if not (b / s).is_file()]
+    missing = [s for s in sources if not (b / s).is_file()]
     if missing:
-        raise ValidationError("bundle", f"{b} lacks {missing}: run rt.codegen.generate_bundle first")
-    lib = Path(out) if out is not None else b / "libsmpc_ctrl.so"
-    cmd = [_cc(), *CFLAGS, "-fPIC", "-shared", "-o", str(lib), *[str(b / s) for s in LIB_SOURCES], "-lm"]
+        raise ValidationError("bundle", f"{b} lacks {missing}: generate the bundle first")
+    cmd = [_cc(), *CFLAGS, "-fPIC", "-shared", "-o", str(lib), *[str(b / s) for s in sources], "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0 or proc.stderr.strip():
         raise BuildError(f"compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
     return lib
+
+
+def load_private(library: str | Path, prefix: str) -> tuple[tempfile.TemporaryDirectory, ctypes.CDLL]:
+    """A private copy of ``library`` loaded (dlopen of the same path returns the same handle, whose
+    static state would be shared): the temporary directory (keep it alive) and the library."""
+    src = Path(library)
+    if not src.is_file():
+        raise ValidationError("library", f"{src} does not exist")
+    tmp = tempfile.TemporaryDirectory(prefix=prefix)
+    path = Path(tmp.name) / src.name
+    shutil.copyfile(src, path)
+    return tmp, ctypes.CDLL(str(path))
 
 
 class _Step(ctypes.Structure):
@@ -140,14 +157,7 @@ class CController:
     """
 
     def __init__(self, library: str | Path) -> None:
-        src = Path(library)
-        if not src.is_file():
-            raise ValidationError("library", f"{src} does not exist")
-        # a private copy: dlopen of the same path returns the same handle (shared statics)
-        self._tmp = tempfile.TemporaryDirectory(prefix="smpc_ctrl_")
-        path = Path(self._tmp.name) / src.name
-        shutil.copyfile(src, path)
-        self.lib = ctypes.CDLL(str(path))
+        self._tmp, self.lib = load_private(library, "smpc_ctrl_")  # own statics per controller
         dims = [ctypes.c_int() for _ in range(6)]
         self.lib.smpc_dims(*[ctypes.byref(d) for d in dims])
         self.nx, self.nu, self.ny, self.nv, self.nc, self.nlevels = (d.value for d in dims)

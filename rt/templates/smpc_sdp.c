@@ -1,0 +1,825 @@
+/* The structured P4 solver (smpc_sdp.h): smpc/sdp/structured.py and structured_kernels.py in C99.
+ * Every function names its Python counterpart; the arithmetic follows it in the same order. */
+#include <math.h>
+#include <string.h>
+#include "smpc_sdp.h"
+
+#define NX SDP_NX
+#define NU SDP_NU
+#define NH SDP_N
+#define NZ SDP_NZ
+#define NRM SDP_NRMAX
+#define NK (SDP_NRMAX + 1)
+#define NBX_ (SDP_NBX > 0 ? SDP_NBX : 1)
+#define NCU_ (SDP_NCU > 0 ? SDP_NCU : 1)
+
+/* one dual evaluation (_Eval) */
+typedef struct {
+    double g, primal, rs, jm, vcost;
+    double r[NRM];
+    double covval[NRM];
+    double u[NZ];
+    double K[NH * NU * NX];
+    double X[(NH + 1) * NX * NX];
+    double Minv[NH * NU * NU];
+    double Acl[NH * NX * NX];
+} sdp_eval_t;
+
+static sdp_eval_t ev_store[2];
+static double Qt[(NH + 1) * NX * NX], Rt[NH * NU * NU];
+static double kap[NRM], rhs[NRM], rscale[NRM], wts[NRM];
+static double lam[NRM], lam_t[NRM], lam_d[NRM];
+static double fvec[NZ], hinv_f[NZ], exs[NRM];
+static double c0_cur;
+static int cand[NRM], covi[NRM], idx_cov[NRM];
+static unsigned char hot[NRM];
+static double Hn[NK * NK], z0v[NK], gradv[NK], zv[NK];
+static double Jh[NRM * NRM];
+static double Uh[(NH + 1) * NRM * NX], Bth[(NH + 1) * NRM * NU], MB[NRM * NU], XU[NRM * NX];
+static double bq_H[NK * NK], bq_L[NK * NK], bq_g[NK], bq_p[NK], bq_y[NK], bq_grad[NK];
+static int bq_F[NK];
+static unsigned char bq_fixed[NK];
+/* warm starts per level (_Level.warm) */
+static double warm_x[SDP_NLEV][NX], warm_lam[SDP_NLEV][NRM], warm_sig[SDP_NLEV];
+static int warm_have[SDP_NLEV];
+static int max_iter_cap = SDP_MAX_ITER;
+
+/* ------------------------------------------------------------------ small dense helpers */
+static void mm(const double *A, const double *B, double *C, int r, int k, int c)
+{ /* C (r x c) = A (r x k) B (k x c) */
+    for (int i = 0; i < r; ++i)
+        for (int j = 0; j < c; ++j) {
+            double acc = 0.0;
+            for (int t = 0; t < k; ++t) acc += A[i * k + t] * B[t * c + j];
+            C[i * c + j] = acc;
+        }
+}
+
+static void tmm(const double *A, const double *B, double *C, int k, int r, int c)
+{ /* C (r x c) = A' B, A (k x r), B (k x c) */
+    for (int i = 0; i < r; ++i)
+        for (int j = 0; j < c; ++j) {
+            double acc = 0.0;
+            for (int t = 0; t < k; ++t) acc += A[t * r + i] * B[t * c + j];
+            C[i * c + j] = acc;
+        }
+}
+
+static void mmt(const double *A, const double *B, double *C, int r, int k, int c)
+{ /* C (r x c) = A B', A (r x k), B (c x k) */
+    for (int i = 0; i < r; ++i)
+        for (int j = 0; j < c; ++j) {
+            double acc = 0.0;
+            for (int t = 0; t < k; ++t) acc += A[i * k + t] * B[j * k + t];
+            C[i * c + j] = acc;
+        }
+}
+
+/* inverse of a k x k matrix by Gauss-Jordan with partial pivoting (np.linalg.inv); 0 when singular */
+static int inv_small(const double *M, double *out, int k)
+{
+    double a[NU > NX ? NU * NU * 2 : NX * NX * 2];
+    const int w = 2 * k;
+    for (int i = 0; i < k; ++i)
+        for (int j = 0; j < w; ++j) a[i * w + j] = j < k ? M[i * k + j] : (j - k == i ? 1.0 : 0.0);
+    for (int c = 0; c < k; ++c) {
+        int piv = c;
+        for (int i = c + 1; i < k; ++i) if (fabs(a[i * w + c]) > fabs(a[piv * w + c])) piv = i;
+        if (a[piv * w + c] == 0.0) return 0;
+        if (piv != c)
+            for (int j = 0; j < w; ++j) { double t = a[c * w + j]; a[c * w + j] = a[piv * w + j]; a[piv * w + j] = t; }
+        const double d = a[c * w + c];
+        for (int j = 0; j < w; ++j) a[c * w + j] /= d;
+        for (int i = 0; i < k; ++i) {
+            if (i == c) continue;
+            const double f = a[i * w + c];
+            if (f == 0.0) continue;
+            for (int j = 0; j < w; ++j) a[i * w + j] -= f * a[c * w + j];
+        }
+    }
+    for (int i = 0; i < k; ++i)
+        for (int j = 0; j < k; ++j) out[i * k + j] = a[i * w + k + j];
+    return 1;
+}
+
+/* eigen-decomposition of a symmetric k x k matrix by cyclic Jacobi rotations: ew, V (columns) */
+static void eig_sym(const double *M, double *ew, double *V, int k)
+{
+    double a[NX * NX > NU * NU ? NX * NX : NU * NU];
+    for (int i = 0; i < k * k; ++i) a[i] = M[i];
+    for (int i = 0; i < k; ++i)
+        for (int j = 0; j < k; ++j) V[i * k + j] = i == j ? 1.0 : 0.0;
+    for (int sweep = 0; sweep < 100; ++sweep) {
+        double off = 0.0, tot = 0.0;
+        for (int i = 0; i < k; ++i)
+            for (int j = 0; j < k; ++j) { tot += a[i * k + j] * a[i * k + j]; if (i != j) off += a[i * k + j] * a[i * k + j]; }
+        if (!(off > 1e-32 * tot)) break;
+        for (int p = 0; p < k - 1; ++p)
+            for (int q = p + 1; q < k; ++q) {
+                const double apq = a[p * k + q];
+                if (apq == 0.0) continue;
+                const double theta = (a[q * k + q] - a[p * k + p]) / (2.0 * apq);
+                const double t = (theta >= 0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                const double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+                for (int r = 0; r < k; ++r) {
+                    const double arp = a[r * k + p], arq = a[r * k + q];
+                    a[r * k + p] = c * arp - s * arq;
+                    a[r * k + q] = s * arp + c * arq;
+                }
+                for (int r = 0; r < k; ++r) {
+                    const double apr = a[p * k + r], aqr = a[q * k + r];
+                    a[p * k + r] = c * apr - s * aqr;
+                    a[q * k + r] = s * apr + c * aqr;
+                }
+                for (int r = 0; r < k; ++r) {
+                    const double vrp = V[r * k + p], vrq = V[r * k + q];
+                    V[r * k + p] = c * vrp - s * vrq;
+                    V[r * k + q] = s * vrp + c * vrq;
+                }
+            }
+    }
+    for (int i = 0; i < k; ++i) ew[i] = a[i * k + i];
+}
+
+/* (L L')^-1 g with the Cholesky factor of H (scipy.linalg.cho_solve) */
+static void h_solve(const double *g, double *out)
+{
+    double y[NZ];
+    for (int i = 0; i < NZ; ++i) {
+        double acc = g[i];
+        for (int j = 0; j < i; ++j) acc -= SDP_HL[i][j] * y[j];
+        y[i] = acc / SDP_HL[i][i];
+    }
+    for (int i = NZ - 1; i >= 0; --i) {
+        double acc = y[i];
+        for (int j = i + 1; j < NZ; ++j) acc -= SDP_HL[j][i] * out[j];
+        out[i] = acc / SDP_HL[i][i];
+    }
+}
+
+/* ------------------------------------------------------------------ rows of a level (P4Problem.kappas) */
+int smpc_sdp_rows(int level, const double *px, const double *pu, double *kappa, double *rh)
+{
+    if (level < 0 || level >= SDP_NLEV) return -1;
+    const int o = SDP_LEV_OFF[level], nr = SDP_LEV_OFF[level + 1] - o;
+    const double eps = SDP_EPS;
+    for (int j = 0; j < nr; ++j) {
+        const int row = o + j, b = SDP_ROW_PIDX[row];
+        double k = SDP_ROW_KAP[row], r = SDP_ROW_RHS[row];
+        switch (SDP_ROW_PAR[row]) {
+        case 1: case 2: {
+            const double p = px[b], xm = SDP_XMAX[b];
+            const double kx = (1 - p) / (2 * eps * xm * p);
+            const double rx = p >= 1.0 ? xm : (1 - eps / 2) * xm;
+            if (SDP_ROW_PAR[row] == 2) { k = kx; r = rx; break; }
+            k = 0.0;
+            if (SDP_FIRST_EXACT) {
+                const double v = SDP_VAR1[b] > 0 ? SDP_VAR1[b] : 0.0;
+                r = xm - sqrt(v) * sqrt((1 - p) / p);
+            } else {
+                r = rx - kx * SDP_VAR1[b];
+            }
+            break;
+        }
+        case 3: case 4: {
+            const double p = pu[b], um = SDP_UMAX[b];
+            const double ku = (1 - p) / (2 * eps * um * p);
+            const double ru = p >= 1.0 ? um : (1 - eps / 2) * um;
+            if (SDP_ROW_PAR[row] == 4) { k = ku; r = ru; }
+            else { k = 0.0; r = SDP_FIRST_EXACT ? um : ru; }
+            break;
+        }
+        default:
+            break;
+        }
+        kappa[j] = k;
+        rh[j] = r;
+    }
+    return nr;
+}
+
+/* ------------------------------------------------------------------ cov_solve (structured_kernels) */
+static void weights(int o, int nr, const double *w)
+{
+    for (int i = 0; i < NH; ++i) {
+        memcpy(&Qt[i * NX * NX], SDP_Q, sizeof(double) * NX * NX);
+        memcpy(&Rt[i * NU * NU], SDP_R, sizeof(double) * NU * NU);
+    }
+    memcpy(&Qt[NH * NX * NX], SDP_S, sizeof(double) * NX * NX);
+    for (int j = 0; j < nr; ++j) {
+        if (w[j] == 0.0) continue;
+        const int i = SDP_ROW_STAGE[o + j];
+        const double *c = SDP_ROW_COEF[o + j];
+        if (SDP_ROW_KIND[o + j] == 0) {
+            for (int p = 0; p < NX; ++p)
+                for (int q = 0; q < NX; ++q) Qt[(i * NX + p) * NX + q] += w[j] * (c[p] * c[q]);
+        } else {
+            for (int p = 0; p < NU; ++p)
+                for (int q = 0; q < NU; ++q) Rt[(i * NU + p) * NU + q] += w[j] * (c[p] * c[q]);
+        }
+    }
+}
+
+static int cov_solve(int o, int nr, const double *w, sdp_eval_t *e)
+{
+    weights(o, nr, w);
+    double P[NX * NX], PB[NX * NU], M[NU * NU], Ms[NU * NU], G[NU * NX], T1[NX * NX], T2[NX * NX], KR[NX * NU];
+    memset(e->K, 0, sizeof e->K);
+    memset(e->Minv, 0, sizeof e->Minv);
+    memcpy(P, &Qt[NH * NX * NX], sizeof P);
+    const double *A = &SDP_A[0][0], *B = &SDP_B[0][0];
+    for (int i = NH - 1; i >= 1; --i) {
+        double *Ki = &e->K[i * NU * NX], *Ai = &e->Acl[i * NX * NX], *Mi = &e->Minv[i * NU * NU];
+        mm(P, B, PB, NX, NX, NU);
+        tmm(B, PB, M, NX, NU, NU);
+        for (int p = 0; p < NU; ++p)
+            for (int q = 0; q < NU; ++q) Ms[p * NU + q] = 0.5 * (M[p * NU + q] + M[q * NU + p]) + Rt[(i * NU + p) * NU + q];
+        if (!inv_small(Ms, Mi, NU)) return 0;
+        tmm(PB, A, G, NX, NU, NX);
+        mm(Mi, G, Ki, NU, NU, NX);
+        for (int p = 0; p < NU * NX; ++p) Ki[p] = -Ki[p];
+        mm(B, Ki, T1, NX, NU, NX);
+        for (int p = 0; p < NX * NX; ++p) Ai[p] = A[p] + T1[p];
+        tmm(Ki, &Rt[i * NU * NU], KR, NU, NX, NU);
+        mm(KR, Ki, T1, NX, NU, NX);
+        mm(P, Ai, T2, NX, NX, NX);
+        tmm(Ai, T2, P, NX, NX, NX);
+        for (int p = 0; p < NX * NX; ++p) T2[p] = P[p] + T1[p] + Qt[i * NX * NX + p];
+        for (int p = 0; p < NX; ++p)
+            for (int q = 0; q < NX; ++q) P[p * NX + q] = 0.5 * (T2[p * NX + q] + T2[q * NX + p]);
+    }
+    memcpy(&e->Acl[0], A, sizeof(double) * NX * NX);
+    memset(e->X, 0, sizeof e->X);
+    memcpy(&e->X[NX * NX], SDP_X1, sizeof(double) * NX * NX);
+    double cost = 0.0, U[NU * NU], KX[NU * NX];
+    for (int i = 1; i < NH; ++i) {
+        const double *Ki = &e->K[i * NU * NX], *Xi = &e->X[i * NX * NX], *Ai = &e->Acl[i * NX * NX];
+        mm(Ki, Xi, KX, NU, NX, NX);
+        mmt(KX, Ki, U, NU, NX, NU);
+        for (int p = 0; p < NX; ++p)
+            for (int q = 0; q < NX; ++q) cost += SDP_Q[p][q] * Xi[q * NX + p];
+        for (int p = 0; p < NU; ++p)
+            for (int q = 0; q < NU; ++q) cost += SDP_R[p][q] * U[q * NU + p];
+        mm(Ai, Xi, T1, NX, NX, NX);
+        mmt(T1, Ai, T2, NX, NX, NX);
+        double *Xn = &e->X[(i + 1) * NX * NX];
+        for (int p = 0; p < NX; ++p)
+            for (int q = 0; q < NX; ++q) Xn[p * NX + q] = 0.5 * (T2[p * NX + q] + T2[q * NX + p]) + SDP_FWF[p][q];
+    }
+    for (int p = 0; p < NX; ++p)
+        for (int q = 0; q < NX; ++q) cost += SDP_S[p][q] * e->X[(NH * NX + q) * NX + p];
+    for (int j = 0; j < nr; ++j) {
+        const int i = SDP_ROW_STAGE[o + j];
+        const double *c = SDP_ROW_COEF[o + j], *Xi = &e->X[i * NX * NX];
+        double acc = 0.0;
+        if (SDP_ROW_KIND[o + j] == 0) {
+            for (int p = 0; p < NX; ++p)
+                for (int q = 0; q < NX; ++q) acc += c[p] * Xi[p * NX + q] * c[q];
+        } else {
+            double kc[NX];
+            const double *Ki = &e->K[i * NU * NX];
+            for (int q = 0; q < NX; ++q) {
+                kc[q] = 0.0;
+                for (int r = 0; r < NU; ++r) kc[q] += c[r] * Ki[r * NX + q];
+            }
+            for (int p = 0; p < NX; ++p)
+                for (int q = 0; q < NX; ++q) acc += kc[p] * Xi[p * NX + q] * kc[q];
+        }
+        e->covval[j] = acc;
+    }
+    e->vcost = cost;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ StructuredP4._evaluate */
+static int evaluate(int o, int nr, const double *lm, double sig, double stab, sdp_eval_t *e)
+{
+    const double w = 1.0 + sig;
+    double t[NZ];
+    for (int k = 0; k < NZ; ++k) t[k] = 0.0;
+    for (int j = 0; j < nr; ++j) {
+        if (lm[j] == 0.0) continue;
+        const double *l = SDP_LT[o + j];
+        for (int k = 0; k < NZ; ++k) t[k] += l[k] * lm[j];
+    }
+    for (int k = 0; k < NZ; ++k) e->u[k] = -hinv_f[k] - t[k] / (2 * w);
+    double uHu = 0.0, fu = 0.0;
+    for (int a = 0; a < NZ; ++a) {
+        double acc = 0.0;
+        for (int b = 0; b < NZ; ++b) acc += e->u[b] * SDP_H[b][a];
+        uHu += acc * e->u[a];
+        fu += 2 * fvec[a] * e->u[a];
+    }
+    e->jm = uHu + fu + c0_cur;
+    for (int j = 0; j < nr; ++j) wts[j] = lm[j] * kap[j];
+    if (!cov_solve(o, nr, wts, e)) return 0;
+    double lr = 0.0;
+    for (int j = 0; j < nr; ++j) {
+        const double *c = SDP_CM[o + j];
+        double cu = 0.0;
+        for (int k = 0; k < NZ; ++k) cu += c[k] * e->u[k];
+        e->r[j] = cu + exs[j] + kap[j] * e->covval[j] - rhs[j];
+        lr += lm[j] * e->r[j];
+    }
+    e->rs = e->jm - stab;
+    e->primal = e->jm + e->vcost;
+    e->g = e->primal + lr + (SDP_STABILITY ? sig * e->rs : 0.0);
+    return 1;
+}
+
+/* ------------------------------------------------------------------ cov_hessian (structured_kernels) */
+static void cov_hessian(int o, const sdp_eval_t *e, const int *idx, int k)
+{
+    const double *B = &SDP_B[0][0];
+    for (int a = 0; a < k; ++a) {
+        const int j = o + idx[a], s = SDP_ROW_STAGE[j];
+        const double *c = SDP_ROW_COEF[j];
+        for (int i = 0; i <= NH; ++i) {
+            for (int p = 0; p < NX; ++p) Uh[(i * NRM + a) * NX + p] = 0.0;
+            for (int r = 0; r < NU; ++r) Bth[(i * NRM + a) * NU + r] = 0.0;
+        }
+        if (SDP_ROW_KIND[j] == 0) {
+            for (int p = 0; p < NX; ++p) Uh[(s * NRM + a) * NX + p] = c[p];
+        } else {
+            const double *Ks = &e->K[s * NU * NX];
+            for (int p = 0; p < NX; ++p) {
+                double acc = 0.0;
+                for (int r = 0; r < NU; ++r) acc += Ks[r * NX + p] * c[r];
+                Uh[(s * NRM + a) * NX + p] = acc;
+            }
+            for (int r = 0; r < NU; ++r) Bth[(s * NRM + a) * NU + r] = c[r];
+        }
+        for (int i = s - 1; i >= 1; --i) {
+            const double *un = &Uh[((i + 1) * NRM + a) * NX];
+            const double *Ai = &e->Acl[i * NX * NX];
+            for (int r = 0; r < NU; ++r) {
+                double acc = 0.0;
+                for (int p = 0; p < NX; ++p) acc += B[p * NU + r] * un[p];
+                Bth[(i * NRM + a) * NU + r] = acc;
+            }
+            for (int p = 0; p < NX; ++p) {
+                double acc = 0.0;
+                for (int q = 0; q < NX; ++q) acc += Ai[q * NX + p] * un[q];
+                Uh[(i * NRM + a) * NX + p] = acc;
+            }
+        }
+    }
+    for (int a = 0; a < k * k; ++a) Jh[a] = 0.0;
+    for (int i = 1; i < NH; ++i) {
+        const double *Mi = &e->Minv[i * NU * NU], *Xi = &e->X[i * NX * NX];
+        for (int b = 0; b < k; ++b) {
+            const double *bt = &Bth[(i * NRM + b) * NU], *ub = &Uh[(i * NRM + b) * NX];
+            for (int r = 0; r < NU; ++r) {
+                double acc = 0.0;
+                for (int t = 0; t < NU; ++t) acc += Mi[r * NU + t] * bt[t];
+                MB[b * NU + r] = acc;
+            }
+            for (int p = 0; p < NX; ++p) {
+                double acc = 0.0;
+                for (int q = 0; q < NX; ++q) acc += Xi[p * NX + q] * ub[q];
+                XU[b * NX + p] = acc;
+            }
+        }
+        for (int a = 0; a < k; ++a) {
+            const double *bta = &Bth[(i * NRM + a) * NU], *ua = &Uh[(i * NRM + a) * NX];
+            for (int b = a; b < k; ++b) {
+                double t1 = 0.0;
+                for (int r = 0; r < NU; ++r) t1 += bta[r] * MB[b * NU + r];
+                if (t1 == 0.0) continue;
+                double t2 = 0.0;
+                for (int p = 0; p < NX; ++p) t2 += ua[p] * XU[b * NX + p];
+                Jh[a * k + b] -= 2.0 * t1 * t2;
+            }
+        }
+    }
+    for (int a = 0; a < k; ++a)
+        for (int b = 0; b < a; ++b) Jh[a * k + b] = Jh[b * k + a];
+}
+
+/* ------------------------------------------------------------------ neg_hessian (structured_kernels) */
+static int neg_hessian(int level, int nfree, int ncov, const double *lm, int nr, double w, int with_sigma)
+{
+    const int k = nfree, size = with_sigma ? k + 1 : k;
+    const double *Hcc = &SDP_HCC[SDP_HCC_OFF[level]];
+    for (int a = 0; a < k; ++a)
+        for (int b = 0; b < k; ++b) Hn[a * size + b] = Hcc[cand[a] * nr + cand[b]] / (2.0 * w);
+    for (int a = 0; a < ncov; ++a) {
+        const double ka = kap[cand[covi[a]]];
+        for (int b = 0; b < ncov; ++b) Hn[covi[a] * size + covi[b]] -= ka * kap[cand[covi[b]]] * Jh[a * ncov + b];
+    }
+    if (with_sigma) {
+        double corner = 0.0;
+        for (int a = 0; a < nr; ++a) {
+            if (lm[a] == 0.0) continue;
+            for (int b = 0; b < nr; ++b)
+                if (lm[b] != 0.0) corner += lm[a] * Hcc[a * nr + b] * lm[b];
+        }
+        for (int a = 0; a < k; ++a) {
+            double acc = 0.0;
+            for (int b = 0; b < nr; ++b)
+                if (lm[b] != 0.0) acc += Hcc[cand[a] * nr + b] * lm[b];
+            Hn[a * size + k] = -acc / (2.0 * w * w);
+            Hn[k * size + a] = Hn[a * size + k];
+        }
+        Hn[k * size + k] = corner / (2.0 * w * w * w);
+    }
+    return size;
+}
+
+/* ------------------------------------------------------------------ box_qp (structured_kernels) */
+static int box_qp(const double *H, const double *b, const double *z0, int k, double *z, int max_iter)
+{
+    double dmax = 1.0, bmax = 0.0, zmax = 0.0;
+    for (int i = 0; i < k; ++i) {
+        z[i] = z0[i] > 0.0 ? z0[i] : 0.0;
+        bq_fixed[i] = z[i] <= 0.0;
+        if (fabs(H[i * k + i]) > dmax) dmax = fabs(H[i * k + i]);
+        if (fabs(b[i]) > bmax) bmax = fabs(b[i]);
+        if (fabs(z0[i]) > zmax) zmax = fabs(z0[i]);
+    }
+    const double ridge = 1e-11 * dmax, big = 1e12 * (zmax > 1.0 ? zmax : 1.0), tol = 1e-14 * (bmax > 1.0 ? bmax : 1.0);
+    for (int it = 0; it < max_iter; ++it) {
+        for (int i = 0; i < k; ++i) {
+            double acc = 0.0;
+            for (int j = 0; j < k; ++j) acc += H[i * k + j] * (z[j] - z0[j]);
+            bq_grad[i] = acc - b[i];
+        }
+        int nf = 0;
+        for (int i = 0; i < k; ++i) if (!bq_fixed[i]) bq_F[nf++] = i;
+        if (nf > 0) {
+            for (int a = 0; a < nf; ++a) {
+                bq_g[a] = bq_grad[bq_F[a]];
+                for (int c = 0; c < nf; ++c) bq_H[a * nf + c] = H[bq_F[a] * k + bq_F[c]];
+                bq_H[a * nf + a] += ridge;
+            }
+            for (int i = 0; i < nf; ++i) { /* Cholesky, lower */
+                for (int j = 0; j <= i; ++j) {
+                    double s = bq_H[i * nf + j];
+                    for (int t = 0; t < j; ++t) s -= bq_L[i * nf + t] * bq_L[j * nf + t];
+                    if (i == j) {
+                        if (!(s > 0.0)) return 3;
+                        bq_L[i * nf + i] = sqrt(s);
+                    } else {
+                        bq_L[i * nf + j] = s / bq_L[j * nf + j];
+                    }
+                }
+            }
+            for (int i = 0; i < nf; ++i) {
+                double acc = bq_g[i];
+                for (int j = 0; j < i; ++j) acc -= bq_L[i * nf + j] * bq_y[j];
+                bq_y[i] = acc / bq_L[i * nf + i];
+            }
+            for (int i = nf - 1; i >= 0; --i) {
+                double acc = bq_y[i];
+                for (int j = i + 1; j < nf; ++j) acc -= bq_L[j * nf + i] * bq_p[j];
+                bq_p[i] = acc / bq_L[i * nf + i];
+            }
+            for (int a = 0; a < nf; ++a) bq_p[a] = -bq_p[a];
+            double alpha = 1.0;
+            int block = -1;
+            for (int a = 0; a < nf; ++a) {
+                if (!isfinite(bq_p[a])) return 3;
+                if (bq_p[a] < 0.0) {
+                    const double ratio = -z[bq_F[a]] / bq_p[a];
+                    if (ratio < alpha) { alpha = ratio; block = bq_F[a]; }
+                }
+            }
+            for (int a = 0; a < nf; ++a) z[bq_F[a]] += alpha * bq_p[a];
+            if (block >= 0) {
+                z[block] = 0.0;
+                bq_fixed[block] = 1;
+                continue;
+            }
+            double zm = 0.0;
+            for (int i = 0; i < k; ++i) if (fabs(z[i]) > zm) zm = fabs(z[i]);
+            if (zm > big) return 1;
+            for (int i = 0; i < k; ++i) {
+                double acc = 0.0;
+                for (int j = 0; j < k; ++j) acc += H[i * k + j] * (z[j] - z0[j]);
+                bq_grad[i] = acc - b[i];
+            }
+        }
+        int best = -1;
+        double gbest = -tol;
+        for (int i = 0; i < k; ++i)
+            if (bq_fixed[i] && bq_grad[i] < gbest) { gbest = bq_grad[i]; best = i; }
+        if (best < 0) return 0;
+        bq_fixed[best] = 0;
+    }
+    return 2;
+}
+
+/* ------------------------------------------------------------------ StructuredP4._step */
+static int model_step(int level, int o, int nr, const sdp_eval_t *e, const double *lm, double sig, double *sig_d)
+{
+    int k = 0;
+    for (int j = 0; j < nr; ++j) {
+        hot[j] = (lm[j] > 0) || (e->r[j] > 0);
+        if ((lm[j] > 0) || (e->r[j] > -0.05 * rscale[j])) cand[k++] = j;
+    }
+    int nc = 0;
+    for (int a = 0; a < k; ++a)
+        if (kap[cand[a]] > 0 && hot[cand[a]]) { covi[nc] = a; idx_cov[nc] = cand[a]; ++nc; }
+    if (nc) cov_hessian(o, e, idx_cov, nc);
+    const int size = neg_hessian(level, k, nc, lm, nr, 1.0 + sig, SDP_STABILITY);
+    for (int a = 0; a < k; ++a) { z0v[a] = lm[cand[a]]; gradv[a] = e->r[cand[a]]; }
+    if (SDP_STABILITY) { z0v[k] = sig; gradv[k] = e->rs; }
+    if (box_qp(Hn, gradv, z0v, size, zv, SDP_BOXQP_ITER) != 0) return 0;
+    for (int j = 0; j < nr; ++j) lam_d[j] = 0.0;
+    for (int a = 0; a < k; ++a) lam_d[cand[a]] = zv[a] - z0v[a];
+    *sig_d = SDP_STABILITY ? zv[size - 1] - z0v[size - 1] : 0.0;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ farkas_value (structured.py) */
+static double cov_lower_bound(int o, int nr, const double *y)
+{
+    double Qw[(NH + 1) * NX * NX], Rw[NH * NU * NU];
+    for (int i = 0; i < (NH + 1) * NX * NX; ++i) Qw[i] = 0.0;
+    for (int i = 0; i < NH * NU * NU; ++i) Rw[i] = 0.0;
+    for (int j = 0; j < nr; ++j) {
+        const double wt = y[j] * kap[j];
+        if (!(wt > 0)) continue;
+        const int i = SDP_ROW_STAGE[o + j];
+        const double *c = SDP_ROW_COEF[o + j];
+        if (SDP_ROW_KIND[o + j] == 0) {
+            for (int p = 0; p < NX; ++p)
+                for (int q = 0; q < NX; ++q) Qw[(i * NX + p) * NX + q] += wt * (c[p] * c[q]);
+        } else {
+            for (int p = 0; p < NU; ++p)
+                for (int q = 0; q < NU; ++q) Rw[(i * NU + p) * NU + q] += wt * (c[p] * c[q]);
+        }
+    }
+    const double *A = &SDP_A[0][0], *B = &SDP_B[0][0];
+    double P[NX * NX], PB[NX * NU], M[NU * NU], Mi[NU * NU], ewm[NU], Vm[NU * NU], PA[NX * NX], APA[NX * NX];
+    double BPA[NU * NX], S1[NU * NX], T[NX * NX], ew[NX], V[NX * NX], value = 0.0;
+    memcpy(P, &Qw[NH * NX * NX], sizeof P);
+    for (int i = NH - 1; i >= 1; --i) {
+        for (int p = 0; p < NX; ++p)
+            for (int q = 0; q < NX; ++q) value += P[p * NX + q] * SDP_FWF[q][p];
+        mm(P, B, PB, NX, NX, NU);
+        tmm(B, PB, M, NX, NU, NU);
+        for (int p = 0; p < NU * NU; ++p) M[p] += Rw[i * NU * NU + p];
+        for (int p = 0; p < NU; ++p)
+            for (int q = 0; q < p; ++q) { const double s = 0.5 * (M[p * NU + q] + M[q * NU + p]); M[p * NU + q] = s; M[q * NU + p] = s; }
+        eig_sym(M, ewm, Vm, NU);
+        double lo = ewm[0], hi = ewm[0];
+        for (int p = 1; p < NU; ++p) { if (ewm[p] < lo) lo = ewm[p]; if (ewm[p] > hi) hi = ewm[p]; }
+        if (lo > 1e-10 * (hi > 1e-300 ? hi : 1e-300) && inv_small(M, Mi, NU)) {
+            mm(P, A, PA, NX, NX, NX);
+            tmm(A, PA, APA, NX, NX, NX);
+            tmm(B, PA, BPA, NX, NU, NX);
+            mm(Mi, BPA, S1, NU, NU, NX);
+            for (int p = 0; p < NX; ++p)
+                for (int q = 0; q < NX; ++q) {
+                    double acc = 0.0;
+                    for (int r = 0; r < NU; ++r) acc += BPA[r * NX + p] * S1[r * NX + q];
+                    T[p * NX + q] = APA[p * NX + q] - acc;
+                }
+            for (int p = 0; p < NX; ++p)
+                for (int q = 0; q < p; ++q) { const double s = 0.5 * (T[p * NX + q] + T[q * NX + p]); T[p * NX + q] = s; T[q * NX + p] = s; }
+            eig_sym(T, ew, V, NX);
+            for (int p = 0; p < NX; ++p)
+                for (int q = 0; q < NX; ++q) {
+                    double acc = 0.0;
+                    for (int r = 0; r < NX; ++r) acc += V[p * NX + r] * (ew[r] > 0.0 ? ew[r] : 0.0) * V[q * NX + r];
+                    P[p * NX + q] = Qw[(i * NX + p) * NX + q] + acc;
+                }
+        } else {
+            memcpy(P, &Qw[i * NX * NX], sizeof P);
+        }
+    }
+    for (int p = 0; p < NX; ++p)
+        for (int q = 0; q < NX; ++q) value += P[p * NX + q] * SDP_X1[q][p];
+    return value;
+}
+
+static double box_min(int o, int nr, const double *z)
+{
+    double lo[NZ], hi[NZ];
+    for (int k = 0; k < NZ; ++k) { lo[k] = -INFINITY; hi[k] = INFINITY; }
+    for (int j = 0; j < nr; ++j) {
+        if (SDP_ROW_KIND[o + j] != 1) continue;
+        const double *c = SDP_ROW_COEF[o + j];
+        int nz = -1, cnt = 0;
+        for (int t = 0; t < NU; ++t) if (c[t] != 0.0) { nz = t; ++cnt; }
+        if (cnt != 1) continue;
+        const int k = SDP_ROW_STAGE[o + j] * NU + nz;
+        const double v = rhs[j] / c[nz];
+        if (c[nz] > 0) { if (v < hi[k]) hi[k] = v; }
+        else if (v > lo[k]) lo[k] = v;
+    }
+    double total = 0.0;
+    for (int k = 0; k < NZ; ++k) {
+        if (z[k] == 0.0) continue;
+        const double b = z[k] > 0 ? lo[k] : hi[k];
+        if (!isfinite(b)) return -INFINITY;
+        total += z[k] * b;
+    }
+    return total;
+}
+
+/* 1: the direction lam / sum(lam) proves the level infeasible at this state (value in *value) */
+static int farkas(int o, int nr, const double *lm, double stab, double *value)
+{
+    double scale = 0.0, y[NRM], z[NZ], hz[NZ];
+    for (int j = 0; j < nr; ++j) scale += lm[j];
+    *value = -INFINITY;
+    if (!(scale > 0)) return 0;
+    for (int j = 0; j < nr; ++j) y[j] = lm[j] / scale;
+    for (int k = 0; k < NZ; ++k) z[k] = 0.0;
+    for (int j = 0; j < nr; ++j) {
+        if (y[j] == 0.0) continue;
+        for (int k = 0; k < NZ; ++k) z[k] += SDP_CM[o + j][k] * y[j];
+    }
+    h_solve(z, hz);
+    double zhz = 0.0, fhf = 0.0, hfz = 0.0, yex = 0.0, yrhs = 0.0, yabs = 0.0;
+    for (int k = 0; k < NZ; ++k) { zhz += z[k] * hz[k]; fhf += fvec[k] * hinv_f[k]; hfz += hinv_f[k] * z[k]; }
+    for (int j = 0; j < nr; ++j) { yex += y[j] * exs[j]; yrhs += y[j] * rhs[j]; yabs += y[j] * fabs(rhs[j]); }
+    const double alpha = 0.25 * zhz, beta = stab - (c0_cur - fhf);
+    if (SDP_STABILITY && beta < 0) { *value = -beta; return 1; }
+    double mean = box_min(o, nr, z) + yex;
+    if (SDP_STABILITY) {
+        const double st = -2.0 * sqrt((alpha > 0 ? alpha : 0.0) * (beta > 0 ? beta : 0.0)) - hfz + yex;
+        if (st > mean) mean = st;
+    }
+    const double cov = cov_lower_bound(o, nr, y);
+    const double v = mean + cov - yrhs;
+    const double mag = yabs + fabs(mean) + fabs(cov) + 1e-300;
+    *value = v;
+    return v > 1e-9 * mag;
+}
+
+/* ------------------------------------------------------------------ StructuredP4.solve / _newton */
+static void clear_plan(smpc_sdp_result_t *res)
+{
+    memset(res->u, 0, sizeof res->u);
+    memset(res->xbar, 0, sizeof res->xbar);
+    memset(res->K, 0, sizeof res->K);
+    memset(res->X, 0, sizeof res->X);
+}
+
+static int finish(smpc_sdp_result_t *res, int status, int reason, int it, int nev)
+{
+    res->status = status;
+    res->reason = reason;
+    res->iterations = it;
+    res->evaluations = nev;
+    if (status != SMPC_SDP_SOLVED) clear_plan(res);
+    return status;
+}
+
+static void optimal(int level, const double *xs, const sdp_eval_t *e, const double *lm, double sig, int nr,
+                    double viol, smpc_sdp_result_t *res)
+{
+    memcpy(res->u, e->u, sizeof res->u);
+    memcpy(res->K, e->K, sizeof res->K);
+    memcpy(res->X, e->X, sizeof res->X);
+    for (int p = 0; p < NX; ++p) res->xbar[p] = xs[p];
+    for (int r = 0; r < NH * NX; ++r) {
+        double acc = 0.0;
+        for (int q = 0; q < NX; ++q) acc += SDP_PHI[r][q] * xs[q];
+        double acc2 = 0.0;
+        for (int k = 0; k < NZ; ++k) acc2 += SDP_GAM[r][k] * e->u[k];
+        res->xbar[NX + r] = acc + acc2;
+    }
+    for (int j = 0; j < nr; ++j) res->lam[j] = lm[j];
+    res->sigma = sig;
+    res->primal = e->primal;
+    res->dual = e->g;
+    res->mean = e->jm;
+    res->max_residual = viol;
+    for (int p = 0; p < NX; ++p) warm_x[level][p] = xs[p];
+    for (int j = 0; j < nr; ++j) warm_lam[level][j] = lm[j];
+    warm_sig[level] = sig;
+    warm_have[level] = 1;
+}
+
+static int newton(int level, int o, int nr, const double *xs, double stab, double sig, smpc_sdp_result_t *res)
+{
+    sdp_eval_t *ev = &ev_store[0], *et = &ev_store[1];
+    if (!evaluate(o, nr, lam, sig, stab, ev)) return finish(res, SMPC_SDP_NONFINITE, SMPC_SDP_R_ITERATE, 0, 1);
+    int nev = 1;
+    const double stab_scale = fabs(stab) > 1.0 ? fabs(stab) : 1.0;
+    const double lam_big = 1e6 * (fabs(ev->primal) > 1.0 ? fabs(ev->primal) : 1.0);
+    double next_cert = lam_big;
+    for (int it = 0; it < max_iter_cap; ++it) {
+        int finite = isfinite(ev->g);
+        double viol = -INFINITY;
+        for (int j = 0; j < nr; ++j) {
+            if (!isfinite(ev->r[j])) finite = 0;
+            const double v = ev->r[j] / rscale[j];
+            if (v > viol) viol = v;
+        }
+        if (!finite) return finish(res, SMPC_SDP_NONFINITE, SMPC_SDP_R_ITERATE, it, nev);
+        if (SDP_STABILITY) {
+            const double v = ev->rs / stab_scale;
+            if (v > viol) viol = v;
+        }
+        const double gap = ev->primal - ev->g;
+        if (viol <= 1e-8 && fabs(gap) <= 1e-9 * (fabs(ev->primal) > 1.0 ? fabs(ev->primal) : 1.0)) {
+            optimal(level, xs, ev, lam, sig, nr, viol, res);
+            return finish(res, SMPC_SDP_SOLVED, SMPC_SDP_R_NONE, it, nev);
+        }
+        double size = 0.0;
+        for (int j = 0; j < nr; ++j) size += lam[j];
+        size += sig;
+        if (size > next_cert) {
+            double value;
+            if (farkas(o, nr, lam, stab, &value)) {
+                res->cert_value = value;
+                return finish(res, SMPC_SDP_INFEASIBLE, SMPC_SDP_R_NONE, it, nev);
+            }
+            next_cert *= 100.0;
+            if (size > 1e8 * lam_big) return finish(res, SMPC_SDP_UNKNOWN, SMPC_SDP_R_DIVERGE, it, nev);
+        }
+        double sig_d;
+        if (!model_step(level, o, nr, ev, lam, sig, &sig_d)) return finish(res, SMPC_SDP_UNKNOWN, SMPC_SDP_R_UNBOUNDED, it, nev);
+        double alpha = 1.0, slope = 0.0, sig_t = 0.0;
+        for (int j = 0; j < nr; ++j) slope += ev->r[j] * lam_d[j];
+        slope += SDP_STABILITY ? ev->rs * sig_d : 0.0;
+        int accepted = 0;
+        const double gtol = 1e-14 * (fabs(ev->g) > 1.0 ? fabs(ev->g) : 1.0);
+        for (int ls = 0; ls < SDP_LS_ITER; ++ls) {
+            for (int j = 0; j < nr; ++j) { const double v = lam[j] + alpha * lam_d[j]; lam_t[j] = v > 0.0 ? v : 0.0; }
+            sig_t = 0.0;
+            if (SDP_STABILITY) { const double v = sig + alpha * sig_d; sig_t = v > 0.0 ? v : 0.0; }
+            const int ok = evaluate(o, nr, lam_t, sig_t, stab, et);
+            ++nev;
+            if (ok && isfinite(et->g) && et->g >= ev->g + 1e-4 * alpha * slope - gtol) { accepted = 1; break; }
+            alpha *= 0.5;
+        }
+        if (!accepted) return finish(res, SMPC_SDP_UNKNOWN, SMPC_SDP_R_LINE_SEARCH, it, nev);
+        memcpy(lam, lam_t, sizeof(double) * nr);
+        sig = sig_t;
+        sdp_eval_t *t = ev; ev = et; et = t;
+    }
+    return finish(res, SMPC_SDP_MAX_ITER, SMPC_SDP_R_NONE, max_iter_cap, nev);
+}
+
+int smpc_sdp_solve(int level, const double *xs, const double *px, const double *pu, double stab, smpc_sdp_result_t *res)
+{
+    res->sigma = 0.0;
+    res->primal = res->dual = res->mean = res->max_residual = res->cert_value = 0.0;
+    memset(res->lam, 0, sizeof res->lam);
+    if (level < 0 || level >= SDP_NLEV) { res->nr = 0; return finish(res, SMPC_SDP_UNKNOWN, SMPC_SDP_R_LEVEL, 0, 0); }
+    const int o = SDP_LEV_OFF[level], nr = SDP_LEV_OFF[level + 1] - o;
+    res->nr = nr;
+    smpc_sdp_rows(level, px, pu, kap, rhs);
+    int finite = 1;
+    for (int p = 0; p < NX; ++p) if (!isfinite(xs[p])) finite = 0;
+    if (!isfinite(stab)) finite = 0;
+    for (int j = 0; j < nr; ++j) if (!isfinite(kap[j]) || !isfinite(rhs[j])) finite = 0;
+    if (!finite) return finish(res, SMPC_SDP_NONFINITE, SMPC_SDP_R_DATA, 0, 0);
+    stab = stab / SDP_COST_SCALE;
+    for (int j = 0; j < nr; ++j) rscale[j] = fabs(rhs[j]) > 1.0 ? fabs(rhs[j]) : 1.0;
+    for (int k = 0; k < NZ; ++k) {
+        double acc = 0.0;
+        for (int q = 0; q < NX; ++q) acc += SDP_FX[k][q] * xs[q];
+        fvec[k] = acc;
+    }
+    double c0 = 0.0;
+    for (int p = 0; p < NX; ++p) {
+        double acc = 0.0;
+        for (int q = 0; q < NX; ++q) acc += xs[q] * SDP_CX[q][p];
+        c0 += acc * xs[p];
+    }
+    c0_cur = c0;
+    h_solve(fvec, hinv_f);
+    for (int j = 0; j < nr; ++j) {
+        double acc = 0.0;
+        for (int q = 0; q < NX; ++q) acc += SDP_EM[o + j][q] * xs[q];
+        exs[j] = acc;
+    }
+    double sig = 0.0;
+    if (warm_have[level]) {
+        int same = 1;
+        for (int p = 0; p < NX; ++p) if (warm_x[level][p] != xs[p]) same = 0;
+        for (int j = 0; j < nr; ++j) lam[j] = same ? warm_lam[level][j] : warm_lam[level][SDP_SHIFT[o + j]];
+        sig = warm_sig[level];
+    } else {
+        for (int j = 0; j < nr; ++j) lam[j] = 0.0;
+    }
+    if (!SDP_STABILITY) sig = 0.0;
+    return newton(level, o, nr, xs, stab, sig, res);
+}
+
+void smpc_sdp_reset(void)
+{
+    for (int l = 0; l < SDP_NLEV; ++l) warm_have[l] = 0;
+}
+
+int smpc_sdp_set_max_iter(int cap)
+{
+    const int prev = max_iter_cap;
+    max_iter_cap = cap > 0 ? cap : SDP_MAX_ITER;
+    return prev;
+}
+
+int smpc_sdp_sizeof_result(void) { return (int)sizeof(smpc_sdp_result_t); }
+
+int smpc_sdp_dims(int *n, int *m, int *N, int *nrmax, int *nbx, int *ncu)
+{
+    *n = NX; *m = NU; *N = NH; *nrmax = NRM; *nbx = SDP_NBX; *ncu = SDP_NCU;
+    return SDP_NLEV;
+}

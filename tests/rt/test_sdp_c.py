@@ -1,0 +1,164 @@
+"""The C structured P4 solver (rt/templates/smpc_sdp.c) against the Python one (smpc.sdp.structured):
+the same rows, verdicts and plans to 1e-9 on the chapter 6 arm and on random problems; faults give a
+status, never NaN; the bundle compiles with -Werror (compile_sdp_shared raises on any warning)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rt.sdp_binding import CStructuredSDP
+from rt.sdp_codegen import LEVELS, compile_sdp_shared, generate_sdp_bundle
+from smpc.lqr import dlqr
+from smpc.sdp.p4 import P4Data, P4Problem
+from smpc.sdp.structure import level_rows
+
+from tests.smpc.test_sdp import BX, CU, UMAX, XMAX, Q, R  # the chapter 6 constraints and weights
+
+# Python and C run the same iteration in the same order (same Newton iterations and evaluations); what
+# differs is the summation order inside products: round-off, ~1e-13 measured; 1e-9 is the issue's bar
+TOL = 1e-9
+VERDICT = {"optimal": "solved", "infeasible": "infeasible", "unknown": ("unknown", "max_iterations", "nonfinite")}
+
+
+def _same(a, b) -> bool:  # noqa: ANN001
+    """Python verdict ``a.status`` and C verdict ``b.status`` agree (Python's 'unknown' covers the C
+    caps and stalls)."""
+    want = VERDICT[a.status]
+    return b.status in want if isinstance(want, tuple) else b.status == want
+
+
+def _plan_error(a, b) -> float:  # noqa: ANN001
+    return max(float(np.max(np.abs(a.u - b.u))), float(np.max(np.abs(a.K - b.K))), float(np.max(np.abs(a.X - b.X))),
+               float(np.max(np.abs(a.xbar - b.xbar))), abs(a.primal - b.primal) / max(1.0, abs(a.primal)))
+
+
+def _bundle(problem: P4Problem, tmp, ctrl=None) -> CStructuredSDP:  # noqa: ANN001
+    out = generate_sdp_bundle(problem, tmp, ctrl)
+    return CStructuredSDP(compile_sdp_shared(out))
+
+
+@pytest.fixture(scope="module")
+def arm_c(arm1, tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN001, ANN201
+    sysd = arm1.discrete(0.02)
+    lq = dlqr(sysd.A, sysd.B, Q, R)
+    Hf = np.vstack([np.eye(4), -np.eye(4)])
+    data = P4Data(sysd.A, sysd.B, sysd.F, np.array([[4e-4]]), Q, R, lq.P, 20, BX, XMAX, CU, UMAX,
+                  Hf=Hf, hf=np.array([0.3, 1e-3, 0.2, 0.01] * 2), terminal_form="mean")
+    prob = P4Problem(data, solver="structured")
+    return prob, _bundle(prob, tmp_path_factory.mktemp("sdp_arm"))
+
+
+def test_rows_follow_the_probabilities_as_in_python(arm_c) -> None:  # noqa: ANN001
+    """kappa and rhs computed in C from px, pu equal P4Problem.kappas through level_rows exactly
+    (same formulas, same order of operations)."""
+    prob, cc = arm_c
+    for p in (0.6, 0.6 * 1.1 ** 3, 0.93, 1.0):
+        px, pu = np.full(cc.nbx, p), np.full(cc.ncu, min(1.0, p * 1.05))
+        for li, level in enumerate(LEVELS):
+            rows = level_rows(prob, level, px, pu)
+            k, r = cc.rows(li, px, pu)
+            np.testing.assert_array_equal(k, rows.kappa)
+            np.testing.assert_array_equal(r, rows.rhs)
+
+
+def test_c_equals_python_on_arm_states(arm_c) -> None:  # noqa: ANN001
+    """120 arm states x 6 levels (warm starts carried along in both): the same verdict everywhere, the same
+    iteration count, and the plan (u, K, X, xbar, cost) within 1e-9."""
+    prob, cc = arm_c
+    cc.reset_warm()
+    prob.structured._levels.clear()
+    rng = np.random.default_rng(15)
+    px, pu = np.full(cc.nbx, 0.6), np.full(cc.ncu, 0.6)
+    worst, solved, infeasible = 0.0, 0, 0
+    for _ in range(120):
+        x = rng.normal(size=4) * [0.5, 1e-3, 0.3, 0.02]
+        xs = np.linalg.solve(prob.Tx, x)
+        stab = prob._stability_rhs(xs, rng.uniform(0.5, 5.0) * float(x @ prob.data.S @ x))
+        for li, level in enumerate(LEVELS):
+            a = prob.structured.solve(level, xs, px, pu, stab)
+            b = cc.solve_level(li, xs, px, pu, stab)
+            assert _same(a, b), (level, a.status, a.reason, b.status)
+            assert (a.iterations, a.evaluations) == (b.iterations, b.evaluations), (level, a.reason)
+            if a.status == "optimal":
+                solved += 1
+                worst = max(worst, _plan_error(a, b))
+                np.testing.assert_allclose(b.lam, a.lam, rtol=0, atol=1e-9 * max(1.0, float(np.max(a.lam, initial=0))))
+            infeasible += a.status == "infeasible"
+    assert worst <= TOL, worst
+    assert solved >= 200 and infeasible >= 50, (solved, infeasible)  # both verdicts exercised
+
+
+def _random_data(rng: np.random.Generator) -> P4Data:
+    """A random P4 as in experiments/benchmarks/bench_sdp_structured.py (n = 2..6, m = 1..2, N = 5..30,
+    stable and unstable, with and without terminal set and stability constraint)."""
+    n, m, N = int(rng.integers(2, 7)), int(rng.integers(1, 3)), int(rng.integers(5, 31))
+    A = rng.normal(0, 1, (n, n))
+    A *= rng.uniform(0.5, 1.15) / max(1e-9, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    B, F = rng.normal(0, 1, (n, m)), rng.normal(0, 1, (n, n))
+    W = 10 ** rng.uniform(-5, -2) * np.eye(n)
+    Qr, Rr = np.diag(rng.uniform(0.1, 10, n)), np.diag(rng.uniform(0.1, 10, m))
+    lq = dlqr(A, B, Qr, Rr)
+    Bx, Cu = np.vstack([np.eye(n), -np.eye(n)]), np.vstack([np.eye(m), -np.eye(m)])
+    xmax, umax = rng.uniform(0.5, 3.0, 2 * n), rng.uniform(0.3, 2.0, 2 * m)
+    kw = dict(Hf=Bx, hf=0.5 * xmax) if rng.random() < 0.5 else {}
+    return P4Data(A, B, F, W, Qr, Rr, lq.P, N, Bx, xmax, Cu, umax, stability=bool(rng.random() < 0.5), **kw)
+
+
+def test_c_equals_python_on_random_problems(tmp_path) -> None:  # noqa: ANN001
+    """8 random problems x 4 states x levels P3, P3', P3'': same verdict, plan within 1e-9."""
+    rng = np.random.default_rng(2026)
+    worst, solved = 0.0, 0
+    for k in range(8):
+        data = _random_data(rng)
+        prob = P4Problem(data, solver="structured")
+        cc = _bundle(prob, tmp_path / f"p{k}")
+        for _ in range(4):
+            x = rng.uniform(-1, 1, data.n) * 0.7 * data.xmax[: data.n]
+            p = rng.uniform(0.4, 0.95)
+            px, pu = np.full(2 * data.n, p), np.full(2 * data.m, p)
+            bound = rng.uniform(0.5, 20.0) * float(x @ data.S @ x) if data.stability else math.inf
+            xs = np.linalg.solve(prob.Tx, x)
+            stab = prob._stability_rhs(xs, bound) if data.stability else 0.0
+            for li in range(3):
+                a = prob.structured.solve(LEVELS[li], xs, px, pu, stab)
+                b = cc.solve_level(li, xs, px, pu, stab)
+                assert _same(a, b), (k, li, a.status, a.reason, b.status)
+                if a.status == "optimal":
+                    solved += 1
+                    worst = max(worst, _plan_error(a, b))
+    assert worst <= TOL, worst
+    assert solved >= 30, solved  # most of the 96 solves have a plan
+
+
+def test_faults_give_a_status_never_nan(arm_c) -> None:  # noqa: ANN001
+    """A non-finite state, a non-finite probability and a Newton cap of 1 give nonfinite / max_iterations
+    with an all-zero plan (finite), never NaN; the cap restored, the same state solves."""
+    prob, cc = arm_c
+    px, pu = np.full(cc.nbx, 0.6), np.full(cc.ncu, 0.6)
+    x = np.array([0.3, 0.0, 0.0, 0.0])
+    xs = np.linalg.solve(prob.Tx, x)
+    stab = prob._stability_rhs(xs, 2.0 * float(x @ prob.data.S @ x))
+
+    def finite_and_empty(r) -> bool:  # noqa: ANN001
+        arrays = (r.u, r.K, r.X, r.xbar, r.lam)
+        return all(np.all(np.isfinite(a)) for a in arrays) and not np.any(r.u) and math.isfinite(r.primal)
+
+    for bad_x in (np.array([np.nan, 0, 0, 0]), np.array([0, np.inf, 0, 0])):
+        r = cc.solve_level(1, bad_x, px, pu, stab)
+        assert r.status == "nonfinite" and finite_and_empty(r)
+    r = cc.solve_level(1, xs, np.array([np.nan] + [0.6] * (cc.nbx - 1)), pu, stab)
+    assert r.status == "nonfinite" and finite_and_empty(r)
+    r = cc.solve_level(1, xs, px, pu, math.inf)
+    assert r.status == "nonfinite" and finite_and_empty(r)
+    cc.reset_warm()
+    before = cc.set_max_iter(1)
+    try:
+        r = cc.solve_level(1, xs, px, pu, stab)
+    finally:
+        cc.set_max_iter(before)
+    assert r.status == "max_iterations" and r.iterations == 1 and finite_and_empty(r)
+    r = cc.solve_level(1, xs, px, pu, stab)
+    assert r.status == "solved" and r.max_residual <= 1e-8  # the certified answer once the cap is lifted
