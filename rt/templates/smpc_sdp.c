@@ -31,12 +31,12 @@ static double kap[NRM], rhs[NRM], rscale[NRM], wts[NRM];
 static double lam[NRM], lam_t[NRM], lam_d[NRM];
 static double fvec[NZ], hinv_f[NZ], exs[NRM];
 static double c0_cur;
-static int cand[NRM], covi[NRM], idx_cov[NRM];
+static int cand[NRM], covi[NRM], idx_cov[NRM], act[NRM];
 static unsigned char hot[NRM];
 static double Hn[NK * NK], z0v[NK], gradv[NK], zv[NK];
 static double Jh[NRM * NRM];
 static double Uh[(NH + 1) * NRM * NX], Bth[(NH + 1) * NRM * NU], MB[NRM * NU], XU[NRM * NX];
-static double bq_H[NK * NK], bq_L[NK * NK], bq_g[NK], bq_p[NK], bq_y[NK], bq_grad[NK];
+static double bq_L[NK * NK], bq_g[NK], bq_y[NK], bq_grad[NK];
 static int bq_F[NK];
 static unsigned char bq_fixed[NK];
 /* warm starts per level (_Level.warm) */
@@ -366,8 +366,16 @@ static void cov_hessian(int o, const sdp_eval_t *e, const int *idx, int k)
     }
     for (int a = 0; a < k * k; ++a) Jh[a] = 0.0;
     for (int i = 1; i < NH; ++i) {
+        /* the rows whose beta(i) can be nonzero (a state row at stage s: i < s; an input row: i <= s);
+         * the others add exact zeros (t1 == 0), which the Python kernel skips as well */
+        int na = 0;
+        for (int a = 0; a < k; ++a) {
+            const int j = o + idx[a], s = SDP_ROW_STAGE[j];
+            if (i < s || (i == s && SDP_ROW_KIND[j] != 0)) act[na++] = a;
+        }
         const double *Mi = &e->Minv[i * NU * NU], *Xi = &e->X[i * NX * NX];
-        for (int b = 0; b < k; ++b) {
+        for (int bb = 0; bb < na; ++bb) {
+            const int b = act[bb];
             const double *bt = &Bth[(i * NRM + b) * NU], *ub = &Uh[(i * NRM + b) * NX];
             for (int r = 0; r < NU; ++r) {
                 double acc = 0.0;
@@ -380,9 +388,11 @@ static void cov_hessian(int o, const sdp_eval_t *e, const int *idx, int k)
                 XU[b * NX + p] = acc;
             }
         }
-        for (int a = 0; a < k; ++a) {
+        for (int aa = 0; aa < na; ++aa) {
+            const int a = act[aa];
             const double *bta = &Bth[(i * NRM + a) * NU], *ua = &Uh[(i * NRM + a) * NX];
-            for (int b = a; b < k; ++b) {
+            for (int bb = aa; bb < na; ++bb) {
+                const int b = act[bb];
                 double t1 = 0.0;
                 for (int r = 0; r < NU; ++r) t1 += bta[r] * MB[b * NU + r];
                 if (t1 == 0.0) continue;
@@ -401,24 +411,30 @@ static int neg_hessian(int level, int nfree, int ncov, const double *lm, int nr,
 {
     const int k = nfree, size = with_sigma ? k + 1 : k;
     const double *Hcc = &SDP_HCC[SDP_HCC_OFF[level]];
-    for (int a = 0; a < k; ++a)
-        for (int b = 0; b < k; ++b) Hn[a * size + b] = Hcc[cand[a] * nr + cand[b]] / (2.0 * w);
+    /* Hcc / (2 w) as a product with 1 / (2 w) (exact for w = 1, else within one rounding of the
+     * Python kernel's division: a division per entry costs more than the rest of the fill) */
+    const double iw = 1.0 / (2.0 * w);
+    for (int a = 0; a < k; ++a) {
+        const double *h = &Hcc[cand[a] * nr];
+        double *out = &Hn[a * size];
+        for (int b = 0; b < k; ++b) out[b] = h[cand[b]] * iw;
+    }
     for (int a = 0; a < ncov; ++a) {
         const double ka = kap[cand[covi[a]]];
         for (int b = 0; b < ncov; ++b) Hn[covi[a] * size + covi[b]] -= ka * kap[cand[covi[b]]] * Jh[a * ncov + b];
     }
-    if (with_sigma) {
-        double corner = 0.0;
-        for (int a = 0; a < nr; ++a) {
-            if (lm[a] == 0.0) continue;
-            for (int b = 0; b < nr; ++b)
-                if (lm[b] != 0.0) corner += lm[a] * Hcc[a * nr + b] * lm[b];
+    if (with_sigma) { /* v = Hcc lam over the rows with lam != 0 (Hcc symmetric: its rows, contiguous) */
+        double v[NRM];
+        for (int a = 0; a < nr; ++a) v[a] = 0.0;
+        for (int b = 0; b < nr; ++b) {
+            if (lm[b] == 0.0) continue;
+            const double *h = &Hcc[b * nr];
+            for (int a = 0; a < nr; ++a) v[a] += h[a] * lm[b];
         }
+        double corner = 0.0;
+        for (int a = 0; a < nr; ++a) if (lm[a] != 0.0) corner += lm[a] * v[a];
         for (int a = 0; a < k; ++a) {
-            double acc = 0.0;
-            for (int b = 0; b < nr; ++b)
-                if (lm[b] != 0.0) acc += Hcc[cand[a] * nr + b] * lm[b];
-            Hn[a * size + k] = -acc / (2.0 * w * w);
+            Hn[a * size + k] = -v[cand[a]] / (2.0 * w * w);
             Hn[k * size + a] = Hn[a * size + k];
         }
         Hn[k * size + k] = corner / (2.0 * w * w * w);
@@ -427,6 +443,69 @@ static int neg_hessian(int level, int nfree, int ncov, const double *lm, int nr,
 }
 
 /* ------------------------------------------------------------------ box_qp (structured_kernels) */
+/* The free variables' Cholesky factor L (stride NK) of H[F, F] + ridge I, F in the order the variables
+ * were freed, kept up to date: a freed variable appends a row (O(nf^2)), a variable that hits its bound
+ * deletes one (a rank-one update of the trailing block, O(nf^2)); the same iterates as the Python
+ * kernel, which refactorises H[F, F] (F sorted) at every iteration: the step solves the same
+ * system, round-off apart. */
+static int bq_nf;
+
+static int chol_append(const double *H, int k, int idx, double ridge)
+{
+    const int r = bq_nf;
+    double d = H[idx * k + idx] + ridge;
+    for (int j = 0; j < r; ++j) {
+        double s = H[idx * k + bq_F[j]];
+        for (int t = 0; t < j; ++t) s -= bq_L[r * NK + t] * bq_L[j * NK + t];
+        s /= bq_L[j * NK + j];
+        bq_L[r * NK + j] = s;
+        d -= s * s;
+    }
+    if (!(d > 0.0)) return 0;
+    bq_L[r * NK + r] = sqrt(d);
+    bq_F[r] = idx;
+    bq_nf = r + 1;
+    return 1;
+}
+
+static void chol_delete(int pos)
+{
+    const int nf = bq_nf;
+    for (int i = pos + 1; i < nf; ++i) bq_y[i] = bq_L[i * NK + pos];
+    for (int c = pos + 1; c < nf; ++c) { /* L22 L22' + x x' (Givens-free rank-one update) */
+        const double lkk = bq_L[c * NK + c], xk = bq_y[c];
+        const double rr = sqrt(lkk * lkk + xk * xk), cs = rr / lkk, sn = xk / lkk;
+        bq_L[c * NK + c] = rr;
+        for (int i = c + 1; i < nf; ++i) {
+            bq_L[i * NK + c] = (bq_L[i * NK + c] + sn * bq_y[i]) / cs;
+            bq_y[i] = cs * bq_y[i] - sn * bq_L[i * NK + c];
+        }
+    }
+    for (int i = pos; i < nf - 1; ++i) {
+        for (int j = 0; j < pos; ++j) bq_L[i * NK + j] = bq_L[(i + 1) * NK + j];
+        for (int j = pos; j <= i; ++j) bq_L[i * NK + j] = bq_L[(i + 1) * NK + j + 1];
+        bq_F[i] = bq_F[i + 1];
+    }
+    bq_nf = nf - 1;
+}
+
+/* grad = H (z - z0) - b as H z - (H z0 + b): z is zero off the free set, so H z = H[:, F] z[F]
+ * (H symmetric: its rows F, contiguous); bq_hz0 = H z0 + b once per call */
+static double bq_hz0[NK];
+
+static void bq_gradient(const double *H, const double *z, int k)
+{
+    for (int i = 0; i < k; ++i) bq_grad[i] = 0.0;
+    for (int a = 0; a < bq_nf; ++a) {
+        const int j = bq_F[a];
+        const double zj = z[j];
+        if (zj == 0.0) continue;
+        const double *h = &H[j * k];
+        for (int i = 0; i < k; ++i) bq_grad[i] += h[i] * zj;
+    }
+    for (int i = 0; i < k; ++i) bq_grad[i] -= bq_hz0[i];
+}
+
 static int box_qp(const double *H, const double *b, const double *z0, int k, double *z, int max_iter)
 {
     double dmax = 1.0, bmax = 0.0, zmax = 0.0;
@@ -438,73 +517,63 @@ static int box_qp(const double *H, const double *b, const double *z0, int k, dou
         if (fabs(z0[i]) > zmax) zmax = fabs(z0[i]);
     }
     const double ridge = 1e-11 * dmax, big = 1e12 * (zmax > 1.0 ? zmax : 1.0), tol = 1e-14 * (bmax > 1.0 ? bmax : 1.0);
+    for (int i = 0; i < k; ++i) {
+        double acc = 0.0;
+        const double *h = &H[i * k];
+        for (int j = 0; j < k; ++j) acc += h[j] * z0[j];
+        bq_hz0[i] = acc + b[i];
+    }
+    bq_nf = 0;
+    for (int i = 0; i < k; ++i)
+        if (!bq_fixed[i] && !chol_append(H, k, i, ridge)) return 3;
+    int fresh = 0; /* bq_grad is H (z - z0) - b at the current z (a release leaves z as it is) */
     for (int it = 0; it < max_iter; ++it) {
-        for (int i = 0; i < k; ++i) {
-            double acc = 0.0;
-            for (int j = 0; j < k; ++j) acc += H[i * k + j] * (z[j] - z0[j]);
-            bq_grad[i] = acc - b[i];
-        }
-        int nf = 0;
-        for (int i = 0; i < k; ++i) if (!bq_fixed[i]) bq_F[nf++] = i;
+        if (!fresh) bq_gradient(H, z, k);
+        fresh = 0;
+        const int nf = bq_nf;
         if (nf > 0) {
-            for (int a = 0; a < nf; ++a) {
-                bq_g[a] = bq_grad[bq_F[a]];
-                for (int c = 0; c < nf; ++c) bq_H[a * nf + c] = H[bq_F[a] * k + bq_F[c]];
-                bq_H[a * nf + a] += ridge;
-            }
-            for (int i = 0; i < nf; ++i) { /* Cholesky, lower */
-                for (int j = 0; j <= i; ++j) {
-                    double s = bq_H[i * nf + j];
-                    for (int t = 0; t < j; ++t) s -= bq_L[i * nf + t] * bq_L[j * nf + t];
-                    if (i == j) {
-                        if (!(s > 0.0)) return 3;
-                        bq_L[i * nf + i] = sqrt(s);
-                    } else {
-                        bq_L[i * nf + j] = s / bq_L[j * nf + j];
-                    }
-                }
-            }
             for (int i = 0; i < nf; ++i) {
-                double acc = bq_g[i];
-                for (int j = 0; j < i; ++j) acc -= bq_L[i * nf + j] * bq_y[j];
-                bq_y[i] = acc / bq_L[i * nf + i];
+                double acc = bq_grad[bq_F[i]];
+                for (int j = 0; j < i; ++j) acc -= bq_L[i * NK + j] * bq_y[j];
+                bq_y[i] = acc / bq_L[i * NK + i];
             }
             for (int i = nf - 1; i >= 0; --i) {
                 double acc = bq_y[i];
-                for (int j = i + 1; j < nf; ++j) acc -= bq_L[j * nf + i] * bq_p[j];
-                bq_p[i] = acc / bq_L[i * nf + i];
+                for (int j = i + 1; j < nf; ++j) acc -= bq_L[j * NK + i] * bq_g[j];
+                bq_g[i] = acc / bq_L[i * NK + i];
             }
-            for (int a = 0; a < nf; ++a) bq_p[a] = -bq_p[a];
             double alpha = 1.0;
-            int block = -1;
+            int block = -1, bpos = -1;
             for (int a = 0; a < nf; ++a) {
-                if (!isfinite(bq_p[a])) return 3;
-                if (bq_p[a] < 0.0) {
-                    const double ratio = -z[bq_F[a]] / bq_p[a];
-                    if (ratio < alpha) { alpha = ratio; block = bq_F[a]; }
+                const double pa = -bq_g[a];
+                if (!isfinite(pa)) return 3;
+                if (pa < 0.0) {
+                    const double ratio = -z[bq_F[a]] / pa;
+                    if (ratio < alpha || (ratio == alpha && block >= 0 && bq_F[a] < block)) {
+                        alpha = ratio; block = bq_F[a]; bpos = a;
+                    }
                 }
             }
-            for (int a = 0; a < nf; ++a) z[bq_F[a]] += alpha * bq_p[a];
+            for (int a = 0; a < nf; ++a) z[bq_F[a]] += alpha * -bq_g[a];
             if (block >= 0) {
                 z[block] = 0.0;
                 bq_fixed[block] = 1;
+                chol_delete(bpos);
                 continue;
             }
             double zm = 0.0;
             for (int i = 0; i < k; ++i) if (fabs(z[i]) > zm) zm = fabs(z[i]);
             if (zm > big) return 1;
-            for (int i = 0; i < k; ++i) {
-                double acc = 0.0;
-                for (int j = 0; j < k; ++j) acc += H[i * k + j] * (z[j] - z0[j]);
-                bq_grad[i] = acc - b[i];
-            }
+            bq_gradient(H, z, k);
         }
+        fresh = 1;
         int best = -1;
         double gbest = -tol;
         for (int i = 0; i < k; ++i)
             if (bq_fixed[i] && bq_grad[i] < gbest) { gbest = bq_grad[i]; best = i; }
         if (best < 0) return 0;
         bq_fixed[best] = 0;
+        if (!chol_append(H, k, best, ridge)) return 3;
     }
     return 2;
 }

@@ -162,3 +162,69 @@ def test_faults_give_a_status_never_nan(arm_c) -> None:  # noqa: ANN001
     assert r.status == "max_iterations" and r.iterations == 1 and finite_and_empty(r)
     r = cc.solve_level(1, xs, px, pu, stab)
     assert r.status == "solved" and r.max_residual <= 1e-8  # the certified answer once the cap is lifted
+
+
+@pytest.fixture(scope="module")
+def chapter6_c(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
+    """The chapter 6 StochasticMPC (structured solver, its Clarabel fallback) and its C Algorithm 1."""
+    from experiments.chapter6 import Chapter6Config, chapter6_constraints
+    from plants.flexible_arm.model import ArmModel
+    from plants.flexible_arm.params import get_parameters
+    from smpc.stochastic import SMPCConfig, StochasticMPC
+
+    cfg = Chapter6Config()
+    sysd = ArmModel(get_parameters(cfg.params), 1).discrete(cfg.Ts)
+    ctrl = StochasticMPC(sysd, [[cfg.W]], np.diag(cfg.Qdiag), [[cfg.R]], chapter6_constraints(cfg),
+                         SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, solver="structured"))
+    cc = _bundle(ctrl.problem.primary, tmp_path_factory.mktemp("sdp_ladder"), ctrl)
+    return cfg, sysd, ctrl, cc
+
+
+def test_algorithm1_in_c_equals_python_along_the_closed_loop(chapter6_c) -> None:  # noqa: ANN001
+    """260 steps of the chapter 6 manoeuvre (seeded noise, Python's u applied), each controller with its own
+    stability memory: the same exit code at every step (Python hands an unknown level to Clarabel, C
+    relaxes it: no such step here), u(0), the bound (6.33) and V within 1e-9, and the C step's solves
+    equal the Python log's."""
+    cfg, sysd, ctrl, cc = chapter6_c
+    ctrl.reset()
+    cc.reset()
+    rng = np.random.default_rng(0)
+    x = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
+    differing, worst, codes = [], 0.0, set()
+    for k in range(260):
+        a, b = ctrl.step(x), cc.step(x)
+        codes.add(a.exit_code)
+        if a.exit_code != b.exit_code:
+            differing.append((k, a.exit_code, a.info["log"], b.exit_code, b.log))
+        else:
+            worst = max(worst, float(np.max(np.abs(a.u - b.u))), abs(a.info["stability_bound"] - b.bound) / max(1.0, b.bound))
+            if a.plan is not None:
+                worst = max(worst, abs(a.plan.V - b.mean_cost) / max(1.0, abs(a.plan.V)))
+                assert b.solves == sum(1 for e in a.info["log"] if e[0] != "P3 skipped"), k
+        x = sysd.A @ x + sysd.B[:, 0] * a.u[0] + sysd.F[:, 0] * rng.normal(0.0, math.sqrt(cfg.W))
+    assert differing == [], differing
+    assert worst <= TOL, worst
+    assert {0, 1, 2} <= codes, codes  # the ladder is exercised: P3, P3' and the probability search answer
+
+
+def test_algorithm1_in_c_faults(chapter6_c) -> None:  # noqa: ANN001
+    """A non-finite state: exit 8, u = 0, the memory forgotten (the next step's bound is the first-step cap
+    lmax(P) |x|^2, as after StochasticMPC.reset); a Newton cap of 1 from cold multipliers: every level with
+    rows stops at the cap (unknown, relaxed), P3v (no rows: lam = 0 is its optimum) answers, exit 6."""
+    cfg, sysd, ctrl, cc = chapter6_c
+    cc.reset()
+    x = np.array([0.2, 0.0, 0.0, 0.0])
+    cc.step(x)
+    bad = cc.step(np.array([np.nan, 0.0, 0.0, 0.0]))
+    assert bad.exit_code == 8 and np.all(bad.u == 0.0) and bad.solves == 0
+    nxt = cc.step(x)
+    assert nxt.bound == pytest.approx(ctrl.iss.lmax_P * float(x @ x), rel=1e-12)
+    before = cc.set_max_iter(1)
+    cc.reset_warm()
+    try:
+        capped = cc.step(np.array([0.5, 0.0, 0.1, 0.0]))
+    finally:
+        cc.set_max_iter(before)
+    assert capped.exit_code == 6 and capped.level == 5 and capped.unknown == capped.solves - 1 >= 5
+    assert [s for _, s, _ in capped.log[:-1]] == [3] * (capped.solves - 1)  # SMPC_SDP_MAX_ITER
+    assert np.all(np.isfinite(capped.u)) and math.isfinite(capped.mean_cost)
