@@ -495,15 +495,20 @@ static double bq_hz0[NK];
 
 static void bq_gradient(const double *H, const double *z, int k)
 {
-    for (int i = 0; i < k; ++i) bq_grad[i] = 0.0;
-    for (int a = 0; a < bq_nf; ++a) {
-        const int j = bq_F[a];
-        const double zj = z[j];
-        if (zj == 0.0) continue;
-        const double *h = &H[j * k];
+    int cols[NK], nc = 0;
+    for (int a = 0; a < bq_nf; ++a) if (z[bq_F[a]] != 0.0) cols[nc++] = bq_F[a];
+    for (int i = 0; i < k; ++i) bq_grad[i] = -bq_hz0[i];
+    int a = 0;
+    for (; a + 4 <= nc; a += 4) { /* four columns per pass over the gradient */
+        const double *h0 = &H[cols[a] * k], *h1 = &H[cols[a + 1] * k], *h2 = &H[cols[a + 2] * k], *h3 = &H[cols[a + 3] * k];
+        const double z0 = z[cols[a]], z1 = z[cols[a + 1]], z2 = z[cols[a + 2]], z3 = z[cols[a + 3]];
+        for (int i = 0; i < k; ++i) bq_grad[i] += (h0[i] * z0 + h1[i] * z1) + (h2[i] * z2 + h3[i] * z3);
+    }
+    for (; a < nc; ++a) {
+        const double *h = &H[cols[a] * k];
+        const double zj = z[cols[a]];
         for (int i = 0; i < k; ++i) bq_grad[i] += h[i] * zj;
     }
-    for (int i = 0; i < k; ++i) bq_grad[i] -= bq_hz0[i];
 }
 
 static int box_qp(const double *H, const double *b, const double *z0, int k, double *z, int max_iter)
@@ -517,11 +522,12 @@ static int box_qp(const double *H, const double *b, const double *z0, int k, dou
         if (fabs(z0[i]) > zmax) zmax = fabs(z0[i]);
     }
     const double ridge = 1e-11 * dmax, big = 1e12 * (zmax > 1.0 ? zmax : 1.0), tol = 1e-14 * (bmax > 1.0 ? bmax : 1.0);
-    for (int i = 0; i < k; ++i) {
-        double acc = 0.0;
-        const double *h = &H[i * k];
-        for (int j = 0; j < k; ++j) acc += h[j] * z0[j];
-        bq_hz0[i] = acc + b[i];
+    for (int i = 0; i < k; ++i) bq_hz0[i] = b[i];
+    for (int j = 0; j < k; ++j) { /* H z0 + b over the nonzero z0 (H symmetric: its rows) */
+        if (z0[j] == 0.0) continue;
+        const double *h = &H[j * k];
+        const double zj = z0[j];
+        for (int i = 0; i < k; ++i) bq_hz0[i] += h[i] * zj;
     }
     bq_nf = 0;
     for (int i = 0; i < k; ++i)
@@ -537,10 +543,11 @@ static int box_qp(const double *H, const double *b, const double *z0, int k, dou
                 for (int j = 0; j < i; ++j) acc -= bq_L[i * NK + j] * bq_y[j];
                 bq_y[i] = acc / bq_L[i * NK + i];
             }
-            for (int i = nf - 1; i >= 0; --i) {
-                double acc = bq_y[i];
-                for (int j = i + 1; j < nf; ++j) acc -= bq_L[j * NK + i] * bq_g[j];
-                bq_g[i] = acc / bq_L[i * NK + i];
+            for (int i = nf - 1; i >= 0; --i) { /* L' g = y by rows of L (contiguous) */
+                const double gi = bq_y[i] / bq_L[i * NK + i];
+                bq_g[i] = gi;
+                const double *li = &bq_L[i * NK];
+                for (int j = 0; j < i; ++j) bq_y[j] -= li[j] * gi;
             }
             double alpha = 1.0;
             int block = -1, bpos = -1;
