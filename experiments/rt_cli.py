@@ -7,7 +7,7 @@
                        [--Ts 0.02] [--W 4e-4] [--seed 0] [--duration S] [--quiet]
     smpc rt bench [--states N] [--repeats R] [--seed S] [--native-solves N] [--closed-loop-runs R]
                   [--closed-loop-steps K] [--json FILE]
-    smpc rt run [--rig inprocess|udp] [--host H] [--port P] [--primary none|sdp] [--fallback c|python]
+    smpc rt run [--rig inprocess|udp] [--host H] [--port P] [--primary none|sdp|sdp-c] [--fallback c|python]
                 [--bundle DIR] [--duration S] [--Ts S] [--budget S] [--log FILE] [--theta0 RAD]
                 [--rt-priority P] [--json FILE]
 """
@@ -139,7 +139,13 @@ def _run(args: argparse.Namespace) -> int:
             fallback: Any = CController(lib)
         else:
             fallback = tight
-        primary = Chapter6SDP(Ts=Ts, W=problem.W, theta0=args.theta0) if args.primary == "sdp" else None
+        primary: Any = None
+        if args.primary == "sdp":
+            primary = Chapter6SDP(Ts=Ts, W=problem.W, theta0=args.theta0)
+        elif args.primary == "sdp-c":
+            from experiments.rt_primary_sdp_c import Chapter6SDPC
+
+            primary = Chapter6SDPC(Ts=Ts, W=problem.W, theta0=args.theta0)
         if args.rig == "udp":
             rig: Any = UDPRig(args.host, args.port, theta0=args.theta0)
         else:
@@ -221,8 +227,9 @@ def register(subparsers: Any) -> None:
     r.add_argument("--rig", choices=("inprocess", "udp"), default="inprocess")
     r.add_argument("--host", default="127.0.0.1", help="rig server address (--rig udp)")
     r.add_argument("--port", type=int, default=5600, help="rig server port (--rig udp)")
-    r.add_argument("--primary", choices=("none", "sdp"), default="none",
-                   help="sdp: the chapter 6 StochasticMPC in a child process (the process worker)")
+    r.add_argument("--primary", choices=("none", "sdp", "sdp-c"), default="none",
+                   help="sdp: the chapter 6 StochasticMPC in a child process (the process worker); sdp-c: the same "
+                        "SMPC on the C structured solver (rt/sdp_codegen.py), built in the child")
     r.add_argument("--fallback", choices=("c", "python"), default="c",
                    help="c: the compiled QP (built in a temporary directory unless --bundle); python: TightenedSMPC")
     r.add_argument("--bundle", default=None, help="a bundle written by smpc rt build (its Ts is used)")

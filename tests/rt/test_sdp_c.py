@@ -228,3 +228,25 @@ def test_algorithm1_in_c_faults(chapter6_c) -> None:  # noqa: ANN001
     assert capped.exit_code == 6 and capped.level == 5 and capped.unknown == capped.solves - 1 >= 5
     assert [s for _, s, _ in capped.log[:-1]] == [3] * (capped.solves - 1)  # SMPC_SDP_MAX_ITER
     assert np.all(np.isfinite(capped.u)) and math.isfinite(capped.mean_cost)
+
+
+def test_rt_primary_factory_gives_the_c_smpc() -> None:
+    """experiments.rt_primary_sdp_c.Chapter6SDPC (smpc rt run --primary sdp-c) builds the C SMPC of the
+    chapter 6 study's controller (experiments.chapter6.build_controllers, as the Python primary): over the
+    first 5 samples of the manoeuvre its answers are usable (OPTIMAL, exit code < 7) with the exit codes of
+    the Python controller and u(0) within 1e-9 (both start cold, so the iterates coincide)."""
+    from experiments.chapter6 import Chapter6Config, build_controllers
+    from experiments.rt_primary_sdp_c import Chapter6SDPC
+    from smpc.controllers import SolverStatus
+
+    cfg = Chapter6Config()
+    py = build_controllers(cfg)["smpc"]
+    ctrl = Chapter6SDPC(Ts=cfg.Ts, W=cfg.W, theta0=math.radians(cfg.theta0_deg), warm_up=False)()
+    sysd = py.system
+    x = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
+    for _ in range(5):
+        a, b = py.step(x), ctrl.step(x)
+        assert b.status is SolverStatus.OPTIMAL and a.exit_code == b.exit_code < 7
+        assert float(np.max(np.abs(a.u - b.u))) <= TOL
+        x = sysd.A @ x + sysd.B @ a.u
+    assert ctrl.n_inputs == 1 and b.solve_time_s > 0
