@@ -9,7 +9,6 @@ is one ``smpc_sdp_step`` call through ctypes. ``smpc rt run --primary sdp-c``.
 
 from __future__ import annotations
 
-import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from experiments.rt_primaries import _finite_positive
+from experiments.rt_primaries import Chapter6SDP
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 
@@ -52,20 +51,9 @@ class CSDPController:
 
 
 @dataclass(frozen=True)
-class Chapter6SDPC:
-    """Build the chapter 6 SMPC in C (``Ts`` [s], ``W`` [(N m)^2]; ``warm_up``: one untimed step at
-    ``[theta0, 0, 0, 0]``, then ``reset()``)."""
-
-    Ts: float = 0.02
-    W: float = 4e-4
-    warm_up: bool = True
-    theta0: float = -math.pi / 2
-
-    def __post_init__(self) -> None:
-        _finite_positive("Ts", self.Ts)
-        _finite_positive("W", self.W)
-        if not (isinstance(self.theta0, (int, float)) and math.isfinite(self.theta0)):
-            raise ValidationError("theta0", f"expected a finite angle [rad], got {self.theta0!r}")
+class Chapter6SDPC(Chapter6SDP):
+    """Build the chapter 6 SMPC in C: the fields of :class:`Chapter6SDP` (``Ts`` [s], ``W`` [(N m)^2];
+    ``warm_up``: one untimed step at ``[theta0, 0, 0, 0]``, then ``reset()``)."""
 
     def __call__(self) -> CSDPController:
         from experiments.chapter6 import Chapter6Config, build_controllers
