@@ -48,13 +48,14 @@ def arm_c(arm1, tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN001, ANN2
     data = P4Data(sysd.A, sysd.B, sysd.F, np.array([[4e-4]]), Q, R, lq.P, 20, BX, XMAX, CU, UMAX,
                   Hf=Hf, hf=np.array([0.3, 1e-3, 0.2, 0.01] * 2), terminal_form="mean")
     prob = P4Problem(data, solver="structured")
-    return prob, _bundle(prob, tmp_path_factory.mktemp("sdp_arm"))
+    out = tmp_path_factory.mktemp("sdp_arm")
+    return prob, _bundle(prob, out), out
 
 
 def test_rows_follow_the_probabilities_as_in_python(arm_c) -> None:  # noqa: ANN001
     """kappa and rhs computed in C from px, pu equal P4Problem.kappas through level_rows exactly
     (same formulas, same order of operations)."""
-    prob, cc = arm_c
+    prob, cc, _ = arm_c
     for p in (0.6, 0.6 * 1.1 ** 3, 0.93, 1.0):
         px, pu = np.full(cc.nbx, p), np.full(cc.ncu, min(1.0, p * 1.05))
         for li, level in enumerate(LEVELS):
@@ -67,7 +68,7 @@ def test_rows_follow_the_probabilities_as_in_python(arm_c) -> None:  # noqa: ANN
 def test_c_equals_python_on_arm_states(arm_c) -> None:  # noqa: ANN001
     """120 arm states x 6 levels (warm starts carried along in both): the same verdict everywhere, the same
     iteration count, and the plan (u, K, X, xbar, cost) within 1e-9."""
-    prob, cc = arm_c
+    prob, cc, _ = arm_c
     cc.reset_warm()
     prob.structured._levels.clear()
     rng = np.random.default_rng(15)
@@ -136,7 +137,7 @@ def test_c_equals_python_on_random_problems(tmp_path) -> None:  # noqa: ANN001
 def test_faults_give_a_status_never_nan(arm_c) -> None:  # noqa: ANN001
     """A non-finite state, a non-finite probability and a Newton cap of 1 give nonfinite / max_iterations
     with an all-zero plan (finite), never NaN; the cap restored, the same state solves."""
-    prob, cc = arm_c
+    prob, cc, _ = arm_c
     px, pu = np.full(cc.nbx, 0.6), np.full(cc.ncu, 0.6)
     x = np.array([0.3, 0.0, 0.0, 0.0])
     xs = np.linalg.solve(prob.Tx, x)
@@ -250,3 +251,18 @@ def test_rt_primary_factory_gives_the_c_smpc() -> None:
         assert float(np.max(np.abs(a.u - b.u))) <= TOL
         x = sysd.A @ x + sysd.B @ a.u
     assert ctrl.n_inputs == 1 and b.solve_time_s > 0
+
+
+def test_sources_are_strict_c99(arm_c) -> None:  # noqa: ANN001
+    """The solver and the ladder compile as C99 with -pedantic as well as the bundle's C11 flags (the issue
+    asks for C99): gcc prints nothing."""
+    import subprocess
+
+    from rt.binding import _cc
+
+    out = arm_c[2]
+    for src in ("smpc_sdp.c", "smpc_sdp_ctrl.c", "sdp_data.c"):
+        proc = subprocess.run([_cc(), "-std=c99", "-pedantic", "-O2", "-Wall", "-Wextra", "-Werror",
+                               "-D_POSIX_C_SOURCE=200809L", "-c", "-o", str(out / (src + ".o")), str(out / src)],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0 and not proc.stderr.strip(), proc.stderr
