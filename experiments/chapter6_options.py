@@ -97,7 +97,10 @@ def evidence_markdown(doc: dict[str, Any]) -> list[str]:
                      f"{v.get('runs_overshoot_less_than_nominal', '-')} of {v['runs']} | {v.get('chi2_violation_fraction', math.nan):.3f} | "
                      f"{v.get('mean_solve_ms', math.nan):.0f} |")
     lines += ["", "Faithful to the thesis (Figure 6.5): codes 0 and >= 1 both occur, code 6 never. The flagship uses the "
-              "thesis's own forms where they are faithful (`facet` per (6.15), `linearised` first stage).", ""]
+              "thesis's own forms where they are faithful (`facet` per (6.15), `linearised` first stage): the union "
+              "bound kept as it is never lets P3 hold, and among the faithful terminal forms `facet` is the one the "
+              "thesis writes. The first stage stays as the thesis's P2/P3 write it, since the reproduction is of the "
+              "thesis's method: that a thesis finding depends on this detail is itself the result, stated below.", ""]
     return lines + _first_stage_lines(doc)
 
 

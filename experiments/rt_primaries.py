@@ -49,12 +49,16 @@ class Chapter6SDP:
         sample of the loop does not pay cvxpy's one-off cost.
     theta0 : float
         Hub angle of the warm-up state [rad].
+    solver : str
+        The SDP solver (:attr:`smpc.stochastic.SMPCConfig.solver`): ``"structured"`` (the default), or
+        ``"CLARABEL"`` (the interior-point reference, 20-100x slower: a primary that misses its budget).
     """
 
     Ts: float = 0.02
     W: float = 4e-4
     warm_up: bool = True
     theta0: float = -math.pi / 2
+    solver: str = "structured"
 
     def __post_init__(self) -> None:
         _finite_positive("Ts", self.Ts)
@@ -65,7 +69,7 @@ class Chapter6SDP:
     def __call__(self) -> Any:
         from experiments.chapter6 import Chapter6Config, build_controllers
 
-        ctrl = build_controllers(Chapter6Config(Ts=float(self.Ts), W=float(self.W)))["smpc"]
+        ctrl = build_controllers(Chapter6Config(Ts=float(self.Ts), W=float(self.W), solver=self.solver))["smpc"]
         if self.warm_up:
             ctrl.step(np.array([self.theta0, 0.0, 0.0, 0.0]))
             ctrl.reset()

@@ -6,7 +6,7 @@ import platform
 import sys
 from importlib import metadata
 
-_PACKAGES = ("smpc-arm", "numpy", "scipy", "cvxpy", "clarabel", "piqp", "jax", "matplotlib")
+_PACKAGES = ("smpc-arm", "numpy", "scipy", "cvxpy", "clarabel", "piqp", "daqp", "highspy", "numba", "jax", "matplotlib")
 
 
 def versions() -> dict[str, str]:

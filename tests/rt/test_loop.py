@@ -279,10 +279,11 @@ def test_log_of_a_killed_loop_is_readable(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_real_sdp_primary_is_caught_by_the_fallback(tmp_path: Path) -> None:
-    """StochasticMPC (P4 via Algorithm 1, 60-700 ms per step here) as primary, TightenedSMPC fallback, 1.5 s."""
+    """StochasticMPC on Clarabel (P4 via Algorithm 1, 60-700 ms per step here: the slow primary this test
+    needs; the structured default often fits the budget) as primary, TightenedSMPC fallback, 1.5 s."""
     from experiments.chapter6 import Chapter6Config, build_controllers
 
-    sdp = build_controllers(Chapter6Config())["smpc"]
+    sdp = build_controllers(Chapter6Config(solver="CLARABEL"))["smpc"]
     sdp.step(np.array([-math.pi / 2, 0.0, 0.0, 0.0]))  # first solve outside the loop (cvxpy's one-off cost)
     tight, _ = make_controller(BuildConfig())
     r = run_loop(InProcessRig(theta0=-math.pi / 2), sdp, tight, Ts=TS, duration=1.5, budget=BUDGET,

@@ -79,8 +79,9 @@ def _zero_miss_run(arm: dict[str, Any], factory: Callable[[], Any], tmp: Path) -
 
 @pytest.mark.slow
 def test_real_sdp_primary_in_a_process_zero_misses(arm, tmp_path: Path) -> None:
-    """The chapter 6 StochasticMPC (0.2-0.7 s per SDP solve) in the child: 2 s at Ts = 20 ms, zero misses."""
-    r = _zero_miss_run(arm, Chapter6SDP(), tmp_path)
+    """The chapter 6 StochasticMPC on Clarabel (0.1-0.7 s per step, the slow primary this test needs; the
+    structured default often fits the budget) in the child: 2 s at Ts = 20 ms, zero misses."""
+    r = _zero_miss_run(arm, Chapter6SDP(solver="CLARABEL"), tmp_path)
     assert r.steps == 100 and r.stop_reason == "duration" and r.primary_worker == "process"
     assert r.primary_steps == 0 and r.fallback_steps == 100, r.summary()  # no SDP solve fits 12 ms
     assert r.safe_steps == 0 and not r.latched and not r.primary_died
