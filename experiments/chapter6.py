@@ -378,6 +378,15 @@ def smpc_sdp_controller(params: dict[str, Any], system: Any, study: Any) -> Stoc
                          _study_constraints(study, n, m), cfg)
 
 
+def smpc_sdp_c_controller(params: dict[str, Any], system: Any, study: Any) -> Any:
+    """Monte Carlo factory: :func:`smpc_sdp_controller` answered by its C Algorithm 1 on the structured
+    solver (:class:`experiments.compiled_sdp.CompiledStochasticMPC`; same parameters, ``solver`` must be
+    ``"structured"``; an unknown level is relaxed instead of handed to Clarabel)."""
+    from experiments.compiled_sdp import CompiledStochasticMPC
+
+    return CompiledStochasticMPC(smpc_sdp_controller(params, system, study))
+
+
 def nominal_mpc_controller(params: dict[str, Any], system: Any, study: Any) -> NominalMPC:
     """Monte Carlo factory: :class:`smpc.nominal.NominalMPC` on the study's constraint bounds."""
     n, m = system.n_states, system.n_inputs

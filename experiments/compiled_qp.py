@@ -26,7 +26,7 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,7 +39,7 @@ from smpc.kalman import steady_state_kalman
 from smpc.montecarlo.batch import STATUS_INDEX, BatchAnswer
 from smpc.tightened import TightenedSMPC
 
-__all__ = ["CompiledTightenedSMPC", "cache_dir"]
+__all__ = ["CompiledTightenedSMPC", "cache_dir", "cached_library"]
 
 _OPT, _INF, _MAXIT, _ERR = (STATUS_INDEX[s] for s in (SolverStatus.OPTIMAL, SolverStatus.INFEASIBLE,
                                                        SolverStatus.MAX_ITERATIONS, SolverStatus.ERROR))
@@ -52,26 +52,27 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "smpc" / "bundles"
 
 
-def _build(ctrl: TightenedSMPC, options: CodegenOptions) -> Path:
-    """Export, compile (or reuse from the cache) and return the shared library's path."""
-    sysd = ctrl.system
-    # the filter is part of every bundle; solve_state does not use it (the loop gives the state)
-    kf = steady_state_kalman(sysd.A, sysd.C, np.eye(sysd.n_states), np.eye(sysd.n_outputs))
+def cached_library(generate: Callable[[Path], str], sources: Sequence[str], compile_lib: Callable[[Path], Path],
+                   libname: str, options: dict[str, Any]) -> Path:
+    """Generate a bundle, compile it (or reuse the cache's copy) and return the shared library's path.
+
+    ``generate(tmp)`` writes the bundle into ``tmp`` and returns the SHA-256 of its problem data; the
+    cache key adds ``options`` and the bytes of ``sources`` (a changed template rebuilds). The library is
+    compiled in a temporary directory and renamed into place: concurrent workers never see half of it.
+    """
     root = cache_dir()
     root.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".build_", dir=root))
     try:
-        generate_bundle(ctrl, kf, tmp, options, metadata={"purpose": "monte carlo (experiments.compiled_qp)"})
-        info = json.loads((tmp / "bundle.json").read_text())
-        h = hashlib.sha256(json.dumps(options.__dict__, sort_keys=True).encode())
-        for name in sorted(LIB_SOURCES) + sorted(f for f in TEMPLATE_FILES if f.endswith(".h")):
-            h.update((tmp / name).read_bytes())  # the solver's sources too: a changed template rebuilds
-        opt = h.hexdigest()[:12]
-        final = root / f"{info['problem_data_sha256'][:20]}_{opt}"
-        lib = final / "libsmpc_ctrl.so"
+        data_sha = generate(tmp)
+        h = hashlib.sha256(json.dumps(options, sort_keys=True).encode())
+        for name in sources:
+            h.update((tmp / name).read_bytes())
+        final = root / f"{data_sha[:20]}_{h.hexdigest()[:12]}"
+        lib = final / libname
         if lib.is_file():
             return lib
-        compile_shared(tmp)
+        compile_lib(tmp)
         try:
             os.replace(tmp, final)
         except OSError:  # another process won the race: use its (identical) library
@@ -81,6 +82,20 @@ def _build(ctrl: TightenedSMPC, options: CodegenOptions) -> Path:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _build(ctrl: TightenedSMPC, options: CodegenOptions) -> Path:
+    """Export, compile (or reuse from the cache) and return the shared library's path."""
+    sysd = ctrl.system
+    # the filter is part of every bundle; solve_state does not use it (the loop gives the state)
+    kf = steady_state_kalman(sysd.A, sysd.C, np.eye(sysd.n_states), np.eye(sysd.n_outputs))
+
+    def generate(tmp: Path) -> str:
+        generate_bundle(ctrl, kf, tmp, options, metadata={"purpose": "monte carlo (experiments.compiled_qp)"})
+        return str(json.loads((tmp / "bundle.json").read_text())["problem_data_sha256"])
+
+    sources = sorted(LIB_SOURCES) + sorted(f for f in TEMPLATE_FILES if f.endswith(".h"))
+    return cached_library(generate, sources, compile_shared, "libsmpc_ctrl.so", options.__dict__)
 
 
 def _shift_warm(warm: NDArray[np.int32], shift: NDArray[np.int32]) -> None:

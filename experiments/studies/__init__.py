@@ -119,4 +119,5 @@ register_controller("nominal_mpc", "experiments.chapter6:nominal_mpc_controller"
 register_controller("smpc_qp", "experiments.chapter6:smpc_qp_controller")
 # the same controller answered by the compiled C ladder of rt (batch runner: one C call per time step)
 register_controller("smpc_qp_c", "experiments.chapter6:smpc_qp_c_controller")
+register_controller("smpc_sdp_c", "experiments.chapter6:smpc_sdp_c_controller")
 register_plant("virtual_rig", "experiments.studies:virtual_rig_plant")
