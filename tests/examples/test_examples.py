@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -102,13 +103,19 @@ def test_gap_diagnosis_names_the_torque_gain(tmp_path: Path) -> None:
 
 
 def test_shipped_gap_logs_are_what_the_generator_writes(tmp_path: Path) -> None:
-    # reason: the logs are data the example depends on; regenerating them (seeded) must give the same bytes
+    # reason: the logs are data the example depends on; regenerating them (seeded) must give the same log: the
+    # same header, sidecar and quantised sensor columns, and the same commands to rounding (the controller's
+    # floating-point sums differ in the last bits between BLAS builds: measured 3e-16 N m after a reinstall)
     sys.path.insert(0, str(EXAMPLES / "data"))
     try:
         from make_gap_logs import write_logs
     finally:
         sys.path.remove(str(EXAMPLES / "data"))
     for p in write_logs(tmp_path):
-        assert p.read_bytes() == (EXAMPLES / "data" / p.name).read_bytes(), p.name
+        shipped = EXAMPLES / "data" / p.name
+        assert p.read_text().splitlines()[0] == shipped.read_text().splitlines()[0], p.name
+        new, old = np.loadtxt(p, delimiter=",", skiprows=1), np.loadtxt(shipped, delimiter=",", skiprows=1)
+        assert new.shape == old.shape, p.name
+        np.testing.assert_allclose(new, old, rtol=1e-9, atol=1e-14, err_msg=p.name)
         sidecar = p.with_suffix(".json")
         assert sidecar.read_bytes() == (EXAMPLES / "data" / sidecar.name).read_bytes(), sidecar.name
