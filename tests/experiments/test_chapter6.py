@@ -60,15 +60,17 @@ def test_resume_reuses_finished_runs(study: tuple[Path, dict]) -> None:
 
 
 def test_shipped_mc_study_builds_the_sdp_controller_with_its_solver_options() -> None:
-    # reason: the chapter6 Monte Carlo study declares Clarabel without equilibration (its measured speed-up);
-    # the factory must hand the table to P4 (direct Clarabel interface), and a wrong setting must be named
+    # reason: the chapter6 Monte Carlo study declares Clarabel without equilibration (its measured speed-up) for
+    # the levels the structured solver hands over; the factory (the Python twin of the study's compiled kind
+    # smpc_sdp_c) must hand the table to P4 (direct Clarabel interface), and a wrong setting must be named
     from experiments.chapter6 import smpc_sdp_controller
     from experiments.studies import get_study
     from smpc.errors import ValidationError
     from smpc.montecarlo.engine import build_plant, resolve_study
 
     study = get_study("chapter6")
-    spec = next(c for c in study.controllers if c.kind == "smpc_sdp")
+    spec = next(c for c in study.controllers if c.name == "smpc")
+    assert spec.kind == "smpc_sdp_c"
     params = spec.param_dict()
     assert params["solver_options"] == {"equilibrate_enable": False}
     model = build_plant(study, resolve_study(study).plant_target)
