@@ -128,8 +128,9 @@ def random_problem(rng: np.random.Generator) -> tuple[P4Data, float]:
     return data, float(np.min(umax))
 
 
-def random_accuracy(problems: int, states: int, seed: int) -> None:
+def random_accuracy(problems: int, states: int, seed: int, report_every: int = 50) -> None:
     rng = np.random.default_rng(seed)
+    done = 0
     stats: dict[str, list[float]] = {"obj": [], "u0": [], "res": []}
     verdicts: dict[tuple[str, str], int] = {}
     bad_infeasible = 0
@@ -164,6 +165,14 @@ def random_accuracy(problems: int, states: int, seed: int) -> None:
                     stats["obj"].append(abs(b.objective - t.objective) / max(1e-12, abs(t.objective)))
                     stats["u0"].append(float(np.max(np.abs(b.ubar[0] - t.ubar[0]))) / ub)
                     stats["res"].append(res.max_residual)
+        done += 1
+        if done % report_every == 0 or done == problems:
+            _report(done, states, seed, verdicts, bad_infeasible, stats, t_ref, t_str)
+
+
+def _report(problems: int, states: int, seed: int, verdicts: dict[tuple[str, str], int], bad_infeasible: int,
+            stats: dict[str, list[float]], t_ref: list[float], t_str: list[float]) -> None:
+    """Print the random-problem summary so far (flushed: a long run reports as it goes)."""
     print(f"random problems: {problems} x {states} states x 3 levels = {sum(verdicts.values())} level solves (seed {seed})")
     for (va, vb), c in sorted(verdicts.items()):
         print(f"  clarabel {va:10s} structured {vb:10s} {c:6d}")
@@ -174,7 +183,7 @@ def random_accuracy(problems: int, states: int, seed: int) -> None:
             print(f"  {name:34s} median {np.median(v):.1e}  p99 {np.percentile(v, 99):.1e}  max {np.max(v):.1e}  "
                   f"(> 1e-6: {int(np.sum(v > 1e-6))})")
     print(f"  per solve: Clarabel median {np.median(t_ref) * 1e3:.2f} ms, structured {np.median(t_str) * 1e3:.2f} ms, "
-          f"ratio {np.median(t_ref) / np.median(t_str):.1f}x")
+          f"ratio {np.median(t_ref) / np.median(t_str):.1f}x", flush=True)
 
 
 def main() -> None:
