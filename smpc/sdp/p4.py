@@ -541,10 +541,11 @@ class P4Problem:
 
     # ------------------------------------------------------------------ building
     def _build(self, level: Level) -> tuple[cp.Problem, dict[str, Any]]:
+        """P4 at ``level`` in DPP form: variables, the mean and covariance dynamics (6.6), (6.23)-(6.25),
+        the level's chance constraints (6.15) and the cost and stability constraint (6.26)-(6.33)."""
         d = self.data
         n, m, N = d.n, d.m, d.N
         A, B = self.As, self.Bs
-        thesis = d.formulation == "thesis"
         P: dict[str, Any] = {
             "x": cp.Parameter(n, name="x"),
             "stab": cp.Parameter(name="stability_bound"),
@@ -567,6 +568,24 @@ class P4Problem:
                 G.append(Kf @ X[i])
                 U.append(Kf @ X[i] @ Kf.T)
                 X.append(Acf @ X[i] @ Acf.T + FWFs)
+        cons = self._dynamics(P, ub, xb, X, G, U, FWFs, Nk)
+        cons += self._chance_rows(level, P, ub, xb, X, U)
+        objective, more = self._cost_and_stability(P, ub, xb, X, G, U)
+        cons += more
+        prob = cp.Problem(cp.Minimize(objective), cons)
+        if not prob.is_dcp(dpp=True):  # pragma: no cover - a construction error
+            raise RuntimeError("P4 is not DPP-compliant")
+        P.update(ub=ub, xb=xb, X=X, G=G, U=U)
+        self.compile_count += 1
+        return prob, P
+
+    def _dynamics(self, P: dict[str, Any], ub: Any, xb: Any, X: list[Any], G: list[Any], U: list[Any],
+                  FWFs: NDArray[np.float64], Nk: int) -> list[Any]:
+        """The mean recursion (6.6) and the covariance LMIs of the formulation in force (6.23)-(6.25)."""
+        d = self.data
+        n, N = d.n, d.N
+        A, B = self.As, self.Bs
+        thesis = d.formulation == "thesis"
         cons: list[Any] = []
         cons.append(xb[0] == A @ P["x"] + B @ ub[0])
         for i in range(1, N):
@@ -591,7 +610,14 @@ class P4Problem:
                 M = cp.bmat([[X[i + 1] - FWFs, AXBG], [AXBG.T, X[i]]])
             cons.append(M >> 0)
             cons.append(cp.bmat([[U[i], G[i]], [G[i].T, X[i]]]) >> 0)
-        # ---- chance constraints
+        return cons
+
+    def _chance_rows(self, level: Level, P: dict[str, Any], ub: Any, xb: Any, X: list[Any], U: list[Any]) -> list[Any]:
+        """The level's chance constraints (6.15) on states, inputs and the terminal set (their parameters
+        are added to ``P``), or the relaxed levels' mean constraints."""
+        d = self.data
+        N = d.N
+        cons: list[Any] = []
         if level in (Level.P3, Level.P3p):
             r, s = self.Bxs.shape[0], self.Cus.shape[0]
             if r:
@@ -628,7 +654,16 @@ class P4Problem:
                     cons.append(self.Cus @ ub[i] <= d.umax)
             elif level is Level.P3iv:
                 cons.append(self.Cus @ ub[0] <= d.umax)
-        # ---- cost and stability
+        return cons
+
+    def _cost_and_stability(self, P: dict[str, Any], ub: Any, xb: Any, X: list[Any], G: list[Any],
+                            U: list[Any]) -> tuple[Any, list[Any]]:
+        """The expected cost (6.9), (6.10) (scaled) and the stability constraint (6.33) on its mean part;
+        with the thesis formulation through the Gamma and Phi LMIs (6.26)-(6.32)."""
+        d = self.data
+        n, m, N = d.n, d.m, d.N
+        thesis = d.formulation == "thesis"
+        cons: list[Any] = []
         Qs, Rs, Ss = self.Qs, self.Rs, self.Ss
         c0 = self.cost_scale
         var_cost = sum(cp.trace(Qs @ X[i]) + cp.trace(Rs @ U[i]) for i in range(2, N)) + cp.trace(Ss @ X[N])
@@ -661,12 +696,7 @@ class P4Problem:
             objective = (mean_free + var_cost) / c0
             if d.stability:
                 cons.append(mean_free <= P["stab"])  # x'Qx of the known state moved into the bound
-        prob = cp.Problem(cp.Minimize(objective), cons)
-        if not prob.is_dcp(dpp=True):  # pragma: no cover - a construction error
-            raise RuntimeError("P4 is not DPP-compliant")
-        P.update(ub=ub, xb=xb, X=X, G=G, U=U)
-        self.compile_count += 1
-        return prob, P
+        return objective, cons
 
     def terminal_form_in_force(self) -> str:
         """The terminal constraint's form in force: ``data.terminal_form``, or ``"mean"`` when ``p_xf = 1``."""
