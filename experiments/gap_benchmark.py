@@ -219,6 +219,10 @@ class BenchmarkCase:
     expected : str
         The right verdict: the effect id, ``none`` or ``unexplained``.
     kind : {"effect", "none", "withheld"}
+        ``withheld``: the effect is not in the candidate library (removed from it, or outside it).
+    generator : {"rig", "independent"}
+        Which simulator makes the logs: the virtual rig (:func:`make_experiment`) or the independent arm
+        (:mod:`experiments.gap_independent`).
     """
 
     name: str
@@ -228,6 +232,7 @@ class BenchmarkCase:
     library: tuple[str, ...]
     expected: str
     kind: str
+    generator: str = "rig"
 
 
 def benchmark_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] = (0, 1),
@@ -255,16 +260,21 @@ def benchmark_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] 
 def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), gap_cfg: GapConfig = GapConfig()) -> dict[str, Any]:
     """Generate the case's logs, diagnose them and return the verdict and figures (JSON-ready)."""
     t0 = time.perf_counter()
-    effs = [make_effect(case.effect, **case.params)] if case.effect else []
-    train = [gap_data_from_log(make_experiment("steps_chirp", effs, case.seed, cfg), "steps_chirp"),
-             gap_data_from_log(make_experiment("free_decay", effs, case.seed + 100, cfg), "free_decay")]
-    test = [gap_data_from_log(make_experiment("multisine", effs, case.seed + 200, cfg), "multisine")]
+    if case.generator == "independent":
+        from experiments.gap_independent import independent_logs
+
+        train, test, _ = independent_logs(case.effect, case.params, case.seed)
+    else:
+        effs = [make_effect(case.effect, **case.params)] if case.effect else []
+        train = [gap_data_from_log(make_experiment("steps_chirp", effs, case.seed, cfg), "steps_chirp"),
+                 gap_data_from_log(make_experiment("free_decay", effs, case.seed + 100, cfg), "free_decay")]
+        test = [gap_data_from_log(make_experiment("multisine", effs, case.seed + 200, cfg), "multisine")]
     t1 = time.perf_counter()
     lib = ArmCandidateLibrary(cfg.params, "linear", case.library)
     d = diagnose(train, test, lib, gap_cfg)
     t2 = time.perf_counter()
     top = d.ranking[0] if d.ranking else None
-    right = d.verdict == case.expected
+    right = d.verdict == case.expected  # a partial verdict (form_mismatch) is right when its effect is
     shrink = None
     if right and case.kind == "effect":
         entry = next((r for r in d.ranking if r.effect == case.effect), None)
@@ -278,11 +288,13 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
             "significant": d.significant, "confounded": [list(c) for c in d.confounded],
             "true_params": case.params,
             "fitted": next((r.params for r in d.ranking if r.effect == case.effect), None),
-            "seconds_generate": t1 - t0, "seconds_diagnose": t2 - t1}
+            "seconds_generate": t1 - t0, "seconds_diagnose": t2 - t1, "generator": case.generator,
+            "material": d.material, "form_mismatch": d.form_mismatch, "remaining_excess": d.remaining_excess,
+            "remarks": list(d.remarks), "answer": d.answer.as_dict() if d.answer is not None else None}
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 9  # 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
+DIAGNOSIS_VERSION = 10  # 10: materiality, form_mismatch, flexible effect forms, the noise floor's higher orders; 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
 #                        7: a model of smooth effects must reach margin x the noise floor;
 #                        8: localisation energies (windows, regimes) count only the values that count;
 #                        9: 5 Gauss-Newton steps of the nonlinear segment-state fits (was 2)
@@ -373,6 +385,7 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
             finish(i, run_case(cases[i], cfg, gap_cfg))
     results = [done[i] for i in range(len(cases))]
     labels = list(EFFECT_TYPES) + ["none", "unexplained"]
+    partial = sum(1 for r in results if r["kind"] == "effect" and r["correct"] and r.get("form_mismatch"))
     conf: dict[str, dict[str, int]] = {e: {v: 0 for v in labels} for e in labels}
     for r in results:
         conf[r["expected"]][r["verdict"]] += 1
@@ -390,7 +403,8 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
         "withheld_wrong_effect": sum(r["verdict"] not in ("unexplained", "none") for r in wh),
         "withheld_total": len(wh),
         "median_shrink_correct": float(np.median(shr)) if shr else None,
-        "seconds": time.perf_counter() - t0, "resumed": resumed,
+        "seconds": time.perf_counter() - t0, "resumed": resumed, "partial_correct": partial,
+        "generators": sorted({c.generator for c in cases}),
         "seconds_cases": float(sum(r["seconds_generate"] + r["seconds_diagnose"] for r in results)),
         "config": {"experiment": asdict(cfg), "gap": asdict(gap_cfg), "magnitudes": {k: list(v) for k, v in MAGNITUDES.items()}},
     }
@@ -410,7 +424,9 @@ def format_benchmark(summary: Mapping[str, Any]) -> str:
     acc = summary["top1_accuracy"]
     ms = summary["median_shrink_correct"]
     lines += [
-        f"top-1 accuracy over effect cases: {acc * 100:.1f} % of {summary['n_effect_cases']}" if acc is not None else "no effect cases",
+        (f"top-1 accuracy over effect cases: {acc * 100:.1f} % of {summary['n_effect_cases']} "
+         f"({summary.get('partial_correct', 0)} of them partial: right effect, form_mismatch)") if acc is not None
+        else "no effect cases",
         f"no-effect logs: {summary['none_correct']}/{summary['none_total']} 'none'",
         f"library-withheld logs: {summary['withheld_unexplained']}/{summary['withheld_total']} 'unexplained', "
         f"{summary['withheld_none']} 'none', {summary['withheld_wrong_effect']} wrong effect",

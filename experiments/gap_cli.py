@@ -68,12 +68,21 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
-    """``smpc gap benchmark [--quick] [--workers N] [--json OUT] [--effects a,b]``."""
+    """``smpc gap benchmark [--generator rig|independent] [--quick] [--workers N] [--json OUT] [--effects a,b]``."""
     from experiments.gap_benchmark import benchmark_cases, format_benchmark, run_benchmark
     from experiments.versions import versions
 
     effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
-    if args.quick:
+    if args.generator == "independent":
+        from experiments.gap_independent import independent_cases
+
+        if args.validation:
+            from smpc.errors import ValidationError
+
+            raise ValidationError("--validation", "has no meaning with --generator independent (its seeds are its own)")
+        cases = (independent_cases(seeds=(1,), magnitudes=(1,), n_none=1, effects=effects) if args.quick
+                 else independent_cases(effects=effects))
+    elif args.quick:
         cases = benchmark_cases(seeds=(1,), magnitudes=(1,), n_none=2, withheld=("torsional_mode",), effects=effects)
     elif args.validation:
         from experiments.gap_benchmark import VALIDATION
@@ -150,6 +159,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     bm.add_argument("--validation", action="store_true",
                     help="the same cases with a second, disjoint set of seeds (checks thresholds set on the default run)")
     bm.add_argument("--effects", default=None, metavar="ID,ID", help="only these effect ids")
+    bm.add_argument("--generator", choices=("rig", "independent"), default="rig",
+                    help="rig: logs of the virtual rig, whose effects the candidates share; independent: logs of a "
+                         "second simulator of the arm with its own code and effect forms (default: %(default)s)")
     bm.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default: %(default)s)")
     bm.add_argument("--json", default=None, metavar="OUT.json", help="write the summary and every case as JSON")
     bm.add_argument("--quiet", action="store_true", help="no per-case lines")

@@ -70,6 +70,10 @@ class FitParameter:
     start : float
         Default starting value [unit].
     unit : str
+    shape : bool
+        A parameter of a law family's shape (an exponent), not a physical quantity: its bounds delimit
+        the family, so a fit at one of them says nothing about physical plausibility (the verdict rule's
+        at-a-bound test skips it, :func:`smpc.gap.attribution.diagnose`).
     """
 
     name: str
@@ -77,6 +81,7 @@ class FitParameter:
     upper: float
     start: float
     unit: str
+    shape: bool = False
 
     def __post_init__(self) -> None:
         if not (self.lower <= self.start <= self.upper):
@@ -102,6 +107,8 @@ class EffectSpec:
         The output channels the effect can change by its physics (``None``: every channel, because it acts
         on the dynamics or has a parameter per sensor). A gauge-only torsional mode cannot produce a
         hub-angle residual; the verdict rule uses this (:func:`smpc.gap.attribution.diagnose`).
+    confirm : str
+        The experiment that would confirm the effect on the rig (reported with the verdict).
     smooth : bool
         The augmented model's outputs depend smoothly on the inputs and states (``False`` for stick-slip
         friction and backlash, whose predictions jump with the timing of a stick or a gap crossing). A
@@ -115,40 +122,71 @@ class EffectSpec:
     signature: str = ""
     channels: tuple[str, ...] | None = None
     smooth: bool = True
+    confirm: str = ""
 
 
 _deg = math.pi / 180.0
 
+_J_HUB = 1.41e-6   # kg m^2, the motor's rotor (Table 4.1): the least inertia behind a play
+_J0 = 5.7775e-4    # kg m^2, hub + fork (Section 4.2): the most (the play cannot sit outside the hub)
+
 EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
-    EffectSpec("friction", (FitParameter("tau_c", 0.0, 0.05, 0.0055, "N m"), FitParameter("tau_s", 0.0, 0.2, 0.065, "N m")),
-               grid=((0.002, 0.002), (0.01, 0.03), (0.02, 0.1)), diff_step=2e-3,
-               signature="residual concentrated near zero hub velocity and at reversals", smooth=False),
-    EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),),
-               grid=((0.03 * _deg,), (0.3 * _deg,), (1.0 * _deg,)), diff_step=1e-3,
-               signature="hub-angle steps at torque reversals", smooth=False),
+    EffectSpec("friction", (FitParameter("tau_c", 0.0, 0.05, 0.0055, "N m"), FitParameter("tau_s", 0.0, 0.2, 0.065, "N m"),
+                            FitParameter("viscous", 0.0, 0.02, 0.0, "N m s/rad")),
+               grid=((0.002, 0.002, 0.0), (0.01, 0.03, 0.0), (0.02, 0.1, 0.0), (0.01, 0.03, 0.003)), diff_step=2e-3,
+               signature="residual concentrated near zero hub velocity and at reversals", smooth=False,
+               confirm="slow constant-velocity moves at several speeds in both directions (the friction torque "
+                       "against speed: Coulomb level, breakaway, viscous slope) and a slowly rising torque at rest "
+                       "(the breakaway torque)"),
+    EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),
+                            FitParameter("log10_motor_inertia", math.log10(_J_HUB), math.log10(_J0), math.log10(_J_HUB),
+                                         "log10(kg m^2)"),
+                            FitParameter("contact_compliance", 0.0, 0.05, 0.0, "rad/(N m)")),
+               grid=((0.3 * _deg, -4.5, 0.0), (0.3 * _deg, -3.8, 0.01), (0.8 * _deg, -3.8, 0.0), (0.03 * _deg, -5.85, 0.0),
+                     (0.3 * _deg, -5.85, 0.0), (1.0 * _deg, -5.85, 0.0)), diff_step=1e-3,
+               signature="hub-angle steps at torque reversals", smooth=False,
+               confirm="torque reversals at rest with the tip deflection logged (the potentiometer moves by the "
+                       "full gap while the gauge stays at rest), or a dial gauge on the fork while the motor is "
+                       "turned by hand"),
     EffectSpec("time_delay", (FitParameter("delay", 0.0, 0.05, 0.003, "s"),),
                grid=((0.001,), (0.008,), (0.02,)), diff_step=1e-3,
-               signature="input cross-correlation peak at a lag, residual growing with frequency"),
+               signature="input cross-correlation peak at a lag, residual growing with frequency",
+               confirm="a torque step logged with a fast current probe on the drive (the delay between the "
+                       "command and the current), or a swept sine: phase falling linearly with frequency"),
     EffectSpec("torque_gain", (FitParameter("gain", 0.3, 2.0, 1.0, ""),), grid=((0.8,), (1.25,)),
-               signature="residual proportional to the response on both channels"),
+               signature="residual proportional to the response on both channels",
+               confirm="a static torque measurement (lever and force gauge) at a few commanded currents"),
     EffectSpec("sensor_offset", (FitParameter("w_tip", -0.01, 0.01, 0.0, "m"),),
-               signature="constant tip-deflection residual"),
+               signature="constant tip-deflection residual",
+               confirm="a log at rest with the arm unloaded (the gauge's zero)"),
     EffectSpec("sensor_scale", (FitParameter("theta", 0.5, 1.5, 1.0, ""), FitParameter("w_tip", 0.5, 1.5, 1.0, "")),
                grid=((1.0, 0.9), (1.0, 1.1)),
-               signature="residual proportional to one channel's response"),
+               signature="residual proportional to one channel's response",
+               confirm="a static calibration of the sensor against an external reference (protractor, laser "
+                       "tracker or dial gauge) at several positions"),
     EffectSpec("second_mode", (FitParameter("xi", 0.002, 0.3, 0.034, ""),), grid=((0.01,), (0.1,)), diff_step=1e-3,
-               signature="residual in the band of the second flexural mode"),
+               signature="residual in the band of the second flexural mode",
+               confirm="a swept sine from 10 to 30 Hz with both sensors: a resonance near 18 Hz on both"),
     EffectSpec("torsional_mode", (FitParameter("frequency_hz", 5.0, 150.0, 30.0, "Hz"), FitParameter("zeta", 0.002, 0.3, 0.02, ""),
                                   FitParameter("gain", -0.02, 0.02, 1e-3, "m/(N m)")),
                grid=((20.0, 0.02, 1e-3), (45.0, 0.02, 1e-3)), diff_step=1e-3,
-               signature="narrow-band tip-deflection residual with no hub-angle counterpart", channels=("w_tip",)),
-    EffectSpec("stiffness_softening", (FitParameter("epsilon", 0.0, 0.9, 0.2, ""),), grid=((0.05,), (0.5,)), diff_step=1e-3,
-               signature="residual growing with deflection amplitude (frequency drop at large deflection)"),
+               signature="narrow-band tip-deflection residual with no hub-angle counterpart", channels=("w_tip",),
+               confirm="a swept sine around the fitted frequency with a second gauge on the other face of the "
+                       "beam (torsion shows with opposite signs, bending with the same)"),
+    EffectSpec("stiffness_softening", (FitParameter("epsilon", 0.0, 0.9, 0.2, ""), FitParameter("w_ref", 0.002, 0.1, 0.02, "m"),
+                                       FitParameter("shape", 0.5, 2.0, 1.0, "", shape=True)),
+               grid=((0.05, 0.02, 1.0), (0.5, 0.02, 1.0), (0.5, 0.03, 1.5), (0.3, 0.01, 0.7)), diff_step=1e-3,
+               signature="residual growing with deflection amplitude (frequency drop at large deflection)",
+               confirm="free decays from two or three tip amplitudes (the first-mode frequency falling with "
+                       "the amplitude traces the softening law)"),
     EffectSpec("payload_mismatch", (FitParameter("delta_mass", -0.1, 0.3, 0.0, "kg"),), grid=((0.03,), (-0.03,), (0.1,)),
-               diff_step=1e-3, signature="first-mode frequency and rigid-body gain shifted"),
+               diff_step=1e-3, signature="first-mode frequency and rigid-body gain shifted",
+               confirm="weighing the payload, or free decays at a small amplitude (the first-mode frequency)"),
     EffectSpec("cable_spring", (FitParameter("stiffness", 0.0, 0.3, 0.01, "N m/rad"), FitParameter("damping", 0.0, 0.05, 0.0, "N m s/rad")),
                grid=((0.05, 0.0), (0.002, 0.0)), diff_step=1e-3,
-               signature="hub-angle residual growing with the angle (restoring torque)"),
+               signature="hub-angle residual growing with the angle (restoring torque)",
+               confirm="the motor unpowered, the arm displaced by hand to a few angles: a restoring torque "
+                       "proportional to the angle"),
 )}
 
 #: Experiments that tell two effects apart (unordered pairs); a generic sentence is used otherwise.
@@ -196,8 +234,8 @@ class _Config:
     gain: float
     delay: float
     friction: tuple[float, float] | None  # (tau_c, tau_s)
-    softening: tuple[float, float, float, float, int] | None  # eps, w_ref, g1, w1^2, row
-    backlash: tuple[float, float] | None  # half gap, motor inertia
+    softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
+    backlash: tuple[float, float, float] | None  # half gap, motor inertia, contact compliance
     state_scale: NDArray[np.float64]
 
 
@@ -238,11 +276,24 @@ class ArmGapFamily:
 
     # ------------------------------------------------------------------ parameters -> effects
     def effect_objects(self, theta: NDArray[np.float64]) -> list[Effect]:
-        """The rig effects at ``theta`` (base effects included)."""
+        """The rig effects at ``theta`` (base effects included); see :meth:`effects_and_extras`."""
+        return self.effects_and_extras(theta)[0]
+
+    def effects_and_extras(self, theta: NDArray[np.float64]) -> tuple[list[Effect], dict[str, float]]:
+        """The rig effects at ``theta`` and the fitted quantities the rig's effects do not carry.
+
+        The friction's viscous coefficient becomes the damping of a (stiffless) cable spring, which is
+        the same hub torque ``-b theta_hub'`` (added to a fitted cable spring's damping when both are
+        present); the backlash's inertia is fitted as its base-10 logarithm; the backlash's contact
+        compliance [rad/(N m)] and the softening law's shape exponent are returned in ``extras``
+        (``contact_compliance``, ``softening_shape``).
+        """
         theta = np.asarray(theta, dtype=float).reshape(-1)
         if theta.size != len(self.param_names):
             raise ValidationError("theta", f"expected {len(self.param_names)} values {self.param_names}, got {theta.size}")
         out: list[Effect] = list(self.base_effects)
+        extras: dict[str, float] = {}
+        viscous = 0.0
         i = 0
         for eid in self.effects:
             spec = EFFECT_SPECS[eid]
@@ -250,8 +301,22 @@ class ArmGapFamily:
             i += len(spec.params)
             if eid == "friction":
                 vals["tau_s"] = max(vals["tau_s"], vals["tau_c"])
+                viscous = vals.pop("viscous", 0.0)
+            elif eid == "backlash":
+                vals["motor_inertia"] = 10.0 ** vals.pop("log10_motor_inertia")
+                extras["contact_compliance"] = vals.pop("contact_compliance")
+            elif eid == "stiffness_softening":
+                extras["softening_shape"] = vals.pop("shape")
             out.append(make_effect(eid, **vals))
-        return out
+        if viscous > 0:
+            cs = next((e for e in out if e.id == "cable_spring"), None)
+            if cs is None:
+                out.append(make_effect("cable_spring", stiffness=0.0, damping=viscous))
+            else:
+                out[out.index(cs)] = make_effect("cable_spring", stiffness=float(cs.stiffness),  # type: ignore[attr-defined]
+                                                 damping=float(cs.damping) + viscous,  # type: ignore[attr-defined]
+                                                 theta0=float(cs.theta0))  # type: ignore[attr-defined]
+        return out, extras
 
     def named(self, theta: NDArray[np.float64]) -> dict[str, float]:
         """``{"effect.parameter": value}``."""
@@ -263,7 +328,7 @@ class ArmGapFamily:
         if c is not None:
             self._configs.move_to_end(key)
             return c
-        effs = self.effect_objects(theta)
+        effs, extras = self.effects_and_extras(theta)
         rig = self._rig(effs)
         by = {e.id: e for e in effs}
         fr = by.get("friction")
@@ -289,8 +354,10 @@ class ArmGapFamily:
             delay=float(getattr(by.get("time_delay"), "delay", 0.0)),
             friction=(float(fr.tau_c), float(fr.tau_s)) if isinstance(fr, Friction) else None,
             softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),  # type: ignore[attr-defined]
-                       float(rig.model.omegas[0] ** 2), N + 2) if soft is not None else None,
-            backlash=(float(bl.half_gap), float(bl.motor_inertia)) if bl is not None else None,  # type: ignore[attr-defined]
+                       float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
+            if soft is not None else None,
+            backlash=(float(bl.half_gap), float(bl.motor_inertia),  # type: ignore[attr-defined]
+                      extras.get("contact_compliance", 0.0)) if bl is not None else None,
             state_scale=ss,
         )
         self._configs[key] = c
@@ -376,7 +443,7 @@ class ArmGapFamily:
                     terms.append(((frac, ap[k_idx]), (1.0 - frac, ap[k_idx + 1])))
             out: tuple[Any, ...] = ("delay", terms, np.zeros(K))
         else:
-            half, Jm = c.backlash
+            half, Jm, comp = c.backlash
             nf = max(1, int(math.ceil(h / _BACKLASH_STEP - 1e-9)))
             hf = h / nf
             tf = (np.arange(K * nsub * nf) * hf)  # fine-step start times
@@ -386,14 +453,16 @@ class ArmGapFamily:
             play = np.empty(K)
             p, v = 0.0, 0.0
             per_sample = nsub * nf
+            last = 0.0  # torque through the contact in the previous fine step
             for i in range(af.size):
                 if i % per_sample == 0:
-                    play[i // per_sample] = p
+                    play[i // per_sample] = p + comp * last  # compliant contact: deflected by the torque it carries
                 tau = af[i]
                 if (p >= half and tau > 0) or (p <= -half and tau < 0):
                     v = 0.0
-                    trans[i] = tau
+                    trans[i] = last = tau
                     continue
+                last = 0.0
                 acc = tau / Jm
                 p = p + v * hf + 0.5 * acc * hf * hf
                 v = v + acc * hf
@@ -558,7 +627,7 @@ class ArmGapFamily:
         forced = [sum((arr[:, None] * vec[None, :] for vec, arr in mats[j]), np.zeros((mats[j][0][1].size, c.n)))
                   if mats[j] else None for j in range(nsub)]
         if soft is not None:
-            eps, wref, g1, w1sq, _ = soft
+            eps, wref, g1, w1sq, _, shp = soft
         if fric is not None:
             tau_c, tau_s = fric
             b = float(vel @ Bd)
@@ -573,7 +642,7 @@ class ArmGapFamily:
                     Xn += forced[j][k]
                 if soft is not None:
                     d1 = 0.5 * (X[:, 1] + Xn[:, 1])  # midpoint of the linear step: second order
-                    r2 = (g1 * d1 / wref) ** 2
+                    r2 = ((g1 * d1 / wref) ** 2) ** shp
                     Xn += (w1sq * d1 * eps * r2 / (1.0 + r2))[:, None] * Ed[None, :]
                 if fric is not None:
                     v_star = Xn @ vel
@@ -611,7 +680,7 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
     def run(X0, AdT, Cm, forced, Ed, vel, Bd, fr, sp):
         b = vel @ Bd
         tau_c, tau_s = fr[0], fr[1]
-        eps, wref, g1, w1sq = sp[0], sp[1], sp[2], sp[3]
+        eps, wref, g1, w1sq, shp = sp[0], sp[1], sp[2], sp[3], sp[4]
 
         def body(carry, Fi):
             X, v, stuck = carry
@@ -620,7 +689,7 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
                 Xn = X @ AdT + Fi[j]
                 if has_soft:
                     d1 = 0.5 * (X[:, 1] + Xn[:, 1])
-                    r2 = (g1 * d1 / wref) ** 2
+                    r2 = ((g1 * d1 / wref) ** 2) ** shp
                     Xn = Xn + (w1sq * d1 * eps * r2 / (1.0 + r2))[:, None] * Ed[None, :]
                 if has_fric:
                     v_star = Xn @ vel
@@ -657,7 +726,7 @@ def _stepped_segments_jax(c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.fl
         for vec, arr in mats[j]:
             forced[:, j] += (arr[idx].T)[:, :, None] * vec[None, None, :]
     fr = np.array(fric if fric is not None else (0.0, 0.0), dtype=float)
-    sp = np.array(soft[:4] if soft is not None else (0.0, 1.0, 0.0, 0.0), dtype=float)
+    sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
     kern = _stepped_kernel(int(nsub), fric is not None, soft is not None)
     Y, XL = kern(jnp.asarray(X), jnp.asarray(Ad.T), jnp.asarray(np.column_stack([c.th_row, c.wg_row])),
                  jnp.asarray(forced), jnp.asarray(Ed if Ed is not None else np.zeros(n)), jnp.asarray(c.vel_row),
@@ -714,6 +783,16 @@ class ArmCandidateLibrary:
 
     def hints(self, residual_peak_hz: dict[str, float]) -> dict[str, float]:
         return {f"peak_hz.{k}": v for k, v in residual_peak_hz.items()}
+
+    def param_is_shape(self, name: str) -> bool:
+        """Whether ``"effect.parameter"`` is a law family's shape exponent (:attr:`FitParameter.shape`)."""
+        eid, _, pname = name.partition(".")
+        spec = EFFECT_SPECS.get(eid)
+        return bool(spec and any(p.name == pname and p.shape for p in spec.params))
+
+    def confirming_experiment(self, effect: str) -> str:
+        """The experiment that would confirm ``effect`` on the rig (:attr:`EffectSpec.confirm`)."""
+        return EFFECT_SPECS[effect].confirm
 
     def describe(self) -> dict[str, Any]:
         return {"params": self.params.name, "base": self.base, "candidates": list(self.effect_ids),

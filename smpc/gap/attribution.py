@@ -68,6 +68,8 @@ from smpc.gap.data import GapData, estimate_noise_std
 from smpc.gap.family import CandidateLibrary, ModelFamily
 from smpc.gap.localize import (Localization, band_energy, localize, regime_energy, residual_peak_hz)
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap, predict
+from smpc.gap.verdict import (Answer, channel_excess, channel_gaps, experiment_closure, finding_remarks,
+                              form_mismatch_tests, parameter_intervals, parameters_at_bound)
 
 __all__ = ["GapConfig", "CandidateFit", "SelectionStep", "GapDiagnosis", "fit_candidate", "diagnose", "METRIC"]
 
@@ -115,6 +117,18 @@ class GapConfig:
         a stick-slip friction model had not converged on logs with large stiction (tau_s = 0.065 N m), and the
         held-out gap of the right, well-fitted friction model stayed at 78-87 % closure (three friction cases of
         the benchmark's two seed sets went to ``unexplained``); with 5 they close 99.5-100 %.
+    material_excess : float
+        Held-out excess over the floor (floor units) some channel must reach for the gap to be material;
+        below it the verdict is ``none`` whatever a localisation test says (its findings become remarks).
+        0.15: the independent benchmark's no-effect logs, with slightly coloured sensor noise the
+        model-free floor sees only in part, sit at 0.00-0.10; the smallest effect of either benchmark
+        leaves 0.8 (a 7 % gauge-scale error).
+    item_closure : float
+        Share of each materially flagged band, regime and channel a smooth model that does not reach the
+        floor must close to be the right effect in a slightly wrong form (``form_mismatch``).
+    bound_tol : float
+        A fitted physical parameter within this share of its range of a bound (other than its neutral
+        value) counts as at the bound.
     max_nfev : int
         Least-squares evaluations per start.
     n_starts : int
@@ -135,6 +149,9 @@ class GapConfig:
     max_effects: int = 3
     screen_top: int = 3
     nonlinear_steps: int = 5
+    material_excess: float = 0.15
+    item_closure: float = 0.8
+    bound_tol: float = 0.005
     max_nfev: int = 20
     n_starts: int = 1
     noise_std: tuple[float, ...] | None = None
@@ -275,6 +292,11 @@ class GapDiagnosis:
     final_predictions: tuple[Prediction, ...] = field(repr=False, default=())
     seconds: float = 0.0
     reason: str = ""
+    material: bool = True
+    remarks: tuple[str, ...] = ()
+    form_mismatch: bool = False
+    remaining_excess: float | None = None
+    answer: Answer | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (keys of the issue: metric, gap_before, verdict, ranking, accepted, localization)."""
@@ -288,7 +310,9 @@ class GapDiagnosis:
             "confounded": [list(c) for c in self.confounded], "separating_experiments": self.separating,
             "localization": self.localization.as_dict(),
             "localization_after": self.localization_after.as_dict() if self.localization_after else None,
-            "seconds": self.seconds,
+            "seconds": self.seconds, "material": self.material, "remarks": list(self.remarks),
+            "form_mismatch": self.form_mismatch, "remaining_excess": self.remaining_excess,
+            "answer": self.answer.as_dict() if self.answer is not None else None,
         }
 
 
@@ -426,15 +450,7 @@ def _improvements(loc: Localization, before: list[tuple[str, float]], after: Seq
                  if math.isfinite(b) and b > 1 and (b - now[label]) / (b - 1) >= cfg.improve_fraction)
 
 
-def _channel_gaps(predictions: Sequence[Prediction]) -> NDArray[np.float64]:
-    """Per output channel: mean squared normalised residual over the valid samples (1 = noise floor)."""
-    p = predictions[0].residual.shape[1]
-    sse = np.zeros(p)
-    cnt = np.zeros(p)
-    for pr in predictions:
-        sse += np.sum(pr.residual ** 2, axis=0)
-        cnt += np.count_nonzero(pr.valid, axis=0)
-    return sse / np.maximum(cnt, 1)
+_channel_gaps = channel_gaps
 
 
 def _material_channels(loc: Localization, before: Sequence[Prediction], floor: float,
@@ -507,6 +523,9 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     hints = library.hints(peak)
     channels_of = getattr(library, "effect_channels", lambda effect: None)
     material = _material_channels(loc, base_te, floor, cfg) if loc.significant else {}
+    excess = channel_excess(base_te, floor)
+    is_material = max(excess.values()) >= cfg.material_excess
+    remarks = tuple(finding_remarks(loc)) if loc.significant else ()
     base_energies = _flagged_energies(loc, base_te, library.regimes) if loc.significant else []
     fits: dict[str, CandidateFit] = {}
     ranked: list[RankedEffect] = []
@@ -532,7 +551,13 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     steps: list[SelectionStep] = []
     final_preds: list[Prediction] = list(base_te)
     loc_after: Localization | None = None
-    if loc.significant:
+    form_mismatch = False
+    if loc.significant and not is_material:
+        ch, ex = max(excess.items(), key=lambda kv: kv[1])
+        reason = (f"the held-out gap ({gap_before:.4g}) has no material excess over the noise floor ({floor:.3g}; the "
+                  f"largest, on {ch}, is {ex:.3g} < {cfg.material_excess:g} floor units): the {len(remarks)} flagged "
+                  "localisation test(s) detect structure in a residual at the floor (see remarks), not a gap")
+    elif loc.significant:
         verdict = "unexplained"
         if accepted_rows:
             best = accepted_rows[0]
@@ -591,17 +616,68 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                                            _closure(gap_before, fit.test_gap, floor), fit.params))
             smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
             if all(smooth_of(e) for e in current) and cur_fit.test_gap > cfg.margin * floor:
-                reason = (f"the best model the library offers, base + {' + '.join(current)} (smooth effects, which "
-                          f"reproduce a rig with them to the noise), closes {100 * steps[-1].closure:.1f} % of the gap "
-                          f"but leaves a held-out gap of {cur_fit.test_gap:.4g}, above {cfg.margin:g} x the noise "
-                          f"floor ({floor:.3g}): the rest is an effect the library lacks")
-                verdict = "unexplained"
-                steps = []
-            else:
+                ok, why = _form_mismatch(library, current, cur_fit, loc, base_te, base_energies, cfg)
+                lead = (f"the best model the library offers, base + {' + '.join(current)} (smooth effects), closes "
+                        f"{100 * steps[-1].closure:.1f} % of the gap but leaves a held-out gap of {cur_fit.test_gap:.4g}, "
+                        f"above {cfg.margin:g} x the noise floor ({floor:.3g})")
+                if ok:
+                    form_mismatch = True
+                    reason = (f"{lead}; its closure holds on every held-out experiment, every flagged structure "
+                              "closes and no physical parameter sits at a bound: the right effect in a form the "
+                              "library does not have exactly (form_mismatch)")
+                else:
+                    reason = f"{lead}, and {why}: the rest is an effect the library lacks"
+                    verdict = "unexplained"
+                    steps = []
+            if verdict != "unexplained":
                 final_preds = list(cur_fit.test_predictions)
                 fam = library.family(current)
                 loc_after = localize(_predict_all(fam, cur_fit.theta, train, ts, cfg) + final_preds, library.regimes,
                                      **loc_kw)
+    answer = None
+    if verdict not in ("none", "unexplained"):
+        answer = _answer(library, tuple(s.effect for s in steps), train, ts, base_te, final_preds, floor, form_mismatch,
+                         steps[-1].params, cfg)
     return GapDiagnosis(METRIC, gap_before, floor, pooled_gap(base_tr), loc.significant, verdict, tuple(ranked),
                         tuple(s.effect for s in steps), tuple(steps), tuple(confounded), separating, loc, loc_after,
-                        tuple(base_te), tuple(final_preds), time.perf_counter() - t0, reason)
+                        tuple(base_te), tuple(final_preds), time.perf_counter() - t0, reason, is_material, remarks,
+                        form_mismatch, answer.remaining_excess if answer is not None else None, answer)
+
+
+def _form_mismatch(library: CandidateLibrary, current: tuple[str, ...], fit: CandidateFit, loc: Localization,
+                   base_te: Sequence[Prediction], base_energies: list[tuple[str, float]],
+                   cfg: GapConfig) -> tuple[bool, str]:
+    """:func:`smpc.gap.verdict.form_mismatch_tests` on the final model ``current`` (fitted as ``fit``)."""
+    is_shape = getattr(library, "param_is_shape", lambda name: False)
+    per_exp = experiment_closure(base_te, fit.test_predictions)
+    after = dict(_flagged_energies(loc, list(fit.test_predictions), library.regimes))
+    bound = parameters_at_bound(library.family(current), fit.theta, is_shape, cfg.bound_tol)
+    return form_mismatch_tests(per_exp, base_energies, after, bound, min_closure=cfg.min_closure,
+                               item_closure=cfg.item_closure, material_excess=cfg.material_excess)
+
+
+def _answer(library: CandidateLibrary, current: tuple[str, ...], train: Sequence[GapData],
+            ts: Sequence[NDArray[np.float64]], base_te: Sequence[Prediction], final: Sequence[Prediction],
+            floor: float, form_mismatch: bool, params: dict[str, float], cfg: GapConfig) -> Answer:
+    """The user's answer for the final model ``current`` (see :class:`smpc.gap.verdict.Answer`)."""
+    fam = library.family(current)
+    theta = np.array([params[n] for n in fam.param_names], dtype=float)
+
+    def resid(th: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.concatenate([p.residual.ravel() for p in _predict_all(fam, th, train, ts, cfg)])
+
+    iv = parameter_intervals(fam, theta, resid)
+    is_shape = getattr(library, "param_is_shape", lambda name: False)
+    bound = tuple(parameters_at_bound(fam, theta, is_shape, cfg.bound_tol))
+    names = base_te[0].data.output_names
+    gb, ga = _channel_gaps(base_te), _channel_gaps(final)
+    per_ch = {ch: float((gb[c] - ga[c]) / (gb[c] - floor)) for c, ch in enumerate(names) if gb[c] - floor > 0}
+    after = pooled_gap(final)
+    left_ex = after - floor
+    left = (f"held-out gap {after:.4g} against a noise floor of {floor:.3g}: {left_ex:.3g} floor units above it"
+            + ("; the library's form of the effect cannot reach the floor (another law of the same physics, or a "
+               "second, smaller effect)" if form_mismatch else ""))
+    confirm_of = getattr(library, "confirming_experiment", lambda effect: "")
+    return Answer(current[0], form_mismatch, float(left_ex),
+                  {k: {"value": float(params[k]), "interval95": [iv[k][0], iv[k][1]]} for k in fam.param_names},
+                  per_ch, experiment_closure(base_te, final), left, "; ".join(confirm_of(e) for e in current), bound)

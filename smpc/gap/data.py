@@ -25,6 +25,7 @@ __all__ = ["GapData", "estimate_noise_std", "range_censored"]
 _MAD_TO_STD = 1.4826  # MAD of a standard normal is 1/1.4826
 _D4_GAIN = float(np.sqrt(70.0))
 _SCREEN = 4.0  # screening threshold [sd] of the noise estimate
+_LEAK_RATIO = 0.95  # a 6th/8th-difference estimate this much below the 4th's means smooth leakage
 #: variance of a standard normal truncated to |z| <= _SCREEN: 1 - 2 c phi(c) / (2 Phi(c) - 1)
 _TRUNC_VAR = float(1.0 - 2.0 * _SCREEN * math.exp(-0.5 * _SCREEN ** 2) / math.sqrt(2.0 * math.pi)
                    / math.erf(_SCREEN / math.sqrt(2.0)))
@@ -144,6 +145,20 @@ def range_censored(y: ArrayLike, lower: ArrayLike, upper: ArrayLike, tol: ArrayL
     return (a <= lo + tl) | (a >= hi - tl)
 
 
+def _screened_difference_std(a: NDArray[np.float64], m: int) -> NDArray[np.float64]:
+    """White-noise sd of each column of ``a`` from its MAD-screened ``m``-th difference (see
+    :func:`estimate_noise_std`); the difference of white noise has sd ``sqrt(C(2m, m)) sigma``."""
+    gain = math.sqrt(math.comb(2 * m, m))
+    d = np.diff(a, n=m, axis=0)
+    dev = d - np.median(d, axis=0)
+    mad = np.median(np.abs(dev), axis=0)
+    rms = np.sqrt(np.mean(d ** 2, axis=0)) / gain
+    keep = np.abs(dev) <= _SCREEN * _MAD_TO_STD * mad
+    n_in = np.maximum(np.sum(keep, axis=0), 1)
+    screened = np.sqrt(np.sum(np.where(keep, dev, 0.0) ** 2, axis=0) / n_in / _TRUNC_VAR) / gain
+    return np.where(mad > 0, screened, rms)
+
+
 def estimate_noise_std(y: ArrayLike) -> NDArray[np.float64]:
     """Model-free white-noise standard deviation of each column of ``y``.
 
@@ -171,20 +186,22 @@ def estimate_noise_std(y: ArrayLike) -> NDArray[np.float64]:
     1.4 % at K = 2500), where the MAD alone has about 1.65 times that and, on quantised data, takes
     discrete values (1.4 % steps for the arm's potentiometer): measured on the gap benchmark's
     logs, the MAD estimate of the potentiometer noise scattered by -8 to +5 % around its true value.
+    At 200 Hz a chirp up to 25-30 Hz leaks into the 4th difference (the independent benchmark's gauge:
+    2.5 times the true sd); the 6th and 8th differences, used when lower by more than 5 %, bring it
+    back (see ``_LEAK_RATIO``).
     """
     a = np.asarray(y, dtype=float)
     if a.ndim == 1:
         a = a[:, None]
     if a.shape[0] < 8:
         raise ValidationError("y", f"need at least 8 samples, got {a.shape[0]}")
-    d4 = np.diff(a, n=4, axis=0)
-    med = np.median(d4, axis=0)
-    dev = d4 - med
-    mad = np.median(np.abs(dev), axis=0)
-    rms = np.sqrt(np.mean(d4 ** 2, axis=0)) / _D4_GAIN
-    keep = np.abs(dev) <= _SCREEN * _MAD_TO_STD * mad
-    n_in = np.maximum(np.sum(keep, axis=0), 1)
-    screened = np.sqrt(np.sum(np.where(keep, dev, 0.0) ** 2, axis=0) / n_in / _TRUNC_VAR) / _D4_GAIN
-    s = np.where(mad > 0, screened, rms)
+    s = _screened_difference_std(a, 4)
+    # smooth content near a quarter of the sampling rate leaks into the 4th difference (a 25 Hz chirp
+    # at 200 Hz: (omega Ts)^4 / sqrt(70) = 4 % of its amplitude); higher orders leak less there, so
+    # where one of them is lower by more than the estimate's scatter it is used (white noise: all
+    # orders agree within about 2 %, and the 4th order is kept)
+    if a.shape[0] >= 40:
+        hi_order = np.minimum(_screened_difference_std(a, 6), _screened_difference_std(a, 8))
+        s = np.where(hi_order < _LEAK_RATIO * s, hi_order, s)
     scale = np.maximum(np.max(np.abs(a), axis=0), 1e-300)
     return np.where(s > 0, s, 1e-12 * scale)

@@ -4,7 +4,9 @@ Every statistic works on residuals in units of the channel's noise floor
 (:class:`smpc.gap.prediction.Prediction`), so that under "no gap" they are
 white with unit variance. Tests and their null distributions:
 
-* channel whiteness: Ljung-Box ``Q = N (N + 2) sum_k rho_k^2 / (N - k)`` ~ chi2(h);
+* channel whiteness: Ljung-Box ``Q = N (N + 2) sum_k rho_k^2 / (N - k)`` against the distribution of
+  ``Q`` for white noise with the segment states projected out (:func:`ljung_box_reference`; ``chi2(h)``
+  is the reference only for iid residuals);
 * residual-input cross-correlation at lags 1..M (input leading): ``z = sqrt(N) rho(tau)``
   is standard normal for a white residual whatever the input's colour; the max-|z| test
   is Bonferroni-corrected over the lags and the peak lag is reported;
@@ -49,6 +51,50 @@ def _vec(name: str, x: ArrayLike) -> NDArray[np.float64]:
     if a.size < 8 or not np.all(np.isfinite(a)):
         raise ValidationError(name, f"expected at least 8 finite values, got {a.size}")
     return a
+
+
+def _ljung_box_many(x: NDArray[np.float64], h: int) -> NDArray[np.float64]:
+    """Ljung-Box statistics of each row of ``x`` (M, N)."""
+    N = x.shape[1]
+    x = x - x.mean(axis=1, keepdims=True)
+    d = np.maximum(np.einsum("mn,mn->m", x, x), 1e-300)
+    rho = np.stack([np.einsum("mn,mn->m", x[:, k:], x[:, :-k]) for k in range(1, h + 1)], axis=1) / d[:, None]
+    return N * (N + 2) * np.sum(rho ** 2 / (N - np.arange(1, h + 1))[None, :], axis=1)
+
+
+def ljung_box_reference(pred: Prediction, channel: int, Q: float, lags: int = 20, draws: int = 300,
+                        seed: int = 20261217) -> tuple[float, float, float]:
+    """p-value of a Ljung-Box statistic of a multiple-shooting residual against its own null distribution.
+
+    Under an exact model the residual is white noise with each segment's fitted state projected out
+    (``r = (I - Q Q') e`` per segment, ``Q`` = :attr:`Prediction.state_basis`): it is not iid, its
+    autocorrelations are biased and ``Q`` is not ``chi2(h)``. Measured on the arm's one-mode model at
+    200 Hz (4 states per 100-sample segment, 4000 draws): mean ``Q`` 25.3 instead of 20, and the
+    ``chi2(20)`` test rejected 5.4 % of exact-model residuals at the 1 % level. The reference here is
+    ``draws`` such projected white-noise residuals (seeded, deterministic), summarised by the scaled
+    chi-square with their mean and variance (Satterthwaite): ``Q / a ~ chi2(nu)``, ``a nu = mean``,
+    ``2 a^2 nu = var``.
+
+    Returns
+    -------
+    (p_value, mean, variance) : the reference's p-value for ``Q`` and its moments.
+    """
+    B = pred.state_basis
+    S, L = pred.starts.size, pred.length
+    p = pred.residual.shape[1]
+    N = S * L
+    h = int(min(lags, N // 4))
+    rng = np.random.default_rng(seed)
+    valid = pred.valid.reshape(S, L * p)
+    e = rng.standard_normal((draws, S, L * p)) * valid[None]
+    if B is not None:
+        e = e - np.einsum("sln,msn->msl", B, np.einsum("sln,msl->msn", B, e))
+    x = e.reshape(draws, S, L, p)[..., channel].reshape(draws, N)
+    q = _ljung_box_many(x, h)
+    mean, var = float(np.mean(q)), float(np.var(q))
+    a = var / (2.0 * mean) if mean > 0 else 1.0
+    nu = mean / a if a > 0 else float(h)
+    return float(scipy.stats.chi2.sf(Q / a, nu)), mean, var
 
 
 def ljung_box(r: ArrayLike, lags: int = 20) -> tuple[float, float]:
@@ -391,11 +437,13 @@ def localize(preds: Sequence[Prediction], spec: RegimeSpec, *, alpha: float = 0.
         M = int(max(1, round(xcorr_lag_s / p.data.Ts)))
         for c, ch in enumerate(names):
             r = p.residual[:, c]
-            Q, pq = ljung_box(r, lb_lags)
+            Q, pq_iid = ljung_box(r, lb_lags)
+            pq, q_mean, _ = ljung_box_reference(p, c, Q, lb_lags) if p.state_basis is not None else (pq_iid, math.nan, 0)
             fit = fit_percent(p.y_meas[:, c], p.y_pred[:, c])
             nvc = max(1, int(np.count_nonzero(p.valid[:, c])))
             raw.append(("whiteness", ch, p.data.name, ch, Q, pq, False,
-                        {"fit_percent": fit, "gap": float(np.sum(r ** 2)) / nvc, "noise_std": float(p.sigma[c])}))
+                        {"fit_percent": fit, "gap": float(np.sum(r ** 2)) / nvc, "noise_std": float(p.sigma[c]),
+                         "p_chi2": pq_iid, "reference_mean_Q": q_mean}))
             rho, lag, px = input_cross_correlation(r, p.u[:, 0], M)
             raw.append(("input_xcorr", ch, p.data.name, ch, float(math.sqrt(r.size) * np.max(np.abs(rho))), px, False,
                         {"peak_lag_samples": lag, "peak_lag_s": lag * p.data.Ts, "peak_rho": float(rho[lag - 1])}))

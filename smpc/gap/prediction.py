@@ -54,6 +54,10 @@ class Prediction:
     x0 : (S, n) array
         Estimated state at each segment start.
     n_states : int
+    state_basis : (S, length * p, n) array or None
+        Orthonormal basis of each segment's weighted state sensitivity (the columns the state fit
+        projects out of the residual; rows ordered sample-major, channel-minor). The whiteness test uses
+        it for its reference distribution (:func:`smpc.gap.localize.ljung_box_reference`).
     """
 
     data: GapData
@@ -65,6 +69,7 @@ class Prediction:
     residual: NDArray[np.float64]
     x0: NDArray[np.float64]
     n_states: int
+    state_basis: NDArray[np.float64] | None = None
 
     @property
     def sse(self) -> float:
@@ -200,7 +205,8 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
         y_lin = Yc
     ypred = y_lin.reshape(S * L, p)
     res = (ymeas.reshape(S * L, p) - ypred) * wm.reshape(S * L, p)
-    return Prediction(data, sigma, starts, L, idx.reshape(-1), ypred, res, x0, n)
+    basis = np.linalg.qr(J)[0] if n > 0 else None  # J: the last state-fit Jacobian (exact when linear)
+    return Prediction(data, sigma, starts, L, idx.reshape(-1), ypred, res, x0, n, basis)
 
 
 def pooled_gap(predictions: Sequence[Prediction]) -> float:

@@ -73,7 +73,8 @@ def test_unknown_effect_and_base_are_refused_with_the_field() -> None:
 @pytest.mark.parametrize("effects,theta_of", [
     ((), lambda fam: fam.initial),
     (("time_delay",), lambda fam: np.array([0.0047])),           # fractional delay: two-part hold
-    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -1e-3])),
+    # a play behind a reflected inertia 100 x J_hub with a compliant contact (0.01 rad/(N m))
+    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -3.85, 0.01, -1e-3])),
     (("second_mode", "torque_gain"), lambda fam: fam.initial * 1.02),
     (("torsional_mode", "cable_spring"), lambda fam: fam.initial),
 ], ids=["base", "delay", "backlash+offset", "second_mode+gain", "torsional+cable"])
@@ -96,9 +97,9 @@ def test_linear_closed_form_equals_the_recurrence(effects: tuple[str, ...], thet
 
 
 @pytest.mark.parametrize("effects,theta", [
-    (("friction",), [0.015, 0.03]),
-    (("stiffness_softening",), [0.5]),
-    (("friction", "time_delay"), [0.01, 0.05, 0.0047]),
+    (("friction",), [0.015, 0.03, 0.004]),  # with a viscous part
+    (("stiffness_softening",), [0.5, 0.015, 1.4]),  # a law of the family other than the rig's (shape 1)
+    (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.0047]),
 ], ids=["friction", "softening", "friction+delay"])
 def test_compiled_nonlinear_recurrence_equals_numpy(effects: tuple[str, ...], theta: list[float]) -> None:
     # reason: the JAX scan runs the numpy recurrence's operations in the same order in float64; stick/slip

@@ -1,0 +1,111 @@
+"""The gap benchmark on logs the library did not generate (``smpc gap benchmark --generator independent``).
+
+The logs come from :mod:`experiments.independent_arm` (its own modal model, integrator, sensors and effect
+forms, a 200 Hz PD loop with a chirp dither), are written as rig-log CSV + JSON files, read back through
+:func:`plants.flexible_arm.logs.read_log` and diagnosed with the whole candidate library. Training: the
+``pd_steps_up`` and ``pd_steps_large`` experiments; held out: ``pd_hold_a`` and ``pd_hold_b``.
+
+Cases: seven effects at two magnitudes and three seeds each (:data:`INDEPENDENT_MAGNITUDES`), no-effect
+logs, and logs with cogging torque, an effect outside the library (the right verdict is ``unexplained``).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from experiments.independent_arm.experiments import PDConfig, make_independent_log, write_independent_log
+from experiments.independent_arm.physics import Cogging, CompliantBacklash, Softening, StribeckFriction, Truth
+
+__all__ = ["INDEPENDENT_MAGNITUDES", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs", "TRAIN_SHAPES",
+           "TEST_SHAPES"]
+
+TRAIN_SHAPES = ("pd_steps_up", "pd_steps_large")
+TEST_SHAPES = ("pd_hold_a", "pd_hold_b")
+
+#: Two magnitudes per effect, in the independent simulator's own forms (see its physics module).
+INDEPENDENT_MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "friction": ({"Fc": 0.01, "Fs": 0.03, "vs": 0.05, "b": 0.002}, {"Fc": 0.02, "Fs": 0.045, "vs": 0.02, "b": 0.005}),
+    "backlash": ({"half_gap": math.radians(0.3), "J_m": 1.5e-4, "k_c": 30.0, "zeta_c": 0.3},
+                 {"half_gap": math.radians(0.8), "J_m": 3e-4, "k_c": 60.0, "zeta_c": 0.2}),
+    "time_delay": ({"delay": 0.0035}, {"delay": 0.0085}),
+    "torque_gain": ({"gain": 0.88}, {"gain": 1.12}),
+    "stiffness_softening": ({"law": "duffing", "a": 0.3, "w_s": 0.02}, {"law": "exponential", "a": 0.4, "w_s": 0.012}),
+    "payload_mismatch": ({"delta_mass": 0.02}, {"delta_mass": 0.05}),
+    "second_mode": ({"xi2": 0.034}, {"xi2": 0.012}),
+}
+
+#: Effects the candidate library has no form for (right verdict: ``unexplained``).
+OUTSIDE_LIBRARY: Mapping[str, dict[str, Any]] = {"cogging": {"amp": 0.006, "n": 12}}
+
+
+def independent_truth(effect: str | None, params: Mapping[str, Any]) -> Truth:
+    """The independent arm with ``effect`` (an id of :data:`INDEPENDENT_MAGNITUDES` or :data:`OUTSIDE_LIBRARY`)."""
+    p = dict(params)
+    if effect is None:
+        return Truth()
+    if effect == "friction":
+        return Truth(friction=StribeckFriction(**p))
+    if effect == "backlash":
+        return Truth(backlash=CompliantBacklash(**p))
+    if effect == "time_delay":
+        return Truth(delay=float(p["delay"]))
+    if effect == "torque_gain":
+        return Truth(gain=float(p["gain"]))
+    if effect == "stiffness_softening":
+        return Truth(softening=Softening(**p))
+    if effect == "payload_mismatch":
+        return Truth(delta_mass=float(p["delta_mass"]))
+    if effect == "second_mode":
+        return Truth(n_modes=2, xi2=float(p["xi2"]))
+    if effect == "cogging":
+        return Truth(cogging=Cogging(**p))
+    raise ValueError(f"effect: no independent form for {effect!r}")
+
+
+def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
+                     directory: str | Path | None = None) -> tuple[list[Any], list[Any], float]:
+    """Generate a case's four logs, write them as rig logs, read them back as :class:`GapData`.
+
+    Returns
+    -------
+    (train, test, seconds) : the training and held-out GapData and the generation time [s].
+    """
+    from plants.flexible_arm.gap_effects import gap_data_from_log
+    from plants.flexible_arm.logs import read_log
+
+    t0 = time.perf_counter()
+    truth = independent_truth(effect, params)
+    pd = PDConfig(substeps=20 if truth.backlash is not None else 10)  # the contact resonance needs finer steps
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        for i, shape in enumerate(TRAIN_SHAPES + TEST_SHAPES):
+            path = write_independent_log(Path(tmp) / f"{shape}.csv", make_independent_log(shape, truth, seed + 100 * i, pd))
+            out[shape] = gap_data_from_log(read_log(path), shape)
+    return [out[s] for s in TRAIN_SHAPES], [out[s] for s in TEST_SHAPES], time.perf_counter() - t0
+
+
+def independent_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] = (0, 1), n_none: int = 3,
+                      outside: Sequence[str] = tuple(OUTSIDE_LIBRARY), effects: Sequence[str] | None = None) -> list[Any]:
+    """The independent benchmark's cases (``BenchmarkCase`` with ``generator="independent"``)."""
+    from experiments.gap_benchmark import BenchmarkCase
+    from plants.flexible_arm.effects import EFFECT_TYPES
+
+    ids = tuple(EFFECT_TYPES)
+    chosen = tuple(INDEPENDENT_MAGNITUDES) if effects is None else tuple(e for e in effects if e in INDEPENDENT_MAGNITUDES)
+    cases = []
+    for eid in chosen:
+        for mi in magnitudes:
+            for s in seeds:
+                cases.append(BenchmarkCase(f"ind:{eid}/m{mi}/s{s}", eid, dict(INDEPENDENT_MAGNITUDES[eid][mi]),
+                                           7000 + 1000 * mi + s, ids, eid, "effect", "independent"))
+    for s in range(n_none):
+        cases.append(BenchmarkCase(f"ind:none/s{s + 1}", None, {}, 9500 + s, ids, "none", "none", "independent"))
+    for eid in outside:
+        for s in seeds:
+            cases.append(BenchmarkCase(f"ind:outside:{eid}/s{s}", eid, dict(OUTSIDE_LIBRARY[eid]), 9800 + s, ids,
+                                       "unexplained", "withheld", "independent"))
+    return cases

@@ -1,0 +1,226 @@
+"""The independent arm's physics: the truth a benchmark log is generated from.
+
+Continuous dynamics (modes from :mod:`.beam`), integrated by a fixed-step classical Runge-Kutta
+scheme of its own on a sub-grid of ``h = Ts / substeps`` with the drive torque held over each
+sub-step. Each effect has its own form here, deliberately different from the candidate library's:
+
+* friction: Stribeck curve with viscous term and a regularised sign (``tanh(v / v_eps)``), no
+  stick/slip switching;
+* backlash: the motor's reflected inertia ``J_m`` (rotor, gear, coupling, carved out of ``J0``) sits
+  behind the play and meets the fork through a compliant, damped contact
+  ``f = k_c dz(theta_m - theta_hub) + c_c (omega_m - omega_hub)`` (in contact only); the
+  potentiometer reads the motor side;
+* stiffness softening: the first mode's stiffness falls with the tip deflection by a law of another
+  shape (``duffing``: ``1 - a (w / w_s)^2``, floored at 0.3; ``exponential``: ``1 - a (1 - exp(-(w / w_s)^2))``);
+* time delay: a first-in-first-out line on the integration sub-grid (any multiple of ``h``, not of ``Ts``);
+* payload change: an extra mass at the tip whose rotary inertia grows with it (a solid sphere),
+  modes recomputed;
+* second flexural mode: the model carries two modes;
+* torque gain: the drive's torque constant off by a factor (after its current limit);
+* cogging (outside the candidate library): a position-periodic motor torque ``A sin(n theta_hub)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from experiments.independent_arm.beam import ArmConstants, Modes, pinned_modes
+
+__all__ = ["Truth", "StribeckFriction", "CompliantBacklash", "Softening", "Cogging", "simulate_truth", "arm_modes"]
+
+
+@dataclass(frozen=True)
+class StribeckFriction:
+    """``tau_f = (Fc + (Fs - Fc) exp(-(v/vs)^2)) tanh(v / v_eps) + b v`` [N m], v the hub rate [rad/s]."""
+
+    Fc: float = 0.01
+    Fs: float = 0.03
+    vs: float = 0.05
+    b: float = 0.002
+    v_eps: float = 2e-3
+
+
+@dataclass(frozen=True)
+class CompliantBacklash:
+    """Play ``+-half_gap`` [rad] behind the reflected inertia ``J_m`` [kg m^2], contact stiffness ``k_c``
+    [N m/rad] and contact damping ratio ``zeta_c`` (of the contact oscillator on ``J_m``)."""
+
+    half_gap: float = math.radians(0.3)
+    J_m: float = 1.5e-4
+    k_c: float = 30.0
+    zeta_c: float = 0.3
+
+
+@dataclass(frozen=True)
+class Softening:
+    """First-mode stiffness factor as a function of the tip deflection ``w`` [m]; see the module text."""
+
+    law: str = "duffing"
+    a: float = 0.3
+    w_s: float = 0.02
+
+    def factor(self, w: float) -> float:
+        r2 = (w / self.w_s) ** 2
+        if self.law == "duffing":
+            return max(1.0 - self.a * r2, 0.3)
+        if self.law == "exponential":
+            return 1.0 - self.a * (1.0 - math.exp(-r2))
+        raise ValueError(f"law: expected 'duffing' or 'exponential', got {self.law!r}")
+
+
+@dataclass(frozen=True)
+class Cogging:
+    """Cogging torque ``amp sin(n theta_hub)`` [N m] (n cycles per revolution)."""
+
+    amp: float = 0.01
+    n: int = 12
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What the independent arm is made of.
+
+    Attributes
+    ----------
+    constants : ArmConstants
+    n_modes : int
+    xi2 : float or None
+        Damping ratio of the second mode (``None``: ``constants.xi``).
+    delay : float
+        Input delay [s] (rounded to the integration sub-grid).
+    gain : float
+        Torque-constant factor.
+    friction, backlash, softening, cogging : optional effect forms
+    delta_mass : float
+        Extra payload mass [kg].
+    """
+
+    constants: ArmConstants = field(default_factory=ArmConstants)
+    n_modes: int = 1
+    xi2: float | None = None
+    delay: float = 0.0
+    gain: float = 1.0
+    friction: StribeckFriction | None = None
+    backlash: CompliantBacklash | None = None
+    softening: Softening | None = None
+    cogging: Cogging | None = None
+    delta_mass: float = 0.0
+
+    def describe(self) -> dict[str, object]:
+        """JSON-ready description (for the log's sidecar)."""
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def arm_modes(truth: Truth) -> tuple[Modes, NDArray[np.float64]]:
+    """Modes of the arm side (hub inertia ``J0 - J_m`` behind a backlash) and the damping ratio per mode."""
+    k = truth.constants
+    if truth.delta_mass:
+        m = k.Mp + truth.delta_mass
+        k = replace(k, Mp=m, Jp=k.Jp * m / k.Mp)
+    if truth.backlash is not None:
+        k = replace(k, J0=k.J0 - truth.backlash.J_m)
+    modes = pinned_modes(k, truth.n_modes)
+    xi = np.full(truth.n_modes, k.xi)
+    if truth.n_modes > 1 and truth.xi2 is not None:
+        xi[1] = truth.xi2
+    return modes, xi
+
+
+def simulate_truth(truth: Truth, Ts: float, K: int, controller: Callable[[int, float, float], float],
+                   measure: Callable[[float, float], tuple[float, float]], substeps: int = 20
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Run the sampled-data loop for ``K`` samples.
+
+    Parameters
+    ----------
+    truth : Truth
+    Ts : float
+        Sample time [s].
+    K : int
+        Samples.
+    controller : callable ``(k, theta_meas, w_meas) -> u_k`` [N m]
+        Commanded torque (before the drive's limit), applied from ``t_k`` (plus the delay).
+    measure : callable ``(theta, w_tip) -> (theta_meas, w_meas)``
+        The sensors (noise, quantisation) at each sample.
+    substeps : int
+        Runge-Kutta steps per sample.
+
+    Returns
+    -------
+    u, theta_meas, w_meas : (K,) arrays
+    """
+    modes, xi = arm_modes(truth)
+    N = truth.n_modes
+    w, s, g = modes.omega, modes.slope0, modes.tip
+    J = modes.J  # arm side (J0 - J_m behind a backlash)
+    bl = truth.backlash
+    fr, sf, cg = truth.friction, truth.softening, truth.cogging
+    if bl is not None:
+        c_c = 2.0 * bl.zeta_c * math.sqrt(bl.k_c * bl.J_m)
+    h = Ts / substeps
+    nd = int(round(truth.delay / h))
+    fifo = [0.0] * nd
+    tau_max = truth.constants.tau_max
+    n = 2 * N + 2 + (2 if bl is not None else 0)
+
+    def deriv(x: NDArray[np.float64], tau: float) -> NDArray[np.float64]:
+        d, dd = x[1:N + 1], x[N + 2:2 * N + 2]
+        th = x[0] + s @ d
+        om = x[N + 1] + s @ dd
+        if bl is not None:
+            rel = x[2 * N + 2] - th
+            if rel > bl.half_gap:
+                f = bl.k_c * (rel - bl.half_gap) + c_c * (x[2 * N + 3] - om)
+            elif rel < -bl.half_gap:
+                f = bl.k_c * (rel + bl.half_gap) + c_c * (x[2 * N + 3] - om)
+            else:
+                f = 0.0
+            tau_m = tau
+            tau = f
+            vm = x[2 * N + 3]
+        else:
+            vm = om
+        if fr is not None:
+            fric = (fr.Fc + (fr.Fs - fr.Fc) * math.exp(-(vm / fr.vs) ** 2)) * math.tanh(vm / fr.v_eps) + fr.b * vm
+        else:
+            fric = 0.0
+        cog = cg.amp * math.sin(cg.n * th) if cg is not None else 0.0
+        out = np.empty(n)
+        out[:N + 1] = x[N + 1:2 * N + 2]
+        if bl is not None:
+            out[2 * N + 2] = vm
+            out[2 * N + 3] = (tau_m - fric - cog - f) / bl.J_m
+            tau_arm = f
+        else:
+            tau_arm = tau - fric - cog
+        out[N + 1] = tau_arm / J
+        stiff = w ** 2 * d
+        if sf is not None:
+            stiff = stiff.copy()
+            stiff[0] *= sf.factor(float(g @ d))
+        out[N + 2:2 * N + 2] = -stiff - 2.0 * xi * w * dd + s * tau_arm
+        return out
+
+    x = np.zeros(n)
+    u = np.empty(K)
+    ym = np.empty((K, 2))
+    for k in range(K):
+        th = x[2 * N + 2] if bl is not None else x[0] + s @ x[1:N + 1]
+        ym[k] = measure(float(th), float(g @ x[1:N + 1]))
+        u[k] = controller(k, float(ym[k, 0]), float(ym[k, 1]))
+        for _ in range(substeps):
+            fifo.append(u[k])
+            tau = truth.gain * min(max(fifo.pop(0), -tau_max), tau_max)
+            k1 = deriv(x, tau)
+            k2 = deriv(x + 0.5 * h * k1, tau)
+            k3 = deriv(x + 0.5 * h * k2, tau)
+            k4 = deriv(x + h * k3, tau)
+            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return u, ym[:, 0], ym[:, 1]
