@@ -25,6 +25,8 @@ __all__ = ["INDEPENDENT_MAGNITUDES", "OUTSIDE_LIBRARY", "independent_truth", "in
 
 TRAIN_SHAPES = ("pd_steps_up", "pd_steps_large")
 TEST_SHAPES = ("pd_hold_a", "pd_hold_b")
+#: Log lengths [s] (200 Hz): 14 s of data per case.
+DURATIONS_S = {"pd_steps_up": 4.0, "pd_steps_large": 4.0, "pd_hold_a": 3.0, "pd_hold_b": 3.0}
 
 #: Two magnitudes per effect, in the independent simulator's own forms (see its physics module).
 INDEPENDENT_MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
@@ -79,10 +81,10 @@ def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
 
     t0 = time.perf_counter()
     truth = independent_truth(effect, params)
-    pd = PDConfig(substeps=20 if truth.backlash is not None else 10)  # the contact resonance needs finer steps
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         for i, shape in enumerate(TRAIN_SHAPES + TEST_SHAPES):
+            pd = PDConfig(duration_s=DURATIONS_S[shape])
             path = write_independent_log(Path(tmp) / f"{shape}.csv", make_independent_log(shape, truth, seed + 100 * i, pd))
             out[shape] = gap_data_from_log(read_log(path), shape)
     return [out[s] for s in TRAIN_SHAPES], [out[s] for s in TEST_SHAPES], time.perf_counter() - t0

@@ -7,8 +7,8 @@ sub-step. Each effect has its own form here, deliberately different from the can
 * friction: Stribeck curve with viscous term and a regularised sign (``tanh(v / v_eps)``), no
   stick/slip switching;
 * backlash: the motor's reflected inertia ``J_m`` (rotor, gear, coupling, carved out of ``J0``) sits
-  behind the play and meets the fork through a compliant, damped contact
-  ``f = k_c dz(theta_m - theta_hub) + c_c (omega_m - omega_hub)`` (in contact only); the
+  behind the play and meets the fork through a progressive, damped contact
+  ``f = k_c d (1 + |d| / d_0) + c_c (omega_m - omega_hub)`` (penetration ``d``, in contact only); the
   potentiometer reads the motor side;
 * stiffness softening: the first mode's stiffness falls with the tip deflection by a law of another
   shape (``duffing``: ``1 - a (w / w_s)^2``, floored at 0.3; ``exponential``: ``1 - a (1 - exp(-(w / w_s)^2))``);
@@ -47,13 +47,16 @@ class StribeckFriction:
 
 @dataclass(frozen=True)
 class CompliantBacklash:
-    """Play ``+-half_gap`` [rad] behind the reflected inertia ``J_m`` [kg m^2], contact stiffness ``k_c``
-    [N m/rad] and contact damping ratio ``zeta_c`` (of the contact oscillator on ``J_m``)."""
+    """Play ``+-half_gap`` [rad] behind the reflected inertia ``J_m`` [kg m^2]; a progressive contact
+    ``f = k_c d (1 + |d| / d_0) + c_c (omega_m - omega_hub)`` (penetration ``d``, stiffness ``k_c``
+    [N m/rad] at first contact, doubling at ``d_0`` [rad]; ``c_c`` from the damping ratio ``zeta_c`` of
+    the contact oscillator on ``J_m`` at ``k_c``)."""
 
     half_gap: float = math.radians(0.3)
     J_m: float = 1.5e-4
     k_c: float = 30.0
     zeta_c: float = 0.3
+    d_0: float = 2e-3
 
 
 @dataclass(frozen=True)
@@ -176,12 +179,8 @@ def simulate_truth(truth: Truth, Ts: float, K: int, controller: Callable[[int, f
         om = x[N + 1] + s @ dd
         if bl is not None:
             rel = x[2 * N + 2] - th
-            if rel > bl.half_gap:
-                f = bl.k_c * (rel - bl.half_gap) + c_c * (x[2 * N + 3] - om)
-            elif rel < -bl.half_gap:
-                f = bl.k_c * (rel + bl.half_gap) + c_c * (x[2 * N + 3] - om)
-            else:
-                f = 0.0
+            pen = rel - bl.half_gap if rel > bl.half_gap else (rel + bl.half_gap if rel < -bl.half_gap else 0.0)
+            f = bl.k_c * pen * (1.0 + abs(pen) / bl.d_0) + c_c * (x[2 * N + 3] - om) if pen != 0.0 else 0.0
             tau_m = tau
             tau = f
             vm = x[2 * N + 3]

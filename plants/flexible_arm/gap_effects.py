@@ -19,7 +19,10 @@ integrated on sub-steps of at most 1 ms:
 * stiffness softening: the rig's softening force at the sub-step's (linear) midpoint, held;
 * backlash: depends on the input only (the rig's shaft-in-the-gap model), so the
   play and the torque reaching the fork are computed once per log on the rig's
-  own 0.2 ms grid, then the fork is propagated exactly.
+  own 0.2 ms grid, then the fork is propagated exactly. The shaft's inertia (the
+  reflected inertia of rotor, gear and coupling, between J_hub and J0) and the
+  contact's compliance are fitted; the shaft's momentum at the stop reaches the
+  fork as an impulse (plastic impact).
 
 Unobservable parameters are not fitted: the potentiometer offset is absorbed
 by the hub angle estimated at each segment start (a shift of the rigid mode),
@@ -28,6 +31,7 @@ so ``sensor_offset`` fits the gauge offset only.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections import OrderedDict
@@ -38,6 +42,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plants.flexible_arm.effects import EFFECT_TYPES, Effect, Friction, make_effect
+from plants.flexible_arm.gap_backlash import MAX_SUBSTEP as _TWO_BODY_STEP
+from plants.flexible_arm.gap_backlash import TWO_BODY_MIN_INERTIA, two_body_segments
 from plants.flexible_arm.logs import RigLog
 from plants.flexible_arm.params import ArmParameters, resolve_parameters
 from plants.flexible_arm.rig import VirtualRig
@@ -141,10 +147,11 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
     EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),
                             FitParameter("log10_motor_inertia", math.log10(_J_HUB), math.log10(_J0), math.log10(_J_HUB),
                                          "log10(kg m^2)"),
-                            FitParameter("contact_compliance", 0.0, 0.05, 0.0, "rad/(N m)")),
-               grid=((0.3 * _deg, -4.5, 0.0), (0.3 * _deg, -3.8, 0.01), (0.8 * _deg, -3.8, 0.0), (0.03 * _deg, -5.85, 0.0),
-                     (0.3 * _deg, -5.85, 0.0), (1.0 * _deg, -5.85, 0.0)), diff_step=1e-3,
-               signature="hub-angle steps at torque reversals", smooth=False,
+                            FitParameter("contact_frequency_hz", 30.0, 250.0, 150.0, "Hz"),
+                            FitParameter("contact_zeta", 0.02, 1.0, 0.3, "")),
+               grid=((0.3 * _deg, -3.8, 120.0, 0.3), (0.3 * _deg, -4.3, 150.0, 0.3), (0.8 * _deg, -3.5, 100.0, 0.3),
+                     (0.03 * _deg, -5.85, 150.0, 0.3), (0.3 * _deg, -5.85, 150.0, 0.3), (1.0 * _deg, -5.85, 150.0, 0.3)),
+               diff_step=1e-3, signature="hub-angle steps at torque reversals", smooth=False,
                confirm="torque reversals at rest with the tip deflection logged (the potentiometer moves by the "
                        "full gap while the gauge stays at rest), or a dial gauge on the fork while the motor is "
                        "turned by hand"),
@@ -235,8 +242,16 @@ class _Config:
     delay: float
     friction: tuple[float, float] | None  # (tau_c, tau_s)
     softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
-    backlash: tuple[float, float, float] | None  # half gap, motor inertia, contact compliance
+    backlash: tuple[float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio
     state_scale: NDArray[np.float64]
+
+    @property
+    def two_body(self) -> bool:
+        """Backlash behind a reflected inertia >= TWO_BODY_MIN_INERTIA, alone among the nonlinear effects
+        (then simulated as two bodies, :mod:`plants.flexible_arm.gap_backlash`; with friction or
+        softening, or a smaller inertia, the input-only model)."""
+        return (self.backlash is not None and self.backlash[1] >= TWO_BODY_MIN_INERTIA
+                and self.friction is None and self.softening is None)
 
 
 class ArmGapFamily:
@@ -270,9 +285,11 @@ class ArmGapFamily:
         self.diff_step = np.array([s.diff_step for s in specs for _ in s.params], dtype=float)
         self._configs: OrderedDict[tuple[float, ...], _Config] = OrderedDict()
         self._inputs: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
-        self._modal_rigs: dict[tuple[str, ...], VirtualRig] = {}
+        self._modal_rigs: dict[tuple[Any, ...], VirtualRig] = {}
         self._disc: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
         self._lin: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+        self._tau_sub: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+        self._no_backlash: dict[int, tuple[_Config, _Config]] = {}
 
     # ------------------------------------------------------------------ parameters -> effects
     def effect_objects(self, theta: NDArray[np.float64]) -> list[Effect]:
@@ -285,8 +302,8 @@ class ArmGapFamily:
         The friction's viscous coefficient becomes the damping of a (stiffless) cable spring, which is
         the same hub torque ``-b theta_hub'`` (added to a fitted cable spring's damping when both are
         present); the backlash's inertia is fitted as its base-10 logarithm; the backlash's contact
-        compliance [rad/(N m)] and the softening law's shape exponent are returned in ``extras``
-        (``contact_compliance``, ``softening_shape``).
+        frequency [Hz] and damping ratio and the softening law's shape exponent are returned in
+        ``extras`` (``contact_frequency_hz``, ``contact_zeta``, ``softening_shape``).
         """
         theta = np.asarray(theta, dtype=float).reshape(-1)
         if theta.size != len(self.param_names):
@@ -304,7 +321,8 @@ class ArmGapFamily:
                 viscous = vals.pop("viscous", 0.0)
             elif eid == "backlash":
                 vals["motor_inertia"] = 10.0 ** vals.pop("log10_motor_inertia")
-                extras["contact_compliance"] = vals.pop("contact_compliance")
+                extras["contact_frequency_hz"] = vals.pop("contact_frequency_hz")
+                extras["contact_zeta"] = vals.pop("contact_zeta")
             elif eid == "stiffness_softening":
                 extras["softening_shape"] = vals.pop("shape")
             out.append(make_effect(eid, **vals))
@@ -357,7 +375,8 @@ class ArmGapFamily:
                        float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
             if soft is not None else None,
             backlash=(float(bl.half_gap), float(bl.motor_inertia),  # type: ignore[attr-defined]
-                      extras.get("contact_compliance", 0.0)) if bl is not None else None,
+                      extras.get("contact_frequency_hz", 200.0), extras.get("contact_zeta", 0.3))
+            if bl is not None else None,
             state_scale=ss,
         )
         self._configs[key] = c
@@ -373,11 +392,19 @@ class ArmGapFamily:
         """
         by = {e.id: e for e in effs}
         modal = tuple(by[k] for k in ("second_mode", "payload_mismatch") if k in by)
-        key = tuple(e.describe().__repr__() for e in modal)
+        params = self.params
+        bl = by.get("backlash")
+        if (bl is not None and float(bl.motor_inertia) >= TWO_BODY_MIN_INERTIA  # type: ignore[attr-defined]
+                and "friction" not in by and "stiffness_softening" not in by):
+            # two bodies: the shaft's reflected inertia is part of J0, the fork keeps the rest
+            params = dataclasses.replace(params, J0=max(0.0, params.J0 - float(bl.motor_inertia)))  # type: ignore[attr-defined]
+        key = (params.J0,) + tuple(e.describe().__repr__() for e in modal)
         base = self._modal_rigs.get(key)
         if base is None:
-            base = VirtualRig(self.params, list(modal), quantize=False)
+            base = VirtualRig(params, list(modal), quantize=False)
             self._modal_rigs[key] = base
+            if len(self._modal_rigs) > 64:
+                self._modal_rigs.pop(next(iter(self._modal_rigs)))
         extra = [by[k] for k in ("torsional_mode", "cable_spring") if k in by]
         if not extra:
             return base
@@ -385,14 +412,16 @@ class ArmGapFamily:
 
     # ------------------------------------------------------------------ ModelFamily protocol
     def n_states(self, theta: NDArray[np.float64]) -> int:
-        return self._config(theta).n
+        c = self._config(theta)
+        return c.n + 2 if c.two_body else c.n
 
     def state_scale(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
-        return self._config(theta).state_scale
+        c = self._config(theta)
+        return np.concatenate([c.state_scale, [1e-3, 1e-1]]) if c.two_body else c.state_scale
 
     def is_linear(self, theta: NDArray[np.float64]) -> bool:
         c = self._config(theta)
-        return c.friction is None and c.softening is None
+        return c.friction is None and c.softening is None and not c.two_body
 
     def starts(self, theta_hint: dict[str, float]) -> list[NDArray[np.float64]]:
         """The default start, the specs' grid (one effect varied at a time) and data-driven hints.
@@ -443,7 +472,7 @@ class ArmGapFamily:
                     terms.append(((frac, ap[k_idx]), (1.0 - frac, ap[k_idx + 1])))
             out: tuple[Any, ...] = ("delay", terms, np.zeros(K))
         else:
-            half, Jm, comp = c.backlash
+            half, Jm = c.backlash[0], c.backlash[1]
             nf = max(1, int(math.ceil(h / _BACKLASH_STEP - 1e-9)))
             hf = h / nf
             tf = (np.arange(K * nsub * nf) * hf)  # fine-step start times
@@ -453,24 +482,26 @@ class ArmGapFamily:
             play = np.empty(K)
             p, v = 0.0, 0.0
             per_sample = nsub * nf
-            last = 0.0  # torque through the contact in the previous fine step
             for i in range(af.size):
                 if i % per_sample == 0:
-                    play[i // per_sample] = p + comp * last  # compliant contact: deflected by the torque it carries
+                    play[i // per_sample] = p
                 tau = af[i]
                 if (p >= half and tau > 0) or (p <= -half and tau < 0):
                     v = 0.0
-                    trans[i] = last = tau
+                    trans[i] = tau
                     continue
-                last = 0.0
                 acc = tau / Jm
                 p = p + v * hf + 0.5 * acc * hf * hf
                 v = v + acc * hf
-                if p >= half:
-                    p, v = half, 0.0
-                elif p <= -half:
-                    p, v = -half, 0.0
                 trans[i] = 0.0
+                if p >= half or p <= -half:
+                    # plastic impact: the shaft's momentum relative to the fork reaches the fork as an
+                    # impulse over this fine step (what the shaft stored while crossing the gap; a
+                    # reflected inertia far above J_hub carries a share of the torque comparable to
+                    # what reaches the fork in contact)
+                    p = half if p >= half else -half
+                    trans[i] = Jm * v / hf
+                    v = 0.0
             tr = trans.reshape(K, nsub, nf).mean(axis=2)
             out = ("held", [((1.0, tr[:, j]),) for j in range(nsub)], play)
         self._inputs[key] = (data, out)
@@ -529,6 +560,16 @@ class ArmGapFamily:
         are tested against).
         """
         c = self._config(theta)
+        if c.two_body:
+            return self._two_body(c, data, np.asarray(starts, dtype=np.int64), length, np.asarray(x0, dtype=float),
+                                  linearize, return_state, stepped)
+        return self.simulate_segments_config(c, data, starts, length, x0, linearize=linearize,
+                                             return_state=return_state, stepped=stepped)
+
+    def simulate_segments_config(self, c: _Config, data: GapData, starts: NDArray[np.int64], length: int,
+                                 x0: NDArray[np.float64], *, linearize: bool = False, return_state: bool = True,
+                                 stepped: bool = False) -> Any:
+        """:meth:`simulate_segments` for a resolved configuration (no two-body backlash)."""
         fric = None if linearize else c.friction
         soft = None if linearize else c.softening
         nsub = 1 if (fric is None and soft is None) else max(1, int(math.ceil(data.Ts / _MAX_SUBSTEP - 1e-9)))
@@ -555,6 +596,37 @@ class ArmGapFamily:
             Y[:, :, 0] += play[idx]
         Y[:, :, 0] = sc0 * Y[:, :, 0] + of0
         Y[:, :, 1] = sc1 * Y[:, :, 1] + of1
+        return (Y, X) if return_state else Y
+
+    def _two_body(self, c: _Config, data: GapData, starts: NDArray[np.int64], length: int, x0: NDArray[np.float64],
+                  linearize: bool, return_state: bool, stepped: bool) -> Any:
+        """Segments with two-body backlash (:mod:`plants.flexible_arm.gap_backlash`); ``linearize``: the fork
+        alone, driven by the motor torque (the shaft's two states carried unchanged)."""
+        n = c.n
+        if linearize:
+            c_lin = self._no_backlash.get(id(c))
+            if c_lin is None or c_lin[0] is not c:
+                c_lin = (c, dataclasses.replace(c, backlash=None))
+                self._no_backlash[id(c)] = c_lin
+            Y, X = self.simulate_segments_config(c_lin[1], data, starts, length, x0[:, :n])
+            return (Y, np.column_stack([X, x0[:, n:]])) if return_state else Y
+        nsub = max(1, int(math.ceil(data.Ts / _TWO_BODY_STEP - 1e-9)))
+        key = (id(data), c.tau_max, c.gain, c.delay, nsub)
+        hit = self._tau_sub.get(key)
+        if hit is None or hit[0] is not data:
+            a = c.gain * np.clip(data.u[:, 0], -c.tau_max, c.tau_max)
+            h = data.Ts / nsub
+            t = (np.arange(data.K * nsub) * h)
+            src = np.floor((t - c.delay) / data.Ts + 1e-9).astype(np.int64)
+            hit = (data, np.where(src >= 0, a[np.clip(src, 0, data.K - 1)], 0.0).reshape(data.K, nsub))
+            self._tau_sub[key] = hit
+            if len(self._tau_sub) > 64:
+                self._tau_sub.popitem(last=False)
+        half, Jm, fc, zeta = c.backlash  # type: ignore[misc]
+        Y, X = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, hit[1], nsub, data.Ts / nsub,
+                                 (half, Jm, fc, zeta), starts, length, x0, use_jax=not stepped and _jax_ok())
+        Y[:, :, 0] = c.scale[0] * Y[:, :, 0] + c.offset[0]
+        Y[:, :, 1] = c.scale[1] * Y[:, :, 1] + c.offset[1]
         return (Y, X) if return_state else Y
 
     def _linear_segments(self, c: _Config, Ad: NDArray[np.float64], terms: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],

@@ -126,6 +126,13 @@ class GapConfig:
     item_closure : float
         Share of each materially flagged band, regime and channel a smooth model that does not reach the
         floor must close to be the right effect in a slightly wrong form (``form_mismatch``).
+    partial_closure : float
+        A nonsmooth effect (stick-slip friction, backlash) closing at least this share but less than
+        ``min_closure`` is the verdict with ``form_mismatch`` when it passes the same physical tests
+        (closure of at least this share on each held-out experiment). 0.8: the independent
+        benchmark's backlash with a progressive contact, fitted by the linear contact at the right gap,
+        inertia and damping, closed 81-88 %; the rig benchmark's wrong verdicts on library-withheld logs
+        closed 61-87 % but with smooth effects, which this does not apply to.
     bound_tol : float
         A fitted physical parameter within this share of its range of a bound (other than its neutral
         value) counts as at the bound.
@@ -151,6 +158,7 @@ class GapConfig:
     nonlinear_steps: int = 5
     material_excess: float = 0.15
     item_closure: float = 0.8
+    partial_closure: float = 0.8
     bound_tol: float = 0.005
     max_nfev: int = 20
     n_starts: int = 1
@@ -567,9 +575,23 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                 confounded.append((best.effect, r.effect))
                 separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
             choice = min(group, key=lambda r: (len(r.params), r.bic))
-            if choice.closure < cfg.min_closure:
+            smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+            partial = (not smooth_of(choice.effect) and cfg.partial_closure <= choice.closure < cfg.min_closure
+                       and not choice.cannot_reach)
+            why = ""
+            if partial:
+                partial, why = _form_mismatch(library, (choice.effect,), fits[choice.effect], loc, base_te,
+                                              base_energies, cfg, cfg.partial_closure)
+            if partial:
+                verdict, form_mismatch = choice.effect, True
+                reason = (f"{choice.effect} (a nonsmooth effect) closes {100 * choice.closure:.1f} % of the gap down to the "
+                          f"noise floor (< {100 * cfg.min_closure:.0f} %, >= {100 * cfg.partial_closure:.0f} %); its closure "
+                          "holds on every held-out experiment, every flagged structure closes and no physical parameter "
+                          "sits at a bound: the right effect in a form the library does not have exactly (form_mismatch)")
+            elif choice.closure < cfg.min_closure:
                 reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the gap "
-                          f"down to the noise floor (< {100 * cfg.min_closure:.0f} %): at most part of the cause")
+                          f"down to the noise floor (< {100 * cfg.min_closure:.0f} %)"
+                          + (f", and {why}" if why else "") + ": at most part of the cause")
             elif choice.cannot_reach:
                 reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the pooled "
                           f"gap but cannot act on {', '.join(choice.cannot_reach)}, where the localisation flagged "
@@ -646,13 +668,14 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
 
 def _form_mismatch(library: CandidateLibrary, current: tuple[str, ...], fit: CandidateFit, loc: Localization,
                    base_te: Sequence[Prediction], base_energies: list[tuple[str, float]],
-                   cfg: GapConfig) -> tuple[bool, str]:
+                   cfg: GapConfig, min_closure: float | None = None) -> tuple[bool, str]:
     """:func:`smpc.gap.verdict.form_mismatch_tests` on the final model ``current`` (fitted as ``fit``)."""
     is_shape = getattr(library, "param_is_shape", lambda name: False)
     per_exp = experiment_closure(base_te, fit.test_predictions)
     after = dict(_flagged_energies(loc, list(fit.test_predictions), library.regimes))
     bound = parameters_at_bound(library.family(current), fit.theta, is_shape, cfg.bound_tol)
-    return form_mismatch_tests(per_exp, base_energies, after, bound, min_closure=cfg.min_closure,
+    return form_mismatch_tests(per_exp, base_energies, after, bound,
+                               min_closure=cfg.min_closure if min_closure is None else min_closure,
                                item_closure=cfg.item_closure, material_excess=cfg.material_excess)
 
 

@@ -11,7 +11,7 @@
   wrong effect absorbing the gap. :func:`form_mismatch_tests` separates them on physical grounds: the
   closure must hold on each held-out experiment separately (a wrong effect imitates the gap of the
   excitation it was fitted on, not of every experiment); every flagged band, regime and channel with a
-  material excess must close by ``item_closure`` (the structure the localisation found is gone where it
+  material excess of at least a tenth of the largest must close by ``item_closure`` (the structure the localisation found is gone where it
   was found, not traded for another); and no physical parameter may sit at a bound other than its
   neutral value (a wrong effect stretches its parameters to the physical limit to mimic another).
 * **The answer.** :class:`Answer`: the effect, its fitted parameters with linearised 95 % intervals,
@@ -164,8 +164,12 @@ def form_mismatch_tests(per_experiment: dict[str, float], items_before: Sequence
         k, v = min(low.items(), key=lambda kv: kv[1])
         return False, f"its closure does not hold on every held-out experiment ({k}: {100 * v:.1f} %)"
     kept = []
+    largest = max((b - 1.0 for _, b in items_before if math.isfinite(b)), default=0.0)
     for label, b in items_before:
-        if math.isfinite(b) and b - 1.0 >= material_excess:
+        # the structure that carries the gap: material, and at least a tenth of the largest flagged excess
+        # (a nonsmooth fit may leave most of a small side item, e.g. a low band of the hub angle under a
+        # deflection gap a hundred times larger)
+        if math.isfinite(b) and b - 1.0 >= max(material_excess, 0.1 * largest):
             a = items_after.get(label, b)
             c = (b - a) / (b - 1.0)
             if c < item_closure:

@@ -1,0 +1,140 @@
+"""Backlash behind a large reflected inertia: the two-body candidate of the gap diagnosis.
+
+The rig's own backlash (:class:`plants.flexible_arm.effects.Backlash`) puts the motor's J_hub behind
+the play and stops it plastically; its shaft crosses the gap in well under a millisecond, so the play
+depends on the input alone. A real drive's play sits behind the reflected inertia of rotor, gear and
+coupling (orders of magnitude above J_hub): the shaft then takes several milliseconds to cross, the
+fork's own motion (its flexural oscillation) changes when it arrives, and the contact is compliant
+and damped. This module simulates that as two bodies: the fork (the arm's linear model, driven by the
+contact torque) and the shaft, whose angle relative to the fork ``p`` and its rate ``v`` are two more
+states of the segment fit:
+
+    J_m (v' + a_fork) = tau - f,    p' = v,
+    f = k (p - g) + c v  for p > g,   k (p + g) + c v  for p < -g,   0 in the gap,
+
+``k = J_m (2 pi f_c)^2``, ``c = 2 zeta_c sqrt(k J_m)`` (the contact's frequency and damping ratio on the
+shaft; a linear Kelvin-Voigt contact, whose damper may pull briefly as the shaft leaves: fitted to the
+independent benchmark's progressive contact at its true gap, inertia and damping it left 2.2 and 0.95
+floor units on the training logs, where a push-only damper left 17-32), ``a_fork`` the fork's hub
+acceleration over the step. The potentiometer reads fork + ``p``.
+The fork is the arm's model with ``J0 - J_m`` at the hub (its modes recomputed), so in contact the two
+bodies carry the arm's whole J0. With the model's few modes this is not exactly the few-mode model of
+the whole arm (the shaft couples into the truncated modes): at ``J_m`` = 3.5 % of J0 the closed, stiff
+contact reproduces the base model to 0.8 %, at 35 % to 3-8 % (``tests/plants/flexible_arm/
+test_gap_backlash.py``); a real arm has the same structure, and so has the independent benchmark's.
+Stepping: the fork by its exact ZOH matrices over a sub-step with ``f`` held, the shaft by semi-implicit
+Euler (stable for ``2 pi f_c h < 2``; sub-steps of at most 0.5 ms, contacts of 250 Hz and below:
+``2 pi f_c h <= 0.79``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["TWO_BODY_MIN_INERTIA", "MAX_SUBSTEP", "two_body_segments"]
+
+#: Below this reflected inertia [kg m^2] the shaft crosses a gap in under a millisecond and the rig's
+#: input-only model is its limit (used instead).
+TWO_BODY_MIN_INERTIA = 1e-5
+#: Largest sub-step [s] of the two-body integration.
+MAX_SUBSTEP = 5e-4
+
+
+def _step(xp: Any, X: Any, p: Any, v: Any, tau: Any, AdT: Any, Bd: Any, vel: Any, h: float, half: float, Jm: float,
+          k: float, c: float) -> tuple[Any, Any, Any]:
+    """One sub-step for a batch (the same operations for numpy and jax.numpy)."""
+    fp = k * (p - half) + c * v
+    fn = k * (p + half) + c * v
+    f = xp.where(p > half, fp, xp.where(p < -half, fn, 0.0))
+    Xn = X @ AdT + f[:, None] * Bd[None, :]
+    a_fork = ((Xn - X) @ vel) / h
+    v = v + h * ((tau - f) / Jm - a_fork)
+    p = p + h * v
+    return Xn, p, v
+
+
+@functools.lru_cache(maxsize=8)
+def _kernel(nsub: int) -> Any:
+    import jax
+    import jax.numpy as jnp
+
+    def run(X0, p0, v0, AdT, Bd, vel, Cm, taus, h, half, Jm, k, c):
+        def body(carry, tau_i):
+            X, p, v = carry
+            y = X @ Cm
+            y = y.at[:, 0].add(p)
+            for j in range(nsub):
+                X, p, v = _step(jnp, X, p, v, tau_i[j], AdT, Bd, vel, h, half, Jm, k, c)
+            return (X, p, v), y
+
+        (X, p, v), Y = jax.lax.scan(body, (X0, p0, v0), taus)
+        return jnp.swapaxes(Y, 0, 1), X, p, v
+
+    return jax.jit(run)
+
+
+def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: NDArray[np.float64],
+                      wg_row: NDArray[np.float64], vel_row: NDArray[np.float64], tau_sub: NDArray[np.float64],
+                      nsub: int, h: float, params: tuple[float, float, float, float], starts: NDArray[np.int64],
+                      length: int, x0: NDArray[np.float64], *, use_jax: bool = True
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Segments of the two-body backlash model.
+
+    Parameters
+    ----------
+    A, B : (n, n), (n,) arrays
+        The fork's (the arm's) continuous model, torque input.
+    th_row, wg_row, vel_row : (n,) arrays
+        Hub angle, gauge and hub-rate rows of the fork's state.
+    tau_sub : (K, nsub) array
+        Motor torque on each sub-step of each sample [N m] (gain, limit and delay applied).
+    nsub, h : int, float
+        Sub-steps per sample and their length [s].
+    params : (half_gap [rad], J_m [kg m^2], f_c [Hz], zeta_c)
+    starts, length : segment starts and length [samples]
+    x0 : (B, n + 2) array
+        Fork state, shaft angle relative to the fork [rad] and its rate [rad/s] at each start.
+    use_jax : bool
+        The jitted scan (else the numpy loop, same operations in the same order).
+
+    Returns
+    -------
+    Y : (B, length, 2) array
+        Unscaled sensor outputs (potentiometer on the shaft, gauge).
+    Xend : (B, n + 2) array
+        State after the last sample.
+    """
+    from smpc.systems import zoh_discretize
+
+    n = A.shape[0]
+    half, Jm, fc, zeta = params
+    k = Jm * (2.0 * math.pi * fc) ** 2
+    c = 2.0 * zeta * math.sqrt(k * Jm)
+    Ad, (Bd,) = zoh_discretize(A, [B.reshape(-1, 1)], h)
+    Bd = Bd[:, 0]
+    idx = starts[:, None] + np.arange(length)[None, :]
+    taus = np.transpose(tau_sub[idx], (1, 2, 0))  # (L, nsub, B)
+    X = np.asarray(x0[:, :n], dtype=float)
+    p, v = np.asarray(x0[:, n], dtype=float), np.asarray(x0[:, n + 1], dtype=float)
+    Cm = np.column_stack([th_row, wg_row])
+    if use_jax:
+        import jax.numpy as jnp
+
+        Y, X, p, v = _kernel(int(nsub))(jnp.asarray(X), jnp.asarray(p), jnp.asarray(v), jnp.asarray(Ad.T),
+                                         jnp.asarray(Bd), jnp.asarray(vel_row), jnp.asarray(Cm), jnp.asarray(taus),
+                                         h, half, Jm, k, c)
+        Y, X, p, v = np.array(Y), np.array(X), np.array(p), np.array(v)
+    else:
+        Y = np.empty((starts.size, length, 2))
+        AdT = Ad.T
+        for i in range(length):
+            Y[:, i, :] = X @ Cm
+            Y[:, i, 0] += p
+            for j in range(nsub):
+                X, p, v = _step(np, X, p, v, taus[i, j], AdT, Bd, vel_row, h, half, Jm, k, c)
+    return Y, np.column_stack([X, p, v])
