@@ -324,7 +324,7 @@ class ArmGapFamily:
                 extras["contact_frequency_hz"] = vals.pop("contact_frequency_hz")
                 extras["contact_zeta"] = vals.pop("contact_zeta")
             elif eid == "stiffness_softening":
-                extras["softening_shape"] = vals.pop("shape")
+                extras["softening_shape"] = vals.pop("shape", 1.0)
             out.append(make_effect(eid, **vals))
         if viscous > 0:
             cs = next((e for e in out if e.id == "cable_spring"), None)

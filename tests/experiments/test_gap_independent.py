@@ -1,0 +1,82 @@
+"""The independent arm (the second generator of the gap benchmark): its own physics, checked against
+the thesis's numbers and closed forms, and that it shares no code with the library it tests."""
+
+from __future__ import annotations
+
+import ast
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.independent_arm.beam import arm_constants, pinned_modes
+from experiments.independent_arm.experiments import PDConfig, SensorConfig, _Sensors, make_independent_log, write_independent_log
+from experiments.independent_arm.physics import Truth, arm_modes, simulate_truth
+from plants.flexible_arm.logs import read_log
+
+PKG = Path(__file__).resolve().parents[2] / "experiments" / "independent_arm"
+
+
+def test_modes_reproduce_the_thesis_numbers() -> None:
+    # reason: REFERENCE.md section 1 (Section 4.4): w = 45.65, 114.47 rad/s, |phi'_p(0)| = 35.84, 17.81,
+    # |phi_c(L)| = 14.33, 6.88 with opposite signs; the characteristic equation here is the package's own
+    m = pinned_modes(arm_constants(), 2)
+    assert m.omega == pytest.approx([45.65, 114.47], rel=1e-3)
+    assert m.slope0 == pytest.approx([35.84, 17.81], rel=1e-3)
+    assert m.tip == pytest.approx([-14.33, -6.88], rel=1e-3)
+    assert m.J == pytest.approx(0.026845, rel=1e-4)  # (3.20)
+
+
+def test_no_code_shared_with_the_library() -> None:
+    # reason (issue 17): the generator may use the interchange format's writer and nothing else of the project
+    allowed = {"plants.flexible_arm.logs"}
+    for f in PKG.glob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            mods = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module else [])
+            for mod in mods:
+                if mod.split(".")[0] in ("plants", "smpc", "rt", "paper_figs") or (
+                        mod.startswith("experiments") and not mod.startswith("experiments.independent_arm")):
+                    assert mod in allowed, f"{f.name} imports {mod}"
+
+
+def test_integrator_matches_the_closed_form_under_a_constant_torque() -> None:
+    # reason: independent check of the RK4 loop: under a held torque the rigid mode is tau t^2 / (2 J) and the
+    # flexural mode the damped step response (s tau / w^2)(1 - e^{-z w t}(cos w_d t + z / sqrt(1 - z^2) sin w_d t))
+    tau, Ts, K = 0.01, 0.005, 200
+    tr = Truth()
+    _, th, w = simulate_truth(tr, Ts, K, lambda k, a, b: tau, lambda a, b: (a, b), substeps=10)
+    m, xi = arm_modes(tr)
+    t = np.arange(K) * Ts
+    om, z = m.omega[0], xi[0]
+    wd = om * math.sqrt(1 - z * z)
+    d = m.slope0[0] * tau / om ** 2 * (1 - np.exp(-z * om * t) * (np.cos(wd * t) + z / math.sqrt(1 - z * z) * np.sin(wd * t)))
+    assert np.max(np.abs(th - (tau * t ** 2 / (2 * m.J) + m.slope0[0] * d))) <= 1e-7 * np.max(np.abs(th))
+    assert np.max(np.abs(w - m.tip[0] * d)) <= 1e-7 * np.max(np.abs(w))
+
+
+def test_sensor_noise_is_quantised_and_slightly_coloured() -> None:
+    # reason: the converter puts every reading on its 16-bit grid, and the noise's AR(1) part (0.6 mV, pole 0.7,
+    # beside 2 mV white) gives a lag-1 autocorrelation of 0.6^2 0.7 / (2^2 + 0.6^2) = 0.058 (sd of the estimate
+    # at 20000 samples: 0.007)
+    cfg = SensorConfig()
+    s = _Sensors(cfg, np.random.default_rng(3))
+    y = np.array([s(0.3, 0.004) for _ in range(20000)])
+    v = (np.degrees(y[:, 0]) - cfg.pot_offset_deg) / cfg.pot_deg_per_V + cfg.v_range
+    lsb = 2 * cfg.v_range / 2 ** cfg.bits
+    assert np.max(np.abs(v / lsb - np.round(v / lsb))) < 1e-6
+    for c in (0, 1):
+        x = y[:, c] - y[:, c].mean()
+        rho1 = float(x[1:] @ x[:-1] / (x @ x))
+        assert rho1 == pytest.approx(0.058, abs=0.025), c
+
+
+def test_logs_travel_through_the_interchange_format(tmp_path: Path) -> None:
+    # reason: the benchmark reads the generator's files as a user's would: 200 Hz, the closed-loop PD columns,
+    # the sidecar naming the generator; the CSV is lossless
+    log = make_independent_log("pd_hold_a", Truth(), 5, PDConfig(duration_s=1.0))
+    back = read_log(write_independent_log(tmp_path / "a.csv", log))
+    assert back.Ts == pytest.approx(0.005) and back.t.size == 200
+    assert np.array_equal(back.theta, log.theta) and np.array_equal(back.u, log.u)
+    assert back.metadata["generator"] == "independent" and back.metadata["shape"] == "pd_hold_a"
