@@ -294,7 +294,7 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 10  # 10: materiality, form_mismatch, flexible effect forms, the noise floor's higher orders; 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
+DIAGNOSIS_VERSION = 11  # 11: Stribeck friction (extension starts), payload rotary inertia; 10: materiality, form_mismatch, flexible effect forms, the noise floor's higher orders; 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
 #                        7: a model of smooth effects must reach margin x the noise floor;
 #                        8: localisation energies (windows, regimes) count only the values that count;
 #                        9: 5 Gauss-Newton steps of the nonlinear segment-state fits (was 2)
@@ -403,6 +403,10 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
         "withheld_wrong_effect": sum(r["verdict"] not in ("unexplained", "none") for r in wh),
         "withheld_total": len(wh),
         "median_shrink_correct": float(np.median(shr)) if shr else None,
+        # a verdict naming an effect other than the truth, over every case (issue 17: never)
+        "wrong_effect": sum(r["verdict"] not in ("none", "unexplained", r["expected"]) for r in results),
+        "effect_unexplained": sum(r["verdict"] == "unexplained" for r in eff),
+        "effect_none": sum(r["verdict"] == "none" for r in eff),
         "seconds": time.perf_counter() - t0, "resumed": resumed, "partial_correct": partial,
         "generators": sorted({c.generator for c in cases}),
         "seconds_cases": float(sum(r["seconds_generate"] + r["seconds_diagnose"] for r in results)),
@@ -431,6 +435,8 @@ def format_benchmark(summary: Mapping[str, Any]) -> str:
         f"library-withheld logs: {summary['withheld_unexplained']}/{summary['withheld_total']} 'unexplained', "
         f"{summary['withheld_none']} 'none', {summary['withheld_wrong_effect']} wrong effect",
         f"median held-out shrink (correct verdicts): {ms * 100:.1f} %" if ms is not None else "median shrink: n/a",
+        f"effect logs called unexplained: {summary.get('effect_unexplained', 0)}, none: {summary.get('effect_none', 0)}; "
+        f"verdicts naming a wrong effect (all cases): {summary.get('wrong_effect', 0)}",
         f"runtime: {summary['seconds']:.1f} s",
     ]
     return "\n".join(lines)
