@@ -15,10 +15,7 @@ exact two-part hold) for many segments at once. The nonlinear effects are
 integrated on sub-steps of at most 1 ms:
 
 * friction: implicit (time-stepping) Coulomb/stiction law, the hub sticks when
-  the torque that stops it within the step is below the breakaway torque; while it
-  slips, a Stribeck curve from the breakaway to the Coulomb torque over a fitted
-  Stribeck velocity (0: the rig's Karnopp law) at the previous sub-step's speed,
-  and a fitted viscous part;
+  the torque that stops it within the step is below the breakaway torque;
 * stiffness softening: the rig's softening force at the sub-step's (linear) midpoint, held;
 * backlash: depends on the input only (the rig's shaft-in-the-gap model), so the
   play and the torque reaching the fork are computed once per log on the rig's
@@ -63,7 +60,6 @@ BASES = ("linear", "full")
 
 _MAX_SUBSTEP = 1e-3   # s, sub-step of the nonlinear effects
 _BACKLASH_STEP = 2e-4  # s, the rig's max_step (backlash shaft dynamics)
-_STRIBECK_STARTS = (0.01, 0.03, 0.1)  # rad/s, see ArmGapFamily.extension_starts
 _V_STICK = 1e-4       # rad/s: a segment starting slower than this may stick at once
 
 
@@ -142,10 +138,8 @@ _J0 = 5.7775e-4    # kg m^2, hub + fork (Section 4.2): the most (the play cannot
 
 EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
     EffectSpec("friction", (FitParameter("tau_c", 0.0, 0.05, 0.0055, "N m"), FitParameter("tau_s", 0.0, 0.2, 0.065, "N m"),
-                            FitParameter("viscous", 0.0, 0.02, 0.0, "N m s/rad"),
-                            FitParameter("stribeck_velocity", 0.0, 0.3, 0.0, "rad/s")),
-               grid=((0.002, 0.002, 0.0, 0.0), (0.01, 0.03, 0.0, 0.0), (0.02, 0.1, 0.0, 0.0), (0.01, 0.03, 0.003, 0.0)),
-               diff_step=2e-3,
+                            FitParameter("viscous", 0.0, 0.02, 0.0, "N m s/rad")),
+               grid=((0.002, 0.002, 0.0), (0.01, 0.03, 0.0), (0.02, 0.1, 0.0), (0.01, 0.03, 0.003)), diff_step=2e-3,
                signature="residual concentrated near zero hub velocity and at reversals", smooth=False,
                confirm="slow constant-velocity moves at several speeds in both directions (the friction torque "
                        "against speed: Coulomb level, breakaway, viscous slope) and a slowly rising torque at rest "
@@ -251,7 +245,7 @@ class _Config:
     tau_max: float
     gain: float
     delay: float
-    friction: tuple[float, float, float] | None  # (tau_c, tau_s, Stribeck velocity; 0: none)
+    friction: tuple[float, float] | None  # (tau_c, tau_s)
     softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
     backlash: tuple[float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio
     state_scale: NDArray[np.float64]
@@ -330,9 +324,6 @@ class ArmGapFamily:
             if eid == "friction":
                 vals["tau_s"] = max(vals["tau_s"], vals["tau_c"])
                 viscous = vals.pop("viscous", 0.0)
-                v_s = vals.pop("stribeck_velocity", 0.0)
-                if v_s > _V_STICK:  # slower than the stick threshold: the Karnopp law
-                    vals.update(model="stribeck", v_s=v_s)
             elif eid == "backlash":
                 vals["motor_inertia"] = 10.0 ** vals.pop("log10_motor_inertia")
                 extras["contact_frequency_hz"] = vals.pop("contact_frequency_hz")
@@ -386,8 +377,7 @@ class ArmGapFamily:
             offset=(float(so.theta), float(so.w_tip)) if so is not None else (0.0, 0.0),  # type: ignore[attr-defined]
             tau_max=float(rig.params.tau_max), gain=float(getattr(by.get("torque_gain"), "gain", 1.0)),
             delay=float(getattr(by.get("time_delay"), "delay", 0.0)),
-            friction=(float(fr.tau_c), float(fr.tau_s), float(fr.v_s) if fr.model == "stribeck" else 0.0)
-            if isinstance(fr, Friction) else None,
+            friction=(float(fr.tau_c), float(fr.tau_s)) if isinstance(fr, Friction) else None,
             softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),  # type: ignore[attr-defined]
                        float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
             if soft is not None else None,
@@ -462,22 +452,6 @@ class ArmGapFamily:
                     th[i:i + k] = (f, 0.02, gain)
                     out.append(th)
             i += k
-        return out
-
-    def extension_starts(self, theta: NDArray[np.float64]) -> list[NDArray[np.float64]]:
-        """From a fit with a Karnopp friction (Stribeck velocity 0, where the cost has no gradient in it):
-        the same fit with a Stribeck curve of 0.01, 0.03 and 0.1 rad/s (the range of servo drives' Stribeck
-        velocities), for :func:`smpc.gap.attribution.fit_candidate` to refine if one fits better."""
-        if "friction.stribeck_velocity" not in self.param_names:
-            return []
-        j = self.param_names.index("friction.stribeck_velocity")
-        if theta[j] > _V_STICK:
-            return []
-        out = []
-        for v_s in _STRIBECK_STARTS:
-            th = np.array(theta, dtype=float)
-            th[j] = v_s
-            out.append(th)
         return out
 
     def _input_arrays(self, c: _Config, data: GapData, nsub: int) -> tuple[Any, ...]:
@@ -734,7 +708,7 @@ class ArmGapFamily:
         if soft is not None:
             eps, wref, g1, w1sq, _, shp = soft
         if fric is not None:
-            tau_c, tau_s, v_s = fric
+            tau_c, tau_s = fric
             b = float(vel @ Bd)
             v = X @ vel
             stuck = np.abs(v) < _V_STICK
@@ -753,34 +727,15 @@ class ArmGapFamily:
                     v_star = Xn @ vel
                     hold = v_star / b
                     sgn_prev = np.sign(v)
-                    slip = _slip_level(np, np.abs(v), np.abs(v_star), b, tau_c, tau_s, v_s)
-                    crossing = (~stuck) & ((np.sign(v_star - b * slip * sgn_prev) != sgn_prev) | (sgn_prev == 0))
+                    crossing = (~stuck) & ((np.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
                     sc = stuck | crossing
                     stick = sc & (np.abs(hold) <= tau_s)
-                    tf = np.where(stick, hold, slip * np.where(sc, np.sign(hold), sgn_prev))
+                    tf = np.where(stick, hold, tau_c * np.where(sc, np.sign(hold), sgn_prev))
                     Xn -= tf[:, None] * Bd[None, :]
                     v = v_star - b * tf
                     stuck = stick
                 X = Xn
         return Y, X
-
-
-def _slip_level(xp: Any, speed: Any, free_speed: Any, b: Any, tau_c: Any, tau_s: Any, v_s: Any) -> Any:
-    """Slip torque magnitude [N m] of a sub-step: the Stribeck curve at the sub-step's mean speed.
-
-    Stribeck ``tau_c + (tau_s - tau_c) exp(-(v / v_s)^2)``, evaluated at the mean of the previous
-    sub-step's ``speed`` and the speed at its end under the level at ``speed`` (``free_speed`` [rad/s]:
-    the speed without friction; ``b`` [rad/s per N m]: the speed one N m removes in a sub-step): one
-    trapezoidal predictor step, second order where the explicit level is first. ``v_s = 0`` is the
-    Karnopp law (``tau_c`` at every speed, the rig's own form). ``xp`` is numpy or jax.numpy (the same
-    operations in both).
-    """
-    pos = v_s > 0
-    vs = xp.where(pos, v_s, 1.0)
-    r0 = speed / vs
-    lev0 = tau_c + (tau_s - tau_c) * xp.exp(-(r0 * r0))
-    r1 = 0.5 * (speed + xp.maximum(free_speed - b * lev0, 0.0)) / vs
-    return tau_c + xp.where(pos, (tau_s - tau_c) * xp.exp(-(r1 * r1)), 0.0)
 
 
 @functools.lru_cache(maxsize=1)
@@ -803,7 +758,7 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
 
     def run(X0, AdT, Cm, forced, Ed, vel, Bd, fr, sp):
         b = vel @ Bd
-        tau_c, tau_s, v_s = fr[0], fr[1], fr[2]
+        tau_c, tau_s = fr[0], fr[1]
         eps, wref, g1, w1sq, shp = sp[0], sp[1], sp[2], sp[3], sp[4]
 
         def body(carry, Fi):
@@ -819,11 +774,10 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
                     v_star = Xn @ vel
                     hold = v_star / b
                     sgn_prev = jnp.sign(v)
-                    slip = _slip_level(jnp, jnp.abs(v), jnp.abs(v_star), b, tau_c, tau_s, v_s)
-                    crossing = (~stuck) & ((jnp.sign(v_star - b * slip * sgn_prev) != sgn_prev) | (sgn_prev == 0))
+                    crossing = (~stuck) & ((jnp.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
                     sc = stuck | crossing
                     stick = sc & (jnp.abs(hold) <= tau_s)
-                    tf = jnp.where(stick, hold, slip * jnp.where(sc, jnp.sign(hold), sgn_prev))
+                    tf = jnp.where(stick, hold, tau_c * jnp.where(sc, jnp.sign(hold), sgn_prev))
                     Xn = Xn - tf[:, None] * Bd[None, :]
                     v = v_star - b * tf
                     stuck = stick
@@ -850,7 +804,7 @@ def _stepped_segments_jax(c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.fl
     for j in range(nsub):
         for vec, arr in mats[j]:
             forced[:, j] += (arr[idx].T)[:, :, None] * vec[None, None, :]
-    fr = np.array(fric if fric is not None else (0.0, 0.0, 0.0), dtype=float)
+    fr = np.array(fric if fric is not None else (0.0, 0.0), dtype=float)
     sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
     kern = _stepped_kernel(int(nsub), fric is not None, soft is not None)
     Y, XL = kern(jnp.asarray(X), jnp.asarray(Ad.T), jnp.asarray(np.column_stack([c.th_row, c.wg_row])),

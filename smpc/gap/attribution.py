@@ -57,7 +57,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import scipy.optimize
@@ -417,7 +417,6 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
                                                  options={"xatol": 1e-3 * theta[j], "maxiter": 12})
             if res.fun < best_c:
                 theta[j], best_c = float(res.x), float(res.fun)
-        theta = _extend(family, theta, best_c, resid, lo, span, cfg)
     tr = _predict_all(family, theta, train, ts, cfg)
     te = _predict_all(family, theta, test, vs, cfg)
     n_tr = sum(p.n_values for p in tr)
@@ -425,35 +424,6 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
     names = tuple(family.param_names)
     return CandidateFit(effects, {k: float(v) for k, v in zip(names, theta)}, theta, pooled_gap(tr), pooled_gap(te),
                         float(sse + q * math.log(n_tr)), nfev, time.perf_counter() - t0, tuple(te))
-
-
-def _extend(family: ModelFamily, theta: NDArray[np.float64], cost: float,
-            resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], lo: NDArray[np.float64],
-            span: NDArray[np.float64], cfg: GapConfig) -> NDArray[np.float64]:
-    """Refine the family's ``extension_starts(theta)`` (if it has them) that lower the fitted ``cost``.
-
-    A law family whose extra part is neutral at the fit (zero Stribeck velocity) has no cost gradient
-    there, so least squares cannot switch it on; each extension start (the fit with that part switched
-    on at a physical value) is evaluated once, and only one that already beats the fit is refined. The
-    nested form is fitted first, so data of the nested form keep its fit.
-    """
-    ext = getattr(family, "extension_starts", None)
-    if ext is None:
-        return theta
-    q = theta.size
-    best_z, best_c = (theta - lo) / span, cost
-    for s in ext(theta):
-        z0 = np.clip((np.asarray(s, float) - lo) / span, 1e-9, 1 - 1e-9)
-        r = resid(z0)
-        if float(r @ r) >= best_c:
-            continue
-        sol = scipy.optimize.least_squares(resid, z0, bounds=(np.zeros(q), np.ones(q)), method="trf",
-                                           diff_step=np.asarray(family.diff_step, float), max_nfev=cfg.max_nfev,
-                                           x_scale=1.0)
-        c = min(2.0 * float(sol.cost), float(r @ r))
-        if c < best_c:
-            best_z, best_c = (sol.x if 2.0 * float(sol.cost) <= float(r @ r) else z0), c
-    return lo + np.clip(best_z, 0.0, 1.0) * span
 
 
 def _flagged_energies(loc: Localization, preds: Sequence[Prediction], spec: Any) -> list[tuple[str, float]]:

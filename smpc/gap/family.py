@@ -113,11 +113,6 @@ class ModelFamily(Protocol):
         """Starting points of the parameter fit (multi-start); ``theta_hint`` carries data-driven hints."""
         ...
 
-    # Optional: ``extension_starts(theta) -> list of (q,) arrays``: starts that switch on, from a fitted
-    # ``theta``, a part of the law that sits at its neutral value there and whose cost gradient vanishes
-    # at that value (a Stribeck curve of zero velocity); :func:`smpc.gap.attribution.fit_candidate`
-    # refines such a start only when it already lowers the fitted cost.
-
 
 @runtime_checkable
 class CandidateLibrary(Protocol):

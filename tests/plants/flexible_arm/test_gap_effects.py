@@ -97,11 +97,10 @@ def test_linear_closed_form_equals_the_recurrence(effects: tuple[str, ...], thet
 
 
 @pytest.mark.parametrize("effects,theta", [
-    (("friction",), [0.015, 0.03, 0.004, 0.0]),  # with a viscous part
-    (("friction",), [0.015, 0.03, 0.004, 0.05]),  # and a Stribeck curve
+    (("friction",), [0.015, 0.03, 0.004]),  # with a viscous part
     (("stiffness_softening",), [0.5, 0.015, 1.4]),  # a law of the family other than the rig's (shape 1)
-    (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.0, 0.0047]),
-], ids=["friction", "stribeck", "softening", "friction+delay"])
+    (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.0047]),
+], ids=["friction", "softening", "friction+delay"])
 def test_compiled_nonlinear_recurrence_equals_numpy(effects: tuple[str, ...], theta: list[float]) -> None:
     # reason: the JAX scan runs the numpy recurrence's operations in the same order in float64; stick/slip
     # decisions are comparisons of the same numbers, so outputs agree to rounding (1e-9 of their scale)
@@ -141,3 +140,14 @@ def test_log_values_at_the_strain_gauge_range_end_are_censored() -> None:
     assert np.all(~d.valid[beyond, 1]) and np.all(d.valid[inside, 1]) and np.all(d.valid[:, 0])
     small = gap_data_from_log(RigLog(t, np.zeros(K), np.zeros(K), strain_gauge().measure(0.5 * w_true)), "inside")
     assert small.valid.all()
+
+
+def test_payload_fit_recovers_mass_and_rotary_inertia() -> None:
+    # reason (issue 17: the parameters a real rig leaves unknown): a payload 0.03 kg heavier whose rotary
+    # inertia is 4e-5 kg m^2 larger (the rig's own PayloadMismatch); both within 15 % (2 s of noisy log)
+    d = gap_data_from_log(make_experiment("steps_chirp", [make_effect("payload_mismatch", delta_mass=0.03,
+                                                                      delta_inertia=4e-5)], 11, CFG), "steps_chirp")
+    fam = ArmCandidateLibrary().family(("payload_mismatch",))
+    fit = fit_candidate(fam, [d], [d], GAP, effects=("payload_mismatch",))
+    assert fit.params["payload_mismatch.delta_mass"] == pytest.approx(0.03, rel=0.15)
+    assert fit.params["payload_mismatch.delta_inertia"] == pytest.approx(4e-5, rel=0.15)
