@@ -80,3 +80,26 @@ def test_logs_travel_through_the_interchange_format(tmp_path: Path) -> None:
     assert back.Ts == pytest.approx(0.005) and back.t.size == 200
     assert np.array_equal(back.theta, log.theta) and np.array_equal(back.u, log.u)
     assert back.metadata["generator"] == "independent" and back.metadata["shape"] == "pd_hold_a"
+
+
+@pytest.mark.slow
+def test_softening_of_another_law_is_named_with_form_mismatch() -> None:
+    # reason (issue 17, class 3): the independent arm softens its first mode by an exponential law,
+    # 1 - a (1 - exp(-(w/w_s)^2)), not the candidate family's 1 - eps r^2p / (1 + r^2p); the candidate closes
+    # nearly all of the gap (measured 99.9 % on this log) but cannot reach 1.25 x the floor, and its closure
+    # holds on each held-out experiment with no parameter at a bound: the verdict is the effect with
+    # form_mismatch and the remaining excess, not "unexplained". (The library here is the softening and the
+    # torque gain, which it must beat; with payload_mismatch beside them the forward selection adds a payload
+    # change of 0.036 kg that reaches the floor, a second effect the data do not have.)
+    from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from smpc.gap import GapConfig, diagnose
+
+    train, test, _ = independent_logs("stiffness_softening", INDEPENDENT_MAGNITUDES["stiffness_softening"][1], 8001)
+    d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("stiffness_softening", "torque_gain")),
+                 GapConfig(screen_top=1))
+    assert d.verdict == "stiffness_softening"
+    assert d.form_mismatch and d.answer is not None and d.answer.form_mismatch
+    # left above the margin line (1.25 x the floor: (1.25 - 1) x floor units of excess), far below the gap (260)
+    assert (1.25 - 1.0) * d.gap_floor < d.remaining_excess < 2.0
+    assert min(d.answer.closure_per_experiment.values()) >= 0.9
