@@ -149,7 +149,11 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                                          "log10(kg m^2)"),
                             FitParameter("contact_frequency_hz", 30.0, 250.0, 150.0, "Hz"),
                             FitParameter("contact_zeta", 0.02, 1.0, 0.3, "")),
-               grid=((0.3 * _deg, -3.8, 120.0, 0.3), (0.3 * _deg, -4.3, 150.0, 0.3), (0.8 * _deg, -3.5, 100.0, 0.3),
+               # two-body starts: the contact frequency at the geometric centres of three equal log-bins of its
+               # physical range 30-250 Hz (43, 87, 176 Hz; least squares barely moves it from a start, its
+               # cost being rough on small scales); then the motor's own inertia (the input-only model)
+               grid=((0.3 * _deg, -3.8, 43.0, 0.3), (0.3 * _deg, -3.8, 87.0, 0.3), (0.3 * _deg, -4.3, 176.0, 0.3),
+                     (0.8 * _deg, -3.5, 43.0, 0.3), (0.8 * _deg, -3.5, 87.0, 0.3),
                      (0.03 * _deg, -5.85, 150.0, 0.3), (0.3 * _deg, -5.85, 150.0, 0.3), (1.0 * _deg, -5.85, 150.0, 0.3)),
                diff_step=1e-3, signature="hub-angle steps at torque reversals", smooth=False,
                confirm="torque reversals at rest with the tip deflection logged (the potentiometer moves by the "
