@@ -19,10 +19,11 @@ integrated on sub-steps of at most 1 ms:
 * stiffness softening: the rig's softening force at the sub-step's (linear) midpoint, held;
 * backlash: depends on the input only (the rig's shaft-in-the-gap model), so the
   play and the torque reaching the fork are computed once per log on the rig's
-  own 0.2 ms grid, then the fork is propagated exactly. The shaft's inertia (the
-  reflected inertia of rotor, gear and coupling, between J_hub and J0) and the
-  contact's compliance are fitted; the shaft's momentum at the stop reaches the
-  fork as an impulse (plastic impact).
+  own 0.2 ms grid, then the fork is propagated exactly; the shaft stops at the
+  other side of the gap and its momentum is lost (the rig's plastic stop). The
+  shaft's inertia (the reflected inertia of rotor, gear and coupling, between
+  J_hub and J0) and the contact's compliance are fitted; from 1e-5 kg m^2 on, the
+  shaft is a second body (plants.flexible_arm.gap_backlash).
 
 Unobservable parameters are not fitted: the potentiometer offset is absorbed
 by the hub angle estimated at each segment start (a shift of the rigid mode),
@@ -505,14 +506,10 @@ class ArmGapFamily:
                 p = p + v * hf + 0.5 * acc * hf * hf
                 v = v + acc * hf
                 trans[i] = 0.0
-                if p >= half or p <= -half:
-                    # plastic impact: the shaft's momentum relative to the fork reaches the fork as an
-                    # impulse over this fine step (what the shaft stored while crossing the gap; a
-                    # reflected inertia far above J_hub carries a share of the torque comparable to
-                    # what reaches the fork in contact)
-                    p = half if p >= half else -half
-                    trans[i] = Jm * v / hf
-                    v = 0.0
+                if p >= half:
+                    p, v = half, 0.0
+                elif p <= -half:
+                    p, v = -half, 0.0
             tr = trans.reshape(K, nsub, nf).mean(axis=2)
             out = ("held", [((1.0, tr[:, j]),) for j in range(nsub)], play)
         self._inputs[key] = (data, out)
