@@ -19,7 +19,11 @@ integrated on sub-steps of at most 1 ms:
 * stiffness softening: the rig's softening force at the sub-step's (linear) midpoint, held;
 * backlash: depends on the input only (the rig's shaft-in-the-gap model), so the
   play and the torque reaching the fork are computed once per log on the rig's
-  own 0.2 ms grid, then the fork is propagated exactly.
+  own 0.2 ms grid, then the fork is propagated exactly; the shaft stops at the
+  other side of the gap and its momentum is lost (the rig's plastic stop). The
+  shaft's inertia (the reflected inertia of rotor, gear and coupling, between
+  J_hub and J0) and the contact's compliance are fitted; from 1e-5 kg m^2 on, the
+  shaft is a second body (plants.flexible_arm.gap_backlash).
 
 Unobservable parameters are not fitted: the potentiometer offset is absorbed
 by the hub angle estimated at each segment start (a shift of the rigid mode),
@@ -28,6 +32,7 @@ so ``sensor_offset`` fits the gauge offset only.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections import OrderedDict
@@ -38,6 +43,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plants.flexible_arm.effects import EFFECT_TYPES, Effect, Friction, make_effect
+from plants.flexible_arm.gap_backlash import MAX_SUBSTEP as _TWO_BODY_STEP
+from plants.flexible_arm.gap_backlash import TWO_BODY_MIN_INERTIA, two_body_segments
 from plants.flexible_arm.logs import RigLog
 from plants.flexible_arm.params import ArmParameters, resolve_parameters
 from plants.flexible_arm.rig import VirtualRig
@@ -70,6 +77,10 @@ class FitParameter:
     start : float
         Default starting value [unit].
     unit : str
+    shape : bool
+        A parameter of a law family's shape (an exponent), not a physical quantity: its bounds delimit
+        the family, so a fit at one of them says nothing about physical plausibility (the verdict rule's
+        at-a-bound test skips it, :func:`smpc.gap.attribution.diagnose`).
     """
 
     name: str
@@ -77,6 +88,7 @@ class FitParameter:
     upper: float
     start: float
     unit: str
+    shape: bool = False
 
     def __post_init__(self) -> None:
         if not (self.lower <= self.start <= self.upper):
@@ -102,6 +114,8 @@ class EffectSpec:
         The output channels the effect can change by its physics (``None``: every channel, because it acts
         on the dynamics or has a parameter per sensor). A gauge-only torsional mode cannot produce a
         hub-angle residual; the verdict rule uses this (:func:`smpc.gap.attribution.diagnose`).
+    confirm : str
+        The experiment that would confirm the effect on the rig (reported with the verdict).
     smooth : bool
         The augmented model's outputs depend smoothly on the inputs and states (``False`` for stick-slip
         friction and backlash, whose predictions jump with the timing of a stick or a gap crossing). A
@@ -115,40 +129,81 @@ class EffectSpec:
     signature: str = ""
     channels: tuple[str, ...] | None = None
     smooth: bool = True
+    confirm: str = ""
 
 
 _deg = math.pi / 180.0
 
+_J_HUB = 1.41e-6   # kg m^2, the motor's rotor (Table 4.1): the least inertia behind a play
+_J0 = 5.7775e-4    # kg m^2, hub + fork (Section 4.2): the most (the play cannot sit outside the hub)
+
 EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
-    EffectSpec("friction", (FitParameter("tau_c", 0.0, 0.05, 0.0055, "N m"), FitParameter("tau_s", 0.0, 0.2, 0.065, "N m")),
-               grid=((0.002, 0.002), (0.01, 0.03), (0.02, 0.1)), diff_step=2e-3,
-               signature="residual concentrated near zero hub velocity and at reversals", smooth=False),
-    EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),),
-               grid=((0.03 * _deg,), (0.3 * _deg,), (1.0 * _deg,)), diff_step=1e-3,
-               signature="hub-angle steps at torque reversals", smooth=False),
+    EffectSpec("friction", (FitParameter("tau_c", 0.0, 0.05, 0.0055, "N m"), FitParameter("tau_s", 0.0, 0.2, 0.065, "N m"),
+                            FitParameter("viscous", 0.0, 0.02, 0.0, "N m s/rad")),
+               grid=((0.002, 0.002, 0.0), (0.01, 0.03, 0.0), (0.02, 0.1, 0.0), (0.01, 0.03, 0.003)), diff_step=2e-3,
+               signature="residual concentrated near zero hub velocity and at reversals", smooth=False,
+               confirm="slow constant-velocity moves at several speeds in both directions (the friction torque "
+                       "against speed: Coulomb level, breakaway, viscous slope) and a slowly rising torque at rest "
+                       "(the breakaway torque)"),
+    EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),
+                            FitParameter("log10_motor_inertia", math.log10(_J_HUB), math.log10(_J0), math.log10(_J_HUB),
+                                         "log10(kg m^2)"),
+                            FitParameter("contact_frequency_hz", 30.0, 250.0, 150.0, "Hz"),
+                            FitParameter("contact_zeta", 0.02, 1.0, 0.3, "")),
+               # two-body starts: the contact frequency at the geometric centres of three equal log-bins of its
+               # physical range 30-250 Hz (43, 87, 176 Hz; least squares barely moves it from a start, its
+               # cost being rough on small scales); then the motor's own inertia (the input-only model)
+               grid=((0.3 * _deg, -3.8, 43.0, 0.3), (0.3 * _deg, -3.8, 87.0, 0.3), (0.3 * _deg, -4.3, 176.0, 0.3),
+                     (0.8 * _deg, -3.5, 43.0, 0.3), (0.8 * _deg, -3.5, 87.0, 0.3),
+                     (0.03 * _deg, -5.85, 150.0, 0.3), (0.3 * _deg, -5.85, 150.0, 0.3), (1.0 * _deg, -5.85, 150.0, 0.3)),
+               diff_step=1e-3, signature="hub-angle steps at torque reversals", smooth=False,
+               confirm="torque reversals at rest with the tip deflection logged (the potentiometer moves by the "
+                       "full gap while the gauge stays at rest), or a dial gauge on the fork while the motor is "
+                       "turned by hand"),
     EffectSpec("time_delay", (FitParameter("delay", 0.0, 0.05, 0.003, "s"),),
                grid=((0.001,), (0.008,), (0.02,)), diff_step=1e-3,
-               signature="input cross-correlation peak at a lag, residual growing with frequency"),
+               signature="input cross-correlation peak at a lag, residual growing with frequency",
+               confirm="a torque step logged with a fast current probe on the drive (the delay between the "
+                       "command and the current), or a swept sine: phase falling linearly with frequency"),
     EffectSpec("torque_gain", (FitParameter("gain", 0.3, 2.0, 1.0, ""),), grid=((0.8,), (1.25,)),
-               signature="residual proportional to the response on both channels"),
+               signature="residual proportional to the response on both channels",
+               confirm="a static torque measurement (lever and force gauge) at a few commanded currents"),
     EffectSpec("sensor_offset", (FitParameter("w_tip", -0.01, 0.01, 0.0, "m"),),
-               signature="constant tip-deflection residual"),
+               signature="constant tip-deflection residual",
+               confirm="a log at rest with the arm unloaded (the gauge's zero)"),
     EffectSpec("sensor_scale", (FitParameter("theta", 0.5, 1.5, 1.0, ""), FitParameter("w_tip", 0.5, 1.5, 1.0, "")),
                grid=((1.0, 0.9), (1.0, 1.1)),
-               signature="residual proportional to one channel's response"),
+               signature="residual proportional to one channel's response",
+               confirm="a static calibration of the sensor against an external reference (protractor, laser "
+                       "tracker or dial gauge) at several positions"),
     EffectSpec("second_mode", (FitParameter("xi", 0.002, 0.3, 0.034, ""),), grid=((0.01,), (0.1,)), diff_step=1e-3,
-               signature="residual in the band of the second flexural mode"),
+               signature="residual in the band of the second flexural mode",
+               confirm="a swept sine from 10 to 30 Hz with both sensors: a resonance near 18 Hz on both"),
     EffectSpec("torsional_mode", (FitParameter("frequency_hz", 5.0, 150.0, 30.0, "Hz"), FitParameter("zeta", 0.002, 0.3, 0.02, ""),
                                   FitParameter("gain", -0.02, 0.02, 1e-3, "m/(N m)")),
                grid=((20.0, 0.02, 1e-3), (45.0, 0.02, 1e-3)), diff_step=1e-3,
-               signature="narrow-band tip-deflection residual with no hub-angle counterpart", channels=("w_tip",)),
-    EffectSpec("stiffness_softening", (FitParameter("epsilon", 0.0, 0.9, 0.2, ""),), grid=((0.05,), (0.5,)), diff_step=1e-3,
-               signature="residual growing with deflection amplitude (frequency drop at large deflection)"),
-    EffectSpec("payload_mismatch", (FitParameter("delta_mass", -0.1, 0.3, 0.0, "kg"),), grid=((0.03,), (-0.03,), (0.1,)),
-               diff_step=1e-3, signature="first-mode frequency and rigid-body gain shifted"),
+               signature="narrow-band tip-deflection residual with no hub-angle counterpart", channels=("w_tip",),
+               confirm="a swept sine around the fitted frequency with a second gauge on the other face of the "
+                       "beam (torsion shows with opposite signs, bending with the same)"),
+    EffectSpec("stiffness_softening", (FitParameter("epsilon", 0.0, 0.9, 0.2, ""), FitParameter("w_ref", 0.002, 0.1, 0.02, "m"),
+                                       FitParameter("shape", 0.5, 2.0, 1.0, "", shape=True)),
+               grid=((0.05, 0.02, 1.0), (0.5, 0.02, 1.0), (0.5, 0.03, 1.5), (0.3, 0.01, 0.7)), diff_step=1e-3,
+               signature="residual growing with deflection amplitude (frequency drop at large deflection)",
+               confirm="free decays from two or three tip amplitudes (the first-mode frequency falling with "
+                       "the amplitude traces the softening law)"),
+    EffectSpec("payload_mismatch", (FitParameter("delta_mass", -0.1, 0.3, 0.0, "kg"),
+                                    # the payload's rotary inertia is as unknown as its mass: from -Jp (a point
+                                    # mass) to +3 Jp (Jp = 1.16e-4 kg m^2, Table 4.1)
+                                    FitParameter("delta_inertia", -1.1e-4, 3.5e-4, 0.0, "kg m^2")),
+               grid=((0.03, 0.0), (-0.03, 0.0), (0.1, 0.0)),
+               diff_step=1e-3, signature="first-mode frequency and rigid-body gain shifted",
+               confirm="weighing the payload and measuring its rotary inertia (a torsion pendulum), or free decays "
+                       "at a small amplitude (the first-mode frequency)"),
     EffectSpec("cable_spring", (FitParameter("stiffness", 0.0, 0.3, 0.01, "N m/rad"), FitParameter("damping", 0.0, 0.05, 0.0, "N m s/rad")),
                grid=((0.05, 0.0), (0.002, 0.0)), diff_step=1e-3,
-               signature="hub-angle residual growing with the angle (restoring torque)"),
+               signature="hub-angle residual growing with the angle (restoring torque)",
+               confirm="the motor unpowered, the arm displaced by hand to a few angles: a restoring torque "
+                       "proportional to the angle"),
 )}
 
 #: Experiments that tell two effects apart (unordered pairs); a generic sentence is used otherwise.
@@ -196,9 +251,17 @@ class _Config:
     gain: float
     delay: float
     friction: tuple[float, float] | None  # (tau_c, tau_s)
-    softening: tuple[float, float, float, float, int] | None  # eps, w_ref, g1, w1^2, row
-    backlash: tuple[float, float] | None  # half gap, motor inertia
+    softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
+    backlash: tuple[float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio
     state_scale: NDArray[np.float64]
+
+    @property
+    def two_body(self) -> bool:
+        """Backlash behind a reflected inertia >= TWO_BODY_MIN_INERTIA, alone among the nonlinear effects
+        (then simulated as two bodies, :mod:`plants.flexible_arm.gap_backlash`; with friction or
+        softening, or a smaller inertia, the input-only model)."""
+        return (self.backlash is not None and self.backlash[1] >= TWO_BODY_MIN_INERTIA
+                and self.friction is None and self.softening is None)
 
 
 class ArmGapFamily:
@@ -232,17 +295,32 @@ class ArmGapFamily:
         self.diff_step = np.array([s.diff_step for s in specs for _ in s.params], dtype=float)
         self._configs: OrderedDict[tuple[float, ...], _Config] = OrderedDict()
         self._inputs: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
-        self._modal_rigs: dict[tuple[str, ...], VirtualRig] = {}
+        self._modal_rigs: dict[tuple[Any, ...], VirtualRig] = {}
         self._disc: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
         self._lin: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+        self._tau_sub: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+        self._no_backlash: dict[int, tuple[_Config, _Config]] = {}
 
     # ------------------------------------------------------------------ parameters -> effects
     def effect_objects(self, theta: NDArray[np.float64]) -> list[Effect]:
-        """The rig effects at ``theta`` (base effects included)."""
+        """The rig effects at ``theta`` (base effects included); see :meth:`effects_and_extras`."""
+        return self.effects_and_extras(theta)[0]
+
+    def effects_and_extras(self, theta: NDArray[np.float64]) -> tuple[list[Effect], dict[str, float]]:
+        """The rig effects at ``theta`` and the fitted quantities the rig's effects do not carry.
+
+        The friction's viscous coefficient becomes the damping of a (stiffless) cable spring, which is
+        the same hub torque ``-b theta_hub'`` (added to a fitted cable spring's damping when both are
+        present); the backlash's inertia is fitted as its base-10 logarithm; the backlash's contact
+        frequency [Hz] and damping ratio and the softening law's shape exponent are returned in
+        ``extras`` (``contact_frequency_hz``, ``contact_zeta``, ``softening_shape``).
+        """
         theta = np.asarray(theta, dtype=float).reshape(-1)
         if theta.size != len(self.param_names):
             raise ValidationError("theta", f"expected {len(self.param_names)} values {self.param_names}, got {theta.size}")
         out: list[Effect] = list(self.base_effects)
+        extras: dict[str, float] = {}
+        viscous = 0.0
         i = 0
         for eid in self.effects:
             spec = EFFECT_SPECS[eid]
@@ -250,8 +328,25 @@ class ArmGapFamily:
             i += len(spec.params)
             if eid == "friction":
                 vals["tau_s"] = max(vals["tau_s"], vals["tau_c"])
+                viscous = vals.pop("viscous", 0.0)
+            elif eid == "backlash":
+                vals["motor_inertia"] = 10.0 ** vals.pop("log10_motor_inertia")
+                extras["contact_frequency_hz"] = vals.pop("contact_frequency_hz")
+                extras["contact_zeta"] = vals.pop("contact_zeta")
+            elif eid == "stiffness_softening":
+                extras["softening_shape"] = vals.pop("shape", 1.0)
+            elif eid == "payload_mismatch" and "delta_inertia" in vals:
+                vals["delta_inertia"] = max(vals["delta_inertia"], -float(self.params.Jp))  # Jp + dJ >= 0
             out.append(make_effect(eid, **vals))
-        return out
+        if viscous > 0:
+            cs = next((e for e in out if e.id == "cable_spring"), None)
+            if cs is None:
+                out.append(make_effect("cable_spring", stiffness=0.0, damping=viscous))
+            else:
+                out[out.index(cs)] = make_effect("cable_spring", stiffness=float(cs.stiffness),  # type: ignore[attr-defined]
+                                                 damping=float(cs.damping) + viscous,  # type: ignore[attr-defined]
+                                                 theta0=float(cs.theta0))  # type: ignore[attr-defined]
+        return out, extras
 
     def named(self, theta: NDArray[np.float64]) -> dict[str, float]:
         """``{"effect.parameter": value}``."""
@@ -263,7 +358,7 @@ class ArmGapFamily:
         if c is not None:
             self._configs.move_to_end(key)
             return c
-        effs = self.effect_objects(theta)
+        effs, extras = self.effects_and_extras(theta)
         rig = self._rig(effs)
         by = {e.id: e for e in effs}
         fr = by.get("friction")
@@ -289,8 +384,11 @@ class ArmGapFamily:
             delay=float(getattr(by.get("time_delay"), "delay", 0.0)),
             friction=(float(fr.tau_c), float(fr.tau_s)) if isinstance(fr, Friction) else None,
             softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),  # type: ignore[attr-defined]
-                       float(rig.model.omegas[0] ** 2), N + 2) if soft is not None else None,
-            backlash=(float(bl.half_gap), float(bl.motor_inertia)) if bl is not None else None,  # type: ignore[attr-defined]
+                       float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
+            if soft is not None else None,
+            backlash=(float(bl.half_gap), float(bl.motor_inertia),  # type: ignore[attr-defined]
+                      extras.get("contact_frequency_hz", 200.0), extras.get("contact_zeta", 0.3))
+            if bl is not None else None,
             state_scale=ss,
         )
         self._configs[key] = c
@@ -306,11 +404,19 @@ class ArmGapFamily:
         """
         by = {e.id: e for e in effs}
         modal = tuple(by[k] for k in ("second_mode", "payload_mismatch") if k in by)
-        key = tuple(e.describe().__repr__() for e in modal)
+        params = self.params
+        bl = by.get("backlash")
+        if (bl is not None and float(bl.motor_inertia) >= TWO_BODY_MIN_INERTIA  # type: ignore[attr-defined]
+                and "friction" not in by and "stiffness_softening" not in by):
+            # two bodies: the shaft's reflected inertia is part of J0, the fork keeps the rest
+            params = dataclasses.replace(params, J0=max(0.0, params.J0 - float(bl.motor_inertia)))  # type: ignore[attr-defined]
+        key = (params.J0,) + tuple(e.describe().__repr__() for e in modal)
         base = self._modal_rigs.get(key)
         if base is None:
-            base = VirtualRig(self.params, list(modal), quantize=False)
+            base = VirtualRig(params, list(modal), quantize=False)
             self._modal_rigs[key] = base
+            if len(self._modal_rigs) > 64:
+                self._modal_rigs.pop(next(iter(self._modal_rigs)))
         extra = [by[k] for k in ("torsional_mode", "cable_spring") if k in by]
         if not extra:
             return base
@@ -318,14 +424,16 @@ class ArmGapFamily:
 
     # ------------------------------------------------------------------ ModelFamily protocol
     def n_states(self, theta: NDArray[np.float64]) -> int:
-        return self._config(theta).n
+        c = self._config(theta)
+        return c.n + 2 if c.two_body else c.n
 
     def state_scale(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
-        return self._config(theta).state_scale
+        c = self._config(theta)
+        return np.concatenate([c.state_scale, [1e-3, 1e-1]]) if c.two_body else c.state_scale
 
     def is_linear(self, theta: NDArray[np.float64]) -> bool:
         c = self._config(theta)
-        return c.friction is None and c.softening is None
+        return c.friction is None and c.softening is None and not c.two_body
 
     def starts(self, theta_hint: dict[str, float]) -> list[NDArray[np.float64]]:
         """The default start, the specs' grid (one effect varied at a time) and data-driven hints.
@@ -376,7 +484,7 @@ class ArmGapFamily:
                     terms.append(((frac, ap[k_idx]), (1.0 - frac, ap[k_idx + 1])))
             out: tuple[Any, ...] = ("delay", terms, np.zeros(K))
         else:
-            half, Jm = c.backlash
+            half, Jm = c.backlash[0], c.backlash[1]
             nf = max(1, int(math.ceil(h / _BACKLASH_STEP - 1e-9)))
             hf = h / nf
             tf = (np.arange(K * nsub * nf) * hf)  # fine-step start times
@@ -397,11 +505,11 @@ class ArmGapFamily:
                 acc = tau / Jm
                 p = p + v * hf + 0.5 * acc * hf * hf
                 v = v + acc * hf
+                trans[i] = 0.0
                 if p >= half:
                     p, v = half, 0.0
                 elif p <= -half:
                     p, v = -half, 0.0
-                trans[i] = 0.0
             tr = trans.reshape(K, nsub, nf).mean(axis=2)
             out = ("held", [((1.0, tr[:, j]),) for j in range(nsub)], play)
         self._inputs[key] = (data, out)
@@ -460,6 +568,16 @@ class ArmGapFamily:
         are tested against).
         """
         c = self._config(theta)
+        if c.two_body:
+            return self._two_body(c, data, np.asarray(starts, dtype=np.int64), length, np.asarray(x0, dtype=float),
+                                  linearize, return_state, stepped)
+        return self.simulate_segments_config(c, data, starts, length, x0, linearize=linearize,
+                                             return_state=return_state, stepped=stepped)
+
+    def simulate_segments_config(self, c: _Config, data: GapData, starts: NDArray[np.int64], length: int,
+                                 x0: NDArray[np.float64], *, linearize: bool = False, return_state: bool = True,
+                                 stepped: bool = False) -> Any:
+        """:meth:`simulate_segments` for a resolved configuration (no two-body backlash)."""
         fric = None if linearize else c.friction
         soft = None if linearize else c.softening
         nsub = 1 if (fric is None and soft is None) else max(1, int(math.ceil(data.Ts / _MAX_SUBSTEP - 1e-9)))
@@ -486,6 +604,37 @@ class ArmGapFamily:
             Y[:, :, 0] += play[idx]
         Y[:, :, 0] = sc0 * Y[:, :, 0] + of0
         Y[:, :, 1] = sc1 * Y[:, :, 1] + of1
+        return (Y, X) if return_state else Y
+
+    def _two_body(self, c: _Config, data: GapData, starts: NDArray[np.int64], length: int, x0: NDArray[np.float64],
+                  linearize: bool, return_state: bool, stepped: bool) -> Any:
+        """Segments with two-body backlash (:mod:`plants.flexible_arm.gap_backlash`); ``linearize``: the fork
+        alone, driven by the motor torque (the shaft's two states carried unchanged)."""
+        n = c.n
+        if linearize:
+            c_lin = self._no_backlash.get(id(c))
+            if c_lin is None or c_lin[0] is not c:
+                c_lin = (c, dataclasses.replace(c, backlash=None))
+                self._no_backlash[id(c)] = c_lin
+            Y, X = self.simulate_segments_config(c_lin[1], data, starts, length, x0[:, :n])
+            return (Y, np.column_stack([X, x0[:, n:]])) if return_state else Y
+        nsub = max(1, int(math.ceil(data.Ts / _TWO_BODY_STEP - 1e-9)))
+        key = (id(data), c.tau_max, c.gain, c.delay, nsub)
+        hit = self._tau_sub.get(key)
+        if hit is None or hit[0] is not data:
+            a = c.gain * np.clip(data.u[:, 0], -c.tau_max, c.tau_max)
+            h = data.Ts / nsub
+            t = (np.arange(data.K * nsub) * h)
+            src = np.floor((t - c.delay) / data.Ts + 1e-9).astype(np.int64)
+            hit = (data, np.where(src >= 0, a[np.clip(src, 0, data.K - 1)], 0.0).reshape(data.K, nsub))
+            self._tau_sub[key] = hit
+            if len(self._tau_sub) > 64:
+                self._tau_sub.popitem(last=False)
+        half, Jm, fc, zeta = c.backlash  # type: ignore[misc]
+        Y, X = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, hit[1], nsub, data.Ts / nsub,
+                                 (half, Jm, fc, zeta), starts, length, x0, use_jax=not stepped and _jax_ok())
+        Y[:, :, 0] = c.scale[0] * Y[:, :, 0] + c.offset[0]
+        Y[:, :, 1] = c.scale[1] * Y[:, :, 1] + c.offset[1]
         return (Y, X) if return_state else Y
 
     def _linear_segments(self, c: _Config, Ad: NDArray[np.float64], terms: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
@@ -558,7 +707,7 @@ class ArmGapFamily:
         forced = [sum((arr[:, None] * vec[None, :] for vec, arr in mats[j]), np.zeros((mats[j][0][1].size, c.n)))
                   if mats[j] else None for j in range(nsub)]
         if soft is not None:
-            eps, wref, g1, w1sq, _ = soft
+            eps, wref, g1, w1sq, _, shp = soft
         if fric is not None:
             tau_c, tau_s = fric
             b = float(vel @ Bd)
@@ -573,7 +722,7 @@ class ArmGapFamily:
                     Xn += forced[j][k]
                 if soft is not None:
                     d1 = 0.5 * (X[:, 1] + Xn[:, 1])  # midpoint of the linear step: second order
-                    r2 = (g1 * d1 / wref) ** 2
+                    r2 = ((g1 * d1 / wref) ** 2) ** shp
                     Xn += (w1sq * d1 * eps * r2 / (1.0 + r2))[:, None] * Ed[None, :]
                 if fric is not None:
                     v_star = Xn @ vel
@@ -611,7 +760,7 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
     def run(X0, AdT, Cm, forced, Ed, vel, Bd, fr, sp):
         b = vel @ Bd
         tau_c, tau_s = fr[0], fr[1]
-        eps, wref, g1, w1sq = sp[0], sp[1], sp[2], sp[3]
+        eps, wref, g1, w1sq, shp = sp[0], sp[1], sp[2], sp[3], sp[4]
 
         def body(carry, Fi):
             X, v, stuck = carry
@@ -620,7 +769,7 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
                 Xn = X @ AdT + Fi[j]
                 if has_soft:
                     d1 = 0.5 * (X[:, 1] + Xn[:, 1])
-                    r2 = (g1 * d1 / wref) ** 2
+                    r2 = ((g1 * d1 / wref) ** 2) ** shp
                     Xn = Xn + (w1sq * d1 * eps * r2 / (1.0 + r2))[:, None] * Ed[None, :]
                 if has_fric:
                     v_star = Xn @ vel
@@ -657,7 +806,7 @@ def _stepped_segments_jax(c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.fl
         for vec, arr in mats[j]:
             forced[:, j] += (arr[idx].T)[:, :, None] * vec[None, None, :]
     fr = np.array(fric if fric is not None else (0.0, 0.0), dtype=float)
-    sp = np.array(soft[:4] if soft is not None else (0.0, 1.0, 0.0, 0.0), dtype=float)
+    sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
     kern = _stepped_kernel(int(nsub), fric is not None, soft is not None)
     Y, XL = kern(jnp.asarray(X), jnp.asarray(Ad.T), jnp.asarray(np.column_stack([c.th_row, c.wg_row])),
                  jnp.asarray(forced), jnp.asarray(Ed if Ed is not None else np.zeros(n)), jnp.asarray(c.vel_row),
@@ -714,6 +863,16 @@ class ArmCandidateLibrary:
 
     def hints(self, residual_peak_hz: dict[str, float]) -> dict[str, float]:
         return {f"peak_hz.{k}": v for k, v in residual_peak_hz.items()}
+
+    def param_is_shape(self, name: str) -> bool:
+        """Whether ``"effect.parameter"`` is a law family's shape exponent (:attr:`FitParameter.shape`)."""
+        eid, _, pname = name.partition(".")
+        spec = EFFECT_SPECS.get(eid)
+        return bool(spec and any(p.name == pname and p.shape for p in spec.params))
+
+    def confirming_experiment(self, effect: str) -> str:
+        """The experiment that would confirm ``effect`` on the rig (:attr:`EffectSpec.confirm`)."""
+        return EFFECT_SPECS[effect].confirm
 
     def describe(self) -> dict[str, Any]:
         return {"params": self.params.name, "base": self.base, "candidates": list(self.effect_ids),

@@ -73,7 +73,8 @@ def test_unknown_effect_and_base_are_refused_with_the_field() -> None:
 @pytest.mark.parametrize("effects,theta_of", [
     ((), lambda fam: fam.initial),
     (("time_delay",), lambda fam: np.array([0.0047])),           # fractional delay: two-part hold
-    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -1e-3])),
+    # the input-only backlash (motor inertia J_hub; the two-body one is tested in test_gap_backlash.py)
+    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -5.85, 150.0, 0.3, -1e-3])),
     (("second_mode", "torque_gain"), lambda fam: fam.initial * 1.02),
     (("torsional_mode", "cable_spring"), lambda fam: fam.initial),
 ], ids=["base", "delay", "backlash+offset", "second_mode+gain", "torsional+cable"])
@@ -96,9 +97,9 @@ def test_linear_closed_form_equals_the_recurrence(effects: tuple[str, ...], thet
 
 
 @pytest.mark.parametrize("effects,theta", [
-    (("friction",), [0.015, 0.03]),
-    (("stiffness_softening",), [0.5]),
-    (("friction", "time_delay"), [0.01, 0.05, 0.0047]),
+    (("friction",), [0.015, 0.03, 0.004]),  # with a viscous part
+    (("stiffness_softening",), [0.5, 0.015, 1.4]),  # a law of the family other than the rig's (shape 1)
+    (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.0047]),
 ], ids=["friction", "softening", "friction+delay"])
 def test_compiled_nonlinear_recurrence_equals_numpy(effects: tuple[str, ...], theta: list[float]) -> None:
     # reason: the JAX scan runs the numpy recurrence's operations in the same order in float64; stick/slip
@@ -139,3 +140,14 @@ def test_log_values_at_the_strain_gauge_range_end_are_censored() -> None:
     assert np.all(~d.valid[beyond, 1]) and np.all(d.valid[inside, 1]) and np.all(d.valid[:, 0])
     small = gap_data_from_log(RigLog(t, np.zeros(K), np.zeros(K), strain_gauge().measure(0.5 * w_true)), "inside")
     assert small.valid.all()
+
+
+def test_payload_fit_recovers_mass_and_rotary_inertia() -> None:
+    # reason (issue 17: the parameters a real rig leaves unknown): a payload 0.03 kg heavier whose rotary
+    # inertia is 4e-5 kg m^2 larger (the rig's own PayloadMismatch); both within 15 % (2 s of noisy log)
+    d = gap_data_from_log(make_experiment("steps_chirp", [make_effect("payload_mismatch", delta_mass=0.03,
+                                                                      delta_inertia=4e-5)], 11, CFG), "steps_chirp")
+    fam = ArmCandidateLibrary().family(("payload_mismatch",))
+    fit = fit_candidate(fam, [d], [d], GAP, effects=("payload_mismatch",))
+    assert fit.params["payload_mismatch.delta_mass"] == pytest.approx(0.03, rel=0.15)
+    assert fit.params["payload_mismatch.delta_inertia"] == pytest.approx(4e-5, rel=0.15)
