@@ -504,6 +504,31 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     GapDiagnosis
     """
     t0 = time.perf_counter()
+    _check_logs(train, test)
+    b = _baseline(train, test, library, cfg)
+    fits, ranked = _rank_candidates(train, test, library, cfg, b)
+    v = _Verdict(final_preds=list(b.base_te))
+    if b.loc.significant and not b.is_material:
+        ch, ex = max(b.excess.items(), key=lambda kv: kv[1])
+        v.reason = (f"the held-out gap ({b.gap_before:.4g}) has no material excess over the noise floor ({b.floor:.3g}; "
+                    f"the largest, on {ch}, is {ex:.3g} < {cfg.material_excess:g} floor units): the {len(b.remarks)} "
+                    "flagged localisation test(s) detect structure in a residual at the floor (see remarks), not a gap")
+    elif b.loc.significant:
+        _single_effect(library, cfg, b, fits, ranked, v)
+        if v.verdict not in ("none", "unexplained"):
+            _forward_selection(train, test, library, cfg, b, fits, ranked, v)
+    answer = None
+    if v.verdict not in ("none", "unexplained"):
+        answer = _answer(library, tuple(s.effect for s in v.steps), train, b.ts, b.base_te, v.final_preds, b.floor,
+                         v.form_mismatch, v.steps[-1].params, cfg)
+    return GapDiagnosis(METRIC, b.gap_before, b.floor, pooled_gap(b.base_tr), b.loc.significant, v.verdict,
+                        tuple(ranked), tuple(s.effect for s in v.steps), tuple(v.steps), tuple(v.confounded),
+                        v.separating, b.loc, v.loc_after, tuple(b.base_te), tuple(v.final_preds),
+                        time.perf_counter() - t0, v.reason, b.is_material, b.remarks, v.form_mismatch,
+                        answer.remaining_excess if answer is not None else None, answer)
+
+
+def _check_logs(train: Sequence[GapData], test: Sequence[GapData]) -> None:
     if not train:
         raise ValidationError("train", "need at least one training log")
     if not test:
@@ -512,6 +537,46 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     for d in list(train) + list(test):
         if d.output_names != names:
             raise ValidationError("test", f"log {d.name} has channels {d.output_names}, expected {names}")
+
+
+@dataclass
+class _Baseline:
+    """The base model's predictions and what the localisation made of them (one diagnosis)."""
+
+    ts: list[NDArray[np.float64]]
+    vs: list[NDArray[np.float64]]
+    base_tr: list[Prediction]
+    base_te: list[Prediction]
+    loc: Localization
+    loc_kw: dict[str, Any]
+    gap_before: float
+    floor: float
+    bic_base: float
+    hints: Any
+    material: dict[str, Any]
+    excess: dict[str, float]
+    is_material: bool
+    remarks: tuple[str, ...]
+    base_energies: list[tuple[str, float]]
+
+
+@dataclass
+class _Verdict:
+    """The verdict as it is being decided (mutable while :func:`diagnose` runs)."""
+
+    verdict: str = "none"
+    reason: str = "the localisation flagged nothing: the gap is at the noise floor"
+    form_mismatch: bool = False
+    confounded: list[tuple[str, str]] = field(default_factory=list)
+    separating: dict[str, str] = field(default_factory=dict)
+    steps: list[SelectionStep] = field(default_factory=list)
+    final_preds: list[Prediction] = field(default_factory=list)
+    loc_after: Localization | None = None
+
+
+def _baseline(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig) -> _Baseline:
+    """The base model on every log, the localisation of its residuals, the gap, the floor, the hints."""
+    names = train[0].output_names
     ts, vs = _sigmas(train, cfg), _sigmas(test, cfg)
     base = library.family(())
     th0 = np.asarray(base.initial, float)
@@ -521,149 +586,158 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     loc = localize(base_tr + base_te, library.regimes, **loc_kw)
     gap_before = pooled_gap(base_te)
     floor = noise_floor_gap(base_te)
-    bic_base = sum(p.sse for p in base_tr)
-    n_tr = sum(p.n_values for p in base_tr)
     peak: dict[str, float] = {}
     for c, ch in enumerate(names):
         f = residual_peak_hz(base_tr, c)
         if f:
             peak[ch] = f
-    hints = library.hints(peak)
-    channels_of = getattr(library, "effect_channels", lambda effect: None)
-    material = _material_channels(loc, base_te, floor, cfg) if loc.significant else {}
     excess = channel_excess(base_te, floor)
-    is_material = max(excess.values()) >= cfg.material_excess
-    remarks = tuple(finding_remarks(loc)) if loc.significant else ()
-    base_energies = _flagged_energies(loc, base_te, library.regimes) if loc.significant else []
+    return _Baseline(ts, vs, base_tr, base_te, loc, loc_kw, gap_before, floor, sum(p.sse for p in base_tr),
+                     library.hints(peak), _material_channels(loc, base_te, floor, cfg) if loc.significant else {},
+                     excess, max(excess.values()) >= cfg.material_excess,
+                     tuple(finding_remarks(loc)) if loc.significant else (),
+                     _flagged_energies(loc, base_te, library.regimes) if loc.significant else [])
+
+
+def _rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                     b: _Baseline) -> tuple[dict[str, CandidateFit], list[RankedEffect]]:
+    """Every single effect fitted and ranked by its held-out gap (with BIC, improvements, closures)."""
+    channels_of = getattr(library, "effect_channels", lambda effect: None)
+    loc, gap_before, floor = b.loc, b.gap_before, b.floor
     fits: dict[str, CandidateFit] = {}
     ranked: list[RankedEffect] = []
     for eid in library.effect_ids:
         fam = library.family((eid,))
-        fit = fit_candidate(fam, train, test, cfg, train_sigma=ts, test_sigma=vs, starts=fam.starts(hints), effects=(eid,))
+        fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
+                            effects=(eid,))
         fits[eid] = fit
-        imp = _improvements(loc, base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
-        wins = fit.bic < bic_base
+        imp = _improvements(loc, b.base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
+        wins = fit.bic < b.bic_base
         shrink = 1.0 - fit.test_gap / gap_before if gap_before > 0 else 0.0
         acc = bool(loc.significant and fit.test_gap < gap_before and wins and imp)
-        chc = _channel_closure(material, fit.test_predictions)
+        chc = _channel_closure(b.material, fit.test_predictions)
         reach = channels_of(eid)
         unreached = tuple(ch for ch in chc if reach is not None and ch not in reach)
         ranked.append(RankedEffect(eid, fit.test_gap, shrink, _closure(gap_before, fit.test_gap, floor), fit.params,
-                                   fit.bic, fit.bic - bic_base, wins, imp, acc, fit.seconds, chc, unreached))
+                                   fit.bic, fit.bic - b.bic_base, wins, imp, acc, fit.seconds, chc, unreached))
     ranked.sort(key=lambda r: r.gap_after)
-    confounded: list[tuple[str, str]] = []
-    separating: dict[str, str] = {}
+    return fits, ranked
+
+
+def _single_effect(library: CandidateLibrary, cfg: GapConfig, b: _Baseline, fits: dict[str, CandidateFit],
+                   ranked: list[RankedEffect], v: _Verdict) -> None:
+    """The best accepted single effect (confounded ones named with their separating experiment), or why
+    none is the cause; a nonsmooth effect that closes most of the gap may be a partial (form_mismatch) answer."""
+    v.verdict = "unexplained"
+    floor, gap_before = b.floor, b.gap_before
     accepted_rows = [r for r in ranked if r.accepted]
-    verdict = "none"
-    reason = "the localisation flagged nothing: the gap is at the noise floor"
-    steps: list[SelectionStep] = []
-    final_preds: list[Prediction] = list(base_te)
-    loc_after: Localization | None = None
-    form_mismatch = False
-    if loc.significant and not is_material:
-        ch, ex = max(excess.items(), key=lambda kv: kv[1])
-        reason = (f"the held-out gap ({gap_before:.4g}) has no material excess over the noise floor ({floor:.3g}; the "
-                  f"largest, on {ch}, is {ex:.3g} < {cfg.material_excess:g} floor units): the {len(remarks)} flagged "
-                  "localisation test(s) detect structure in a residual at the floor (see remarks), not a gap")
-    elif loc.significant:
-        verdict = "unexplained"
-        if accepted_rows:
-            best = accepted_rows[0]
-            tol = cfg.confound_tol * max(best.gap_after - floor, 0.0) + 1e-3 * max(gap_before - floor, 0.0)
-            group = [r for r in accepted_rows if r.gap_after - best.gap_after <= tol]
-            for r in group[1:]:
-                confounded.append((best.effect, r.effect))
-                separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
-            choice = min(group, key=lambda r: (len(r.params), r.bic))
-            smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
-            partial = (not smooth_of(choice.effect) and cfg.partial_closure <= choice.closure < cfg.min_closure
-                       and not choice.cannot_reach)
-            why = ""
-            if partial:
-                partial, why = _form_mismatch(library, (choice.effect,), fits[choice.effect], loc, base_te,
-                                              base_energies, cfg, cfg.partial_closure)
-            if partial:
-                verdict, form_mismatch = choice.effect, True
-                reason = (f"{choice.effect} (a nonsmooth effect) closes {100 * choice.closure:.1f} % of the gap down to the "
-                          f"noise floor (< {100 * cfg.min_closure:.0f} %, >= {100 * cfg.partial_closure:.0f} %); its closure "
-                          "holds on every held-out experiment, every flagged structure closes and no physical parameter "
-                          "sits at a bound: the right effect in a form the library does not have exactly (form_mismatch)")
-            elif choice.closure < cfg.min_closure:
-                reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the gap "
-                          f"down to the noise floor (< {100 * cfg.min_closure:.0f} %)"
-                          + (f", and {why}" if why else "") + ": at most part of the cause")
-            elif choice.cannot_reach:
-                reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the pooled "
-                          f"gap but cannot act on {', '.join(choice.cannot_reach)}, where the localisation flagged "
-                          "structure: it is not the cause")
-            else:
-                verdict = choice.effect
-                reason = (f"{choice.effect} is accepted (lower held-out gap, lower BIC, improves what was flagged) and "
-                          f"closes {100 * choice.closure:.1f} % of the gap down to the noise floor")
+    if not accepted_rows:
+        v.reason = "no candidate lowers the held-out gap, wins on BIC and improves what the localisation flagged"
+        return
+    best = accepted_rows[0]
+    tol = cfg.confound_tol * max(best.gap_after - floor, 0.0) + 1e-3 * max(gap_before - floor, 0.0)
+    group = [r for r in accepted_rows if r.gap_after - best.gap_after <= tol]
+    for r in group[1:]:
+        v.confounded.append((best.effect, r.effect))
+        v.separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
+    choice = min(group, key=lambda r: (len(r.params), r.bic))
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+    partial = (not smooth_of(choice.effect) and cfg.partial_closure <= choice.closure < cfg.min_closure
+               and not choice.cannot_reach)
+    why = ""
+    if partial:
+        partial, why = _form_mismatch(library, (choice.effect,), fits[choice.effect], b.loc, b.base_te,
+                                      b.base_energies, cfg, cfg.partial_closure)
+    if partial:
+        v.verdict, v.form_mismatch = choice.effect, True
+        v.reason = (f"{choice.effect} (a nonsmooth effect) closes {100 * choice.closure:.1f} % of the gap down to the "
+                    f"noise floor (< {100 * cfg.min_closure:.0f} %, >= {100 * cfg.partial_closure:.0f} %); its closure "
+                    "holds on every held-out experiment, every flagged structure closes and no physical parameter "
+                    "sits at a bound: the right effect in a form the library does not have exactly (form_mismatch)")
+    elif choice.closure < cfg.min_closure:
+        v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the gap "
+                    f"down to the noise floor (< {100 * cfg.min_closure:.0f} %)"
+                    + (f", and {why}" if why else "") + ": at most part of the cause")
+    elif choice.cannot_reach:
+        v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the pooled "
+                    f"gap but cannot act on {', '.join(choice.cannot_reach)}, where the localisation flagged "
+                    "structure: it is not the cause")
+    else:
+        v.verdict = choice.effect
+        v.reason = (f"{choice.effect} is accepted (lower held-out gap, lower BIC, improves what was flagged) and "
+                    f"closes {100 * choice.closure:.1f} % of the gap down to the noise floor")
+
+
+def _forward_selection(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                       b: _Baseline, fits: dict[str, CandidateFit], ranked: list[RankedEffect], v: _Verdict) -> None:
+    """Greedy forward selection from the single-effect verdict: add the screened effect that lowers the held-out
+    gap most while the localisation still flags structure, BIC falls and the flagged structure improves; then
+    the final model's smooth-effect check (form_mismatch or unexplained) and its localisation."""
+    floor, gap_before = b.floor, b.gap_before
+    current = (v.verdict,)
+    cur_fit = fits[v.verdict]
+    v.steps.append(SelectionStep(current, v.verdict, cur_fit.test_gap, 1 - cur_fit.test_gap / gap_before,
+                                 _closure(gap_before, cur_fit.test_gap, floor), cur_fit.params))
+    screened = [r.effect for r in ranked if r.effect != v.verdict and r.wins_ic and r.shrink > 0.05][: cfg.screen_top]
+    while len(current) < cfg.max_effects and screened:
+        added = _best_addition(train, test, library, cfg, b, current, cur_fit, screened)
+        if added is None:
+            break
+        fit, eid = added
+        current = current + (eid,)
+        cur_fit = fit
+        screened.remove(eid)
+        v.steps.append(SelectionStep(current, eid, fit.test_gap, 1 - fit.test_gap / gap_before,
+                                     _closure(gap_before, fit.test_gap, floor), fit.params))
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+    if all(smooth_of(e) for e in current) and cur_fit.test_gap > cfg.margin * floor:
+        ok, why = _form_mismatch(library, current, cur_fit, b.loc, b.base_te, b.base_energies, cfg)
+        lead = (f"the best model the library offers, base + {' + '.join(current)} (smooth effects), closes "
+                f"{100 * v.steps[-1].closure:.1f} % of the gap but leaves a held-out gap of {cur_fit.test_gap:.4g}, "
+                f"above {cfg.margin:g} x the noise floor ({floor:.3g})")
+        if ok:
+            v.form_mismatch = True
+            v.reason = (f"{lead}; its closure holds on every held-out experiment, every flagged structure "
+                        "closes and no physical parameter sits at a bound: the right effect in a form the "
+                        "library does not have exactly (form_mismatch)")
         else:
-            reason = "no candidate lowers the held-out gap, wins on BIC and improves what the localisation flagged"
-        if verdict not in ("none", "unexplained"):
-            # greedy forward selection
-            current = (verdict,)
-            cur_fit = fits[verdict]
-            steps.append(SelectionStep(current, verdict, cur_fit.test_gap, 1 - cur_fit.test_gap / gap_before,
-                                       _closure(gap_before, cur_fit.test_gap, floor), cur_fit.params))
-            screened = [r.effect for r in ranked if r.effect != verdict and r.wins_ic and r.shrink > 0.05][: cfg.screen_top]
-            while len(current) < cfg.max_effects and screened:
-                cur_tr = _predict_all(library.family(current), cur_fit.theta, train, ts, cfg)
-                loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **loc_kw)
-                if not loc_cur.significant:
-                    break
-                cur_energies = _flagged_energies(loc_cur, list(cur_fit.test_predictions), library.regimes)
-                best_add: tuple[CandidateFit, str] | None = None
-                for eid in screened:
-                    fam = library.family(current + (eid,))
-                    st = [np.concatenate([cur_fit.theta, s[len(cur_fit.theta):]]) for s in fam.starts(hints)
-                          if np.allclose(s[:len(cur_fit.theta)], fam.initial[:len(cur_fit.theta)])]
-                    fit = fit_candidate(fam, train, test, cfg, train_sigma=ts, test_sigma=vs, starts=st,
-                                        effects=current + (eid,))
-                    if best_add is None or fit.test_gap < best_add[0].test_gap:
-                        best_add = (fit, eid)
-                if best_add is None:
-                    break
-                fit, eid = best_add
-                imp = _improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
-                if not (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
-                        and _closure(cur_fit.test_gap, fit.test_gap, floor) >= cfg.add_closure):
-                    break
-                current = current + (eid,)
-                cur_fit = fit
-                screened.remove(eid)
-                steps.append(SelectionStep(current, eid, fit.test_gap, 1 - fit.test_gap / gap_before,
-                                           _closure(gap_before, fit.test_gap, floor), fit.params))
-            smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
-            if all(smooth_of(e) for e in current) and cur_fit.test_gap > cfg.margin * floor:
-                ok, why = _form_mismatch(library, current, cur_fit, loc, base_te, base_energies, cfg)
-                lead = (f"the best model the library offers, base + {' + '.join(current)} (smooth effects), closes "
-                        f"{100 * steps[-1].closure:.1f} % of the gap but leaves a held-out gap of {cur_fit.test_gap:.4g}, "
-                        f"above {cfg.margin:g} x the noise floor ({floor:.3g})")
-                if ok:
-                    form_mismatch = True
-                    reason = (f"{lead}; its closure holds on every held-out experiment, every flagged structure "
-                              "closes and no physical parameter sits at a bound: the right effect in a form the "
-                              "library does not have exactly (form_mismatch)")
-                else:
-                    reason = f"{lead}, and {why}: the rest is an effect the library lacks"
-                    verdict = "unexplained"
-                    steps = []
-            if verdict != "unexplained":
-                final_preds = list(cur_fit.test_predictions)
-                fam = library.family(current)
-                loc_after = localize(_predict_all(fam, cur_fit.theta, train, ts, cfg) + final_preds, library.regimes,
-                                     **loc_kw)
-    answer = None
-    if verdict not in ("none", "unexplained"):
-        answer = _answer(library, tuple(s.effect for s in steps), train, ts, base_te, final_preds, floor, form_mismatch,
-                         steps[-1].params, cfg)
-    return GapDiagnosis(METRIC, gap_before, floor, pooled_gap(base_tr), loc.significant, verdict, tuple(ranked),
-                        tuple(s.effect for s in steps), tuple(steps), tuple(confounded), separating, loc, loc_after,
-                        tuple(base_te), tuple(final_preds), time.perf_counter() - t0, reason, is_material, remarks,
-                        form_mismatch, answer.remaining_excess if answer is not None else None, answer)
+            v.reason = f"{lead}, and {why}: the rest is an effect the library lacks"
+            v.verdict = "unexplained"
+            v.steps = []
+    if v.verdict != "unexplained":
+        v.final_preds = list(cur_fit.test_predictions)
+        fam = library.family(current)
+        v.loc_after = localize(_predict_all(fam, cur_fit.theta, train, b.ts, cfg) + v.final_preds, library.regimes,
+                               **b.loc_kw)
+
+
+def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                   b: _Baseline, current: tuple[str, ...], cur_fit: CandidateFit,
+                   screened: list[str]) -> tuple[CandidateFit, str] | None:
+    """The screened effect whose addition to ``current`` lowers the held-out gap most, if it passes the tests
+    (still flagged structure, lower gap and BIC, improves what is flagged, closes ``cfg.add_closure``)."""
+    cur_tr = _predict_all(library.family(current), cur_fit.theta, train, b.ts, cfg)
+    loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **b.loc_kw)
+    if not loc_cur.significant:
+        return None
+    cur_energies = _flagged_energies(loc_cur, list(cur_fit.test_predictions), library.regimes)
+    best_add: tuple[CandidateFit, str] | None = None
+    for eid in screened:
+        fam = library.family(current + (eid,))
+        st = [np.concatenate([cur_fit.theta, s[len(cur_fit.theta):]]) for s in fam.starts(b.hints)
+              if np.allclose(s[:len(cur_fit.theta)], fam.initial[:len(cur_fit.theta)])]
+        fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=st,
+                            effects=current + (eid,))
+        if best_add is None or fit.test_gap < best_add[0].test_gap:
+            best_add = (fit, eid)
+    if best_add is None:
+        return None
+    fit, eid = best_add
+    imp = _improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
+    if not (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
+            and _closure(cur_fit.test_gap, fit.test_gap, b.floor) >= cfg.add_closure):
+        return None
+    return best_add
 
 
 def _form_mismatch(library: CandidateLibrary, current: tuple[str, ...], fit: CandidateFit, loc: Localization,
