@@ -432,35 +432,58 @@ def localize(preds: Sequence[Prediction], spec: RegimeSpec, *, alpha: float = 0.
         raise ValidationError("preds", "need at least one prediction")
     raw: list[tuple[str, str, str, str, float, float, bool, dict[str, Any]]] = []  # kind,name,log,ch,stat,p,floor,details
     for p in preds:
-        names = p.data.output_names
-        fs = 1.0 / p.data.Ts
-        M = int(max(1, round(xcorr_lag_s / p.data.Ts)))
-        for c, ch in enumerate(names):
-            r = p.residual[:, c]
-            Q, pq_iid = ljung_box(r, lb_lags)
-            pq, q_mean, _ = ljung_box_reference(p, c, Q, lb_lags) if p.state_basis is not None else (pq_iid, math.nan, 0)
-            fit = fit_percent(p.y_meas[:, c], p.y_pred[:, c])
-            nvc = max(1, int(np.count_nonzero(p.valid[:, c])))
-            raw.append(("whiteness", ch, p.data.name, ch, Q, pq, False,
-                        {"fit_percent": fit, "gap": float(np.sum(r ** 2)) / nvc, "noise_std": float(p.sigma[c]),
-                         "p_chi2": pq_iid, "reference_mean_Q": q_mean}))
-            rho, lag, px = input_cross_correlation(r, p.u[:, 0], M)
-            raw.append(("input_xcorr", ch, p.data.name, ch, float(math.sqrt(r.size) * np.max(np.abs(rho))), px, False,
-                        {"peak_lag_samples": lag, "peak_lag_s": lag * p.data.Ts, "peak_rho": float(rho[lag - 1])}))
-        # windows = shooting segments
-        L = p.length
-        e = np.sum(p.residual ** 2, axis=1)
-        nv = np.count_nonzero(p.valid, axis=1)
-        tot = float(np.sum(e))
-        for s, st in enumerate(p.starts):
-            es = float(np.sum(e[s * L:(s + 1) * L]))
-            dof = int(np.sum(nv[s * L:(s + 1) * L])) - p.n_states  # censored values carry no residual
-            ratio = es / max(dof, 1)
-            pv = float(scipy.stats.chi2.sf(es, max(dof, 1)))
-            t0, t1 = float(p.data.t[st]), float(p.data.t[min(st + L, p.data.K) - 1])
-            raw.append(("window", f"{t0:.2f}-{t1:.2f} s", p.data.name, "*", ratio, pv, True,
-                        {"t_start": t0, "t_end": t1, "share": es / tot if tot > 0 else 0.0}))
-    # bands, pooled over logs, per channel, with H1 of measured vs model
+        raw += _log_tests(p, lb_lags, xcorr_lag_s)
+    raw += _band_tests(preds, bands_hz, h1_nperseg_s)
+    raw += _regime_tests(preds, spec, deflection_max)
+    pvals = np.array([r[5] for r in raw])
+    adj = holm(pvals) if correction == "holm" else benjamini_hochberg(pvals)
+    findings = []
+    for (kind, name, log, ch, stat, pv, floor, det), pa in zip(raw, adj):
+        flag = bool(pa < alpha) and (not floor or (math.isfinite(stat) and stat >= margin))
+        findings.append(Finding(kind, name, log, ch, float(stat), float(pv), float(pa), flag, det))
+    return Localization(tuple(findings), alpha, correction)
+
+
+_Row = tuple[str, str, str, str, float, float, bool, dict[str, Any]]
+
+
+def _log_tests(p: Prediction, lb_lags: int, xcorr_lag_s: float) -> list[_Row]:
+    """One log's tests: whiteness (Ljung-Box against the projected reference) and input cross-correlation
+    per channel, and the chi-squared energy of each shooting segment (the windows)."""
+    raw: list[_Row] = []
+    names = p.data.output_names
+    M = int(max(1, round(xcorr_lag_s / p.data.Ts)))
+    for c, ch in enumerate(names):
+        r = p.residual[:, c]
+        Q, pq_iid = ljung_box(r, lb_lags)
+        pq, q_mean, _ = ljung_box_reference(p, c, Q, lb_lags) if p.state_basis is not None else (pq_iid, math.nan, 0)
+        fit = fit_percent(p.y_meas[:, c], p.y_pred[:, c])
+        nvc = max(1, int(np.count_nonzero(p.valid[:, c])))
+        raw.append(("whiteness", ch, p.data.name, ch, Q, pq, False,
+                    {"fit_percent": fit, "gap": float(np.sum(r ** 2)) / nvc, "noise_std": float(p.sigma[c]),
+                     "p_chi2": pq_iid, "reference_mean_Q": q_mean}))
+        rho, lag, px = input_cross_correlation(r, p.u[:, 0], M)
+        raw.append(("input_xcorr", ch, p.data.name, ch, float(math.sqrt(r.size) * np.max(np.abs(rho))), px, False,
+                    {"peak_lag_samples": lag, "peak_lag_s": lag * p.data.Ts, "peak_rho": float(rho[lag - 1])}))
+    # windows = shooting segments
+    L = p.length
+    e = np.sum(p.residual ** 2, axis=1)
+    nv = np.count_nonzero(p.valid, axis=1)
+    tot = float(np.sum(e))
+    for s, st in enumerate(p.starts):
+        es = float(np.sum(e[s * L:(s + 1) * L]))
+        dof = int(np.sum(nv[s * L:(s + 1) * L])) - p.n_states  # censored values carry no residual
+        ratio = es / max(dof, 1)
+        pv = float(scipy.stats.chi2.sf(es, max(dof, 1)))
+        t0, t1 = float(p.data.t[st]), float(p.data.t[min(st + L, p.data.K) - 1])
+        raw.append(("window", f"{t0:.2f}-{t1:.2f} s", p.data.name, "*", ratio, pv, True,
+                    {"t_start": t0, "t_end": t1, "share": es / tot if tot > 0 else 0.0}))
+    return raw
+
+
+def _band_tests(preds: Sequence[Prediction], bands_hz: Sequence[float], h1_nperseg_s: float) -> list[_Row]:
+    """Band-power tests pooled over logs, per channel, with the H1 estimates of measured and model response."""
+    raw: list[_Row] = []
     fs0 = 1.0 / preds[0].data.Ts
     edges = [b for b in bands_hz if b < fs0 / 2] + [fs0 / 2]
     names = preds[0].data.output_names
@@ -495,7 +518,13 @@ def localize(preds: Sequence[Prediction], spec: RegimeSpec, *, alpha: float = 0.
                 det.update({"h1_measured_mag": float(np.mean(mags_m)), "h1_model_mag": float(np.mean(mags_p)),
                             "coherence": float(np.mean(cohs))})
             raw.append(("band", f"{lo:g}-{hi:g} Hz", "*", ch, ratio, pv, True, det))
-    # regimes, pooled over logs and channels (counts are values that count: censored ones left out)
+    return raw
+
+
+def _regime_tests(preds: Sequence[Prediction], spec: RegimeSpec, deflection_max: float | None) -> list[_Row]:
+    """Regime energies pooled over logs and channels (censored values left out), against chi-squared and
+    against the rest of the data (F test)."""
+    raw: list[_Row] = []
     reg = regime_energy(preds, spec, deflection_max)
     total_e = sum(float(np.sum(p.residual ** 2)) for p in preds)
     total_n = sum(int(np.count_nonzero(p.valid)) for p in preds)
@@ -509,13 +538,7 @@ def localize(preds: Sequence[Prediction], spec: RegimeSpec, *, alpha: float = 0.
         pf = float(scipy.stats.f.sf(ratio / rest, nu, rest_n)) if rest_n > 0 and rest > 0 else 1.0
         raw.append(("regime", name, "*", "*", ratio, pv, True,
                     {"samples": count, "ratio_to_rest": ratio / rest if rest and rest > 0 else None, "p_vs_rest": pf}))
-    pvals = np.array([r[5] for r in raw])
-    adj = holm(pvals) if correction == "holm" else benjamini_hochberg(pvals)
-    findings = []
-    for (kind, name, log, ch, stat, pv, floor, det), pa in zip(raw, adj):
-        flag = bool(pa < alpha) and (not floor or (math.isfinite(stat) and stat >= margin))
-        findings.append(Finding(kind, name, log, ch, float(stat), float(pv), float(pa), flag, det))
-    return Localization(tuple(findings), alpha, correction)
+    return raw
 
 
 def residual_peak_hz(preds: Sequence[Prediction], channel: int, f_min: float = 10.0) -> float | None:
