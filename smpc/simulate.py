@@ -292,6 +292,18 @@ def _advance_sample(plant: Plant, pending: list[tuple[float, NDArray[np.float64]
     return u_applied, t_now
 
 
+def _reset_all(plant: Any, controller: Any, estimator: Any, x0: ArrayLike | None,
+               seed: int | np.random.SeedSequence | None) -> np.random.SeedSequence:
+    """Reset plant (from ``x0``, its noise generator seeded by ``seed``), controller and estimator; return
+    the seed sequence (recorded in the result's metadata)."""
+    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    plant.reset(None if x0 is None else np.asarray(x0, dtype=float), np.random.default_rng(ss))
+    controller.reset()
+    if estimator is not None:
+        estimator.reset()
+    return ss
+
+
 def simulate(
     plant: Plant,
     controller: Controller,
@@ -346,12 +358,7 @@ def simulate(
     """
     Ts, duration, delay, fine_steps, K = _loop_options(controller, duration, computation_delay, fine_steps,
                                                       feedback, on_infeasible)
-    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-    rng = np.random.default_rng(ss)
-    plant.reset(None if x0 is None else np.asarray(x0, dtype=float), rng)
-    controller.reset()
-    if estimator is not None:
-        estimator.reset()
+    ss = _reset_all(plant, controller, estimator, x0, seed)
     m, p, q = plant.n_inputs, plant.n_outputs, plant.n_disturbances
     ref_at = _as_callable("reference", reference, K, Ts, None)
     w_at = _as_callable("disturbance", disturbance, K, Ts, q)
