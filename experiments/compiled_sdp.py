@@ -15,7 +15,6 @@ Clarabel. Exit codes 0-6 -> ``OPTIMAL``; 7 (no level gave a plan: the saturated 
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +46,7 @@ class CompiledStochasticMPC:
     """``base`` (a StochasticMPC with ``solver="structured"``) answered by its C Algorithm 1.
 
     A :class:`smpc.controllers.Controller`: ``Ts``, ``n_inputs``, ``reset()``, ``step(x, ref)``;
-    ``solve_time_s`` is the time of the C call; ``info``: ``solves``, ``unknown_levels``,
+    ``solve_time_s`` is the time inside C (``smpc_sdp_step``'s own clock); ``info``: ``solves``, ``unknown_levels``,
     ``iterations``, ``level``.
     """
 
@@ -69,11 +68,9 @@ class CompiledStochasticMPC:
     def step(self, x: ArrayLike, ref: ArrayLike | None = None) -> StepResult:
         if ref is not None and np.any(np.asarray(ref, dtype=float) != 0):
             raise ValidationError("ref", "the stochastic MPC regulates to the origin (ref must be 0)")
-        t0 = time.perf_counter()
         s = self.c.step(np.asarray(x, dtype=float).reshape(-1))
-        dt = time.perf_counter() - t0
         status = SolverStatus.OPTIMAL if s.exit_code <= 6 else (SolverStatus.INFEASIBLE if s.exit_code == 7
                                                                 else SolverStatus.ERROR)
-        return StepResult(np.asarray(s.u, dtype=float), status, dt, int(s.exit_code), None,
+        return StepResult(np.asarray(s.u, dtype=float), status, float(s.solve_s), int(s.exit_code), None,
                           {"solves": int(s.solves), "unknown_levels": int(s.unknown), "iterations": int(s.iterations),
                            "level": int(s.level)})
