@@ -44,6 +44,7 @@ from rt.codegen import TEMPLATE_DIR, render_data
 from smpc.errors import ValidationError
 from smpc.sdp.p4 import Level, P4Problem
 from smpc.sdp.structure import level_rows
+from smpc.sdp import structured
 from smpc.sdp.structured import StructuredP4, _Level
 
 __all__ = ["LEVELS", "SDP_TEMPLATE_FILES", "SDPCodegenOptions", "compile_sdp_shared", "generate_sdp_bundle",
@@ -66,17 +67,21 @@ class SDPCodegenOptions:
     max_iter : int
         Newton iterations per level solve (``StructuredP4.max_iter``).
     line_search : int
-        Armijo halvings per Newton iteration.
+        Armijo halvings per Newton iteration along the full model's step (``structured.LS_ITER``).
+    line_search_short : int
+        Armijo halvings along the restricted model's step before the full model is formed
+        (``structured.LS_SHORT``).
     box_qp_iter : int
         Active-set iterations of the model step's bound-constrained QP.
     """
 
     max_iter: int = 60
-    line_search: int = 30
+    line_search: int = structured.LS_ITER
     box_qp_iter: int = 400
+    line_search_short: int = structured.LS_SHORT
 
     def __post_init__(self) -> None:
-        for name in ("max_iter", "line_search", "box_qp_iter"):
+        for name in ("max_iter", "line_search", "box_qp_iter", "line_search_short"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 100000:
                 raise ValidationError(name, f"expected an integer in [1, 100000], got {v!r}")
@@ -179,8 +184,10 @@ def sdp_arrays(problem: P4Problem, ctrl: Any = None, options: SDPCodegenOptions 
     px = ctrl.sx.probabilities if ctrl is not None and r else np.full(r, 0.5)
     pu = ctrl.su.probabilities if ctrl is not None and sc else np.full(sc, 0.5)
     arrays, ints = solver_arrays(problem, np.asarray(px, float), np.asarray(pu, float))
-    floats = {"SDP_EPS": d.eps, "SDP_COST_SCALE": problem.cost_scale}
-    ints.update(SDP_MAX_ITER=options.max_iter, SDP_LS_ITER=options.line_search, SDP_BOXQP_ITER=options.box_qp_iter,
+    floats = {"SDP_EPS": d.eps, "SDP_COST_SCALE": problem.cost_scale, "SDP_CAND_MARGIN": structured.CAND_MARGIN,
+              "SDP_CERT_START": structured.CERT_START, "SDP_CERT_GROWTH": structured.CERT_GROWTH, "SDP_STAB_MARGIN": structured.STAB_MARGIN}
+    ints.update(SDP_MAX_ITER=options.max_iter, SDP_LS_ITER=options.line_search,
+                SDP_LS_SHORT=options.line_search_short, SDP_BOXQP_ITER=options.box_qp_iter,
                 SDP_HAS_LADDER=int(ctrl is not None))
     if ctrl is not None:
         if ctrl.problem.primary is not problem:

@@ -586,12 +586,13 @@ static int box_qp(const double *H, const double *b, const double *z0, int k, dou
 }
 
 /* ------------------------------------------------------------------ StructuredP4._step */
-static int model_step(int level, int o, int nr, const sdp_eval_t *e, const double *lm, double sig, double *sig_d)
+static int model_step(int level, int o, int nr, const sdp_eval_t *e, const double *lm, double sig, int full,
+                      double *sig_d)
 {
     int k = 0;
     for (int j = 0; j < nr; ++j) {
-        hot[j] = (lm[j] > 0) || (e->r[j] > 0);
-        if ((lm[j] > 0) || (e->r[j] > -0.05 * rscale[j])) cand[k++] = j;
+        hot[j] = full || (lm[j] > 0) || (e->r[j] > 0);
+        if ((lm[j] > 0) || (e->r[j] > -SDP_CAND_MARGIN * rscale[j])) cand[k++] = j;
     }
     int nc = 0;
     for (int a = 0; a < k; ++a)
@@ -713,7 +714,7 @@ static int farkas(int o, int nr, const double *lm, double stab, double *value)
     for (int k = 0; k < NZ; ++k) { zhz += z[k] * hz[k]; fhf += fvec[k] * hinv_f[k]; hfz += hinv_f[k] * z[k]; }
     for (int j = 0; j < nr; ++j) { yex += y[j] * exs[j]; yrhs += y[j] * rhs[j]; yabs += y[j] * fabs(rhs[j]); }
     const double alpha = 0.25 * zhz, beta = stab - (c0_cur - fhf);
-    if (SDP_STABILITY && beta < 0) { *value = -beta; return 1; }
+    if (SDP_STABILITY && beta < -SDP_STAB_MARGIN * (fabs(stab) > 1.0 ? fabs(stab) : 1.0)) { *value = -beta; return 1; }
     double mean = box_min(o, nr, z) + yex;
     if (SDP_STABILITY) {
         const double st = -2.0 * sqrt((alpha > 0 ? alpha : 0.0) * (beta > 0 ? beta : 0.0)) - hfz + yex;
@@ -771,6 +772,26 @@ static void optimal(int level, const double *xs, const sdp_eval_t *e, const doub
     warm_have[level] = 1;
 }
 
+/* Armijo backtracking on g along (lam_d, sig_d) from (lam, sig); the trial point in lam_t, *sig_t and et */
+static int line_search(int o, int nr, const sdp_eval_t *ev, sdp_eval_t *et, double sig, double sig_d, double stab,
+                       int tries, double *sig_t, int *nev)
+{
+    double alpha = 1.0, slope = 0.0;
+    for (int j = 0; j < nr; ++j) slope += ev->r[j] * lam_d[j];
+    slope += SDP_STABILITY ? ev->rs * sig_d : 0.0;
+    const double gtol = 1e-14 * (fabs(ev->g) > 1.0 ? fabs(ev->g) : 1.0);
+    for (int ls = 0; ls < tries; ++ls) {
+        for (int j = 0; j < nr; ++j) { const double v = lam[j] + alpha * lam_d[j]; lam_t[j] = v > 0.0 ? v : 0.0; }
+        *sig_t = 0.0;
+        if (SDP_STABILITY) { const double v = sig + alpha * sig_d; *sig_t = v > 0.0 ? v : 0.0; }
+        const int ok = evaluate(o, nr, lam_t, *sig_t, stab, et);
+        ++*nev;
+        if (ok && isfinite(et->g) && et->g >= ev->g + 1e-4 * alpha * slope - gtol) return 1;
+        alpha *= 0.5;
+    }
+    return 0;
+}
+
 static int newton(int level, int o, int nr, const double *xs, double stab, double sig, smpc_sdp_result_t *res)
 {
     sdp_eval_t *ev = &ev_store[0], *et = &ev_store[1];
@@ -778,7 +799,7 @@ static int newton(int level, int o, int nr, const double *xs, double stab, doubl
     int nev = 1;
     const double stab_scale = fabs(stab) > 1.0 ? fabs(stab) : 1.0;
     const double lam_big = 1e6 * (fabs(ev->primal) > 1.0 ? fabs(ev->primal) : 1.0);
-    double next_cert = lam_big;
+    double next_cert = SDP_CERT_START * (fabs(ev->primal) > 1.0 ? fabs(ev->primal) : 1.0);
     for (int it = 0; it < max_iter_cap; ++it) {
         int finite = isfinite(ev->g);
         double viol = -INFINITY;
@@ -806,24 +827,18 @@ static int newton(int level, int o, int nr, const double *xs, double stab, doubl
                 res->cert_value = value;
                 return finish(res, SMPC_SDP_INFEASIBLE, SMPC_SDP_R_NONE, it, nev);
             }
-            next_cert *= 100.0;
+            next_cert = SDP_CERT_GROWTH * (size > next_cert ? size : next_cert);
             if (size > 1e8 * lam_big) return finish(res, SMPC_SDP_UNKNOWN, SMPC_SDP_R_DIVERGE, it, nev);
         }
-        double sig_d;
-        if (!model_step(level, o, nr, ev, lam, sig, &sig_d)) return finish(res, SMPC_SDP_UNKNOWN, SMPC_SDP_R_UNBOUNDED, it, nev);
-        double alpha = 1.0, slope = 0.0, sig_t = 0.0;
-        for (int j = 0; j < nr; ++j) slope += ev->r[j] * lam_d[j];
-        slope += SDP_STABILITY ? ev->rs * sig_d : 0.0;
         int accepted = 0;
-        const double gtol = 1e-14 * (fabs(ev->g) > 1.0 ? fabs(ev->g) : 1.0);
-        for (int ls = 0; ls < SDP_LS_ITER; ++ls) {
-            for (int j = 0; j < nr; ++j) { const double v = lam[j] + alpha * lam_d[j]; lam_t[j] = v > 0.0 ? v : 0.0; }
-            sig_t = 0.0;
-            if (SDP_STABILITY) { const double v = sig + alpha * sig_d; sig_t = v > 0.0 ? v : 0.0; }
-            const int ok = evaluate(o, nr, lam_t, sig_t, stab, et);
-            ++nev;
-            if (ok && isfinite(et->g) && et->g >= ev->g + 1e-4 * alpha * slope - gtol) { accepted = 1; break; }
-            alpha *= 0.5;
+        double sig_t = 0.0;
+        for (int full = 0; full < 2 && !accepted; ++full) {
+            /* the restricted model (covariance curvature of the rows with lambda > 0 or violated), then, when
+               its step fails SDP_LS_SHORT halvings, the full model (every candidate row's curvature) */
+            double sig_d;
+            if (!model_step(level, o, nr, ev, lam, sig, full, &sig_d))
+                return finish(res, SMPC_SDP_UNKNOWN, SMPC_SDP_R_UNBOUNDED, it, nev);
+            accepted = line_search(o, nr, ev, et, sig, sig_d, stab, full ? SDP_LS_ITER : SDP_LS_SHORT, &sig_t, &nev);
         }
         if (!accepted) return finish(res, SMPC_SDP_UNKNOWN, SMPC_SDP_R_LINE_SEARCH, it, nev);
         memcpy(lam, lam_t, sizeof(double) * nr);
@@ -862,6 +877,15 @@ int smpc_sdp_solve(int level, const double *xs, const double *px, const double *
     }
     c0_cur = c0;
     h_solve(fvec, hinv_f);
+    if (SDP_STABILITY) { /* (6.33) alone: the least mean cost over all plans above the bound */
+        double fhf = 0.0;
+        for (int k = 0; k < NZ; ++k) fhf += fvec[k] * hinv_f[k];
+        const double beta = stab - (c0 - fhf);
+        if (beta < -SDP_STAB_MARGIN * (fabs(stab) > 1.0 ? fabs(stab) : 1.0)) {
+            res->cert_value = -beta;
+            return finish(res, SMPC_SDP_INFEASIBLE, SMPC_SDP_R_NONE, 0, 0);
+        }
+    }
     for (int j = 0; j < nr; ++j) {
         double acc = 0.0;
         for (int q = 0; q < NX; ++q) acc += SDP_EM[o + j][q] * xs[q];

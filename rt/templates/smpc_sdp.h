@@ -5,8 +5,9 @@
  *
  * Data: sdp_data.h / .c (rt/sdp_codegen.py), scaled coordinates of P4Problem, objective divided by
  * SDP_COST_SCALE. No dynamic allocation: every work array is static, sized by SDP_N, SDP_NX, SDP_NU
- * and SDP_NRMAX (the largest level). Fixed caps: SDP_MAX_ITER Newton iterations, SDP_LS_ITER
- * halvings of the line search, SDP_BOXQP_ITER active-set iterations of the model step. Not
+ * and SDP_NRMAX (the largest level). Fixed caps: SDP_MAX_ITER Newton iterations, SDP_LS_SHORT
+ * halvings along the restricted model's step then SDP_LS_ITER along the full model's,
+ * SDP_BOXQP_ITER active-set iterations of the model step. Not
  * thread-safe (one solver per loaded library).
  *
  * Answers (never a plan that is not certified):
@@ -35,7 +36,7 @@ enum smpc_sdp_status {
 
 enum smpc_sdp_reason {
     SMPC_SDP_R_NONE = 0,
-    SMPC_SDP_R_LINE_SEARCH = 1,   /* no Armijo step in SDP_LS_ITER halvings */
+    SMPC_SDP_R_LINE_SEARCH = 1,   /* no Armijo step (restricted and full model) */
     SMPC_SDP_R_UNBOUNDED = 2,     /* the model step's QP is unbounded / singular / capped */
     SMPC_SDP_R_DIVERGE = 3,       /* multipliers beyond 1e14 |cost| without a certificate */
     SMPC_SDP_R_DATA = 4,          /* non-finite data */

@@ -42,9 +42,21 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from smpc.sdp.structure import INPUT, STATE, LevelRows, level_rows
-from smpc.sdp.structured_kernels import HAVE_NUMBA, box_qp, cov_hessian, cov_solve, neg_hessian
+from smpc.sdp.structured_kernels import HAVE_NUMBA, box_qp, cov_hessian, cov_solve, neg_hessian, njit
 
 __all__ = ["StructuredP4", "StructuredResult", "farkas_value"]
+
+#: Armijo halvings along a step of the restricted model, then along one of the full model (see ``_newton``).
+LS_SHORT, LS_ITER = 4, 30
+#: Level rows kept per solver (one entry per level and probability vector; oldest dropped first).
+ROWS_CACHE = 256
+#: The Farkas check runs once the multipliers' sum passes CERT_START * max(1, |cost|), then each time it has
+#: grown CERT_GROWTH-fold since the last check.
+CERT_START, CERT_GROWTH = 10.0, 10.0
+#: Rows in the model step: lambda > 0 or residual above -CAND_MARGIN of the row's scale.
+CAND_MARGIN = 0.01
+#: (6.33) is declared infeasible on its own when the least mean cost exceeds the bound by this share of it.
+STAB_MARGIN = 1e-9
 
 
 @dataclass
@@ -131,6 +143,7 @@ class StructuredP4:
         self.problem = problem
         self.N, self.n, self.m = d.N, d.n, d.m
         self.max_iter, self.feas_tol, self.gap_tol = max_iter, feas_tol, gap_tol
+        self.cert_start, self.cert_growth = CERT_START, CERT_GROWTH
         c = problem.cost_scale
         self.A, self.B = np.ascontiguousarray(problem.As), np.ascontiguousarray(problem.Bs)
         self.Q, self.R, self.S = problem.Qs / c, problem.Rs / c, problem.Ss / c
@@ -155,6 +168,7 @@ class StructuredP4:
         self.Fx = Gam.T @ Qbar @ Phi  # f(x) = Fx x
         self.Cx = Phi.T @ Qbar @ Phi  # c0(x) = x' Cx x
         self._levels: dict[Any, _Level] = {}
+        self._rows_cache: dict[tuple[Any, bytes, bytes], LevelRows] = {}
         self.compiled = HAVE_NUMBA
 
     # ------------------------------------------------------------------ one dual evaluation
@@ -194,7 +208,7 @@ class StructuredP4:
               stab: float) -> StructuredResult:
         """Solve ``level`` at the scaled state ``x`` with the stability bound ``stab`` (scaled, ``x'Qx``
         of the known state already subtracted, as :meth:`P4Problem.solve` writes it)."""
-        rows = level_rows(self.problem, level, px, pu)
+        rows = self._rows(level, px, pu)
         if level not in self._levels:
             self._levels[level] = _Level(self, rows)
         lv = self._levels[level]
@@ -205,10 +219,29 @@ class StructuredP4:
         f = self.Fx @ x
         c0 = float(x @ self.Cx @ x)
         self._Hinv_f = scipy.linalg.cho_solve(self.Hc, f)
+        if rows.stability:  # (6.33) alone: the least mean cost over all plans above the bound
+            beta = stab - (c0 - float(f @ self._Hinv_f))
+            if beta < -STAB_MARGIN * max(1.0, abs(stab)):
+                return StructuredResult("infeasible", "stability bound below the least mean cost", 0, 0,
+                                        certificate={"proved": True, "value": -beta, "s": 1.0})
         lam, sig = self._warm(lv, x)
         if not rows.stability:
             sig = 0.0
         return self._newton(lv, rows, x, f, c0, stab, lam, sig)
+
+    def _rows(self, level: Any, px: NDArray[np.float64], pu: NDArray[np.float64]) -> LevelRows:
+        """:func:`level_rows`, memoised on ``(level, px, pu)``: Algorithm 1 revisits the same probabilities
+        at every sample (the stored rows are read-only)."""
+        key = (level, np.asarray(px, dtype=float).tobytes(), np.asarray(pu, dtype=float).tobytes())
+        rows = self._rows_cache.get(key)
+        if rows is None:
+            if len(self._rows_cache) >= ROWS_CACHE:
+                self._rows_cache.pop(next(iter(self._rows_cache)))
+            rows = level_rows(self.problem, level, px, pu)
+            for a in (rows.kind, rows.stage, rows.block, rows.family, rows.coef, rows.kappa, rows.rhs):
+                a.flags.writeable = False
+            self._rows_cache[key] = rows
+        return rows
 
     def _warm(self, lv: _Level, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
         nr = lv.C.shape[0]
@@ -226,7 +259,7 @@ class StructuredP4:
         row_scale = np.maximum(1.0, np.abs(rows.rhs))
         stab_scale = max(1.0, abs(stab))
         lam_big = 1e6 * max(1.0, abs(ev.primal))
-        next_cert = lam_big
+        next_cert = self.cert_start * max(1.0, abs(ev.primal))
         for it in range(self.max_iter):
             if not (math.isfinite(ev.g) and np.all(np.isfinite(ev.r))):
                 return StructuredResult("unknown", "non-finite iterate", it, nev)
@@ -240,39 +273,52 @@ class StructuredP4:
                 cert = farkas_value(self, lv, rows, x, stab, lam, sig)
                 if cert["proved"]:
                     return StructuredResult("infeasible", "Farkas certificate", it, nev, certificate=cert)
-                next_cert *= 100.0
+                next_cert = self.cert_growth * max(next_cert, size)
                 if size > 1e8 * lam_big:
                     return StructuredResult("unknown", "multipliers diverge without a certificate", it, nev)
-            step = self._step(lv, rows, ev, lam, sig, row_scale)
-            if step is None:
-                return StructuredResult("unknown", "Newton model unbounded", it, nev)
-            lam_d, sig_d = step
-            # Armijo backtracking on g along the model's step (lam + alpha d >= 0 for alpha in [0, 1])
-            alpha, accepted = 1.0, False
-            slope = float(ev.r @ lam_d) + (ev.rs * sig_d if rows.stability else 0.0)
-            for _ in range(30):
-                lam_t = np.maximum(0.0, lam + alpha * lam_d)
-                sig_t = max(0.0, sig + alpha * sig_d) if rows.stability else 0.0
-                ev_t = self._evaluate(lv, rows, x, f, c0, stab, lam_t, sig_t)
-                nev += 1
-                if math.isfinite(ev_t.g) and ev_t.g >= ev.g + 1e-4 * alpha * slope - 1e-14 * max(1.0, abs(ev.g)):
-                    accepted = True
+            found = None
+            for full in (False, True):
+                # the model's covariance curvature on the rows with lambda > 0 or violated; when its step fails
+                # the line search within LS_SHORT halvings (curvature the model left out, e.g. of a row's
+                # opposite bound whose mean parts cancel), once more with the curvature of every candidate row
+                step = self._step(lv, rows, ev, lam, sig, row_scale, full)
+                if step is None:
+                    return StructuredResult("unknown", "Newton model unbounded", it, nev)
+                found, k = self._line_search(lv, rows, x, f, c0, stab, lam, sig, ev, step, LS_SHORT if not full else LS_ITER)
+                nev += k
+                if found is not None:
                     break
-                alpha *= 0.5
-            if not accepted:
+            if found is None:
                 return StructuredResult("unknown", "line search stalled", it, nev)
-            lam, sig, ev = lam_t, sig_t, ev_t
+            lam, sig, ev = found
         return StructuredResult("unknown", "iteration cap", self.max_iter, nev)
 
+    def _line_search(self, lv: _Level, rows: LevelRows, x: NDArray[np.float64], f: NDArray[np.float64], c0: float,
+                     stab: float, lam: NDArray[np.float64], sig: float, ev: _Eval,
+                     step: tuple[NDArray[np.float64], float], tries: int) -> tuple[tuple[Any, float, _Eval] | None, int]:
+        """Armijo backtracking on g along the model's step (``lam + alpha d >= 0`` for alpha in [0, 1]):
+        the accepted ``(lam, sigma, evaluation)`` or None, and the number of evaluations."""
+        lam_d, sig_d = step
+        alpha = 1.0
+        slope = float(ev.r @ lam_d) + (ev.rs * sig_d if rows.stability else 0.0)
+        for k in range(tries):
+            lam_t = np.maximum(0.0, lam + alpha * lam_d)
+            sig_t = max(0.0, sig + alpha * sig_d) if rows.stability else 0.0
+            ev_t = self._evaluate(lv, rows, x, f, c0, stab, lam_t, sig_t)
+            if math.isfinite(ev_t.g) and ev_t.g >= ev.g + 1e-4 * alpha * slope - 1e-14 * max(1.0, abs(ev.g)):
+                return (lam_t, sig_t, ev_t), k + 1
+            alpha *= 0.5
+        return None, tries
+
     def _step(self, lv: _Level, rows: LevelRows, ev: _Eval, lam: NDArray[np.float64], sig: float,
-              row_scale: NDArray[np.float64]) -> tuple[NDArray[np.float64], float] | None:
+              row_scale: NDArray[np.float64], full: bool = False) -> tuple[NDArray[np.float64], float] | None:
         """The step to the maximiser of g's quadratic model over ``lambda, sigma >= 0`` (a bound-constrained
         QP, :func:`smpc.sdp.structured_kernels.box_qp`) on the candidate rows (``lambda > 0`` or residual
-        above -5 % of the bound; the others keep ``lambda = 0`` this step): the model's Hessian is exact
+        above -CAND_MARGIN of the bound's scale; the others keep ``lambda = 0`` this step): the model's Hessian is exact
         for the mean part, and for the covariance part on the rows with ``lambda > 0`` or violated."""
         nr = lam.size
-        cand = np.flatnonzero((lam > 0) | (ev.r > -0.05 * row_scale))
-        hot = np.flatnonzero((lam > 0) | (ev.r > 0))
+        cand = np.flatnonzero((lam > 0) | (ev.r > -CAND_MARGIN * row_scale))
+        hot = None if full else np.flatnonzero((lam > 0) | (ev.r > 0))
         Hn = self._neg_hessian(lv, rows, ev, cand, lam, sig, rows.stability, cov_rows=hot)
         z0 = np.concatenate([lam[cand], [sig]]) if rows.stability else lam[cand]
         grad = np.concatenate([ev.r[cand], [ev.rs]]) if rows.stability else ev.r[cand]
@@ -295,35 +341,48 @@ def _sym(M: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _cov_lower_bound(solver: StructuredP4, rows: LevelRows, y: NDArray[np.float64]) -> float:
-    """A lower bound on ``min_K sum_j y_j kappa_j c_j' Cov_j(K) c_j`` (plain numpy, independent of the
-    kernels): the Riccati recursion on the weights alone, where a stage's ``Rt + B'PB`` is
-    ill-conditioned the PSD term ``A'PA - A'PB M^-1 B'PA`` is dropped (a smaller ``P``)."""
-    N, n, m = solver.N, solver.n, solver.m
-    A, B = solver.A, solver.B
+    """A lower bound on ``min_K sum_j y_j kappa_j c_j' Cov_j(K) c_j`` (:func:`_cov_bound_kernel`, written
+    apart from the Riccati kernels of :mod:`smpc.sdp.structured_kernels` so that the certificate does not
+    share their code)."""
+    return float(_cov_bound_kernel(solver.A, solver.B, solver.FWF, solver.X1, solver.N, rows.kind, rows.stage,
+                                   rows.coef, np.ascontiguousarray(y * rows.kappa)))
+
+
+@njit(cache=True)
+def _cov_bound_kernel(A, B, FWF, X1, N, kind, stage, coef, wts):  # noqa: ANN001, ANN202
+    """The Riccati recursion on the row weights ``wts`` alone (no cost weights): where a stage's
+    ``Rt + B'PB`` is ill-conditioned the PSD term ``A'PA - A'PB M^-1 B'PA`` is dropped (a smaller
+    ``P``, so still a lower bound); negative eigenvalues of that term (round-off) are clipped."""
+    n, m = B.shape
     Qt = np.zeros((N + 1, n, n))
     Rt = np.zeros((N, m, m))
-    wts = y * rows.kappa
-    for j in np.flatnonzero(wts > 0):
-        i = int(rows.stage[j])
-        if rows.kind[j] == STATE:
-            c = rows.coef[j, :n]
-            Qt[i] += wts[j] * np.outer(c, c)
+    for j in range(wts.size):
+        if not wts[j] > 0:
+            continue
+        i = stage[j]
+        if kind[j] == STATE:
+            for p in range(n):
+                for q in range(n):
+                    Qt[i, p, q] += wts[j] * coef[j, p] * coef[j, q]
         else:
-            c = rows.coef[j, :m]
-            Rt[i] += wts[j] * np.outer(c, c)
-    P = Qt[N]
+            for p in range(m):
+                for q in range(m):
+                    Rt[i, p, q] += wts[j] * coef[j, p] * coef[j, q]
+    P = Qt[N].copy()
     value = 0.0
     for i in range(N - 1, 0, -1):
-        value += float(np.trace(P @ solver.FWF))
-        M = _sym(Rt[i] + B.T @ P @ B)
+        value += np.sum(P * FWF.T)
+        M = Rt[i] + B.T @ P @ B
+        M = 0.5 * (M + M.T)
         ev = np.linalg.eigvalsh(M)
         if ev[0] > 1e-10 * max(ev[-1], 1e-300):
-            T = A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(M, B.T @ P @ A)
-            ew, V = np.linalg.eigh(_sym(T))
+            PA = P @ A
+            T = A.T @ PA - PA.T @ B @ np.linalg.solve(M, B.T @ PA)
+            ew, V = np.linalg.eigh(0.5 * (T + T.T))
             P = Qt[i] + (V * np.maximum(ew, 0.0)) @ V.T  # T is PSD in exact arithmetic
         else:
             P = Qt[i].copy()
-    return value + float(np.trace(P @ solver.X1))
+    return value + np.sum(P * X1.T)
 
 
 def _box_min(solver: StructuredP4, rows: LevelRows, z: NDArray[np.float64]) -> float:
@@ -374,7 +433,7 @@ def farkas_value(solver: StructuredP4, lv: _Level, rows: LevelRows, x: NDArray[n
     z = lv.C.T @ y
     alpha = 0.25 * float(z @ scipy.linalg.cho_solve(solver.Hc, z))
     beta = stab - (c0 - float(f @ Hinv_f))
-    if rows.stability and beta < 0:  # the stability bound alone is below the least mean cost
+    if rows.stability and beta < -STAB_MARGIN * max(1.0, abs(stab)):  # the stability bound alone is below the least mean cost
         return {"proved": True, "value": -beta, "y": np.zeros_like(y), "s": 1.0}
     # s = 0: no cost term; the mean inputs range over the box their own rows imply (c'u <= rhs holds for
     # every feasible plan since kappa c' U c >= 0), so min z'u over that box bounds the mean part

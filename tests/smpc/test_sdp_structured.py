@@ -260,3 +260,56 @@ def test_terminal_and_first_stage_forms_map_onto_the_rows(arm_d: LTISystem, form
     x0 = np.array([-0.05, 0.0002, 0.1, -0.002])
     verdicts = [_compare(pair, lev, x0, np.full(6, 0.7), np.full(2, 0.7), math.inf, 0.124) for lev in (Level.P3, Level.P3p)]
     assert all("structured:" in v for v in verdicts), verdicts
+
+
+def test_stability_bound_below_the_least_mean_cost_is_infeasible_at_once(arm_d: LTISystem) -> None:
+    """(6.33) alone: a bound below the least mean cost over all plans (closed form ``c0 - f' H^-1 f``) is
+    infeasible whatever the chance rows; the structured solver says so before any Newton iteration (on
+    random problems these levels used to run into the 60-iteration cap: the multiplier of the bound grew
+    linearly while every row's stayed 0), and Clarabel confirms. A bound above it is not called infeasible."""
+    data = _arm_data(arm_d, 4e-4, stability=True)
+    prob, ref = P4Problem(data, solver="structured"), P4Problem(data)
+    x0 = np.array([-0.4, 0.0015, 1.2, -0.015])
+    p = (np.full(6, 0.6), np.full(2, 0.6))
+    sp = prob.structured
+    xs = np.linalg.solve(prob.Tx, x0)
+    f = sp.Fx @ xs
+    least = (float(xs @ sp.Cx @ xs) - float(f @ np.linalg.solve(sp.H, f))) * sp.cost_scale  # scaled, x'Qx apart
+    rhs_at = lambda b: prob._stability_rhs(xs, b)  # noqa: E731 - the scaled bound the solver sees
+    lo = float(x0 @ data.S @ x0) * 1e-6
+    assert rhs_at(lo) < least  # the bound is below the least mean cost: infeasible by the closed form
+    sol = prob.solve(Level.P3pp, x0, *p, lo)
+    assert sol.status is SolverStatus.INFEASIBLE and sol.info["solver"] == "structured"
+    assert sol.info["iterations"] == 0 and sol.info["certificate"]["value"] > 0
+    assert ref.solve(Level.P3pp, x0, *p, lo).status is SolverStatus.INFEASIBLE
+    hi = 1e4
+    assert rhs_at(hi) > least
+    assert prob.solve(Level.P3pp, x0, *p, hi).status is SolverStatus.OPTIMAL
+
+
+def test_certificate_bound_equals_the_riccati_minimum() -> None:
+    """The Farkas check's lower bound on ``min_K sum_j w_j c_j' Cov_j(K) c_j`` (its own recursion) equals the
+    minimum that the Riccati kernel attains with the cost weights set to zero (a second code), to 1e-9
+    relative, where every stage's ``Rt + B'PB`` is well conditioned (weights on state and input rows of
+    every stage); and it stays below it when a stage's input weight is dropped."""
+    from smpc.sdp.structured import _cov_bound_kernel
+    from smpc.sdp.structured_kernels import cov_solve
+
+    rng = np.random.default_rng(3)
+    n, m, N = 4, 2, 8
+    A, B = rng.normal(0, 0.5, (n, n)), rng.normal(0, 1, (n, m))
+    FWF, X1 = 0.1 * np.eye(n), 0.05 * np.eye(n)
+    kind = np.array([0] * N + [1] * (N - 1), dtype=np.int64)
+    stage = np.array(list(range(1, N + 1)) + list(range(1, N)), dtype=np.int64)
+    coef = rng.normal(0, 1, (kind.size, n))
+    coef[kind == 1, m:] = 0
+    w = rng.uniform(0.1, 1.0, kind.size)
+    Z = np.zeros
+    _, _, _, _, covval, _ = cov_solve(A, B, FWF, X1, Z((n, n)), Z((m, m)), Z((n, n)), N, kind, stage, coef, w)
+    exact = float(w @ covval)
+    bound = _cov_bound_kernel(A, B, FWF, X1, N, kind, stage, coef, w)
+    assert bound == pytest.approx(exact, rel=1e-9)
+    w2 = w.copy()
+    w2[(kind == 1) & (stage == 3)] = 0.0  # stage 3 without input weight: Rt + B'PB may be singular
+    _, _, _, _, cv2, _ = cov_solve(A, B, FWF, X1, Z((n, n)), 1e-12 * np.eye(m), Z((n, n)), N, kind, stage, coef, w2)
+    assert _cov_bound_kernel(A, B, FWF, X1, N, kind, stage, coef, w2) <= float(w2 @ cv2) * (1 + 1e-9)
