@@ -81,6 +81,7 @@ from rt.primary_workers import (PrimaryWorkerError, RemotePrimaryError, RemoteSt
                                 _PrimaryWorker, _ProcessWorker)
 from rt.rig import Measurement, Rig
 from rt.safety import SAFE_LATCHED, SafetyConfig, SafetySupervisor
+from rt.threads import child_environment, single_blas_thread
 from smpc.errors import ValidationError
 
 __all__ = ["ACTED_PRIMARY", "ACTED_FALLBACK", "ACTED_SAFE", "ACTED_NAMES", "FallbackAnswer", "Fallback", "CFallback",
@@ -135,7 +136,7 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
              rt_priority: int | None = None, primary_join_timeout: float = 5.0, metadata: dict[str, Any] | None = None,
              stop: threading.Event | None = None, on_step: Callable[[int], None] | None = None,
              primary_worker: str = "thread", primary_start_timeout: float = 300.0, primary_nice: int = 10,
-             mp_context: str = "spawn") -> LoopResult:
+             mp_context: str = "spawn", single_blas: bool = True) -> LoopResult:
     """Run the real-time loop (module docstring) for ``duration`` seconds.
 
     Parameters
@@ -177,6 +178,9 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
         Process worker: ``os.nice`` increment of the child (0: none).
     mp_context : {"spawn", "forkserver"}
         Process worker: the ``multiprocessing`` start method.
+    single_blas : bool
+        One BLAS/OpenMP thread in this process while the loop runs and in the primary's child
+        (:mod:`rt.threads`: OpenBLAS's spinning worker threads otherwise take a core from the loop).
 
     Returns
     -------
@@ -209,15 +213,17 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
     worker: _PrimaryWorker | _ProcessWorker | None = None
     primary_name = None if primary is None else type(primary).__name__
     if primary is not None and in_process:
-        worker = _ProcessWorker(primary, cfg.reset_primary_after_discard, start_timeout=primary_start_timeout,
-                                nice=primary_nice, context=mp_context)
+        with child_environment(single_blas):
+            worker = _ProcessWorker(primary, cfg.reset_primary_after_discard, start_timeout=primary_start_timeout,
+                                    nice=primary_nice, context=mp_context)
         primary_name = str(worker.name)
         if int(worker.n_inputs) not in (-1, m_in):
             worker.stop(0.0)
             raise ValidationError("primary", f"has {worker.n_inputs} inputs, the fallback {m_in}")
     try:
-        return _run(rig, primary, worker, fb, cfg, estimator, log_path, rt_priority, primary_join_timeout,
-                    metadata, stop, on_step, primary_name)
+        with single_blas_thread(single_blas):
+            return _run(rig, primary, worker, fb, cfg, estimator, log_path, rt_priority, primary_join_timeout,
+                        metadata, stop, on_step, primary_name)
     finally:
         if worker is not None and worker.alive() and in_process:
             worker.stop(0.0)  # on an error before the loop's own clean-up

@@ -29,6 +29,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from rt import protocol as pr
+from rt.threads import single_blas_thread
 from smpc.errors import ValidationError
 
 __all__ = ["serve_in_thread", "RigServerConfig", "serve"]
@@ -58,6 +59,9 @@ class RigServerConfig:
         Periods without a command before zero torque.
     max_sessions : int
         Stop serving after this many sessions (0: forever).
+    single_blas : bool
+        One BLAS/OpenMP thread while serving (:mod:`rt.threads`; OpenBLAS's spinning workers took 98 % of a
+        core otherwise).
     """
 
     host: str = "127.0.0.1"
@@ -70,6 +74,7 @@ class RigServerConfig:
     duration: float = 0.0
     watchdog: int = 5
     max_sessions: int = 0
+    single_blas: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.port, int) or not 0 <= self.port < 65536:
@@ -117,28 +122,35 @@ def serve(cfg: RigServerConfig, *, stop: threading.Event | None = None, on_ready
     if verbose:
         print(f"rig server on {cfg.host}:{port}, Ts = {cfg.Ts} s", flush=True)
     stats = {"sessions": 0, "periods": 0, "commands": 0, "watchdog_periods": 0, "late_commands": 0, "port": port}
-    pending: pr.Hello | None = None
-    client: Any = None
     try:
-        while not stop.is_set():
-            if cfg.max_sessions and stats["sessions"] >= cfg.max_sessions:
-                break
-            if pending is None:
-                sock.settimeout(0.1)
-                try:
-                    data, addr = sock.recvfrom(256)
-                except socket.timeout:
-                    continue
-                p = pr.decode(data)
-                if not isinstance(p, pr.Hello):
-                    continue
-                pending, client = p, addr
-            hello, pending = pending, None
-            stats["sessions"] += 1
-            pending, client = _session(cfg, rig, sock, client, hello, stop, stats)
+        with single_blas_thread(cfg.single_blas):
+            _serve_sessions(cfg, rig, sock, stop, stats)
     finally:
         sock.close()
     return stats
+
+
+def _serve_sessions(cfg: RigServerConfig, rig: Any, sock: socket.socket, stop: threading.Event,
+                    stats: dict[str, Any]) -> None:
+    """Wait for a HELLO and run its session, until ``stop`` or ``max_sessions``."""
+    pending: pr.Hello | None = None
+    client: Any = None
+    while not stop.is_set():
+        if cfg.max_sessions and stats["sessions"] >= cfg.max_sessions:
+            break
+        if pending is None:
+            sock.settimeout(0.1)
+            try:
+                data, addr = sock.recvfrom(256)
+            except socket.timeout:
+                continue
+            p = pr.decode(data)
+            if not isinstance(p, pr.Hello):
+                continue
+            pending, client = p, addr
+        hello, pending = pending, None
+        stats["sessions"] += 1
+        pending, client = _session(cfg, rig, sock, client, hello, stop, stats)
 
 
 def _session(cfg: RigServerConfig, rig: Any, sock: socket.socket, client: Any, hello: pr.Hello,

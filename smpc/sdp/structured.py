@@ -33,7 +33,6 @@ Answers (never a plan that is not certified):
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
