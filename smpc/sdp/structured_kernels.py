@@ -19,6 +19,8 @@ plain Python otherwise (same results, slower). Chosen by measurement
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 try:  # optional: the ``fast`` extra
@@ -259,21 +261,58 @@ def cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, idx):  # noqa: ANN0
 
 
 @njit(cache=True)
-def _chol_solve(L, g):  # noqa: ANN001, ANN202
-    """``(L L')^-1 g`` by forward and back substitution."""
-    k = g.size
-    y = np.empty(k)
+def _chol_append(H, L, F, nf, idx, ridge):  # noqa: ANN001, ANN202
+    """Append variable ``idx`` to the free set's factor ``L`` of ``H[F, F] + ridge I`` (row ``nf``);
+    False when the block is not positive definite."""
+    d = H[idx, idx] + ridge
+    for j in range(nf):
+        s = H[idx, F[j]]
+        for t in range(j):
+            s -= L[nf, t] * L[j, t]
+        s /= L[j, j]
+        L[nf, j] = s
+        d -= s * s
+    if not d > 0.0:
+        return False
+    L[nf, nf] = math.sqrt(d)
+    F[nf] = idx
+    return True
+
+
+@njit(cache=True)
+def _chol_delete(L, F, nf, pos, y):  # noqa: ANN001, ANN202
+    """Remove the free variable at position ``pos``: a rank-one update of the trailing block
+    (``L22 L22' + x x'``), rows and ``F`` moved up one."""
+    for i in range(pos + 1, nf):
+        y[i] = L[i, pos]
+    for c in range(pos + 1, nf):
+        lkk, xk = L[c, c], y[c]
+        rr = math.sqrt(lkk * lkk + xk * xk)
+        cs, sn = rr / lkk, xk / lkk
+        L[c, c] = rr
+        for i in range(c + 1, nf):
+            L[i, c] = (L[i, c] + sn * y[i]) / cs
+            y[i] = cs * y[i] - sn * L[i, c]
+    for i in range(pos, nf - 1):
+        for j in range(pos):
+            L[i, j] = L[i + 1, j]
+        for j in range(pos, i + 1):
+            L[i, j] = L[i + 1, j + 1]
+        F[i] = F[i + 1]
+
+
+@njit(cache=True)
+def _box_gradient(H, hz0, z, F, nf, grad):  # noqa: ANN001, ANN202
+    """``grad = H (z - z0) - b = H[:, F] z[F] - (H z0 + b)`` (``z`` is zero off the free set)."""
+    k = grad.size
     for i in range(k):
-        acc = g[i]
-        for j in range(i):
-            acc -= L[i, j] * y[j]
-        y[i] = acc / L[i, i]
-    for i in range(k - 1, -1, -1):
-        acc = y[i]
-        for j in range(i + 1, k):
-            acc -= L[j, i] * y[j]
-        y[i] = acc / L[i, i]
-    return y
+        grad[i] = -hz0[i]
+    for a in range(nf):
+        c = F[a]
+        zc = z[c]
+        if zc != 0.0:
+            for i in range(k):
+                grad[i] += H[c, i] * zc  # H symmetric: its row c
 
 
 @njit(cache=True)
@@ -283,16 +322,16 @@ def box_qp(H, b, z0, max_iter):  # noqa: ANN001, ANN201
 
     The working set holds the variables at zero; the free ones take the Newton step (a ridge of
     1e-11 of the largest diagonal keeps the system definite), cut by the ratio test; a variable at
-    zero is released when its gradient is negative (the most negative first). Returns ``(z, flag)``:
-    flag 0 optimal, 1 unbounded (the step grew beyond 1e12 of ``z0``: a ray of ascent of the dual),
-    2 iteration cap, 3 singular system.
+    zero is released when its gradient is negative (the most negative first). The free block's
+    Cholesky factor is kept up to date (a row appended per release, a rank-one update per deletion),
+    as the C solver does (rt/templates/smpc_sdp.c). Returns ``(z, flag)``: flag 0 optimal, 1 unbounded
+    (the step grew beyond 1e12 of ``z0``: a ray of ascent of the dual), 2 iteration cap, 3 singular
+    system.
     """
     k = z0.size
     z = np.maximum(z0, 0.0)
     fixed = z <= 0.0
-    dmax = 1.0
-    bmax = 0.0
-    zmax = 0.0
+    dmax, bmax, zmax = 1.0, 0.0, 0.0
     for i in range(k):
         dmax = max(dmax, abs(H[i, i]))
         bmax = max(bmax, abs(b[i]))
@@ -300,53 +339,65 @@ def box_qp(H, b, z0, max_iter):  # noqa: ANN001, ANN201
     ridge = 1e-11 * dmax
     big = 1e12 * max(1.0, zmax)
     tol = 1e-14 * max(1.0, bmax)
-    for _ in range(max_iter):
-        grad = H @ (z - z0) - b
-        F = np.flatnonzero(~fixed)
-        nf = F.size
-        if nf > 0:
-            Hf = np.empty((nf, nf))
-            gf = np.empty(nf)
-            for a in range(nf):
-                gf[a] = grad[F[a]]
-                for c in range(nf):
-                    Hf[a, c] = H[F[a], F[c]]
-                Hf[a, a] += ridge
-            try:
-                L = np.linalg.cholesky(Hf)
-            except Exception:  # noqa: BLE001 - numba raises LinAlgError for a non-PD block
+    hz0 = b + H @ z0
+    L = np.zeros((k, k))
+    F = np.zeros(k, dtype=np.int64)
+    y = np.zeros(k)
+    g = np.zeros(k)
+    grad = np.zeros(k)
+    nf = 0
+    for i in range(k):
+        if not fixed[i]:
+            if not _chol_append(H, L, F, nf, i, ridge):
                 return z, 3
-            p = _chol_solve(L, gf)
+            nf += 1
+    fresh = False
+    for _ in range(max_iter):
+        if not fresh:
+            _box_gradient(H, hz0, z, F, nf, grad)
+        fresh = False
+        if nf > 0:
+            for i in range(nf):  # L y = grad[F], L' g = y
+                acc = grad[F[i]]
+                for j in range(i):
+                    acc -= L[i, j] * y[j]
+                y[i] = acc / L[i, i]
+            for i in range(nf - 1, -1, -1):
+                gi = y[i] / L[i, i]
+                g[i] = gi
+                for j in range(i):
+                    y[j] -= L[i, j] * gi
+            alpha, block, bpos = 1.0, -1, -1
             for a in range(nf):
-                p[a] = -p[a]
-            alpha = 1.0
-            block = -1
-            for a in range(nf):
-                if not np.isfinite(p[a]):
+                pa = -g[a]
+                if not np.isfinite(pa):
                     return z, 3
-                if p[a] < 0.0:
-                    ratio = -z[F[a]] / p[a]
-                    if ratio < alpha:
-                        alpha = ratio
-                        block = F[a]
+                if pa < 0.0:
+                    ratio = -z[F[a]] / pa
+                    if ratio < alpha or (ratio == alpha and block >= 0 and F[a] < block):
+                        alpha, block, bpos = ratio, F[a], a
             for a in range(nf):
-                z[F[a]] += alpha * p[a]
+                z[F[a]] += alpha * -g[a]
             if block >= 0:
                 z[block] = 0.0
                 fixed[block] = True
+                _chol_delete(L, F, nf, bpos, y)
+                nf -= 1
                 continue
             if np.max(np.abs(z)) > big:
                 return z, 1
-            grad = H @ (z - z0) - b
-        best = -1
-        gbest = -tol
+            _box_gradient(H, hz0, z, F, nf, grad)
+        fresh = True
+        best, gbest = -1, -tol
         for i in range(k):
             if fixed[i] and grad[i] < gbest:
-                gbest = grad[i]
-                best = i
+                gbest, best = grad[i], i
         if best < 0:
             return z, 0
         fixed[best] = False
+        if not _chol_append(H, L, F, nf, best, ridge):
+            return z, 3
+        nf += 1
     return z, 2
 
 
