@@ -14,7 +14,8 @@ theorem for ``P``): the dual's curvature for the outer Newton iteration.
 
 The functions are compiled by numba (``nopython``, cached on disk) when it is installed and run as
 plain Python otherwise (same results, slower). Chosen by measurement
-(``experiments/benchmarks/bench_sdp_structured.py``; see docs/notes/issue15.md).
+(``experiments/benchmarks/bench_sdp_kernels.py``: 3.3x faster per evaluation than a ``jit`` JAX
+function, as fast as its ``vmap`` over 64; see docs/concepts/sdp.md).
 """
 
 from __future__ import annotations
