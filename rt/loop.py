@@ -223,7 +223,7 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
     try:
         with single_blas_thread(single_blas):
             return _run(rig, primary, worker, fb, cfg, estimator, log_path, rt_priority, primary_join_timeout,
-                        metadata, stop, on_step, primary_name)
+                        {"single_blas": bool(single_blas), **(metadata or {})}, stop, on_step, primary_name)
     finally:
         if worker is not None and worker.alive() and in_process:
             worker.stop(0.0)  # on an error before the loop's own clean-up

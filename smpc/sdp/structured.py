@@ -142,7 +142,6 @@ class StructuredP4:
         self.problem = problem
         self.N, self.n, self.m = d.N, d.n, d.m
         self.max_iter, self.feas_tol, self.gap_tol = max_iter, feas_tol, gap_tol
-        self.cert_start, self.cert_growth = CERT_START, CERT_GROWTH
         c = problem.cost_scale
         self.A, self.B = np.ascontiguousarray(problem.As), np.ascontiguousarray(problem.Bs)
         self.Q, self.R, self.S = problem.Qs / c, problem.Rs / c, problem.Ss / c
@@ -258,7 +257,7 @@ class StructuredP4:
         row_scale = np.maximum(1.0, np.abs(rows.rhs))
         stab_scale = max(1.0, abs(stab))
         lam_big = 1e6 * max(1.0, abs(ev.primal))
-        next_cert = self.cert_start * max(1.0, abs(ev.primal))
+        next_cert = CERT_START * max(1.0, abs(ev.primal))
         for it in range(self.max_iter):
             if not (math.isfinite(ev.g) and np.all(np.isfinite(ev.r))):
                 return StructuredResult("unknown", "non-finite iterate", it, nev)
@@ -272,7 +271,7 @@ class StructuredP4:
                 cert = farkas_value(self, lv, rows, x, stab, lam, sig)
                 if cert["proved"]:
                     return StructuredResult("infeasible", "Farkas certificate", it, nev, certificate=cert)
-                next_cert = self.cert_growth * max(next_cert, size)
+                next_cert = CERT_GROWTH * max(next_cert, size)
                 if size > 1e8 * lam_big:
                     return StructuredResult("unknown", "multipliers diverge without a certificate", it, nev)
             found = None
