@@ -27,6 +27,16 @@ TRAIN_SHAPES = ("pd_steps_up", "pd_steps_large")
 TEST_SHAPES = ("pd_hold_a", "pd_hold_b")
 #: Log lengths [s] (200 Hz): 14 s of data per case.
 DURATIONS_S = {"pd_steps_up": 4.0, "pd_steps_large": 4.0, "pd_hold_a": 3.0, "pd_hold_b": 3.0}
+#: Runge-Kutta sub-steps per 5 ms sample (h = 62.5 us). The simulator's regularised friction
+#: ``Fs tanh(v / v_eps)`` is stiff near rest: its slope ``Fs / v_eps`` on the arm's inertia gives an eigenvalue
+#: of up to ``0.045 / (2e-3 * 5.8e-4) = 3.9e4 /s``, and classical RK4 is stable only for ``h |lambda| < 2.8``:
+#: at the simulator's default 10 sub-steps (``h |lambda| = 19``) the hub chatters numerically near rest, and
+#: the friction logs differed from a converged integration by up to 1.5 deg and 4 mm (measured: 10 vs 80
+#: sub-steps), hundreds of noise levels, which no physical model can reproduce. At 80 the friction logs agree
+#: with 160 sub-steps to a pot LSB and 0.02 mm rms (the noise: 0.13 deg, 0.016-0.028 mm); the backlash logs
+#: stay sensitive to the step at every resolution (a rattling shaft is a chaotic impact oscillator), which the
+#: benchmark keeps as the physics it is (tests/experiments/test_gap_independent.py).
+SUBSTEPS = 80
 
 #: Two magnitudes per effect, in the independent simulator's own forms (see its physics module).
 INDEPENDENT_MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
@@ -84,7 +94,7 @@ def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         for i, shape in enumerate(TRAIN_SHAPES + TEST_SHAPES):
-            pd = PDConfig(duration_s=DURATIONS_S[shape])
+            pd = PDConfig(duration_s=DURATIONS_S[shape], substeps=SUBSTEPS)
             path = write_independent_log(Path(tmp) / f"{shape}.csv", make_independent_log(shape, truth, seed + 100 * i, pd))
             out[shape] = gap_data_from_log(read_log(path), shape)
     return [out[s] for s in TRAIN_SHAPES], [out[s] for s in TEST_SHAPES], time.perf_counter() - t0

@@ -139,8 +139,13 @@ _J0 = 5.7775e-4    # kg m^2, hub + fork (Section 4.2): the most (the play cannot
 
 EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
     EffectSpec("friction", (FitParameter("tau_c", 0.0, 0.05, 0.0055, "N m"), FitParameter("tau_s", 0.0, 0.2, 0.065, "N m"),
-                            FitParameter("viscous", 0.0, 0.02, 0.0, "N m s/rad")),
-               grid=((0.002, 0.002, 0.0), (0.01, 0.03, 0.0), (0.02, 0.1, 0.0), (0.01, 0.03, 0.003)), diff_step=2e-3,
+                            FitParameter("viscous", 0.0, 0.02, 0.0, "N m s/rad"),
+                            # the Stribeck velocity of the slip law tau_c + (tau_s - tau_c) exp(-(v/v_s)^2): 0 is the
+                            # rig's constant slip torque (neutral); lubricated drives show 0.001-0.1 rad/s at the
+                            # output, 0.5 rad/s is where the curve merges with the viscous range at the arm's speeds
+                            FitParameter("stribeck_velocity", 0.0, 0.5, 0.0, "rad/s")),
+               grid=((0.002, 0.002, 0.0, 0.0), (0.01, 0.03, 0.0, 0.0), (0.02, 0.1, 0.0, 0.0), (0.01, 0.03, 0.003, 0.0),
+                     (0.01, 0.03, 0.002, 0.01), (0.01, 0.03, 0.002, 0.05), (0.02, 0.05, 0.005, 0.02)), diff_step=2e-3,
                signature="residual concentrated near zero hub velocity and at reversals", smooth=False,
                confirm="slow constant-velocity moves at several speeds in both directions (the friction torque "
                        "against speed: Coulomb level, breakaway, viscous slope) and a slowly rising torque at rest "
@@ -250,7 +255,7 @@ class _Config:
     tau_max: float
     gain: float
     delay: float
-    friction: tuple[float, float] | None  # (tau_c, tau_s)
+    friction: tuple[float, float, float] | None  # (tau_c, tau_s, Stribeck velocity; 0: constant slip torque)
     softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
     backlash: tuple[float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio
     state_scale: NDArray[np.float64]
@@ -329,6 +334,9 @@ class ArmGapFamily:
             if eid == "friction":
                 vals["tau_s"] = max(vals["tau_s"], vals["tau_c"])
                 viscous = vals.pop("viscous", 0.0)
+                v_s = vals.pop("stribeck_velocity", 0.0)
+                if v_s > 0:
+                    vals["model"], vals["v_s"] = "stribeck", v_s
             elif eid == "backlash":
                 vals["motor_inertia"] = 10.0 ** vals.pop("log10_motor_inertia")
                 extras["contact_frequency_hz"] = vals.pop("contact_frequency_hz")
@@ -382,7 +390,8 @@ class ArmGapFamily:
             offset=(float(so.theta), float(so.w_tip)) if so is not None else (0.0, 0.0),  # type: ignore[attr-defined]
             tau_max=float(rig.params.tau_max), gain=float(getattr(by.get("torque_gain"), "gain", 1.0)),
             delay=float(getattr(by.get("time_delay"), "delay", 0.0)),
-            friction=(float(fr.tau_c), float(fr.tau_s)) if isinstance(fr, Friction) else None,
+            friction=(float(fr.tau_c), float(fr.tau_s), float(fr.v_s) if fr.model == "stribeck" else 0.0)
+            if isinstance(fr, Friction) else None,
             softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),  # type: ignore[attr-defined]
                        float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
             if soft is not None else None,
@@ -709,7 +718,7 @@ class ArmGapFamily:
         if soft is not None:
             eps, wref, g1, w1sq, _, shp = soft
         if fric is not None:
-            tau_c, tau_s = fric
+            tau_c, tau_s, v_s = fric
             b = float(vel @ Bd)
             v = X @ vel
             stuck = np.abs(v) < _V_STICK
@@ -731,12 +740,22 @@ class ArmGapFamily:
                     crossing = (~stuck) & ((np.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
                     sc = stuck | crossing
                     stick = sc & (np.abs(hold) <= tau_s)
-                    tf = np.where(stick, hold, tau_c * np.where(sc, np.sign(hold), sgn_prev))
+                    sgn = np.where(sc, np.sign(hold), sgn_prev)
+                    tf = np.where(stick, hold, _slip_level(np, tau_c, tau_s, v_s, v, v_star - b * tau_c * sgn) * sgn)
                     Xn -= tf[:, None] * Bd[None, :]
                     v = v_star - b * tf
                     stuck = stick
                 X = Xn
         return Y, X
+
+
+def _slip_level(xp: Any, tau_c: Any, tau_s: Any, v_s: Any, v0: Any, v1: Any) -> Any:
+    """Slip torque magnitude over a sub-step [N m]: ``tau_c + (tau_s - tau_c) exp(-(v/v_s)^2)`` at the
+    step's mean speed ``v = (|v0| + |v1|) / 2`` (start, and end with the Coulomb torque), ``tau_c`` for
+    ``v_s = 0`` (continuous in ``v_s -> 0``: a breakaway step has ``v > 0``); numpy or jax.numpy."""
+    v = 0.5 * (xp.abs(v0) + xp.abs(v1))
+    r = v / xp.maximum(v_s, 1e-12)
+    return tau_c + (tau_s - tau_c) * xp.where(v_s > 0, xp.exp(-xp.minimum(r * r, 700.0)), 0.0)
 
 
 @functools.lru_cache(maxsize=1)
@@ -759,7 +778,7 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
 
     def run(X0, AdT, Cm, forced, Ed, vel, Bd, fr, sp):
         b = vel @ Bd
-        tau_c, tau_s = fr[0], fr[1]
+        tau_c, tau_s, v_s = fr[0], fr[1], fr[2]
         eps, wref, g1, w1sq, shp = sp[0], sp[1], sp[2], sp[3], sp[4]
 
         def body(carry, Fi):
@@ -778,7 +797,8 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
                     crossing = (~stuck) & ((jnp.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
                     sc = stuck | crossing
                     stick = sc & (jnp.abs(hold) <= tau_s)
-                    tf = jnp.where(stick, hold, tau_c * jnp.where(sc, jnp.sign(hold), sgn_prev))
+                    sgn = jnp.where(sc, jnp.sign(hold), sgn_prev)
+                    tf = jnp.where(stick, hold, _slip_level(jnp, tau_c, tau_s, v_s, v, v_star - b * tau_c * sgn) * sgn)
                     Xn = Xn - tf[:, None] * Bd[None, :]
                     v = v_star - b * tf
                     stuck = stick
@@ -805,7 +825,7 @@ def _stepped_segments_jax(c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.fl
     for j in range(nsub):
         for vec, arr in mats[j]:
             forced[:, j] += (arr[idx].T)[:, :, None] * vec[None, None, :]
-    fr = np.array(fric if fric is not None else (0.0, 0.0), dtype=float)
+    fr = np.array(fric if fric is not None else (0.0, 0.0, 0.0), dtype=float)
     sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
     kern = _stepped_kernel(int(nsub), fric is not None, soft is not None)
     Y, XL = kern(jnp.asarray(X), jnp.asarray(Ad.T), jnp.asarray(np.column_stack([c.th_row, c.wg_row])),

@@ -230,11 +230,14 @@ class RankedEffect:
     """Share of the excess of each flagged channel (excess >= ``channel_min_excess``) this effect closes."""
     cannot_reach: tuple[str, ...] = ()
     """Flagged channels (excess >= ``channel_min_excess``) the effect cannot act on: it is not the verdict."""
+    at_bound: tuple[str, ...] = ()
+    """Physical parameters fitted at a bound other than their neutral value (:func:`parameters_at_bound`)."""
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["improves"] = list(self.improves)
         d["cannot_reach"] = list(self.cannot_reach)
+        d["at_bound"] = list(self.at_bound)
         return d
 
 
@@ -603,6 +606,7 @@ def _rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library:
                      b: _Baseline) -> tuple[dict[str, CandidateFit], list[RankedEffect]]:
     """Every single effect fitted and ranked by its held-out gap (with BIC, improvements, closures)."""
     channels_of = getattr(library, "effect_channels", lambda effect: None)
+    is_shape = getattr(library, "param_is_shape", lambda name: False)
     loc, gap_before, floor = b.loc, b.gap_before, b.floor
     fits: dict[str, CandidateFit] = {}
     ranked: list[RankedEffect] = []
@@ -619,7 +623,8 @@ def _rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library:
         reach = channels_of(eid)
         unreached = tuple(ch for ch in chc if reach is not None and ch not in reach)
         ranked.append(RankedEffect(eid, fit.test_gap, shrink, _closure(gap_before, fit.test_gap, floor), fit.params,
-                                   fit.bic, fit.bic - b.bic_base, wins, imp, acc, fit.seconds, chc, unreached))
+                                   fit.bic, fit.bic - b.bic_base, wins, imp, acc, fit.seconds, chc, unreached,
+                                   tuple(parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol))))
     ranked.sort(key=lambda r: r.gap_after)
     return fits, ranked
 
@@ -640,7 +645,10 @@ def _single_effect(library: CandidateLibrary, cfg: GapConfig, b: _Baseline, fits
     for r in group[1:]:
         v.confounded.append((best.effect, r.effect))
         v.separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
-    choice = min(group, key=lambda r: (len(r.params), r.bic))
+    # among confounded candidates, one whose physical parameters sit inside their ranges before one that
+    # stretches a parameter to its physical limit (a wrong effect mimicking another does that, e.g. a cable
+    # spring's damping at its bound standing in for Coulomb friction); then the fewest parameters
+    choice = min(group, key=lambda r: (bool(r.at_bound), len(r.params), r.bic))
     smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     partial = (not smooth_of(choice.effect) and cfg.partial_closure <= choice.closure < cfg.min_closure
                and not choice.cannot_reach)

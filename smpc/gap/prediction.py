@@ -106,6 +106,11 @@ class Prediction:
         return self.data.t[self.index]
 
 
+#: Damping factors of the Levenberg-Marquardt candidates of the nonlinear segment-state fit (relative to
+#: ``diag(J'J)``): from nearly Gauss-Newton to nearly a scaled gradient step.
+LM_DAMPING = (0.01, 1.0, 100.0)
+
+
 def segment_starts(K: int, length: int) -> NDArray[np.int64]:
     """Starts of consecutive segments of ``length`` samples covering ``K`` samples (tail dropped).
 
@@ -167,6 +172,13 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
         cn = np.where(cn > 0, cn, 1.0)
         return np.einsum("snl,sl->sn", np.linalg.pinv(J / cn[:, None, :], rcond=1e-9), r) / cn
 
+    def lm_step(J: NDArray[np.float64], r: NDArray[np.float64], lam: float) -> NDArray[np.float64]:
+        JtJ = np.einsum("sln,slm->snm", J, J)
+        g = np.einsum("sln,sl->sn", J, r)
+        d = np.einsum("snn->sn", JtJ)
+        A = JtJ + lam * d[:, :, None] * np.eye(n)[None]
+        return np.einsum("snm,sm->sn", np.linalg.pinv(A, rcond=1e-12), g)
+
     J, r, Y0, D = jac_and_res(x0, True, scale)
     dx = gn_step(J, r)
     x0 = x0 + dx
@@ -192,16 +204,25 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
                 x0[s_], Yc[s_], Xend[s_], sse[s_] = Xt3[best[s_], s_], Yt[best[s_], s_], Xe3[best[s_], s_], st[best[s_], s_]
 
         adopt(np.zeros_like(x0), 1)  # rest: the usual state at a log's start
+        def chain() -> None:
+            for _c in range(2 if S > 1 else 0):
+                guess = x0.copy()
+                guess[1:] = Xend[:-1]
+                adopt(guess, 1)
+
         for _ in range(max(0, int(nonlinear_steps))):
-            if S > 1:
-                for _c in range(2):
-                    guess = x0.copy()
-                    guess[1:] = Xend[:-1]
-                    adopt(guess, 1)
+            chain()
             J, r, _, _ = jac_and_res(x0, False, 1e-2 * scale)
             dx = gn_step(J, r)
             alphas = (1.0, 0.5, 0.2)
-            adopt(np.concatenate([x0 + a * dx for a in alphas], axis=0), len(alphas))
+            # besides the Gauss-Newton step and its fractions, Levenberg-Marquardt steps (damping
+            # ``lam diag(J'J)``): a non-smooth model's local Jacobian makes the full step leave the
+            # region where it holds (a hub that sticks, a shaft that leaves the contact) along its
+            # poorly determined directions; the damped steps shorten those first
+            lm = [lm_step(J, r, lam) for lam in LM_DAMPING]
+            adopt(np.concatenate([x0 + a * dx for a in alphas] + [x0 + d for d in lm], axis=0),
+                  len(alphas) + len(lm))
+        chain()  # the last step's improvements passed on to the next segments
         y_lin = Yc
     ypred = y_lin.reshape(S * L, p)
     res = (ymeas.reshape(S * L, p) - ypred) * wm.reshape(S * L, p)

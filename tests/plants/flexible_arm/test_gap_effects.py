@@ -97,10 +97,11 @@ def test_linear_closed_form_equals_the_recurrence(effects: tuple[str, ...], thet
 
 
 @pytest.mark.parametrize("effects,theta", [
-    (("friction",), [0.015, 0.03, 0.004]),  # with a viscous part
+    (("friction",), [0.015, 0.03, 0.004, 0.0]),  # with a viscous part
+    (("friction",), [0.015, 0.03, 0.004, 0.05]),  # with a Stribeck curve
     (("stiffness_softening",), [0.5, 0.015, 1.4]),  # a law of the family other than the rig's (shape 1)
-    (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.0047]),
-], ids=["friction", "softening", "friction+delay"])
+    (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.02, 0.0047]),
+], ids=["friction", "stribeck", "softening", "friction+delay"])
 def test_compiled_nonlinear_recurrence_equals_numpy(effects: tuple[str, ...], theta: list[float]) -> None:
     # reason: the JAX scan runs the numpy recurrence's operations in the same order in float64; stick/slip
     # decisions are comparisons of the same numbers, so outputs agree to rounding (1e-9 of their scale)
