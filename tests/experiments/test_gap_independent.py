@@ -103,3 +103,25 @@ def test_softening_of_another_law_is_named_with_form_mismatch() -> None:
     # left above the margin line (1.25 x the floor: (1.25 - 1) x floor units of excess), far below the gap (260)
     assert (1.25 - 1.0) * d.gap_floor < d.remaining_excess < 2.0
     assert min(d.answer.closure_per_experiment.values()) >= 0.9
+
+
+@pytest.mark.slow
+def test_backlash_behind_a_large_reflected_inertia_is_named() -> None:
+    # reason (issue 17, class 2): the independent arm's play sits behind a reflected inertia of 1.5e-4 kg m^2
+    # (26 % of J0, a hundred times the motor's J_hub) and meets a progressive, damped contact (71 Hz on the
+    # shaft at first contact); the two-body candidate fits the inertia, the contact's frequency, damping and
+    # hardening, and the verdict is backlash (the right effect, possibly as a form_mismatch), with the
+    # fitted inertia within a factor 2 of the truth and the gap within 25 % of it. Friction, the other effect
+    # that acts at torque reversals, is in the library and must lose.
+    from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from smpc.gap import GapConfig, diagnose
+
+    true = INDEPENDENT_MAGNITUDES["backlash"][0]
+    train, test, _ = independent_logs("backlash", true, 8101)
+    d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("backlash", "friction")), GapConfig(screen_top=1))
+    assert d.verdict == "backlash", d.reason
+    fitted = next(r.params for r in d.ranking if r.effect == "backlash")
+    assert 0.5 * true["J_m"] <= 10.0 ** fitted["backlash.log10_motor_inertia"] <= 2.0 * true["J_m"]
+    assert fitted["backlash.half_gap"] == pytest.approx(true["half_gap"], rel=0.25)
+    assert min(d.answer.closure_per_experiment.values()) >= 0.8

@@ -74,7 +74,7 @@ def test_unknown_effect_and_base_are_refused_with_the_field() -> None:
     ((), lambda fam: fam.initial),
     (("time_delay",), lambda fam: np.array([0.0047])),           # fractional delay: two-part hold
     # the input-only backlash (motor inertia J_hub; the two-body one is tested in test_gap_backlash.py)
-    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -5.85, 150.0, 0.3, -1e-3])),
+    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -5.85, 150.0, 0.3, 0.0, -1e-3])),
     (("second_mode", "torque_gain"), lambda fam: fam.initial * 1.02),
     (("torsional_mode", "cable_spring"), lambda fam: fam.initial),
 ], ids=["base", "delay", "backlash+offset", "second_mode+gain", "torsional+cable"])
@@ -152,3 +152,40 @@ def test_payload_fit_recovers_mass_and_rotary_inertia() -> None:
     fit = fit_candidate(fam, [d], [d], GAP, effects=("payload_mismatch",))
     assert fit.params["payload_mismatch.delta_mass"] == pytest.approx(0.03, rel=0.15)
     assert fit.params["payload_mismatch.delta_inertia"] == pytest.approx(4e-5, rel=0.15)
+
+
+def test_stribeck_slip_law_is_continuous_in_its_velocity() -> None:
+    # reason: v_s = 0 is the rig's constant slip torque (the neutral value the fit starts from); the slip law
+    # is evaluated at the step's mean speed, which is > 0 on every slipping step, so a tiny Stribeck velocity
+    # (1e-9 rad/s, far below any speed a slipping step reaches) gives the same outputs to rounding
+    d = gap_data_from_log(make_experiment("steps_chirp", [make_effect("friction", tau_s=0.03, tau_c=0.015)], 3, CFG),
+                          "sc")
+    fam = ArmCandidateLibrary().family(("friction",))
+    starts = np.array([0, 300, 600])
+    x0 = np.zeros((starts.size, fam.n_states(fam.initial)))
+    Y0 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 0.0]), d, starts, 250, x0)
+    Y1 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 1e-9]), d, starts, 250, x0)
+    Y2 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 0.05]), d, starts, 250, x0)
+    assert np.max(np.abs(Y1 - Y0)) <= 1e-9 * np.max(np.abs(Y0))
+    # and a real Stribeck curve changes the prediction (the test can fail): by more than a pot resolution
+    assert np.max(np.abs(Y2[:, :, 0] - Y0[:, :, 0])) > 1e-3
+
+
+def test_fit_recovers_the_rigs_stribeck_friction() -> None:
+    # reason (issue 17): the Stribeck velocity is a fitted physical parameter; on a rig log with the rig's own
+    # Stribeck slip law (exact stick/slip events, a different integration from the candidate's 1 ms
+    # time-stepping) the fit recovers the slip torque against speed, tau_c + (tau_s - tau_c) exp(-(v/v_s)^2)
+    # + b v, within 20 % from 0.02 to 1 rad/s, and v_s within 20 % (measured: 0.042 for 0.05). Coulomb level
+    # and viscous slope are checked together: a 2 s log trades one for the other (fitted 0.0100 + 0.0021 v
+    # for 0.012), the curve they make is what the data determine.
+    true = {"tau_s": 0.04, "tau_c": 0.012, "model": "stribeck", "v_s": 0.05}
+    d = gap_data_from_log(make_experiment("steps_chirp", [make_effect("friction", **true)], 11, CFG), "sc")
+    fam = ArmCandidateLibrary().family(("friction",))
+    starts = [s for s in fam.starts({}) if not np.allclose(s, fam.initial)]
+    fit = fit_candidate(fam, [d], [d], GAP, starts=starts, effects=("friction",))
+    p = {k.split(".")[1]: v for k, v in fit.params.items()}
+    for v in (0.02, 0.05, 0.2, 1.0):
+        slip = p["tau_c"] + (p["tau_s"] - p["tau_c"]) * math.exp(-(v / p["stribeck_velocity"]) ** 2) + p["viscous"] * v
+        ref = true["tau_c"] + (true["tau_s"] - true["tau_c"]) * math.exp(-(v / true["v_s"]) ** 2)
+        assert slip == pytest.approx(ref, rel=0.2), v
+    assert p["stribeck_velocity"] == pytest.approx(true["v_s"], rel=0.2)
