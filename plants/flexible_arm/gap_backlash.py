@@ -10,26 +10,25 @@ contact torque) and the shaft, whose angle relative to the fork ``p`` and its ra
 states of the segment fit:
 
     J_m (v' + a_fork) = tau - f,    p' = v,
-    f = k d (1 + h min((d / d_r)^2, 9)) + c v,   d = p - g for p > g,  p + g for p < -g,   0 in the gap,
+    f = k (p - g) + c v  for p > g,   k (p + g) + c v  for p < -g,   0 in the gap,
 
-``k = J_m (2 pi f_c)^2``, ``c = 2 zeta_c sqrt(k J_m)`` (the contact's small-penetration frequency and
-damping ratio on the shaft), ``h`` its hardening at the reference penetration ``d_r`` = 1 mrad (a
-cubic, Duffing-type stiffening, bounded beyond 3 mrad: teeth bedding in; 0 a linear contact). The
-independent benchmark's progressive contact ``k d (1 + |d|/d_0)`` is not of this family; on its
-backlash log (m0, seed 1) at its true gap, inertia, stiffness and damping the linear law closes 77 %
-of the held-out gap, the cubic with ``h = 0.5`` 90 %, the progressive law itself 98.5 %.
-A Kelvin-Voigt contact, whose damper may pull briefly as the shaft leaves: fitted to the
+``k = J_m (2 pi f_c)^2``, ``c = 2 zeta_c sqrt(k J_m)`` (the contact's frequency and damping ratio on the
+shaft; a linear Kelvin-Voigt contact, whose damper may pull briefly as the shaft leaves: fitted to the
 independent benchmark's progressive contact at its true gap, inertia and damping it left 2.2 and 0.95
 floor units on the training logs, where a push-only damper left 17-32), ``a_fork`` the fork's hub
-acceleration over the step. The potentiometer reads fork + ``p``.
+acceleration over the step. (A fitted cubic hardening of the contact, ``k d (1 + h (d / 1 mrad)^2)``,
+was tried and left out: on that benchmark's backlash log m0/s1 at the true gap, inertia, first-contact
+stiffness and damping it closed 95 % of the held-out gap with h = 1, the linear law 77 %, the
+generator's own progressive law 98.5 %; but the fit, which refines only the best start, picked a
+hardening start and ended at 86 % where the linear law's fit reached 95.5 %, in twice the time.) The potentiometer reads fork + ``p``.
 The fork is the arm's model with ``J0 - J_m`` at the hub (its modes recomputed), so in contact the two
 bodies carry the arm's whole J0. With the model's few modes this is not exactly the few-mode model of
 the whole arm (the shaft couples into the truncated modes): at ``J_m`` = 3.5 % of J0 the closed, stiff
 contact reproduces the base model to 0.8 %, at 35 % to 3-8 % (``tests/plants/flexible_arm/
 test_gap_backlash.py``); a real arm has the same structure, and so has the independent benchmark's.
 Stepping: the fork by its exact ZOH matrices over a sub-step with ``f`` held, the shaft by semi-implicit
-Euler (stable for ``2 pi f h < 2`` at the stiffest local contact frequency ``f = f_c sqrt(1 + 27 h)``;
-:func:`two_body_substeps` keeps ``2 pi f h <= 1.5`` with sub-steps of at most 0.5 ms).
+Euler (stable for ``2 pi f_c h < 2``; sub-steps of at most 0.5 ms, contacts of 250 Hz and below:
+``2 pi f_c h <= 0.79``).
 """
 
 from __future__ import annotations
@@ -41,7 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["TWO_BODY_MIN_INERTIA", "MAX_SUBSTEP", "D_REF", "two_body_substeps", "two_body_segments"]
+__all__ = ["TWO_BODY_MIN_INERTIA", "MAX_SUBSTEP", "two_body_segments"]
 
 #: Below this reflected inertia [kg m^2] the shaft crosses a gap in under a millisecond and the rig's
 #: input-only model is its limit (used instead).
@@ -50,24 +49,11 @@ TWO_BODY_MIN_INERTIA = 1e-5
 MAX_SUBSTEP = 5e-4
 
 
-#: Reference penetration [rad] of the contact's hardening.
-D_REF = 1e-3
-
-
-def two_body_substeps(Ts: float, fc: float, hardening: float) -> int:
-    """Sub-steps per sample: at most :data:`MAX_SUBSTEP` long and ``2 pi f h <= 1.5`` at the stiffest local
-    contact frequency ``f = fc sqrt(1 + 27 hardening)`` (the cubic law's slope at its 3 mrad bound)."""
-    f = fc * math.sqrt(1.0 + 27.0 * max(hardening, 0.0))
-    return max(1, int(math.ceil(Ts / MAX_SUBSTEP - 1e-9)), int(math.ceil(Ts * 2.0 * math.pi * f / 1.5 - 1e-9)))
-
-
-
 def _step(xp: Any, X: Any, p: Any, v: Any, tau: Any, AdT: Any, Bd: Any, vel: Any, h: float, half: float, Jm: float,
-          k: float, c: float, n: float) -> tuple[Any, Any, Any]:
+          k: float, c: float) -> tuple[Any, Any, Any]:
     """One sub-step for a batch (the same operations for numpy and jax.numpy)."""
-    dp, dn = p - half, p + half
-    fp = k * dp * (1.0 + n * xp.minimum((dp / D_REF) ** 2, 9.0)) + c * v
-    fn = k * dn * (1.0 + n * xp.minimum((dn / D_REF) ** 2, 9.0)) + c * v
+    fp = k * (p - half) + c * v
+    fn = k * (p + half) + c * v
     f = xp.where(p > half, fp, xp.where(p < -half, fn, 0.0))
     Xn = X @ AdT + f[:, None] * Bd[None, :]
     a_fork = ((Xn - X) @ vel) / h
@@ -81,13 +67,13 @@ def _kernel(nsub: int) -> Any:
     import jax
     import jax.numpy as jnp
 
-    def run(X0, p0, v0, AdT, Bd, vel, Cm, taus, h, half, Jm, k, c, n):
+    def run(X0, p0, v0, AdT, Bd, vel, Cm, taus, h, half, Jm, k, c):
         def body(carry, tau_i):
             X, p, v = carry
             y = X @ Cm
             y = y.at[:, 0].add(p)
             for j in range(nsub):
-                X, p, v = _step(jnp, X, p, v, tau_i[j], AdT, Bd, vel, h, half, Jm, k, c, n)
+                X, p, v = _step(jnp, X, p, v, tau_i[j], AdT, Bd, vel, h, half, Jm, k, c)
             return (X, p, v), y
 
         (X, p, v), Y = jax.lax.scan(body, (X0, p0, v0), taus)
@@ -98,7 +84,7 @@ def _kernel(nsub: int) -> Any:
 
 def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: NDArray[np.float64],
                       wg_row: NDArray[np.float64], vel_row: NDArray[np.float64], tau_sub: NDArray[np.float64],
-                      nsub: int, h: float, params: tuple[float, ...], starts: NDArray[np.int64],
+                      nsub: int, h: float, params: tuple[float, float, float, float], starts: NDArray[np.int64],
                       length: int, x0: NDArray[np.float64], *, use_jax: bool = True
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Segments of the two-body backlash model.
@@ -113,8 +99,7 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
         Motor torque on each sub-step of each sample [N m] (gain, limit and delay applied).
     nsub, h : int, float
         Sub-steps per sample and their length [s].
-    params : (half_gap [rad], J_m [kg m^2], f_c [Hz], zeta_c[, h])
-        ``h``: the contact's hardening (default 0, linear).
+    params : (half_gap [rad], J_m [kg m^2], f_c [Hz], zeta_c)
     starts, length : segment starts and length [samples]
     x0 : (B, n + 2) array
         Fork state, shaft angle relative to the fork [rad] and its rate [rad/s] at each start.
@@ -131,8 +116,7 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     from smpc.systems import zoh_discretize
 
     n = A.shape[0]
-    half, Jm, fc, zeta = params[:4]
-    nexp = float(params[4]) if len(params) > 4 else 0.0
+    half, Jm, fc, zeta = params
     k = Jm * (2.0 * math.pi * fc) ** 2
     c = 2.0 * zeta * math.sqrt(k * Jm)
     Ad, (Bd,) = zoh_discretize(A, [B.reshape(-1, 1)], h)
@@ -147,7 +131,7 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
 
         Y, X, p, v = _kernel(int(nsub))(jnp.asarray(X), jnp.asarray(p), jnp.asarray(v), jnp.asarray(Ad.T),
                                          jnp.asarray(Bd), jnp.asarray(vel_row), jnp.asarray(Cm), jnp.asarray(taus),
-                                         h, half, Jm, k, c, nexp)
+                                         h, half, Jm, k, c)
         Y, X, p, v = np.array(Y), np.array(X), np.array(p), np.array(v)
     else:
         Y = np.empty((starts.size, length, 2))
@@ -156,5 +140,5 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
             Y[:, i, :] = X @ Cm
             Y[:, i, 0] += p
             for j in range(nsub):
-                X, p, v = _step(np, X, p, v, taus[i, j], AdT, Bd, vel_row, h, half, Jm, k, c, nexp)
+                X, p, v = _step(np, X, p, v, taus[i, j], AdT, Bd, vel_row, h, half, Jm, k, c)
     return Y, np.column_stack([X, p, v])

@@ -43,7 +43,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plants.flexible_arm.effects import EFFECT_TYPES, Effect, Friction, make_effect
-from plants.flexible_arm.gap_backlash import TWO_BODY_MIN_INERTIA, two_body_segments, two_body_substeps
+from plants.flexible_arm.gap_backlash import MAX_SUBSTEP as _TWO_BODY_STEP
+from plants.flexible_arm.gap_backlash import TWO_BODY_MIN_INERTIA, two_body_segments
 from plants.flexible_arm.logs import RigLog
 from plants.flexible_arm.params import ArmParameters, resolve_parameters
 from plants.flexible_arm.rig import VirtualRig
@@ -152,25 +153,14 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
     EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),
                             FitParameter("log10_motor_inertia", math.log10(_J_HUB), math.log10(_J0), math.log10(_J_HUB),
                                          "log10(kg m^2)"),
-                            # the contact's small-penetration frequency on the shaft: 10 Hz is a soft elastomer
-                            # coupling behind the largest inertia, 250 Hz a stiff gear mesh (the two-body
-                            # stepping refines its sub-steps for stiff, hardening contacts, see gap_backlash)
-                            FitParameter("contact_frequency_hz", 10.0, 250.0, 150.0, "Hz"),
-                            FitParameter("contact_zeta", 0.02, 1.0, 0.3, ""),
-                            # the contact's hardening: stiffness k (1 + h (d / 1 mrad)^2) up to 3 mrad of
-                            # penetration (a mesh whose teeth bed in); 0 a linear contact (neutral), 2 a
-                            # stiffness tripling at 1 mrad
-                            FitParameter("contact_hardening", 0.0, 2.0, 0.0, "")),
-               # two-body starts: the contact frequency at the geometric centres of three equal log-bins of
-               # 30-250 Hz (43, 87, 176 Hz; least squares barely moves it from a start, its
-               # cost being rough on small scales), linear and hardening; then the motor's own inertia (the
-               # input-only model)
-               grid=((0.3 * _deg, -3.8, 43.0, 0.3, 0.0), (0.3 * _deg, -3.8, 87.0, 0.3, 0.0),
-                     (0.3 * _deg, -4.3, 176.0, 0.3, 0.0), (0.8 * _deg, -3.5, 43.0, 0.3, 0.0),
-                     (0.8 * _deg, -3.5, 87.0, 0.3, 0.0), (0.3 * _deg, -3.8, 87.0, 0.3, 1.0),
-                     (0.8 * _deg, -3.5, 43.0, 0.3, 1.0),
-                     (0.03 * _deg, -5.85, 150.0, 0.3, 0.0), (0.3 * _deg, -5.85, 150.0, 0.3, 0.0),
-                     (1.0 * _deg, -5.85, 150.0, 0.3, 0.0)),
+                            FitParameter("contact_frequency_hz", 30.0, 250.0, 150.0, "Hz"),
+                            FitParameter("contact_zeta", 0.02, 1.0, 0.3, "")),
+               # two-body starts: the contact frequency at the geometric centres of three equal log-bins of its
+               # physical range 30-250 Hz (43, 87, 176 Hz; least squares barely moves it from a start, its
+               # cost being rough on small scales); then the motor's own inertia (the input-only model)
+               grid=((0.3 * _deg, -3.8, 43.0, 0.3), (0.3 * _deg, -3.8, 87.0, 0.3), (0.3 * _deg, -4.3, 176.0, 0.3),
+                     (0.8 * _deg, -3.5, 43.0, 0.3), (0.8 * _deg, -3.5, 87.0, 0.3),
+                     (0.03 * _deg, -5.85, 150.0, 0.3), (0.3 * _deg, -5.85, 150.0, 0.3), (1.0 * _deg, -5.85, 150.0, 0.3)),
                diff_step=1e-3, signature="hub-angle steps at torque reversals", smooth=False,
                confirm="torque reversals at rest with the tip deflection logged (the potentiometer moves by the "
                        "full gap while the gauge stays at rest), or a dial gauge on the fork while the motor is "
@@ -267,7 +257,7 @@ class _Config:
     delay: float
     friction: tuple[float, float, float] | None  # (tau_c, tau_s, Stribeck velocity; 0: constant slip torque)
     softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
-    backlash: tuple[float, float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio, hardening
+    backlash: tuple[float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio
     state_scale: NDArray[np.float64]
 
     @property
@@ -328,7 +318,7 @@ class ArmGapFamily:
         the same hub torque ``-b theta_hub'`` (added to a fitted cable spring's damping when both are
         present); the backlash's inertia is fitted as its base-10 logarithm; the backlash's contact
         frequency [Hz] and damping ratio and the softening law's shape exponent are returned in
-        ``extras`` (``contact_frequency_hz``, ``contact_zeta``, ``contact_hardening``, ``softening_shape``).
+        ``extras`` (``contact_frequency_hz``, ``contact_zeta``, ``softening_shape``).
         """
         theta = np.asarray(theta, dtype=float).reshape(-1)
         if theta.size != len(self.param_names):
@@ -351,7 +341,6 @@ class ArmGapFamily:
                 vals["motor_inertia"] = 10.0 ** vals.pop("log10_motor_inertia")
                 extras["contact_frequency_hz"] = vals.pop("contact_frequency_hz")
                 extras["contact_zeta"] = vals.pop("contact_zeta")
-                extras["contact_hardening"] = vals.pop("contact_hardening", 0.0)
             elif eid == "stiffness_softening":
                 extras["softening_shape"] = vals.pop("shape", 1.0)
             elif eid == "payload_mismatch" and "delta_inertia" in vals:
@@ -407,8 +396,7 @@ class ArmGapFamily:
                        float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
             if soft is not None else None,
             backlash=(float(bl.half_gap), float(bl.motor_inertia),  # type: ignore[attr-defined]
-                      extras.get("contact_frequency_hz", 200.0), extras.get("contact_zeta", 0.3),
-                      extras.get("contact_hardening", 0.0))
+                      extras.get("contact_frequency_hz", 200.0), extras.get("contact_zeta", 0.3))
             if bl is not None else None,
             state_scale=ss,
         )
@@ -639,7 +627,7 @@ class ArmGapFamily:
                 self._no_backlash[id(c)] = c_lin
             Y, X = self.simulate_segments_config(c_lin[1], data, starts, length, x0[:, :n])
             return (Y, np.column_stack([X, x0[:, n:]])) if return_state else Y
-        nsub = two_body_substeps(data.Ts, c.backlash[2], c.backlash[4])  # type: ignore[index]
+        nsub = max(1, int(math.ceil(data.Ts / _TWO_BODY_STEP - 1e-9)))
         key = (id(data), c.tau_max, c.gain, c.delay, nsub)
         hit = self._tau_sub.get(key)
         if hit is None or hit[0] is not data:
@@ -651,8 +639,9 @@ class ArmGapFamily:
             self._tau_sub[key] = hit
             if len(self._tau_sub) > 64:
                 self._tau_sub.popitem(last=False)
+        half, Jm, fc, zeta = c.backlash  # type: ignore[misc]
         Y, X = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, hit[1], nsub, data.Ts / nsub,
-                                 c.backlash, starts, length, x0, use_jax=not stepped and _jax_ok())  # type: ignore[arg-type]
+                                 (half, Jm, fc, zeta), starts, length, x0, use_jax=not stepped and _jax_ok())
         Y[:, :, 0] = c.scale[0] * Y[:, :, 0] + c.offset[0]
         Y[:, :, 1] = c.scale[1] * Y[:, :, 1] + c.offset[1]
         return (Y, X) if return_state else Y

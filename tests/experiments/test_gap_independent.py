@@ -108,20 +108,22 @@ def test_softening_of_another_law_is_named_with_form_mismatch() -> None:
 @pytest.mark.slow
 def test_backlash_behind_a_large_reflected_inertia_is_named() -> None:
     # reason (issue 17, class 2): the independent arm's play sits behind a reflected inertia of 1.5e-4 kg m^2
-    # (26 % of J0, a hundred times the motor's J_hub) and meets a progressive, damped contact (71 Hz on the
-    # shaft at first contact); the two-body candidate fits the inertia, the contact's frequency, damping and
-    # hardening, and the verdict is backlash (the right effect, possibly as a form_mismatch), with the
-    # fitted inertia within a factor 2 of the truth and the gap within 25 % of it. Friction, the other effect
-    # that acts at torque reversals, is in the library and must lose.
-    from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
+    # (26 % of J0, a hundred times the motor's J_hub, which the old candidate fixed) and meets a compliant,
+    # damped contact (30 N m/rad, damping ratio 0.3: 71 Hz on the shaft); here the contact is linear (its
+    # progressive term pushed out to d_0 = 1e9 rad), so the question is the inertia alone (the benchmark's
+    # progressive contact is a form question, measured by the benchmark). The two-body candidate must name
+    # backlash with friction, the other effect acting at torque reversals, in the library, close >= 90 %
+    # of the gap (the verdict rule's own level), and put the inertia within a factor 2 and the gap within 25 %
+    # of the truth (the cost is rough on small scales: the fit is a multi-start one).
+    from experiments.gap_independent import independent_logs
     from plants.flexible_arm.gap_effects import ArmCandidateLibrary
     from smpc.gap import GapConfig, diagnose
 
-    true = INDEPENDENT_MAGNITUDES["backlash"][0]
+    true = {"half_gap": math.radians(0.3), "J_m": 1.5e-4, "k_c": 30.0, "zeta_c": 0.3, "d_0": 1e9}
     train, test, _ = independent_logs("backlash", true, 8101)
     d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("backlash", "friction")), GapConfig(screen_top=1))
     assert d.verdict == "backlash", d.reason
-    fitted = next(r.params for r in d.ranking if r.effect == "backlash")
-    assert 0.5 * true["J_m"] <= 10.0 ** fitted["backlash.log10_motor_inertia"] <= 2.0 * true["J_m"]
-    assert fitted["backlash.half_gap"] == pytest.approx(true["half_gap"], rel=0.25)
-    assert min(d.answer.closure_per_experiment.values()) >= 0.8
+    row = next(r for r in d.ranking if r.effect == "backlash")
+    assert row.closure >= 0.9
+    assert 0.5 * true["J_m"] <= 10.0 ** row.params["backlash.log10_motor_inertia"] <= 2.0 * true["J_m"]
+    assert row.params["backlash.half_gap"] == pytest.approx(true["half_gap"], rel=0.25)

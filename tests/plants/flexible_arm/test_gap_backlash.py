@@ -22,8 +22,8 @@ def _setup() -> tuple:
 def test_two_body_scan_equals_the_numpy_loop() -> None:
     # reason: the jitted scan runs the numpy loop's operations in the same order in float64 (1e-9 of the scale)
     d, fam = _setup()
-    th = np.array([math.radians(0.4), math.log10(2e-4), 90.0, 0.3, 0.7])  # a hardening contact
-    assert fam.n_states(th) == fam.n_states(np.array([1e-3, -5.85, 150.0, 0.3, 0.0])) + 2  # shaft angle and rate
+    th = np.array([math.radians(0.4), math.log10(2e-4), 90.0, 0.3])
+    assert fam.n_states(th) == fam.n_states(np.array([1e-3, -5.85, 150.0, 0.3])) + 2  # shaft angle and rate
     assert not fam.is_linear(th)
     starts = np.array([0, 150, 300])
     rng = np.random.default_rng(2)
@@ -42,7 +42,7 @@ def test_closed_play_with_a_stiff_contact_is_the_rigid_hub() -> None:
     # fork differs by 3-8 %, see plants/flexible_arm/gap_backlash.py), bounded here at 2 %
     d, fam = _setup()
     base = ArmCandidateLibrary().family(())
-    th = np.array([1e-5, math.log10(2e-5), 250.0, 0.7, 0.0])
+    th = np.array([1e-5, math.log10(2e-5), 250.0, 0.7])
     starts = np.array([0])
     x0 = np.zeros((1, fam.n_states(th)))
     Y2 = fam.simulate_segments(th, d, starts, d.K, x0)
