@@ -126,3 +126,20 @@ def test_parameters_at_bound_skip_neutral_values_and_shapes() -> None:
 
     at = parameters_at_bound(Fam(), np.array([0.9, 2.0, 0.0]), lambda n: n.endswith("shape"))
     assert at == ["e.eps"]
+
+
+def test_confounded_choice_prefers_parameters_inside_their_ranges() -> None:
+    # reason (issue 17): among confounded candidates a wrong effect that stretches a parameter to its physical
+    # bound (the independent benchmark's cable spring at its damping bound imitating friction) is named after one
+    # inside its ranges, even with more parameters; without bounds in play the fewest parameters win, then BIC
+    from smpc.gap.attribution import RankedEffect, confounded_choice
+
+    def row(effect: str, n: int, bic: float, at_bound: tuple[str, ...] = ()) -> RankedEffect:
+        return RankedEffect(effect, 10.0, 0.9, 0.9, {f"{effect}.p{i}": 0.0 for i in range(n)}, bic, -1.0, True,
+                            ("overall",), True, 0.0, at_bound=at_bound)
+
+    cable = row("cable_spring", 2, 100.0, ("cable_spring.damping",))
+    friction = row("friction", 4, 101.0)
+    assert confounded_choice([cable, friction]).effect == "friction"
+    assert confounded_choice([row("cable_spring", 2, 100.0), friction]).effect == "cable_spring"
+    assert confounded_choice([row("a", 2, 90.0), row("b", 2, 80.0)]).effect == "b"
