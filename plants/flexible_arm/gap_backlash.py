@@ -16,7 +16,11 @@ states of the segment fit:
 shaft; a linear Kelvin-Voigt contact, whose damper may pull briefly as the shaft leaves: fitted to the
 independent benchmark's progressive contact at its true gap, inertia and damping it left 2.2 and 0.95
 floor units on the training logs, where a push-only damper left 17-32), ``a_fork`` the fork's hub
-acceleration over the step. The potentiometer reads fork + ``p``.
+acceleration over the step. (A fitted cubic hardening of the contact, ``k d (1 + h (d / 1 mrad)^2)``,
+was tried and left out: on that benchmark's backlash log m0/s1 at the true gap, inertia, first-contact
+stiffness and damping it closed 95 % of the held-out gap with h = 1, the linear law 77 %, the
+generator's own progressive law 98.5 %; but the fit, which refines only the best start, picked a
+hardening start and ended at 86 % where the linear law's fit reached 95.5 %, in twice the time.) The potentiometer reads fork + ``p``.
 The fork is the arm's model with ``J0 - J_m`` at the hub (its modes recomputed), so in contact the two
 bodies carry the arm's whole J0. With the model's few modes this is not exactly the few-mode model of
 the whole arm (the shaft couples into the truncated modes): at ``J_m`` = 3.5 % of J0 the closed, stiff
