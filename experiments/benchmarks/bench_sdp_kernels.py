@@ -31,6 +31,7 @@ def _arm_level() -> tuple[tuple, np.ndarray]:
     from plants.flexible_arm.model import ArmModel
     from plants.flexible_arm.params import get_parameters
     from smpc.sdp.p4 import Level
+    from smpc.sdp.structure import level_rows
     from smpc.stochastic import SMPCConfig, StochasticMPC
 
     cfg = Chapter6Config()
@@ -38,6 +39,7 @@ def _arm_level() -> tuple[tuple, np.ndarray]:
     c = StochasticMPC(sysd, [[cfg.W]], np.diag(cfg.Qdiag), [[cfg.R]], chapter6_constraints(cfg),
                       SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, solver="structured"))
     sp = c.problem.primary.structured
+    rows_p3 = level_rows(c.problem.primary, Level.P3, c.sx.probabilities, c.su.probabilities)
     lams: list[np.ndarray] = []
     inner = sp._evaluate
 
@@ -46,9 +48,6 @@ def _arm_level() -> tuple[tuple, np.ndarray]:
             lams.append(lam * rows.kappa)
         return inner(lv, rows, x, f, c0, stab, lam, sig)
 
-    from smpc.sdp.structure import level_rows
-
-    rows_p3 = level_rows(c.problem.primary, Level.P3, c.sx.probabilities, c.su.probabilities)
     sp._evaluate = record
     x = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
     rng = np.random.default_rng(0)

@@ -6,7 +6,7 @@ import multiprocessing
 import os
 
 import numpy as np
-from threadpoolctl import threadpool_info
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from rt.threads import BLAS_ENV, child_environment, single_blas_thread
 
@@ -24,13 +24,14 @@ def test_single_blas_thread_limits_the_pool_and_restores_it() -> None:
     """Inside the block every BLAS pool has one thread (numpy's OpenBLAS: the spinning workers that took a core
     in the rig server); after it the pools have their previous sizes again."""
     np.ones((4, 4)) @ np.ones((4, 4))
-    before = _blas_threads()
-    assert before  # numpy's BLAS is visible to threadpoolctl
-    with single_blas_thread():
-        assert _blas_threads() == [1] * len(before)
-    assert _blas_threads() == before
-    with single_blas_thread(enabled=False):
+    with threadpool_limits(limits=2):  # a known pool size above one, whatever the environment set
+        before = _blas_threads()
+        assert before and all(t == 2 for t in before)  # numpy's BLAS is visible to threadpoolctl
+        with single_blas_thread():
+            assert _blas_threads() == [1] * len(before)
         assert _blas_threads() == before
+        with single_blas_thread(enabled=False):
+            assert _blas_threads() == before
 
 
 def test_a_child_spawned_inside_child_environment_starts_with_one_thread() -> None:
