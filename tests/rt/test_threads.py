@@ -26,7 +26,9 @@ def test_single_blas_thread_limits_the_pool_and_restores_it() -> None:
     np.ones((4, 4)) @ np.ones((4, 4))
     with threadpool_limits(limits=2):  # a known pool size above one, whatever the environment set
         before = _blas_threads()
-        assert before and all(t == 2 for t in before)  # numpy's BLAS is visible to threadpoolctl
+        # numpy's BLAS is visible to threadpoolctl and takes 2; a pool that another library loaded while
+        # OPENBLAS_NUM_THREADS=1 was set (a child_environment block earlier in the session) cannot grow past 1
+        assert before and max(before) == 2 and all(t in (1, 2) for t in before)
         with single_blas_thread():
             assert _blas_threads() == [1] * len(before)
         assert _blas_threads() == before
