@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import OrderedDict
 from typing import Any
 
 import numpy as np
@@ -62,6 +63,29 @@ def _step(xp: Any, X: Any, p: Any, v: Any, tau: Any, AdT: Any, Bd: Any, vel: Any
     return Xn, p, v
 
 
+_DISC: OrderedDict[tuple[bytes, bytes, float], tuple[NDArray[np.float64], NDArray[np.float64]]] = OrderedDict()
+
+
+def _discretized(A: NDArray[np.float64], B: NDArray[np.float64], h: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The fork's ZOH matrices over a sub-step (memoised on the matrices' bytes: the segment fit calls the
+    simulation thousands of times per configuration, and the matrix exponential was half its cost)."""
+    from smpc.systems import zoh_discretize
+
+    A = np.ascontiguousarray(A, dtype=float)
+    B = np.ascontiguousarray(B, dtype=float).reshape(-1)
+    key = (A.tobytes(), B.tobytes(), float(h))
+    hit = _DISC.get(key)
+    if hit is None:
+        Ad, (Bd,) = zoh_discretize(A, [B.reshape(-1, 1)], h)
+        hit = (Ad, np.ascontiguousarray(Bd[:, 0]))
+        _DISC[key] = hit
+        if len(_DISC) > 64:
+            _DISC.popitem(last=False)
+    else:
+        _DISC.move_to_end(key)
+    return hit
+
+
 @functools.lru_cache(maxsize=8)
 def _kernel(nsub: int) -> Any:
     import jax
@@ -85,7 +109,7 @@ def _kernel(nsub: int) -> Any:
 def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: NDArray[np.float64],
                       wg_row: NDArray[np.float64], vel_row: NDArray[np.float64], tau_sub: NDArray[np.float64],
                       nsub: int, h: float, params: tuple[float, float, float, float], starts: NDArray[np.int64],
-                      length: int, x0: NDArray[np.float64], *, use_jax: bool = True
+                      length: int, x0: NDArray[np.float64], *, backend: str = "numba"
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Segments of the two-body backlash model.
 
@@ -103,8 +127,9 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     starts, length : segment starts and length [samples]
     x0 : (B, n + 2) array
         Fork state, shaft angle relative to the fork [rad] and its rate [rad/s] at each start.
-    use_jax : bool
-        The jitted scan (else the numpy loop, same operations in the same order).
+    backend : {"numba", "jax", "numpy"}
+        The compiled loop (:func:`plants.flexible_arm.gap_kernels.two_body_segments_kernel`), the jitted
+        scan, or the numpy loop (the reference; all three run the same operations in the same order).
 
     Returns
     -------
@@ -113,20 +138,28 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     Xend : (B, n + 2) array
         State after the last sample.
     """
-    from smpc.systems import zoh_discretize
-
+    if backend not in ("numba", "jax", "numpy"):
+        raise ValueError(f"backend: expected 'numba', 'jax' or 'numpy', got {backend!r}")
     n = A.shape[0]
     half, Jm, fc, zeta = params
     k = Jm * (2.0 * math.pi * fc) ** 2
     c = 2.0 * zeta * math.sqrt(k * Jm)
-    Ad, (Bd,) = zoh_discretize(A, [B.reshape(-1, 1)], h)
-    Bd = Bd[:, 0]
+    Ad, Bd = _discretized(A, B, h)
+    Cm = np.column_stack([th_row, wg_row])
+    if backend == "numba":
+        from plants.flexible_arm.gap_kernels import two_body_segments_kernel
+
+        x0 = np.asarray(x0, dtype=float)
+        return two_body_segments_kernel(np.ascontiguousarray(x0[:, :n]), np.ascontiguousarray(x0[:, n]),
+                                        np.ascontiguousarray(x0[:, n + 1]), np.ascontiguousarray(Ad.T), Bd,
+                                        np.ascontiguousarray(vel_row, dtype=float), Cm,
+                                        np.ascontiguousarray(tau_sub, dtype=float), np.asarray(starts, dtype=np.int64),
+                                        int(length), float(h), float(half), float(Jm), float(k), float(c))
     idx = starts[:, None] + np.arange(length)[None, :]
     taus = np.transpose(tau_sub[idx], (1, 2, 0))  # (L, nsub, B)
     X = np.asarray(x0[:, :n], dtype=float)
     p, v = np.asarray(x0[:, n], dtype=float), np.asarray(x0[:, n + 1], dtype=float)
-    Cm = np.column_stack([th_row, wg_row])
-    if use_jax:
+    if backend == "jax":
         import jax.numpy as jnp
 
         Y, X, p, v = _kernel(int(nsub))(jnp.asarray(X), jnp.asarray(p), jnp.asarray(v), jnp.asarray(Ad.T),

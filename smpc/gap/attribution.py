@@ -57,7 +57,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import scipy.optimize
@@ -347,9 +347,89 @@ def _predict_all(fam: ModelFamily, theta: NDArray[np.float64], logs: Sequence[Ga
                     nonlinear_steps=cfg.nonlinear_steps) for d, s in zip(logs, sig)]
 
 
+def _least_squares_multistart(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+                              cand: Sequence[NDArray[np.float64]], lo: NDArray[np.float64], span: NDArray[np.float64],
+                              family: ModelFamily, cfg: GapConfig
+                              ) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
+    """Rank ``cand`` by their cost, refine the ``cfg.n_starts`` best by bounded least squares (on the unit
+    box ``z``): the best ``z``, its cost and the best-ranked start's ``z``."""
+    q = lo.size
+    costs = []
+    for s in cand:
+        r = resid((s - lo) / span)
+        costs.append(float(r @ r))
+    order = np.argsort(costs)[: max(1, cfg.n_starts)]
+    best_z, best_c = None, math.inf
+    for i in order:
+        z0 = np.clip((cand[i] - lo) / span, 1e-9, 1 - 1e-9)
+        sol = scipy.optimize.least_squares(resid, z0, bounds=(np.zeros(q), np.ones(q)), method="trf",
+                                           diff_step=np.asarray(family.diff_step, float), max_nfev=cfg.max_nfev,
+                                           x_scale=1.0)
+        c = 2.0 * float(sol.cost)
+        if c < best_c:
+            best_z, best_c = sol.x, c
+        if costs[i] < best_c:
+            best_z, best_c = z0, costs[i]
+    z_start = np.clip((cand[order[0]] - lo) / span, 1e-9, 1 - 1e-9)
+    return best_z, best_c, z_start
+
+
+def _simplex_polish(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], z: NDArray[np.float64],
+                    cost: float) -> tuple[NDArray[np.float64], float]:
+    """Nelder-Mead from ``z`` on the unit box (initial simplex: 20 % of each range, towards the box's inside),
+    ``10 q`` evaluations; the better of its end and ``(z, cost)``. Derivative-free, so it follows a valley of
+    a nonsmooth cost where a finite-difference Jacobian stalls (on the rig's backlash log of 0.8 deg, from
+    the end of least squares at 0.65 deg: 0.801 deg in 40 evaluations; a 5 % simplex needed 80)."""
+    q = z.size
+
+    def f(x: NDArray[np.float64]) -> float:
+        r = resid(np.clip(x, 0.0, 1.0))
+        return float(r @ r)
+
+    z = np.clip(np.asarray(z, float), 0.0, 1.0)
+    simplex = np.vstack([z] + [z + 0.2 * np.where(z[i] < 0.5, 1.0, -1.0) * np.eye(q)[i] for i in range(q)])
+    res = scipy.optimize.minimize(f, z, method="Nelder-Mead",
+                                  options={"maxfev": 10 * q, "initial_simplex": simplex, "xatol": 1e-4, "fatol": 1e-6})
+    if np.isfinite(res.fun) and res.fun < cost:
+        return np.clip(res.x, 0.0, 1.0), float(res.fun)
+    return z, cost
+
+
+def _scalar_polish(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], theta: NDArray[np.float64],
+                   best_c: float, best_z: NDArray[np.float64], z0_best: NDArray[np.float64], lo: NDArray[np.float64],
+                   hi: NDArray[np.float64], span: NDArray[np.float64], names: Sequence[str]
+                   ) -> tuple[NDArray[np.float64], float]:
+    """Bounded scalar searches on the parameters least squares barely moved from their start (a
+    piecewise-flat cost: stick/slip, backlash on a time grid), one at a time, the others fixed: within a
+    factor 2 of the value (a parameter fitted as its base-10 logarithm, ``*.log10_*``: within log10(2))."""
+    theta = theta.copy()
+    log_scaled = [n.rpartition(".")[2].startswith("log10_") for n in names]
+    for j in range(theta.size):
+        if abs(float(best_z[j]) - float(z0_best[j])) >= 1e-3 or (theta[j] <= 0 and not log_scaled[j]):
+            continue
+        if log_scaled[j]:
+            a, b = max(lo[j], theta[j] - math.log10(2.0)), min(hi[j], theta[j] + math.log10(2.0))
+        else:
+            a, b = max(lo[j], theta[j] / 2), min(hi[j], theta[j] * 2)
+
+        def cost_j(x: float, j: int = j) -> float:
+            th = theta.copy()
+            th[j] = x
+            r = resid((th - lo) / span)
+            return float(r @ r)
+
+        res = scipy.optimize.minimize_scalar(cost_j, bounds=(a, b), method="bounded",
+                                             options={"xatol": 1e-3 * (1.0 if log_scaled[j] else theta[j]),
+                                                      "maxiter": 12})
+        if res.fun < best_c:
+            theta[j], best_c = float(res.x), float(res.fun)
+    return theta, best_c
+
+
 def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[GapData], cfg: GapConfig = GapConfig(), *,
                   train_sigma: Sequence[NDArray[np.float64]] | None = None, test_sigma: Sequence[NDArray[np.float64]] | None = None,
-                  starts: Sequence[NDArray[np.float64]] | None = None, effects: tuple[str, ...] = ()) -> CandidateFit:
+                  starts: Sequence[NDArray[np.float64]] | None = None, effects: tuple[str, ...] = (),
+                  smooth: bool = True) -> CandidateFit:
     """Fit a family's parameters on ``train`` (bounded least squares) and score it on ``test``.
 
     Parameters
@@ -363,6 +443,12 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
         Starting points (default ``family.starts({})``); the ``cfg.n_starts`` best by initial cost are refined.
     effects : tuple of str
         Label of the candidate.
+    smooth : bool
+        The family's outputs depend smoothly on ``theta`` (:meth:`CandidateLibrary.effect_is_smooth`). For a
+        nonsmooth one (stick/slip, backlash) the finite-difference Jacobian of least squares is unreliable and
+        it may stop short in a valley the parameters trade along (on the rig's backlash log of 0.8 deg it
+        stopped at 0.65 deg with the inertia just above J_hub, 18 % above the least cost), so a Nelder-Mead
+        search of ``10 q`` evaluations follows it (:func:`_simplex_polish`; there: 0.801 deg at J_hub).
 
     Returns
     -------
@@ -386,41 +472,12 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
         theta = np.zeros(0)
     else:
         cand = [np.clip(np.asarray(s, float), lo, hi) for s in (starts if starts else family.starts({}))]
-        costs = []
-        for s in cand:
-            r = resid((s - lo) / span)
-            costs.append(float(r @ r))
-        order = np.argsort(costs)[: max(1, cfg.n_starts)]
-        best_z, best_c = None, math.inf
-        for i in order:
-            z0 = np.clip((cand[i] - lo) / span, 1e-9, 1 - 1e-9)
-            sol = scipy.optimize.least_squares(resid, z0, bounds=(np.zeros(q), np.ones(q)), method="trf",
-                                               diff_step=np.asarray(family.diff_step, float), max_nfev=cfg.max_nfev,
-                                               x_scale=1.0)
-            c = 2.0 * float(sol.cost)
-            if c < best_c:
-                best_z, best_c = sol.x, c
-            if costs[i] < best_c:
-                best_z, best_c = z0, costs[i]
-        theta = lo + np.clip(best_z, 0.0, 1.0) * span
-        z0_best = np.clip((cand[order[0]] - lo) / span, 1e-9, 1 - 1e-9)
-        for j in range(q):
-            if theta[j] <= 0 or abs(float(best_z[j]) - float(z0_best[j])) >= 1e-3:
-                continue
-            # least squares barely moved this parameter (a piecewise-flat cost: stick/slip, backlash on a
-            # time grid): bounded scalar search within a factor 2 of its value, the others fixed
-            a, b = max(lo[j], theta[j] / 2), min(hi[j], theta[j] * 2)
-
-            def cost_j(x: float, j: int = j) -> float:
-                th = theta.copy()
-                th[j] = x
-                r = resid((th - lo) / span)
-                return float(r @ r)
-
-            res = scipy.optimize.minimize_scalar(cost_j, bounds=(a, b), method="bounded",
-                                                 options={"xatol": 1e-3 * theta[j], "maxiter": 12})
-            if res.fun < best_c:
-                theta[j], best_c = float(res.x), float(res.fun)
+        best_z, best_c, z0_best = _least_squares_multistart(resid, cand, lo, span, family, cfg)
+        theta, best_c = _scalar_polish(resid, lo + np.clip(best_z, 0.0, 1.0) * span, best_c, best_z, z0_best, lo, hi,
+                                       span, family.param_names)
+        if not smooth:
+            z, _ = _simplex_polish(resid, (theta - lo) / span, best_c)
+            theta = lo + z * span
     tr = _predict_all(family, theta, train, ts, cfg)
     te = _predict_all(family, theta, test, vs, cfg)
     n_tr = sum(p.n_values for p in tr)
@@ -608,13 +665,14 @@ def _rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library:
     """Every single effect fitted and ranked by its held-out gap (with BIC, improvements, closures)."""
     channels_of = getattr(library, "effect_channels", lambda effect: None)
     is_shape = getattr(library, "param_is_shape", lambda name: False)
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     loc, gap_before, floor = b.loc, b.gap_before, b.floor
     fits: dict[str, CandidateFit] = {}
     ranked: list[RankedEffect] = []
     for eid in library.effect_ids:
         fam = library.family((eid,))
         fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
-                            effects=(eid,))
+                            effects=(eid,), smooth=smooth_of(eid))
         fits[eid] = fit
         imp = _improvements(loc, b.base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
         wins = fit.bic < b.bic_base
