@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from experiments.independent_arm._kernel import HAVE_NUMBA, N_PARAMS, advance_sample
 from experiments.independent_arm.beam import ArmConstants, Modes, pinned_modes
 
 __all__ = ["Truth", "StribeckFriction", "CompliantBacklash", "Softening", "Cogging", "simulate_truth", "arm_modes"]
@@ -121,6 +123,13 @@ class Truth:
         return asdict(self)
 
 
+@lru_cache(maxsize=64)
+def _pinned_modes_cached(k: ArmConstants, n_modes: int) -> Modes:
+    """:func:`.beam.pinned_modes`, remembered per (constants, mode count): the root scan costs ~0.3 s, a
+    benchmark case generates four logs of one truth and most truths share the arm's constants."""
+    return pinned_modes(k, n_modes)
+
+
 def arm_modes(truth: Truth) -> tuple[Modes, NDArray[np.float64]]:
     """Modes of the arm side (hub inertia ``J0 - J_m`` behind a backlash) and the damping ratio per mode."""
     k = truth.constants
@@ -129,7 +138,8 @@ def arm_modes(truth: Truth) -> tuple[Modes, NDArray[np.float64]]:
         k = replace(k, Mp=m, Jp=k.Jp * m / k.Mp)
     if truth.backlash is not None:
         k = replace(k, J0=k.J0 - truth.backlash.J_m)
-    modes = pinned_modes(k, truth.n_modes)
+    modes = _pinned_modes_cached(k, truth.n_modes)
+    modes = Modes(modes.omega.copy(), modes.slope0.copy(), modes.tip.copy(), modes.J)
     xi = np.full(truth.n_modes, k.xi)
     if truth.n_modes > 1 and truth.xi2 is not None:
         xi[1] = truth.xi2
@@ -158,7 +168,21 @@ def simulate_truth(truth: Truth, Ts: float, K: int, controller: Callable[[int, f
     Returns
     -------
     u, theta_meas, w_meas : (K,) arrays
+
+    Notes
+    -----
+    The sub-steps of a sample run compiled (:mod:`._kernel`) when numba is installed, otherwise in the
+    pure-Python reference :func:`_simulate_python`; both integrate the same equations by the same
+    operations (equal to rounding: ``tests/experiments/test_independent_kernel.py``).
     """
+    run = _simulate_compiled if HAVE_NUMBA else _simulate_python
+    return run(truth, Ts, K, controller, measure, substeps)
+
+
+def _simulate_python(truth: Truth, Ts: float, K: int, controller: Callable[[int, float, float], float],
+                     measure: Callable[[float, float], tuple[float, float]], substeps: int = 20
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Pure-Python reference of :func:`simulate_truth` (same arguments and returns); the fallback without numba."""
     modes, xi = arm_modes(truth)
     N = truth.n_modes
     w, s, g = modes.omega, modes.slope0, modes.tip
@@ -222,4 +246,52 @@ def simulate_truth(truth: Truth, Ts: float, K: int, controller: Callable[[int, f
             k3 = deriv(x + 0.5 * h * k2, tau)
             k4 = deriv(x + h * k3, tau)
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return u, ym[:, 0], ym[:, 1]
+
+
+def _kernel_params(truth: Truth, J: float) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The compiled kernel's parameter vector and flags (layout: :mod:`._kernel`) for ``truth``, hub inertia ``J``."""
+    prm = np.zeros(N_PARAMS)
+    prm[0:3] = J, truth.gain, truth.constants.tau_max
+    fr, bl, sf, cg = truth.friction, truth.backlash, truth.softening, truth.cogging
+    if fr is not None:
+        prm[3:8] = fr.Fc, fr.Fs, fr.vs, fr.b, fr.v_eps
+    if bl is not None:
+        prm[8:13] = bl.half_gap, bl.J_m, bl.k_c, 2.0 * bl.zeta_c * math.sqrt(bl.k_c * bl.J_m), bl.d_0
+    law = 0
+    if sf is not None:
+        laws = {"duffing": 1, "exponential": 2}
+        if sf.law not in laws:
+            raise ValueError(f"law: expected 'duffing' or 'exponential', got {sf.law!r}")
+        law = laws[sf.law]
+        prm[13:15] = sf.a, sf.w_s
+    if cg is not None:
+        prm[15:17] = cg.amp, cg.n
+    flg = np.array([truth.n_modes, bl is not None, fr is not None, law, cg is not None], dtype=np.int64)
+    return prm, flg
+
+
+def _simulate_compiled(truth: Truth, Ts: float, K: int, controller: Callable[[int, float, float], float],
+                       measure: Callable[[float, float], tuple[float, float]], substeps: int = 20
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`simulate_truth` with the sub-steps of each sample in the compiled kernel (same arguments, returns)."""
+    modes, xi = arm_modes(truth)
+    N = truth.n_modes
+    w, s, g = (np.ascontiguousarray(a, dtype=np.float64) for a in (modes.omega, modes.slope0, modes.tip))
+    xi = np.ascontiguousarray(xi, dtype=np.float64)
+    bl = truth.backlash is not None
+    prm, flg = _kernel_params(truth, float(modes.J))
+    h = Ts / substeps
+    fifo = np.zeros(int(round(truth.delay / h)))
+    n = 2 * N + 2 + (2 if bl else 0)
+    x = np.zeros(n)
+    work = np.empty((5, n))
+    head = 0
+    u = np.empty(K)
+    ym = np.empty((K, 2))
+    for k in range(K):
+        th = x[2 * N + 2] if bl else x[0] + s @ x[1:N + 1]
+        ym[k] = measure(float(th), float(g @ x[1:N + 1]))
+        u[k] = controller(k, float(ym[k, 0]), float(ym[k, 1]))
+        head = advance_sample(x, float(u[k]), substeps, h, fifo, head, w, s, g, xi, prm, flg, work)
     return u, ym[:, 0], ym[:, 1]
