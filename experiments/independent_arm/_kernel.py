@@ -26,9 +26,6 @@ Flags (``flg``, int64): ``[N, backlash, friction, softening law (0 none, 1 duffi
 from __future__ import annotations
 
 import math
-
-import numpy as np
-
 from typing import Callable, TypeVar
 
 try:  # optional: the ``fast`` extra (not imported from the library under test: this simulator shares no code)
@@ -67,7 +64,7 @@ def _deriv(x, tau, w, s, g, xi, prm, flg, out):  # noqa: ANN001, ANN202
     f = 0.0
     tau_m = tau
     if flg[1]:
-        half_gap, J_m, k_c, c_c, d_0 = prm[8], prm[9], prm[10], prm[11], prm[12]
+        half_gap, k_c, c_c, d_0 = prm[8], prm[10], prm[11], prm[12]
         rel = x[2 * N + 2] - th
         pen = rel - half_gap if rel > half_gap else (rel + half_gap if rel < -half_gap else 0.0)
         f = k_c * pen * (1.0 + abs(pen) / d_0) + c_c * (x[2 * N + 3] - om) if pen != 0.0 else 0.0

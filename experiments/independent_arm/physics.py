@@ -18,6 +18,10 @@ sub-step. Each effect has its own form here, deliberately different from the can
 * second flexural mode: the model carries two modes;
 * torque gain: the drive's torque constant off by a factor (after its current limit);
 * cogging (outside the candidate library): a position-periodic motor torque ``A sin(n theta_hub)``.
+
+The sub-steps of each sample run compiled (:mod:`._kernel`, numba) when numba is installed; the pure-Python
+loop (:func:`_simulate_python`) is the reference they equal (bit for bit here, measured on the benchmark's logs)
+and the fallback. The arm's modes are remembered per (constants, mode count).
 """
 
 from __future__ import annotations
