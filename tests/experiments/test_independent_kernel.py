@@ -3,7 +3,10 @@ pure-Python reference (:func:`experiments.independent_arm.physics._simulate_pyth
 
 from __future__ import annotations
 
+import json
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,3 +113,26 @@ def test_unknown_softening_law_is_refused_by_name() -> None:
     # reason: bad input names the field in both paths
     with pytest.raises(ValueError, match="law"):
         _run(physics._simulate_compiled, Truth(softening=Softening("cubic")))
+
+
+def test_without_numba_the_reference_runs() -> None:
+    # reason: where numba is missing the package must still import and simulate_truth take the pure-Python
+    # path; run in a fresh interpreter with numba made unimportable, its outputs equal this process's reference
+    import subprocess
+    import sys
+
+    code = ("import sys, math, json; sys.modules['numba'] = None\n"
+            "from experiments.independent_arm import physics, _kernel\n"
+            "assert not _kernel.HAVE_NUMBA and not physics.HAVE_NUMBA\n"
+            "tr = physics.Truth(friction=physics.StribeckFriction())\n"
+            "ctl = lambda k, th, w: 0.05 * (math.radians(10.0) * math.sin(0.08 * k) - th)\n"
+            "u, th, w = physics.simulate_truth(tr, 0.005, 40, ctl, lambda a, b: (a, b), 6)\n"
+            "print(json.dumps([float(v) for v in th]))\n")
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(root)})
+    assert out.returncode == 0, out.stderr
+    tr = Truth(friction=StribeckFriction())
+    _, th, _ = physics._simulate_python(tr, 0.005, 40, lambda k, a, b: 0.05 * (math.radians(10.0) * math.sin(0.08 * k) - a),
+                                        lambda a, b: (a, b), 6)
+    assert np.max(np.abs(np.array(json.loads(out.stdout)) - th)) <= 1e-15 * np.max(np.abs(th))  # same code, same run
