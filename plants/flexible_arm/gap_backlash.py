@@ -26,17 +26,20 @@ bodies carry the arm's whole J0. With the model's few modes this is not exactly 
 the whole arm (the shaft couples into the truncated modes): at ``J_m`` = 3.5 % of J0 the closed, stiff
 contact reproduces the base model to 0.8 %, at 35 % to 3-8 % (``tests/plants/flexible_arm/
 test_gap_backlash.py``); a real arm has the same structure, and so has the independent benchmark's.
-Stepping: the fork by its exact ZOH matrices over a sub-step with ``f`` held, the shaft by semi-implicit
-Euler (stable for ``2 pi f_c h < 2``; sub-steps of at most 0.5 ms, contacts of 250 Hz and below:
-``2 pi f_c h <= 0.79``).
+Stepping (multirate): the fork by its exact ZOH matrices over a sub-step of at most 0.5 ms with ``f`` held
+at its mean over the sub-step, the shaft by semi-implicit Euler on micro-steps of at most 62.5 us
+(:data:`SHAFT_STEP`; stable for ``2 pi f_c h_m < 2``: 0.098 at 250 Hz) with the fork's hub acceleration
+``a_free + beta f`` (``a_free`` the fork's over the sub-step without contact torque, ``beta`` its response
+to a unit torque held over it). The shaft's contact timing decides a rattling play's trajectory: on the
+independent benchmark's linear-contact log at the true parameters, one shaft step per 0.5 ms sub-step
+closed 87.9 % of the held-out gap, 0.25 ms 97.9 %, 0.125 ms 95.6 % (the rattle is chaotic), eight
+micro-steps of 62.5 us 100.5 % (at the noise floor, as the generator's own 62.5 us integration).
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from collections import OrderedDict
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,19 +51,30 @@ __all__ = ["TWO_BODY_MIN_INERTIA", "MAX_SUBSTEP", "two_body_segments"]
 TWO_BODY_MIN_INERTIA = 1e-5
 #: Largest sub-step [s] of the two-body integration.
 MAX_SUBSTEP = 5e-4
+#: Largest micro-step [s] of the shaft inside a sub-step (the fork sees the contact torque's mean over them).
+SHAFT_STEP = 6.25e-5
 
 
-def _step(xp: Any, X: Any, p: Any, v: Any, tau: Any, AdT: Any, Bd: Any, vel: Any, h: float, half: float, Jm: float,
-          k: float, c: float) -> tuple[Any, Any, Any]:
-    """One sub-step for a batch (the same operations for numpy and jax.numpy)."""
-    fp = k * (p - half) + c * v
-    fn = k * (p + half) + c * v
-    f = xp.where(p > half, fp, xp.where(p < -half, fn, 0.0))
-    Xn = X @ AdT + f[:, None] * Bd[None, :]
-    a_fork = ((Xn - X) @ vel) / h
-    v = v + h * ((tau - f) / Jm - a_fork)
-    p = p + h * v
-    return Xn, p, v
+def _step(X: NDArray[np.float64], p: NDArray[np.float64], v: NDArray[np.float64], tau: NDArray[np.float64],
+          AdT: NDArray[np.float64], Bd: NDArray[np.float64], vel: NDArray[np.float64], h: float, micro: int,
+          half: float, Jm: float, k: float, c: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """One sub-step for a batch (the numpy reference of the compiled kernel, same operations in the same order).
+
+    The fork's hub acceleration over the sub-step is ``a_free + beta f`` (``a_free``: with no contact torque,
+    ``beta = vel' Bd / h``: per unit torque held over the sub-step); the shaft takes ``micro`` semi-implicit
+    Euler steps with it; the fork's exact ZOH step takes the contact torque's mean over them.
+    """
+    Xf = X @ AdT
+    a_free = ((Xf - X) @ vel) / h
+    beta = float(vel @ Bd) / h
+    hm = h / micro
+    fsum = np.zeros_like(p)
+    for _ in range(micro):
+        f = np.where(p > half, k * (p - half) + c * v, np.where(p < -half, k * (p + half) + c * v, 0.0))
+        fsum = fsum + f
+        v = v + hm * ((tau - f) / Jm - a_free - beta * f)
+        p = p + hm * v
+    return Xf + (fsum / micro)[:, None] * Bd[None, :], p, v
 
 
 _DISC: OrderedDict[tuple[bytes, bytes, float], tuple[NDArray[np.float64], NDArray[np.float64]]] = OrderedDict()
@@ -86,26 +100,6 @@ def _discretized(A: NDArray[np.float64], B: NDArray[np.float64], h: float) -> tu
     return hit
 
 
-@functools.lru_cache(maxsize=8)
-def _kernel(nsub: int) -> Any:
-    import jax
-    import jax.numpy as jnp
-
-    def run(X0, p0, v0, AdT, Bd, vel, Cm, taus, h, half, Jm, k, c):
-        def body(carry, tau_i):
-            X, p, v = carry
-            y = X @ Cm
-            y = y.at[:, 0].add(p)
-            for j in range(nsub):
-                X, p, v = _step(jnp, X, p, v, tau_i[j], AdT, Bd, vel, h, half, Jm, k, c)
-            return (X, p, v), y
-
-        (X, p, v), Y = jax.lax.scan(body, (X0, p0, v0), taus)
-        return jnp.swapaxes(Y, 0, 1), X, p, v
-
-    return jax.jit(run)
-
-
 def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: NDArray[np.float64],
                       wg_row: NDArray[np.float64], vel_row: NDArray[np.float64], tau_sub: NDArray[np.float64],
                       nsub: int, h: float, params: tuple[float, float, float, float], starts: NDArray[np.int64],
@@ -127,9 +121,9 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     starts, length : segment starts and length [samples]
     x0 : (B, n + 2) array
         Fork state, shaft angle relative to the fork [rad] and its rate [rad/s] at each start.
-    backend : {"numba", "jax", "numpy"}
-        The compiled loop (:func:`plants.flexible_arm.gap_kernels.two_body_segments_kernel`), the jitted
-        scan, or the numpy loop (the reference; all three run the same operations in the same order).
+    backend : {"numba", "numpy"}
+        The compiled loop (:func:`plants.flexible_arm.gap_kernels.two_body_segments_kernel`) or the numpy
+        loop (the reference; both run the same operations in the same order).
 
     Returns
     -------
@@ -138,14 +132,15 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     Xend : (B, n + 2) array
         State after the last sample.
     """
-    if backend not in ("numba", "jax", "numpy"):
-        raise ValueError(f"backend: expected 'numba', 'jax' or 'numpy', got {backend!r}")
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"backend: expected 'numba' or 'numpy', got {backend!r}")
     n = A.shape[0]
     half, Jm, fc, zeta = params
     k = Jm * (2.0 * math.pi * fc) ** 2
     c = 2.0 * zeta * math.sqrt(k * Jm)
     Ad, Bd = _discretized(A, B, h)
     Cm = np.column_stack([th_row, wg_row])
+    micro = max(1, int(math.ceil(h / SHAFT_STEP - 1e-9)))
     if backend == "numba":
         from plants.flexible_arm.gap_kernels import two_body_segments_kernel
 
@@ -154,24 +149,16 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
                                         np.ascontiguousarray(x0[:, n + 1]), np.ascontiguousarray(Ad.T), Bd,
                                         np.ascontiguousarray(vel_row, dtype=float), Cm,
                                         np.ascontiguousarray(tau_sub, dtype=float), np.asarray(starts, dtype=np.int64),
-                                        int(length), float(h), float(half), float(Jm), float(k), float(c))
+                                        int(length), float(h), micro, float(half), float(Jm), float(k), float(c))
     idx = starts[:, None] + np.arange(length)[None, :]
     taus = np.transpose(tau_sub[idx], (1, 2, 0))  # (L, nsub, B)
     X = np.asarray(x0[:, :n], dtype=float)
     p, v = np.asarray(x0[:, n], dtype=float), np.asarray(x0[:, n + 1], dtype=float)
-    if backend == "jax":
-        import jax.numpy as jnp
-
-        Y, X, p, v = _kernel(int(nsub))(jnp.asarray(X), jnp.asarray(p), jnp.asarray(v), jnp.asarray(Ad.T),
-                                         jnp.asarray(Bd), jnp.asarray(vel_row), jnp.asarray(Cm), jnp.asarray(taus),
-                                         h, half, Jm, k, c)
-        Y, X, p, v = np.array(Y), np.array(X), np.array(p), np.array(v)
-    else:
-        Y = np.empty((starts.size, length, 2))
-        AdT = Ad.T
-        for i in range(length):
-            Y[:, i, :] = X @ Cm
-            Y[:, i, 0] += p
-            for j in range(nsub):
-                X, p, v = _step(np, X, p, v, taus[i, j], AdT, Bd, vel_row, h, half, Jm, k, c)
+    Y = np.empty((starts.size, length, 2))
+    AdT = Ad.T
+    for i in range(length):
+        Y[:, i, :] = X @ Cm
+        Y[:, i, 0] += p
+        for j in range(nsub):
+            X, p, v = _step(X, p, v, taus[i, j], AdT, Bd, vel_row, h, micro, half, Jm, k, c)
     return Y, np.column_stack([X, p, v])

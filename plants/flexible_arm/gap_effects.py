@@ -696,7 +696,7 @@ class ArmGapFamily:
         half, Jm, fc, zeta = c.backlash  # type: ignore[misc]
         Y, X = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, hit[1], nsub, data.Ts / nsub,
                                  (half, Jm, fc, zeta), starts, length, x0,
-                                 backend="numpy" if stepped else ("numba" if HAVE_NUMBA else ("jax" if _jax_ok() else "numpy")))
+                                 backend="numba" if HAVE_NUMBA and not stepped else "numpy")
         Y[:, :, 0] = c.scale[0] * Y[:, :, 0] + c.offset[0]
         Y[:, :, 1] = c.scale[1] * Y[:, :, 1] + c.offset[1]
         return (Y, X) if return_state else Y

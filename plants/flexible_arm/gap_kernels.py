@@ -144,7 +144,7 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
 
 
 @njit(cache=True)
-def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, length, h, half, Jm, k, c):  # noqa: ANN001, ANN201
+def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, length, h, micro, half, Jm, k, c):  # noqa: ANN001, ANN201
     """Segments of the two-body backlash model (:func:`plants.flexible_arm.gap_backlash.two_body_segments`).
 
     Parameters
@@ -160,8 +160,12 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
     tau_sub : (K, nsub) array
         Motor torque of each sub-step of each sample [N m].
     starts, length : (B,) int array, int
-    h, half, Jm, k, c : float
-        Sub-step [s], half gap [rad], shaft inertia [kg m^2], contact stiffness [N m/rad] and damping [N m s/rad].
+    h : float
+        Sub-step [s] of the fork.
+    micro : int
+        Shaft micro-steps per sub-step (the fork takes the contact torque's mean over them).
+    half, Jm, k, c : float
+        Half gap [rad], shaft inertia [kg m^2], contact stiffness [N m/rad] and damping [N m s/rad].
 
     Returns
     -------
@@ -173,6 +177,11 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
     nsub = tau_sub.shape[1]
     Y = np.empty((Bn, length, 2))
     Xe = np.empty((Bn, n + 2))
+    beta = 0.0
+    for r in range(n):
+        beta += vel[r] * Bd[r]
+    beta /= h
+    hm = h / micro
     X = np.empty(n)
     Xn = np.empty(n)
     for s in range(Bn):
@@ -188,22 +197,28 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
                 Y[s, i, q] = acc
             Y[s, i, 0] += p
             for j in range(nsub):
-                if p > half:
-                    f = k * (p - half) + c * v
-                elif p < -half:
-                    f = k * (p + half) + c * v
-                else:
-                    f = 0.0
-                a_fork = 0.0
+                a_free = 0.0
                 for cc in range(n):
                     acc = 0.0
                     for r in range(n):
                         acc += X[r] * AdT[r, cc]
-                    Xn[cc] = acc + f * Bd[cc]
-                    a_fork += (Xn[cc] - X[cc]) * vel[cc]
-                a_fork /= h
-                v = v + h * ((tau_sub[kk, j] - f) / Jm - a_fork)
-                p = p + h * v
+                    Xn[cc] = acc
+                    a_free += (acc - X[cc]) * vel[cc]
+                a_free /= h
+                fsum = 0.0
+                for _m in range(micro):
+                    if p > half:
+                        f = k * (p - half) + c * v
+                    elif p < -half:
+                        f = k * (p + half) + c * v
+                    else:
+                        f = 0.0
+                    fsum += f
+                    v = v + hm * ((tau_sub[kk, j] - f) / Jm - a_free - beta * f)
+                    p = p + hm * v
+                fm = fsum / micro
+                for cc in range(n):
+                    Xn[cc] += fm * Bd[cc]
                 for cc in range(n):
                     X[cc] = Xn[cc]
         for r in range(n):

@@ -53,8 +53,9 @@ def test_base_model_predicts_effect_free_logs_to_the_noise_floor() -> None:
 #: Known limitation, measured: the stick/slip cost of this log is a needle at the truth (with 0.5 s segments,
 #: tau_c 13 % off costs 300-1300 x the true cost; every grid start costs > 1800 x), so least squares from the
 #: grid ends with tau_s 16 % low (0.0251 vs 0.03) with the compiled recurrence and with the numpy reference
-#: alike (they agree to 1e-12); the JAX scan used before ended within 10 % through its rounding alone.
-#: Not strict: the outcome of a needle search may depend on the BLAS kernels of the machine.
+#: alike (they agree to 1e-12); the JAX scan used before ended within 10 % through its rounding alone, and
+#: the Nelder-Mead polish of nonsmooth candidates passes with a 5 % initial simplex and fails with the 20 % one
+#: used. Not strict: the outcome of a needle search may depend on the BLAS kernels of the machine.
 _NEEDLE = pytest.mark.xfail(strict=False, reason="stick/slip cost is a needle at the truth; see the comment")
 
 
