@@ -107,10 +107,11 @@ def test_softening_of_another_law_is_named_with_form_mismatch() -> None:
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason=(
-    "known limitation, measured: with starts from the physical ranges only (the grid used to hold this log's "
-    "true gap and inertia) the fit ends at 0.283 deg, 1.45e-4 kg m^2, 86.6 Hz and closes 73 %; at the true "
-    "parameters the candidate closes 100.5 %: the rattling play's cost is a needle (+-0.03 dex of inertia or "
-    "+-10 % of contact frequency from the truth cost 2-3 x the truth's), see plants/flexible_arm/gap_backlash.py"))
+    "needle search, measured: the rattling play's cost is a needle around the truth (+-0.03 dex of inertia or "
+    "+-10 % of contact frequency cost 2-3 x the truth's; at the true parameters the candidate closes 100.5 %); "
+    "with starts from the physical ranges only (the grid used to hold this log's true gap and inertia) the fit "
+    "ended at 73 % with scalar searches before Nelder-Mead and at 93.1 % (backlash, 0.37 deg, 1.28e-4 kg m^2) "
+    "with Nelder-Mead alone on this machine; not strict, the end of a needle search may move with the BLAS"))
 def test_backlash_behind_a_large_reflected_inertia_is_named() -> None:
     # reason (issue 17, class 2): the independent arm's play sits behind a reflected inertia of 1.5e-4 kg m^2
     # (26 % of J0, a hundred times the motor's J_hub, which the old candidate fixed) and meets a compliant,
