@@ -7,8 +7,9 @@ overhead, not flops, decides the cost. These numba functions run the numpy recur
 Stribeck slip law, the softening family) and :func:`plants.flexible_arm.gap_backlash.two_body_segments`
 (the shaft behind a play) one segment at a time, with the same operations in the same order (the numpy
 versions stay the references they are tested against). They replace ``jax.lax.scan`` kernels, whose
-dispatch and array transfers cost 3-4 ms per call against well under 1 ms of work
-(``experiments/benchmarks/bench_gap_kernels.py`` measures both in one process).
+dispatch and array transfers dominate at this size: per call (12 segments of 100 samples, friction) 0.57 ms
+against JAX's 2.6 ms on the quiet machine, 0.34 against 5.75 ms under load
+(``experiments/benchmarks/bench_gap_kernels.py`` measures both in one process, interleaved).
 
 Compiled by numba (``nopython``, cached on disk) when installed, plain Python otherwise.
 """
@@ -45,6 +46,16 @@ def _slip(tau_c, tau_s, v_s, v0, v1):  # noqa: ANN001, ANN202
     v = 0.5 * (abs(v0) + abs(v1))
     r = v / max(v_s, 1e-12)
     return tau_c + (tau_s - tau_c) * (math.exp(-min(r * r, 700.0)) if v_s > 0.0 else 0.0)
+
+
+@njit(cache=True)
+def _outputs(X, Cm, Y, s, i):  # noqa: ANN001, ANN202
+    """``Y[s, i, :] = X @ Cm`` (the two sensor rows at one sample), summed in row order."""
+    for q in range(2):
+        acc = 0.0
+        for r in range(X.size):
+            acc += X[r] * Cm[r, q]
+        Y[s, i, q] = acc
 
 
 @njit(cache=True)
@@ -104,11 +115,7 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
         stuck = abs(v) < v_stick
         for i in range(length):
             k = starts[s] + i
-            for p in range(2):
-                acc = 0.0
-                for r in range(n):
-                    acc += X[r] * Cm[r, p]
-                Y[s, i, p] = acc
+            _outputs(X, Cm, Y, s, i)
             for j in range(nsub):
                 for c in range(n):
                     acc = 0.0
@@ -190,11 +197,7 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
         p, v = p0[s], v0[s]
         for i in range(length):
             kk = starts[s] + i
-            for q in range(2):
-                acc = 0.0
-                for r in range(n):
-                    acc += X[r] * Cm[r, q]
-                Y[s, i, q] = acc
+            _outputs(X, Cm, Y, s, i)
             Y[s, i, 0] += p
             for j in range(nsub):
                 a_free = 0.0
