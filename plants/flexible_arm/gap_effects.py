@@ -36,7 +36,7 @@ import dataclasses
 import functools
 import math
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -626,11 +626,12 @@ class ArmGapFamily:
         starts = np.asarray(starts, dtype=np.int64)
         Bn = starts.size
         X = np.array(x0, dtype=float).reshape(Bn, n)
+        if not (fric is None and soft is None and not stepped):
+            F, has_f = self._forced_increments(c, data, nsub, mats)
         if fric is None and soft is None and not stepped:  # linear: closed form, no loop over time
             Y, X = self._linear_segments(c, Ad, mats[0], starts, length, X, (id(c), round(h, 15), tuple(
                 part for part, _ in mats_v[0])))
         elif not stepped and HAVE_NUMBA:
-            F, has_f = self._forced_increments(c, data, nsub, mats)
             fr = np.array(fric if fric is not None else (0.0, 0.0, 0.0), dtype=float)
             sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
             Y, X = stepped_segments(X, AdT.copy(), np.column_stack([c.th_row, c.wg_row]), F, has_f,
@@ -638,9 +639,9 @@ class ArmGapFamily:
                                     np.ascontiguousarray(Bd, dtype=float), fr, sp, fric is not None, soft is not None,
                                     starts, int(length), _V_STICK)
         elif not stepped and _jax_ok():
-            Y, X = _stepped_segments_jax(c, Ad, Bd, mats, Ed, fric, soft, nsub, starts, length, X)
+            Y, X = _stepped_segments_jax(c, Ad, Bd, F, Ed, fric, soft, starts, length, X)
         else:
-            Y, X = self._stepped_segments(c, Ad, Bd, AdT, mats, Ed, fric, soft, nsub, starts, length, X)
+            Y, X = self._stepped_segments(c, Bd, AdT, F, has_f, Ed, fric, soft, starts, length, X)
         sc0, sc1 = c.scale
         of0, of1 = c.offset
         if c.backlash is not None:
@@ -758,18 +759,17 @@ class ArmGapFamily:
         Xe = X0 @ AL.T + Xf[inv]
         return Y, Xe
 
-    def _stepped_segments(self, c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.float64], AdT: NDArray[np.float64],
-                          mats: Sequence[Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]]],
-                          Ed: NDArray[np.float64] | None, fric: Any, soft: Any, nsub: int, starts: NDArray[np.int64],
-                          length: int, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Segments stepped sample by sample (``nsub`` sub-steps), with friction and softening when present."""
+    def _stepped_segments(self, c: _Config, Bd: NDArray[np.float64], AdT: NDArray[np.float64], F: NDArray[np.float64],
+                          has_f: NDArray[np.bool_], Ed: NDArray[np.float64] | None, fric: Any, soft: Any,
+                          starts: NDArray[np.int64], length: int, X: NDArray[np.float64]
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Segments stepped sample by sample, with friction and softening when present; ``F`` (nsub, K, n), ``has_f``:
+        the forced increments of :meth:`_forced_increments` (one gather per sub-step)."""
         Bn = starts.size
         Y = np.empty((Bn, length, 2))
         Cm = np.column_stack([c.th_row, c.wg_row])  # (n, 2)
         vel = c.vel_row
-        # forced increment of each sub-step for every sample of the log, (K, n): one gather per step
-        forced = [sum((arr[:, None] * vec[None, :] for vec, arr in mats[j]), np.zeros((mats[j][0][1].size, c.n)))
-                  if mats[j] else None for j in range(nsub)]
+        nsub = F.shape[0]
         if soft is not None:
             eps, wref, g1, w1sq, _, shp = soft
         if fric is not None:
@@ -782,8 +782,8 @@ class ArmGapFamily:
             Y[:, i, :] = X @ Cm
             for j in range(nsub):
                 Xn = X @ AdT
-                if forced[j] is not None:
-                    Xn += forced[j][k]
+                if has_f[j]:
+                    Xn += F[j][k]
                 if soft is not None:
                     d1 = 0.5 * (X[:, 1] + Xn[:, 1])  # midpoint of the linear step: second order
                     r2 = ((g1 * d1 / wref) ** 2) ** shp
@@ -867,19 +867,16 @@ def _stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
     return jax.jit(run)
 
 
-def _stepped_segments_jax(c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.float64],
-                          mats: Sequence[Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]]],
-                          Ed: NDArray[np.float64] | None, fric: Any, soft: Any, nsub: int, starts: NDArray[np.int64],
+def _stepped_segments_jax(c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.float64], F: NDArray[np.float64],
+                          Ed: NDArray[np.float64] | None, fric: Any, soft: Any, starts: NDArray[np.int64],
                           length: int, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:meth:`ArmGapFamily._stepped_segments` as one ``jax.lax.scan`` (float64; same operations in the same order)."""
+    """:meth:`ArmGapFamily._stepped_segments` as one ``jax.lax.scan`` (float64; same operations in the same order);
+    ``F`` (nsub, K, n): :meth:`ArmGapFamily._forced_increments`."""
     import jax.numpy as jnp
 
-    n = c.n
+    n, nsub = c.n, F.shape[0]
     idx = starts[:, None] + np.arange(length)[None, :]  # (B, L)
-    forced = np.zeros((length, nsub, starts.size, n))
-    for j in range(nsub):
-        for vec, arr in mats[j]:
-            forced[:, j] += (arr[idx].T)[:, :, None] * vec[None, None, :]
+    forced = np.ascontiguousarray(F[:, idx].transpose(2, 0, 1, 3))  # (L, nsub, B, n)
     fr = np.array(fric if fric is not None else (0.0, 0.0, 0.0), dtype=float)
     sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
     kern = _stepped_kernel(int(nsub), fric is not None, soft is not None)
