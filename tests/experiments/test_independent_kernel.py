@@ -18,12 +18,17 @@ from experiments.independent_arm.physics import Cogging, CompliantBacklash, Soft
 pytest.importorskip("numba")
 
 TS, K, SUB = 0.005, 160, 6  # short run, few sub-steps: the equality does not need the benchmark's resolution
-#: Friction with two modes: the hub rate is ``omega + s @ qdot``, whose dot product numpy hands to BLAS (OpenBLAS
-#: here accumulates it with an FMA: measured, it matches ``fma(s1, q1, s0 q0)`` on 20000 of 20000 random pairs,
-#: the kernel's plain sum on 84 %), an ulp apart; at 6 sub-steps the stiff regularised friction makes RK4 chatter
-#: (h |lambda| > 2.8, see experiments/gap_independent.py SUBSTEPS) and that chatter amplifies the ulp to 1e-1
-#: (measured: 9.5e-2 at 6, 1.0e-11 at 20, 6e-16 at 40 and at 80 sub-steps), so this pair runs at 40
-SUB_FRICTION_TWO_MODES = 40
+#: Friction: at 6 sub-steps the stiff regularised friction makes RK4 chatter (h |lambda| > 2.8, see
+#: experiments/gap_independent.py SUBSTEPS), and the chatter amplifies an ulp of difference to 1e-3-1e-1. With two
+#: modes the hub rate is ``omega + s @ qdot``, whose dot product numpy hands to BLAS (OpenBLAS here accumulates it
+#: with an FMA: measured, it matches ``fma(s1, q1, s0 q0)`` on 20000 of 20000 random pairs, the kernel's plain sum
+#: on 84 %), an ulp apart: 9.5e-2 at 6, 1.0e-11 at 20, 6e-16 at 40 and at 80 sub-steps. With one mode the two
+#: paths were bit for bit equal at 6 until numba 0.68.1 / numpy 2.4.6 (a fresh install, 2026-12-21), where they
+#: differ by 3.5e-3 (u) and 0.31 (theta) at 6 and are bit for bit equal at 10, 20 and 40. So every friction
+#: form without a backlash runs at 40 sub-steps, outside the chatter, where the equality tests the kernel and not
+#: RK4's instability (with the backlash the runs stay equal at 6; at 40 that run's hub never leaves the play and
+#: the deflection is exactly 0, nothing to compare).
+SUB_FRICTION = 40
 
 #: One truth per effect form; the softening scales are small enough for the law to act on this run's deflection.
 FORMS = {
@@ -50,7 +55,7 @@ def _run(sim, truth: Truth) -> tuple[np.ndarray, ...]:  # noqa: ANN001
     def ctl(k: int, th: float, w: float) -> float:
         return 0.05 * (math.radians(10.0) * math.sin(0.08 * k) - th) + 0.02 * math.sin(0.002 * k * k)
 
-    sub = SUB_FRICTION_TWO_MODES if truth.friction is not None and truth.n_modes > 1 else SUB
+    sub = SUB_FRICTION if truth.friction is not None and truth.backlash is None else SUB
     return sim(truth, TS, K, ctl, lambda th, w: (th, w), sub)
 
 
@@ -63,7 +68,7 @@ def test_compiled_path_equals_the_python_reference(form: str) -> None:
     # reason: the kernel performs deriv's floating-point operations in the same order on the same RK4 sub-grid
     # with the same delay line, so the two paths agree to rounding (on this machine: bit for bit); what may
     # differ by an ulp per call is libm (exp, tanh, sin) and the BLAS dot of the two-mode runs (an FMA-accumulated
-    # ddot, see SUB_FRICTION_TWO_MODES), which over 160 closed-loop samples stays below 1e-15 relative (measured),
+    # ddot, see SUB_FRICTION), which over 160 closed-loop samples stays below 1e-15 relative (measured),
     # while a wrong term, sign or sub-step moves the outputs by far more (see test_each_form_acts)
     ref = _run(physics._simulate_python, FORMS[form])
     fast = _run(physics._simulate_compiled, FORMS[form])
