@@ -8,8 +8,10 @@ What the multiple-shooting fit calls thousands of times per candidate: one batch
 * ``friction`` (stick/slip with a Stribeck curve, the ``stepped_segments`` recurrence, 5 sub-steps/sample):
   numba (:mod:`plants.flexible_arm.gap_kernels`, the default), the ``jax.lax.scan`` it replaced, numpy
   (the reference, ``stepped=True``);
-* ``backlash`` two-body (a reflected inertia of 2e-4 kg m^2 behind 0.4 deg, a 90 Hz contact; 10 fork
-  sub-steps of 8 shaft micro-steps each per sample): numba and numpy.
+* ``backlash`` two-body (a reflected inertia of 2e-4 kg m^2 behind 0.4 deg, a 90 Hz contact; 4 fork
+  sub-steps of 8 shaft micro-steps each per 2 ms sample): numba (sub-steps that stay in the gap or in
+  contact by the region's affine map, the default), ``numba_micro`` (every sub-step micro-stepped, the
+  kernel before that change) and numpy (the reference, micro-stepped).
 
 The backends are interleaved call by call in one process (the machine drifts), after one warm-up call each
 (the numba and JAX compilations); printed: median and p90 per call, the ratio of each to numba, and the
@@ -19,6 +21,7 @@ largest difference of the outputs against numpy (relative to their range).
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import statistics
 import sys
@@ -68,7 +71,18 @@ def _backends(name: str) -> dict[str, Callable[[Any, ...], Any]]:
         finally:
             ge.HAVE_NUMBA = True
 
-    return {"numba": numba, "jax": jax, "numpy": numpy} if name == "friction" else {"numba": numba, "numpy": numpy}
+    def numba_micro(fam: Any, th: Any, d: Any, s: Any, L: int, x0: Any) -> Any:
+        ge.two_body_segments = functools.partial(two_body_segments, jump=False)
+        try:
+            return fam.simulate_segments(th, d, s, L, x0, return_state=True)
+        finally:
+            ge.two_body_segments = two_body_segments
+
+    from plants.flexible_arm.gap_backlash import two_body_segments
+
+    if name == "friction":
+        return {"numba": numba, "jax": jax, "numpy": numpy}
+    return {"numba": numba, "numba_micro": numba_micro, "numpy": numpy}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         for k, ts in times.items():
             med = statistics.median(ts)
             p90 = sorted(ts)[int(0.9 * len(ts))]
-            print(f"  {k:6s} median {1e3 * med:8.3f} ms  p90 {1e3 * p90:8.3f} ms  x{med / base:6.1f} numba  "
+            print(f"  {k:11s} median {1e3 * med:8.3f} ms  p90 {1e3 * p90:8.3f} ms  x{med / base:6.1f} numba  "
                   f"max |y - numpy| / range {diffs[k]:.1e}")
     return 0
 

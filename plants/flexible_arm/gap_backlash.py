@@ -34,6 +34,9 @@ to a unit torque held over it). The shaft's contact timing decides a rattling pl
 independent benchmark's linear-contact log at the true parameters, one shaft step per 0.5 ms sub-step
 closed 87.9 % of the held-out gap, 0.25 ms 97.9 %, 0.125 ms 95.6 % (the rattle is chaotic), eight
 micro-steps of 62.5 us 100.5 % (at the noise floor, as the generator's own 62.5 us integration).
+The compiled kernel unrolls the micro-steps of a sub-step that stays in the gap or in contact into one affine
+map (:func:`plants.flexible_arm.gap_kernels.shaft_region_tables`); the numpy loop here micro-steps every
+sub-step and is the reference.
 """
 
 from __future__ import annotations
@@ -103,7 +106,7 @@ def _discretized(A: NDArray[np.float64], B: NDArray[np.float64], h: float) -> tu
 def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: NDArray[np.float64],
                       wg_row: NDArray[np.float64], vel_row: NDArray[np.float64], tau_sub: NDArray[np.float64],
                       nsub: int, h: float, params: tuple[float, float, float, float], starts: NDArray[np.int64],
-                      length: int, x0: NDArray[np.float64], *, backend: str = "numba"
+                      length: int, x0: NDArray[np.float64], *, backend: str = "numba", jump: bool = True
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Segments of the two-body backlash model.
 
@@ -123,7 +126,11 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
         Fork state, shaft angle relative to the fork [rad] and its rate [rad/s] at each start.
     backend : {"numba", "numpy"}
         The compiled loop (:func:`plants.flexible_arm.gap_kernels.two_body_segments_kernel`) or the numpy
-        loop (the reference; both run the same operations in the same order).
+        loop (the reference: every sub-step micro-stepped).
+    jump : bool
+        numba only: sub-steps whose micro-steps stay in one region (the gap, or contact) by that region's affine
+        map, the same recurrence unrolled (:func:`plants.flexible_arm.gap_kernels.shaft_region_tables`); False:
+        micro-step every sub-step, as the numpy loop does.
 
     Returns
     -------
@@ -149,7 +156,8 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
                                         np.ascontiguousarray(x0[:, n + 1]), np.ascontiguousarray(Ad.T), Bd,
                                         np.ascontiguousarray(vel_row, dtype=float), Cm,
                                         np.ascontiguousarray(tau_sub, dtype=float), np.asarray(starts, dtype=np.int64),
-                                        int(length), float(h), micro, float(half), float(Jm), float(k), float(c))
+                                        int(length), float(h), micro, float(half), float(Jm), float(k), float(c),
+                                        bool(jump))
     idx = starts[:, None] + np.arange(length)[None, :]
     taus = np.transpose(tau_sub[idx], (1, 2, 0))  # (L, nsub, B)
     X = np.asarray(x0[:, :n], dtype=float)

@@ -11,6 +11,14 @@ dispatch and array transfers dominate at this size: per call (12 segments of 100
 against JAX's 2.6 ms on the quiet machine, 0.34 against 5.75 ms under load
 (``experiments/benchmarks/bench_gap_kernels.py`` measures both in one process, interleaved).
 
+The two-body kernel takes a sub-step in which every shaft micro-step stays in the gap, or every one in
+contact, by that region's affine map (:func:`shaft_region_tables`, the micro-step recurrence unrolled: the
+same numbers up to rounding) and micro-steps only the sub-steps in which the shaft meets or leaves a
+contact; the small helpers are inlined into the loops (a call taking arrays costs numba reference-count
+updates per sample). Per call of 70 segments x 250 samples (what the segment-state fit calls most), the
+region maps took 3.5 ms against 7.3 ms for micro-stepping every sub-step (``numba_micro`` in the
+benchmark), outputs 3.5e-13 of their range from the numpy reference over a rattling play.
+
 Compiled by numba (``nopython``, cached on disk) when installed, plain Python otherwise.
 """
 
@@ -32,7 +40,7 @@ except ImportError:  # pragma: no cover - numba is a core dependency
             return args[0]
         return lambda f: f
 
-__all__ = ["HAVE_NUMBA", "stepped_segments", "two_body_segments_kernel"]
+__all__ = ["HAVE_NUMBA", "shaft_region_tables", "stepped_segments", "two_body_segments_kernel"]
 
 
 @njit(cache=True)
@@ -48,7 +56,7 @@ def _slip(tau_c, tau_s, v_s, v0, v1):  # noqa: ANN001, ANN202
     return tau_c + (tau_s - tau_c) * (math.exp(-min(r * r, 700.0)) if v_s > 0.0 else 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _outputs(X, Cm, Y, s, i):  # noqa: ANN001, ANN202
     """``Y[s, i, :] = X @ Cm`` (the two sensor rows at one sample), summed in row order."""
     for q in range(2):
@@ -151,7 +159,71 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
 
 
 @njit(cache=True)
-def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, length, h, micro, half, Jm, k, c):  # noqa: ANN001, ANN201
+def shaft_region_tables(hm, micro, k, c, kappa):  # noqa: ANN001, ANN201
+    """Affine maps of the shaft's micro-steps while it stays in one region (in the gap, or in contact).
+
+    One micro-step of the shaft (semi-implicit Euler, :func:`two_body_segments_kernel`) is, with the
+    penetration ``d = p -+ half`` (``d = p`` in the gap), the contact torque ``f = k d + c v`` (0 in the gap)
+    and the sub-step's constant drive ``g = tau / J_m - a_free``::
+
+        v <- v + hm (g - kappa f),    d <- d + hm v,    kappa = 1 / J_m + beta,
+
+    linear in ``(d0, v0, g)`` as long as the region does not change. Row ``m`` of ``D[r]`` gives ``d`` after
+    ``m`` micro-steps, ``V[r]`` the rate after all ``micro``, ``F[r]`` the sum of the contact torques over
+    them; ``r = 0`` the gap, ``r = 1`` contact (either side).
+
+    Returns
+    -------
+    D : (2, micro + 1, 3) array
+    V, F : (2, 3) arrays
+    """
+    D = np.zeros((2, micro + 1, 3))
+    V = np.zeros((2, 3))
+    F = np.zeros((2, 3))
+    for r in range(2):
+        kr = k if r == 1 else 0.0
+        cr = c if r == 1 else 0.0
+        sd0, sd1, sd2 = 1.0, 0.0, 0.0  # d as a function of (d0, v0, g)
+        sv0, sv1, sv2 = 0.0, 1.0, 0.0  # v
+        f0 = f1 = f2 = 0.0
+        D[r, 0, 0] = 1.0
+        for m in range(micro):
+            q0, q1, q2 = kr * sd0 + cr * sv0, kr * sd1 + cr * sv1, kr * sd2 + cr * sv2
+            f0 += q0
+            f1 += q1
+            f2 += q2
+            sv0, sv1, sv2 = sv0 - hm * kappa * q0, sv1 - hm * kappa * q1, sv2 + hm * (1.0 - kappa * q2)
+            sd0, sd1, sd2 = sd0 + hm * sv0, sd1 + hm * sv1, sd2 + hm * sv2
+            D[r, m + 1, 0], D[r, m + 1, 1], D[r, m + 1, 2] = sd0, sd1, sd2
+        V[r, 0], V[r, 1], V[r, 2] = sv0, sv1, sv2
+        F[r, 0], F[r, 1], F[r, 2] = f0, f1, f2
+    return D, V, F
+
+
+@njit(cache=True, inline="always")
+def _shaft_jump(D, V, F, r, o, half, micro, d0, v, g):  # noqa: ANN001, ANN202
+    """The sub-step's shaft state ``(p, v)`` and mean contact torque by the region's affine map, when every
+    micro-step's angle stays in region ``r`` (offset ``o``: +-half in contact, 0 in the gap); else ``ok``
+    is False and nothing is decided (the caller micro-steps)."""
+    for m in range(1, micro):
+        pm = D[r, m, 0] * d0 + D[r, m, 1] * v + D[r, m, 2] * g + o
+        if r == 0:
+            if pm > half or pm < -half:
+                return False, 0.0, 0.0, 0.0
+        elif o > 0.0:
+            if not pm > half:
+                return False, 0.0, 0.0, 0.0
+        elif not pm < -half:
+            return False, 0.0, 0.0, 0.0
+    p_new = D[r, micro, 0] * d0 + D[r, micro, 1] * v + D[r, micro, 2] * g + o
+    v_new = V[r, 0] * d0 + V[r, 1] * v + V[r, 2] * g
+    fm = (F[r, 0] * d0 + F[r, 1] * v + F[r, 2] * g) / micro
+    return True, p_new, v_new, fm
+
+
+@njit(cache=True)
+def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, length, h, micro, half, Jm, k, c,
+                             jump=True):  # noqa: ANN001, ANN201
     """Segments of the two-body backlash model (:func:`plants.flexible_arm.gap_backlash.two_body_segments`).
 
     Parameters
@@ -173,6 +245,10 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
         Shaft micro-steps per sub-step (the fork takes the contact torque's mean over them).
     half, Jm, k, c : float
         Half gap [rad], shaft inertia [kg m^2], contact stiffness [N m/rad] and damping [N m s/rad].
+    jump : bool
+        Take a sub-step whose micro-steps all stay in the gap or all in contact by the region's affine map
+        (:func:`shaft_region_tables`: the same recurrence unrolled, equal up to rounding), micro-stepping only
+        the sub-steps in which the shaft meets or leaves the contact. False: micro-step every sub-step.
 
     Returns
     -------
@@ -189,6 +265,7 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
         beta += vel[r] * Bd[r]
     beta /= h
     hm = h / micro
+    D, V, F = shaft_region_tables(hm, micro, k, c, 1.0 / Jm + beta)
     X = np.empty(n)
     Xn = np.empty(n)
     for s in range(Bn):
@@ -208,18 +285,26 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
                     Xn[cc] = acc
                     a_free += (acc - X[cc]) * vel[cc]
                 a_free /= h
-                fsum = 0.0
-                for _m in range(micro):
-                    if p > half:
-                        f = k * (p - half) + c * v
-                    elif p < -half:
-                        f = k * (p + half) + c * v
-                    else:
-                        f = 0.0
-                    fsum += f
-                    v = v + hm * ((tau_sub[kk, j] - f) / Jm - a_free - beta * f)
-                    p = p + hm * v
-                fm = fsum / micro
+                ok = False
+                if jump:
+                    o = half if p > half else (-half if p < -half else 0.0)
+                    ok, pj, vj, fm = _shaft_jump(D, V, F, 0 if o == 0.0 else 1, o, half, micro, p - o, v,
+                                                 tau_sub[kk, j] / Jm - a_free)
+                    if ok:
+                        p, v = pj, vj
+                if not ok:
+                    fsum = 0.0
+                    for _m in range(micro):
+                        if p > half:
+                            f = k * (p - half) + c * v
+                        elif p < -half:
+                            f = k * (p + half) + c * v
+                        else:
+                            f = 0.0
+                        fsum += f
+                        v = v + hm * ((tau_sub[kk, j] - f) / Jm - a_free - beta * f)
+                        p = p + hm * v
+                    fm = fsum / micro
                 for cc in range(n):
                     Xn[cc] += fm * Bd[cc]
                 for cc in range(n):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from experiments.gap_benchmark import ExperimentConfig, make_experiment
 from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
@@ -20,7 +19,9 @@ def _setup() -> tuple:
 
 
 def test_two_body_scan_equals_the_numpy_loop() -> None:
-    # reason: the jitted scan runs the numpy loop's operations in the same order in float64 (1e-9 of the scale)
+    # reason: the compiled kernel runs the numpy loop's recurrence in float64, the sub-steps that stay in one
+    # region unrolled into their affine map (rounding only; measured 3.5e-13 of the range over 70 segments of
+    # 250 samples of a rattling play, bench_gap_kernels.py); 1e-9 of the scale
     d, fam = _setup()
     th = np.array([math.radians(0.4), math.log10(2e-4), 90.0, 0.3])
     assert fam.n_states(th) == fam.n_states(np.array([1e-3, -5.85, 150.0, 0.3])) + 2  # shaft angle and rate
@@ -50,3 +51,48 @@ def test_closed_play_with_a_stiff_contact_is_the_rigid_hub() -> None:
     for c in (0, 1):
         amp = np.max(np.abs(Yb[0, :, c]))
         assert np.max(np.abs(Y2[0, :, c] - Yb[0, :, c])) <= 0.02 * amp, c
+
+
+def test_region_tables_are_the_unrolled_micro_steps() -> None:
+    # reason (independent check): the tables' affine maps must reproduce the shaft's micro-step recurrence,
+    # written out here step by step, in the gap and in contact (1e-12 relative: rounding of 8 steps)
+    from plants.flexible_arm.gap_kernels import shaft_region_tables
+
+    hm, micro, k, c, kappa = 6.25e-5, 8, 60.0, 0.05, 1.0 / 3e-4 + 40.0
+    D, V, F = shaft_region_tables(hm, micro, k, c, kappa)
+    rng = np.random.default_rng(4)
+    for r in (0, 1):
+        kr, cr = (k, c) if r else (0.0, 0.0)
+        for _ in range(5):
+            d0, v0, g = rng.normal(size=3) * (1e-3, 0.5, 300.0)
+            d, v, fs = d0, v0, 0.0
+            for m in range(micro):
+                z = np.array([d0, v0, g])
+                assert abs(D[r, m] @ z - d) <= 1e-12 * max(abs(d), 1e-6), (r, m)
+                f = kr * d + cr * v
+                fs += f
+                v = v + hm * (g - kappa * f)
+                d = d + hm * v
+            z = np.array([d0, v0, g])
+            assert abs(D[r, micro] @ z - d) <= 1e-12 * max(abs(d), 1e-6)
+            assert abs(V[r] @ z - v) <= 1e-12 * max(abs(v), 1e-6)
+            assert abs(F[r] @ z - fs) <= 1e-12 * max(abs(fs), 1e-9)
+
+
+def test_region_jumps_equal_micro_steps_on_a_rattling_play() -> None:
+    # reason: taking the sub-steps that stay in the gap or in contact by their affine map changes rounding only;
+    # a rattling play is chaotic, so the bound is on the range over 1.2 s (measured 3.5e-13 over 0.5 s)
+    import plants.flexible_arm.gap_effects as ge
+    from plants.flexible_arm.gap_backlash import two_body_segments
+
+    d, fam = _setup()
+    th = np.array([math.radians(0.8), math.log10(3e-4), 70.0, 0.2])
+    starts = np.array([0, 100, 200])
+    x0 = np.zeros((3, fam.n_states(th)))
+    Yj = fam.simulate_segments(th, d, starts, 300, x0)
+    try:
+        ge.two_body_segments = lambda *a, **kw: two_body_segments(*a, **{**kw, "jump": False})
+        Ym = fam.simulate_segments(th, d, starts, 300, x0)
+    finally:
+        ge.two_body_segments = two_body_segments
+    assert np.max(np.abs(Yj - Ym)) <= 1e-9 * np.max(np.abs(Ym))
