@@ -54,6 +54,7 @@ the remaining gap.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -66,6 +67,7 @@ from numpy.typing import NDArray
 from smpc.errors import ValidationError
 from smpc.gap.data import GapData, estimate_noise_std
 from smpc.gap.family import CandidateLibrary, ModelFamily
+from smpc.gap.horizon import horizon_length, predictability_horizons
 from smpc.gap.localize import (Localization, band_energy, localize, regime_energy, residual_peak_hz)
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap, predict
 from smpc.gap.verdict import (Answer, channel_excess, channel_gaps, experiment_closure, finding_remarks,
@@ -143,6 +145,16 @@ class GapConfig:
         Starts (best by initial cost) refined by least squares.
     noise_std : tuple of float or None
         Noise floor per channel [output units]; ``None``: estimated from each log.
+    horizon_halvings : int
+        A nonsmooth best candidate that closes less than ``min_closure`` and is chaotic on the held-out logs
+        (:func:`smpc.gap.horizon.predictability_horizons`: a displacement of ``horizon_eps`` of its state scale
+        reaches the noise floor within a segment) is judged again, with the base, on segments halved until they
+        are no longer than its shortest horizon, at most this many times (3: 0.5 s -> 62.5 ms); 0 disables it.
+        Measured on the independent benchmark's 0.8 deg play behind 3e-4 kg m^2: the true model (its own
+        contact law and parameters) closes 100 % of the held-out gap, but 5 % off in the gap and 20 % in the
+        contact frequency close 63 % over 0.5 s segments, 91 % over 0.25 s and 98 % over 0.1 s.
+    horizon_eps : float
+        The displacement of the predictability test, relative to the state scale.
     """
 
     segment_s: float = 0.5
@@ -164,6 +176,8 @@ class GapConfig:
     max_nfev: int = 20
     n_starts: int = 1
     noise_std: tuple[float, ...] | None = None
+    horizon_halvings: int = 3
+    horizon_eps: float = 1e-3
 
     def __post_init__(self) -> None:
         if not self.segment_s > 0:
@@ -180,6 +194,10 @@ class GapConfig:
             raise ValidationError("add_closure", f"must be in [0, 1], got {self.add_closure}")
         if self.max_effects < 1:
             raise ValidationError("max_effects", f"must be >= 1, got {self.max_effects}")
+        if self.horizon_halvings < 0:
+            raise ValidationError("horizon_halvings", f"must be >= 0, got {self.horizon_halvings}")
+        if not self.horizon_eps > 0:
+            raise ValidationError("horizon_eps", f"must be > 0, got {self.horizon_eps}")
 
 
 @dataclass(frozen=True)
@@ -309,6 +327,7 @@ class GapDiagnosis:
     form_mismatch: bool = False
     remaining_excess: float | None = None
     answer: Answer | None = None
+    horizon: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (keys of the issue: metric, gap_before, verdict, ranking, accepted, localization)."""
@@ -325,6 +344,7 @@ class GapDiagnosis:
             "seconds": self.seconds, "material": self.material, "remarks": list(self.remarks),
             "form_mismatch": self.form_mismatch, "remaining_excess": self.remaining_excess,
             "answer": self.answer.as_dict() if self.answer is not None else None,
+            "horizon": self.horizon,
         }
 
 
@@ -581,16 +601,25 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     elif b.loc.significant:
         _single_effect(library, cfg, b, fits, ranked, v)
         if v.verdict not in ("none", "unexplained"):
-            _forward_selection(train, test, library, cfg, b, fits, ranked, v)
+            # a verdict judged at a chaotic model's horizon: no further effect is added on the standard segments,
+            # where the residual it leaves is the chaos's, not another effect's
+            _forward_selection(train, test, library, cfg if v.horizon is None else dataclasses.replace(cfg, max_effects=1),
+                               b, fits, ranked, v)
     answer = None
     if v.verdict not in ("none", "unexplained"):
-        answer = _answer(library, tuple(s.effect for s in v.steps), train, b.ts, b.base_te, v.final_preds, b.floor,
-                         v.form_mismatch, v.steps[-1].params, cfg)
+        hz = v.horizon
+        answer = _answer(library, tuple(s.effect for s in v.steps), train, b.ts,
+                         b.base_te if hz is None else hz.base_te,
+                         v.final_preds if hz is None else list(hz.fit.test_predictions),
+                         b.floor if hz is None else hz.floor, v.form_mismatch,
+                         v.steps[-1].params if hz is None else hz.fit.params,
+                         cfg if hz is None else dataclasses.replace(cfg, segment_s=hz.segment_s))
     return GapDiagnosis(METRIC, b.gap_before, b.floor, pooled_gap(b.base_tr), b.loc.significant, v.verdict,
                         tuple(ranked), tuple(s.effect for s in v.steps), tuple(v.steps), tuple(v.confounded),
                         v.separating, b.loc, v.loc_after, tuple(b.base_te), tuple(v.final_preds),
                         time.perf_counter() - t0, v.reason, b.is_material, b.remarks, v.form_mismatch,
-                        answer.remaining_excess if answer is not None else None, answer)
+                        answer.remaining_excess if answer is not None else None, answer,
+                        v.horizon.as_dict() if v.horizon is not None else None)
 
 
 def _check_logs(train: Sequence[GapData], test: Sequence[GapData]) -> None:
@@ -637,6 +666,28 @@ class _Verdict:
     steps: list[SelectionStep] = field(default_factory=list)
     final_preds: list[Prediction] = field(default_factory=list)
     loc_after: Localization | None = None
+    horizon: _Horizon | None = None
+
+
+@dataclass(frozen=True)
+class _Horizon:
+    """A chaotic candidate judged on segments of its predictability horizon (:func:`_judged_at_horizon`)."""
+
+    segment_s: float
+    unpredictable: int
+    segments: int
+    fit: CandidateFit
+    base_te: list[Prediction]
+    base_energies: list[tuple[str, float]]
+    gap_before: float
+    floor: float
+    closure: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"segment_s": self.segment_s, "unpredictable_segments": self.unpredictable, "segments": self.segments,
+                "gap_before": self.gap_before, "gap_after": self.fit.test_gap, "gap_floor": self.floor,
+                "closure_to_floor": self.closure, "params": dict(self.fit.params),
+                "closure_per_experiment": experiment_closure(self.base_te, self.fit.test_predictions)}
 
 
 def _baseline(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig) -> _Baseline:
@@ -709,31 +760,70 @@ def _single_effect(library: CandidateLibrary, cfg: GapConfig, b: _Baseline, fits
         v.confounded.append((best.effect, r.effect))
         v.separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
     choice = confounded_choice(group)
-    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
-    partial = (not smooth_of(choice.effect) and cfg.partial_closure <= choice.closure < cfg.min_closure
-               and not choice.cannot_reach)
+    smooth = bool(getattr(library, "effect_is_smooth", lambda effect: False)(choice.effect))
+    closure, fit, base_te, energies, at = choice.closure, fits[choice.effect], b.base_te, b.base_energies, ""
+    if not smooth and closure < cfg.min_closure and not choice.cannot_reach and cfg.horizon_halvings > 0:
+        hz = _judged_at_horizon(library, cfg, b, fit, choice.effect)
+        if hz is not None:
+            v.horizon = hz
+            closure, fit, base_te, energies = hz.closure, hz.fit, hz.base_te, hz.base_energies
+            at = (f" on segments of {1e3 * hz.segment_s:.4g} ms, its predictability horizon (the fitted model is "
+                  f"chaotic: a displacement of {cfg.horizon_eps:g} of its state scale reaches the noise floor within "
+                  f"{hz.unpredictable} of {hz.segments} held-out segments of {cfg.segment_s:g} s, over which it closes "
+                  f"{100 * choice.closure:.1f} %)")
     why = ""
-    if partial:
-        partial, why = _form_mismatch(library, (choice.effect,), fits[choice.effect], b.loc, b.base_te,
-                                      b.base_energies, cfg, cfg.partial_closure)
-    if partial:
+    checked = not smooth and closure >= cfg.partial_closure and not choice.cannot_reach
+    if checked and (closure < cfg.min_closure or v.horizon is not None):
+        # a partial answer, or a verdict reached only at the horizon: the physical tests must hold too
+        checked, why = _form_mismatch(library, (choice.effect,), fit, b.loc, base_te, energies, cfg,
+                                      cfg.partial_closure)
+    if checked and closure < cfg.min_closure:
         v.verdict, v.form_mismatch = choice.effect, True
-        v.reason = (f"{choice.effect} (a nonsmooth effect) closes {100 * choice.closure:.1f} % of the gap down to the "
-                    f"noise floor (< {100 * cfg.min_closure:.0f} %, >= {100 * cfg.partial_closure:.0f} %); its closure "
-                    "holds on every held-out experiment, every flagged structure closes and no physical parameter "
-                    "sits at a bound: the right effect in a form the library does not have exactly (form_mismatch)")
-    elif choice.closure < cfg.min_closure:
-        v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the gap "
-                    f"down to the noise floor (< {100 * cfg.min_closure:.0f} %)"
-                    + (f", and {why}" if why else "") + ": at most part of the cause")
+        v.reason = (f"{choice.effect} (a nonsmooth effect) closes {100 * closure:.1f} % of the gap down to the "
+                    f"noise floor{at} (< {100 * cfg.min_closure:.0f} %, >= {100 * cfg.partial_closure:.0f} %); its "
+                    "closure holds on every held-out experiment, every flagged structure closes and no physical "
+                    "parameter sits at a bound: the right effect in a form the library does not have exactly "
+                    "(form_mismatch)")
+    elif closure < cfg.min_closure or (v.horizon is not None and not checked):
+        v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * closure:.1f} % of the gap "
+                    f"down to the noise floor{at}" + (f" (< {100 * cfg.min_closure:.0f} %)" if closure < cfg.min_closure
+                                                      else "") + (f", and {why}" if why else "")
+                    + ": at most part of the cause")
     elif choice.cannot_reach:
-        v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * choice.closure:.1f} % of the pooled "
+        v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * closure:.1f} % of the pooled "
                     f"gap but cannot act on {', '.join(choice.cannot_reach)}, where the localisation flagged "
                     "structure: it is not the cause")
     else:
         v.verdict = choice.effect
         v.reason = (f"{choice.effect} is accepted (lower held-out gap, lower BIC, improves what was flagged) and "
-                    f"closes {100 * choice.closure:.1f} % of the gap down to the noise floor")
+                    f"closes {100 * closure:.1f} % of the gap down to the noise floor{at}"
+                    + ("; its closure holds on every held-out experiment and every flagged structure closes there"
+                       if v.horizon is not None else ""))
+
+
+def _judged_at_horizon(library: CandidateLibrary, cfg: GapConfig, b: _Baseline, fit: CandidateFit,
+                       eid: str) -> _Horizon | None:
+    """The fitted candidate ``eid`` and the base on the held-out logs over segments no longer than the
+    candidate's predictability horizon (:mod:`smpc.gap.horizon`); ``None`` when it is not chaotic there."""
+    fam = library.family((eid,))
+    preds = list(fit.test_predictions)
+    hs = [predictability_horizons(fam, fit.theta, p, eps=cfg.horizon_eps)[0] for p in preds]
+    L = min(p.length for p in preds)
+    Lh = horizon_length(np.concatenate(hs), L, max_halvings=cfg.horizon_halvings)
+    if Lh is None:
+        return None
+    cfg_h = dataclasses.replace(cfg, segment_s=Lh * preds[0].data.Ts)
+    test = [p.data for p in preds]
+    base = library.family(())
+    base_te = _predict_all(base, np.asarray(base.initial, float), test, b.vs, cfg_h)
+    # refitted on the training logs over the same segments, from the standard fit: over longer ones the
+    # chaotic segments' residual, which no parameter can remove, dominates the cost the fit follows
+    fit_h = fit_candidate(fam, [p.data for p in b.base_tr], test, cfg_h, train_sigma=b.ts, test_sigma=b.vs,
+                          starts=[fit.theta], effects=fit.effects, smooth=False)
+    gb, fl = pooled_gap(base_te), noise_floor_gap(base_te)
+    unpredictable = int(sum(np.count_nonzero(h < p.length) for h, p in zip(hs, preds)))
+    return _Horizon(cfg_h.segment_s, unpredictable, sum(p.starts.size for p in preds), fit_h, base_te,
+                    _flagged_energies(b.loc, base_te, library.regimes), gb, fl, _closure(gb, fit_h.test_gap, fl))
 
 
 def confounded_choice(group: Sequence[RankedEffect]) -> RankedEffect:
