@@ -812,7 +812,7 @@ def _judged_at_horizon(library: CandidateLibrary, cfg: GapConfig, b: _Baseline, 
     Lh = horizon_length(np.concatenate(hs), L, max_halvings=cfg.horizon_halvings)
     if Lh is None:
         return None
-    cfg_h = dataclasses.replace(cfg, segment_s=Lh * preds[0].data.Ts)
+    cfg_h = dataclasses.replace(cfg, segment_s=round(Lh * preds[0].data.Ts, 12))
     test = [p.data for p in preds]
     base = library.family(())
     base_te = _predict_all(base, np.asarray(base.initial, float), test, b.vs, cfg_h)

@@ -125,6 +125,14 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
     for s in diag.steps:
         L.append(f"- after {' + '.join(s.effects)}: {s.gap_after:.4g} (shrink {100 * s.shrink:.1f} %, "
                  f"closes {100 * s.closure:.1f} % of the gap down to the noise floor)")
+    if diag.horizon:
+        h = diag.horizon
+        pars = ", ".join(f"{k.split('.', 1)[1]}={v:.4g}" for k, v in h["params"].items())
+        L.append(f"- over segments of {1e3 * h['segment_s']:.4g} ms, the fitted model's predictability horizon "
+                 f"({h['unpredictable_segments']} of {h['segments']} held-out segments unpredictable over the standard "
+                 f"length), base and refitted model: {h['gap_before']:.4g} -> {h['gap_after']:.4g} (noise floor "
+                 f"{h['gap_floor']:.3g}), closes {100 * h['closure_to_floor']:.1f} % of the gap down to the noise floor; "
+                 f"refitted {pars}")
     if diag.confounded:
         L += ["", "## Confounded candidates"]
         for a, b in diag.confounded:

@@ -111,7 +111,10 @@ def test_softening_of_another_law_is_named_with_form_mismatch() -> None:
     "+-10 % of contact frequency cost 2-3 x the truth's; at the true parameters the candidate closes 100.5 %); "
     "with starts from the physical ranges only (the grid used to hold this log's true gap and inertia) the fit "
     "ended at 73 % with scalar searches before Nelder-Mead and at 93.1 % (backlash, 0.37 deg, 1.28e-4 kg m^2) "
-    "with Nelder-Mead alone on this machine; not strict, the end of a needle search may move with the BLAS"))
+    "with Nelder-Mead alone on this machine; not strict, the end of a needle search may move with the BLAS: after "
+    "the two-body kernel's region maps (rounding only) the same fit ends at 77.9 % (0.32 deg, 1.27e-4 kg m^2), and "
+    "judged at its horizon (250 ms) at 89.1 % with a 2-4 Hz band kept; the strict test of a play behind a large "
+    "inertia is test_a_chaotic_play_is_judged_at_its_predictability_horizon"))
 def test_backlash_behind_a_large_reflected_inertia_is_named() -> None:
     # reason (issue 17, class 2): the independent arm's play sits behind a reflected inertia of 1.5e-4 kg m^2
     # (26 % of J0, a hundred times the motor's J_hub, which the old candidate fixed) and meets a compliant,
@@ -133,3 +136,52 @@ def test_backlash_behind_a_large_reflected_inertia_is_named() -> None:
     assert row.closure >= 0.9
     assert 0.5 * true["J_m"] <= 10.0 ** row.params["backlash.log10_motor_inertia"] <= 2.0 * true["J_m"]
     assert row.params["backlash.half_gap"] == pytest.approx(true["half_gap"], rel=0.25)
+
+
+@pytest.mark.slow
+def test_a_chaotic_play_is_judged_at_its_predictability_horizon(tmp_path: Path) -> None:
+    # reason (issue 17, backlash m1): the 0.8 deg play behind 3e-4 kg m^2 with a progressive contact rattles
+    # chaotically; over 0.5 s segments even the generator's own model (its law, its parameters) leaves 4 of
+    # 16 training segments at 400-1700 floor units, and the fitted two-body candidate closes 59 % of the
+    # held-out gap (measured). The fitted model is chaotic (a 1e-3 displacement of its state reaches the floor
+    # within 2 of 12 held-out segments), so it is refitted and judged, with the base, over its horizon:
+    # measured 96.3 % over 125 ms with every held-out experiment >= 94.7 %, the half gap 4 % and the inertia
+    # 0.06 dex from the truth. Bounds: the verdict rule's own 90 %, the gap within 25 % and the inertia
+    # within a factor 2 (as for the linear-contact play above).
+    from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from smpc.gap import diagnose
+
+    true = INDEPENDENT_MAGNITUDES["backlash"][1]
+    train, test, _ = independent_logs("backlash", true, 8003)
+    d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("backlash",)))
+    row = next(r for r in d.ranking if r.effect == "backlash")
+    assert row.closure < 0.9  # over the standard segments it fails: what the horizon is for
+    assert d.verdict == "backlash", d.reason
+    hz = d.horizon
+    assert hz is not None and hz["segment_s"] < 0.5 and hz["unpredictable_segments"] >= 1
+    assert hz["closure_to_floor"] >= 0.9
+    assert min(hz["closure_per_experiment"].values()) >= 0.8
+    assert hz["params"]["backlash.half_gap"] == pytest.approx(true["half_gap"], rel=0.25)
+    assert 0.5 * true["J_m"] <= 10.0 ** hz["params"]["backlash.log10_motor_inertia"] <= 2.0 * true["J_m"]
+    assert d.answer is not None and d.answer.parameters["backlash.half_gap"]["value"] == hz["params"]["backlash.half_gap"]
+    from smpc.gap.report import write_report
+
+    md = write_report(d, tmp_path).read_text(encoding="utf-8")
+    assert "over segments of 125 ms, the fitted model's predictability horizon" in md
+
+
+@pytest.mark.slow
+def test_a_predictable_nonsmooth_candidate_is_not_judged_at_a_horizon() -> None:
+    # reason: the horizon is the model's own property, not a second chance: on a cogging log (outside the
+    # library) the best candidate, stick/slip friction, closes 36-47 % (measured over s1-s3) and keeps a
+    # displacement of 1e-3 of its state scale below 0.11 of the floor on every held-out segment; it is judged
+    # on the standard segments and the verdict stays "unexplained"
+    from experiments.gap_independent import OUTSIDE_LIBRARY, independent_logs
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from smpc.gap import diagnose
+
+    train, test, _ = independent_logs("cogging", OUTSIDE_LIBRARY["cogging"], 9801)
+    d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("friction",)))
+    assert d.verdict == "unexplained", d.reason
+    assert d.horizon is None
