@@ -185,3 +185,34 @@ def test_a_predictable_nonsmooth_candidate_is_not_judged_at_a_horizon() -> None:
     d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("friction",)))
     assert d.verdict == "unexplained", d.reason
     assert d.horizon is None
+
+
+@pytest.mark.slow
+def test_a_potentiometer_nonlinearity_of_physical_size_leaves_no_gap() -> None:
+    # reason (issue 17, "sensor nonlinearity beside scale"): a bow-shaped integral nonlinearity of the hub
+    # potentiometer, A cos(pi theta / T) over its electrical travel T = 1362 deg, added to the independent
+    # arm's no-effect logs. At 2 % of the travel (beyond a wire-wound pot's 0.5-1 %) it moves the readings by
+    # up to 0.18 deg over the logs' 50 deg excursions, and the diagnosis stays at the floor: the verdict is
+    # "none" (measured: training gap 0.988, held out 0.999, as without it). The same shape at 100 % of the travel (9 deg,
+    # unphysical) lifts the training gap to 1.106 (measured), so the check can see a distortion, and a
+    # nonlinearity candidate would have nothing to find on these experiments.
+    import dataclasses
+
+    from experiments.gap_independent import independent_logs
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from smpc.gap import diagnose
+
+    train, test, _ = independent_logs(None, {}, 9500)
+    T = math.radians(1362.0)
+
+    def bowed(d, frac: float):  # noqa: ANN001, ANN202
+        y = d.y.copy()
+        y[:, 0] += frac * T * (np.cos(math.pi * y[:, 0] / T) - 1.0)
+        return dataclasses.replace(d, y=y)
+
+    lib = ArmCandidateLibrary(None, "linear", ("sensor_scale",))
+    small = diagnose([bowed(d, 0.02) for d in train], [bowed(d, 0.02) for d in test], lib)
+    assert small.verdict == "none", small.reason
+    assert small.gap_before - small.gap_floor < 0.15  # below the materiality level
+    large = diagnose([bowed(d, 1.0) for d in train], [bowed(d, 1.0) for d in test], lib)
+    assert large.train_gap_before > 1.05
