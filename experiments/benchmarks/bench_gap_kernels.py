@@ -57,6 +57,7 @@ def _cases(segments: int, length: int) -> dict[str, tuple[Any, ...]]:
 
 def _backends(name: str) -> dict[str, Callable[[Any, ...], Any]]:
     import plants.flexible_arm.gap_effects as ge
+    from plants.flexible_arm.gap_backlash import two_body_segments
 
     def numba(fam: Any, th: Any, d: Any, s: Any, L: int, x0: Any) -> Any:
         return fam.simulate_segments(th, d, s, L, x0, return_state=True)
@@ -77,8 +78,6 @@ def _backends(name: str) -> dict[str, Callable[[Any, ...], Any]]:
             return fam.simulate_segments(th, d, s, L, x0, return_state=True)
         finally:
             ge.two_body_segments = two_body_segments
-
-    from plants.flexible_arm.gap_backlash import two_body_segments
 
     if name == "friction":
         return {"numba": numba, "jax": jax, "numpy": numpy}

@@ -201,10 +201,11 @@ def shaft_region_tables(hm, micro, k, c, kappa):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, inline="always")
-def _shaft_jump(D, V, F, r, o, half, micro, d0, v, g):  # noqa: ANN001, ANN202
+def _shaft_jump(D, V, F, o, half, micro, d0, v, g):  # noqa: ANN001, ANN202
     """The sub-step's shaft state ``(p, v)`` and mean contact torque by the region's affine map, when every
-    micro-step's angle stays in region ``r`` (offset ``o``: +-half in contact, 0 in the gap); else ``ok``
-    is False and nothing is decided (the caller micro-steps)."""
+    micro-step's angle stays in the region the shaft starts in (offset ``o``: +-half in contact, 0 in the
+    gap); else ``ok`` is False and nothing is decided (the caller micro-steps)."""
+    r = 0 if o == 0.0 else 1
     for m in range(1, micro):
         pm = D[r, m, 0] * d0 + D[r, m, 1] * v + D[r, m, 2] * g + o
         if r == 0:
@@ -288,8 +289,7 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
                 ok = False
                 if jump:
                     o = half if p > half else (-half if p < -half else 0.0)
-                    ok, pj, vj, fm = _shaft_jump(D, V, F, 0 if o == 0.0 else 1, o, half, micro, p - o, v,
-                                                 tau_sub[kk, j] / Jm - a_free)
+                    ok, pj, vj, fm = _shaft_jump(D, V, F, o, half, micro, p - o, v, tau_sub[kk, j] / Jm - a_free)
                     if ok:
                         p, v = pj, vj
                 if not ok:

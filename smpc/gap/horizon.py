@@ -14,8 +14,8 @@ horizon is the first sample at which a displaced trajectory departs from the fit
 noise floor of a channel (the model's own sensitivity, no data involved). A model that is not chaotic keeps
 such a displacement far below the floor over any segment: on the independent benchmark's cogging logs
 (out of the library) the fitted friction and backlash models stayed below 0.11 of the floor on every
-held-out segment, while the backlash model fitted to a 0.8 deg play departed by up to 7 floor units, after
-33-76 of 100 samples on 4 of 12 segments. :func:`horizon_length` turns the horizons into the segment length
+held-out segment, while a backlash model fitted to a 0.8 deg play (one fit of log m1/s1) departed by up to 7
+floor units, after 33-76 of 100 samples on 4 of 12 segments. :func:`horizon_length` turns the horizons into the segment length
 the diagnosis judges such a model on.
 """
 

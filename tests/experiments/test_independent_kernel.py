@@ -23,8 +23,8 @@ TS, K, SUB = 0.005, 160, 6  # short run, few sub-steps: the equality does not ne
 #: modes the hub rate is ``omega + s @ qdot``, whose dot product numpy hands to BLAS (OpenBLAS here accumulates it
 #: with an FMA: measured, it matches ``fma(s1, q1, s0 q0)`` on 20000 of 20000 random pairs, the kernel's plain sum
 #: on 84 %), an ulp apart: 9.5e-2 at 6, 1.0e-11 at 20, 6e-16 at 40 and at 80 sub-steps. With one mode the two
-#: paths were bit for bit equal at 6 until numba 0.68.1 / numpy 2.4.6 (a fresh install, 2026-12-21), where they
-#: differ by 3.5e-3 (u) and 0.31 (theta) at 6 and are bit for bit equal at 10, 20 and 40. So every friction
+#: paths were bit for bit equal at 6 in earlier installs; in the fresh install of 2026-12-21 (numba 0.68.1, numpy
+#: 2.4.6) they differ by 3.5e-3 (u) and 0.31 (theta) at 6 and are bit for bit equal at 10, 20 and 40. So every friction
 #: form without a backlash runs at 40 sub-steps, outside the chatter, where the equality tests the kernel and not
 #: RK4's instability (with the backlash the runs stay equal at 6; at 40 that run's hub never leaves the play and
 #: the deflection is exactly 0, nothing to compare).

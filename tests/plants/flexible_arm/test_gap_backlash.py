@@ -81,7 +81,8 @@ def test_region_tables_are_the_unrolled_micro_steps() -> None:
 
 def test_region_jumps_equal_micro_steps_on_a_rattling_play() -> None:
     # reason: taking the sub-steps that stay in the gap or in contact by their affine map changes rounding only;
-    # a rattling play is chaotic, so the bound is on the range over 1.2 s (measured 3.5e-13 over 0.5 s)
+    # a rattling play is chaotic, so the bound is on the range over 0.6 s segments (measured 1.8e-15 here;
+    # 3.5e-13 over 70 segments of 0.5 s in bench_gap_kernels.py)
     import plants.flexible_arm.gap_effects as ge
     from plants.flexible_arm.gap_backlash import two_body_segments
 
