@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable, TypeVar
+
+T = TypeVar("T")
 
 #: a run with at least this share of stolen CPU time is "disturbed": its deadlines say nothing about the loop
 STEAL_DISTURBED = 0.05
@@ -22,3 +25,20 @@ def steal_share(before: tuple[int, int], after: tuple[int, int]) -> float:
     """Share of the CPU time between two :func:`cpu_ticks` readings that the hypervisor stole."""
     dt = after[1] - before[1]
     return (after[0] - before[0]) / dt if dt > 0 else 0.0
+
+
+def attempts_until(run: Callable[[int], T], good: Callable[[T], bool], attempts: int = 3) -> tuple[T, list[float]]:
+    """Run ``run(i)`` up to ``attempts`` times until ``good`` holds; the last result and each run's steal share.
+
+    A timed test asserts its undisturbed bound when ``good`` held in one attempt. Otherwise it must
+    find every attempt disturbed (``min(steals) >= STEAL_DISTURBED``: the machine, not the code, was
+    slow) and then asserts only a looser bound that still fails code that blocks or never answers.
+    """
+    steals: list[float] = []
+    for i in range(attempts):
+        before = cpu_ticks()
+        r = run(i)
+        steals.append(round(steal_share(before, cpu_ticks()), 3))
+        if good(r):
+            break
+    return r, steals
