@@ -68,6 +68,7 @@ MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "stiffness_softening": ({"epsilon": 0.2}, {"epsilon": 0.5}),
     "payload_mismatch": ({"delta_mass": 0.013}, {"delta_mass": 0.04}),
     "cable_spring": ({"stiffness": 0.01}, {"stiffness": 0.03}),
+    "sensor_nonlinearity": ({}, {"w_quadratic": 0.1, "w_cubic": 0.0}),
 }
 
 #: Seeds of the validation run (``smpc gap benchmark --validation``): disjoint from the default ones, to check

@@ -5,7 +5,7 @@ forms, a 200 Hz PD loop with a chirp dither), are written as rig-log CSV + JSON 
 :func:`plants.flexible_arm.logs.read_log` and diagnosed with the whole candidate library. Training: the
 ``pd_steps_up`` and ``pd_steps_large`` experiments; held out: ``pd_hold_a`` and ``pd_hold_b``.
 
-Cases: seven effects at two magnitudes and three seeds each (:data:`INDEPENDENT_MAGNITUDES`), no-effect
+Cases: eight effects at two magnitudes and three seeds each (:data:`INDEPENDENT_MAGNITUDES`), no-effect
 logs, and logs with cogging torque, an effect outside the library (the right verdict is ``unexplained``).
 """
 
@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from experiments.independent_arm.experiments import PDConfig, make_independent_log, write_independent_log
-from experiments.independent_arm.physics import Cogging, CompliantBacklash, Softening, StribeckFriction, Truth
+from experiments.independent_arm.physics import (Cogging, CompliantBacklash, GaugeNonlinearity, Softening, StribeckFriction,
+                                                Truth)
 
 __all__ = ["INDEPENDENT_MAGNITUDES", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs", "TRAIN_SHAPES",
            "TEST_SHAPES"]
@@ -48,6 +49,8 @@ INDEPENDENT_MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "stiffness_softening": ({"law": "duffing", "a": 0.3, "w_s": 0.02}, {"law": "exponential", "a": 0.4, "w_s": 0.012}),
     "payload_mismatch": ({"delta_mass": 0.02}, {"delta_mass": 0.05}),
     "second_mode": ({"xi2": 0.034}, {"xi2": 0.012}),
+    # the gauge amplifier saturating softly at 50 mm (6.66 V), a bridge 6 % more sensitive on one side
+    "sensor_nonlinearity": ({"law": "compression", "v_c": 6.66}, {"law": "asymmetric", "kappa": 0.06, "v_k": 2.66}),
 }
 
 #: Effects the candidate library has no form for (right verdict: ``unexplained``).
@@ -73,6 +76,8 @@ def independent_truth(effect: str | None, params: Mapping[str, Any]) -> Truth:
         return Truth(delta_mass=float(p["delta_mass"]))
     if effect == "second_mode":
         return Truth(n_modes=2, xi2=float(p["xi2"]))
+    if effect == "sensor_nonlinearity":
+        return Truth(gauge=GaugeNonlinearity(**p))
     if effect == "cogging":
         return Truth(cogging=Cogging(**p))
     raise ValueError(f"effect: no independent form for {effect!r}")

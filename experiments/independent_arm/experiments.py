@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.independent_arm.physics import Truth, simulate_truth
+from experiments.independent_arm.physics import GaugeNonlinearity, Truth, simulate_truth
 from plants.flexible_arm.logs import RigLog, write_log
 
 __all__ = ["SensorConfig", "PDConfig", "INDEPENDENT_SHAPES", "make_independent_log", "write_independent_log"]
@@ -62,8 +62,8 @@ class PDConfig:
 
 
 class _Sensors:
-    def __init__(self, cfg: SensorConfig, rng: np.random.Generator) -> None:
-        self.cfg, self.rng = cfg, rng
+    def __init__(self, cfg: SensorConfig, rng: np.random.Generator, gauge: GaugeNonlinearity | None = None) -> None:
+        self.cfg, self.rng, self.gauge = cfg, rng, gauge
         self.c = np.zeros(2)
         self.lsb = 2.0 * cfg.v_range / 2 ** cfg.bits
 
@@ -76,7 +76,10 @@ class _Sensors:
         self.c = c.phi * self.c + math.sqrt(1.0 - c.phi ** 2) * self.rng.standard_normal(2)
         noise = c.white_V * self.rng.standard_normal(2) + c.coloured_V * self.c
         v_th = (math.degrees(theta) - c.pot_offset_deg) / c.pot_deg_per_V + noise[0]
-        v_w = 1e3 * w / c.gauge_mm_per_V + noise[1]
+        v_w = 1e3 * w / c.gauge_mm_per_V
+        if self.gauge is not None:
+            v_w = self.gauge.volts(v_w)
+        v_w += noise[1]
         th = math.radians(c.pot_deg_per_V * self._adc(v_th) + c.pot_offset_deg)
         return th, 1e-3 * c.gauge_mm_per_V * self._adc(v_w)
 
@@ -127,7 +130,7 @@ def make_independent_log(shape: str, truth: Truth, seed: int, pd: PDConfig = PDC
     rng = np.random.default_rng(seed)
     K = int(round(pd.duration_s / pd.Ts))
     ref, dither = _schedule(shape, rng, pd.duration_s)
-    meas = _Sensors(sensors, rng)
+    meas = _Sensors(sensors, rng, truth.gauge)
     state = {"y": None, "v1": 0.0, "v": 0.0}
     refs = np.array([ref(k * pd.Ts) for k in range(K)])
 

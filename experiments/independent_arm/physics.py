@@ -17,7 +17,10 @@ sub-step. Each effect has its own form here, deliberately different from the can
   modes recomputed;
 * second flexural mode: the model carries two modes;
 * torque gain: the drive's torque constant off by a factor (after its current limit);
-* cogging (outside the candidate library): a position-periodic motor torque ``A sin(n theta_hub)``.
+* cogging (outside the candidate library): a position-periodic motor torque ``A sin(n theta_hub)``;
+* gauge nonlinearity: the strain-gauge amplifier's output voltage ``v`` bent by a law of its own
+  (``compression``: ``v_c tanh(v / v_c)``, a soft saturation; ``asymmetric``: ``v (1 + kappa tanh(v / v_k))``,
+  a bridge more sensitive in one direction), applied by the sensors (:mod:`.experiments`).
 
 The sub-steps of each sample run compiled (:mod:`._kernel`, numba) when numba is installed; the pure-Python
 loop (:func:`_simulate_python`) is the reference they equal (bit for bit here, measured on the benchmark's logs)
@@ -37,7 +40,8 @@ from numpy.typing import NDArray
 from experiments.independent_arm._kernel import HAVE_NUMBA, N_PARAMS, advance_sample
 from experiments.independent_arm.beam import ArmConstants, Modes, pinned_modes
 
-__all__ = ["Truth", "StribeckFriction", "CompliantBacklash", "Softening", "Cogging", "simulate_truth", "arm_modes"]
+__all__ = ["Truth", "StribeckFriction", "CompliantBacklash", "Softening", "Cogging", "GaugeNonlinearity", "simulate_truth",
+           "arm_modes"]
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,23 @@ class Cogging:
 
 
 @dataclass(frozen=True)
+class GaugeNonlinearity:
+    """The gauge amplifier's static characteristic [V -> V]; see the module text."""
+
+    law: str = "compression"
+    v_c: float = 6.66
+    kappa: float = 0.06
+    v_k: float = 2.66
+
+    def volts(self, v: float) -> float:
+        if self.law == "compression":
+            return self.v_c * math.tanh(v / self.v_c)
+        if self.law == "asymmetric":
+            return v * (1.0 + self.kappa * math.tanh(v / self.v_k))
+        raise ValueError(f"law: expected 'compression' or 'asymmetric', got {self.law!r}")
+
+
+@dataclass(frozen=True)
 class Truth:
     """What the independent arm is made of.
 
@@ -107,6 +128,8 @@ class Truth:
     friction, backlash, softening, cogging : optional effect forms
     delta_mass : float
         Extra payload mass [kg].
+    gauge : GaugeNonlinearity or None
+        The strain-gauge chain's nonlinearity (applied by the sensors, not the dynamics).
     """
 
     constants: ArmConstants = field(default_factory=ArmConstants)
@@ -119,6 +142,7 @@ class Truth:
     softening: Softening | None = None
     cogging: Cogging | None = None
     delta_mass: float = 0.0
+    gauge: GaugeNonlinearity | None = None
 
     def describe(self) -> dict[str, object]:
         """JSON-ready description (for the log's sidecar)."""

@@ -16,7 +16,7 @@ from smpc.errors import ValidationError
 from smpc.validation import real_scalar
 
 __all__ = [
-    "Effect", "Friction", "Backlash", "TimeDelay", "TorqueGain", "SensorOffset", "SensorScale",
+    "Effect", "Friction", "Backlash", "TimeDelay", "TorqueGain", "SensorOffset", "SensorScale", "SensorNonlinearity",
     "SecondMode", "TorsionalMode", "StiffnessSoftening", "PayloadMismatch", "CableSpring",
     "EFFECT_TYPES", "make_effect",
 ]
@@ -161,6 +161,50 @@ class SensorScale(Effect):
 
 
 @dataclass(frozen=True)
+class SensorNonlinearity(Effect):
+    """Static nonlinearity of each sensor chain, beside its scale (applied before scale and offset):
+    ``measured w = w (1 + w_quadratic r + w_cubic r^2)``, ``r = w / w_ref``, and the same law on the
+    potentiometer, ``theta (1 + theta_quadratic s + theta_cubic s^2)``, ``s = theta / theta_ref``.
+
+    The quadratic terms are an asymmetric sensitivity (a gauge bridge more sensitive in tension than
+    in compression, a potentiometer track's bow), the cubic terms a compression (< 0, an amplifier
+    that saturates softly) or expansion of large readings. Each is a relative gain change at the
+    reference reading: ``w_ref`` = 50 mm (the gauge chain reads +-75 mm; the experiments' deflections
+    reach 20-60 mm), ``theta_ref`` = 1 rad about the hub's zero. Defaults: an 8 % compression of the
+    gauge at 50 mm, a linear potentiometer.
+
+    A potentiometer's nonlinearity of physical size is hard to see on this arm: over its 1362 deg
+    electrical travel a bow of 2 % of the travel changes a reading by 0.18 deg across the experiments'
+    50 deg excursions, which the diagnosis' segment fit absorbs into each segment's hub angle
+    (measured: ``tests/experiments/test_gap_independent.py``).
+    """
+
+    id: ClassVar[str] = "sensor_nonlinearity"
+    w_quadratic: float = 0.0
+    w_cubic: float = -0.08
+    theta_quadratic: float = 0.0
+    theta_cubic: float = 0.0
+    w_ref: float = 0.05
+    theta_ref: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("w_quadratic", "w_cubic", "theta_quadratic", "theta_cubic"):
+            real_scalar(f"sensor_nonlinearity.{name}", getattr(self, name))
+        real_scalar("sensor_nonlinearity.w_ref", self.w_ref, positive=True)
+        real_scalar("sensor_nonlinearity.theta_ref", self.theta_ref, positive=True)
+
+    def apply_theta(self, theta: Any) -> Any:
+        """Measured hub angle [rad] for the true one (scalar or array)."""
+        s = theta / self.theta_ref
+        return theta * (1.0 + self.theta_quadratic * s + self.theta_cubic * s * s)
+
+    def apply(self, w: Any) -> Any:
+        """Measured deflection [m] for the true one ``w`` [m] (scalar or array)."""
+        r = w / self.w_ref
+        return w * (1.0 + self.w_quadratic * r + self.w_cubic * r * r)
+
+
+@dataclass(frozen=True)
 class SecondMode(Effect):
     """The second flexural mode (114.5 rad/s with the default set), absent from the control model.
 
@@ -258,7 +302,7 @@ class CableSpring(Effect):
 EFFECT_TYPES: Mapping[str, type[Effect]] = {
     cls.id: cls
     for cls in (Friction, Backlash, TimeDelay, TorqueGain, SensorOffset, SensorScale, SecondMode,
-                TorsionalMode, StiffnessSoftening, PayloadMismatch, CableSpring)
+                TorsionalMode, StiffnessSoftening, PayloadMismatch, CableSpring, SensorNonlinearity)
 }
 
 

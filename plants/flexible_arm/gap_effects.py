@@ -206,6 +206,20 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                signature="residual proportional to one channel's response",
                confirm="a static calibration of the sensor against an external reference (protractor, laser "
                        "tracker or dial gauge) at several positions"),
+    # bounds: a gain change of up to 50 % at the gauge's 50 mm reference deflection (two thirds of its
+    # range; a chain bent further is unusable) and of up to 10 % at 1 rad of the potentiometer, either sign
+    # (a bridge's asymmetric sensitivity, an amplifier near saturation, a track's bow)
+    EffectSpec("sensor_nonlinearity", (FitParameter("w_quadratic", -0.5, 0.5, 0.0, ""),
+                                       FitParameter("w_cubic", -0.5, 0.5, 0.0, ""),
+                                       FitParameter("theta_quadratic", -0.1, 0.1, 0.0, ""),
+                                       FitParameter("theta_cubic", -0.1, 0.1, 0.0, "")),
+               grid=((0.0, -0.1, 0.0, 0.0), (0.1, 0.0, 0.0, 0.0), (-0.1, 0.0, 0.0, 0.0)),
+               signature="residual that grows faster than the reading (harmonics of the flexural oscillation on "
+                         "the gauge, no phase drift)",
+               confirm="a static calibration of the sensor against an external reference (laser or dial gauge "
+                       "at several tip deflections in both directions, a protractor over the hub's range): a "
+                       "curved calibration line; on the gauge also free decays, whose measured envelope departs "
+                       "from exponential while the frequency stays"),
     EffectSpec("second_mode", (FitParameter("xi", 0.002, 0.3, 0.034, ""),), grid=((0.01,), (0.1,)), diff_step=1e-3,
                signature="residual in the band of the second flexural mode",
                confirm="a swept sine from 10 to 30 Hz with both sensors: a resonance near 18 Hz on both"),
@@ -241,6 +255,10 @@ SEPARATING_EXPERIMENTS: Mapping[frozenset[str], str] = {
     frozenset({"torque_gain", "sensor_scale"}): "a static calibration of both sensors against an external reference "
     "(laser tracker, protractor) or a run where friction matters: a torque gain scales the response relative to the "
     "friction torque, a sensor scale does not",
+    frozenset({"sensor_scale", "sensor_nonlinearity"}): "a static calibration of the strain gauge at several tip "
+    "deflections in both directions: a scale error is a straight line, a nonlinearity curves",
+    frozenset({"stiffness_softening", "sensor_nonlinearity"}): "free decays from two deflection amplitudes: "
+    "softening lowers the frequency at large amplitude, a gauge nonlinearity changes only the measured amplitude",
     frozenset({"torque_gain", "payload_mismatch"}): "a swept sine around the first flexural mode: a payload change "
     "shifts the resonance, a torque gain only scales it",
     frozenset({"friction", "cable_spring"}): "slow constant-velocity moves over a large angle in both directions: "
@@ -284,6 +302,8 @@ class _Config:
     softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
     backlash: tuple[float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio
     state_scale: NDArray[np.float64]
+    gauge_map: tuple[float, float, float, float, float, float] | None = None
+    """sensor nonlinearity: w quadratic, w cubic, w_ref [m], theta quadratic, theta cubic, theta_ref [rad]"""
 
     @property
     def two_body(self) -> bool:
@@ -399,6 +419,7 @@ class ArmGapFamily:
         soft = by.get("stiffness_softening")
         bl = by.get("backlash")
         so, sc = by.get("sensor_offset"), by.get("sensor_scale")
+        sn = by.get("sensor_nonlinearity")
         N = rig.N
         n = rig.n_model_states
         ss = np.ones(n)
@@ -425,6 +446,9 @@ class ArmGapFamily:
                       extras.get("contact_frequency_hz", 200.0), extras.get("contact_zeta", 0.3))
             if bl is not None else None,
             state_scale=ss,
+            gauge_map=tuple(float(getattr(sn, k)) for k in ("w_quadratic", "w_cubic", "w_ref", "theta_quadratic",
+                                                            "theta_cubic", "theta_ref"))  # type: ignore[arg-type]
+            if sn is not None else None,
         )
         self._configs[key] = c
         if len(self._configs) > 64:
@@ -468,7 +492,7 @@ class ArmGapFamily:
 
     def is_linear(self, theta: NDArray[np.float64]) -> bool:
         c = self._config(theta)
-        return c.friction is None and c.softening is None and not c.two_body
+        return c.friction is None and c.softening is None and not c.two_body and c.gauge_map is None
 
     def starts(self, theta_hint: dict[str, float]) -> list[NDArray[np.float64]]:
         """The default start, the specs' grid (one effect varied at a time) and data-driven hints.
@@ -642,13 +666,10 @@ class ArmGapFamily:
             Y, X = _stepped_segments_jax(c, Ad, Bd, F, Ed, fric, soft, starts, length, X)
         else:
             Y, X = self._stepped_segments(c, Bd, AdT, F, has_f, Ed, fric, soft, starts, length, X)
-        sc0, sc1 = c.scale
-        of0, of1 = c.offset
         if c.backlash is not None:
             idx = starts[:, None] + np.arange(length)[None, :]
             Y[:, :, 0] += play[idx]
-        Y[:, :, 0] = sc0 * Y[:, :, 0] + of0
-        Y[:, :, 1] = sc1 * Y[:, :, 1] + of1
+        _measured(c, Y, linearize)
         return (Y, X) if return_state else Y
 
     def _forced_increments(self, c: _Config, data: GapData, nsub: int, mats: Sequence[Sequence[tuple[Any, Any]]]
@@ -698,8 +719,7 @@ class ArmGapFamily:
         Y, X = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, hit[1], nsub, data.Ts / nsub,
                                  (half, Jm, fc, zeta), starts, length, x0,
                                  backend="numba" if HAVE_NUMBA and not stepped else "numpy")
-        Y[:, :, 0] = c.scale[0] * Y[:, :, 0] + c.offset[0]
-        Y[:, :, 1] = c.scale[1] * Y[:, :, 1] + c.offset[1]
+        _measured(c, Y, False)
         return (Y, X) if return_state else Y
 
     def _linear_segments(self, c: _Config, Ad: NDArray[np.float64], terms: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
@@ -802,6 +822,18 @@ class ArmGapFamily:
                     stuck = stick
                 X = Xn
         return Y, X
+
+
+def _measured(c: _Config, Y: NDArray[np.float64], linearize: bool) -> None:
+    """The sensors' static maps on true outputs ``Y`` (B, L, 2), in place: the gauge's nonlinearity (skipped
+    for the linear part, ``linearize``), then scale and offset (as :meth:`VirtualRig.measure`)."""
+    if c.gauge_map is not None and not linearize:
+        for ch, (q, cub, ref) in ((1, c.gauge_map[:3]), (0, c.gauge_map[3:])):
+            if q or cub:
+                r = Y[:, :, ch] / ref
+                Y[:, :, ch] *= 1.0 + q * r + cub * r * r
+    Y[:, :, 0] = c.scale[0] * Y[:, :, 0] + c.offset[0]
+    Y[:, :, 1] = c.scale[1] * Y[:, :, 1] + c.offset[1]
 
 
 def _slip_level(xp: Any, tau_c: Any, tau_s: Any, v_s: Any, v0: Any, v1: Any) -> Any:

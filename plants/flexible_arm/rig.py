@@ -5,8 +5,10 @@ Signal path of the commanded torque ``u`` (N m, before the drive's saturation)::
     u(t) -> time_delay -> saturation (tau_max) -> torque_gain -> backlash (play between shaft and fork)
          -> + disturbance torque w + cable spring -> friction (stick/slip) -> modes (1 or 2 flexural,
             stiffness_softening on the first) ; payload_mismatch changes the modes themselves
-    measured theta = potentiometer(shaft angle = fork angle + play position)   (sensor_scale, sensor_offset)
-    measured w_tip = strain gauge(flexural tip deflection + torsional_mode)    (sensor_scale, sensor_offset)
+    measured theta = potentiometer(shaft angle = fork angle + play position)   (sensor_nonlinearity, sensor_scale,
+                                                                                 sensor_offset)
+    measured w_tip = strain gauge(flexural tip deflection + torsional_mode)    (sensor_nonlinearity, sensor_scale,
+                                                                                 sensor_offset)
 
 Integration. Without friction, backlash or softening the rig is linear between
 input changes and is propagated exactly (ZOH matrix exponential). Otherwise it
@@ -34,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plants.flexible_arm.effects import (
-    Backlash, CableSpring, Effect, Friction, PayloadMismatch, SecondMode, SensorOffset, SensorScale,
+    Backlash, CableSpring, Effect, Friction, PayloadMismatch, SecondMode, SensorNonlinearity, SensorOffset, SensorScale,
     StiffnessSoftening, TimeDelay, TorqueGain, TorsionalMode,
 )
 from plants.flexible_arm.model import ArmModel
@@ -202,6 +204,8 @@ class VirtualRig:
         sc = self.effects.get("sensor_scale")
         self._offset = np.array([so.theta, so.w_tip]) if isinstance(so, SensorOffset) else np.zeros(2)
         self._scale = np.array([sc.theta, sc.w_tip]) if isinstance(sc, SensorScale) else np.ones(2)
+        sn = self.effects.get("sensor_nonlinearity")
+        self._sensor_map = sn if isinstance(sn, SensorNonlinearity) else None
         self.linear = self._friction is None and self._backlash is None and self._soft is None and not self._force_rk4
         self._zoh_cache: dict[float, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
 
@@ -240,7 +244,11 @@ class VirtualRig:
         return np.array([float(self.theta_row @ self._z) + self._play, float(self.wgauge_row @ self._z)])
 
     def measure(self) -> NDArray[np.float64]:
-        y = self.outputs() * self._scale + self._offset
+        y = self.outputs()
+        if self._sensor_map is not None:
+            y[0] = self._sensor_map.apply_theta(y[0])
+            y[1] = self._sensor_map.apply(y[1])
+        y = y * self._scale + self._offset
         out = np.empty(2)
         for i, sens in enumerate(self._sensors):
             if self.quantize:

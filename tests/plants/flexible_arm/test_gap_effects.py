@@ -30,13 +30,14 @@ CASES = [
     ("stiffness_softening", {"epsilon": 0.5}, "steps_chirp", ("epsilon",)),
     ("payload_mismatch", {"delta_mass": 0.04}, "steps_chirp", ("delta_mass",)),
     ("cable_spring", {"stiffness": 0.03}, "steps_chirp", ("stiffness",)),
+    ("sensor_nonlinearity", {"w_quadratic": 0.1, "w_cubic": -0.1}, "steps_chirp", ("w_quadratic", "w_cubic")),
 ]
 
 
 def test_every_canonical_effect_has_a_spec() -> None:
-    # reason: the candidate library must be the rig's eleven canonical ids, each with bounded parameters
+    # reason: the candidate library must be the rig's twelve canonical ids, each with bounded parameters
     assert set(EFFECT_SPECS) == set(EFFECT_TYPES)
-    assert len(EFFECT_SPECS) == 11
+    assert len(EFFECT_SPECS) == 12
     for s in EFFECT_SPECS.values():
         assert all(p.lower < p.upper for p in s.params)
 

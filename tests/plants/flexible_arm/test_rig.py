@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from plants.flexible_arm.effects import (
-    EFFECT_TYPES, Backlash, CableSpring, Friction, PayloadMismatch, SecondMode, SensorOffset, SensorScale,
-    StiffnessSoftening, TimeDelay, TorqueGain, TorsionalMode, make_effect,
+    EFFECT_TYPES, Backlash, CableSpring, Friction, PayloadMismatch, SecondMode, SensorNonlinearity, SensorOffset,
+    SensorScale, StiffnessSoftening, TimeDelay, TorqueGain, TorsionalMode, make_effect,
 )
 from plants.flexible_arm.modes import BeamBoundary, compute_modes
 from plants.flexible_arm.rig import VirtualRig
@@ -42,7 +42,8 @@ def zero_crossing_freq(t: np.ndarray, x: np.ndarray) -> float:
 
 def test_canonical_ids() -> None:
     assert set(EFFECT_TYPES) == {"friction", "backlash", "time_delay", "torque_gain", "sensor_offset", "sensor_scale",
-                                 "second_mode", "torsional_mode", "stiffness_softening", "payload_mismatch", "cable_spring"}
+                                 "second_mode", "torsional_mode", "stiffness_softening", "payload_mismatch", "cable_spring",
+                                 "sensor_nonlinearity"}
     assert make_effect("time_delay", delay=0.01) == TimeDelay(0.01)
     with pytest.raises(ValidationError, match="^effect"):
         make_effect("gremlins")
@@ -167,6 +168,21 @@ def test_sensor_offset_and_scale() -> None:
     r = run(VirtualRig(effects=[sc]), u, 1e-3)
     lsb_w = 7.506e-3 * 20 / 65536
     assert np.max(np.abs(r["m"][:, 1] - 0.9 * r["y"][:, 1])) <= lsb_w / 2 + 1e-12
+
+
+
+def test_sensor_nonlinearity_bends_each_reading_by_its_law() -> None:
+    # reason: each chain's characteristic x (1 + q r + c r^2), r = x / x_ref (50 mm, 1 rad), written out here,
+    # before the scale; exact without the ADC and noise
+    u = np.random.default_rng(3).uniform(-0.1, 0.1, 100)
+    sn = SensorNonlinearity(w_quadratic=0.1, w_cubic=-0.2, theta_quadratic=0.05, theta_cubic=0.0)
+    r = run(VirtualRig(effects=[sn, SensorScale(theta=1.0, w_tip=0.9)], quantize=False), u, 1e-3)
+    th, w = r["y"][:, 0], r["y"][:, 1]
+    np.testing.assert_allclose(r["m"][:, 1], 0.9 * w * (1 + 0.1 * w / 0.05 - 0.2 * (w / 0.05) ** 2), rtol=1e-13, atol=1e-18)
+    np.testing.assert_allclose(r["m"][:, 0], th * (1 + 0.05 * th), rtol=1e-13, atol=1e-18)
+    assert np.max(np.abs(w)) > 1e-3 and np.max(np.abs(th)) > 5e-3  # the input moved the arm (else this says nothing)
+    with pytest.raises(ValidationError, match="^sensor_nonlinearity.w_ref"):
+        SensorNonlinearity(w_ref=0.0)
 
 
 # ---------------------------------------------------------------- modes
