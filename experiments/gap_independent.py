@@ -49,8 +49,9 @@ INDEPENDENT_MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "stiffness_softening": ({"law": "duffing", "a": 0.3, "w_s": 0.02}, {"law": "exponential", "a": 0.4, "w_s": 0.012}),
     "payload_mismatch": ({"delta_mass": 0.02}, {"delta_mass": 0.05}),
     "second_mode": ({"xi2": 0.034}, {"xi2": 0.012}),
-    # the gauge amplifier saturating softly at 50 mm (6.66 V), a bridge 6 % more sensitive on one side
-    "sensor_nonlinearity": ({"law": "compression", "v_c": 6.66}, {"law": "asymmetric", "kappa": 0.06, "v_k": 2.66}),
+    # a bridge 4 % more sensitive on one side (from 20 mm on); the gauge amplifier saturating softly at 50 mm
+    # (6.66 V) about its 2 V bias, calibrated at rest
+    "sensor_nonlinearity": ({"law": "asymmetric", "kappa": 0.04, "v_k": 2.66}, {"law": "biased", "v_c": 6.66, "v_b": 2.0}),
 }
 
 #: Effects the candidate library has no form for (right verdict: ``unexplained``).

@@ -19,8 +19,10 @@ sub-step. Each effect has its own form here, deliberately different from the can
 * torque gain: the drive's torque constant off by a factor (after its current limit);
 * cogging (outside the candidate library): a position-periodic motor torque ``A sin(n theta_hub)``;
 * gauge nonlinearity: the strain-gauge amplifier's output voltage ``v`` bent by a law of its own
-  (``compression``: ``v_c tanh(v / v_c)``, a soft saturation; ``asymmetric``: ``v (1 + kappa tanh(v / v_k))``,
-  a bridge more sensitive in one direction), applied by the sensors (:mod:`.experiments`).
+  (``compression``: ``v_c tanh(v / v_c)``, a soft saturation; ``biased``: the same saturation about the
+  amplifier's bias ``v_b``, ``v_c (tanh((v + v_b) / v_c) - tanh(v_b / v_c)) / sech^2(v_b / v_c)``, calibrated
+  to unit gain at rest; ``asymmetric``: ``v (1 + kappa tanh(v / v_k))``, a bridge more sensitive in one
+  direction), applied by the sensors (:mod:`.experiments`).
 
 The sub-steps of each sample run compiled (:mod:`._kernel`, numba) when numba is installed; the pure-Python
 loop (:func:`_simulate_python`) is the reference they equal (bit for bit here, measured on the benchmark's logs)
@@ -100,15 +102,19 @@ class GaugeNonlinearity:
 
     law: str = "compression"
     v_c: float = 6.66
+    v_b: float = 0.0
     kappa: float = 0.06
     v_k: float = 2.66
 
     def volts(self, v: float) -> float:
         if self.law == "compression":
             return self.v_c * math.tanh(v / self.v_c)
+        if self.law == "biased":
+            t0 = math.tanh(self.v_b / self.v_c)
+            return self.v_c * (math.tanh((v + self.v_b) / self.v_c) - t0) / (1.0 - t0 * t0)
         if self.law == "asymmetric":
             return v * (1.0 + self.kappa * math.tanh(v / self.v_k))
-        raise ValueError(f"law: expected 'compression' or 'asymmetric', got {self.law!r}")
+        raise ValueError(f"law: expected 'compression', 'biased' or 'asymmetric', got {self.law!r}")
 
 
 @dataclass(frozen=True)

@@ -74,13 +74,16 @@ def test_sensor_noise_is_quantised_and_slightly_coloured() -> None:
 
 def test_gauge_nonlinearity_bends_the_amplifier_voltage() -> None:
     # reason: the independent gauge chain's laws, written out here in millimetres: a soft saturation
-    # v_c tanh(v / v_c) (at 6.66 V = 50 mm, a 20 mm deflection reads 19.00 mm, -5.0 %) and a one-sided
+    # v_c tanh(v / v_c) (at 6.66 V = 50 mm, a 20 mm deflection reads 19.00 mm, -5.0 %), the same about a
+    # 2 V bias at unit gain at rest (+20 mm reads 17.10 mm, -20 mm reads -21.36 mm) and a one-sided
     # sensitivity v (1 + 0.06 tanh(v / 2.66 V)) (+20 mm reads +20.91 mm, -20 mm reads -19.09 mm); the
     # hub angle is untouched. Noise off, so only the converter's half step (0.0011 mm) separates them
     from experiments.independent_arm.physics import GaugeNonlinearity
 
     quiet = SensorConfig(white_V=0.0, coloured_V=0.0)
+    biased = GaugeNonlinearity("biased", v_c=6.66, v_b=2.0)
     for gauge, w_mm, read_mm in ((GaugeNonlinearity("compression", v_c=6.66), 20.0, 18.9971),
+                                 (biased, 20.0, 17.1020), (biased, -20.0, -21.3644), (biased, 0.01, 0.01),
                                  (GaugeNonlinearity("asymmetric", kappa=0.06, v_k=2.66), 20.0, 20.9148),
                                  (GaugeNonlinearity("asymmetric", kappa=0.06, v_k=2.66), -20.0, -19.0852)):
         th, w = _Sensors(quiet, np.random.default_rng(0), gauge)(0.3, 1e-3 * w_mm)
