@@ -39,7 +39,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     if args.candidates:
         effects = [e.strip() for e in args.candidates.split(",") if e.strip()]
     lib = ArmCandidateLibrary(args.params, args.base, effects)
-    cfg = GapConfig(segment_s=args.segment, alpha=args.alpha, correction=args.correction)
+    cfg = GapConfig(segment_s=args.segment, alpha=args.alpha, correction=args.correction,
+                    rank_without_gap=args.rank_without_gap)
     d = diagnose(train, test, lib, cfg)
     doc = d.as_dict()
     doc["library"] = lib.describe()
@@ -145,10 +146,12 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                     help="control model: linear (one mode, saturation, no friction) or full (plus the thesis's friction) "
                          "(default: %(default)s)")
     dg.add_argument("--params", default="default", metavar="NAME|FILE", help="parameter set or file (default: %(default)s)")
-    dg.add_argument("--candidates", default=None, metavar="ID,ID", help="restrict the candidate library (default: all eleven)")
+    dg.add_argument("--candidates", default=None, metavar="ID,ID", help="restrict the candidate library (default: all twelve)")
     dg.add_argument("--segment", type=float, default=0.5, metavar="S", help="multiple-shooting segment [s] (default: %(default)s)")
     dg.add_argument("--alpha", type=float, default=0.01, help="level of the corrected tests (default: %(default)s)")
     dg.add_argument("--correction", choices=("holm", "bh"), default="holm", help="multiple-comparison correction (default: %(default)s)")
+    dg.add_argument("--rank-without-gap", action="store_true",
+                    help="fit and rank the candidates also when there is no material gap (the verdict is 'none' either way)")
     dg.add_argument("--json", default=None, metavar="OUT.json", help="write the results as JSON")
     dg.add_argument("--report", default=None, metavar="DIR", help="write report.md and figures into DIR")
     dg.set_defaults(func=cmd_diagnose)

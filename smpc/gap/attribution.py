@@ -155,6 +155,10 @@ class GapConfig:
         contact frequency close 63 % over 0.5 s segments, 91 % over 0.25 s and 98 % over 0.1 s.
     horizon_eps : float
         The displacement of the predictability test, relative to the state scale.
+    rank_without_gap : bool
+        Fit and rank every candidate also when there is no gap to explain (the localisation flags nothing,
+        or the held-out excess is not material). Off by default: the verdict is ``none`` either way, and the
+        fits are most of a diagnosis's time (a no-effect log of the rig benchmark: about 30 s of 31 s).
     """
 
     segment_s: float = 0.5
@@ -178,6 +182,7 @@ class GapConfig:
     noise_std: tuple[float, ...] | None = None
     horizon_halvings: int = 3
     horizon_eps: float = 1e-3
+    rank_without_gap: bool = False
 
     def __post_init__(self) -> None:
         if not self.segment_s > 0:
@@ -591,13 +596,15 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     t0 = time.perf_counter()
     _check_logs(train, test)
     b = _baseline(train, test, library, cfg)
-    fits, ranked = _rank_candidates(train, test, library, cfg, b)
+    gap = b.loc.significant and b.is_material
+    fits, ranked = _rank_candidates(train, test, library, cfg, b) if gap or cfg.rank_without_gap else ({}, [])
     v = _Verdict(final_preds=list(b.base_te))
     if b.loc.significant and not b.is_material:
         ch, ex = max(b.excess.items(), key=lambda kv: kv[1])
         v.reason = (f"the held-out gap ({b.gap_before:.4g}) has no material excess over the noise floor ({b.floor:.3g}; "
                     f"the largest, on {ch}, is {ex:.3g} < {cfg.material_excess:g} floor units): the {len(b.remarks)} "
-                    "flagged localisation test(s) detect structure in a residual at the floor (see remarks), not a gap")
+                    "flagged localisation test(s) detect structure in a residual at the floor (see remarks), not a gap"
+                    + ("" if cfg.rank_without_gap else "; no candidate fitted (GapConfig.rank_without_gap)"))
     elif b.loc.significant:
         _single_effect(library, cfg, b, fits, ranked, v)
         if v.verdict not in ("none", "unexplained"):
@@ -605,6 +612,8 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
             # where the residual it leaves is the chaos's, not another effect's
             _forward_selection(train, test, library, cfg if v.horizon is None else dataclasses.replace(cfg, max_effects=1),
                                b, fits, ranked, v)
+    elif not cfg.rank_without_gap:
+        v.reason += "; no candidate fitted (GapConfig.rank_without_gap)"
     answer = None
     if v.verdict not in ("none", "unexplained"):
         hz = v.horizon

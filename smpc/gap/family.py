@@ -61,6 +61,13 @@ class ModelFamily(Protocol):
         Bounds and default value of ``theta``.
     diff_step : (q,) array
         Finite-difference step per parameter as a fraction of its range (least-squares Jacobian).
+
+    Notes
+    -----
+    Optional: ``state_fit_steps(theta) -> int``, the Gauss-Newton steps the segment-state fit of a
+    nonlinear configuration needs at most (:func:`smpc.gap.prediction.predict` takes the smaller of it
+    and its ``nonlinear_steps``); for linear dynamics behind a static, near-identity output map two
+    are enough where stick-slip needs five.
     """
 
     param_names: tuple[str, ...]

@@ -136,7 +136,9 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
     segment_samples : int
         Segment length L [samples]; a log shorter than L is one segment.
     nonlinear_steps : int
-        Gauss-Newton steps on the full model after the linear-part step (nonlinear families only).
+        Gauss-Newton steps on the full model after the linear-part step (nonlinear families only); at most
+        ``family.state_fit_steps(theta)`` where the family has that optional method (a family whose
+        nonlinearity is only a static, near-identity output map needs fewer).
 
     Returns
     -------
@@ -210,7 +212,11 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
                 guess[1:] = Xend[:-1]
                 adopt(guess, 1)
 
-        for _ in range(max(0, int(nonlinear_steps))):
+        steps = int(nonlinear_steps)
+        hint = getattr(family, "state_fit_steps", None)
+        if hint is not None:
+            steps = min(steps, int(hint(theta)))
+        for _ in range(max(0, steps)):
             chain()
             J, r, _, _ = jac_and_res(x0, False, 1e-2 * scale)
             dx = gn_step(J, r)

@@ -96,6 +96,8 @@ def _ranking(diag: GapDiagnosis, path: Path) -> None:
     plt = _plt()
     rk = list(diag.ranking)
     fig, ax = plt.subplots(figsize=(7, 3))
+    if not rk:  # no gap to explain: no candidate was fitted (GapConfig.rank_without_gap)
+        ax.text(0.5, 0.5, "no gap to explain: no candidate fitted", ha="center", va="center", transform=ax.transAxes)
     ax.barh(range(len(rk)), [max(r.gap_after, 1e-3) for r in rk], color=["tab:green" if r.accepted else "tab:gray" for r in rk])
     ax.set_yticks(range(len(rk)), [r.effect for r in rk], fontsize=7)
     ax.invert_yaxis()
@@ -148,6 +150,8 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
           f"at alpha = {diag.localization.alpha}.", "", "## Which (ranking, held-out)", "", "![ranking](ranking.png)", "",
           "| effect | gap after | shrink | closure | per flagged channel | dBIC | improves | accepted | parameters |",
           "|---|---|---|---|---|---|---|---|---|"]
+    if not diag.ranking:
+        L.append("| (no candidate fitted: no gap to explain) | | | | | | | | |")
     for r in diag.ranking:
         pars = ", ".join(f"{k.split('.', 1)[1]}={v:.4g}" for k, v in r.params.items())
         chans = ", ".join(f"{c} {100 * v:.0f} %" + (" (cannot act on it)" if c in r.cannot_reach else "")

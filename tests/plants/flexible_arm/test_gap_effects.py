@@ -200,3 +200,26 @@ def test_fit_recovers_the_rigs_stribeck_friction() -> None:
         ref = true["tau_c"] + (true["tau_s"] - true["tau_c"]) * math.exp(-(v / true["v_s"]) ** 2)
         assert slip == pytest.approx(ref, rel=0.2), v
     assert p["stribeck_velocity"] == pytest.approx(true["v_s"], rel=0.2)
+
+
+def test_a_static_sensor_map_needs_two_state_fit_steps() -> None:
+    # reason: behind the sensors' near-identity static map the dynamics are linear, so the segment-state fit
+    # has converged after 2 Gauss-Newton steps (the family's state_fit_steps hint): the gap after 2 steps
+    # equals that after the 5 that stick-slip needs to 1e-9 (measured: 3e-15 relative). Friction keeps no limit.
+    d = gap_data_from_log(make_experiment("steps_chirp", [make_effect("sensor_nonlinearity", w_quadratic=0.1)], 5, CFG),
+                          "sc")
+    fam = ArmCandidateLibrary().family(("sensor_nonlinearity",))
+    th = np.array([0.1, -0.08, 0.0, 0.0])
+    assert fam.state_fit_steps(th) == 2 and not fam.is_linear(th)
+
+    class Unhinted:  # the same family without the hint
+        def __getattr__(self, name: str):  # noqa: ANN204
+            if name == "state_fit_steps":
+                raise AttributeError(name)
+            return getattr(fam, name)
+
+    sig = estimate_noise_std(d.y)
+    hinted = predict(fam, th, d, sig, segment_samples=250, nonlinear_steps=5)
+    full = predict(Unhinted(), th, d, sig, segment_samples=250, nonlinear_steps=5)
+    assert hinted.gap == pytest.approx(full.gap, rel=1e-9)
+    assert ArmCandidateLibrary().family(("friction",)).state_fit_steps(np.array([0.01, 0.02, 0.0, 0.0])) > 5

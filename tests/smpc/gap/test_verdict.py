@@ -64,6 +64,18 @@ def test_a_residual_at_the_floor_with_coloured_noise_is_none() -> None:
     assert any(r.startswith("band 1-2 Hz") for r in d.remarks)
 
 
+def test_no_candidate_is_fitted_without_a_gap_unless_asked() -> None:
+    # reason: at the floor the verdict is none whatever a candidate would do, so by default none is fitted
+    # (the fits are most of a diagnosis's time) and the reason says so; rank_without_gap fits and ranks them,
+    # with the same verdict (the gain fitted on exact-model data stays within 1 % of 1)
+    d = diagnose([_coloured_log(1)], [_coloured_log(2)], ToyLibrary(), GapConfig(segment_s=1.0))
+    assert d.verdict == "none" and d.ranking == () and "no candidate fitted" in d.reason
+    r = diagnose([_coloured_log(1)], [_coloured_log(2)], ToyLibrary(), GapConfig(segment_s=1.0, rank_without_gap=True))
+    assert r.verdict == "none" and [x.effect for x in r.ranking] == ["gain"]
+    assert r.ranking[0].params["gain"] == pytest.approx(1.0, abs=0.01)
+    assert r.gap_before == d.gap_before and "no candidate fitted" not in r.reason
+
+
 def test_a_material_gap_is_still_diagnosed() -> None:
     # reason: materiality must not hide a real gap: a 50 % input-gain error on the same logs is named
     def scaled(seed: int) -> GapData:
