@@ -48,7 +48,7 @@ from smpc.gap import GapConfig, diagnose
 from smpc.kalman import KalmanFilter
 from smpc.lqr import LQRController
 from smpc.simulate import simulate
-from smpc.workers import single_thread_workers
+from smpc.workers import interruptible_pool, sigterm_raises, single_thread_workers
 
 __all__ = ["ExperimentConfig", "BenchmarkCase", "MAGNITUDES", "make_experiment", "benchmark_cases", "run_case",
            "run_benchmark", "format_benchmark", "EXPERIMENT_SHAPES"]
@@ -377,8 +377,11 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
             progress(r)
 
     if workers > 1 and len(todo) > 1:
-        with single_thread_workers():  # see smpc.workers: BLAS / XLA threads per worker oversubscribe the cores
-            with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+        # see smpc.workers: BLAS / XLA threads per worker oversubscribe the cores; an interrupt (Ctrl-C, SIGTERM)
+        # stops the workers at once, the finished cases are in the store
+        with single_thread_workers(), sigterm_raises():
+            with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool, \
+                    interruptible_pool(pool) as ex:
                 futs = {ex.submit(run_case, cases[i], cfg, gap_cfg): i for i in todo}
                 for fut in as_completed(futs):
                     finish(futs[fut], fut.result())
