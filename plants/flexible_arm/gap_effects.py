@@ -206,20 +206,20 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                signature="residual proportional to one channel's response",
                confirm="a static calibration of the sensor against an external reference (protractor, laser "
                        "tracker or dial gauge) at several positions"),
-    # bounds: a gain change of up to 50 % at the gauge's 50 mm reference deflection (two thirds of its
-    # range; a chain bent further is unusable) and of up to 10 % at 1 rad of the potentiometer, either sign
-    # (a bridge's asymmetric sensitivity, an amplifier near saturation, a track's bow)
+    # bounds: a gain change of up to 50 % at the gauge's 50 mm reference deflection (two thirds of its range; a
+    # chain bent further is unusable), either sign (a bridge's asymmetric sensitivity, an amplifier near
+    # saturation). The potentiometer's terms are not fitted (as its offset): over these experiments' excursions
+    # the segment fit absorbs them, and fitted on the training logs' small excursions they extrapolate badly to
+    # the held-out angles (measured, rig benchmark m0/s3: theta_cubic at its bound 0.1 from training angles of
+    # -6..18 deg, the held-out hub-angle excess 3.8 x larger than the base's on -36..0 deg)
     EffectSpec("sensor_nonlinearity", (FitParameter("w_quadratic", -0.5, 0.5, 0.0, ""),
-                                       FitParameter("w_cubic", -0.5, 0.5, 0.0, ""),
-                                       FitParameter("theta_quadratic", -0.1, 0.1, 0.0, ""),
-                                       FitParameter("theta_cubic", -0.1, 0.1, 0.0, "")),
-               grid=((0.0, -0.1, 0.0, 0.0), (0.1, 0.0, 0.0, 0.0), (-0.1, 0.0, 0.0, 0.0)),
-               signature="residual that grows faster than the reading (harmonics of the flexural oscillation on "
-                         "the gauge, no phase drift)",
-               confirm="a static calibration of the sensor against an external reference (laser or dial gauge "
-                       "at several tip deflections in both directions, a protractor over the hub's range): a "
-                       "curved calibration line; on the gauge also free decays, whose measured envelope departs "
-                       "from exponential while the frequency stays"),
+                                       FitParameter("w_cubic", -0.5, 0.5, 0.0, "")),
+               grid=((0.0, -0.1), (0.1, 0.0), (-0.1, 0.0)),
+               signature="tip-deflection residual that grows faster than the deflection (harmonics of the flexural "
+                         "oscillation, no phase drift)", channels=("w_tip",),
+               confirm="a static calibration of the strain gauge against a laser or dial gauge at several tip "
+                       "deflections in both directions (a curved calibration line), or free decays: the measured "
+                       "envelope departs from exponential while the frequency stays"),
     EffectSpec("second_mode", (FitParameter("xi", 0.002, 0.3, 0.034, ""),), grid=((0.01,), (0.1,)), diff_step=1e-3,
                signature="residual in the band of the second flexural mode",
                confirm="a swept sine from 10 to 30 Hz with both sensors: a resonance near 18 Hz on both"),
@@ -936,7 +936,7 @@ class ArmCandidateLibrary:
     base : {"linear", "full"}
         ``linear``: one flexural mode, saturation, no friction; ``full``: plus the set's friction (Table 4.11).
     effect_ids : sequence of str, optional
-        Candidates (default: all eleven canonical ids).
+        Candidates (default: all twelve canonical ids).
     """
 
     def __init__(self, params: str | ArmParameters | None = None, base: str = "linear",

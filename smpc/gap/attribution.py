@@ -102,8 +102,11 @@ class GapConfig:
     channel_min_excess : float
         Held-out excess over the floor (mean squared normalised residual, floor units) of a flagged channel
         above which the verdict must be able to act on that channel. 0.1: the benchmark's library-withheld
-        second-mode logs leave 0.2-0.3 on the hub angle, which a gauge-only torsional mode cannot touch;
-        logs of a true torsional mode have at most 0.03 there.
+        second-mode logs leave 0.2-0.3 on the hub angle, which a gauge-only torsional mode cannot touch
+        (it closes -8 % to +9 % of it); logs of a true torsional mode have at most 0.03 there. A channel
+        out of reach whose excess the fitted effect closes by ``min_closure`` anyway counts as reached: the
+        base's segment states, fitted to every channel, spread a misread gauge into the hub angle (the rig
+        benchmark's gauge nonlinearity: hub-angle excess closed 99 % by the gauge-only candidate).
     add_closure : float
         Share of the *remaining* gap a further effect must close to be added by forward selection.
     confound_tol : float
@@ -125,7 +128,8 @@ class GapConfig:
         below it the verdict is ``none`` whatever a localisation test says (its findings become remarks).
         0.15: the independent benchmark's no-effect logs, with slightly coloured sensor noise the
         model-free floor sees only in part, sit at 0.00-0.10; the smallest effect of either benchmark
-        leaves 0.8 (a 7 % gauge-scale error).
+        leaves 0.8 (a 7 % gauge-scale error), or, pooled over both channels, 0.38 (the independent arm's
+        gauge 4 % more sensitive on one side, ``sensor_nonlinearity`` m0/s3).
     item_closure : float
         Share of each materially flagged band, regime and channel a smooth model that does not reach the
         floor must close to be the right effect in a slightly wrong form (``form_mismatch``).
@@ -253,7 +257,8 @@ class RankedEffect:
     channel_closure: dict[str, float] = field(default_factory=dict)
     """Share of the excess of each flagged channel (excess >= ``channel_min_excess``) this effect closes."""
     cannot_reach: tuple[str, ...] = ()
-    """Flagged channels (excess >= ``channel_min_excess``) the effect cannot act on: it is not the verdict."""
+    """Flagged channels (excess >= ``channel_min_excess``) the effect cannot act on and does not close by ``min_closure``
+    anyway: it is not the verdict."""
     at_bound: tuple[str, ...] = ()
     """Physical parameters fitted at a bound other than their neutral value (:func:`parameters_at_bound`)."""
 
@@ -744,7 +749,9 @@ def _rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library:
         acc = bool(loc.significant and fit.test_gap < gap_before and wins and imp)
         chc = _channel_closure(b.material, fit.test_predictions)
         reach = channels_of(eid)
-        unreached = tuple(ch for ch in chc if reach is not None and ch not in reach)
+        # a channel outside the effect's physical reach whose excess the fit closes anyway (>= min_closure) was
+        # the base's echo of the other channels (the segment states are fitted to all of them): reached
+        unreached = tuple(ch for ch, c in chc.items() if reach is not None and ch not in reach and c < cfg.min_closure)
         ranked.append(RankedEffect(eid, fit.test_gap, shrink, _closure(gap_before, fit.test_gap, floor), fit.params,
                                    fit.bic, fit.bic - b.bic_base, wins, imp, acc, fit.seconds, chc, unreached,
                                    tuple(parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol))))

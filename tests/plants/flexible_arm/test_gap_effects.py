@@ -209,7 +209,7 @@ def test_a_static_sensor_map_needs_two_state_fit_steps() -> None:
     d = gap_data_from_log(make_experiment("steps_chirp", [make_effect("sensor_nonlinearity", w_quadratic=0.1)], 5, CFG),
                           "sc")
     fam = ArmCandidateLibrary().family(("sensor_nonlinearity",))
-    th = np.array([0.1, -0.08, 0.0, 0.0])
+    th = np.array([0.1, -0.08])
     assert fam.state_fit_steps(th) == 2 and not fam.is_linear(th)
 
     class Unhinted:  # the same family without the hint
