@@ -209,6 +209,28 @@ def test_a_predictable_nonsmooth_candidate_is_not_judged_at_a_horizon() -> None:
 
 
 @pytest.mark.slow
+def test_a_gauge_amplifier_saturating_about_its_bias_is_a_sensor_nonlinearity() -> None:
+    # reason (issue 17, "sensor nonlinearity beside scale"): the independent arm's gauge amplifier saturates
+    # softly about a 2 V bias (law "biased", not the candidate's polynomial); the gauge-only candidate must be
+    # the verdict against the scale and the softening it competes with, closing >= 90 % (measured 99.6 %),
+    # with the law's small-signal quadratic -tanh(0.3) = -0.29 at 50 mm recovered within 5 % (measured -0.288).
+    # Its fit also closes the hub-angle excess that the base's segment states spread from the gauge (>= 90 %),
+    # so that channel counts as reached.
+    from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from smpc.gap import diagnose
+
+    train, test, _ = independent_logs("sensor_nonlinearity", INDEPENDENT_MAGNITUDES["sensor_nonlinearity"][1], 8001)
+    d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("sensor_nonlinearity", "sensor_scale",
+                                                                    "stiffness_softening")))
+    assert d.verdict == "sensor_nonlinearity", d.reason
+    row = next(r for r in d.ranking if r.effect == "sensor_nonlinearity")
+    assert row.closure >= 0.9 and not row.cannot_reach
+    assert row.params["sensor_nonlinearity.w_quadratic"] == pytest.approx(-0.29, rel=0.05)
+    assert all(v >= 0.9 for v in row.channel_closure.values()), row.channel_closure
+
+
+@pytest.mark.slow
 def test_a_potentiometer_nonlinearity_of_physical_size_leaves_no_gap() -> None:
     # reason (issue 17, "sensor nonlinearity beside scale"): a bow-shaped integral nonlinearity of the hub
     # potentiometer, A cos(pi theta / T) over its electrical travel T = 1362 deg, added to the independent
