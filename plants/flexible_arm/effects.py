@@ -176,7 +176,8 @@ class SensorNonlinearity(Effect):
     A potentiometer's nonlinearity of physical size is hard to see on this arm: over its 1362 deg
     electrical travel a bow of 2 % of the travel changes a reading by 0.18 deg across the experiments'
     50 deg excursions, which the diagnosis' segment fit absorbs into each segment's hub angle
-    (measured: ``tests/experiments/test_gap_independent.py``).
+    (measured: ``tests/experiments/test_gap_independent.py``); the diagnosis' candidate fits the gauge's
+    coefficients only.
     """
 
     id: ClassVar[str] = "sensor_nonlinearity"

@@ -27,7 +27,8 @@ integrated on sub-steps of at most 1 ms:
 
 Unobservable parameters are not fitted: the potentiometer offset is absorbed
 by the hub angle estimated at each segment start (a shift of the rigid mode),
-so ``sensor_offset`` fits the gauge offset only.
+so ``sensor_offset`` fits the gauge offset only; likewise ``sensor_nonlinearity`` fits the gauge's
+characteristic only (the potentiometer's is absorbed the same way over these experiments' excursions).
 """
 
 from __future__ import annotations
