@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from experiments.independent_arm.experiments import PDConfig, make_independent_log, write_independent_log
-from experiments.independent_arm.physics import (Cogging, CompliantBacklash, GaugeNonlinearity, Softening, StribeckFriction,
-                                                Truth)
+from experiments.independent_arm.physics import (Cogging, CompliantBacklash, GaugeNonlinearity, LuGreFriction, Softening,
+                                                StribeckFriction, Truth)
 
 __all__ = ["INDEPENDENT_MAGNITUDES", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs", "TRAIN_SHAPES",
            "TEST_SHAPES"]
@@ -63,8 +63,8 @@ def independent_truth(effect: str | None, params: Mapping[str, Any]) -> Truth:
     p = dict(params)
     if effect is None:
         return Truth()
-    if effect == "friction":
-        return Truth(friction=StribeckFriction(**p))
+    if effect == "friction":  # with bristle parameters (sigma0, sigma1): LuGre's dynamic friction
+        return Truth(friction=LuGreFriction(**p) if "sigma0" in p else StribeckFriction(**p))
     if effect == "backlash":
         return Truth(backlash=CompliantBacklash(**p))
     if effect == "time_delay":

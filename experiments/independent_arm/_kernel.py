@@ -19,8 +19,10 @@ Parameter layout (``prm``, float64; built by :func:`.physics._kernel_params`)::
     [8:13]  backlash   half_gap, J_m, k_c, c_c, d_0
     [13:15] softening  a, w_s
     [15:17] cogging    amp, n
+    [17:19] LuGre      sigma0, sigma1 (bristle stiffness [N m/rad] and damping [N m s/rad]; Fc, Fs, vs, b above)
 
-Flags (``flg``, int64): ``[N, backlash, friction, softening law (0 none, 1 duffing, 2 exponential), cogging]``.
+Flags (``flg``, int64): ``[N, backlash, friction (0 none, 1 regularised Stribeck, 2 LuGre), softening law
+(0 none, 1 duffing, 2 exponential), cogging]``. With LuGre the state ends with the bristle deflection ``z``.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ def _compiled(func: _F) -> _F:
 __all__ = ["HAVE_NUMBA", "N_PARAMS", "advance_sample"]
 
 #: Length of the parameter vector ``prm``.
-N_PARAMS = 17
+N_PARAMS = 19
 
 
 @_compiled
@@ -72,9 +74,15 @@ def _deriv(x, tau, w, s, g, xi, prm, flg, out):  # noqa: ANN001, ANN202
     else:
         vm = om
     fric = 0.0
-    if flg[2]:
+    if flg[2] == 1:
         Fc, Fs, vs, b, v_eps = prm[3], prm[4], prm[5], prm[6], prm[7]
         fric = (Fc + (Fs - Fc) * math.exp(-(vm / vs) ** 2)) * math.tanh(vm / v_eps) + b * vm
+    elif flg[2] == 2:
+        Fc, Fs, vs, b = prm[3], prm[4], prm[5], prm[6]
+        z = x[x.shape[0] - 1]
+        dz = vm - prm[17] * abs(vm) * z / (Fc + (Fs - Fc) * math.exp(-(vm / vs) ** 2))
+        fric = prm[17] * z + prm[18] * dz + b * vm
+        out[x.shape[0] - 1] = dz
     cog = prm[15] * math.sin(prm[16] * th) if flg[4] else 0.0
     for i in range(N + 1):
         out[i] = x[N + 1 + i]

@@ -5,7 +5,7 @@ scheme of its own on a sub-grid of ``h = Ts / substeps`` with the drive torque h
 sub-step. Each effect has its own form here, deliberately different from the candidate library's:
 
 * friction: Stribeck curve with viscous term and a regularised sign (``tanh(v / v_eps)``), no
-  stick/slip switching;
+  stick/slip switching; or LuGre's bristle model (pre-sliding, frictional lag) with the same curve;
 * backlash: the motor's reflected inertia ``J_m`` (rotor, gear, coupling, carved out of ``J0``) sits
   behind the play and meets the fork through a progressive, damped contact
   ``f = k_c d (1 + |d| / d_0) + c_c (omega_m - omega_hub)`` (penetration ``d``, in contact only); the
@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from experiments.independent_arm._kernel import HAVE_NUMBA, N_PARAMS, advance_sample
 from experiments.independent_arm.beam import ArmConstants, Modes, pinned_modes
 
-__all__ = ["Truth", "StribeckFriction", "CompliantBacklash", "Softening", "Cogging", "GaugeNonlinearity", "simulate_truth",
+__all__ = ["Truth", "StribeckFriction", "LuGreFriction", "CompliantBacklash", "Softening", "Cogging", "GaugeNonlinearity", "simulate_truth",
            "arm_modes"]
 
 
@@ -55,6 +55,21 @@ class StribeckFriction:
     vs: float = 0.05
     b: float = 0.002
     v_eps: float = 2e-3
+
+
+@dataclass(frozen=True)
+class LuGreFriction:
+    """LuGre friction: bristle deflection ``z`` [rad] with ``dz/dt = v - sigma0 |v| z / g(v)``,
+    ``g(v) = Fc + (Fs - Fc) exp(-(v/vs)^2)``; ``tau_f = sigma0 z + sigma1 dz/dt + b v`` [N m]. At rest the
+    bristles hold the hub elastically (pre-sliding over ``g / sigma0``), in steady sliding it is the
+    Stribeck curve; no switching and no regularised sign."""
+
+    Fc: float = 0.01
+    Fs: float = 0.03
+    vs: float = 0.05
+    b: float = 0.002
+    sigma0: float = 20.0
+    sigma1: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -143,7 +158,7 @@ class Truth:
     xi2: float | None = None
     delay: float = 0.0
     gain: float = 1.0
-    friction: StribeckFriction | None = None
+    friction: StribeckFriction | LuGreFriction | None = None
     backlash: CompliantBacklash | None = None
     softening: Softening | None = None
     cogging: Cogging | None = None
@@ -229,7 +244,8 @@ def _simulate_python(truth: Truth, Ts: float, K: int, controller: Callable[[int,
     nd = int(round(truth.delay / h))
     fifo = [0.0] * nd
     tau_max = truth.constants.tau_max
-    n = 2 * N + 2 + (2 if bl is not None else 0)
+    lugre = isinstance(fr, LuGreFriction)
+    n = 2 * N + 2 + (2 if bl is not None else 0) + (1 if lugre else 0)
 
     def deriv(x: NDArray[np.float64], tau: float) -> NDArray[np.float64]:
         d, dd = x[1:N + 1], x[N + 2:2 * N + 2]
@@ -244,12 +260,16 @@ def _simulate_python(truth: Truth, Ts: float, K: int, controller: Callable[[int,
             vm = x[2 * N + 3]
         else:
             vm = om
-        if fr is not None:
+        out = np.empty(n)
+        if lugre:
+            dz = vm - fr.sigma0 * abs(vm) * x[n - 1] / (fr.Fc + (fr.Fs - fr.Fc) * math.exp(-(vm / fr.vs) ** 2))
+            fric = fr.sigma0 * x[n - 1] + fr.sigma1 * dz + fr.b * vm
+            out[n - 1] = dz
+        elif fr is not None:
             fric = (fr.Fc + (fr.Fs - fr.Fc) * math.exp(-(vm / fr.vs) ** 2)) * math.tanh(vm / fr.v_eps) + fr.b * vm
         else:
             fric = 0.0
         cog = cg.amp * math.sin(cg.n * th) if cg is not None else 0.0
-        out = np.empty(n)
         out[:N + 1] = x[N + 1:2 * N + 2]
         if bl is not None:
             out[2 * N + 2] = vm
@@ -288,7 +308,10 @@ def _kernel_params(truth: Truth, J: float) -> tuple[NDArray[np.float64], NDArray
     prm = np.zeros(N_PARAMS)
     prm[0:3] = J, truth.gain, truth.constants.tau_max
     fr, bl, sf, cg = truth.friction, truth.backlash, truth.softening, truth.cogging
-    if fr is not None:
+    if isinstance(fr, LuGreFriction):
+        prm[3:7] = fr.Fc, fr.Fs, fr.vs, fr.b
+        prm[17:19] = fr.sigma0, fr.sigma1
+    elif fr is not None:
         prm[3:8] = fr.Fc, fr.Fs, fr.vs, fr.b, fr.v_eps
     if bl is not None:
         prm[8:13] = bl.half_gap, bl.J_m, bl.k_c, 2.0 * bl.zeta_c * math.sqrt(bl.k_c * bl.J_m), bl.d_0
@@ -301,7 +324,8 @@ def _kernel_params(truth: Truth, J: float) -> tuple[NDArray[np.float64], NDArray
         prm[13:15] = sf.a, sf.w_s
     if cg is not None:
         prm[15:17] = cg.amp, cg.n
-    flg = np.array([truth.n_modes, bl is not None, fr is not None, law, cg is not None], dtype=np.int64)
+    kind = 0 if fr is None else (2 if isinstance(fr, LuGreFriction) else 1)
+    flg = np.array([truth.n_modes, bl is not None, kind, law, cg is not None], dtype=np.int64)
     return prm, flg
 
 
@@ -317,7 +341,7 @@ def _simulate_compiled(truth: Truth, Ts: float, K: int, controller: Callable[[in
     prm, flg = _kernel_params(truth, float(modes.J))
     h = Ts / substeps
     fifo = np.zeros(int(round(truth.delay / h)))
-    n = 2 * N + 2 + (2 if bl else 0)
+    n = 2 * N + 2 + (2 if bl else 0) + (1 if isinstance(truth.friction, LuGreFriction) else 0)
     x = np.zeros(n)
     work = np.empty((5, n))
     head = 0

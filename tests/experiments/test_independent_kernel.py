@@ -13,7 +13,8 @@ import pytest
 
 from experiments.independent_arm import physics
 from experiments.independent_arm.beam import pinned_modes
-from experiments.independent_arm.physics import Cogging, CompliantBacklash, Softening, StribeckFriction, Truth, arm_modes
+from experiments.independent_arm.physics import (Cogging, CompliantBacklash, LuGreFriction, Softening, StribeckFriction, Truth,
+                                                arm_modes)
 
 pytest.importorskip("numba")
 
@@ -46,6 +47,8 @@ FORMS = {
                               cogging=Cogging(), delay=0.0035, gain=0.88, n_modes=2, xi2=0.03, delta_mass=0.02),
     "two_modes_backlash_cogging": Truth(backlash=CompliantBacklash(), cogging=Cogging(), n_modes=2, xi2=0.03),
     "backlash_friction_cogging": Truth(backlash=CompliantBacklash(), friction=StribeckFriction(), cogging=Cogging()),
+    "lugre": Truth(friction=LuGreFriction(Fc=0.02, Fs=0.045, vs=0.02, b=0.005, sigma0=20.0, sigma1=0.05)),
+    "lugre_backlash_two_modes": Truth(friction=LuGreFriction(), backlash=CompliantBacklash(), n_modes=2, xi2=0.03),
 }
 
 
