@@ -21,7 +21,7 @@ from smpc.montecarlo.loop import ClosedLoop, RunRecord, build_closed_loop, build
 from smpc.montecarlo.store import StudyStore
 from smpc.montecarlo.tasks import (_batch_group, _chunks, _dask_task, _failed_arrays, _filter_gain, _groups,
                                    _padded_inputs, _pool_batch_task, _pool_task, _run_indices, _sizes, _worker_init)
-from smpc.workers import single_thread_workers
+from smpc.workers import interruptible_pool, single_thread_workers
 
 if TYPE_CHECKING:  # the engine imports this module
     from smpc.montecarlo.engine import ResolvedStudy
@@ -266,7 +266,7 @@ def _pool_run(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], store: Stud
     study = resolved.study
     ctx = multiprocessing.get_context(context)
     with single_thread_workers(), ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                                      initargs=(resolved,)) as ex:
+                                                      initargs=(resolved,)) as pool, interruptible_pool(pool) as ex:
         futs: dict[Any, tuple[str, list[int]]] = {}
 
         def fill() -> None:
@@ -278,21 +278,17 @@ def _pool_run(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], store: Stud
                 futs[ex.submit(*call)] = (name, idx)
 
         fill()
-        try:
-            while futs:
-                done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
-                for fut in done:
-                    name, idx = futs.pop(fut)
-                    try:
-                        results = _task_results(fut, name, idx, source, loops, study)
-                    except BrokenProcessPool as exc:
-                        raise RuntimeError(f"a worker process died ({exc}); rerun to resume the remaining runs") from exc
-                    store.write_runs(name, results)
-                    bar.update(len(results))
-                fill()
-        except BaseException:
-            ex.shutdown(wait=False, cancel_futures=True)
-            raise
+        while futs:  # an interrupt stops the workers at once (interruptible_pool); stored runs stay
+            done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
+            for fut in done:
+                name, idx = futs.pop(fut)
+                try:
+                    results = _task_results(fut, name, idx, source, loops, study)
+                except BrokenProcessPool as exc:
+                    raise RuntimeError(f"a worker process died ({exc}); rerun to resume the remaining runs") from exc
+                store.write_runs(name, results)
+                bar.update(len(results))
+            fill()
 
 
 def _input_width(loop: ClosedLoop, n: int) -> int:
