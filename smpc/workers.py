@@ -53,13 +53,12 @@ def interruptible_pool(ex: ProcessPoolExecutor) -> Iterator[ProcessPoolExecutor]
     try:
         yield ex
     except BaseException:
-        stop = getattr(ex, "terminate_workers", None)  # Python >= 3.14
-        procs: list[Any] = []
-        if stop is None and isinstance(getattr(ex, "_processes", None), dict):
-            procs = list(ex._processes.values())  # CPython < 3.14 keeps its workers here
-        ex.shutdown(wait=False, cancel_futures=True)
+        stop = getattr(ex, "terminate_workers", None)  # Python >= 3.14: cancels, shuts down and terminates
         if stop is not None:
             stop()
+            raise
+        procs = list(ex._processes.values()) if isinstance(getattr(ex, "_processes", None), dict) else []
+        ex.shutdown(wait=False, cancel_futures=True)  # CPython < 3.14 keeps its workers in ``_processes``
         for p in procs:
             if p.is_alive():
                 p.terminate()
