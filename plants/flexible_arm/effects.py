@@ -196,13 +196,17 @@ class SensorNonlinearity(Effect):
 
     def apply_theta(self, theta: Any) -> Any:
         """Measured hub angle [rad] for the true one (scalar or array)."""
-        s = theta / self.theta_ref
-        return theta * (1.0 + self.theta_quadratic * s + self.theta_cubic * s * s)
+        return _bent(theta, self.theta_quadratic, self.theta_cubic, self.theta_ref)
 
     def apply(self, w: Any) -> Any:
         """Measured deflection [m] for the true one ``w`` [m] (scalar or array)."""
-        r = w / self.w_ref
-        return w * (1.0 + self.w_quadratic * r + self.w_cubic * r * r)
+        return _bent(w, self.w_quadratic, self.w_cubic, self.w_ref)
+
+
+def _bent(x: Any, quadratic: float, cubic: float, ref: float) -> Any:
+    """``x (1 + quadratic r + cubic r^2)``, ``r = x / ref`` (:class:`SensorNonlinearity`'s law)."""
+    r = x / ref
+    return x * (1.0 + quadratic * r + cubic * r * r)
 
 
 @dataclass(frozen=True)

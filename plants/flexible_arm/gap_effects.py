@@ -43,7 +43,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from plants.flexible_arm.effects import EFFECT_TYPES, Effect, Friction, make_effect
+from plants.flexible_arm.effects import EFFECT_TYPES, Effect, Friction, SensorNonlinearity, make_effect
 from plants.flexible_arm.gap_backlash import MAX_SUBSTEP as _TWO_BODY_STEP
 from plants.flexible_arm.gap_backlash import TWO_BODY_MIN_INERTIA, two_body_segments
 from plants.flexible_arm.gap_kernels import HAVE_NUMBA, stepped_segments
@@ -303,8 +303,7 @@ class _Config:
     softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
     backlash: tuple[float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio
     state_scale: NDArray[np.float64]
-    gauge_map: tuple[float, float, float, float, float, float] | None = None
-    """sensor nonlinearity: w quadratic, w cubic, w_ref [m], theta quadratic, theta cubic, theta_ref [rad]"""
+    sensor_map: SensorNonlinearity | None = None  # the sensors' static characteristic, if any
 
     @property
     def two_body(self) -> bool:
@@ -447,9 +446,7 @@ class ArmGapFamily:
                       extras.get("contact_frequency_hz", 200.0), extras.get("contact_zeta", 0.3))
             if bl is not None else None,
             state_scale=ss,
-            gauge_map=tuple(float(getattr(sn, k)) for k in ("w_quadratic", "w_cubic", "w_ref", "theta_quadratic",
-                                                            "theta_cubic", "theta_ref"))  # type: ignore[arg-type]
-            if sn is not None else None,
+            sensor_map=sn if isinstance(sn, SensorNonlinearity) else None,
         )
         self._configs[key] = c
         if len(self._configs) > 64:
@@ -493,15 +490,14 @@ class ArmGapFamily:
 
     def is_linear(self, theta: NDArray[np.float64]) -> bool:
         c = self._config(theta)
-        return c.friction is None and c.softening is None and not c.two_body and c.gauge_map is None
+        return _linear_dynamics(c) and c.sensor_map is None
 
     def state_fit_steps(self, theta: NDArray[np.float64]) -> int:
         """Gauss-Newton steps the segment-state fit needs at most (:class:`smpc.gap.family.ModelFamily`):
         2 when the only nonlinearity is the sensors' static map, which is near the identity (on the
         independent benchmark's logs 2 and 5 steps give the same fitted candidate and gaps to 6 digits,
         in 0.9 s against 2.1 s); otherwise no limit."""
-        c = self._config(theta)
-        return 2 if (c.friction is None and c.softening is None and not c.two_body) else 1_000_000
+        return 2 if _linear_dynamics(self._config(theta)) else 1_000_000
 
     def starts(self, theta_hint: dict[str, float]) -> list[NDArray[np.float64]]:
         """The default start, the specs' grid (one effect varied at a time) and data-driven hints.
@@ -833,14 +829,20 @@ class ArmGapFamily:
         return Y, X
 
 
+def _linear_dynamics(c: _Config) -> bool:
+    """No friction, softening or two-body backlash: the state propagates linearly (the outputs may still pass
+    through the sensors' static map)."""
+    return c.friction is None and c.softening is None and not c.two_body
+
+
 def _measured(c: _Config, Y: NDArray[np.float64], linearize: bool) -> None:
-    """The sensors' static maps on true outputs ``Y`` (B, L, 2), in place: the gauge's nonlinearity (skipped
-    for the linear part, ``linearize``), then scale and offset (as :meth:`VirtualRig.measure`)."""
-    if c.gauge_map is not None and not linearize:
-        for ch, (q, cub, ref) in ((1, c.gauge_map[:3]), (0, c.gauge_map[3:])):
-            if q or cub:
-                r = Y[:, :, ch] / ref
-                Y[:, :, ch] *= 1.0 + q * r + cub * r * r
+    """The sensors' static maps on true outputs ``Y`` (B, L, 2), in place: the nonlinearity (the rig's own law,
+    :meth:`SensorNonlinearity.apply`; skipped for the linear part, ``linearize``), then scale and offset (as
+    :meth:`VirtualRig.measure`)."""
+    sn = c.sensor_map
+    if sn is not None and not linearize:
+        Y[:, :, 0] = sn.apply_theta(Y[:, :, 0])
+        Y[:, :, 1] = sn.apply(Y[:, :, 1])
     Y[:, :, 0] = c.scale[0] * Y[:, :, 0] + c.offset[0]
     Y[:, :, 1] = c.scale[1] * Y[:, :, 1] + c.offset[1]
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
-from typing import Callable, TypeVar
+from typing import Any, Callable, TypeVar
 
 T = TypeVar("T")
 
@@ -42,3 +43,13 @@ def attempts_until(run: Callable[[int], T], good: Callable[[T], bool], attempts:
         if good(r):
             break
     return r, steals
+
+
+def judge_disturbed(good: bool, looser: bool, steals: list[float], what: str, detail: Any) -> None:
+    """The rule of :func:`attempts_until`'s tests: ``good`` (the undisturbed bound held in some attempt), or
+    every attempt disturbed and ``looser`` holding, with a warning that ``what`` was not judged."""
+    if good:
+        return
+    assert min(steals) >= STEAL_DISTURBED, (steals, detail)
+    assert looser, (steals, detail)
+    warnings.warn(f"{what} not judged: hypervisor steal {steals}: {detail}", stacklevel=2)

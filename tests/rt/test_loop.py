@@ -18,7 +18,6 @@ import subprocess
 import sys
 import textwrap
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +34,7 @@ from rt.safety import (SAFE_CLAMPED, SAFE_LATCHED, SAFE_NONFINITE, SAFE_REPEATED
                        SafetyConfig, SafetySupervisor)
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
-from tests.rt.machine import STEAL_DISTURBED, attempts_until
+from tests.rt.machine import attempts_until, judge_disturbed
 
 TS, BUDGET = 0.02, 0.012
 MISS_FRACTION = 0.3  # see the module docstring
@@ -56,16 +55,6 @@ def arm() -> dict[str, Any]:
 
 def _timely(r) -> bool:
     return r.deadline_misses <= MISS_FRACTION * r.steps
-
-
-def _judge_timing(r, steals: list[float]) -> None:
-    """The miss bound of the module docstring; under hypervisor steal in every attempt (fresh-clone CI
-    measured 0.15-0.31) only that the loop met some deadlines (a blocking loop misses every one)."""
-    if _timely(r):
-        return
-    assert min(steals) >= STEAL_DISTURBED, (steals, r.summary())
-    assert r.deadline_misses <= 0.8 * r.steps, (steals, r.summary())
-    warnings.warn(f"miss bound not judged: steal {steals}, {r.deadline_misses}/{r.steps} misses", stacklevel=2)
 
 
 def _est(arm: dict[str, Any]):
@@ -165,7 +154,9 @@ def test_slow_primary_every_step_answered_by_the_compiled_fallback(arm, tmp_path
                                    log_path=tmp_path / "run.csv", estimator=_est(arm))
 
     (prim, rig, r), steals = attempts_until(attempt, lambda a: _timely(a[2]))
-    _judge_timing(r, steals)
+    # under hypervisor steal in every attempt (fresh-clone CI measured 0.15-0.31) only that the loop met some
+    # deadlines (a blocking loop misses every one)
+    judge_disturbed(_timely(r), r.deadline_misses <= 0.8 * r.steps, steals, "the miss bound", r.summary())
     assert r.steps == 100 and r.stop_reason == "duration"
     assert r.primary_steps == 0 and r.fallback_steps == 100  # 50 ms never fits 12 ms
     assert r.primary_late + r.primary_busy == 100  # every step: the primary was late or still busy
@@ -185,10 +176,11 @@ def test_fast_primary_acts(arm, tmp_path: Path) -> None:
         lambda i: run_loop(InProcessRig(theta0=-math.pi / 2), SlowPrimary(arm["tight"]), arm["c"], Ts=TS,
                            duration=1.5, budget=BUDGET, log_path=tmp_path / "run.csv", estimator=_est(arm)),
         lambda r: _timely(r) and r.primary_steps >= 0.7 * r.steps)
-    _judge_timing(r, steals)
-    # only a descheduled worker thread (module docstring) makes it late: at least 70 % primary
-    # (a tenth under hypervisor steal in every attempt: a primary that never fits gives 0)
-    assert r.primary_steps >= (0.7 if min(steals) < STEAL_DISTURBED else 0.1) * r.steps, (steals, r.summary())
+    # only a descheduled worker thread (module docstring) makes it late: at least 70 % primary; under
+    # hypervisor steal in every attempt a tenth (a primary that never fits gives 0) and some deadlines met
+    judge_disturbed(_timely(r) and r.primary_steps >= 0.7 * r.steps,
+                    r.deadline_misses <= 0.8 * r.steps and r.primary_steps >= 0.1 * r.steps, steals,
+                    "the miss bound and 70 % primary", r.summary())
     assert r.primary_steps + r.fallback_steps == r.steps and r.safe_steps == 0
     acted = r.acted == ACTED_PRIMARY
     np.testing.assert_allclose(r.primary_exit[acted], 0, atol=0)  # the stub reports exit code 0

@@ -36,7 +36,7 @@ from rt.loop import ACTED_PRIMARY, LoopResult, PrimaryWorkerError, make_estimato
 from experiments.rt_primaries import Chapter6SDP, Slowed, Tightened
 from rt.rig import InProcessRig
 from smpc.errors import ValidationError
-from tests.rt.machine import STEAL_DISTURBED, attempts_until, cpu_ticks, steal_share
+from tests.rt.machine import STEAL_DISTURBED, attempts_until, cpu_ticks, judge_disturbed, steal_share
 from tests.rt.primary_stubs import DyingPrimary, FailingFactory, PanickingPrimary, ZeroPrimary
 
 TS, BUDGET = 0.02, 0.012
@@ -120,10 +120,8 @@ def test_fast_primary_in_a_process_answers_with_its_exit_code(arm, tmp_path: Pat
     # a niced child on the loaded VM is sometimes later than 12 ms: at least half the steps. Under
     # hypervisor steal (fresh-clone CI, steal 0.15-0.31: 22 of 75) only in every attempt disturbed,
     # and then still a tenth (a child that never answered in time would give 0)
-    if r.primary_steps < 0.5 * r.steps:
-        assert min(steals) >= STEAL_DISTURBED, (steals, r.summary())
-        assert r.primary_steps >= 0.1 * r.steps, (steals, r.summary())
-        warnings.warn(f"half the steps not judged: steal {steals}, primary {r.primary_steps}/{r.steps}", stacklevel=1)
+    judge_disturbed(r.primary_steps >= 0.5 * r.steps, r.primary_steps >= 0.1 * r.steps, steals, "half the steps",
+                    r.summary())
     assert set(np.unique(r.primary_exit[acted]).tolist()) <= {0, 1, 3, 4}
     for k in np.flatnonzero(acted)[:20]:
         ref = arm["tight"].step(r.xhat[k])  # the same controller in this process

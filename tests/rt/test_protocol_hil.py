@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ from plants.flexible_arm.logs import read_log
 from rt import protocol as pr
 from rt.build import BuildConfig, build_bundle
 from rt.rig_server import serve_in_thread
-from tests.rt.machine import STEAL_DISTURBED, attempts_until
+from tests.rt.machine import attempts_until, judge_disturbed
 
 
 def test_packet_layout_round_trip() -> None:
@@ -51,10 +50,7 @@ def test_hil_loopback_compiled_controller(tmp_path: Path) -> None:
     # Fresh-clone CI under hypervisor steal 0.15-0.31 measured 20 misses (wakes up to 174 ms late):
     # up to 3 attempts; if none meets 10 %, every one must have been disturbed, and 30 % still holds.
     summary, steals = attempts_until(attempt, lambda s: s["misses"] <= 0.10 * steps)
-    if summary["misses"] > 0.10 * steps:
-        assert min(steals) >= STEAL_DISTURBED, (steals, summary)
-        assert summary["misses"] <= 0.30 * steps, (steals, summary)
-        warnings.warn(f"10 % misses not judged: steal {steals}, {summary['misses']} misses", stacklevel=1)
+    judge_disturbed(summary["misses"] <= 0.10 * steps, summary["misses"] <= 0.30 * steps, steals, "10 % misses", summary)
     timing = np.genfromtxt(tmp_path / "t.csv", delimiter=",", names=True)
     assert timing.size == steps and int(timing["miss"].sum()) == summary["misses"]
     assert summary["max_compute_us"] < 5000, summary
