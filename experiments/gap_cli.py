@@ -81,7 +81,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
             from smpc.errors import ValidationError
 
             raise ValidationError("--validation", "has no meaning with --generator independent (its seeds are its own)")
-        cases = (independent_cases(seeds=(1,), magnitudes=(1,), n_none=1, effects=effects) if args.quick
+        cases = (independent_cases(seeds=(1,), magnitudes=(1,), n_none=1, effects=effects, forms=False) if args.quick
                  else independent_cases(effects=effects))
     elif args.quick:
         cases = benchmark_cases(seeds=(1,), magnitudes=(1,), n_none=2, withheld=("torsional_mode",), effects=effects)

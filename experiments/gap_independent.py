@@ -5,8 +5,9 @@ forms, a 200 Hz PD loop with a chirp dither), are written as rig-log CSV + JSON 
 :func:`plants.flexible_arm.logs.read_log` and diagnosed with the whole candidate library. Training: the
 ``pd_steps_up`` and ``pd_steps_large`` experiments; held out: ``pd_hold_a`` and ``pd_hold_b``.
 
-Cases: eight effects at two magnitudes and three seeds each (:data:`INDEPENDENT_MAGNITUDES`), no-effect
-logs, and logs with cogging torque, an effect outside the library (the right verdict is ``unexplained``).
+Cases: eight effects at two magnitudes and three seeds each (:data:`INDEPENDENT_MAGNITUDES`), LuGre friction
+at three seeds (:data:`INDEPENDENT_FORMS`), no-effect logs, and logs with cogging torque, an effect outside the
+library (the right verdict is ``unexplained``).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from experiments.independent_arm.experiments import PDConfig, make_independent_l
 from experiments.independent_arm.physics import (Cogging, CompliantBacklash, GaugeNonlinearity, LuGreFriction, Softening,
                                                 StribeckFriction, Truth)
 
-__all__ = ["INDEPENDENT_MAGNITUDES", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs", "TRAIN_SHAPES",
+__all__ = ["INDEPENDENT_MAGNITUDES", "INDEPENDENT_FORMS", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs", "TRAIN_SHAPES",
            "TEST_SHAPES"]
 
 TRAIN_SHAPES = ("pd_steps_up", "pd_steps_large")
@@ -52,6 +53,14 @@ INDEPENDENT_MAGNITUDES: Mapping[str, tuple[dict[str, Any], dict[str, Any]]] = {
     # a bridge 4 % more sensitive on one side (from 20 mm on); the gauge amplifier saturating softly at 50 mm
     # (6.66 V) about its 2 V bias, calibrated at rest
     "sensor_nonlinearity": ({"law": "asymmetric", "kappa": 0.04, "v_k": 2.66}, {"law": "biased", "v_c": 6.66, "v_b": 2.0}),
+}
+
+#: Further forms of an effect beside its two magnitudes, cases ``ind:<effect>/<form>/s<k>`` (seeds 8100 + k):
+#: LuGre's dynamic friction with the m1 Stribeck curve and bristles of 20 N m/rad (pre-sliding 0.13 deg at
+#: breakaway) and 0.05 N m s/rad (a damping ratio of 0.03 on the arm's inertia): at rest the hub is held
+#: elastically, as by a spring, which the candidate's rigid stick cannot do.
+INDEPENDENT_FORMS: Mapping[str, Mapping[str, dict[str, Any]]] = {
+    "friction": {"lugre": {"Fc": 0.02, "Fs": 0.045, "vs": 0.02, "b": 0.005, "sigma0": 20.0, "sigma1": 0.05}},
 }
 
 #: Effects the candidate library has no form for (right verdict: ``unexplained``).
@@ -107,8 +116,11 @@ def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
 
 
 def independent_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] = (0, 1), n_none: int = 3,
-                      outside: Sequence[str] = tuple(OUTSIDE_LIBRARY), effects: Sequence[str] | None = None) -> list[Any]:
-    """The independent benchmark's cases (``BenchmarkCase`` with ``generator="independent"``)."""
+                      outside: Sequence[str] = tuple(OUTSIDE_LIBRARY), effects: Sequence[str] | None = None,
+                      forms: bool = True) -> list[Any]:
+    """The independent benchmark's cases (``BenchmarkCase`` with ``generator="independent"``): each effect at
+    ``magnitudes`` and, with ``forms``, in its further forms (:data:`INDEPENDENT_FORMS`), at every seed; then
+    ``n_none`` no-effect logs and the ``outside`` effects at every seed."""
     from experiments.gap_benchmark import BenchmarkCase
     from plants.flexible_arm.effects import EFFECT_TYPES
 
@@ -120,6 +132,10 @@ def independent_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int
             for s in seeds:
                 cases.append(BenchmarkCase(f"ind:{eid}/m{mi}/s{s}", eid, dict(INDEPENDENT_MAGNITUDES[eid][mi]),
                                            7000 + 1000 * mi + s, ids, eid, "effect", "independent"))
+        for form, params in (INDEPENDENT_FORMS.get(eid, {}).items() if forms else ()):
+            for s in seeds:
+                cases.append(BenchmarkCase(f"ind:{eid}/{form}/s{s}", eid, dict(params), 8100 + s, ids, eid, "effect",
+                                           "independent"))
     for s in range(n_none):
         cases.append(BenchmarkCase(f"ind:none/s{s + 1}", None, {}, 9500 + s, ids, "none", "none", "independent"))
     for eid in outside:

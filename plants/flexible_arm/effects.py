@@ -51,6 +51,15 @@ class Friction(Effect):
         Stribeck velocity [rad/s].
     viscous : float
         Viscous coefficient [N m s/rad] added to the slip torque.
+    presliding : float
+        Pre-sliding displacement [rad]: the hub angle by which the contact's asperities (LuGre's bristles)
+        deflect before it breaks away, ``tau_s / k_b`` for a bristle stiffness ``k_b``. 0 (the default): the
+        rigid stick above. Positive: the stuck hub is held elastically, by ``k_b z_b + c_b z_b'`` about
+        where it stopped (``z_b`` loaded with the slip torque at the stop), until that torque exceeds
+        ``tau_s``; the LuGre model's pre-sliding and frictional memory in stick/slip form (Dupont et al.
+        2002, elasto-plastic, linear up to breakaway).
+    bristle_damping : float
+        The bristles' damping ``c_b`` [N m s/rad] while pre-sliding (LuGre's sigma1).
     """
 
     id: ClassVar[str] = "friction"
@@ -59,6 +68,8 @@ class Friction(Effect):
     model: Literal["karnopp", "stribeck"] = "karnopp"
     v_s: float = 0.05
     viscous: float = 0.0
+    presliding: float = 0.0
+    bristle_damping: float = 0.0
 
     def __post_init__(self) -> None:
         real_scalar("friction.tau_s", self.tau_s, nonnegative=True)
@@ -69,6 +80,16 @@ class Friction(Effect):
             raise ValidationError("friction.model", f"expected 'karnopp' or 'stribeck', got {self.model!r}")
         real_scalar("friction.v_s", self.v_s, positive=True)
         real_scalar("friction.viscous", self.viscous, nonnegative=True)
+        real_scalar("friction.presliding", self.presliding, nonnegative=True)
+        real_scalar("friction.bristle_damping", self.bristle_damping, nonnegative=True)
+        if self.presliding > 0 and self.tau_s <= 0:
+            raise ValidationError("friction.tau_s", f"must be positive with presliding={self.presliding} "
+                                                    f"(the bristle stiffness is tau_s / presliding), got {self.tau_s}")
+
+    @property
+    def bristle_stiffness(self) -> float:
+        """``k_b = tau_s / presliding`` [N m/rad]; 0 for the rigid stick."""
+        return self.tau_s / self.presliding if self.presliding > 0 else 0.0
 
     def slip_magnitude(self, speed: float) -> float:
         """Friction torque magnitude while slipping at ``speed = |theta'|`` [N m]."""

@@ -15,7 +15,10 @@ exact two-part hold) for many segments at once. The nonlinear effects are
 integrated on sub-steps of at most 1 ms:
 
 * friction: implicit (time-stepping) Coulomb/stiction law, the hub sticks when
-  the torque that stops it within the step is below the breakaway torque;
+  the torque that stops it within the step is below the breakaway torque; with
+  a fitted pre-sliding displacement the stuck hub is held elastically by the
+  contact's bristles (LuGre's pre-sliding in stick/slip form) until their
+  torque reaches the breakaway torque;
 * stiffness softening: the rig's softening force at the sub-step's (linear) midpoint, held;
 * backlash: depends on the input only (the rig's shaft-in-the-gap model), so the
   play and the torque reaching the fork are computed once per log on the rig's
@@ -46,7 +49,7 @@ from numpy.typing import NDArray
 from plants.flexible_arm.effects import EFFECT_TYPES, Effect, Friction, SensorNonlinearity, make_effect
 from plants.flexible_arm.gap_backlash import MAX_SUBSTEP as _TWO_BODY_STEP
 from plants.flexible_arm.gap_backlash import TWO_BODY_MIN_INERTIA, two_body_segments
-from plants.flexible_arm.gap_kernels import HAVE_NUMBA, stepped_segments
+from plants.flexible_arm.gap_kernels import HAVE_NUMBA, input_only_play, stepped_segments
 from plants.flexible_arm.logs import RigLog
 from plants.flexible_arm.params import ArmParameters, resolve_parameters
 from plants.flexible_arm.rig import VirtualRig
@@ -172,13 +175,21 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                             # the Stribeck velocity of the slip law tau_c + (tau_s - tau_c) exp(-(v/v_s)^2): 0 is the
                             # rig's constant slip torque (neutral); lubricated drives show 0.001-0.1 rad/s at the
                             # output, 0.5 rad/s is where the curve merges with the viscous range at the arm's speeds
-                            FitParameter("stribeck_velocity", 0.0, 0.5, 0.0, "rad/s")),
-               grid=((0.002, 0.002, 0.0, 0.0), (0.01, 0.03, 0.0, 0.0), (0.02, 0.1, 0.0, 0.0), (0.01, 0.03, 0.003, 0.0),
-                     (0.01, 0.03, 0.002, 0.01), (0.01, 0.03, 0.002, 0.05), (0.02, 0.05, 0.005, 0.02)), diff_step=2e-3,
+                            FitParameter("stribeck_velocity", 0.0, 0.5, 0.0, "rad/s"),
+                            # pre-sliding (LuGre's bristles): the deflection at breakaway, 0 the rigid stick
+                            # (neutral); rolling and sliding contacts pre-slide by micrometres to some tens of
+                            # micrometres, 1e-4-1e-2 rad over a drive's gear and bearing radii; the damping as a
+                            # ratio of the hub on the bristles' stiffness (total inertia J)
+                            FitParameter("presliding", 0.0, 0.01, 0.0, "rad"),
+                            FitParameter("bristle_zeta", 0.0, 1.0, 0.0, "")),
+               grid=((0.002, 0.002, 0.0, 0.0, 0.0, 0.0), (0.01, 0.03, 0.0, 0.0, 0.0, 0.0), (0.02, 0.1, 0.0, 0.0, 0.0, 0.0),
+                     (0.01, 0.03, 0.003, 0.0, 0.0, 0.0), (0.01, 0.03, 0.002, 0.01, 0.0, 0.0),
+                     (0.01, 0.03, 0.002, 0.05, 0.0, 0.0), (0.02, 0.05, 0.005, 0.02, 0.0, 0.0),
+                     (0.01, 0.03, 0.002, 0.02, 5e-4, 0.1), (0.02, 0.05, 0.005, 0.02, 2e-3, 0.1)), diff_step=2e-3,
                signature="residual concentrated near zero hub velocity and at reversals", smooth=False,
                confirm="slow constant-velocity moves at several speeds in both directions (the friction torque "
                        "against speed: Coulomb level, breakaway, viscous slope) and a slowly rising torque at rest "
-                       "(the breakaway torque)"),
+                       "(the breakaway torque, and the hub angle before it: the pre-sliding)"),
     EffectSpec("backlash", (FitParameter("half_gap", 1e-5, 0.03, 0.1 * _deg, "rad"),
                             FitParameter("log10_motor_inertia", math.log10(_J_HUB), math.log10(_J0), math.log10(_J_HUB),
                                          "log10(kg m^2)"),
@@ -299,7 +310,8 @@ class _Config:
     tau_max: float
     gain: float
     delay: float
-    friction: tuple[float, float, float] | None  # (tau_c, tau_s, Stribeck velocity; 0: constant slip torque)
+    friction: tuple[float, float, float, float, float] | None  # tau_c, tau_s, Stribeck velocity (0: constant slip
+    # torque), bristle stiffness (0: rigid stick) and damping
     softening: tuple[float, float, float, float, int, float] | None  # eps, w_ref, g1, w1^2, row, shape
     backlash: tuple[float, float, float, float] | None  # half gap, motor inertia, contact frequency, damping ratio
     state_scale: NDArray[np.float64]
@@ -362,7 +374,9 @@ class ArmGapFamily:
 
         The friction's viscous coefficient becomes the damping of a (stiffless) cable spring, which is
         the same hub torque ``-b theta_hub'`` (added to a fitted cable spring's damping when both are
-        present); the backlash's inertia is fitted as its base-10 logarithm; the backlash's contact
+        present); the friction's bristle damping is fitted as a damping ratio on the arm's inertia J,
+        ``c_b = 2 zeta sqrt(k_b J)`` with ``k_b = tau_s / presliding`` (no pre-sliding without a breakaway
+        torque); the backlash's inertia is fitted as its base-10 logarithm; the backlash's contact
         frequency [Hz] and damping ratio and the softening law's shape exponent are returned in
         ``extras`` (``contact_frequency_hz``, ``contact_zeta``, ``softening_shape``).
         """
@@ -383,6 +397,12 @@ class ArmGapFamily:
                 v_s = vals.pop("stribeck_velocity", 0.0)
                 if v_s > 0:
                     vals["model"], vals["v_s"] = "stribeck", v_s
+                zeta = vals.pop("bristle_zeta", 0.0)
+                if vals.get("presliding", 0.0) > 0 and vals["tau_s"] > 0:
+                    k_b = vals["tau_s"] / vals["presliding"]
+                    vals["bristle_damping"] = 2.0 * zeta * math.sqrt(k_b * float(self.params.J))
+                else:
+                    vals["presliding"] = 0.0
             elif eid == "backlash":
                 vals["motor_inertia"] = 10.0 ** vals.pop("log10_motor_inertia")
                 extras["contact_frequency_hz"] = vals.pop("contact_frequency_hz")
@@ -437,7 +457,8 @@ class ArmGapFamily:
             offset=(float(so.theta), float(so.w_tip)) if so is not None else (0.0, 0.0),  # type: ignore[attr-defined]
             tau_max=float(rig.params.tau_max), gain=float(getattr(by.get("torque_gain"), "gain", 1.0)),
             delay=float(getattr(by.get("time_delay"), "delay", 0.0)),
-            friction=(float(fr.tau_c), float(fr.tau_s), float(fr.v_s) if fr.model == "stribeck" else 0.0)
+            friction=(float(fr.tau_c), float(fr.tau_s), float(fr.v_s) if fr.model == "stribeck" else 0.0,
+                      float(fr.bristle_stiffness), float(fr.bristle_damping))
             if isinstance(fr, Friction) else None,
             softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),  # type: ignore[attr-defined]
                        float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
@@ -554,26 +575,7 @@ class ArmGapFamily:
             tf = (np.arange(K * nsub * nf) * hf)  # fine-step start times
             src = np.floor((tf - c.delay) / Ts + 1e-9).astype(np.int64)
             af = np.where(src >= 0, a[np.clip(src, 0, K - 1)], 0.0)
-            trans = np.empty_like(af)
-            play = np.empty(K)
-            p, v = 0.0, 0.0
-            per_sample = nsub * nf
-            for i in range(af.size):
-                if i % per_sample == 0:
-                    play[i // per_sample] = p
-                tau = af[i]
-                if (p >= half and tau > 0) or (p <= -half and tau < 0):
-                    v = 0.0
-                    trans[i] = tau
-                    continue
-                acc = tau / Jm
-                p = p + v * hf + 0.5 * acc * hf * hf
-                v = v + acc * hf
-                trans[i] = 0.0
-                if p >= half:
-                    p, v = half, 0.0
-                elif p <= -half:
-                    p, v = -half, 0.0
+            trans, play = input_only_play(af, float(half), float(Jm), float(hf), nsub * nf)
             tr = trans.reshape(K, nsub, nf).mean(axis=2)
             out = ("held", [((1.0, tr[:, j]),) for j in range(nsub)], play)
         self._inputs[key] = (data, out)
@@ -661,16 +663,16 @@ class ArmGapFamily:
             Y, X = self._linear_segments(c, Ad, mats[0], starts, length, X, (id(c), round(h, 15), tuple(
                 part for part, _ in mats_v[0])))
         elif not stepped and HAVE_NUMBA:
-            fr = np.array(fric if fric is not None else (0.0, 0.0, 0.0), dtype=float)
+            fr = np.array((*fric, h) if fric is not None else (0.0,) * 6, dtype=float)
             sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
             Y, X = stepped_segments(X, AdT.copy(), np.column_stack([c.th_row, c.wg_row]), F, has_f,
                                     Ed if Ed is not None else np.zeros(n), np.ascontiguousarray(c.vel_row, dtype=float),
                                     np.ascontiguousarray(Bd, dtype=float), fr, sp, fric is not None, soft is not None,
                                     starts, int(length), _V_STICK)
-        elif not stepped and _jax_ok():
+        elif not stepped and _jax_ok() and (fric is None or fric[3] == 0.0):  # the JAX scan: rigid stick only
             Y, X = _stepped_segments_jax(c, Ad, Bd, F, Ed, fric, soft, starts, length, X)
         else:
-            Y, X = self._stepped_segments(c, Bd, AdT, F, has_f, Ed, fric, soft, starts, length, X)
+            Y, X = self._stepped_segments(c, Bd, AdT, F, has_f, Ed, fric, soft, starts, length, X, h)
         if c.backlash is not None:
             idx = starts[:, None] + np.arange(length)[None, :]
             Y[:, :, 0] += play[idx]
@@ -786,10 +788,22 @@ class ArmGapFamily:
 
     def _stepped_segments(self, c: _Config, Bd: NDArray[np.float64], AdT: NDArray[np.float64], F: NDArray[np.float64],
                           has_f: NDArray[np.bool_], Ed: NDArray[np.float64] | None, fric: Any, soft: Any,
-                          starts: NDArray[np.int64], length: int, X: NDArray[np.float64]
+                          starts: NDArray[np.int64], length: int, X: NDArray[np.float64], h: float
                           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Segments stepped sample by sample, with friction and softening when present; ``F`` (nsub, K, n), ``has_f``:
-        the forced increments of :meth:`_forced_increments` (one gather per sub-step)."""
+        the forced increments of :meth:`_forced_increments` (one gather per sub-step); ``h`` the sub-step [s].
+
+        Friction: each sub-step first propagates the state without it (rate ``v*`` at its end); the torque that
+        stops the hub within the sub-step is ``v* / b`` (``b``: the end rate per unit friction torque). A
+        stuck hub, or one whose Coulomb torque would reverse it within the sub-step, sticks while that
+        torque is within ``tau_s``, else slips with the slip law. With pre-sliding (a bristle stiffness
+        ``k_b = tau_s / presliding``, damping ``c_b``) the hub sticks elastically: the bristles deflect by
+        ``z_b`` (loaded with the static torque at a segment start at rest, with the slip torque when the hub
+        stops) and hold it with ``k_b z_b + c_b z_b'``, implicit in the sub-step's end rate,
+        ``(k_b z_b + (k_b h + c_b) v*) / (1 + b (k_b h + c_b))``, until that torque exceeds ``tau_s``
+        (breakaway). It tends to the rigid stick as ``presliding -> 0``: the LuGre model's pre-sliding and
+        frictional memory in the stick/slip form (Dupont et al.'s elasto-plastic model, with a linear
+        bristle up to breakaway)."""
         Bn = starts.size
         Y = np.empty((Bn, length, 2))
         Cm = np.column_stack([c.th_row, c.wg_row])  # (n, 2)
@@ -798,10 +812,13 @@ class ArmGapFamily:
         if soft is not None:
             eps, wref, g1, w1sq, _, shp = soft
         if fric is not None:
-            tau_c, tau_s, v_s = fric
+            tau_c, tau_s, v_s, kb, cb = fric
             b = float(vel @ Bd)
+            keff = kb * h + cb
             v = X @ vel
             stuck = np.abs(v) < _V_STICK
+            zb = np.zeros(Bn)
+            fresh = True
         for i in range(length):
             k = starts + i
             Y[:, i, :] = X @ Cm
@@ -819,12 +836,20 @@ class ArmGapFamily:
                     sgn_prev = np.sign(v)
                     crossing = (~stuck) & ((np.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
                     sc = stuck | crossing
+                    if kb > 0:  # elastic stick: the bristles' torque k_b z_b + c_b z_b', implicit in the end rate
+                        if fresh:
+                            zb = np.where(stuck, np.clip((v_star - v) / b, -tau_s, tau_s) / kb, zb)
+                        zb = np.where(crossing, _slip_level(np, tau_c, tau_s, v_s, v, 0.0) * sgn_prev / kb, zb)
+                        hold = (kb * zb + keff * v_star) / (1.0 + b * keff)
                     stick = sc & (np.abs(hold) <= tau_s)
                     sgn = np.where(sc, np.sign(hold), sgn_prev)
                     tf = np.where(stick, hold, _slip_level(np, tau_c, tau_s, v_s, v, v_star - b * tau_c * sgn) * sgn)
                     Xn -= tf[:, None] * Bd[None, :]
                     v = v_star - b * tf
+                    if kb > 0:
+                        zb = np.where(stick, zb + h * v, zb)
                     stuck = stick
+                    fresh = False
                 X = Xn
         return Y, X
 
@@ -920,7 +945,7 @@ def _stepped_segments_jax(c: _Config, Ad: NDArray[np.float64], Bd: NDArray[np.fl
     n, nsub = c.n, F.shape[0]
     idx = starts[:, None] + np.arange(length)[None, :]  # (B, L)
     forced = np.ascontiguousarray(F[:, idx].transpose(2, 0, 1, 3))  # (L, nsub, B, n)
-    fr = np.array(fric if fric is not None else (0.0, 0.0, 0.0), dtype=float)
+    fr = np.array(fric[:3] if fric is not None else (0.0, 0.0, 0.0), dtype=float)
     sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
     kern = _stepped_kernel(int(nsub), fric is not None, soft is not None)
     Y, XL = kern(jnp.asarray(X), jnp.asarray(Ad.T), jnp.asarray(np.column_stack([c.th_row, c.wg_row])),

@@ -40,7 +40,7 @@ except ImportError:  # pragma: no cover - numba is a core dependency
             return args[0]
         return lambda f: f
 
-__all__ = ["HAVE_NUMBA", "shaft_region_tables", "stepped_segments", "two_body_segments_kernel"]
+__all__ = ["HAVE_NUMBA", "input_only_play", "shaft_region_tables", "stepped_segments", "two_body_segments_kernel"]
 
 
 @njit(cache=True)
@@ -85,8 +85,10 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
         Whether sub-step ``j`` has an input term (else ``forced[j]`` is not read).
     Ed, vel, Bd : (n,) arrays
         Softening input vector, hub-rate row, torque input vector over a sub-step.
-    fr : (3,) array
-        Friction ``(tau_c [N m], tau_s [N m], v_s [rad/s])``.
+    fr : (6,) array
+        Friction ``(tau_c [N m], tau_s [N m], v_s [rad/s], k_b [N m/rad], c_b [N m s/rad], h [s])``: with a
+        bristle stiffness ``k_b > 0`` the hub sticks elastically (pre-sliding, see
+        :meth:`plants.flexible_arm.gap_effects.ArmGapFamily._stepped_segments`), ``h`` the sub-step.
     sp : (5,) array
         Softening ``(eps, w_ref [m], g1, omega1^2, shape)``.
     has_fric, has_soft : bool
@@ -107,7 +109,8 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
     nsub = forced.shape[0]
     Y = np.empty((Bn, length, 2))
     Xe = np.empty((Bn, n))
-    tau_c, tau_s, v_s = fr[0], fr[1], fr[2]
+    tau_c, tau_s, v_s, kb, cb, h = fr[0], fr[1], fr[2], fr[3], fr[4], fr[5]
+    keff = kb * h + cb
     eps, wref, g1, w1sq, shp = sp[0], sp[1], sp[2], sp[3], sp[4]
     b = 0.0
     for r in range(n):
@@ -121,6 +124,8 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
         for r in range(n):
             v += X[r] * vel[r]
         stuck = abs(v) < v_stick
+        fresh = True
+        zb = 0.0
         for i in range(length):
             k = starts[s] + i
             _outputs(X, Cm, Y, s, i)
@@ -144,18 +149,62 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
                     sgn_prev = _sign(v)
                     crossing = (not stuck) and (_sign(v_star - b * tau_c * sgn_prev) != sgn_prev or sgn_prev == 0.0)
                     sc = stuck or crossing
+                    if kb > 0.0:
+                        if fresh and stuck:  # bristles carrying the static torque at rest
+                            zb = max(-tau_s, min(tau_s, (v_star - v) / b)) / kb
+                        elif crossing:  # bristles loaded with the slip torque at the stop
+                            zb = _slip(tau_c, tau_s, v_s, v, 0.0) * sgn_prev / kb
+                        hold = (kb * zb + keff * v_star) / (1.0 + b * keff)
                     stick = sc and abs(hold) <= tau_s
                     sgn = _sign(hold) if sc else sgn_prev
                     tf = hold if stick else _slip(tau_c, tau_s, v_s, v, v_star - b * tau_c * sgn) * sgn
                     for c in range(n):
                         Xn[c] -= tf * Bd[c]
                     v = v_star - b * tf
+                    if kb > 0.0 and stick:
+                        zb += h * v
                     stuck = stick
+                    fresh = False
                 for c in range(n):
                     X[c] = Xn[c]
         for r in range(n):
             Xe[s, r] = X[r]
     return Y, Xe
+
+
+@njit(cache=True)
+def input_only_play(af, half, Jm, hf, per_sample):  # noqa: ANN001, ANN201
+    """The input-only backlash (the rig's shaft in the gap, :meth:`plants.flexible_arm.rig.VirtualRig._backlash_step`)
+    on a fine grid: the shaft (inertia ``Jm``) crosses the play of half width ``half`` under the torque ``af[i]``
+    held over each fine step ``hf`` and stops plastically at its sides, where the torque passes to the fork.
+
+    Returns
+    -------
+    trans : (M,) array
+        Torque reaching the fork on each fine step [N m].
+    play : (M // per_sample,) array
+        Shaft angle relative to the fork at each sample's start [rad].
+    """
+    trans = np.empty_like(af)
+    play = np.empty(af.size // per_sample)
+    p, v = 0.0, 0.0
+    for i in range(af.size):
+        if i % per_sample == 0:
+            play[i // per_sample] = p
+        tau = af[i]
+        if (p >= half and tau > 0) or (p <= -half and tau < 0):
+            v = 0.0
+            trans[i] = tau
+            continue
+        acc = tau / Jm
+        p = p + v * hf + 0.5 * acc * hf * hf
+        v = v + acc * hf
+        trans[i] = 0.0
+        if p >= half:
+            p, v = half, 0.0
+        elif p <= -half:
+            p, v = -half, 0.0
+    return trans, play
 
 
 @njit(cache=True)

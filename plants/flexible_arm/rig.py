@@ -21,6 +21,10 @@ stuck the friction equals that holding torque, and breakaway is located the
 same way. This is the ``d -> 0`` limit of Karnopp's dead zone (3.61), which a
 fixed step cannot resolve for this hub: the friction torque changes the hub
 acceleration by ``tau_c (1/J + phi'^2)`` ~ 7 rad/s^2, far more than d / h.
+With pre-sliding (``Friction.presliding > 0``) the stuck hub is not held
+rigidly but by the bristles' spring and damper about the angle where it
+stopped; breakaway is located when their torque reaches ``tau_s``, and the
+step shrinks to resolve the hub ringing on them.
 
 The rig implements :class:`smpc.simulate.Plant`, so the generic sampled-data
 loop drives it in simulated time.
@@ -230,6 +234,7 @@ class VirtualRig:
         self._play = 0.0      # shaft angle minus fork angle [rad], within +-half_gap
         self._play_rate = 0.0
         self._mode: int | None = None  # None: undecided, 0: stuck, +1/-1: slipping in that direction
+        self._anchor = 0.0  # fork angle at which a pre-sliding contact's bristles are unloaded [rad]
         self._tau_in = 0.0
         self._tau_t = 0.0
         self._tau_f = 0.0
@@ -332,7 +337,7 @@ class VirtualRig:
             self._tau_t = self._tau_in
             self._z = Ad @ self._z + Bd * (self._tau_in + self._w + self._const_torque)
             return
-        n = max(1, int(math.ceil(h / self.max_step - 1e-9)))
+        n = max(1, int(math.ceil(h / min(self.max_step, self._bristle_step()) - 1e-9)))
         hs = h / n
         for _ in range(n):
             self._tau_t = self._backlash_step(hs)
@@ -350,14 +355,38 @@ class VirtualRig:
         """Friction torque that keeps the hub acceleration at zero."""
         return float(self.vel_row @ self._rhs(z, tau_net, 0.0)) / self._b_fric
 
+    def _elastic(self) -> bool:
+        """Friction with pre-sliding: the stuck hub is held by the bristles, not rigidly."""
+        fr = self._friction
+        return fr is not None and fr.presliding > 0  # type: ignore[attr-defined]
+
+    def _bristle_step(self) -> float:
+        """The RK4 step that resolves the hub on pre-sliding bristles [s] (``inf`` without them): the hub's
+        local inertia ``1 / b`` (``b = d(theta'')/d tau``, the flexural modes included) on ``k_b`` rings at
+        ``sqrt(k_b b)`` and ``c_b`` damps it at the rate ``c_b b``; a step of at most ``1 / sqrt(k_b b)``
+        and ``1 / (c_b b)`` keeps both well inside RK4's stability region (``|h lambda| < 2.8``)."""
+        if not self._elastic():
+            return math.inf
+        fr = self._friction
+        b = self._b_fric
+        rate = max(math.sqrt(fr.bristle_stiffness * b), fr.bristle_damping * b)  # type: ignore[union-attr]
+        return 1.0 / rate
+
+    def _bristle_torque(self, x: NDArray[np.float64]) -> float:
+        """``k_b (theta_fork - anchor) + c_b theta'`` [N m] while stuck with pre-sliding."""
+        fr = self._friction
+        return (fr.bristle_stiffness * (float(self.theta_row @ x) - self._anchor)  # type: ignore[union-attr]
+                + fr.bristle_damping * float(self.vel_row @ x))  # type: ignore[union-attr]
+
     def _rk4(self, z: NDArray[np.float64], tau_net: float, h: float, mode: int) -> NDArray[np.float64]:
         fr = self._friction
+        elastic = self._elastic()
 
         def f(x: NDArray[np.float64]) -> NDArray[np.float64]:
             if fr is None:
                 tf = 0.0
             elif mode == 0:
-                tf = self._hold(x, tau_net)
+                tf = self._bristle_torque(x) if elastic else self._hold(x, tau_net)
             else:
                 tf = mode * fr.slip_magnitude(abs(float(self.vel_row @ x)))  # type: ignore[attr-defined]
             return self._rhs(x, tau_net, tf)
@@ -373,6 +402,9 @@ class VirtualRig:
         v = float(self.vel_row @ z)
         if abs(v) > 1e-12:
             return 1 if v > 0 else -1
+        if self._elastic():  # at rest after a reset: the bristles start unloaded and take the torque elastically
+            self._anchor = float(self.theta_row @ z)
+            return 0
         th = self._hold(z, tau_net)
         if abs(th) <= fr.tau_s:  # type: ignore[union-attr]
             return 0
@@ -390,15 +422,19 @@ class VirtualRig:
             self._tau_f = 0.0
             return
         z = self._z
+        elastic = self._elastic()
+        rigid = not elastic
         if self._mode is None:
             self._mode = self._decide_mode(z, tau_net)
-            if self._mode == 0:
+            if self._mode == 0 and rigid:
                 z = self._stick(z)
         remaining = h
         for _ in range(_MAX_EVENTS_PER_STEP):
             mode = self._mode
             z1 = self._rk4(z, tau_net, remaining, mode)
-            if mode == 0:
+            if mode == 0 and elastic:
+                event = lambda x: abs(self._bristle_torque(x)) - fr.tau_s  # noqa: E731  (breakaway)
+            elif mode == 0:
                 event = lambda x: abs(self._hold(x, tau_net)) - fr.tau_s  # noqa: E731
                 z1 = self._stick(z1)
             else:
@@ -411,7 +447,7 @@ class VirtualRig:
             for _ in range(40):
                 mid = 0.5 * (lo + hi)
                 zm = self._rk4(z, tau_net, mid * remaining, mode)
-                if mode == 0:
+                if mode == 0 and rigid:
                     zm = self._stick(zm)
                 if event(zm) > 0:
                     hi = mid
@@ -419,8 +455,12 @@ class VirtualRig:
                     lo = mid
             z = self._rk4(z, tau_net, hi * remaining, mode)
             if mode == 0:
-                th = self._hold(z, tau_net)
+                th = self._bristle_torque(z) if elastic else self._hold(z, tau_net)
                 self._mode = 1 if th > 0 else -1  # breakaway
+            elif elastic:  # the hub stops on the bristles, loaded with the slip torque
+                self._anchor = (float(self.theta_row @ z)
+                                - mode * fr.slip_magnitude(0.0) / fr.bristle_stiffness)  # type: ignore[union-attr]
+                self._mode = 0
             else:
                 z = self._stick(z)  # velocity exactly zero at the reversal
                 th = self._hold(z, tau_net)
@@ -430,7 +470,7 @@ class VirtualRig:
                 break
         self._z = z
         if self._mode == 0:
-            self._tau_f = self._hold(z, tau_net)
+            self._tau_f = self._bristle_torque(z) if elastic else self._hold(z, tau_net)
         else:
             self._tau_f = self._mode * fr.slip_magnitude(abs(float(self.vel_row @ z)))  # type: ignore[attr-defined]
 

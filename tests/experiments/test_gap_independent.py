@@ -259,3 +259,31 @@ def test_a_potentiometer_nonlinearity_of_physical_size_leaves_no_gap() -> None:
     assert small.gap_before - small.gap_floor < 0.15  # below the materiality level
     large = diagnose([bowed(d, 1.0) for d in train], [bowed(d, 1.0) for d in test], lib)
     assert large.train_gap_before > 1.05
+
+
+@pytest.mark.slow
+def test_lugre_friction_is_named_friction_with_its_bristle_stiffness() -> None:
+    # reason (issue 17, LuGre-like friction): the independent arm's LuGre friction holds the hub at rest on its
+    # bristles (sigma0 = 20 N m/rad); a friction candidate without pre-sliding closed 94.9 % on this log and lost
+    # to a cable spring (96.9 %), which imitates the bristles at rest, so the verdict was "unexplained". With the
+    # fitted pre-sliding displacement the candidate closes 99.8 % (measured) and each held-out experiment
+    # >= 99.7 %; the bristle stiffness it implies, tau_s / presliding, is 18.3 N m/rad (within 25 % of sigma0),
+    # the Coulomb level 0.019 N m (Fc = 0.02, within 20 %; the narrow Stribeck peak, vs = 0.02 rad/s, is not
+    # resolved by these logs). Bounds: the verdict rule's own 90 % for the closures.
+    from experiments.gap_independent import INDEPENDENT_FORMS, independent_logs
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from smpc.gap import GapConfig, diagnose
+
+    true = INDEPENDENT_FORMS["friction"]["lugre"]
+    train, test, _ = independent_logs("friction", true, 8102)
+    lib = ArmCandidateLibrary(None, "linear", ("friction", "cable_spring"))
+    d = diagnose(train, test, lib, GapConfig(screen_top=1))
+    assert d.verdict == "friction", d.reason
+    row = next(r for r in d.ranking if r.effect == "friction")
+    assert row.closure >= 0.9
+    assert d.answer is not None and min(d.answer.closure_per_experiment.values()) >= 0.9
+    fam = lib.family(("friction",))
+    fr = next(e for e in fam.effect_objects(np.array([row.params[n] for n in fam.param_names])) if e.id == "friction")
+    assert fr.presliding > 0
+    assert fr.bristle_stiffness == pytest.approx(true["sigma0"], rel=0.25)
+    assert fr.tau_c == pytest.approx(true["Fc"], rel=0.2)

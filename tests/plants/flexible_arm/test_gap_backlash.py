@@ -97,3 +97,31 @@ def test_region_jumps_equal_micro_steps_on_a_rattling_play() -> None:
     finally:
         ge.two_body_segments = two_body_segments
     assert np.max(np.abs(Yj - Ym)) <= 1e-9 * np.max(np.abs(Ym))
+
+
+def test_input_only_play_compiled_equals_python_and_the_rig() -> None:
+    # reason: the compiled input-only play runs the Python loop's operations in the same order, so over a
+    # reversing torque the transmitted torque and the play agree exactly; and it is the rig's own shaft model:
+    # the rig's shaft step (VirtualRig._backlash_step, driven directly on the same 0.2 ms grid, the fork left at
+    # rest) gives a potentiometer offset (shaft minus fork) equal to the play at every sample to rounding
+    from plants.flexible_arm.effects import Backlash
+    from plants.flexible_arm.gap_kernels import input_only_play
+    from plants.flexible_arm.rig import VirtualRig
+
+    rng = np.random.default_rng(4)
+    af = np.repeat(rng.uniform(-0.2, 0.2, 60), 50)  # torque held over 50 fine steps, reversing at random
+    half, Jm, hf, per = math.radians(0.5), 1.41e-6, 2e-4, 10
+    tc, pc = input_only_play(af, half, Jm, hf, per)
+    f = getattr(input_only_play, "py_func", input_only_play)
+    tp, pp = f(af, half, Jm, hf, per)
+    assert np.array_equal(tc, tp) and np.array_equal(pc, pp)
+    assert np.any(tc == 0.0) and np.any(tc != 0.0) and np.max(np.abs(pc)) == half  # it crossed the play
+    rig = VirtualRig(effects=[Backlash(half_gap=half, motor_inertia=Jm)])
+    rig.reset(None, np.random.default_rng(0))
+    play = []
+    for k in range(af.size // per):
+        play.append(rig.outputs()[0] - float(rig.theta_row @ rig.state()))
+        for i in range(per):
+            rig._tau_in = af[k * per + i]
+            rig._backlash_step(hf)
+    np.testing.assert_allclose(play, pc, rtol=0, atol=1e-12)

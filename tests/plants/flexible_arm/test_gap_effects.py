@@ -108,11 +108,12 @@ def test_linear_closed_form_equals_the_recurrence(effects: tuple[str, ...], thet
 
 
 @pytest.mark.parametrize("effects,theta", [
-    (("friction",), [0.015, 0.03, 0.004, 0.0]),  # with a viscous part
-    (("friction",), [0.015, 0.03, 0.004, 0.05]),  # with a Stribeck curve
+    (("friction",), [0.015, 0.03, 0.004, 0.0, 0.0, 0.0]),  # with a viscous part
+    (("friction",), [0.015, 0.03, 0.004, 0.05, 0.0, 0.0]),  # with a Stribeck curve
+    (("friction",), [0.015, 0.03, 0.004, 0.05, 2e-3, 0.2]),  # with pre-sliding (elastic stick)
     (("stiffness_softening",), [0.5, 0.015, 1.4]),  # a law of the family other than the rig's (shape 1)
-    (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.02, 0.0047]),
-], ids=["friction", "stribeck", "softening", "friction+delay"])
+    (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.02, 0.0, 0.0, 0.0047]),
+], ids=["friction", "stribeck", "presliding", "softening", "friction+delay"])
 def test_compiled_nonlinear_recurrence_equals_numpy(effects: tuple[str, ...], theta: list[float]) -> None:
     # reason: the JAX scan runs the numpy recurrence's operations in the same order in float64; stick/slip
     # decisions are comparisons of the same numbers, so outputs agree to rounding (1e-9 of their scale)
@@ -174,9 +175,9 @@ def test_stribeck_slip_law_is_continuous_in_its_velocity() -> None:
     fam = ArmCandidateLibrary().family(("friction",))
     starts = np.array([0, 300, 600])
     x0 = np.zeros((starts.size, fam.n_states(fam.initial)))
-    Y0 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 0.0]), d, starts, 250, x0)
-    Y1 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 1e-9]), d, starts, 250, x0)
-    Y2 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 0.05]), d, starts, 250, x0)
+    Y0 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 0.0, 0.0, 0.0]), d, starts, 250, x0)
+    Y1 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 1e-9, 0.0, 0.0]), d, starts, 250, x0)
+    Y2 = fam.simulate_segments(np.array([0.015, 0.03, 0.0, 0.05, 0.0, 0.0]), d, starts, 250, x0)
     assert np.max(np.abs(Y1 - Y0)) <= 1e-9 * np.max(np.abs(Y0))
     # and a real Stribeck curve changes the prediction (the test can fail): by more than a pot resolution
     assert np.max(np.abs(Y2[:, :, 0] - Y0[:, :, 0])) > 1e-3
@@ -222,4 +223,4 @@ def test_a_static_sensor_map_needs_two_state_fit_steps() -> None:
     hinted = predict(fam, th, d, sig, segment_samples=250, nonlinear_steps=5)
     full = predict(Unhinted(), th, d, sig, segment_samples=250, nonlinear_steps=5)
     assert hinted.gap == pytest.approx(full.gap, rel=1e-9)
-    assert ArmCandidateLibrary().family(("friction",)).state_fit_steps(np.array([0.01, 0.02, 0.0, 0.0])) > 5
+    assert ArmCandidateLibrary().family(("friction",)).state_fit_steps(np.array([0.01, 0.02, 0.0, 0.0, 0.0, 0.0])) > 5

@@ -106,6 +106,57 @@ def test_friction_sticks_and_the_arm_rings_at_the_clamped_frequency() -> None:
     assert w_stuck == pytest.approx(rig.model.clamped_frequency(), rel=0.03)
 
 
+def _presliding(presliding: float = 2e-3, zeta: float = 0.5) -> Friction:
+    """The default friction with pre-sliding, the bristles damped at ``zeta`` on the arm's inertia."""
+    J = VirtualRig().model.J
+    k_b = 0.065 / presliding
+    return Friction(presliding=presliding, bristle_damping=2 * zeta * math.sqrt(k_b * J))
+
+
+def test_presliding_holds_the_hub_elastically_below_breakaway() -> None:
+    """A constant 0.06 N m < tau_s on a hub at rest: the bristles (k_b = tau_s / presliding = 32.5 N m/rad)
+    yield until, at rest again, every acceleration is zero, the beam is straight and the bristles carry the
+    whole torque: theta = tau / k_b = 1.846e-3 rad exactly (1 %: the flexural mode's ringing left after 4 s).
+    The rigid stick would not move at all."""
+    fr = _presliding()
+    r = run(VirtualRig(effects=[fr]), np.full(4000, 0.06), 1e-3)
+    assert np.all(r["stuck"][1:] == 1.0)
+    assert np.mean(r["theta_fork"][-1000:]) == pytest.approx(0.06 / fr.bristle_stiffness, rel=0.01)
+    assert np.mean(r["tau_friction"][-1000:]) == pytest.approx(0.06, rel=0.01)
+
+
+def test_presliding_breaks_away_at_the_presliding_displacement() -> None:
+    """0.07 N m > tau_s: the hub deflects the bristles until their torque reaches tau_s, at an angle of at most
+    the pre-sliding displacement (the damping's share makes it less), then slips at the Coulomb level."""
+    fr = _presliding(zeta=0.05)
+    r = run(VirtualRig(effects=[fr]), np.full(600, 0.07), 1e-3)
+    last_stuck = int(np.flatnonzero(r["stuck"][1:] == 0.0)[0])  # before the first slipping sample (0: reset)
+    assert last_stuck > 5  # it did pre-slide first (the rigid stick breaks away at once)
+    assert 0.5 * fr.presliding < r["theta_fork"][last_stuck] <= fr.presliding * (1 + 1e-9)
+    assert r["stuck"][-1] == 0.0 and r["theta_fork"][-1] > 10 * fr.presliding
+    assert r["tau_friction"][-1] == pytest.approx(0.0055)
+
+
+def test_presliding_tends_to_the_rigid_stick() -> None:
+    """Free decay from 30 mm (the hub slips, stops, rings on the stick): as the pre-sliding displacement falls the
+    hub follows the rigid stick ever closer. Measured: the largest hub-angle difference over 1.5 s falls as the
+    square root of the displacement (0.55, 0.17, 0.055 mrad at 1e-4, 1e-5, 1e-6 rad: the stops come later by the
+    time the bristles take to load, ~sqrt(presliding)); bounds: a factor > 2.5 per decade, below 0.1 mrad at 1e-6."""
+    x0 = np.array([0.0, 0.03 / -14.3306, 0.0, 0.0])
+    rigid = run(VirtualRig(effects=[Friction()]), np.zeros(1500), 1e-3, x0=x0)
+    diff = [np.max(np.abs(run(VirtualRig(effects=[_presliding(p)]), np.zeros(1500), 1e-3, x0=x0)["theta_fork"]
+                          - rigid["theta_fork"])) for p in (1e-5, 1e-6)]
+    assert diff[1] < 1e-4 and diff[0] / diff[1] > 2.5
+
+
+def test_presliding_is_validated_with_its_field() -> None:
+    with pytest.raises(ValidationError, match="^friction.presliding"):
+        Friction(presliding=-1e-3)
+    with pytest.raises(ValidationError, match="^friction.tau_s"):
+        Friction(tau_s=0.0, tau_c=0.0, presliding=1e-3)
+    assert Friction().bristle_stiffness == 0.0 and Friction(presliding=1e-3).bristle_stiffness == pytest.approx(65.0)
+
+
 # ---------------------------------------------------------------- backlash
 def test_backlash_offsets_the_potentiometer_and_interrupts_torque() -> None:
     """Pushing forward the shaft leads the fork by the half gap; on reversal no torque
