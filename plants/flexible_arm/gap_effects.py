@@ -86,6 +86,10 @@ class FitParameter:
         A parameter of a law family's shape (an exponent), not a physical quantity: its bounds delimit
         the family, so a fit at one of them says nothing about physical plausibility (the verdict rule's
         at-a-bound test skips it, :func:`smpc.gap.attribution.diagnose`).
+    extends : bool
+        The parameter extends a nested form, which its ``start`` (neutral) value gives back (friction's
+        pre-sliding: 0 is the rigid stick). The fit takes the nested form first and the extension only
+        where it lowers the cost (:attr:`ArmGapFamily.extension`, :func:`smpc.gap.attribution.fit_candidate`).
     """
 
     name: str
@@ -94,6 +98,7 @@ class FitParameter:
     start: float
     unit: str
     shape: bool = False
+    extends: bool = False
 
     def __post_init__(self) -> None:
         if not (self.lower <= self.start <= self.upper):
@@ -180,12 +185,13 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                             # (neutral); rolling and sliding contacts pre-slide by micrometres to some tens of
                             # micrometres, 1e-4-1e-2 rad over a drive's gear and bearing radii; the damping as a
                             # ratio of the hub on the bristles' stiffness (total inertia J)
-                            FitParameter("presliding", 0.0, 0.01, 0.0, "rad"),
-                            FitParameter("bristle_zeta", 0.0, 1.0, 0.0, "")),
+                            FitParameter("presliding", 0.0, 0.01, 0.0, "rad", extends=True),
+                            FitParameter("bristle_zeta", 0.0, 1.0, 0.0, "", extends=True)),
                grid=((0.002, 0.002, 0.0, 0.0, 0.0, 0.0), (0.01, 0.03, 0.0, 0.0, 0.0, 0.0), (0.02, 0.1, 0.0, 0.0, 0.0, 0.0),
                      (0.01, 0.03, 0.003, 0.0, 0.0, 0.0), (0.01, 0.03, 0.002, 0.01, 0.0, 0.0),
                      (0.01, 0.03, 0.002, 0.05, 0.0, 0.0), (0.02, 0.05, 0.005, 0.02, 0.0, 0.0),
-                     (0.01, 0.03, 0.002, 0.02, 5e-4, 0.1), (0.02, 0.05, 0.005, 0.02, 2e-3, 0.1)), diff_step=2e-3,
+                     (0.01, 0.03, 0.002, 0.02, 5e-4, 0.1), (0.02, 0.05, 0.005, 0.02, 2e-3, 0.1),
+                     (0.02, 0.05, 0.005, 0.02, 5e-3, 0.1)), diff_step=2e-3,
                signature="residual concentrated near zero hub velocity and at reversals", smooth=False,
                confirm="slow constant-velocity moves at several speeds in both directions (the friction torque "
                        "against speed: Coulomb level, breakaway, viscous slope) and a slowly rising torque at rest "
@@ -355,6 +361,8 @@ class ArmGapFamily:
         self.upper = np.array([p.upper for s in specs for p in s.params], dtype=float)
         self.initial = np.array([p.start for s in specs for p in s.params], dtype=float)
         self.diff_step = np.array([s.diff_step for s in specs for _ in s.params], dtype=float)
+        #: indices of the parameters that extend a nested form (:attr:`FitParameter.extends`)
+        self.extension = tuple(i for i, p in enumerate(p for s in specs for p in s.params) if p.extends)
         self._configs: OrderedDict[tuple[float, ...], _Config] = OrderedDict()
         self._inputs: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
         self._modal_rigs: dict[tuple[Any, ...], VirtualRig] = {}

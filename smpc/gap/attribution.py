@@ -163,6 +163,14 @@ class GapConfig:
         Fit and rank every candidate also when there is no gap to explain (the localisation flags nothing,
         or the held-out excess is not material). Off by default: the verdict is ``none`` either way, and the
         fits are most of a diagnosis's time (a no-effect log of the rig benchmark: about 30 s of 31 s).
+    extension_gate : float
+        A candidate whose parameters extend a nested form (friction's pre-sliding beside the rigid stick) is
+        fitted in its nested form first; its extension is fitted too when the nested form removes at least this
+        share of the base model's training misfit (it is then a plausible explanation, whose form matters), or
+        when the extension's starts at the nested optimum lower the cost by more than BIC charges for it.
+        0.5: on the independent LuGre logs the rigid stick removes 95 % and the extension takes the closure from
+        94.9 % to 99.8 % (seed 8102); a candidate removing less than half is far from any verdict, and fitting
+        its extension in every case cost 6-13 % of a case's time.
     """
 
     segment_s: float = 0.5
@@ -187,6 +195,7 @@ class GapConfig:
     horizon_halvings: int = 3
     horizon_eps: float = 1e-3
     rank_without_gap: bool = False
+    extension_gate: float = 0.5
 
     def __post_init__(self) -> None:
         if not self.segment_s > 0:
@@ -207,6 +216,8 @@ class GapConfig:
             raise ValidationError("horizon_halvings", f"must be >= 0, got {self.horizon_halvings}")
         if not self.horizon_eps > 0:
             raise ValidationError("horizon_eps", f"must be > 0, got {self.horizon_eps}")
+        if not 0 <= self.extension_gate <= 1:
+            raise ValidationError("extension_gate", f"must be in [0, 1], got {self.extension_gate}")
 
 
 @dataclass(frozen=True)
@@ -379,7 +390,7 @@ def _predict_all(fam: ModelFamily, theta: NDArray[np.float64], logs: Sequence[Ga
 
 def _least_squares_multistart(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]],
                               cand: Sequence[NDArray[np.float64]], lo: NDArray[np.float64], span: NDArray[np.float64],
-                              family: ModelFamily, cfg: GapConfig
+                              diff_step: NDArray[np.float64], cfg: GapConfig
                               ) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
     """Rank ``cand`` by their cost, refine the ``cfg.n_starts`` best by bounded least squares (on the unit
     box ``z``): the best ``z``, its cost and the best-ranked start's ``z``."""
@@ -393,7 +404,7 @@ def _least_squares_multistart(resid: Callable[[NDArray[np.float64]], NDArray[np.
     for i in order:
         z0 = np.clip((cand[i] - lo) / span, 1e-9, 1 - 1e-9)
         sol = scipy.optimize.least_squares(resid, z0, bounds=(np.zeros(q), np.ones(q)), method="trf",
-                                           diff_step=np.asarray(family.diff_step, float), max_nfev=cfg.max_nfev,
+                                           diff_step=np.asarray(diff_step, float), max_nfev=cfg.max_nfev,
                                            x_scale=1.0)
         c = 2.0 * float(sol.cost)
         if c < best_c:
@@ -456,10 +467,95 @@ def _scalar_polish(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], 
     return theta, best_c
 
 
+@dataclass(frozen=True)
+class _Box:
+    """The bounds of a fit's parameters (``span`` = ``hi - lo``, 1 where they coincide), their finite-difference
+    steps and names."""
+
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+    span: NDArray[np.float64]
+    diff_step: NDArray[np.float64]
+    names: tuple[str, ...]
+
+    def part(self, idx: NDArray[np.int64]) -> "_Box":
+        return _Box(self.lo[idx], self.hi[idx], self.span[idx], self.diff_step[idx], tuple(self.names[i] for i in idx))
+
+
+def _fit_in_box(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], cand: Sequence[NDArray[np.float64]],
+                box: _Box, cfg: GapConfig, smooth: bool) -> tuple[NDArray[np.float64], float]:
+    """Multi-start least squares from ``cand`` on the unit box of ``box``, then the polish (scalar searches for a
+    smooth family, Nelder-Mead for a nonsmooth one; see :func:`fit_candidate`): ``theta`` and its cost."""
+    best_z, best_c, z0_best = _least_squares_multistart(resid, cand, box.lo, box.span, box.diff_step, cfg)
+    if smooth:
+        return _scalar_polish(resid, box.lo + np.clip(best_z, 0.0, 1.0) * box.span, best_c, best_z, z0_best, box.lo,
+                              box.hi, box.span, box.names)
+    z, c = _simplex_polish(resid, best_z, best_c)
+    return box.lo + z * box.span, c
+
+
+def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], cand: Sequence[NDArray[np.float64]],
+                box: _Box, neutral: NDArray[np.float64], ext: tuple[int, ...], cfg: GapConfig, smooth: bool,
+                base_cost: float | None) -> NDArray[np.float64]:
+    """Fit a family whose parameters ``ext`` extend a nested form (given back by their ``neutral`` values).
+
+    The nested form first, from the starts whose extension is neutral. Then every parameter is fitted from all
+    the starts (the extension's among them, as without a nested form) when the nested form removed at least ``cfg.extension_gate`` of
+    ``base_cost`` (the cost at ``neutral`` when not given), or when one of the extension's starts placed at the
+    nested optimum lowers its cost by more than BIC charges for the extension (``log n`` per parameter, ``n``
+    residual values); the better of the two fits is kept. The nested form costs what it cost before the
+    extension existed; the extension is paid for where the data ask for it (friction's pre-sliding: the rigid
+    stick first). A scan alone does not find it: on the LuGre log 8102 no extension start at the rigid stick's
+    optimum lowers its cost (its breakaway torque, 0.093 N m, is inflated to mimic the bristles), while the
+    joint fit from the grid reaches 3 % of it."""
+    q = box.lo.size
+    idx_e = np.asarray(ext, dtype=np.int64)
+    free = np.setdiff1d(np.arange(q), idx_e)
+    z_neutral = (neutral - box.lo) / box.span
+    is_nested = [bool(np.allclose(c[idx_e], neutral[idx_e])) for c in cand]
+    n_values = [0]
+
+    def resid_free(zf: NDArray[np.float64]) -> NDArray[np.float64]:
+        z = z_neutral.copy()
+        z[free] = zf
+        r = resid(z)
+        n_values[0] = r.size
+        return r
+
+    nested = [c[free] for c, k in zip(cand, is_nested) if k] or [c[free] for c in cand]
+    th_free, cost = _fit_in_box(resid_free, nested, box.part(free), cfg, smooth)
+    theta = neutral.copy()
+    theta[free] = th_free
+    trials = []
+    for c, k in zip(cand, is_nested):
+        if not k:
+            t = theta.copy()
+            t[idx_e] = c[idx_e]
+            if not any(np.array_equal(t, u) for u in trials):
+                trials.append(t)
+    if not trials:
+        return theta
+    if base_cost is None:
+        r = resid(z_neutral)
+        base_cost = float(r @ r)
+    wanted = cost <= (1.0 - cfg.extension_gate) * base_cost
+    if not wanted:
+        margin = idx_e.size * math.log(max(n_values[0], 2))
+        for t in trials:
+            r = resid((t - box.lo) / box.span)
+            if float(r @ r) < cost - margin:
+                wanted = True
+                break
+    if not wanted:
+        return theta
+    th_full, c_full = _fit_in_box(resid, cand, box, cfg, smooth)
+    return th_full if c_full < cost else theta
+
+
 def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[GapData], cfg: GapConfig = GapConfig(), *,
                   train_sigma: Sequence[NDArray[np.float64]] | None = None, test_sigma: Sequence[NDArray[np.float64]] | None = None,
                   starts: Sequence[NDArray[np.float64]] | None = None, effects: tuple[str, ...] = (),
-                  smooth: bool = True) -> CandidateFit:
+                  smooth: bool = True, base_cost: float | None = None) -> CandidateFit:
     """Fit a family's parameters on ``train`` (bounded least squares) and score it on ``test``.
 
     Parameters
@@ -471,6 +567,12 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
         Noise floors (estimated when omitted).
     starts : sequence of (q,) arrays, optional
         Starting points (default ``family.starts({})``); the ``cfg.n_starts`` best by initial cost are refined.
+        With a family ``extension`` (parameters extending a nested form, :class:`smpc.gap.family.ModelFamily`)
+        the nested form is fitted from the starts whose extension is neutral, and the others' extension values
+        are tried at its optimum (:func:`_fit_nested`).
+    base_cost : float, optional
+        The base model's training cost (sum of squared normalised residuals), against which
+        ``cfg.extension_gate`` is judged; default: the family's cost at ``initial``.
     effects : tuple of str
         Label of the candidate.
     smooth : bool
@@ -505,13 +607,13 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
         theta = np.zeros(0)
     else:
         cand = [np.clip(np.asarray(s, float), lo, hi) for s in (starts if starts else family.starts({}))]
-        best_z, best_c, z0_best = _least_squares_multistart(resid, cand, lo, span, family, cfg)
-        if smooth:
-            theta, best_c = _scalar_polish(resid, lo + np.clip(best_z, 0.0, 1.0) * span, best_c, best_z, z0_best, lo,
-                                           hi, span, family.param_names)
+        box = _Box(lo, hi, span, np.asarray(family.diff_step, float), tuple(family.param_names))
+        ext = tuple(getattr(family, "extension", ()))
+        if ext:
+            theta = _fit_nested(resid, cand, box, np.clip(np.asarray(family.initial, float), lo, hi), ext, cfg, smooth,
+                                base_cost)
         else:
-            z, _ = _simplex_polish(resid, best_z, best_c)
-            theta = lo + z * span
+            theta, _ = _fit_in_box(resid, cand, box, cfg, smooth)
     tr = _predict_all(family, theta, train, ts, cfg)
     te = _predict_all(family, theta, test, vs, cfg)
     n_tr = sum(p.n_values for p in tr)
@@ -741,7 +843,7 @@ def _rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library:
     for eid in library.effect_ids:
         fam = library.family((eid,))
         fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
-                            effects=(eid,), smooth=smooth_of(eid))
+                            effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base)
         fits[eid] = fit
         imp = _improvements(loc, b.base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
         wins = fit.bic < b.bic_base

@@ -68,6 +68,11 @@ class ModelFamily(Protocol):
     nonlinear configuration needs at most (:func:`smpc.gap.prediction.predict` takes the smaller of it
     and its ``nonlinear_steps``); for linear dynamics behind a static, near-identity output map two
     are enough where stick-slip needs five.
+
+    Optional: ``extension``, a tuple of indices of parameters that extend a nested form which their
+    ``initial`` values give back (friction's pre-sliding; 0 is the rigid stick):
+    :func:`smpc.gap.attribution.fit_candidate` fits the nested form first and the extension only where
+    it lowers the cost by more than BIC charges for it.
     """
 
     param_names: tuple[str, ...]

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from smpc.errors import ValidationError
 from smpc.gap.attribution import GapConfig, fit_candidate
 from smpc.gap.data import GapData
 from smpc.gap.prediction import noise_floor_gap, pooled_gap, predict
@@ -135,3 +136,67 @@ def test_range_censored_marks_both_ends_and_validates() -> None:
         range_censored(y, [1.0, 0.0], [1.0, 1.0])
     with pytest.raises(ValidationError, match="valid"):
         GapData("x", np.arange(10) * TS, np.zeros(10), np.zeros(10), valid=np.ones(9, dtype=bool))
+
+
+class NestedToy(ToyFamily):
+    """The toy with an input gain and an extension: a term ``c u |u|`` (neutral 0) beside the gain."""
+
+    extension = (1,)
+
+    def __init__(self) -> None:
+        super().__init__(True)
+        self.param_names = ("gain", "quad")
+        self.lower, self.upper = np.array([0.1, -1.0]), np.array([5.0, 1.0])
+        self.initial, self.diff_step = np.array([1.0, 0.0]), np.array([1e-4, 1e-4])
+
+    def starts(self, hint: dict) -> list[np.ndarray]:
+        return [self.initial.copy(), np.array([1.0, 0.3])]
+
+    def simulate_segments(self, theta: Any, data: GapData, starts: np.ndarray, length: int, x0: np.ndarray, *,
+                          linearize: bool = False, return_state: bool = False) -> Any:
+        X = np.array(x0, dtype=float)
+        Y = np.empty((starts.size, length, 1))
+        for i in range(length):
+            Y[:, i, 0] = X[:, 0]
+            u = data.u[starts + i, 0]
+            X = X @ self.Ad.T + np.outer(theta[0] * u + theta[1] * u * np.abs(u), self.Bd)
+        return (Y, X) if return_state else Y
+
+
+def _quad_log(gain: float, quad: float, seed: int, wobble: float = 0.0, K: int = 1000) -> GapData:
+    """A log of the nested toy (``wobble``: an output sinusoid neither parameter can explain)."""
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal(K)
+    x = np.zeros(2)
+    fam = ToyFamily(False)
+    y = np.empty(K)
+    for k in range(K):
+        y[k] = x[0]
+        x = fam.Ad @ x + fam.Bd * (gain * u[k] + quad * u[k] * abs(u[k]))
+    y += wobble * np.sin(2 * np.pi * 3.0 * np.arange(K) * TS)
+    return GapData(f"quad{seed}", np.arange(K) * TS, u, y + 1e-5 * rng.standard_normal(K), ("pos",))
+
+
+def test_an_extension_is_fitted_where_the_nested_form_explains_the_gap() -> None:
+    # reason: the data have gain 1.3 and a term 0.2 u|u|; the gain alone removes most of the misfit, more than
+    # extension_gate (0.5) of it, so the extension is fitted too and both are recovered within 2 % (noise 1e-5)
+    train, test = [_quad_log(1.3, 0.2, 5)], [_quad_log(1.3, 0.2, 6)]
+    fit = fit_candidate(NestedToy(), train, test, GapConfig(segment_s=1.0, noise_std=(1e-5,)))
+    assert fit.params["gain"] == pytest.approx(1.3, rel=0.02)
+    assert fit.params["quad"] == pytest.approx(0.2, rel=0.02)
+    assert fit.test_gap == pytest.approx(0.98, abs=0.15)
+
+
+def test_an_extension_is_left_neutral_where_the_nested_form_explains_little() -> None:
+    # reason: here the misfit is mostly an output sinusoid (1e-3, against a response of ~1e-3) that neither
+    # parameter can follow, the gain is 1.1 and the data have no u|u| term: the nested fit removes less than
+    # half of the misfit and no extension start lowers its cost, so the extension keeps its neutral value
+    # exactly and costs fewer evaluations than when the gate forces it (extension_gate = 0)
+    train, test = [_quad_log(1.1, 0.0, 7, wobble=1e-3)], [_quad_log(1.1, 0.0, 8, wobble=1e-3)]
+    cfg = GapConfig(segment_s=1.0, noise_std=(1e-5,))
+    nested = fit_candidate(NestedToy(), train, test, cfg)
+    forced = fit_candidate(NestedToy(), train, test, GapConfig(segment_s=1.0, noise_std=(1e-5,), extension_gate=0.0))
+    assert nested.params["quad"] == 0.0
+    assert nested.nfev < forced.nfev
+    with pytest.raises(ValidationError, match="^extension_gate"):
+        GapConfig(extension_gate=1.5)
