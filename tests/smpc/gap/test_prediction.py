@@ -6,7 +6,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import scipy.linalg
 
 from smpc.errors import ValidationError
 from smpc.gap.attribution import GapConfig, fit_candidate
@@ -54,7 +53,9 @@ class ToyFamily:
         return (Y, X) if return_state else Y
 
 
-def _log(gain: float, noise: float, seed: int, K: int = 1000) -> GapData:
+def _log(gain: float, noise: float, seed: int, K: int = 1000, quad: float = 0.0, wobble: float = 0.0) -> GapData:
+    """A toy log: input gain ``gain``, an input term ``quad u |u|``, an output sinusoid of amplitude ``wobble``
+    (3 Hz) and white noise ``noise``."""
     rng = np.random.default_rng(seed)
     u = rng.standard_normal(K)
     x = np.zeros(2)
@@ -62,7 +63,8 @@ def _log(gain: float, noise: float, seed: int, K: int = 1000) -> GapData:
     y = np.empty(K)
     for k in range(K):
         y[k] = x[0]
-        x = fam.Ad @ x + fam.Bd * gain * u[k]
+        x = fam.Ad @ x + fam.Bd * (gain * u[k] + quad * u[k] * abs(u[k]))
+    y = y + wobble * np.sin(2 * np.pi * 3.0 * np.arange(K) * TS)
     return GapData(f"toy{seed}", np.arange(K) * TS, u, y + noise * rng.standard_normal(K), ("pos",))
 
 
@@ -163,24 +165,10 @@ class NestedToy(ToyFamily):
         return (Y, X) if return_state else Y
 
 
-def _quad_log(gain: float, quad: float, seed: int, wobble: float = 0.0, K: int = 1000) -> GapData:
-    """A log of the nested toy (``wobble``: an output sinusoid neither parameter can explain)."""
-    rng = np.random.default_rng(seed)
-    u = rng.standard_normal(K)
-    x = np.zeros(2)
-    fam = ToyFamily(False)
-    y = np.empty(K)
-    for k in range(K):
-        y[k] = x[0]
-        x = fam.Ad @ x + fam.Bd * (gain * u[k] + quad * u[k] * abs(u[k]))
-    y += wobble * np.sin(2 * np.pi * 3.0 * np.arange(K) * TS)
-    return GapData(f"quad{seed}", np.arange(K) * TS, u, y + 1e-5 * rng.standard_normal(K), ("pos",))
-
-
 def test_an_extension_is_fitted_where_the_nested_form_explains_the_gap() -> None:
     # reason: the data have gain 1.3 and a term 0.2 u|u|; the gain alone removes most of the misfit, more than
     # extension_gate (0.5) of it, so the extension is fitted too and both are recovered within 2 % (noise 1e-5)
-    train, test = [_quad_log(1.3, 0.2, 5)], [_quad_log(1.3, 0.2, 6)]
+    train, test = [_log(1.3, 1e-5, 5, quad=0.2)], [_log(1.3, 1e-5, 6, quad=0.2)]
     fit = fit_candidate(NestedToy(), train, test, GapConfig(segment_s=1.0, noise_std=(1e-5,)))
     assert fit.params["gain"] == pytest.approx(1.3, rel=0.02)
     assert fit.params["quad"] == pytest.approx(0.2, rel=0.02)
@@ -192,7 +180,7 @@ def test_an_extension_is_left_neutral_where_the_nested_form_explains_little() ->
     # parameter can follow, the gain is 1.1 and the data have no u|u| term: the nested fit removes less than
     # half of the misfit and no extension start lowers its cost, so the extension keeps its neutral value
     # exactly and costs fewer evaluations than when the gate forces it (extension_gate = 0)
-    train, test = [_quad_log(1.1, 0.0, 7, wobble=1e-3)], [_quad_log(1.1, 0.0, 8, wobble=1e-3)]
+    train, test = [_log(1.1, 1e-5, 7, wobble=1e-3)], [_log(1.1, 1e-5, 8, wobble=1e-3)]
     cfg = GapConfig(segment_s=1.0, noise_std=(1e-5,))
     nested = fit_candidate(NestedToy(), train, test, cfg)
     forced = fit_candidate(NestedToy(), train, test, GapConfig(segment_s=1.0, noise_std=(1e-5,), extension_gate=0.0))
