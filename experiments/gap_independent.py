@@ -22,8 +22,8 @@ from experiments.independent_arm.experiments import PDConfig, make_independent_l
 from experiments.independent_arm.physics import (Cogging, CompliantBacklash, GaugeNonlinearity, LuGreFriction, Softening,
                                                 StribeckFriction, Truth)
 
-__all__ = ["INDEPENDENT_MAGNITUDES", "INDEPENDENT_FORMS", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs", "TRAIN_SHAPES",
-           "TEST_SHAPES"]
+__all__ = ["INDEPENDENT_MAGNITUDES", "INDEPENDENT_FORMS", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs",
+           "TRAIN_SHAPES", "TEST_SHAPES"]
 
 TRAIN_SHAPES = ("pd_steps_up", "pd_steps_large")
 TEST_SHAPES = ("pd_hold_a", "pd_hold_b")

@@ -88,8 +88,9 @@ class FitParameter:
         at-a-bound test skips it, :func:`smpc.gap.attribution.diagnose`).
     extends : bool
         The parameter extends a nested form, which its ``start`` (neutral) value gives back (friction's
-        pre-sliding: 0 is the rigid stick). The fit takes the nested form first and the extension only
-        where it lowers the cost (:attr:`ArmGapFamily.extension`, :func:`smpc.gap.attribution.fit_candidate`).
+        pre-sliding: 0 is the rigid stick). The fit takes the nested form first and the extension only where
+        the nested form explains much of the misfit or the extension lowers its cost
+        (:attr:`ArmGapFamily.extension`, :attr:`smpc.gap.attribution.GapConfig.extension_gate`).
     """
 
     name: str
@@ -184,7 +185,7 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                             # pre-sliding (LuGre's bristles): the deflection at breakaway, 0 the rigid stick
                             # (neutral); rolling and sliding contacts pre-slide by micrometres to some tens of
                             # micrometres, 1e-4-1e-2 rad over a drive's gear and bearing radii; the damping as a
-                            # ratio of the hub on the bristles' stiffness (total inertia J)
+                            # ratio to the critical damping of the arm's total inertia J on the bristles
                             FitParameter("presliding", 0.0, 0.01, 0.0, "rad", extends=True),
                             FitParameter("bristle_zeta", 0.0, 1.0, 0.0, "", extends=True)),
                grid=((0.002, 0.002, 0.0, 0.0, 0.0, 0.0), (0.01, 0.03, 0.0, 0.0, 0.0, 0.0), (0.02, 0.1, 0.0, 0.0, 0.0, 0.0),

@@ -500,10 +500,10 @@ def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
     """Fit a family whose parameters ``ext`` extend a nested form (given back by their ``neutral`` values).
 
     The nested form first, from the starts whose extension is neutral. Then every parameter is fitted from all
-    the starts (the extension's among them, as without a nested form) when the nested form removed at least ``cfg.extension_gate`` of
-    ``base_cost`` (the cost at ``neutral`` when not given), or when one of the extension's starts placed at the
-    nested optimum lowers its cost by more than BIC charges for the extension (``log n`` per parameter, ``n``
-    residual values); the better of the two fits is kept. The nested form costs what it cost before the
+    the starts (the extension's among them, as without a nested form) when the nested form removed at least
+    ``cfg.extension_gate`` of ``base_cost`` (the cost at ``neutral`` when not given), or when one of the
+    extension's starts placed at the nested optimum lowers its cost by more than BIC charges for the extension
+    (``log n`` per parameter, ``n`` residual values); the better of the two fits is kept. The nested form costs what it cost before the
     extension existed; the extension is paid for where the data ask for it (friction's pre-sliding: the rigid
     stick first). A scan alone does not find it: on the LuGre log 8102 no extension start at the rigid stick's
     optimum lowers its cost (its breakaway torque, 0.093 N m, is inflated to mimic the bristles), while the
