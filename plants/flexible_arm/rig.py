@@ -198,6 +198,8 @@ class VirtualRig:
         if isinstance(soft, StiffnessSoftening):
             self._soft = (soft.epsilon, soft.w_ref, float(g[0]), float(self.model.omegas[0] ** 2), N + 2)
         self._friction = self.effects.get("friction")
+        self._elastic = isinstance(self._friction, Friction) and self._friction.presliding > 0
+        self._bristle_step = self._bristle_step_for(self._friction) if self._elastic else math.inf
         bl = self.effects.get("backlash")
         self._backlash = bl if isinstance(bl, Backlash) else None
         td = self.effects.get("time_delay")
@@ -337,7 +339,7 @@ class VirtualRig:
             self._tau_t = self._tau_in
             self._z = Ad @ self._z + Bd * (self._tau_in + self._w + self._const_torque)
             return
-        n = max(1, int(math.ceil(h / min(self.max_step, self._bristle_step()) - 1e-9)))
+        n = max(1, int(math.ceil(h / min(self.max_step, self._bristle_step) - 1e-9)))
         hs = h / n
         for _ in range(n):
             self._tau_t = self._backlash_step(hs)
@@ -355,22 +357,13 @@ class VirtualRig:
         """Friction torque that keeps the hub acceleration at zero."""
         return float(self.vel_row @ self._rhs(z, tau_net, 0.0)) / self._b_fric
 
-    def _elastic(self) -> bool:
-        """Friction with pre-sliding: the stuck hub is held by the bristles, not rigidly."""
-        fr = self._friction
-        return fr is not None and fr.presliding > 0  # type: ignore[attr-defined]
-
-    def _bristle_step(self) -> float:
-        """The RK4 step that resolves the hub on pre-sliding bristles [s] (``inf`` without them): the hub's
-        local inertia ``1 / b`` (``b = d(theta'')/d tau``, the flexural modes included) on ``k_b`` rings at
-        ``sqrt(k_b b)`` and ``c_b`` damps it at the rate ``c_b b``; a step of at most ``1 / sqrt(k_b b)``
-        and ``1 / (c_b b)`` keeps both well inside RK4's stability region (``|h lambda| < 2.8``)."""
-        if not self._elastic():
-            return math.inf
-        fr = self._friction
+    def _bristle_step_for(self, fr: Friction) -> float:
+        """The RK4 step that resolves the hub on pre-sliding bristles [s]: the hub's local inertia ``1 / b``
+        (``b = d(theta'')/d tau``, the flexural modes included) on ``k_b`` rings at ``sqrt(k_b b)`` and ``c_b``
+        damps it at the rate ``c_b b``; a step of at most ``1 / sqrt(k_b b)`` and ``1 / (c_b b)`` keeps both
+        well inside RK4's stability region (``|h lambda| < 2.8``)."""
         b = self._b_fric
-        rate = max(math.sqrt(fr.bristle_stiffness * b), fr.bristle_damping * b)  # type: ignore[union-attr]
-        return 1.0 / rate
+        return 1.0 / max(math.sqrt(fr.bristle_stiffness * b), fr.bristle_damping * b)
 
     def _bristle_torque(self, x: NDArray[np.float64]) -> float:
         """``k_b (theta_fork - anchor) + c_b theta'`` [N m] while stuck with pre-sliding."""
@@ -380,7 +373,7 @@ class VirtualRig:
 
     def _rk4(self, z: NDArray[np.float64], tau_net: float, h: float, mode: int) -> NDArray[np.float64]:
         fr = self._friction
-        elastic = self._elastic()
+        elastic = self._elastic
 
         def f(x: NDArray[np.float64]) -> NDArray[np.float64]:
             if fr is None:
@@ -402,7 +395,7 @@ class VirtualRig:
         v = float(self.vel_row @ z)
         if abs(v) > 1e-12:
             return 1 if v > 0 else -1
-        if self._elastic():  # at rest after a reset: the bristles start unloaded and take the torque elastically
+        if self._elastic:  # at rest after a reset: the bristles start unloaded and take the torque elastically
             self._anchor = float(self.theta_row @ z)
             return 0
         th = self._hold(z, tau_net)
@@ -422,7 +415,7 @@ class VirtualRig:
             self._tau_f = 0.0
             return
         z = self._z
-        elastic = self._elastic()
+        elastic = self._elastic
         rigid = not elastic
         if self._mode is None:
             self._mode = self._decide_mode(z, tau_net)
