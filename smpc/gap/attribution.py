@@ -513,14 +513,11 @@ def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
     free = np.setdiff1d(np.arange(q), idx_e)
     z_neutral = (neutral - box.lo) / box.span
     is_nested = [bool(np.allclose(c[idx_e], neutral[idx_e])) for c in cand]
-    n_values = [0]
 
     def resid_free(zf: NDArray[np.float64]) -> NDArray[np.float64]:
         z = z_neutral.copy()
         z[free] = zf
-        r = resid(z)
-        n_values[0] = r.size
-        return r
+        return resid(z)
 
     nested = [c[free] for c, k in zip(cand, is_nested) if k] or [c[free] for c in cand]
     th_free, cost = _fit_in_box(resid_free, nested, box.part(free), cfg, smooth)
@@ -539,13 +536,11 @@ def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
         r = resid(z_neutral)
         base_cost = float(r @ r)
     wanted = cost <= (1.0 - cfg.extension_gate) * base_cost
-    if not wanted:
-        margin = idx_e.size * math.log(max(n_values[0], 2))
-        for t in trials:
-            r = resid((t - box.lo) / box.span)
-            if float(r @ r) < cost - margin:
-                wanted = True
-                break
+    for t in ([] if wanted else trials):
+        r = resid((t - box.lo) / box.span)
+        if float(r @ r) < cost - idx_e.size * math.log(max(r.size, 2)):
+            wanted = True
+            break
     if not wanted:
         return theta
     th_full, c_full = _fit_in_box(resid, cand, box, cfg, smooth)

@@ -72,7 +72,8 @@ class ModelFamily(Protocol):
     Optional: ``extension``, a tuple of indices of parameters that extend a nested form which their
     ``initial`` values give back (friction's pre-sliding; 0 is the rigid stick):
     :func:`smpc.gap.attribution.fit_candidate` fits the nested form first and the extension only where
-    it lowers the cost by more than BIC charges for it.
+    the nested form removes ``GapConfig.extension_gate`` of the base's misfit or an extension start lowers
+    its cost by more than BIC charges for it.
     """
 
     param_names: tuple[str, ...]
