@@ -35,7 +35,7 @@ from smpc.kalman import KalmanFilter
 from smpc.lqr import LQRController
 from smpc.metrics import overshoot, peak_abs, settling_time, violation_fraction, violation_time_fraction
 from smpc.mpc import LinearMPC
-from smpc.simulate import SimulationResult, simulate
+from smpc.simulation import SimulationResult, simulate
 from smpc.systems import augment_integral
 
 __all__ = ["Chapter5Config", "COMPARISONS", "run_chapter5", "case_metrics"]

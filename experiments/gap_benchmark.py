@@ -47,7 +47,7 @@ from smpc.errors import ValidationError
 from smpc.gap import GapConfig, diagnose
 from smpc.kalman import KalmanFilter
 from smpc.lqr import LQRController
-from smpc.simulate import simulate
+from smpc.simulation import simulate
 from smpc.workers import interruptible_pool, sigterm_raises, single_thread_workers
 
 __all__ = ["ExperimentConfig", "BenchmarkCase", "MAGNITUDES", "make_experiment", "benchmark_cases", "run_case",

@@ -15,7 +15,7 @@ import numpy as np
 from experiments.chapter5 import COMPARISONS, Chapter5Config, Chapter5Results, run_chapter5
 from experiments.versions import versions
 from paper_figs.style import LABEL, new_figure, save, style
-from smpc.simulate import SimulationResult
+from smpc.simulation import SimulationResult
 
 __all__ = ["make_chapter5", "write_table", "facts"]
 

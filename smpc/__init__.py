@@ -44,7 +44,8 @@ from __future__ import annotations
 import importlib
 import sys
 import types
-from typing import Any
+import warnings
+from typing import TYPE_CHECKING, Any
 
 from smpc.errors import SMPCError, ValidationError
 
@@ -91,11 +92,11 @@ _LAZY: dict[str, str] = {
     "FallbackP4": "smpc.sdp.fallback",
     "call_guarded": "smpc.guard",
     # simulation
-    "simulate": "smpc.simulate",
-    "LinearPlant": "smpc.simulate",
-    "SimulationResult": "smpc.simulate",
-    "Plant": "smpc.simulate",
-    "Estimator": "smpc.simulate",
+    "simulate": "smpc.simulation",
+    "LinearPlant": "smpc.simulation",
+    "SimulationResult": "smpc.simulation",
+    "Plant": "smpc.simulation",
+    "Estimator": "smpc.simulation",
     # Monte Carlo
     "Study": "smpc.montecarlo",
     "load_study": "smpc.montecarlo",
@@ -118,7 +119,43 @@ _LAZY: dict[str, str] = {
     "localize": "smpc.gap",
 }
 
-__all__ = ["SMPCError", "ValidationError", *_LAZY]
+# a literal list, so that tools read it; equal to the two errors and the keys of _LAZY (tested)
+__all__ = [
+    "SMPCError", "ValidationError", "LTISystem", "zoh_discretize", "augment_integral", "IntegralAugmentation",
+    "ChanceConstraint", "TerminalConstraint", "Polytope", "terminal_set", "propagate", "simulate_ensemble",
+    "GaussianNoise", "UniformNoise", "RademacherNoise", "cantelli_factor", "tightened_bound", "iss_constants",
+    "Controller", "StepResult", "SolverStatus", "ExitCode", "StochasticMPC", "SMPCConfig", "NominalMPC",
+    "TightenedSMPC", "TightenedConfig", "LinearMPC", "LQRController", "dlqr", "terminal_cost", "KalmanFilter",
+    "steady_state_kalman", "FallbackP4", "call_guarded", "simulate", "LinearPlant", "SimulationResult",
+    "Plant", "Estimator", "Study", "load_study", "study_from_dict", "run_study", "StudyOutcome",
+    "register_plant", "register_controller", "PlantModel", "clopper_pearson", "estimate_violation",
+    "exit_code_histogram", "diagnose", "GapData", "GapConfig", "GapDiagnosis", "ModelFamily",
+    "CandidateLibrary", "localize",
+]
+
+if TYPE_CHECKING:  # what type checkers and IDEs see: the same names from the same modules as _LAZY (tested)
+    from smpc.systems import LTISystem, zoh_discretize, augment_integral, IntegralAugmentation
+    from smpc.constraints import ChanceConstraint, TerminalConstraint
+    from smpc.sets import Polytope, terminal_set
+    from smpc.propagation import propagate, simulate_ensemble, GaussianNoise, UniformNoise, RademacherNoise
+    from smpc.tightening import cantelli_factor, tightened_bound
+    from smpc.stability import iss_constants
+    from smpc.controllers import Controller, StepResult, SolverStatus
+    from smpc.relaxation import ExitCode
+    from smpc.stochastic import StochasticMPC, SMPCConfig
+    from smpc.nominal import NominalMPC
+    from smpc.tightened import TightenedSMPC, TightenedConfig
+    from smpc.mpc import LinearMPC
+    from smpc.lqr import LQRController, dlqr, terminal_cost
+    from smpc.kalman import KalmanFilter, steady_state_kalman
+    from smpc.sdp.fallback import FallbackP4
+    from smpc.guard import call_guarded
+    from smpc.simulation import simulate, LinearPlant, SimulationResult, Plant, Estimator
+    from smpc.montecarlo import (
+        Study, load_study, study_from_dict, run_study, StudyOutcome, register_plant, register_controller, PlantModel,
+        clopper_pearson, estimate_violation, exit_code_histogram,
+    )
+    from smpc.gap import diagnose, GapData, GapConfig, GapDiagnosis, ModelFamily, CandidateLibrary, localize
 
 
 def __getattr__(name: str) -> Any:
@@ -135,24 +172,30 @@ def __dir__() -> list[str]:
     return sorted(set(globals()) | set(__all__))
 
 
-class _Package(types.ModuleType):
-    """``smpc`` itself, so that ``smpc.simulate`` stays the function.
+class _MovedModule(types.ModuleType):
+    """The old module path ``smpc.simulate``, kept importable: the module is now ``smpc.simulation``.
 
-    Importing the submodule ``smpc.simulate`` (any ``from smpc.simulate import ...``)
-    makes the import system bind the module as the package attribute ``simulate``,
-    which would shadow the public function depending on import order. This property
-    answers the function whatever was imported first; the submodule stays reachable
-    as ``sys.modules["smpc.simulate"]`` and through ``from smpc.simulate import ...``.
+    ``smpc.simulate`` is the public function; its module was renamed so that the package
+    attribute and the submodule no longer share a name. ``from smpc.simulate import LinearPlant``
+    (documented before the rename) still works through this alias in ``sys.modules``, with a
+    ``DeprecationWarning``; it loads nothing until a name is asked for, and the import system never
+    binds it on the package (it is found in ``sys.modules``, not loaded), so ``smpc.simulate`` stays
+    the function.
     """
 
-    @property
-    def simulate(self) -> Any:
-        return getattr(importlib.import_module("smpc.simulate"), "simulate")
+    def __init__(self, name: str, target: str) -> None:
+        super().__init__(name, f"Deprecated alias of {target}.")
+        self._target = target
 
-    @simulate.setter
-    def simulate(self, value: Any) -> None:
-        if not (isinstance(value, types.ModuleType) and value.__name__ == "smpc.simulate"):
-            raise AttributeError("smpc.simulate is the public function; patch smpc.simulate.simulate instead")
+    def __getattr__(self, attr: str) -> Any:
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        warnings.warn(f"the module path {self.__name__} is deprecated; import from {self._target}",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(importlib.import_module(self._target), attr)
+
+    def __dir__(self) -> list[str]:
+        return dir(importlib.import_module(self._target))
 
 
-sys.modules[__name__].__class__ = _Package
+sys.modules.setdefault("smpc.simulate", _MovedModule("smpc.simulate", "smpc.simulation"))

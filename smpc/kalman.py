@@ -34,7 +34,7 @@ computed with ``scipy.linalg.solve_discrete_are(A', C', Qn, Rn)``; the
 steady-state gain is ``L = Pbar C' (C Pbar C' + Rn)^-1`` and the posterior
 covariance ``P = Pbar - L C Pbar``.
 
-Loop order (thesis and :mod:`smpc.simulate`): at sample ``k`` measure
+Loop order (thesis and :mod:`smpc.simulation`): at sample ``k`` measure
 ``y(k)``, call ``update(y(k), u(k-1))`` to get ``x(k|k)``, compute ``u(k)``
 from it, apply it. Right after :meth:`KalmanFilter.reset` the stored estimate
 ``x0`` is the prior of the *first* measurement, so the first ``update`` only
@@ -243,7 +243,7 @@ class _FilterBase:
         return self.correct(y)
 
     def estimate(self, y: ArrayLike, u_prev: ArrayLike) -> NDArray[np.float64]:
-        """Alias of :meth:`update` with the argument order of ``smpc.simulate.Estimator``."""
+        """Alias of :meth:`update` with the argument order of ``smpc.simulation.Estimator``."""
         return self.update(y, u_prev)
 
 

@@ -192,7 +192,7 @@ def read_log(path: str | Path) -> RigLog:
 
 
 def log_from_simulation(result: Any, *, ref_index: int | None = 0, metadata: Mapping[str, Any] | None = None) -> RigLog:
-    """A :class:`RigLog` from an :class:`smpc.simulate.SimulationResult` of the arm.
+    """A :class:`RigLog` from an :class:`smpc.simulation.SimulationResult` of the arm.
 
     Columns: ``t`` the sampling instants, ``u`` the commands, ``theta`` and ``w_tip``
     the measured outputs (as a DAQ records them); ``ref`` the ``ref_index``-th

@@ -26,7 +26,7 @@ rigidly but by the bristles' spring and damper about the angle where it
 stopped; breakaway is located when their torque reaches ``tau_s``, and the
 step shrinks to resolve the hub ringing on them.
 
-The rig implements :class:`smpc.simulate.Plant`, so the generic sampled-data
+The rig implements :class:`smpc.simulation.Plant`, so the generic sampled-data
 loop drives it in simulated time.
 """
 
@@ -56,7 +56,7 @@ _MAX_EVENTS_PER_STEP = 8
 
 
 class VirtualRig:
-    """The flexible arm with switchable effects, as a :class:`smpc.simulate.Plant`.
+    """The flexible arm with switchable effects, as a :class:`smpc.simulation.Plant`.
 
     Parameters
     ----------

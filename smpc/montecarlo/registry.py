@@ -67,7 +67,7 @@ class PlantModel:
     system : LTISystem
         Discrete design model at the study's ``Ts`` (``x+ = A x + B u + F w``, ``y = C x``);
         the controllers and the Kalman filter are designed on it.
-    plant : smpc.simulate.Plant or None
+    plant : smpc.simulation.Plant or None
         ``None``: the plant *is* ``system`` (the loops use its matrices; exact and fast).
         Otherwise a continuous plant (e.g. the virtual rig) advanced over ``Ts`` with ``w``
         held, whose own ``measure()`` is used (the study's measurement noise is added on top).

@@ -8,7 +8,7 @@ import pytest
 from smpc.errors import ValidationError
 from smpc.integral import IntegralAction
 from smpc.lqr import LQRController
-from smpc.simulate import LinearPlant, simulate
+from smpc.simulation import LinearPlant, simulate
 from smpc.systems import LTISystem, augment_integral
 
 

@@ -43,14 +43,44 @@ def test_unknown_name_is_an_attribute_error():
         smpc.not_a_name  # noqa: B018
 
 
-def test_simulate_stays_the_function_after_the_submodule_is_imported():
-    # importing smpc.simulate binds the module on the package; the property keeps the function
+def test_simulate_is_the_function_and_the_old_module_path_still_imports():
+    # the module is smpc.simulation; smpc.simulate is the function whatever was imported first,
+    # and the documented `from smpc.simulate import ...` still works, with a DeprecationWarning
+    importlib.import_module("smpc.simulation")
     importlib.import_module("smpc.simulate")
-    assert callable(smpc.simulate) and smpc.simulate.__name__ == "simulate"
-    from smpc import simulate
-    assert simulate is sys.modules["smpc.simulate"].simulate
-    with pytest.raises(AttributeError, match="public function"):
-        smpc.simulate = lambda: None
+    assert callable(smpc.simulate) and smpc.simulate.__module__ == "smpc.simulation"
+    with pytest.warns(DeprecationWarning, match="smpc.simulation"):
+        from smpc.simulate import LinearPlant
+    assert LinearPlant is sys.modules["smpc.simulation"].LinearPlant
+    assert smpc.simulate is sys.modules["smpc.simulation"].simulate
+
+
+def test_all_is_a_literal_equal_to_the_lazy_map_and_the_type_checking_block():
+    # type checkers and IDEs read __all__ and the `if TYPE_CHECKING:` imports statically; both must
+    # name exactly what __getattr__ resolves, each from the module _LAZY maps it to
+    import ast
+    tree = ast.parse(Path(smpc.__file__).read_text())
+    literal = next(ast.literal_eval(n.value) for n in tree.body
+                   if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "__all__")
+    assert literal == smpc.__all__ == ["SMPCError", "ValidationError", *smpc._LAZY]
+    block = next(n for n in tree.body if isinstance(n, ast.If) and getattr(n.test, "id", "") == "TYPE_CHECKING")
+    static = {a.name: imp.module for imp in block.body if isinstance(imp, ast.ImportFrom) for a in imp.names}
+    assert static == smpc._LAZY
+
+
+def test_package_is_marked_typed():
+    # PEP 561: without py.typed, mypy and pyright ignore the annotations of an installed smpc
+    assert (ROOT / "smpc" / "py.typed").is_file()
+
+
+def test_help_lists_the_api():
+    # `python -c "import smpc; help(smpc)"` must show the public classes and functions
+    out = subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, {str(ROOT)!r}); "
+                          "import pydoc, smpc; print(pydoc.render_doc(smpc, renderer=pydoc.plaintext))"],
+                         capture_output=True, text=True, check=True, timeout=300).stdout
+    api = out[out.index("\nCLASSES"):out.index("\nDATA")]  # pydoc's sections of the members it documents
+    for name in ("class StochasticMPC", "class LTISystem", "    simulate(", "    run_study(", "    diagnose("):
+        assert name in api, name
 
 
 def test_import_smpc_is_light():

@@ -9,7 +9,7 @@ import pytest
 
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
-from smpc.simulate import LinearPlant, simulate
+from smpc.simulation import LinearPlant, simulate
 from smpc.systems import LTISystem, zoh_discretize
 
 

@@ -12,7 +12,7 @@ from plants.flexible_arm.logs import RigLog, log_from_simulation, read_log, writ
 from plants.flexible_arm.rig import VirtualRig
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
-from smpc.simulate import simulate
+from smpc.simulation import simulate
 
 
 def _log(n: int = 50, ref: bool = True) -> RigLog:
