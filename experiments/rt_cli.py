@@ -65,7 +65,7 @@ def _rig_server(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from experiments.rt_bench import format_table, run_bench
+    from experiments.benchmarks.rt_bench import format_table, run_bench
     from rt.binding import BuildError
     from smpc.errors import ValidationError
 
@@ -207,7 +207,7 @@ def register(subparsers: Any) -> None:
                     "note when not installed) on the same QP data and random arm states. max_abs_err = max over "
                     "the states of |u - u_ref|, u_ref an exact reference solve: the KKT system on the active set "
                     "of PIQP's answer, certified optimal (PIQP's own solution where the certificate fails, "
-                    "counted in reference.piqp_fallbacks). See experiments/rt_bench.py.")
+                    "counted in reference.piqp_fallbacks). See experiments/benchmarks/rt_bench.py.")
     be.add_argument("--states", type=int, default=500, help="random states (default 500)")
     be.add_argument("--repeats", type=int, default=3, help="solves per state; the fastest counts (default 3)")
     be.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,6 @@
 """The gap diagnosis's nonlinear segment recurrences: numba against JAX and the numpy reference (issue 17).
 
-    python experiments/benchmarks/bench_gap_kernels.py [--repeat 200] [--segments 12] [--length 100]
+    python -m experiments.benchmarks.bench_gap_kernels [--repeat 200] [--segments 12] [--length 100]
 
 What the multiple-shooting fit calls thousands of times per candidate: one batch of ``--segments`` segments of
 ``--length`` samples on the rig's steps-and-chirp log, through :meth:`ArmGapFamily.simulate_segments`, for
@@ -24,15 +24,10 @@ import argparse
 import functools
 import math
 import statistics
-import sys
 import time
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-
-# measure the checkout this file is in (the shared venv may have another checkout installed)
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def _cases(segments: int, length: int) -> dict[str, tuple[Any, ...]]:

@@ -1,6 +1,6 @@
 """The independent arm's log generation, compiled inner integration against the pure-Python reference (issue 17).
 
-    python experiments/benchmarks/bench_independent_arm.py [--effects none,friction,backlash,second_mode]
+    python -m experiments.benchmarks.bench_independent_arm [--effects none,friction,backlash,second_mode]
                                                            [--repeat 1] [--fresh-compile]
 
 One log of each shape the independent gap benchmark uses (``pd_steps_up``, ``pd_steps_large``, ``pd_hold_a``,
@@ -28,10 +28,6 @@ import statistics
 import sys
 import tempfile
 import time
-from pathlib import Path
-
-# measure the checkout this file is in (the shared venv may have another checkout installed)
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def _parser() -> argparse.ArgumentParser:

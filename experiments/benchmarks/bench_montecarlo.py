@@ -29,7 +29,7 @@ machine may be shared).
 
 Run on demand::
 
-    python experiments/benchmarks/bench_montecarlo.py [--cores 2] [--repeats 3] [--jax-runs 8192]
+    python -m experiments.benchmarks.bench_montecarlo [--cores 2] [--repeats 3] [--jax-runs 8192]
 """
 
 from __future__ import annotations
@@ -38,17 +38,11 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
-
-try:
-    import smpc  # noqa: F401
-except ImportError:  # run from a checkout without installing the package
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def _pin(cores: int | None) -> str:

@@ -1,6 +1,6 @@
 """The relaxation-certificate precheck (``SMPCConfig.precheck``) with the structured SDP solver (run on demand).
 
-    python experiments/benchmarks/bench_precheck.py [--seeds 3]
+    python -m experiments.benchmarks.bench_precheck [--seeds 3]
 
 Along the chapter 6 closed loop (the flagship's configuration, seeded torque noise), the stochastic MPC
 with and without the precheck, interleaved per seed in one process. Printed per seed: the CPU time of the

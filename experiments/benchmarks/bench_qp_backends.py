@@ -11,29 +11,22 @@ each backend's median to PIQP's median from this same run.
 
 Run on demand::
 
-    python experiments/benchmarks/bench_qp_backends.py [--states 500] [--repeats 3] [--seed 20261213]
+    python -m experiments.benchmarks.bench_qp_backends [--states 500] [--repeats 3] [--seed 20261213]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections import Counter
 from importlib import metadata
-from pathlib import Path
 
 import numpy as np
 
-try:
-    import smpc  # noqa: F401
-except ImportError:  # run from a checkout without installing the package
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
-from plants.flexible_arm.model import arm_model  # noqa: E402
-from smpc.mpc import LinearMPC  # noqa: E402
-from smpc.qp.backends import available_backends  # noqa: E402
-from smpc.qp.condensed import box_constraints  # noqa: E402
+from plants.flexible_arm.model import arm_model
+from smpc.mpc import LinearMPC
+from smpc.qp.backends import available_backends
+from smpc.qp.condensed import box_constraints
 
 REF = np.array([np.pi, 0.0, 0.0, 0.0])
 

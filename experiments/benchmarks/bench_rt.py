@@ -1,8 +1,8 @@
 """Benchmark: the compiled QP ladder (C, via ctypes and natively) against DAQP, PIQP and OSQP.
 
-    PYTHONPATH=. python experiments/benchmarks/bench_rt.py [--states 500] [--repeats 3] [--seed 0] [--json FILE]
+    python -m experiments.benchmarks.bench_rt [--states 500] [--repeats 3] [--seed 0] [--json FILE]
 
-The same as ``smpc rt bench`` (both call :func:`experiments.rt_bench.run_bench`; what is timed and
+The same as ``smpc rt bench`` (both call :func:`experiments.benchmarks.rt_bench.run_bench`; what is timed and
 the reference of ``max_abs_err`` are described there): same QP data and random arm states for
 every solver, median / p99 time per state [us], ``max_abs_err`` against a certified exact solve,
 exit-code agreement, and the native figure of ``smpc_rt --bench`` on the same states.
@@ -15,12 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-try:
-    import smpc  # noqa: F401
-except ImportError:  # run from a checkout without installing the package
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
-from experiments.rt_bench import format_table, run_bench  # noqa: E402
+from experiments.benchmarks.rt_bench import format_table, run_bench
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,6 +1,6 @@
 """Benchmark: two compiled QP ladders in one process, state by state (an A/B of the C solver).
 
-    PYTHONPATH=. python experiments/benchmarks/bench_rt_ab.py [--base REV | --base-bundle DIR]
+    python -m experiments.benchmarks.bench_rt_ab [--base REV | --base-bundle DIR]
         [--states 2000] [--seed 0] [--repeats 7] [--json FILE]
 
 ``smpc rt bench`` times one bundle against other solvers; on a shared machine whose speed drifts
@@ -31,12 +31,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from experiments.benchmarks.rt_bench import sample_states
+
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
-
-import numpy as np  # noqa: E402
-
-from experiments.rt_bench import sample_states  # noqa: E402
 
 _HARNESS = r"""
 #include <stdio.h>

@@ -1,6 +1,6 @@
 """Benchmark of the stochastic MPC step on the chapter 6 example (run on demand).
 
-    python experiments/benchmarks/bench_sdp.py [--steps 30]
+    python -m experiments.benchmarks.bench_sdp [--steps 30]
 
 Measures, on the states of one closed-loop run (seeded noise), in the same process:
 

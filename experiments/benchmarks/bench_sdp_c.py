@@ -1,6 +1,6 @@
 """Algorithm 1 on the C structured solver against the Python structured solver and Clarabel (run on demand).
 
-    python experiments/benchmarks/bench_sdp_c.py [--steps 300] [--seeds 0] [--repeat 5] [--no-clarabel]
+    python -m experiments.benchmarks.bench_sdp_c [--steps 300] [--seeds 0] [--repeat 5] [--no-clarabel]
 
 The chapter 6 manoeuvre (:class:`experiments.chapter6.Chapter6Config`) with seeded noise, driven by the
 Python structured controller (``StochasticMPC(solver="structured")``, the default). At every state, in an

@@ -1,6 +1,6 @@
 """The structured solver's dual evaluation in numba against JAX (run on demand; issue 15's choice of the kernels).
 
-    python experiments/benchmarks/bench_sdp_kernels.py [--calls 2000] [--batch 64] [--repeat 5]
+    python -m experiments.benchmarks.bench_sdp_kernels [--calls 2000] [--batch 64] [--repeat 5]
 
 The covariance part of one dual evaluation (``smpc.sdp.structured_kernels.cov_solve``: the stage weights
 from the row multipliers, the backward Riccati recursion, the forward covariance recursion and each row's

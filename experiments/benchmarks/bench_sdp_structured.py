@@ -1,6 +1,6 @@
 """The structured P4 solver against Clarabel, in one process (run on demand).
 
-    python experiments/benchmarks/bench_sdp_structured.py [--steps 250] [--problems 500] [--states 4] [--seed 0]
+    python -m experiments.benchmarks.bench_sdp_structured [--steps 250] [--problems 500] [--states 4] [--seed 0]
 
 Part 1, chapter 6 closed loop: the Clarabel controller (the reference, ``solver="CLARABEL"``)
 runs the manoeuvre with seeded noise; at every state both controllers take an Algorithm 1 step

@@ -12,7 +12,7 @@ is a maximal positively invariant set with redundancy removal, a few hundred sma
 
 Run on demand::
 
-    python experiments/benchmarks/bench_sets.py [--repeats 5]
+    python -m experiments.benchmarks.bench_sets [--repeats 5]
 """
 
 from __future__ import annotations
@@ -20,16 +20,9 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-try:
-    import smpc  # noqa: F401
-except ImportError:  # run from a checkout without installing the package
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import smpc.sets.lp as sets  # every LP of smpc.sets goes through sets._lp_max
 from scipy.optimize import linprog

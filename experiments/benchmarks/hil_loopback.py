@@ -1,6 +1,6 @@
 """Hardware-in-the-loop on loopback: ``smpc rt rig-server`` (in a thread) and the built C controller ``smpc_rt``.
 
-    PYTHONPATH=. python experiments/benchmarks/hil_loopback.py [--seconds 20] [--json FILE]
+    python -m experiments.benchmarks.hil_loopback [--seconds 20] [--json FILE]
 
 Runs the chapter 6 manoeuvre (-90 deg -> 0) at Ts = 20 ms for ``--seconds`` through the UDP
 protocol on 127.0.0.1, then reports the deadline misses, the wake-up jitter (median, p99, max
@@ -16,14 +16,8 @@ import json
 import math
 import os
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
-
-try:
-    import smpc  # noqa: F401
-except ImportError:  # run from a checkout without installing the package
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,7 +15,7 @@ from rt.certificates import learn_certificates
 from rt.codegen import CodegenOptions
 from smpc.errors import ValidationError
 
-#: the bench's random arm states (experiments.rt_bench.DEFAULT_SCALE)
+#: the bench's random arm states (experiments.benchmarks.rt_bench.DEFAULT_SCALE)
 SCALE = np.array([0.8, 1e-3, 0.5, 0.03])
 
 
