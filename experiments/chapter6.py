@@ -104,7 +104,8 @@ def chapter6_constraints(cfg: Chapter6Config) -> list[ChanceConstraint]:
             + ChanceConstraint.box(0, -cfg.tau_max, cfg.tau_max, p, size=1, on="input"))
 
 
-def _model(cfg: Chapter6Config) -> Any:
+def discrete_model(cfg: Chapter6Config) -> Any:
+    """The arm's one-mode model (thesis 6.6) of the configuration's parameter set, discretised at ``Ts``."""
     return ArmModel(get_parameters(cfg.params), 1).discrete(cfg.Ts)
 
 
@@ -112,7 +113,7 @@ def build_controllers(cfg: Chapter6Config) -> dict[str, Any]:
     """``{"smpc": StochasticMPC, "nominal": NominalMPC}`` for the configuration."""
     from smpc.stochastic import SMPCConfig, StochasticMPC
 
-    sysd = _model(cfg)
+    sysd = discrete_model(cfg)
     Q = np.diag(cfg.Qdiag)
     cons = chapter6_constraints(cfg)
     smpc = StochasticMPC(sysd, [[cfg.W]], Q, [[cfg.R]], cons,
@@ -128,17 +129,17 @@ def build_controllers(cfg: Chapter6Config) -> dict[str, Any]:
 def run_one(cfg: Chapter6Config, seed: np.random.SeedSequence, controllers: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
     """One noise realisation, both controllers. Returns arrays (time-major, per controller prefix)."""
     ctrls = controllers or build_controllers(cfg)
-    sysd = _model(cfg)
+    sysd = discrete_model(cfg)
     K = cfg.steps
     w = np.random.default_rng(seed).normal(0.0, math.sqrt(cfg.W), K)
     x0 = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
     out: dict[str, np.ndarray] = {"w": w, "x0": x0}
     for name in CONTROLLERS:
-        out.update({f"{name}_{k}": v for k, v in _run_controller(ctrls[name], sysd, x0, w).items()})
+        out.update({f"{name}_{k}": v for k, v in run_controller(ctrls[name], sysd, x0, w).items()})
     return out
 
 
-def _run_controller(c: Any, sysd: Any, x0: np.ndarray, w: np.ndarray) -> dict[str, np.ndarray]:
+def run_controller(c: Any, sysd: Any, x0: np.ndarray, w: np.ndarray) -> dict[str, np.ndarray]:
     """One controller over one realisation; a failure (a solver panic included) is recorded, not raised:
     ``failed``, ``error`` (type, message, step) and ``traceback``; the steps it did not reach are NaN."""
     from smpc.guard import PASS_THROUGH, describe_exception
@@ -238,7 +239,8 @@ def run_chapter6(cfg: Chapter6Config, runs: int, seed: int, out: Path, *, worker
     return [dict(np.load(path(i))) for i in range(runs)]
 
 
-def _ci(k: int, n: int) -> tuple[float, float]:
+def exact_ci(k: int, n: int) -> tuple[float, float]:
+    """95 % Clopper-Pearson interval of ``k`` in ``n`` by scipy's ``binomtest`` (``(nan, nan)`` for ``n = 0``)."""
     if n == 0:
         return (math.nan, math.nan)
     ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
@@ -251,7 +253,7 @@ def _stability_summary(runs: list[dict[str, np.ndarray]]) -> dict[str, Any]:
     active = np.concatenate([np.asarray(r.get("smpc_stability_active", np.zeros(r["smpc_exit"].size, bool))) for r in runs])
     fin = slack[np.isfinite(slack)]
     k = int(np.sum(active))
-    lo, hi = _ci(k, int(active.size))
+    lo, hi = exact_ci(k, int(active.size))
     return {"steps": int(active.size), "active_steps": k, "active_fraction": k / max(1, active.size),
             "active_fraction_ci95": [lo, hi],
             "slack": ({"min": float(np.min(fin)), "median": float(np.median(fin)), "max": float(np.max(fin))}
@@ -286,7 +288,7 @@ def summarize(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], seed: int,
         viol_runs = np.array([bool(np.any(np.abs(r[f"{name}_x"][1:, 1]) > cfg.chi2_max)) for r in runs])
         st = np.concatenate([r[f"{name}_solve_s"] for r in runs]) * 1e3
         nv = int(np.sum(viol_steps))
-        lo, hi = _ci(nv, viol_steps.size)
+        lo, hi = exact_ci(nv, viol_steps.size)
         per_run[name] = {"overshoot": over, "deflection": defl, "violated": viol_runs}
         out["controllers"][name] = {
             "max_overshoot_deg": float(np.max(over)),
@@ -307,12 +309,12 @@ def summarize(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], seed: int,
     out["terminal_form_used"] = sorted({str(r.get("smpc_terminal_form", "")) for r in runs} - {""})
     s, n = per_run["smpc"], per_run["nominal"]
     less = int(np.sum(s["overshoot"] < n["overshoot"]))
-    lo, hi = _ci(less, R)
+    lo, hi = exact_ci(less, R)
     f1 = {"holds": bool(less > R / 2), "evidence": f"SMPC overshoots less in {less} of {R} realisations "
           f"(95 % CI of the share {lo:.2f}-{hi:.2f}); mean overshoot {np.mean(s['overshoot']):.2f} vs "
           f"{np.mean(n['overshoot']):.2f} deg"}
     both = int(np.sum(n["violated"] & ~s["violated"]))
-    lo2, hi2 = _ci(both, R)
+    lo2, hi2 = exact_ci(both, R)
     f2 = {"holds": bool(both > R / 2), "evidence": f"nominal violates |chi2| <= {cfg.chi2_max} while SMPC respects it in "
           f"{both} of {R} realisations (95 % CI {lo2:.2f}-{hi2:.2f}); nominal violates in {int(np.sum(n['violated']))}, "
           f"SMPC in {int(np.sum(s['violated']))}; per step the bound is exceeded in "
@@ -320,11 +322,11 @@ def summarize(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], seed: int,
           f"{out['controllers']['smpc']['deflection_violation_fraction']:.1%} (SMPC) of the steps"}
     codes = np.concatenate([r["smpc_exit"] for r in runs])
     relaxed = int(np.sum(codes >= 1))
-    lo3, hi3 = _ci(relaxed, codes.size)
+    lo3, hi3 = exact_ci(relaxed, codes.size)
     f3 = {"holds": bool(relaxed / codes.size >= 0.1), "evidence": f"codes >= 1 in {relaxed} of {codes.size} steps "
           f"({relaxed / codes.size:.1%}, 95 % CI {lo3:.1%}-{hi3:.1%}; 'often' read as >= 10 % of steps)"}
     six = int(np.sum(codes == 6))
-    lo4, hi4 = _ci(six, codes.size)
+    lo4, hi4 = exact_ci(six, codes.size)
     f4 = {"holds": bool(six == 0), "evidence": f"code 6 in {six} of {codes.size} steps (95 % upper bound on its rate {hi4:.2%})"}
     out["thesis_findings"] = {
         "SMPC overshoots less than nominal MPC": f1,

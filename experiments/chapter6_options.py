@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.chapter6 import Chapter6Config, _ci, run_chapter6
+from experiments.chapter6 import Chapter6Config, exact_ci, run_chapter6
 from experiments.versions import versions
 
 __all__ = ["EVIDENCE_PATH", "VARIANTS", "cmd", "evidence_markdown", "exit_histograms", "run_options"]
@@ -56,13 +56,13 @@ def exit_histograms(runs: list[dict[str, np.ndarray]]) -> dict[str, Any]:
     less = sum(a < b for a, b in zip(over, over_nom))
     chi2 = np.concatenate([np.abs(r["smpc_x"][1:, 1]) for r in done]) if done else np.zeros(0)
     return {"runs": len(done), "runs_failed": len(runs) - len(done), "steps": n, "counts": counts,
-            "code0_share_ci95": list(_ci(k0, n)), "code6_share_ci95": list(_ci(k6, n)),
+            "code0_share_ci95": list(exact_ci(k0, n)), "code6_share_ci95": list(exact_ci(k6, n)),
             "faithful": bool(k0 > 0 and n - k0 > 0 and k6 == 0),
             "mean_first_input": float(np.mean(u0)) if u0.size else math.nan,
             "mean_overshoot_deg": float(np.mean(over)) if over else math.nan,
             "nominal_mean_overshoot_deg": float(np.mean(over_nom)) if over_nom else math.nan,
             "runs_overshoot_less_than_nominal": int(less),
-            "overshoot_less_share_ci95": list(_ci(less, len(over_nom))) if over_nom else [math.nan, math.nan],
+            "overshoot_less_share_ci95": list(exact_ci(less, len(over_nom))) if over_nom else [math.nan, math.nan],
             "chi2_violation_fraction": float(np.mean(chi2 > CHI2_MAX)) if chi2.size else math.nan,
             "mean_solve_ms": float(1e3 * np.mean(np.concatenate([r["smpc_solve_s"] for r in done]))) if done else math.nan}
 

@@ -21,7 +21,7 @@ import warnings
 
 import numpy as np
 
-from experiments.chapter6 import Chapter6Config, _model, _run_controller, build_controllers
+from experiments.chapter6 import Chapter6Config, build_controllers, discrete_model, run_controller
 from smpc.stochastic import StochasticMPC
 
 
@@ -31,7 +31,7 @@ def main() -> None:
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     cfg = Chapter6Config()
-    sysd = _model(cfg)
+    sysd = discrete_model(cfg)
     base = build_controllers(cfg)["smpc"]
     ctrl = {pc: StochasticMPC(base.system, base.W, base.Q, base.R, base.constraints,
                               dataclasses.replace(base.config, precheck=pc)) for pc in (True, False)}
@@ -42,7 +42,7 @@ def main() -> None:
         out = {}
         for pc in (True, False):
             t0 = time.process_time()
-            r = _run_controller(ctrl[pc], sysd, x0, w)
+            r = run_controller(ctrl[pc], sysd, x0, w)
             out[pc] = (time.process_time() - t0, np.bincount(r["exit"], minlength=8).tolist(), r["u"])
         (ta, ca, ua), (tb, cb, ub) = out[True], out[False]
         ratios.append(ta / tb)

@@ -91,11 +91,11 @@ def test_bisection_and_sequential_search_agree_along_the_closed_loop() -> None:
     import dataclasses
     import math
 
-    from experiments.chapter6 import _model, build_controllers
+    from experiments.chapter6 import build_controllers, discrete_model
 
     cfg = Chapter6Config()
     ctrl = {s: build_controllers(dataclasses.replace(cfg, relaxation_search=s))["smpc"] for s in ("bisection", "sequential")}
-    sysd = _model(cfg)
+    sysd = discrete_model(cfg)
     w = np.random.default_rng(np.random.SeedSequence(0).spawn(1)[0]).normal(0.0, math.sqrt(cfg.W), 26)  # run 0, seed 0
     x = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
     codes, solves = [], {"bisection": 0, "sequential": 0}
