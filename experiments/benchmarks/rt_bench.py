@@ -54,7 +54,7 @@ Reference of ``max_abs_err``
 ``max_abs_err = max over states |u - u_ref|`` for the applied command ``u`` (the first move).
 ``u_ref`` is an *exact* reference solve: on the level where PIQP's ladder succeeds, the
 equality-constrained QP on the rows PIQP's answer shows active (slack < 1e-7, see
-:func:`_kkt_polish`) is solved from its KKT system and accepted when it is primal feasible
+:func:`experiments.benchmarks.qp_ladder.reference_ladder`) is solved from its KKT system and accepted when it is primal feasible
 (1e-9), stationary and its multipliers are >= -1e-9 (an optimality certificate); otherwise
 PIQP's own solution is the reference (counted in ``reference["piqp_fallbacks"]``). Where no level is feasible, ``u_ref`` is the saturated LQR law.
 ``max_abs_err_z`` is the same over the whole plan ``z`` (states where both solved a level).
@@ -68,48 +68,23 @@ import json
 import math
 import subprocess
 import tempfile
-import time
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from experiments.benchmarks.qp_ladder import (
+    COMPETITORS, Ladder, LadderAnswer, LadderSolver, reference_ladder, start_solvers,
+)
 from smpc.errors import ValidationError
 
 __all__ = ["COMPETITORS", "DEFAULT_SCALE", "LadderAnswer", "sample_states", "reference_ladder", "run_bench",
            "format_table"]
 
-#: the solvers compared with ours (osqp is the optional ``qp`` extra)
-COMPETITORS = ("daqp", "piqp", "osqp")
 #: standard deviations of the random arm states: alpha [rad], delta [-], alpha' [rad/s], delta' [1/s]
 DEFAULT_SCALE = (0.8, 1e-3, 0.5, 0.03)
-_ACTIVE_TOL = 1e-9
-_CERT_TOL = 1e-9
-
-
-@dataclass(frozen=True)
-class LadderAnswer:
-    """One solver's answer at one state.
-
-    Attributes
-    ----------
-    u : (m,) array
-        The command (first move, or the saturated LQR law).
-    z : (nz,) array or None
-        The plan of the level solved (None: no level solved).
-    exit_code : int
-        The level's exit code, 7 when none solved.
-    seconds : float
-        Timed part of the solve [s] (module docstring).
-    """
-
-    u: NDArray[np.float64]
-    z: NDArray[np.float64] | None
-    exit_code: int
-    seconds: float
 
 
 def sample_states(n: int, seed: int = 0, scale: tuple[float, ...] = DEFAULT_SCALE) -> NDArray[np.float64]:
@@ -136,203 +111,6 @@ def sample_states(n: int, seed: int = 0, scale: tuple[float, ...] = DEFAULT_SCAL
     if s.ndim != 1 or not np.all(np.isfinite(s)) or np.any(s < 0):
         raise ValidationError("scale", f"expected nonnegative finite standard deviations, got {scale!r}")
     return np.random.default_rng(seed).normal(size=(n, s.size)) * s
-
-
-class _Ladder:
-    """The ladder of a :class:`smpc.tightened.TightenedSMPC` (levels, rows, fallback law)."""
-
-    def __init__(self, ctrl: Any) -> None:
-        qp = ctrl.qp
-        self.ctrl = ctrl
-        self.qp = qp
-        self.H = np.array(qp.H)
-        self.levels = [(int(code), np.array(qp.A[mask]), np.asarray(mask), bool(mo))
-                       for (code, mask, mo), nf in zip(qp.levels, qp.never_feasible) if not nf]
-        self.m = int(qp.n_inputs)
-
-    def rhs(self, x: NDArray[np.float64]) -> list[NDArray[np.float64]]:
-        b, bm = self.qp.rhs(x), self.qp.rhs(x, mean_only=True)
-        return [np.ascontiguousarray((bm if mo else b)[mask]) for _, _, mask, mo in self.levels]
-
-    def fallback(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.asarray(self.ctrl.fallback(x), dtype=float).reshape(-1)
-
-
-# ------------------------------------------------------------------------------------ competitor solvers
-class _Solver:
-    """A solver's own interface set up once per level; :meth:`solve` runs the ladder at ``x``."""
-
-    name = ""
-
-    def __init__(self, ladder: _Ladder) -> None:
-        self.ladder = ladder
-        self.models: list[Any] = []
-
-    def solve(self, x: NDArray[np.float64]) -> LadderAnswer:
-        lad = self.ladder
-        f = np.ascontiguousarray(lad.qp.linear_term(x))
-        bs = lad.rhs(x)
-        t = 0.0
-        for (code, _, _, _), model, b in zip(lad.levels, self.models, bs):
-            t0 = time.perf_counter_ns()
-            z, ok = self._solve_level(model, f, b)
-            t += (time.perf_counter_ns() - t0) / 1e9
-            if ok and z is not None and np.all(np.isfinite(z)):
-                z = np.array(z, dtype=float)
-                return LadderAnswer(z[:lad.m].copy(), z, code, t)
-        return LadderAnswer(lad.fallback(x), None, 7, t)
-
-    def _solve_level(self, model: Any, f: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[Any, bool]:
-        raise TypeError(f"{type(self).__name__} does not implement _solve_level")
-
-
-class _PIQP(_Solver):
-    name = "piqp"
-
-    def __init__(self, ladder: _Ladder) -> None:
-        import piqp
-
-        from smpc.qp.backends import PIQPBackend
-
-        super().__init__(ladder)
-        self._map = PIQPBackend.map_status
-        H = np.asfortranarray(ladder.H)
-        x0 = np.zeros(H.shape[0])
-        for _, Al, _, _ in ladder.levels:
-            s = piqp.DenseSolver()
-            for k, v in PIQPBackend.DEFAULTS.items():
-                setattr(s.settings, k, v)
-            k = Al.shape[0]
-            s.setup(H, x0, None, None, np.asfortranarray(Al), np.full(k, -np.inf), np.zeros(k), None, None)
-            self.models.append(s)
-        self.last_multipliers: list[NDArray[np.float64]] = [np.zeros(0) for _ in ladder.levels]
-
-    def _solve_level(self, model: Any, f: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[Any, bool]:
-        model.update(c=f, h_u=b)
-        st = model.solve()
-        return model.result.x, self._map(st).usable
-
-    def solve_with_multipliers(self, x: NDArray[np.float64]) -> tuple[LadderAnswer, int, NDArray[np.float64] | None]:
-        """The ladder, plus the index of the level solved and its multipliers (for the reference)."""
-        lad = self.ladder
-        f = np.ascontiguousarray(lad.qp.linear_term(x))
-        for i, (model, b) in enumerate(zip(self.models, lad.rhs(x))):
-            z, ok = self._solve_level(model, f, b)
-            if ok and np.all(np.isfinite(z)):
-                z = np.array(z, dtype=float)
-                y = np.array(model.result.z_u) - np.array(model.result.z_l)
-                return LadderAnswer(z[:lad.m].copy(), z, lad.levels[i][0], 0.0), i, y
-        return LadderAnswer(lad.fallback(x), None, 7, 0.0), -1, None
-
-
-class _DAQP(_Solver):
-    name = "daqp"
-    _INF = 1e30
-
-    def __init__(self, ladder: _Ladder) -> None:
-        import daqp
-
-        from smpc.qp.backends import DAQPBackend
-
-        super().__init__(ladder)
-        self._map = DAQPBackend.map_status
-        for _, Al, _, _ in ladder.levels:
-            model = daqp.Model()
-            model.settings = {**dict(model.settings), **DAQPBackend.DEFAULTS}
-            k = Al.shape[0]
-            model.setup(np.array(ladder.H, order="C"), np.zeros(ladder.H.shape[0]), np.array(Al, order="C"),
-                        np.zeros(k), np.full(k, -self._INF))
-            self.models.append((model, np.full(k, -self._INF)))
-
-    def _solve_level(self, model: Any, f: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[Any, bool]:
-        m, bl = model
-        m.update(f=f, bupper=b, blower=bl)
-        z, _fval, exitflag, _info = m.solve()
-        return z, self._map(str(int(exitflag))).usable
-
-
-class _OSQP(_Solver):
-    name = "osqp"
-
-    def __init__(self, ladder: _Ladder) -> None:
-        import osqp
-        import scipy.sparse as sp
-
-        from smpc.qp.backends import OSQPBackend
-
-        super().__init__(ladder)
-        self._map = OSQPBackend.map_status
-        P = sp.csc_matrix(np.triu(ladder.H))
-        for _, Al, _, _ in ladder.levels:
-            s = osqp.OSQP()
-            k = Al.shape[0]
-            s.setup(P=P, q=np.zeros(ladder.H.shape[0]), A=sp.csc_matrix(Al), l=np.full(k, -np.inf), u=np.zeros(k),
-                    **OSQPBackend.DEFAULTS)
-            self.models.append(s)
-
-    def _solve_level(self, model: Any, f: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[Any, bool]:
-        model.update(q=f, u=b)
-        r = model.solve(raise_error=False)
-        return r.x, self._map(int(r.info.status_val)).usable
-
-
-_SOLVERS: dict[str, Callable[[_Ladder], _Solver]] = {"piqp": _PIQP, "daqp": _DAQP, "osqp": _OSQP}
-
-
-# ------------------------------------------------------------------------------------ the reference
-def _kkt_polish(H: NDArray[np.float64], f: NDArray[np.float64], A: NDArray[np.float64], b: NDArray[np.float64],
-                z0: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """Exact solution on an active set read off PIQP's answer; None unless it is certified optimal.
-
-    Candidate active sets, tried in order: the rows with slack ``b - A z0 < 1e-7``; those of them
-    with multiplier ``y > 1e-9``; the rows with ``y > 1e-9``. The KKT system is solved in the
-    least-squares sense (dependent active rows at a degenerate vertex); a candidate is accepted
-    when the solution is primal feasible (``A z <= b + 1e-9``), stationary (residual <= 1e-9) and
-    its multipliers are ``>= -1e-9``.
-    """
-    n = H.shape[0]
-    slack = b - A @ z0
-    cands = (slack < 1e-7, (slack < 1e-7) & (y > _ACTIVE_TOL), y > _ACTIVE_TOL)
-    for mask in cands:
-        act = np.flatnonzero(mask)
-        Aa = A[act]
-        k = act.size
-        K = np.zeros((n + k, n + k))
-        K[:n, :n] = H
-        K[:n, n:] = Aa.T
-        K[n:, :n] = Aa
-        rhs = np.concatenate([-f, b[act]])
-        sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
-        z, ya = sol[:n], sol[n:]
-        if not np.all(np.isfinite(sol)):
-            continue
-        stat = float(np.max(np.abs(H @ z + f + Aa.T @ ya)))
-        if (np.max(A @ z - b, initial=-np.inf) <= _CERT_TOL and np.min(ya, initial=0.0) >= -_CERT_TOL
-                and stat <= _CERT_TOL * max(1.0, float(np.max(np.abs(f))))):
-            return z
-    return None
-
-
-def reference_ladder(piqp_solver: Any, x: NDArray[np.float64]) -> tuple[LadderAnswer, bool]:
-    """The reference answer at ``x`` (module docstring) and whether it is the certified KKT solve.
-
-    Parameters
-    ----------
-    piqp_solver : _PIQP
-        The PIQP ladder of the benchmark.
-    x : (n,) array
-        State.
-    """
-    ans, i, y = piqp_solver.solve_with_multipliers(x)
-    if i < 0 or y is None or ans.z is None:
-        return ans, True  # no level feasible: the saturated LQR law is exact
-    lad = piqp_solver.ladder
-    _, Al, _, _ = lad.levels[i]
-    b = lad.rhs(x)[i]
-    z = _kkt_polish(lad.H, lad.qp.linear_term(x), Al, b, ans.z, y)
-    if z is None:
-        return ans, False
-    return LadderAnswer(z[:lad.m].copy(), z, ans.exit_code, 0.0), True
 
 
 # ------------------------------------------------------------------------------------ the benchmark
@@ -400,7 +178,7 @@ def closed_loop_states(cc: Any, ctrl: Any, runs: int, steps: int, seed: int, W: 
     return out
 
 
-def _time_closed_loop(cc: Any, active: dict[str, _Solver], names: list[str], S: NDArray[np.float64], repeats: int,
+def _time_closed_loop(cc: Any, active: dict[str, LadderSolver], names: list[str], S: NDArray[np.float64], repeats: int,
                       refs: list[LadderAnswer]) -> dict[str, Any]:
     """Every solver along the runs ``S`` (runs, steps, nx) in order, one solver at a time over all
     runs per repeat; ours warm-started (``ours``) and cold (``ours_cold``)."""
@@ -476,21 +254,8 @@ def _check_bench_args(repeats: int, closed_loop_runs: int, closed_loop_steps: in
         raise ValidationError("solvers", f"unknown {unknown}; expected some of {list(COMPETITORS)}")
 
 
-def _start_solvers(ladder: _Ladder, solvers: tuple[str, ...]) -> tuple[dict[str, _Solver], dict[str, str]]:
-    """PIQP (the reference's solver) and the competitors ``solvers`` on the ladder; those not installed skipped."""
-    active: dict[str, _Solver] = {}
-    skipped: dict[str, str] = {}
-    for name in ("piqp", *[s for s in solvers if s != "piqp"]):
-        try:
-            active[name] = _SOLVERS[name](ladder)
-        except ImportError as exc:
-            skipped[name] = f"{name} is not installed ({exc}); pip install 'smpc-arm[qp]' for osqp"
-    if "piqp" not in active:
-        raise ValidationError("solvers", "the reference needs piqp (a core dependency), which did not import")
-    return active, skipped
 
-
-def _time_random_states(cc: Any, active: dict[str, _Solver], names: list[str], X: NDArray[np.float64],
+def _time_random_states(cc: Any, active: dict[str, LadderSolver], names: list[str], X: NDArray[np.float64],
                         repeats: int) -> tuple[dict[str, list[float]], dict[str, list[float]],
                                                dict[str, list[LadderAnswer | None]], list[int], list[int]]:
     """Time ours (``cc``) and the solvers ``names`` on the states ``X``: solver by solver (the headline, in an
@@ -558,8 +323,8 @@ def _ours_entry(cc: Any, best: dict[str, list[float]], best_il: dict[str, list[f
                       "cache; the bundle's offline certificates on)"}
 
 
-def _closed_loop_section(cc: Any, res: Any, active: dict[str, _Solver], names: list[str], skipped: dict[str, str],
-                         solvers: tuple[str, ...], piqp_s: _Solver, cfg: Any, seed: int, repeats: int,
+def _closed_loop_section(cc: Any, res: Any, active: dict[str, LadderSolver], names: list[str], skipped: dict[str, str],
+                         solvers: tuple[str, ...], piqp_s: LadderSolver, cfg: Any, seed: int, repeats: int,
                          native_solves: int, closed_loop_runs: int, closed_loop_steps: int) -> dict[str, Any]:
     """The ``closed_loop`` section: the states of closed-loop runs of the chapter 6 manoeuvre, solved in order."""
     S = closed_loop_states(cc, res.controller, closed_loop_runs, closed_loop_steps, seed, cfg.problem.W)
@@ -640,10 +405,10 @@ def run_bench(states: int = 500, *, seed: int = 0, repeats: int = 3, scale: tupl
         say("building the bundle")
         res = build_bundle(cfg, Path(d))
         cc = CController(res.library)  # loads a private copy: survives the directory
-        ladder = _Ladder(res.controller)
+        ladder = Ladder(res.controller)
         if X.shape[1] != cc.nx:
             raise ValidationError("scale", f"expected {cc.nx} standard deviations (one per state), got {X.shape[1]}")
-        active, skipped = _start_solvers(ladder, solvers)
+        active, skipped = start_solvers(ladder, solvers)
         piqp_s = active["piqp"]
         say(f"reference solves of {states} states")
         refs, certified = [], 0
