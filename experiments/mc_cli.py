@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -37,20 +36,10 @@ __all__ = ["register", "load_study_arg"]
 def load_study_arg(spec: str, overrides: list[str] | None = None) -> Any:
     """The study named (or the TOML file given) by ``spec``, with ``KEY=VALUE`` overrides applied."""
     from experiments.studies import study_path
-    from smpc.montecarlo import apply_overrides, study_from_dict
+    from smpc.montecarlo import load_study
 
     p = Path(spec)
-    path = p if (spec.endswith(".toml") or p.is_file()) else study_path(spec)
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise ValidationError("study", f"file not found: {path}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ValidationError("study", f"{path} is not valid TOML: {exc}") from exc
-    if overrides:
-        data = apply_overrides(data, overrides)
-    return study_from_dict(data, base_dir=path.resolve().parent)
+    return load_study(p if (spec.endswith(".toml") or p.is_file()) else study_path(spec), overrides)
 
 
 def _cmd_mc_run(args: argparse.Namespace) -> int:

@@ -35,7 +35,19 @@ def _finite_positive(name: str, v: Any) -> float:
 
 
 @dataclass(frozen=True)
-class Chapter6SDP:
+class _SampledArm:
+    """The fields every factory here shares: the sampling period and the torque noise, both validated."""
+
+    Ts: float = 0.02
+    W: float = 4e-4
+
+    def __post_init__(self) -> None:
+        _finite_positive("Ts", self.Ts)
+        _finite_positive("W", self.W)
+
+
+@dataclass(frozen=True)
+class Chapter6SDP(_SampledArm):
     """Build the chapter 6 SDP SMPC (``StochasticMPC``, :class:`experiments.chapter6.Chapter6Config`).
 
     Parameters
@@ -54,15 +66,12 @@ class Chapter6SDP:
         ``"CLARABEL"`` (the interior-point reference, 20-100x slower: a primary that misses its budget).
     """
 
-    Ts: float = 0.02
-    W: float = 4e-4
     warm_up: bool = True
     theta0: float = -math.pi / 2
     solver: str = "structured"
 
     def __post_init__(self) -> None:
-        _finite_positive("Ts", self.Ts)
-        _finite_positive("W", self.W)
+        super().__post_init__()
         if not (isinstance(self.theta0, (int, float)) and math.isfinite(self.theta0)):
             raise ValidationError("theta0", f"expected a finite angle [rad], got {self.theta0!r}")
 
@@ -77,7 +86,7 @@ class Chapter6SDP:
 
 
 @dataclass(frozen=True)
-class Tightened:
+class Tightened(_SampledArm):
     """Build the offline-tightened SMPC of ``smpc rt build`` (:func:`rt.build.make_controller`).
 
     Parameters
@@ -87,13 +96,6 @@ class Tightened:
     W : float
         Torque noise variance [(N m)^2].
     """
-
-    Ts: float = 0.02
-    W: float = 4e-4
-
-    def __post_init__(self) -> None:
-        _finite_positive("Ts", self.Ts)
-        _finite_positive("W", self.W)
 
     def __call__(self) -> Any:
         from rt.build import BuildConfig, ProblemConfig, make_controller

@@ -672,8 +672,12 @@ def study_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> S
     )
 
 
-def load_study(path: str | Path) -> Study:
-    """Read a study from a TOML file (``tomllib``); relative replay files resolve against its folder."""
+def load_study(path: str | Path, overrides: list[str] | None = None) -> Study:
+    """Read a study from a TOML file (``tomllib``); relative replay files resolve against its folder.
+
+    ``overrides`` are ``KEY=VALUE`` assignments applied to the file's mapping before it is checked
+    (:func:`apply_overrides`; ``smpc mc run --set``).
+    """
     path = Path(path)
     try:
         with open(path, "rb") as fh:
@@ -682,6 +686,8 @@ def load_study(path: str | Path) -> Study:
         raise ValidationError("study", f"file not found: {path}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ValidationError("study", f"{path} is not valid TOML: {exc}") from exc
+    if overrides:
+        data = apply_overrides(data, overrides)
     return study_from_dict(data, base_dir=path.resolve().parent)
 
 
