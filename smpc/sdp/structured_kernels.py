@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-try:  # optional: the ``fast`` extra
+try:  # numba is a core dependency; without it (a broken install) the same code runs as plain Python
     from numba import njit
 
     HAVE_NUMBA = True
