@@ -18,7 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.peer_study import SCENARIOS, PeerConfig, load_runs, run_study
+from experiments.peer_study import PeerConfig, load_runs, run_study
 from plants.ampyc_linear import segway_constraints, segway_weights
 from smpc.constraints import ChanceConstraint
 from smpc.errors import ValidationError
@@ -230,42 +230,3 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(type(o).__name__)
-
-
-def register(study_sub: Any) -> None:
-    """Add ``smpc study peer`` to the ``study`` subcommands."""
-    p = study_sub.add_parser(
-        "peer", help="our SMPCs beside ampyc's on ampyc's own linear example (Gaussian, uniform, two-point noise)",
-        description="Our Cantelli SMPCs (SDP, tightened QP) and ampyc 0.0.3's PRS and constraint-tightening SMPCs "
-                    "on the segway of ampyc's sim_SMPC notebook, the same noise for all; resumable (finished runs "
-                    "are kept). Needs the optional extra 'peer' (ampyc).")
-    p.add_argument("--runs", type=int, default=500, metavar="R", help="runs per noise law (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: %(default)s)")
-    p.add_argument("--laws", default=",".join(PeerConfig().laws), metavar="L,..", help="noise laws (default: %(default)s)")
-    p.add_argument("--controllers", default=",".join(PeerConfig().controllers), metavar="C,..",
-                   help="controller kinds (default: %(default)s)")
-    p.add_argument("--scenario", default="notebook", choices=sorted(SCENARIOS),
-                   help="plant: ampyc's notebook, or its variant with a binding velocity bound (default: %(default)s)")
-    p.add_argument("--two-point-q", type=float, default=0.1, metavar="Q",
-                   help="probability of the two-point law's kick sqrt((1-q)/q) sigma (default: %(default)s)")
-    p.add_argument("--out", default="outputs/peer", metavar="DIR", help="output folder (default: %(default)s)")
-    p.add_argument("--json", default=None, metavar="FILE", help="JSON summary (default: DIR/peer.json)")
-    p.add_argument("--workers", type=int, default=1, metavar="W", help="processes (default: %(default)s)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--no-run", action="store_true", help="summarise the runs stored so far, simulate nothing")
-    p.set_defaults(func=_cmd_study_peer)
-
-
-def _cmd_study_peer(args: Any) -> int:
-    config = PeerConfig(runs=args.runs, seed=args.seed, laws=tuple(s for s in args.laws.split(",") if s),
-                        controllers=tuple(s for s in args.controllers.split(",") if s),
-                        two_point_q=args.two_point_q, plant=SCENARIOS[args.scenario])
-    doc = make_peer(config, Path(args.out), Path(args.json) if args.json else None, workers=args.workers,
-                    progress=not args.quiet, simulate=not args.no_run)
-    for law, s in doc["laws"].items():
-        for c, r in s["controllers"].items():
-            print(f"[{law}] {c}: {'holds p' if r['holds_p'] else 'DOES NOT HOLD p'}; joint worst step "
-                  f"{r['joint_state']['p_hat']:.3f}; cost {r['cost']['mean']:.2f}; "
-                  f"step {r['step_time_ms']['median']:.1f} ms median; fallback {100 * r['fallback_steps']:.2f} %")
-    print(f"wrote {args.out}/peer.md, {args.out}/peer.png and {args.json or Path(args.out) / 'peer.json'}")
-    return 0

@@ -1,8 +1,9 @@
-"""smpc_cli: the ``smpc`` command line, composed from the command groups of :mod:`experiments` and :mod:`paper_figs`.
+"""smpc_cli: the ``smpc`` command line, one module per command group.
 
-It is the one package above both: :mod:`paper_figs` imports :mod:`experiments` (the studies whose figures
-it draws), so the parser that holds the commands of both lives here and neither imports it. Each group
-registers itself (``register...(subparsers)``) and imports its work lazily, so ``smpc --help`` stays fast.
+It is the one package above all others: :mod:`paper_figs` imports :mod:`experiments` (the studies whose
+figures it draws), so the parser that holds the commands of both lives here and neither imports it. Each
+group is a module with ``register(subparsers)`` (:mod:`smpc_cli.arm`, :mod:`smpc_cli.figs`,
+:mod:`smpc_cli.study`, :mod:`smpc_cli.mc`, ...) and imports its work lazily, so ``smpc --help`` stays fast.
 Errors in user input (a bad parameter file, an unknown set) are printed as one line naming the field,
 exit status 2.
 """
@@ -20,12 +21,9 @@ __all__ = ["build_parser", "main"]
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``smpc`` console script (exposed for tests and documentation)."""
-    from experiments import cli as experiments_cli
     from experiments.gap_cli import register as register_gap
-    from experiments.mc_cli import register as register_mc
-    from experiments.peer_report import register as register_peer
     from experiments.rt_cli import register as register_rt
-    from paper_figs import cli as figs_cli
+    from smpc_cli import arm, figs, mc, study
 
     parser = argparse.ArgumentParser(
         prog="smpc",
@@ -33,15 +31,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    experiments_cli.register_arm(sub)
-    figs_cli.register_figs(sub)
-    study_sub = experiments_cli.command_group(
-        sub, "study", "run a shipped study (the flagship: chapter6)",
-        "Run one of the project's studies and write its figures and JSON summary.", "study_command", "STUDY")
-    figs_cli.register_chapter6(study_sub)
-    experiments_cli.register_chapter6_options(study_sub)
-    register_peer(study_sub)
-    register_mc(sub)
+    arm.register(sub)
+    figs.register(sub)
+    study.register(sub)
+    mc.register(sub)
     register_rt(sub)
     register_gap(sub)
     return parser

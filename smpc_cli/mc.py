@@ -1,6 +1,6 @@
 """``smpc mc``: Monte Carlo constraint-violation studies (``mc run``, ``mc report``, ``mc list``).
 
-Wired into :mod:`smpc_cli` with :func:`register`::
+Registered by :mod:`smpc_cli` (:func:`register`)::
 
     smpc mc run STUDY|FILE --runs R [--seed S] --out DIR [--runner auto|serial|jax|batch|process|dask]
                 [--workers N] [--scheduler ADDRESS] [--chunk-size N] [--set KEY=VALUE ...]

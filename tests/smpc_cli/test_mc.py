@@ -1,4 +1,4 @@
-"""``smpc mc``: parsed through a parser built with argparse + experiments.mc_cli.register."""
+"""``smpc mc``: parsed through a parser built with argparse + smpc_cli.mc.register."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.mc_cli import register
+from smpc_cli.mc import register
 from smpc.errors import ValidationError
 
 

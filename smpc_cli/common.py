@@ -1,0 +1,26 @@
+"""What the command groups of ``smpc`` share: a group of subcommands, the realisation studies' options."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["command_group", "realisation_args"]
+
+
+def realisation_args(p: argparse.ArgumentParser, runs: int, out: str, json_help: str) -> None:
+    """The options every realisation study shares: --runs, --seed, --out, --json, --workers, --quiet."""
+    p.add_argument("--runs", type=int, default=runs, metavar="R", help="noise realisations (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: %(default)s)")
+    p.add_argument("--out", default=out, metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--json", default=None, metavar="FILE", help=json_help)
+    p.add_argument("--workers", type=int, default=None, metavar="W", help="processes (default: one per core)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def command_group(sub: argparse._SubParsersAction, name: str, help: str, description: str,
+                  dest: str, metavar: str) -> argparse._SubParsersAction:
+    """Add the group ``name`` to the subparsers ``sub``; return its own (required) subparsers."""
+    group = sub.add_parser(name, help=help, description=description)
+    group_sub = group.add_subparsers(dest=dest, metavar=metavar)
+    group_sub.required = True
+    return group_sub
