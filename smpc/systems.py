@@ -12,8 +12,9 @@ float arrays; construction checks every shape and names the wrong argument.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -23,6 +24,9 @@ from smpc.errors import ValidationError
 from smpc.validation import as_matrix, positive_int, real_scalar, square_matrix
 
 __all__ = ["LTISystem", "IntegralAugmentation", "augment_integral", "zoh_discretize"]
+
+# the default of LTISystem's metadata: read-only, so one shared default cannot be changed (it is copied)
+_NO_METADATA: Mapping[str, Any] = MappingProxyType({})
 
 
 def _names(field_name: str, given: Sequence[str] | None, count: int, prefix: str) -> tuple[str, ...]:
@@ -36,7 +40,7 @@ def _names(field_name: str, given: Sequence[str] | None, count: int, prefix: str
     return names
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class LTISystem:
     """A linear time-invariant state-space model, continuous or discrete.
 
@@ -58,45 +62,49 @@ class LTISystem:
         Labels used in tables, plots and error messages.
     """
 
+    # the attributes as construction leaves them: every matrix and name tuple filled in (the defaults of
+    # the optional arguments are applied in __init__), so only ``Ts`` can be None
     A: NDArray[np.float64]
     B: NDArray[np.float64]
-    C: NDArray[np.float64] | None = None
-    D: NDArray[np.float64] | None = None
-    F: NDArray[np.float64] | None = None
-    Ts: float | None = None
-    state_names: tuple[str, ...] | None = None
-    input_names: tuple[str, ...] | None = None
-    output_names: tuple[str, ...] | None = None
-    disturbance_names: tuple[str, ...] | None = None
-    metadata: dict[str, Any] = field(default_factory=dict)
+    C: NDArray[np.float64]
+    D: NDArray[np.float64]
+    F: NDArray[np.float64]
+    Ts: float | None
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    disturbance_names: tuple[str, ...]
+    metadata: dict[str, Any]
 
-    def __post_init__(self) -> None:
-        A = square_matrix("A", self.A)
-        n = A.shape[0]
+    def __init__(
+        self, A: ArrayLike, B: ArrayLike, C: ArrayLike | None = None, D: ArrayLike | None = None,
+        F: ArrayLike | None = None, Ts: float | None = None, state_names: Sequence[str] | None = None,
+        input_names: Sequence[str] | None = None, output_names: Sequence[str] | None = None,
+        disturbance_names: Sequence[str] | None = None, metadata: Mapping[str, Any] = _NO_METADATA,
+    ) -> None:
+        A_ = square_matrix("A", A)
+        n = A_.shape[0]
         if n == 0:
             raise ValidationError("A", "the system needs at least one state")
-        B = as_matrix("B", self.B, rows=n)
-        m = B.shape[1]
-        C = np.eye(n) if self.C is None else self.C
-        C = as_matrix("C", C, cols=n)
-        p = C.shape[0]
-        D = np.zeros((p, m)) if self.D is None else self.D
-        D = as_matrix("D", D, rows=p, cols=m)
-        F = np.zeros((n, 0)) if self.F is None else self.F
-        F = as_matrix("F", F, rows=n)
-        Ts = None if self.Ts is None else real_scalar("Ts", self.Ts, positive=True)
+        B_ = as_matrix("B", B, rows=n)
+        m = B_.shape[1]
+        C_ = as_matrix("C", np.eye(n) if C is None else C, cols=n)
+        p = C_.shape[0]
+        D_ = as_matrix("D", np.zeros((p, m)) if D is None else D, rows=p, cols=m)
+        F_ = as_matrix("F", np.zeros((n, 0)) if F is None else F, rows=n)
+        Ts_ = None if Ts is None else real_scalar("Ts", Ts, positive=True)
         set_ = object.__setattr__
-        set_(self, "A", A)
-        set_(self, "B", B)
-        set_(self, "C", C)
-        set_(self, "D", D)
-        set_(self, "F", F)
-        set_(self, "Ts", Ts)
-        set_(self, "state_names", _names("state_names", self.state_names, n, "x"))
-        set_(self, "input_names", _names("input_names", self.input_names, m, "u"))
-        set_(self, "output_names", _names("output_names", self.output_names, p, "y"))
-        set_(self, "disturbance_names", _names("disturbance_names", self.disturbance_names, F.shape[1], "w"))
-        set_(self, "metadata", dict(self.metadata))
+        set_(self, "A", A_)
+        set_(self, "B", B_)
+        set_(self, "C", C_)
+        set_(self, "D", D_)
+        set_(self, "F", F_)
+        set_(self, "Ts", Ts_)
+        set_(self, "state_names", _names("state_names", state_names, n, "x"))
+        set_(self, "input_names", _names("input_names", input_names, m, "u"))
+        set_(self, "output_names", _names("output_names", output_names, p, "y"))
+        set_(self, "disturbance_names", _names("disturbance_names", disturbance_names, F_.shape[1], "w"))
+        set_(self, "metadata", dict(metadata))
 
     # --- sizes -----------------------------------------------------------------
     @property
@@ -124,8 +132,11 @@ class LTISystem:
         """True for a sampled model (``Ts`` set)."""
         return self.Ts is not None
 
-    def poles(self) -> NDArray[np.complex128]:
-        """Eigenvalues of ``A`` (rad/s for continuous, z-plane for discrete)."""
+    def poles(self) -> NDArray[np.inexact[Any]]:
+        """Eigenvalues of ``A`` (rad/s for continuous, z-plane for discrete).
+
+        A real array when every eigenvalue is real, a complex one otherwise (``numpy.linalg.eigvals``).
+        """
         return np.linalg.eigvals(self.A)
 
     # --- transformations -------------------------------------------------------
@@ -195,7 +206,7 @@ class LTISystem:
 
 def _import_control() -> Any:
     try:
-        import control  # type: ignore[import-not-found]
+        import control
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("python-control is an optional dependency: pip install 'smpc-arm[control]'") from exc
     return control
@@ -304,8 +315,8 @@ def augment_integral(system: LTISystem, output_index: int = 0, *, name: str | No
     B = np.vstack([system.B, np.zeros((1, m))])
     F = np.vstack([system.F, np.zeros((1, q))])
     R = np.zeros((n + 1, 1))
-    if system.is_discrete:
-        Ts = float(system.Ts)  # type: ignore[arg-type]
+    if system.Ts is not None:  # discrete (is_discrete, spelled so that the type checker narrows Ts)
+        Ts = float(system.Ts)
         A[n, :n] = -Ts * ck
         A[n, n] = 1.0
         R[n, 0] = Ts
