@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import scipy.linalg
@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.systems import LTISystem
-from smpc.validation import as_matrix, symmetric_psd, as_vector, square_matrix
+from smpc.validation import as_matrix, as_vector, square_matrix, symmetric_psd
 
 __all__ = [
     "LQRResult",
@@ -50,6 +50,8 @@ __all__ = [
 ]
 
 TimeDomain = Literal["discrete", "continuous"]
+_ScalarT = TypeVar("_ScalarT", bound=np.generic)
+_Matrix = NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,17 +65,18 @@ class LQRResult:
     P : (n, n) array
         Stabilising solution of the Riccati equation; the optimal cost from
         ``x0`` is ``x0' P x0``.
-    closed_loop_poles : (n,) complex array
+    closed_loop_poles : (n,) array
         Eigenvalues of ``A + B K`` (z-plane for :func:`dlqr`, s-plane for
-        :func:`lqr_continuous`).
+        :func:`lqr_continuous`); complex, or real when every pole is real
+        (as ``numpy.linalg.eigvals`` returns them).
     """
 
     K: NDArray[np.float64]
     P: NDArray[np.float64]
-    closed_loop_poles: NDArray[np.complex128]
+    closed_loop_poles: NDArray[np.inexact[Any]]
 
 
-def _freeze(a: NDArray) -> NDArray:
+def _freeze(a: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
     a = np.array(a)
     a.setflags(write=False)
     return a
@@ -82,27 +85,29 @@ def _freeze(a: NDArray) -> NDArray:
 def _scalar_to_matrix(value: ArrayLike) -> ArrayLike:
     """Let a plain number stand for a 1 x 1 weight (``R = 1000``); everything else is left to the checks."""
     try:
-        return np.array([[float(value)]]) if np.ndim(value) == 0 and not isinstance(value, bool) else value  # type: ignore[arg-type]
+        return np.array([[float(np.asarray(value))]]) if np.ndim(value) == 0 and not isinstance(value, bool) else value
     except (TypeError, ValueError):
         return value
 
 
-def _check_problem(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: ArrayLike | None):
-    A = square_matrix("A", A)
-    n = A.shape[0]
-    B = as_matrix("B", B, rows=n)
-    m = B.shape[1]
+def _check_problem(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: ArrayLike | None,
+) -> tuple[_Matrix, _Matrix, _Matrix, _Matrix, _Matrix]:
+    Am = square_matrix("A", A)
+    n = Am.shape[0]
+    Bm = as_matrix("B", B, rows=n)
+    m = Bm.shape[1]
     if m == 0:
         raise ValidationError("B", "the system needs at least one input")
-    Q = symmetric_psd("Q", _scalar_to_matrix(Q), size=n)
-    R = symmetric_psd("R", _scalar_to_matrix(R), size=m, definite=True)
+    Qm = symmetric_psd("Q", _scalar_to_matrix(Q), size=n)
+    Rm = symmetric_psd("R", _scalar_to_matrix(R), size=m, definite=True)
     if N is None:
         Nm = np.zeros((n, m))
     else:
         Nm = as_matrix("N", N, rows=n, cols=m)
         # the joint stage-cost weight [[Q, N], [N', R]] must be PSD (Q - N R^-1 N' >= 0)
-        symmetric_psd("N", np.block([[Q, Nm], [Nm.T, R]]), tol=1e-9)
-    return A, B, Q, R, Nm
+        symmetric_psd("N", np.block([[Qm, Nm], [Nm.T, Rm]]), tol=1e-9)
+    return Am, Bm, Qm, Rm, Nm
 
 
 def is_stabilizable(A: ArrayLike, B: ArrayLike, domain: TimeDomain = "discrete", *, tol: float = 1e-9) -> bool:
@@ -180,16 +185,16 @@ def dlqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: ArrayLike | 
         (field ``B``), or no stabilising solution because a mode on the unit
         circle is unobservable through ``Q`` (field ``Q``).
     """
-    A, B, Q, R, N = _check_problem(A, B, Q, R, N)
-    _stabilizability_error(A, B, "discrete")
+    Am, Bm, Qm, Rm, Nm = _check_problem(A, B, Q, R, N)
+    _stabilizability_error(Am, Bm, "discrete")
     try:
-        P = scipy.linalg.solve_discrete_are(A, B, Q, R, s=N)
+        P = scipy.linalg.solve_discrete_are(Am, Bm, Qm, Rm, s=Nm)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ValidationError("Q", "the discrete Riccati equation has no stabilising solution "
                                    f"(is a mode on the unit circle unobservable through Q?): {exc}") from exc
     P = 0.5 * (P + P.T)
-    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + N.T)
-    poles = np.linalg.eigvals(A + B @ K)
+    K = -np.linalg.solve(Rm + Bm.T @ P @ Bm, Bm.T @ P @ Am + Nm.T)
+    poles = np.linalg.eigvals(Am + Bm @ K)
     if np.max(np.abs(poles)) >= 1.0:
         raise ValidationError("Q", f"the Riccati solution is not stabilising (max |pole| = {np.max(np.abs(poles)):.6g}); "
                                    "check that (Q, A) has no unobservable mode on the unit circle")
@@ -225,16 +230,16 @@ def lqr_continuous(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: Ar
     ValidationError
         As :func:`dlqr`, with the continuous stability region.
     """
-    A, B, Q, R, N = _check_problem(A, B, Q, R, N)
-    _stabilizability_error(A, B, "continuous")
+    Am, Bm, Qm, Rm, Nm = _check_problem(A, B, Q, R, N)
+    _stabilizability_error(Am, Bm, "continuous")
     try:
-        P = scipy.linalg.solve_continuous_are(A, B, Q, R, s=N)
+        P = scipy.linalg.solve_continuous_are(Am, Bm, Qm, Rm, s=Nm)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ValidationError("Q", "the continuous Riccati equation has no stabilising solution "
                                    f"(is a mode on the imaginary axis unobservable through Q?): {exc}") from exc
     P = 0.5 * (P + P.T)
-    K = -np.linalg.solve(R, B.T @ P + N.T)
-    poles = np.linalg.eigvals(A + B @ K)
+    K = -np.linalg.solve(Rm, Bm.T @ P + Nm.T)
+    poles = np.linalg.eigvals(Am + Bm @ K)
     if np.max(poles.real) >= 0.0:
         raise ValidationError("Q", f"the Riccati solution is not stabilising (max Re(pole) = {np.max(poles.real):.6g}); "
                                    "check that (Q, A) has no unobservable mode on the imaginary axis")
@@ -273,18 +278,18 @@ def terminal_cost(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: Arr
         Shapes, or ``A + B K`` not Schur stable (field ``K``): then the cost is
         infinite and (6.16) has no PSD solution.
     """
-    A = square_matrix("A", A)
-    n = A.shape[0]
-    B = as_matrix("B", B, rows=n)
-    m = B.shape[1]
-    K = as_matrix("K", K, rows=m, cols=n)
-    Q = symmetric_psd("Q", _scalar_to_matrix(Q), size=n)
-    R = symmetric_psd("R", _scalar_to_matrix(R), size=m)
-    Ac = A + B @ K
+    Am = square_matrix("A", A)
+    n = Am.shape[0]
+    Bm = as_matrix("B", B, rows=n)
+    m = Bm.shape[1]
+    Km = as_matrix("K", K, rows=m, cols=n)
+    Qm = symmetric_psd("Q", _scalar_to_matrix(Q), size=n)
+    Rm = symmetric_psd("R", _scalar_to_matrix(R), size=m)
+    Ac = Am + Bm @ Km
     rho = float(np.max(np.abs(np.linalg.eigvals(Ac))))
     if rho >= 1.0:
         raise ValidationError("K", f"A + B K is not Schur stable (spectral radius {rho:.6g}); (6.16) has no PSD solution")
-    Qc = Q + K.T @ R @ K
+    Qc = Qm + Km.T @ Rm @ Km
     # scipy solves a X a^H - X + q = 0; with a = Ac' this is Ac' X Ac - X + Qc = 0
     P = scipy.linalg.solve_discrete_lyapunov(Ac.T, Qc)
     return _freeze(0.5 * (P + P.T))
@@ -346,13 +351,13 @@ class LQRController:
                  u_min: ArrayLike | None = None, u_max: ArrayLike | None = None) -> None:
         if not isinstance(system, LTISystem):
             raise ValidationError("system", f"expected an LTISystem, got {type(system).__name__}")
-        if not system.is_discrete:
+        if system.Ts is None:  # not system.is_discrete
             raise ValidationError("system", "LQRController needs a discrete-time model: call system.discretize(Ts) first")
         self.system = system
         self.lqr = dlqr(system.A, system.B, Q, R)
         self.K = self.lqr.K
         self.P = self.lqr.P
-        self.Ts: float = float(system.Ts)  # type: ignore[arg-type]
+        self.Ts: float = float(system.Ts)
         self.n_inputs: int = system.n_inputs
         m = system.n_inputs
         self.u_min = _bound("u_min", u_min, m, -np.inf)
