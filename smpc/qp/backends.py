@@ -181,7 +181,7 @@ class QPData:
 def _vec(name: str, value: ArrayLike | None, length: int, fill: float) -> NDArray[np.float64]:
     if value is None:
         return np.full(length, fill)
-    v = np.asarray(value, dtype=float).reshape(-1) if np.ndim(value) else np.full(length, float(value))  # type: ignore[arg-type]
+    v = np.asarray(value, dtype=float).reshape(-1) if np.ndim(value) else np.full(length, float(np.asarray(value)))
     if v.shape != (length,):
         raise ValidationError(name, f"expected length {length}, got shape {np.shape(value)}")
     if np.any(np.isnan(v)):
@@ -220,6 +220,8 @@ class QPBackend(abc.ABC):
     DEFAULTS: ClassVar[dict[str, Any]] = {}
     STATUS_MAP: ClassVar[dict[str, SolverStatus]] = {}
     _available: ClassVar[bool | None] = None
+    # the solver package's object, built by _setup and None after _drop; Any: the packages ship no types
+    _solver: Any
 
     def __init__(self, **settings: Any) -> None:
         self.settings: dict[str, Any] = {**self.DEFAULTS, **settings}
@@ -312,6 +314,8 @@ class QPBackend(abc.ABC):
             return self._result(d, None, np.zeros(k), np.zeros(n), f"exception: {call.error}", SolverStatus.ERROR, -1,
                                 t0, need_setup)
         raw = call.value
+        # a call that succeeded returned run()'s value, and a ValidationError was raised above
+        assert isinstance(raw, RawResult), f"run() returned {type(raw).__name__}"
         status = self.map_status(raw.raw_status)
         if status in (SolverStatus.OPTIMAL, SolverStatus.INACCURATE) and not all_finite(raw.x):
             return self._result(d, None, np.zeros(k), np.zeros(n), f"non-finite answer ({self._status_key(raw.raw_status)})",

@@ -140,7 +140,7 @@ def box_constraints(lower: ArrayLike, upper: ArrayLike) -> tuple[NDArray[np.floa
 
 
 # --- the problem ----------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class MPCProblem:
     """One finite-horizon linear MPC problem, thesis (5.4) with the constraints of (5.12).
 
@@ -176,55 +176,61 @@ class MPCProblem:
         Naming the offending field (``"Nc"``, ``"R"``, ``"u_min"``, ...).
     """
 
+    # the attributes as construction leaves them (the defaults of the optional arguments applied in
+    # __init__: S = Q, Nc = N, unbounded inputs, no state rows)
     A: NDArray[np.float64]
     B: NDArray[np.float64]
     Q: NDArray[np.float64]
     R: NDArray[np.float64]
     N: int
-    S: NDArray[np.float64] | None = None
-    Nc: int | None = None
-    u_min: NDArray[np.float64] | float | None = None
-    u_max: NDArray[np.float64] | float | None = None
-    G: NDArray[np.float64] | None = None
-    g: NDArray[np.float64] | None = None
-    tail: InputTail = "hold"
+    S: NDArray[np.float64]
+    Nc: int
+    u_min: NDArray[np.float64]
+    u_max: NDArray[np.float64]
+    G: NDArray[np.float64]
+    g: NDArray[np.float64]
+    tail: InputTail
 
-    def __post_init__(self) -> None:
-        A = as_matrix("A", self.A)
-        if A.shape[0] != A.shape[1] or A.shape[0] == 0:
-            raise ValidationError("A", f"expected a non-empty square matrix, got shape {A.shape}")
-        n = A.shape[0]
-        B = as_matrix("B", self.B, rows=n)
-        m = B.shape[1]
+    def __init__(
+        self, A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: int, S: ArrayLike | None = None,
+        Nc: int | None = None, u_min: ArrayLike | None = None, u_max: ArrayLike | None = None,
+        G: ArrayLike | None = None, g: ArrayLike | None = None, tail: InputTail = "hold",
+    ) -> None:
+        Am = as_matrix("A", A)
+        if Am.shape[0] != Am.shape[1] or Am.shape[0] == 0:
+            raise ValidationError("A", f"expected a non-empty square matrix, got shape {Am.shape}")
+        n = Am.shape[0]
+        Bm = as_matrix("B", B, rows=n)
+        m = Bm.shape[1]
         if m == 0:
             raise ValidationError("B", "the system needs at least one input")
-        Q = symmetric_psd("Q", self.Q, size=n)
-        R = symmetric_psd("R", self.R, size=m, definite=True)
-        S = Q if self.S is None else symmetric_psd("S", self.S, size=n)
-        N = positive_int("N", self.N)
-        Nc = N if self.Nc is None else positive_int("Nc", self.Nc)
-        if Nc > N:
-            raise ValidationError("Nc", f"the control horizon must not exceed the prediction horizon N = {N}, got {Nc}")
-        u_min = _vector("u_min", -np.inf if self.u_min is None else self.u_min, m, allow_neg_inf=True)
-        u_max = _vector("u_max", np.inf if self.u_max is None else self.u_max, m, allow_pos_inf=True)
-        if np.any(u_min > u_max):
-            i = int(np.argmax(u_min > u_max))
-            raise ValidationError("u_min", f"u_min[{i}] = {u_min[i]} exceeds u_max[{i}] = {u_max[i]}")
-        if (self.G is None) != (self.g is None):
-            raise ValidationError("G" if self.G is None else "g", "give both G and g, or neither")
-        if self.G is None:
-            G = _readonly(np.zeros((0, n)))
-            g = _readonly(np.zeros(0))
+        Qm = symmetric_psd("Q", Q, size=n)
+        Rm = symmetric_psd("R", R, size=m, definite=True)
+        Sm = Qm if S is None else symmetric_psd("S", S, size=n)
+        N_ = positive_int("N", N)
+        Nc_ = N_ if Nc is None else positive_int("Nc", Nc)
+        if Nc_ > N_:
+            raise ValidationError("Nc", f"the control horizon must not exceed the prediction horizon N = {N_}, got {Nc_}")
+        lo = _vector("u_min", -np.inf if u_min is None else u_min, m, allow_neg_inf=True)
+        hi = _vector("u_max", np.inf if u_max is None else u_max, m, allow_pos_inf=True)
+        if np.any(lo > hi):
+            i = int(np.argmax(lo > hi))
+            raise ValidationError("u_min", f"u_min[{i}] = {lo[i]} exceeds u_max[{i}] = {hi[i]}")
+        if (G is None) != (g is None):
+            raise ValidationError("G" if G is None else "g", "give both G and g, or neither")
+        if G is None or g is None:
+            Gm = _readonly(np.zeros((0, n)))
+            gv = _readonly(np.zeros(0))
         else:
-            G = as_matrix("G", self.G, cols=n)
-            g = _vector("g", self.g, G.shape[0])
-        if self.tail not in _TAILS:
-            raise ValidationError("tail", f"expected one of {_TAILS}, got {self.tail!r}")
-        if self.tail == "zero" and Nc < N and np.any((u_min > 0) | (u_max < 0)):
+            Gm = as_matrix("G", G, cols=n)
+            gv = _vector("g", g, Gm.shape[0])
+        if tail not in _TAILS:
+            raise ValidationError("tail", f"expected one of {_TAILS}, got {tail!r}")
+        if tail == "zero" and Nc_ < N_ and np.any((lo > 0) | (hi < 0)):
             raise ValidationError("tail", "tail='zero' sets the inputs after Nc to 0, which violates the input bounds")
         set_ = object.__setattr__
-        for name, value in (("A", A), ("B", B), ("Q", Q), ("R", R), ("S", S), ("N", N), ("Nc", Nc),
-                            ("u_min", u_min), ("u_max", u_max), ("G", G), ("g", g)):
+        for name, value in (("A", Am), ("B", Bm), ("Q", Qm), ("R", Rm), ("N", N_), ("S", Sm), ("Nc", Nc_),
+                            ("u_min", lo), ("u_max", hi), ("G", Gm), ("g", gv), ("tail", tail)):
             set_(self, name, value)
 
     @property
@@ -240,7 +246,7 @@ class MPCProblem:
     @property
     def n_variables(self) -> int:
         """Length of the QP decision vector ``z``: ``Nc m``."""
-        return int(self.Nc) * self.n_inputs  # type: ignore[arg-type]
+        return int(self.Nc) * self.n_inputs
 
 
 # --- prediction (5.6), (5.7) ----------------------------------------------------------------
@@ -361,7 +367,7 @@ def prediction_matrices(A: ArrayLike, B: ArrayLike, N: int, Nc: int | None = Non
             Bfull[i * n:(i + 1) * n, j * m:(j + 1) * m] = AkB[i - j]
     T = _input_map(N, Nc, m, tail)
     Bbar = Bfull if Nc == N else Bfull @ T
-    return PredictionMatrices(_readonly(Abar), _readonly(Bbar), _readonly(T), N, Nc, tail)  # type: ignore[arg-type]
+    return PredictionMatrices(_readonly(Abar), _readonly(Bbar), _readonly(T), N, Nc, tail)
 
 
 # --- the QP (5.12) ---------------------------------------------------------------------------
@@ -456,7 +462,7 @@ class CondensedQP:
         """``c = (Abar x - Xr)' Qbar (Abar x - Xr)``, so that ``J = 0.5 z'Hz + f'z + c``."""
         e = self.prediction.Abar @ self._x("x", x)
         if x_ref is not None:
-            e = e - np.tile(self._x("x_ref", x_ref), self.problem.N)  # type: ignore[arg-type]
+            e = e - np.tile(self._x("x_ref", x_ref), self.problem.N)
         return float(e @ self.Qbar @ e)
 
     def cost(self, z: ArrayLike, x: ArrayLike, x_ref: ArrayLike | None = None) -> float:
@@ -488,7 +494,7 @@ def condense(problem: MPCProblem) -> CondensedQP:
     if not isinstance(problem, MPCProblem):
         raise ValidationError("problem", f"expected an MPCProblem, got {type(problem).__name__}")
     p = problem
-    N, Nc, n, m = int(p.N), int(p.Nc), p.n_states, p.n_inputs  # type: ignore[arg-type]
+    N, Nc, n, m = int(p.N), int(p.Nc), p.n_states, p.n_inputs
     pm = prediction_matrices(p.A, p.B, N, Nc, p.tail)
     Qbar = np.zeros((N * n, N * n))
     for i in range(N):
@@ -499,17 +505,17 @@ def condense(problem: MPCProblem) -> CondensedQP:
     H = 0.5 * (H + H.T)
     F_x = 2.0 * BtQ @ pm.Abar
     F_r = 2.0 * BtQ @ np.tile(np.eye(n), (N, 1))
-    r = p.G.shape[0]  # type: ignore[union-attr]
+    r = p.G.shape[0]
     Gbar = np.kron(np.eye(N), p.G) if r else np.zeros((0, N * n))
     A_ineq = Gbar @ pm.Bbar
     E_ineq = Gbar @ pm.Abar
-    g_bar = np.tile(p.g, N) if r else np.zeros(0)  # type: ignore[arg-type]
+    g_bar = np.tile(p.g, N) if r else np.zeros(0)
     row_scale = np.linalg.norm(A_ineq, axis=1) if r else np.zeros(0)
     row_scale[row_scale == 0.0] = 1.0
     A_ineq = A_ineq / row_scale[:, None]
     E_ineq = E_ineq / row_scale[:, None]
     g_bar = g_bar / row_scale
-    lb = np.tile(p.u_min, Nc)  # type: ignore[arg-type]
-    ub = np.tile(p.u_max, Nc)  # type: ignore[arg-type]
+    lb = np.tile(p.u_min, Nc)
+    ub = np.tile(p.u_max, Nc)
     return CondensedQP(p, pm, _readonly(H), _readonly(F_x), _readonly(F_r), _readonly(A_ineq.reshape(-1, Nc * m)),
                        _readonly(E_ineq.reshape(-1, n)), _readonly(g_bar), _readonly(row_scale), _readonly(lb), _readonly(ub), _readonly(Qbar))
