@@ -316,7 +316,7 @@ class SISOController:
 
     def continuous_frequency_response(self, omega: ArrayLike) -> NDArray[np.complex128]:
         """``R(j w)`` of the continuous design."""
-        s = 1j * np.atleast_1d(np.asarray(omega, dtype=float))
+        s: NDArray[np.complex128] = 1j * np.atleast_1d(np.asarray(omega, dtype=float))
         return np.polyval(self.num, s) / np.polyval(self.den, s)
 
     def reset(self) -> None:
@@ -452,7 +452,7 @@ def _reference_feedforward(system: LTISystem, k: int, K_x: NDArray,
         rhs = np.zeros(n + 1)
         rhs[n] = 1.0
         sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
-        if np.linalg.norm(M @ sol - rhs) > 1e-9 * max(1.0, np.linalg.norm(M)):
+        if np.linalg.norm(M @ sol - rhs) > 1e-9 * max(1.0, float(np.linalg.norm(M))):
             raise ValidationError("reference", "no equilibrium of the plant gives the controlled output 1; use reference='integral'")
         x_ss, u_ss = sol[:n], sol[n:]
         N_r = u_ss - K_x @ x_ss
@@ -552,7 +552,7 @@ def design_lq_observer_integral(system: LTISystem, Q: ArrayLike, R: ArrayLike, o
         raise ValidationError("integral_of", f"expected 'measurement' or 'estimate', got {integral_of!r}")
     if reference not in ("state", "integral"):
         raise ValidationError("reference", f"expected 'state' or 'integral', got {reference!r}")
-    n, m, p = system.n_states, system.n_inputs, system.n_outputs
+    n, p = system.n_states, system.n_outputs
     k = positive_int("output_index", output_index, minimum=0)
     if k >= p:
         raise ValidationError("output_index", f"expected 0..{p - 1}, got {k}")
@@ -578,12 +578,12 @@ def _freeze(a: NDArray) -> NDArray:
 
 
 def _same_multiset(a: NDArray, b: NDArray, tol: float) -> bool:
-    a = list(np.asarray(a, dtype=complex))
+    rest = list(np.asarray(a, dtype=complex))  # the members of a not yet matched
     for z in np.asarray(b, dtype=complex):
-        j = int(np.argmin([abs(z - w) for w in a]))
-        if abs(z - a[j]) > tol * max(1.0, abs(z)):
+        j = int(np.argmin([abs(z - w) for w in rest]))
+        if abs(z - rest[j]) > tol * max(1.0, abs(z)):
             return False
-        a.pop(j)
+        rest.pop(j)
     return True
 
 

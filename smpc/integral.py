@@ -46,9 +46,9 @@ class IntegralAction:
 
     def __init__(self, inner: Controller, augmentation: IntegralAugmentation) -> None:
         sys = augmentation.system
-        if not sys.is_discrete:
+        if sys.Ts is None:  # not sys.is_discrete
             raise ValidationError("augmentation", "expected the discrete augmentation (call .discretize(Ts))")
-        if abs(float(sys.Ts) - float(inner.Ts)) > 1e-12:  # type: ignore[arg-type]
+        if abs(float(sys.Ts) - float(inner.Ts)) > 1e-12:
             raise ValidationError("inner", f"sample time {inner.Ts} differs from the augmentation's {sys.Ts}")
         self.inner = inner
         self.aug = augmentation

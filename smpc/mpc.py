@@ -191,7 +191,7 @@ class LinearMPC:
                  input_tail: InputTail = "hold", fallback: Fallback = "nan", warm_start: bool = True) -> None:
         if not isinstance(system, LTISystem):
             raise ValidationError("system", f"expected an LTISystem, got {type(system).__name__}")
-        if not system.is_discrete:
+        if system.Ts is None:  # not system.is_discrete
             raise ValidationError("system", "LinearMPC needs a discrete model; call system.discretize(Ts) first")
         n, m = system.n_states, system.n_inputs
         Qm = _weight("Q", Q, n)
@@ -221,7 +221,7 @@ class LinearMPC:
         if not (fallback in ("nan", "zero", "shift") if isinstance(fallback, str) else callable(fallback)):
             raise ValidationError("fallback", f"expected 'nan', 'zero', 'shift' or a callable, got {fallback!r}")
         self.system = system
-        self.Ts: float = float(system.Ts)  # type: ignore[arg-type]
+        self.Ts: float = float(system.Ts)
         self.n_inputs: int = m
         self.n_states: int = n
         self.problem = MPCProblem(system.A, system.B, Qm, Rm, N, S=Sm, Nc=Nc, u_min=u_min, u_max=u_max,
@@ -262,7 +262,7 @@ class LinearMPC:
     @property
     def Nc(self) -> int:
         """Control horizon."""
-        return int(self.problem.Nc)  # type: ignore[arg-type]
+        return int(self.problem.Nc)
 
     def reset(self) -> None:
         """Forget the previous plan and the warm start; the solver workspace is rebuilt (one setup)."""

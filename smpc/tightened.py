@@ -72,7 +72,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from smpc.constraints import ChanceConstraint, StackedConstraints, check_constraints, stack_constraints, input_box
+from smpc.constraints import ChanceConstraint, StackedConstraints, check_constraints, input_box, stack_constraints
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.lqr import dlqr, terminal_cost
@@ -419,7 +419,7 @@ class TightenedSMPC:
 
     def __init__(self, system: LTISystem, W: ArrayLike, Q: ArrayLike, R: ArrayLike,
                  constraints: Sequence[ChanceConstraint], config: TightenedConfig = TightenedConfig()) -> None:
-        if not isinstance(system, LTISystem) or not system.is_discrete:
+        if not isinstance(system, LTISystem) or system.Ts is None:  # not system.is_discrete
             raise ValidationError("system", "expected a discrete LTISystem (call .discretize(Ts))")
         if system.n_disturbances == 0:
             raise ValidationError("system", "the model needs a disturbance matrix F")
@@ -428,7 +428,7 @@ class TightenedSMPC:
         n, m, q = system.n_states, system.n_inputs, system.n_disturbances
         self.system = system
         self.config = config
-        self.Ts: float = float(system.Ts)  # type: ignore[arg-type]
+        self.Ts: float = float(system.Ts)
         self.n_inputs: int = m
         self.W = symmetric_psd("W", np.atleast_2d(np.asarray(W, dtype=float)), size=q)
         self.Q = symmetric_psd("Q", Q, size=n)
@@ -465,7 +465,7 @@ class TightenedSMPC:
             Xp = Polytope(self.sx.directions, self.sx.bounds) if len(self.sx) else None
             res = terminal_set(A, B, lq.K, Xp, self.u_lo, self.u_hi, warn=False)
             self.terminal = res.set.remove_redundant()
-            tight = tighten_polytope(self.terminal, self.X[N], config.p_xf, allocation=config.terminal_allocation)  # type: ignore[arg-type]
+            tight = tighten_polytope(self.terminal, self.X[N], config.p_xf, allocation=config.terminal_allocation)
             if tight.is_empty():
                 self.terminal_constraint = self.terminal.normalized()
                 self.terminal_mean_only = True
