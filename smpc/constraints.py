@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal, Sequence, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -87,14 +87,14 @@ def _probability(name: str, value: object) -> float:
 def _target(name: str, value: object) -> Target:
     if value not in _TARGETS:
         raise ValidationError(name, f"expected 'state' or 'input', got {value!r}")
-    return value  # type: ignore[return-value]
+    return cast(Target, value)  # one of _TARGETS, checked above
 
 
 def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class ChanceConstraint:
     """One-sided chance constraint ``P(direction' v >= bound) <= probability``, thesis (6.2)/(6.11).
 
@@ -125,30 +125,32 @@ class ChanceConstraint:
         Naming ``direction``, ``bound``, ``probability``, ``on``, ``name`` or ``two_sided``.
     """
 
+    # the attributes as construction leaves them: the direction a read-only float vector, the name
+    # generated when none is given
     direction: NDArray[np.float64]
     bound: float
     probability: float
-    on: Target = "state"
-    name: str | None = None
-    two_sided: bool = False
+    on: Target
+    name: str
+    two_sided: bool
 
-    def __post_init__(self) -> None:
-        d = _direction("direction", self.direction)
-        bound = real_scalar("bound", self.bound)
-        p = _probability("probability", self.probability)
-        on = _target("on", self.on)
-        if self.name is not None and not isinstance(self.name, str):
-            raise ValidationError("name", f"expected a string or None, got {self.name!r}")
-        if not isinstance(self.two_sided, (bool, np.bool_)):
-            raise ValidationError("two_sided", f"expected a bool, got {self.two_sided!r}")
-        name = self.name if self.name else self._default_name(d, bound, on)
+    def __init__(self, direction: ArrayLike, bound: float, probability: float, on: Target = "state",
+                 name: str | None = None, two_sided: bool = False) -> None:
+        d = _direction("direction", direction)
+        b = real_scalar("bound", bound)
+        p = _probability("probability", probability)
+        target = _target("on", on)
+        if name is not None and not isinstance(name, str):
+            raise ValidationError("name", f"expected a string or None, got {name!r}")
+        if not isinstance(two_sided, (bool, np.bool_)):
+            raise ValidationError("two_sided", f"expected a bool, got {two_sided!r}")
         set_ = object.__setattr__
         set_(self, "direction", d)
-        set_(self, "bound", bound)
+        set_(self, "bound", b)
         set_(self, "probability", p)
-        set_(self, "on", on)
-        set_(self, "name", name)
-        set_(self, "two_sided", bool(self.two_sided))
+        set_(self, "on", target)
+        set_(self, "name", name if name else self._default_name(d, b, target))
+        set_(self, "two_sided", bool(two_sided))
 
     # --- constructors -------------------------------------------------------------------------
     @classmethod
@@ -208,24 +210,24 @@ class ChanceConstraint:
             raise ValidationError("lo", "must not be +inf")
         if hi_v is not None and hi_v == -math.inf:
             raise ValidationError("hi", "must not be -inf")
-        has_lo = lo_v is not None and math.isfinite(lo_v)
-        has_hi = hi_v is not None and math.isfinite(hi_v)
-        if not (has_lo or has_hi):
+        lo_f = lo_v if lo_v is not None and math.isfinite(lo_v) else None  # the finite limits (None: no side)
+        hi_f = hi_v if hi_v is not None and math.isfinite(hi_v) else None
+        if lo_f is None and hi_f is None:
             raise ValidationError("hi", "at least one finite limit (lo or hi) is needed")
-        if has_lo and has_hi and not lo_v < hi_v:  # type: ignore[operator]
+        if lo_f is not None and hi_f is not None and not lo_f < hi_f:
             raise ValidationError("lo", f"must be < hi, got lo = {lo_v}, hi = {hi_v}")
-        both = has_lo and has_hi
+        both = lo_f is not None and hi_f is not None
         p_side = p / 2.0 if (split and both) else p
         e = np.zeros(size)
         e[index] = 1.0
         sym = "x" if on == "state" else "u"
         out: list[ChanceConstraint] = []
-        if has_hi:
-            nm = f"{name} upper" if name else f"{sym}[{index}] <= {_fmt(hi_v)}"  # type: ignore[arg-type]
-            out.append(cls(e, hi_v, p_side, on, nm, both))  # type: ignore[arg-type]
-        if has_lo:
-            nm = f"{name} lower" if name else f"{sym}[{index}] >= {_fmt(lo_v)}"  # type: ignore[arg-type]
-            out.append(cls(0.0 - e, 0.0 - lo_v, p_side, on, nm, both))  # type: ignore[operator]
+        if hi_f is not None:
+            nm = f"{name} upper" if name else f"{sym}[{index}] <= {_fmt(hi_f)}"
+            out.append(cls(e, hi_f, p_side, on, nm, both))
+        if lo_f is not None:
+            nm = f"{name} lower" if name else f"{sym}[{index}] >= {_fmt(lo_f)}"
+            out.append(cls(0.0 - e, 0.0 - lo_f, p_side, on, nm, both))
         return out
 
     # --- queries ------------------------------------------------------------------------------
@@ -365,7 +367,7 @@ def stack_constraints(constraints: Sequence[ChanceConstraint], on: Target, dimen
         names.append(c.name)
         idx.append(i)
     D = np.array(rows, dtype=float).reshape(len(rows), dimension)
-    return StackedConstraints(on, _ro(D), _ro(bounds), _ro(probs), tuple(names), tuple(idx))  # type: ignore[arg-type]
+    return StackedConstraints(on, _ro(D), _ro(bounds), _ro(probs), tuple(names), tuple(idx))
 
 
 def input_box(su: StackedConstraints, m: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
