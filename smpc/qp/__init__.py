@@ -8,10 +8,15 @@ condensed
     (``X = A x + B U``, thesis (5.7), with a control horizon ``Nc``) and
     :func:`condense` / :class:`CondensedQP` (``H``, ``f(x)`` and the
     constraint rows of (5.12)).
+interface
+    The one interface of every QP solver,
+    ``backend.solve(H, f, A_ineq, l, u, warm_start=None, lb=None, ub=None) -> QPSolution``
+    (:class:`QPBackend`, its data, its solution, the status maps).
+piqp_backend, clarabel_backend, osqp_backend, daqp_backend
+    One module per solver package.
 backends
-    A registry of QP solvers behind one interface,
-    ``backend.solve(H, f, A_ineq, l, u, warm_start=None, lb=None, ub=None) -> QPSolution``:
-    PIQP (default), Clarabel, OSQP and DAQP (when installed).
+    The registry that names them (PIQP the default; OSQP when the ``qp`` extra is installed)
+    and :func:`get_backend`.
 """
 
 from smpc.qp.backends import (
