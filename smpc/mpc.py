@@ -48,6 +48,7 @@ from smpc.qp.backends import DEFAULT_BACKEND, QPBackend, get_backend
 from smpc.qp.condensed import CondensedQP, InputTail, MPCProblem, condense
 from smpc.systems import LTISystem
 from smpc.validation import as_matrix, symmetric_psd
+from smpc.validation import solver_options as check_solver_options
 
 __all__ = ["MPCPlan", "LinearMPC", "lqr_terminal_weight", "Fallback"]
 
@@ -162,8 +163,10 @@ class LinearMPC:
     solver : str or QPBackend
         Backend name (:func:`smpc.qp.backends.available_backends`) or a
         configured backend object; default ``"piqp"``.
-    solver_settings : dict, optional
+    solver_options : dict, optional
         Options for a named backend (the solver's own names).
+    solver_settings : dict, optional
+        Deprecated name of ``solver_options`` (accepted with a ``DeprecationWarning``).
     input_tail : {"hold", "zero"}
         Inputs after ``Nc``.
     fallback : {"nan", "zero", "shift"} or callable
@@ -188,7 +191,8 @@ class LinearMPC:
                  state_constraints: tuple[ArrayLike, ArrayLike] | None = None,
                  output_constraints: tuple[ArrayLike, ArrayLike] | None = None,
                  solver: str | QPBackend = DEFAULT_BACKEND, solver_settings: dict[str, Any] | None = None,
-                 input_tail: InputTail = "hold", fallback: Fallback = "nan", warm_start: bool = True) -> None:
+                 input_tail: InputTail = "hold", fallback: Fallback = "nan", warm_start: bool = True,
+                 solver_options: dict[str, Any] | None = None) -> None:
         if not isinstance(system, LTISystem):
             raise ValidationError("system", f"expected an LTISystem, got {type(system).__name__}")
         if system.Ts is None:  # not system.is_discrete
@@ -228,12 +232,13 @@ class LinearMPC:
                                   G=np.vstack(rows) if rows else None, g=np.concatenate(rhs) if rhs else None,
                                   tail=input_tail)
         self.qp: CondensedQP = condense(self.problem)
+        options = check_solver_options(solver_options, "solver_settings", solver_settings)
         if isinstance(solver, QPBackend):
-            if solver_settings:
-                raise ValidationError("solver_settings", "give settings to the backend object itself")
+            if options:
+                raise ValidationError("solver_options", "give settings to the backend object itself")
             self._backend = solver
         else:
-            self._backend = get_backend(solver, **(solver_settings or {}))
+            self._backend = get_backend(solver, **options)
         self.fallback = fallback
         self.warm_start = bool(warm_start)
         self._lower = self.qp.lower()

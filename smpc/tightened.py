@@ -83,6 +83,7 @@ from smpc.sets import Polytope, terminal_set, tighten_polytope
 from smpc.systems import LTISystem
 from smpc.tightening import tightened_bounds
 from smpc.validation import as_matrix, positive_int, real_scalar, symmetric_psd
+from smpc.validation import solver_options as check_solver_options
 
 __all__ = [
     "EXIT_ALL",
@@ -140,11 +141,13 @@ class TightenedConfig:
         (module docstring); ``()`` goes straight to the saturated LQR fallback.
     backend : str
         QP backend of :mod:`smpc.qp.backends` (``"piqp"`` default, ``"daqp"``, ...).
-    backend_settings : dict
-        Options in the solver's own names.
+    backend_settings : dict or None
+        Deprecated name of ``solver_options`` (accepted with a ``DeprecationWarning``).
     K : (m, n) array or None
         Fixed feedback for the covariance propagation (``u = K x``); ``None``: ``K_LQ``.
         The terminal ingredients always use ``K_LQ`` (6.16)-(6.17).
+    solver_options : dict
+        Options of the QP backend in the solver's own names.
     """
 
     N: int = 20
@@ -153,8 +156,9 @@ class TightenedConfig:
     terminal_allocation: str = "bonferroni"
     relax: tuple[str, ...] = ("terminal", "mean", "state")
     backend: str = "piqp"
-    backend_settings: dict[str, Any] = field(default_factory=dict)
+    backend_settings: dict[str, Any] | None = None
     K: Any = None
+    solver_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         positive_int("N", self.N)
@@ -169,8 +173,9 @@ class TightenedConfig:
             raise ValidationError("relax", f"groups must not repeat, got {self.relax!r}")
         if not isinstance(self.backend, str) or self.backend not in known_backends():
             raise ValidationError("backend", f"expected one of {known_backends()}, got {self.backend!r}")
-        if not isinstance(self.backend_settings, dict):
-            raise ValidationError("backend_settings", f"expected a dict, got {type(self.backend_settings).__name__}")
+        options = check_solver_options(self.solver_options, "backend_settings", self.backend_settings)
+        object.__setattr__(self, "solver_options", options)
+        object.__setattr__(self, "backend_settings", None)
 
 
 @dataclass(frozen=True, eq=False)
@@ -479,7 +484,7 @@ class TightenedSMPC:
                                      self.terminal_constraint, config.relax)
         self._level_data = [(code, _ro(self.qp.A[mask]), mask, mo, nf)
                             for (code, mask, mo), nf in zip(self.qp.levels, self.qp.never_feasible)]
-        self._backends = [get_backend(config.backend, **config.backend_settings) for _ in self.qp.levels]
+        self._backends = [get_backend(config.backend, **config.solver_options) for _ in self.qp.levels]
         self.reset()
 
     def _check_input_boxes(self) -> None:

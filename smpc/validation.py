@@ -9,7 +9,9 @@ broadcasting error deep inside a solver.
 from __future__ import annotations
 
 import math
+import warnings
 from numbers import Real
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -125,3 +127,37 @@ def symmetric_psd(name: str, value: ArrayLike, *, size: int | None = None, tol: 
             raise ValidationError(name, f"expected a positive semidefinite matrix, smallest eigenvalue {eig.min():.3e}")
     S.setflags(write=False)
     return S
+
+
+def solver_options(value: Any, old_name: str | None = None, old_value: Any = None) -> dict[str, Any]:
+    """The ``solver_options`` mapping of a controller, accepting a deprecated older name of it.
+
+    ``solver_options`` is the one name of a solver's own settings throughout the package; the
+    names it replaced (``solver_settings`` of :class:`smpc.LinearMPC`, ``backend_settings`` of
+    :class:`smpc.TightenedConfig`) are still accepted, with a ``DeprecationWarning``.
+
+    Parameters
+    ----------
+    value : dict or None
+        What was given as ``solver_options`` (``None``: nothing).
+    old_name : str, optional
+        The deprecated name, for the warning and the errors.
+    old_value : dict or None
+        What was given under the deprecated name.
+
+    Returns
+    -------
+    dict
+        A copy of the options (empty when none were given).
+    """
+    if old_value is not None:
+        warnings.warn(f"{old_name} is deprecated: pass solver_options", DeprecationWarning, stacklevel=3)
+        if value:
+            raise ValidationError("solver_options", f"given both solver_options and its deprecated name {old_name}")
+        value = old_value
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ValidationError("solver_options", f"expected a dict of the solver's own settings, got {type(value).__name__}")
+    return dict(value)
+

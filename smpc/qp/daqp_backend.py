@@ -52,7 +52,7 @@ class DAQPBackend(QPBackend):
             current = dict(model.settings)
             unknown = set(self.settings) - set(current)
             if unknown:
-                raise ValidationError("solver_settings", f"daqp has no setting(s) {sorted(unknown)}")
+                raise ValidationError("solver_options", f"daqp has no setting(s) {sorted(unknown)}")
             model.settings = {**current, **self.settings}
         # DAQP's Cython interface needs writable buffers: pass copies.
         model.setup(np.array(d.H, order="C"), np.array(d.f), np.array(d.A, order="C"), bu, bl)

@@ -342,7 +342,7 @@ class QPBackend(abc.ABC):
         """Set ``self.settings`` as attributes of the solver's settings object, refusing unknown names."""
         for key, value in self.settings.items():
             if not hasattr(target, key):
-                raise ValidationError("solver_settings", f"{self.name} has no setting {key!r}")
+                raise ValidationError("solver_options", f"{self.name} has no setting {key!r}")
             setattr(target, key, value)
 
     # --- what each backend implements -------------------------------------------------

@@ -74,7 +74,7 @@ class OSQPBackend(QPBackend):
             s.setup(P=sp.csc_matrix(np.triu(d.H)), q=d.f, A=sp.csc_matrix(A), l=l, u=u, **self.settings)
         except ValueError as exc:
             if "setting" in str(exc).lower():
-                raise ValidationError("solver_settings", f"osqp: {exc}") from exc
+                raise ValidationError("solver_options", f"osqp: {exc}") from exc
             raise
         self._solver = s
 

@@ -182,7 +182,7 @@ def test_fallbacks(sysd) -> None:  # type: ignore[no-untyped-def]
 
 
 def test_max_iterations_uses_fallback(sysd) -> None:  # type: ignore[no-untyped-def]
-    mpc = comparison2(sysd, solver_settings={"max_iter": 1})
+    mpc = comparison2(sysd, solver_options={"max_iter": 1})
     r = mpc.step(np.array([0.0, 0.001, 1.0, 0.0]), REF)
     assert r.status is SolverStatus.MAX_ITERATIONS and np.all(np.isnan(r.u)), (
         "an iteration cap is not a solution: reported as such, u is the fallback")
@@ -242,7 +242,7 @@ def test_ref_none_regulates_to_origin(sysd) -> None:  # type: ignore[no-untyped-
     (dict(state_constraints=(np.ones((2, 4)), np.ones(3))), "state_constraints"),
     (dict(state_constraints=np.ones((2, 4))), "state_constraints"),
     (dict(solver="cplex"), "solver"),
-    (dict(solver_settings={"no_such_option": 1}), "solver_settings"),
+    (dict(solver_options={"no_such_option": 1}), "solver_options"),
     (dict(fallback="last"), "fallback"),
     (dict(input_tail="keep", Nc=5), "input_tail"),
     (dict(input_tail="zero", Nc=5, u_min=0.1, u_max=0.2), "tail"),
@@ -277,3 +277,15 @@ def test_backend_object_can_be_passed(sysd) -> None:  # type: ignore[no-untyped-
     b = get_backend("clarabel")
     mpc = comparison2(sysd, solver=b)
     assert mpc.backend is b and mpc.step(np.zeros(4), REF).info["backend"] == "clarabel", "a configured backend is used as given"
+
+
+def test_solver_settings_is_a_deprecated_name_of_solver_options(sysd) -> None:  # type: ignore[no-untyped-def]
+    # one name for a solver's own settings across the package (issue 27); the old one still works, warned
+    with pytest.warns(DeprecationWarning, match="solver_options"):
+        old = comparison2(sysd, solver_settings={"max_iter": 1})
+    new = comparison2(sysd, solver_options={"max_iter": 1})
+    x = np.array([0.3, 0.0, 0.0, 0.0])
+    assert old.step(x).status is new.step(x).status  # the same setting reached the solver either way
+    with pytest.raises(ValidationError) as e, pytest.warns(DeprecationWarning):
+        comparison2(sysd, solver_settings={"max_iter": 1}, solver_options={"max_iter": 2})
+    assert e.value.field == "solver_options"

@@ -104,7 +104,7 @@ def test_unknown_setting_is_refused(name: str) -> None:
     b = get_backend(name, no_such_setting=1)
     with pytest.raises(ValidationError) as e:
         b.solve(**small_qp())
-    assert e.value.field == "solver_settings", "a misspelt solver option must not be silently ignored"
+    assert e.value.field == "solver_options", "a misspelt solver option must not be silently ignored"
 
 
 # --- status maps -------------------------------------------------------------------------------

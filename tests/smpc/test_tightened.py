@@ -205,6 +205,7 @@ def test_is_a_controller_and_validation_names_fields(arm_ctrl: TightenedSMPC, ar
     cases = [(lambda: TightenedConfig(N=0), "N"), (lambda: TightenedConfig(p_xf=0.0), "p_xf"),
              (lambda: TightenedConfig(relax=("bogus",)), "relax"), (lambda: TightenedConfig(backend="nope"), "backend"),
              (lambda: TightenedConfig(terminal="box"), "terminal"),
+             (lambda: TightenedConfig(solver_options=[("eps_abs", 1e-9)]), "solver_options"),
              (lambda: TightenedSMPC(arm_sys, [[CFG.W]], np.eye(3), [[1.0]], []), "Q"),
              (lambda: TightenedSMPC(arm_sys, [[CFG.W]], np.eye(4), [[1.0]], [], TightenedConfig(K=[[1.0, 0, 0, 0]])), "K"),
              (lambda: arm_ctrl.step(np.array([0.0, np.nan, 0.0, 0.0])), "x"),
@@ -213,3 +214,11 @@ def test_is_a_controller_and_validation_names_fields(arm_ctrl: TightenedSMPC, ar
         with pytest.raises(ValidationError) as info:
             make()
         assert info.value.field == field, (field, str(info.value))
+
+
+def test_backend_settings_is_a_deprecated_name_of_solver_options() -> None:
+    # one name for a solver's own settings across the package (issue 27); the old one still works, warned
+    with pytest.warns(DeprecationWarning, match="solver_options"):
+        old = TightenedConfig(backend="daqp", backend_settings={"primal_tol": 1e-10})
+    assert old.solver_options == {"primal_tol": 1e-10} and old.backend_settings is None
+    assert TightenedConfig(backend="daqp", solver_options={"primal_tol": 1e-10}).solver_options == old.solver_options
