@@ -33,7 +33,7 @@ from plants.flexible_arm.params import get_parameters
 from smpc.controllers import SolverStatus
 from smpc.lqr import dlqr
 from smpc.sdp.p4 import Level, P4Data, P4Problem
-from smpc.sdp.structured import structured_solution
+from smpc.sdp.structured import StructuredStatus, structured_solution
 from smpc.stochastic import SMPCConfig, StochasticMPC
 
 
@@ -155,9 +155,9 @@ def random_accuracy(problems: int, states: int, seed: int, report_every: int = 5
                 t_str.append(time.perf_counter() - t0)
                 va = "feasible" if a.status is SolverStatus.OPTIMAL else ("infeasible" if a.status is SolverStatus.INFEASIBLE else "other")
                 verdicts[(va, res.status)] = verdicts.get((va, res.status), 0) + 1
-                if res.status == "infeasible" and a.feasible:
+                if res.status is StructuredStatus.INFEASIBLE and a.feasible:
                     bad_infeasible += 1
-                if res.status == "optimal":
+                if res.status is StructuredStatus.OPTIMAL:
                     t = acc.solve(level, x, px, pu, bound)
                     if t.status is not SolverStatus.OPTIMAL:
                         continue

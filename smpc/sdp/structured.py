@@ -32,6 +32,7 @@ Answers (never a plan that is not certified):
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,7 +44,7 @@ from numpy.typing import NDArray
 from smpc.sdp.structure import INPUT, STATE, LevelRows, level_rows
 from smpc.sdp.structured_kernels import HAVE_NUMBA, box_qp, cov_hessian, cov_solve, neg_hessian, njit
 
-__all__ = ["StructuredP4", "StructuredResult", "farkas_value"]
+__all__ = ["StructuredP4", "StructuredResult", "StructuredStatus", "farkas_value"]
 
 #: Armijo halvings along a step of the restricted model, then along one of the full model (see ``_newton``).
 LS_SHORT, LS_ITER = 4, 30
@@ -58,16 +59,25 @@ CAND_MARGIN = 0.01
 STAB_MARGIN = 1e-9
 
 
+class StructuredStatus(enum.StrEnum):
+    """How one structured solve ended (a ``str``: compares and prints as its value)."""
+
+    OPTIMAL = "optimal"        #: converged; the plan is in the result
+    INFEASIBLE = "infeasible"  #: proved: a checked Farkas certificate, or (6.33) alone
+    UNKNOWN = "unknown"        #: undecided (the reason says why): handed to Clarabel by P4
+
+
 @dataclass
 class StructuredResult:
     """Outcome of one structured solve (scaled coordinates).
 
-    ``status`` is ``"optimal"``, ``"infeasible"`` or ``"unknown"`` (with ``reason``); for an optimum
+    ``status`` is a :class:`StructuredStatus` (``"optimal"``, ``"infeasible"`` or ``"unknown"``, with
+    ``reason``); for an optimum
     ``u`` (N, m), ``xbar`` (N+1, n), ``K`` (N, m, n), ``X`` (N+1, n, n); ``lam``, ``sigma`` the
     multipliers; ``certificate`` the Farkas multipliers and their checked value when infeasible.
     """
 
-    status: str
+    status: StructuredStatus
     reason: str = ""
     iterations: int = 0
     evaluations: int = 0
@@ -213,14 +223,14 @@ class StructuredP4:
         stab = stab / self.cost_scale
         if not (np.all(np.isfinite(x)) and math.isfinite(stab) and np.all(np.isfinite(rows.rhs))
                 and np.all(np.isfinite(rows.kappa))):
-            return StructuredResult("unknown", "non-finite data")
+            return StructuredResult(StructuredStatus.UNKNOWN, "non-finite data")
         f = self.Fx @ x
         c0 = float(x @ self.Cx @ x)
         self._Hinv_f = scipy.linalg.cho_solve(self.Hc, f)
         if rows.stability:  # (6.33) alone: the least mean cost over all plans above the bound
             beta = stab - (c0 - float(f @ self._Hinv_f))
             if beta < -STAB_MARGIN * max(1.0, abs(stab)):
-                return StructuredResult("infeasible", "stability bound below the least mean cost", 0, 0,
+                return StructuredResult(StructuredStatus.INFEASIBLE, "stability bound below the least mean cost", 0, 0,
                                         certificate={"proved": True, "value": -beta, "s": 1.0})
         lam, sig = self._warm(lv, x)
         if not rows.stability:
@@ -260,7 +270,7 @@ class StructuredP4:
         next_cert = CERT_START * max(1.0, abs(ev.primal))
         for it in range(self.max_iter):
             if not (math.isfinite(ev.g) and np.all(np.isfinite(ev.r))):
-                return StructuredResult("unknown", "non-finite iterate", it, nev)
+                return StructuredResult(StructuredStatus.UNKNOWN, "non-finite iterate", it, nev)
             viol = max(float(np.max(ev.r / row_scale, initial=-np.inf)), ev.rs / stab_scale if rows.stability else -np.inf)
             gap = ev.primal - ev.g
             if viol <= self.feas_tol and abs(gap) <= self.gap_tol * max(1.0, abs(ev.primal)):
@@ -270,10 +280,10 @@ class StructuredP4:
             if size > next_cert:
                 cert = farkas_value(self, lv, rows, x, stab, lam, sig)
                 if cert["proved"]:
-                    return StructuredResult("infeasible", "Farkas certificate", it, nev, certificate=cert)
+                    return StructuredResult(StructuredStatus.INFEASIBLE, "Farkas certificate", it, nev, certificate=cert)
                 next_cert = CERT_GROWTH * max(next_cert, size)
                 if size > 1e8 * lam_big:
-                    return StructuredResult("unknown", "multipliers diverge without a certificate", it, nev)
+                    return StructuredResult(StructuredStatus.UNKNOWN, "multipliers diverge without a certificate", it, nev)
             found = None
             for full in (False, True):
                 # the model's covariance curvature on the rows with lambda > 0 or violated; when its step fails
@@ -281,15 +291,15 @@ class StructuredP4:
                 # opposite bound whose mean parts cancel), once more with the curvature of every candidate row
                 step = self._step(lv, rows, ev, lam, sig, row_scale, full)
                 if step is None:
-                    return StructuredResult("unknown", "Newton model unbounded", it, nev)
+                    return StructuredResult(StructuredStatus.UNKNOWN, "Newton model unbounded", it, nev)
                 found, k = self._line_search(lv, rows, x, f, c0, stab, lam, sig, ev, step, LS_SHORT if not full else LS_ITER)
                 nev += k
                 if found is not None:
                     break
             if found is None:
-                return StructuredResult("unknown", "line search stalled", it, nev)
+                return StructuredResult(StructuredStatus.UNKNOWN, "line search stalled", it, nev)
             lam, sig, ev = found
-        return StructuredResult("unknown", "iteration cap", self.max_iter, nev)
+        return StructuredResult(StructuredStatus.UNKNOWN, "iteration cap", self.max_iter, nev)
 
     def _line_search(self, lv: _Level, rows: LevelRows, x: NDArray[np.float64], f: NDArray[np.float64], c0: float,
                      stab: float, lam: NDArray[np.float64], sig: float, ev: _Eval,
@@ -331,7 +341,7 @@ class StructuredP4:
     def _optimal(self, xs: NDArray[np.float64], ev: _Eval, lam: NDArray[np.float64], sig: float, it: int, nev: int,
                  viol: float) -> StructuredResult:
         xbar = np.vstack([xs, (self.Phi @ xs + self.Gam @ ev.u.reshape(-1)).reshape(self.N, self.n)])
-        return StructuredResult("optimal", "", it, nev, ev.u, xbar, ev.K, ev.X, lam, sig, ev.primal, ev.g, viol)
+        return StructuredResult(StructuredStatus.OPTIMAL, "", it, nev, ev.u, xbar, ev.K, ev.X, lam, sig, ev.primal, ev.g, viol)
 
 
 def _sym(M: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -451,11 +461,11 @@ def structured_solution(problem: Any, res: StructuredResult, dt: float) -> Any:
     from smpc.sdp.p4 import P4Solution
 
     info = {"solver": "structured", "fallback": False, "iterations": res.iterations, "evaluations": res.evaluations}
-    if res.status == "infeasible":
+    if res.status is StructuredStatus.INFEASIBLE:
         info["certificate"] = res.certificate
         return P4Solution(SolverStatus.INFEASIBLE, None, None, None, None, None, math.nan, math.nan, dt,
                           "structured_infeasible", info)
-    if res.status != "optimal":
+    if res.status is not StructuredStatus.OPTIMAL:
         return None
     U = np.einsum("imn,inp,iqp->imq", res.K, res.X[:-1], res.K)
     sol = problem.plan_solution(res.u, res.xbar, res.X, res.K, U, SolverStatus.OPTIMAL, dt, "structured_optimal")
