@@ -3,7 +3,8 @@
 :class:`CompiledStochasticMPC` wraps a :class:`smpc.stochastic.StochasticMPC`: its structured
 solver's data and its Algorithm 1 (levels, probabilities, stability memory (6.33)) are exported with
 :func:`rt.sdp_codegen.generate_sdp_bundle` and compiled (the sources the rig's ``--primary sdp-c``
-runs), and each step is one ``smpc_sdp_step`` call through ctypes (:class:`rt.sdp_binding.CStructuredSDP`).
+runs), and each step is one ``smpc_sdp_ctrl_step`` call through ctypes on the controller's own C instance
+(:class:`rt.sdp_binding.CStructuredSDP`: any number of them coexist in one process).
 Libraries are cached as :func:`experiments.compiled_qp.cached_library` does for the QP.
 
 It equals the Python structured path to round-off (tests/rt/test_sdp_c.py: exit codes identical on
@@ -46,8 +47,8 @@ class CompiledStochasticMPC:
     """``base`` (a StochasticMPC with ``solver="structured"``) answered by its C Algorithm 1.
 
     A :class:`smpc.controllers.Controller`: ``Ts``, ``n_inputs``, ``reset()``, ``step(x, ref)``;
-    ``solve_time_s`` is the time inside C (``smpc_sdp_step``'s own clock); ``info``: ``solves``, ``unknown_levels``,
-    ``iterations``, ``level``.
+    ``solve_time_s`` is the time inside C (``smpc_sdp_ctrl_step``'s own clock); ``info``: ``solves``,
+    ``unknown_levels``, ``iterations``, ``level``.
     """
 
     def __init__(self, base: StochasticMPC) -> None:

@@ -4,7 +4,7 @@
 primary's child process it builds the chapter 6 :class:`smpc.stochastic.StochasticMPC` and returns it
 compiled, :class:`experiments.compiled_sdp.CompiledStochasticMPC` (the structured P4 solver and
 Algorithm 1 with the stability memory in C, :mod:`rt.sdp_codegen`; the library cached by the hash of data
-and sources), a Controller whose step is one ``smpc_sdp_step`` call through ctypes: exit codes 0-6 are
+and sources), a Controller whose step is one ``smpc_sdp_ctrl_step`` call through ctypes: exit codes 0-6 are
 OPTIMAL, 7 (no level gave a plan) INFEASIBLE so that the loop's fallback answers, as for the Python
 StochasticMPC, 8 (non-finite state) ERROR. ``smpc rt run --primary sdp-c``.
 """

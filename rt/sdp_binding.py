@@ -1,7 +1,11 @@
 """ctypes binding of the C structured P4 solver and its Algorithm 1 (:mod:`rt.sdp_codegen`).
 
-:class:`CStructuredSDP` loads ``libsmpc_sdp.so`` (each instance its own copy: the library keeps its
-work arrays, warm starts and stability memory in static memory) and exposes one level solve
+:class:`CStructuredSDP` is one instance of the compiled solver: it owns a C capsule
+(``smpc_sdp_ctrl_create``, or ``smpc_sdp_create`` for a bundle without the ladder) holding the work
+arrays, warm starts and stability memory, freed with the object. A library is loaded once per file
+content (a private copy: a rewritten file at the same path is a new library) and shared by its
+instances, which share nothing else; ``data`` names the problem (the bundle's own,
+:data:`rt.sdp_codegen.SDP_DATA_NAME`, or another compiled into the library). It exposes one level solve
 (:meth:`~CStructuredSDP.solve_level`, the counterpart of :meth:`smpc.sdp.structured.StructuredP4.solve`)
 and one controller sample (:meth:`~CStructuredSDP.step`, the counterpart of
 :meth:`smpc.stochastic.StochasticMPC.step`).
@@ -10,7 +14,11 @@ and one controller sample (:meth:`~CStructuredSDP.step`, the counterpart of
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import tempfile
+import threading
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +33,35 @@ __all__ = ["CStructuredSDP", "SDPLevelResult", "SDPStep", "SDP_STATUS_NAMES", "L
 #: smpc_sdp.h status codes
 SDP_STATUS_NAMES = {0: "solved", 1: "infeasible", 2: "unknown", 3: "max_iterations", 4: "nonfinite"}
 LOG_MAX = 64  # SMPC_SDP_LOG_MAX
+
+#: loaded libraries by content hash: (the private copy's directory, kept alive, and the library)
+_LIBRARIES: dict[str, tuple[tempfile.TemporaryDirectory, ctypes.CDLL]] = {}
+_LIBRARIES_LOCK = threading.Lock()
+
+
+def _library(path: str | Path) -> ctypes.CDLL:
+    """The library at ``path``, loaded once per content (a private copy, as :func:`rt.binding.load_private`:
+    dlopen of a path already loaded returns the old handle even when the file was rewritten)."""
+    src = Path(path)
+    if not src.is_file():
+        raise ValidationError("library", f"{src} does not exist")
+    key = hashlib.sha256(src.read_bytes()).hexdigest()
+    with _LIBRARIES_LOCK:
+        if key not in _LIBRARIES:
+            _LIBRARIES[key] = load_private(src, "smpc_sdp_")
+        return _LIBRARIES[key][1]
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    """Prototypes of the capsule functions (pointers must not pass as int)."""
+    vp, i = ctypes.c_void_p, ctypes.c_int
+    for name, res, args in (("smpc_sdp_create", vp, [vp]), ("smpc_sdp_free", None, [vp]),
+                            ("smpc_sdp_ctrl_create", vp, [vp]), ("smpc_sdp_ctrl_free", None, [vp]),
+                            ("smpc_sdp_ctrl_solver", vp, [vp]), ("smpc_sdp_data_has_ladder", i, [vp]),
+                            ("smpc_sdp_reset", None, [vp]), ("smpc_sdp_ctrl_reset", None, [vp]),
+                            ("smpc_sdp_set_max_iter", i, [vp, i]), ("smpc_sdp_rows", i, [vp, i, vp, vp, vp, vp])):
+        fn = getattr(lib, name)
+        fn.restype, fn.argtypes = res, args
 
 
 def _result_struct(n: int, m: int, N: int, nrmax: int) -> type[ctypes.Structure]:
@@ -103,32 +140,51 @@ class CStructuredSDP:
     ----------
     library : path
         ``libsmpc_sdp.so`` from :func:`rt.sdp_codegen.compile_sdp_shared`.
+    data : str
+        The C symbol of the problem (``const smpc_sdp_data_t``) in the library: the bundle's own
+        (:data:`rt.sdp_codegen.SDP_DATA_NAME`) or another compiled into it
+        (:func:`rt.sdp_codegen.sdp_arrays` with ``data_name``; the same sizes).
     """
 
-    def __init__(self, library: str | Path) -> None:
-        self._tmp, self.lib = load_private(library, "smpc_sdp_")
+    def __init__(self, library: str | Path, data: str = "smpc_sdp_data") -> None:
+        self.lib = lib = _library(library)
+        _declare(lib)
+        try:
+            self._data = ctypes.addressof(ctypes.c_char.in_dll(lib, data))
+        except (ValueError, TypeError) as exc:
+            raise ValidationError("data", f"the library has no problem named {data!r}") from exc
         dims = [ctypes.c_int() for _ in range(6)]
-        self.nlev = self.lib.smpc_sdp_dims(*[ctypes.byref(v) for v in dims])
+        self.nlev = lib.smpc_sdp_dims(*[ctypes.byref(v) for v in dims])
         self.n, self.m, self.N, self.nrmax, self.nbx, self.ncu = (v.value for v in dims)
         self._Res = _result_struct(self.n, self.m, self.N, self.nrmax)
-        if self.lib.smpc_sdp_sizeof_result() != ctypes.sizeof(self._Res):
+        if lib.smpc_sdp_sizeof_result() != ctypes.sizeof(self._Res):
             raise BuildError("the library's result layout differs from the binding's")
         self._res = self._Res()
         self._Step = _step_struct(self.m)
-        self.has_ladder = self.lib.smpc_sdp_sizeof_step() != 0
-        if self.has_ladder and self.lib.smpc_sdp_sizeof_step() != ctypes.sizeof(self._Step):
+        if lib.smpc_sdp_sizeof_step() != ctypes.sizeof(self._Step):
             raise BuildError("the library's step layout differs from the binding's")
+        self.has_ladder = bool(lib.smpc_sdp_data_has_ladder(self._data))
+        create, free = ((lib.smpc_sdp_ctrl_create, lib.smpc_sdp_ctrl_free) if self.has_ladder
+                        else (lib.smpc_sdp_create, lib.smpc_sdp_free))
+        cap = create(self._data)
+        if not cap:
+            raise BuildError(f"the problem {data!r} does not fit the library's sizes (or out of memory)")
+        self._cap = cap
+        self._solver = lib.smpc_sdp_ctrl_solver(cap) if self.has_ladder else cap
+        self._finalizer = weakref.finalize(self, free, cap)
         self._step = self._Step()
         self._x = (ctypes.c_double * self.n)()
         self._px = (ctypes.c_double * max(1, self.nbx))()
         self._pu = (ctypes.c_double * max(1, self.ncu))()
         vp = ctypes.c_void_p
-        self._raw_solve = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int, vp, vp, vp, ctypes.c_double, vp)(
-            ("smpc_sdp_solve", self.lib))
-        if self.has_ladder:
-            self._raw_step = ctypes.CFUNCTYPE(ctypes.c_int, vp, vp)(("smpc_sdp_step", self.lib))
+        self._raw_solve = ctypes.CFUNCTYPE(ctypes.c_int, vp, ctypes.c_int, vp, vp, vp, ctypes.c_double, vp)(
+            ("smpc_sdp_solve", lib))
+        self._raw_step = ctypes.CFUNCTYPE(ctypes.c_int, vp, vp, vp)(("smpc_sdp_ctrl_step", lib))
         self._xa, self._sa = ctypes.addressof(self._x), ctypes.addressof(self._step)
-        self.lib.smpc_sdp_rows.argtypes = [ctypes.c_int, vp, vp, vp, vp]
+
+    def close(self) -> None:
+        """Free the C instance now (else when the object is collected); the object is unusable after."""
+        self._finalizer()
 
     # ------------------------------------------------------------------ one level
     def _set_state(self, x: ArrayLike) -> None:
@@ -148,13 +204,13 @@ class CStructuredSDP:
             self._pu[:] = puv.tolist()
 
     def solve_level(self, level: int, xs: ArrayLike, px: ArrayLike, pu: ArrayLike, stab: float) -> SDPLevelResult:
-        """``smpc_sdp_solve``: level index (:data:`rt.sdp_codegen.LEVELS`), scaled state ``xs``, the
+        """``smpc_sdp_solve`` on this instance: level index (:data:`rt.sdp_codegen.LEVELS`), scaled state ``xs``, the
         stability right side as :meth:`StructuredP4.solve` takes it."""
         self._set_state(xs)
         self._set_probabilities(px, pu)
         r = self._res
-        self._raw_solve(int(level), self._xa, ctypes.addressof(self._px), ctypes.addressof(self._pu), float(stab),
-                        ctypes.addressof(r))
+        self._raw_solve(self._live(), int(level), self._xa, ctypes.addressof(self._px), ctypes.addressof(self._pu),
+                        float(stab), ctypes.addressof(r))
         n, m, N, nr = self.n, self.m, self.N, r.nr
         return SDPLevelResult(SDP_STATUS_NAMES.get(r.status, str(r.status)), r.reason, r.iterations, r.evaluations,
                               np.array(r.u[:]).reshape(N, m), np.array(r.xbar[:]).reshape(N + 1, n),
@@ -165,7 +221,7 @@ class CStructuredSDP:
         """``smpc_sdp_rows``: the level's slopes and right sides for ``px``, ``pu``."""
         self._set_probabilities(px, pu)
         k, r = np.zeros(self.nrmax), np.zeros(self.nrmax)
-        nr = self.lib.smpc_sdp_rows(int(level), ctypes.addressof(self._px), ctypes.addressof(self._pu),
+        nr = self.lib.smpc_sdp_rows(self._live(), int(level), ctypes.addressof(self._px), ctypes.addressof(self._pu),
                                     k.ctypes.data, r.ctypes.data)
         if nr < 0:
             raise ValidationError("level", f"expected 0..{self.nlev - 1}, got {level}")
@@ -173,30 +229,34 @@ class CStructuredSDP:
 
     def reset_warm(self) -> None:
         """Forget every level's warm start."""
-        self.lib.smpc_sdp_reset()
+        self.lib.smpc_sdp_reset(self._live())
 
     def set_max_iter(self, cap: int) -> int:
         """Newton cap at run time (<= 0: the compiled one); returns the cap before."""
-        return int(self.lib.smpc_sdp_set_max_iter(int(cap)))
+        return int(self.lib.smpc_sdp_set_max_iter(self._live(), int(cap)))
 
     # ------------------------------------------------------------------ Algorithm 1
-    def _need_ladder(self) -> None:
-        if not self.has_ladder:
+    def _live(self, ladder: bool = False) -> int:
+        """The solver's (or, ``ladder``, the controller's) C pointer; BuildError once closed or without
+        the ladder."""
+        if not self._finalizer.alive:
+            raise BuildError("the instance was closed")
+        if ladder and not self.has_ladder:
             raise BuildError("the bundle was generated without a StochasticMPC: no Algorithm 1")
+        return self._cap if ladder else self._solver
 
     def reset(self) -> None:
         """Forget the stability memory (the warm starts stay, as in StochasticMPC.reset)."""
-        self._need_ladder()
-        self.lib.smpc_sdp_ctrl_reset()
+        self.lib.smpc_sdp_ctrl_reset(self._live(True))
 
     def step_timed(self, x: ArrayLike) -> tuple[SDPStep, float]:
         """One Algorithm 1 sample at the state ``x`` and the seconds of the ctypes call (the clock
-        brackets only the call of ``smpc_sdp_step`` through a void* prototype)."""
-        self._need_ladder()
+        brackets only the call of ``smpc_sdp_ctrl_step`` through a void* prototype)."""
+        cap = self._live(True)
         self._set_state(x)
         fn, xa, sa = self._raw_step, self._xa, self._sa
         t0 = time.perf_counter_ns()
-        fn(xa, sa)
+        fn(cap, xa, sa)
         dt = time.perf_counter_ns() - t0
         s = self._step
         log = tuple((s.log_level[i], s.log_status[i], s.log_pmin[i]) for i in range(min(s.nlog, LOG_MAX)))

@@ -3,28 +3,36 @@
 :func:`generate_sdp_bundle` writes a self-contained C99 bundle of the stochastic MPC of chapter 6
 (:class:`smpc.stochastic.StochasticMPC`, or one :class:`smpc.sdp.p4.P4Problem`)::
 
-    sdp_data.h / .c       dimensions, caps and every offline array as static const
-    smpc_sdp.h / .c       the structured dual solver of one P4 level (smpc/sdp/structured.py in C)
-    smpc_sdp_ctrl.h / .c  Algorithm 1 (smpc/relaxation.py) with the stability memory (6.33)
+    sdp_data.h            the sizes (SDP_NX, SDP_NU, SDP_N, SDP_NZ, SDP_P, SDP_NRMAX, SDP_NBX, SDP_NCU,
+                          SDP_NLEV): what the solver's work arrays are compiled for
+    sdp_data.c            the problem: one ``const smpc_sdp_data_t smpc_sdp_data`` (smpc_sdp.h) pointing
+                          at file-static const arrays, with its scalars, caps and flags
+    smpc_sdp.h / .c       the structured dual solver of one P4 level (smpc/sdp/structured.py in C),
+                          its state in a caller-owned ``smpc_sdp_solver_t``
+    smpc_sdp_ctrl.h / .c  Algorithm 1 (smpc/relaxation.py) with the stability memory (6.33), its state in a
+                          caller-owned ``smpc_sdp_ctrl_t``
 
-Exported data (scaled coordinates of :class:`P4Problem`, the objective divided by its
-``cost_scale``; the same matrices :class:`smpc.sdp.structured.StructuredP4` builds)::
+The problem is data, not code: one library runs any number of solver instances, of its own problem
+or of others of the same sizes (``sdp_arrays(..., data_name=...)`` writes such a data file with another
+symbol, compiled beside the bundle's; :class:`rt.sdp_binding.CStructuredSDP` takes the symbol's name).
 
-    SDP_A, SDP_B, SDP_FWF, SDP_X1, SDP_Q, SDP_R, SDP_S    model and weights (Q, R, S / cost_scale)
-    SDP_PHI, SDP_GAM, SDP_H, SDP_HL, SDP_FX, SDP_CX       condensed prediction (5.7), H = L L'
-    SDP_ROW_*                                              the rows of every level (smpc.sdp.structure),
-                                                           levels P3, P3', P3'', P3''', P3iv, P3v at
-                                                           SDP_LEV_OFF[l] .. SDP_LEV_OFF[l + 1]
-    SDP_ROW_PAR, SDP_ROW_PIDX                              how kappa and rhs follow px, pu (below)
-    SDP_CM, SDP_EM, SDP_LT                                 per row: C (mean inputs), E (state), H^-1 C'
-    SDP_HCC + SDP_HCC_OFF                                  per level C H^-1 C' (nr x nr)
-    SDP_SHIFT                                              per row: the same row one stage later (warm start)
+Exported data (``smpc_sdp_data_t`` fields; scaled coordinates of :class:`P4Problem`, the objective
+divided by its ``cost_scale``; the same matrices :class:`smpc.sdp.structured.StructuredP4` builds)::
 
-A row's slope and right side (``SDP_ROW_PAR``; :meth:`P4Problem.kappas`): 0 fixed (``SDP_ROW_KAP``,
-``SDP_ROW_RHS``), 1 ``rx1`` of state constraint ``PIDX`` (X(1) is data), 2 ``kx, rx``, 3 ``ru0``
+    A, B, FWF, X1, Q, R, S                 model and weights (Q, R, S / cost_scale)
+    PHI, GAM, H, HL, FX, CX                condensed prediction (5.7), H = L L'
+    ROW_*                                  the rows of every level (smpc.sdp.structure), levels P3, P3',
+                                           P3'', P3''', P3iv, P3v at LEV_OFF[l] .. LEV_OFF[l + 1]
+    ROW_PAR, ROW_PIDX                      how kappa and rhs follow px, pu (below)
+    CM, EM, LT                             per row: C (mean inputs), E (state), H^-1 C'
+    HCC + HCC_OFF                          per level C H^-1 C' (nr x nr)
+    SHIFT                                  per row: the same row one stage later (warm start)
+
+A row's slope and right side (``ROW_PAR``; :meth:`P4Problem.kappas`): 0 fixed (``ROW_KAP``,
+``ROW_RHS``), 1 ``rx1`` of state constraint ``PIDX`` (X(1) is data), 2 ``kx, rx``, 3 ``ru0``
 (U(0) = 0), 4 ``ku, ru``. The ladder (:mod:`smpc.relaxation`, :mod:`smpc.stability`) adds the
 unscaled model, weights and scales, the ISS constants (6.40), (6.41), the LQ gain and input box of
-the fallback law, the probabilities and ``mu``.
+the fallback law, the probabilities and ``mu`` (``has_ladder`` 0 and NULL pointers without it).
 """
 
 from __future__ import annotations
@@ -47,13 +55,32 @@ from smpc.sdp.structure import level_rows
 from smpc.sdp import structured
 from smpc.sdp.structured import StructuredP4, _Level
 
-__all__ = ["LEVELS", "SDP_TEMPLATE_FILES", "SDPCodegenOptions", "compile_sdp_shared", "generate_sdp_bundle",
-           "sdp_arrays"]
+__all__ = ["LEVELS", "SDP_DATA_NAME", "SDP_TEMPLATE_FILES", "SDPCodegenOptions", "compile_sdp_shared",
+           "generate_sdp_bundle", "sdp_arrays"]
 
 #: the levels in the C order (index = SDP level number)
 LEVELS = (Level.P3, Level.P3p, Level.P3pp, Level.P3ppp, Level.P3iv, Level.P3v)
 SDP_TEMPLATE_FILES = ("smpc_sdp.h", "smpc_sdp.c", "smpc_sdp_ctrl.h", "smpc_sdp_ctrl.c")
 SDP_SOURCES = ("sdp_data.c", "smpc_sdp.c", "smpc_sdp_ctrl.c")
+#: the symbol of the bundle's problem (``const smpc_sdp_data_t``) in ``sdp_data.c``
+SDP_DATA_NAME = "smpc_sdp_data"
+#: the compiled sizes (``sdp_data.h``); the other sizes of ``solver_arrays`` are fields of the data
+SDP_SIZE_MACROS = ("SDP_NX", "SDP_NU", "SDP_N", "SDP_NZ", "SDP_P", "SDP_NRMAX", "SDP_NBX", "SDP_NCU", "SDP_NLEV")
+#: ``smpc_sdp_data_t``'s integer and double fields: their values' names in ``sdp_arrays``
+_INT_FIELDS = {"n": "SDP_NX", "m": "SDP_NU", "N": "SDP_N", "nz": "SDP_NZ", "p": "SDP_P", "nrtot": "SDP_NRTOT",
+               "nrmax": "SDP_NRMAX", "nbx": "SDP_NBX", "ncu": "SDP_NCU", "nlev": "SDP_NLEV",
+               "stability": "SDP_STABILITY", "first_exact": "SDP_FIRST_EXACT", "max_iter": "SDP_MAX_ITER",
+               "ls_iter": "SDP_LS_ITER", "ls_short": "SDP_LS_SHORT", "boxqp_iter": "SDP_BOXQP_ITER",
+               "has_ladder": "SDP_HAS_LADDER", "has_terminal": "SDP_HAS_TERMINAL", "p3_skip": "SDP_P3_SKIP",
+               "search_bisection": "SDP_SEARCH_BISECTION"}
+_FLOAT_FIELDS = {"eps": "SDP_EPS", "cost_scale": "SDP_COST_SCALE", "cand_margin": "SDP_CAND_MARGIN",
+                 "cert_start": "SDP_CERT_START", "cert_growth": "SDP_CERT_GROWTH", "stab_margin": "SDP_STAB_MARGIN",
+                 "mu": "SDP_MU", "c1p": "SDP_C1P", "c2p": "SDP_C2P", "lmin_q": "SDP_LMIN_Q", "lmax_p": "SDP_LMAX_P"}
+#: the pointer fields (``SDP_`` + field: the array of ``solver_arrays`` / ``ladder_arrays``)
+_ARRAY_FIELDS = ("A", "B", "FWF", "X1", "Q", "R", "S", "PHI", "GAM", "H", "HL", "FX", "CX", "LEV_OFF", "HCC_OFF",
+                 "ROW_KIND", "ROW_STAGE", "ROW_PAR", "ROW_PIDX", "SHIFT", "ROW_COEF", "ROW_KAP", "ROW_RHS", "CM", "EM",
+                 "LT", "HCC", "XMAX", "UMAX", "VAR1", "TX", "TU", "QS", "AU", "BU", "QU", "RU", "SU", "KLQ", "ULO", "UHI",
+                 "PX0", "PU0")
 
 PAR_FIXED, PAR_RX1, PAR_RX, PAR_RU0, PAR_RU = 0, 1, 2, 3, 4
 
@@ -175,10 +202,14 @@ def ladder_arrays(ctrl: Any) -> tuple[dict[str, tuple[NDArray, str]], dict[str, 
     return arrays, ints, floats
 
 
-def sdp_arrays(problem: P4Problem, ctrl: Any = None, options: SDPCodegenOptions = SDPCodegenOptions()
-               ) -> tuple[str, str]:
+def sdp_arrays(problem: P4Problem, ctrl: Any = None, options: SDPCodegenOptions = SDPCodegenOptions(),
+               data_name: str = SDP_DATA_NAME) -> tuple[str, str]:
     """Text of ``sdp_data.h`` and ``sdp_data.c`` for ``problem`` (and the ladder of ``ctrl``, a
-    :class:`StochasticMPC` whose primary problem it is; None: the solver alone)."""
+    :class:`StochasticMPC` whose primary problem it is; None: the solver alone). ``data_name`` is the C
+    symbol of the problem; another than :data:`SDP_DATA_NAME` lets the file be compiled beside a
+    bundle's own ``sdp_data.c`` (the same ``sdp_data.h``: the same sizes)."""
+    if not isinstance(data_name, str) or not data_name.isidentifier() or not data_name.isascii():
+        raise ValidationError("data_name", f"expected a C identifier, got {data_name!r}")
     d = problem.data
     r, sc = problem.Bxs.shape[0], problem.Cus.shape[0]
     px = ctrl.sx.probabilities if ctrl is not None and r else np.full(r, 0.5)
@@ -200,8 +231,34 @@ def sdp_arrays(problem: P4Problem, ctrl: Any = None, options: SDPCodegenOptions 
     for name, (a, ctype) in arrays.items():
         a = np.asarray(a)
         fixed[name] = (np.zeros((1, max(1, a.shape[1]))) if a.ndim == 2 and a.shape[0] == 0 else a, ctype)
-    return render_data("rt/sdp_codegen.py: the structured P4 solver's data", "sdp_data",
-                       {k: int(v) for k, v in ints.items()}, floats, fixed)
+    return _render(ints, floats, fixed, data_name)
+
+
+def _scalar(name: str, v: float) -> str:
+    r = repr(float(v))
+    if r in ("inf", "-inf", "nan"):
+        raise ValidationError(name, f"non-finite value {r} cannot be exported")
+    return r
+
+
+def _render(ints: dict[str, int], floats: dict[str, float], arrays: dict[str, tuple[NDArray, str]],
+            data_name: str) -> tuple[str, str]:
+    """``sdp_data.h`` (the compiled sizes) and ``sdp_data.c`` (file-static arrays and the data struct
+    ``data_name`` pointing at them; a field the bundle lacks, the ladder's without a controller, is NULL)."""
+    hdr, _ = render_data("rt/sdp_codegen.py: the structured P4 solver's sizes", "sdp_data",
+                         {k: int(ints[k]) for k in SDP_SIZE_MACROS}, {}, {})
+    _, body = render_data("rt/sdp_codegen.py", "sdp_data", {}, {}, arrays)
+    lines = body.split("\n")
+    defs = [i for i, line in enumerate(lines) if line.startswith("const ")]
+    if len(defs) != len(arrays) or lines[1] != '#include "sdp_data.h"':
+        raise RuntimeError(f"unexpected render_data output: {len(defs)} definitions of {len(arrays)} arrays")
+    for i in defs:
+        lines[i] = "static " + lines[i]
+    lines[1] = '#include "smpc_sdp.h"'
+    fields = [f"    .{f} = {int(ints[m])}," for f, m in _INT_FIELDS.items() if m in ints]
+    fields += [f"    .{f} = {_scalar(m, floats[m])}," for f, m in _FLOAT_FIELDS.items() if m in floats]
+    fields += [f"    .{f} = SDP_{f}," for f in _ARRAY_FIELDS if f"SDP_{f}" in arrays]
+    return hdr, "\n".join(lines).rstrip("\n") + "\n\n" + "\n".join([f"const smpc_sdp_data_t {data_name} = {{", *fields, "};", ""])
 
 
 def generate_sdp_bundle(problem: P4Problem, out: str | Path, ctrl: Any = None,

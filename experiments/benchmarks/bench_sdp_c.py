@@ -1,6 +1,7 @@
 """Algorithm 1 on the C structured solver against the Python structured solver and Clarabel (run on demand).
 
     python experiments/benchmarks/bench_sdp_c.py [--steps 300] [--seeds 0] [--repeat 5] [--no-clarabel]
+                                                 [--baseline SDP_BENCH] [--rounds 8]
 
 The chapter 6 manoeuvre (:class:`experiments.chapter6.Chapter6Config`) with seeded noise, driven by the
 Python structured controller (``StochasticMPC(solver="structured")``, the default). At every state, in an
@@ -9,8 +10,14 @@ memory and warm starts: the Python structured one, the Clarabel one (``solver="C
 one through ctypes (:class:`rt.sdp_binding.CStructuredSDP`; the clock brackets the ctypes call alone).
 Then the C timing harness (``rt/templates/sdp_bench.c``, compiled with the bundle's flags) steps the
 same states natively ``--repeat`` times (the memory and warm starts reset before each pass), timing
-each ``smpc_sdp_step`` call by the wall clock and by the thread's CPU clock (on a loaded machine the
+each ``smpc_sdp_ctrl_step`` call by the wall clock and by the thread's CPU clock (on a loaded machine the
 wall clock also counts the preemptions: the CPU clock is what the step computes).
+
+``--baseline`` names another build's harness of the same problem (``sdp_bench`` of a bundle generated
+at an earlier commit, e.g. before a change to the C sources): it and this build's harness step the same
+states ``--rounds`` times in alternation (two passes each, the first dropped), and the ratio of the
+medians of their thread CPU times per pass is printed, with whether their outputs (exit codes,
+counts, u to the last bit) are identical.
 
 Printed: median / p99 / max per Algorithm 1 step for every path, the ratios of the medians against
 the C path measured in the same run, and the exit codes of C against each Python path (identical
@@ -71,7 +78,25 @@ def run_native(exe: Path, states: np.ndarray, repeat: int, work: Path) -> np.nda
     return np.array([[float(v) for v in line.split()] for line in out.splitlines()])
 
 
-def closed_loop(steps: int, seed: int, repeat: int, clarabel: bool, work: Path) -> None:
+def compare_native(exe: Path, baseline: Path, states: np.ndarray, rounds: int, work: Path) -> None:
+    """This build's harness against ``baseline`` on the same states, interleaved (module notes)."""
+    cpu: dict[str, list[float]] = {"this": [], "baseline": []}
+    same = True
+    for r in range(rounds):
+        order = [("this", exe), ("baseline", baseline)]
+        outs = {}
+        for name, path in (order if r % 2 == 0 else order[::-1]):
+            rows = run_native(path, states, 2, work)
+            cpu[name].append(float(rows[rows[:, 0] == 1][:, 7].sum()))
+            outs[name] = np.delete(rows, [6, 7], axis=1)
+        same = same and bool(np.array_equal(outs["this"], outs["baseline"]))
+    m, b = np.median(cpu["this"]), np.median(cpu["baseline"])
+    print(f"\n  native harness vs baseline ({baseline}), {rounds} interleaved rounds: thread CPU per pass "
+          f"{m / 1e6:.2f} ms vs {b / 1e6:.2f} ms (medians), ratio {m / b:.3f}; outputs identical: {same}")
+
+
+def closed_loop(steps: int, seed: int, repeat: int, clarabel: bool, work: Path, baseline: Path | None = None,
+                rounds: int = 8) -> None:
     cfg = Chapter6Config()
     sysd = ArmModel(get_parameters(cfg.params), 1).discrete(cfg.Ts)
     py = _controller(cfg, sysd, "structured")
@@ -128,7 +153,7 @@ def closed_loop(steps: int, seed: int, repeat: int, clarabel: bool, work: Path) 
     print(f"\nchapter 6 closed loop, {steps} steps (seed {seed}); per Algorithm 1 step:")
     print(f"  C native, thread CPU  {_stats(keep[:, 7] / 1e9)}   ({repeat} passes, first dropped)")
     print(f"  C native, wall        {_stats(keep[:, 6] / 1e9)}")
-    print(f"  C inside ctypes call  {_stats(t['c_inside'])}   (CLOCK_MONOTONIC inside smpc_sdp_step)")
+    print(f"  C inside ctypes call  {_stats(t['c_inside'])}   (CLOCK_MONOTONIC inside smpc_sdp_ctrl_step)")
     print(f"  C through ctypes      {_stats(t['ctypes'])}")
     print(f"  Python structured     {_stats(t['python'])}")
     if ref is not None:
@@ -149,6 +174,8 @@ def closed_loop(steps: int, seed: int, repeat: int, clarabel: bool, work: Path) 
               f"({100 * (steps - len(diff)) / steps:.1f} %), max |du| where equal {du[name]:.2e} N m")
         for k in diff:
             print(f"    step {k}: {name} {codes[name][k]} {logs[name][k]}\n            C {codes['c'][k]} {logs['c'][k]}")
+    if baseline is not None:
+        compare_native(exe, baseline, np.array(states), rounds, work)
 
 
 def main() -> None:
@@ -157,11 +184,13 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--no-clarabel", action="store_true")
+    ap.add_argument("--baseline", type=Path, default=None, help="another build's sdp_bench of the same problem")
+    ap.add_argument("--rounds", type=int, default=8, help="interleaved rounds against --baseline")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     with tempfile.TemporaryDirectory(prefix="bench_sdp_c_") as tmp:
         for seed in args.seeds:
-            closed_loop(args.steps, seed, args.repeat, not args.no_clarabel, Path(tmp))
+            closed_loop(args.steps, seed, args.repeat, not args.no_clarabel, Path(tmp), args.baseline, args.rounds)
 
 
 if __name__ == "__main__":

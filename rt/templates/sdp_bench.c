@@ -4,8 +4,9 @@
  *
  * STATES: text, one state per line (SDP_NX numbers, model units), e.g. a recorded closed loop. The
  * states are stepped in order (the stability memory and the warm starts carried along, as in the
- * loop), REPEAT times (default 1; the memory and warm starts are reset before each pass). Per step
- * one line: pass, step, exit code, solves, unknown, Newton iterations, wall ns of smpc_sdp_step
+ * loop) by one controller instance (smpc_sdp_ctrl_create of the bundle's smpc_sdp_data), REPEAT times
+ * (default 1; the memory and warm starts are reset before each pass). Per step
+ * one line: pass, step, exit code, solves, unknown, Newton iterations, wall ns of smpc_sdp_ctrl_step
  * (CLOCK_MONOTONIC around the call), its thread CPU ns (CLOCK_THREAD_CPUTIME_ID: the time the step
  * computed, without the preemptions of a loaded machine), u. */
 #include <stdio.h>
@@ -38,18 +39,21 @@ int main(int argc, char **argv)
     }
     fclose(f);
     const int repeat = argc > 2 ? atoi(argv[2]) : 1;
+    smpc_sdp_ctrl_t *ctl = smpc_sdp_ctrl_create(&smpc_sdp_data);
+    if (!ctl) { fprintf(stderr, "the bundle's problem has no ladder or does not fit\n"); return 2; }
     smpc_sdp_step_t out;
     for (int r = 0; r < repeat; ++r) {
-        smpc_sdp_reset();
-        smpc_sdp_ctrl_reset();
+        smpc_sdp_reset(smpc_sdp_ctrl_solver(ctl));
+        smpc_sdp_ctrl_reset(ctl);
         for (int k = 0; k < n; ++k) {
             const double c0 = clock_ns(CLOCK_THREAD_CPUTIME_ID), t0 = clock_ns(CLOCK_MONOTONIC);
-            smpc_sdp_step(states[k], &out);
+            smpc_sdp_ctrl_step(ctl, states[k], &out);
             const double dt = clock_ns(CLOCK_MONOTONIC) - t0, dc = clock_ns(CLOCK_THREAD_CPUTIME_ID) - c0;
             printf("%d %d %d %d %d %d %.0f %.0f", r, k, out.exit_code, out.solves, out.unknown, out.iterations, dt, dc);
             for (int p = 0; p < SDP_NU; ++p) printf(" %.17g", out.u[p]);
             printf("\n");
         }
     }
+    smpc_sdp_ctrl_free(ctl);
     return 0;
 }
