@@ -22,8 +22,8 @@ Groups (the documentation's API reference follows them):
   :class:`GaussianNoise`, :class:`UniformNoise`, :class:`RademacherNoise`,
   :func:`cantelli_factor`, :func:`tightened_bound`, :func:`iss_constants`
 - controllers: :class:`Controller`, :class:`StepResult`, :class:`SolverStatus`,
-  :class:`ExitCode`, :class:`StochasticMPC`, :class:`SMPCConfig`, :class:`NominalMPC`,
-  :class:`TightenedSMPC`, :class:`TightenedConfig`, :class:`LinearMPC`,
+  :class:`ExitCode`, :class:`StochasticMPC`, :class:`OutputFeedbackSMPC`, :class:`SMPCConfig`,
+  :class:`NominalMPC`, :class:`TightenedSMPC`, :class:`TightenedConfig`, :class:`LinearMPC`,
   :class:`LQRController`, :func:`dlqr`, :func:`terminal_cost`, :class:`KalmanFilter`,
   :func:`steady_state_kalman`
 - the solver boundary: :class:`FallbackP4` (a P4 level whose solver failed is retried along a
@@ -77,6 +77,7 @@ _LAZY: dict[str, str] = {
     "SolverStatus": "smpc.controllers",
     "ExitCode": "smpc.relaxation",
     "StochasticMPC": "smpc.stochastic",
+    "OutputFeedbackSMPC": "smpc.output_feedback",
     "SMPCConfig": "smpc.stochastic",
     "NominalMPC": "smpc.nominal",
     "TightenedSMPC": "smpc.tightened",

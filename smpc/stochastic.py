@@ -187,10 +187,16 @@ class StochasticMPC:
     constraints : sequence of ChanceConstraint
         State and input chance constraints (bounds > 0: write ``x >= -a`` as ``P(-x >= a)``).
     config : SMPCConfig
+    state_error_cov : (n, n) array, optional
+        Covariance ``P_e`` of an error orthogonal to the state the controller is given, added to
+        every predicted state's covariance in the state and terminal chance constraints
+        (:attr:`smpc.sdp.p4.P4Data.state_error_cov`; used by :class:`smpc.OutputFeedbackSMPC`, where
+        the controller is given the Kalman estimate). ``None`` (default): perfect state information.
     """
 
     def __init__(self, system: LTISystem, W: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                 constraints: Sequence[ChanceConstraint], config: SMPCConfig = SMPCConfig()) -> None:
+                 constraints: Sequence[ChanceConstraint], config: SMPCConfig = SMPCConfig(), *,
+                 state_error_cov: ArrayLike | None = None) -> None:
         if not isinstance(system, LTISystem) or not system.is_discrete:
             raise ValidationError("system", "expected a discrete LTISystem (call .discretize(Ts))")
         if system.n_disturbances == 0:
@@ -203,6 +209,7 @@ class StochasticMPC:
         self.W = symmetric_psd("W", np.atleast_2d(np.asarray(W, dtype=float)), size=system.n_disturbances)
         self.Q = symmetric_psd("Q", Q, size=n)
         self.R = symmetric_psd("R", np.atleast_2d(np.asarray(R, dtype=float)), size=m, definite=True)
+        self.state_error_cov = None if state_error_cov is None else symmetric_psd("state_error_cov", state_error_cov, size=n)
         cons = check_constraints(constraints, n, m)
         self.constraints = cons
         self.sx = stack_constraints(cons, "state", n)
@@ -235,7 +242,7 @@ class StochasticMPC:
                       None if self.terminal is None else self.terminal.H, None if self.terminal is None else self.terminal.h,
                       config.p_xf, config.eps, config.stability, config.formulation, config.eta,
                       feedback_horizon=config.feedback_horizon, terminal_form=terminal_form,
-                      first_stage=config.first_stage)
+                      first_stage=config.first_stage, state_error_cov=self.state_error_cov)
         primary = P4Problem(data, solver=config.solver, solver_options=config.solver_options,
                             time_limit_s=config.time_limit_s)
         precheck = config.solver.lower() != "structured" if config.precheck == "auto" else bool(config.precheck)

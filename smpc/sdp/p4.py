@@ -179,6 +179,14 @@ class P4Data:
     first_stage : {"exact", "linearised"}
         Form of the chance constraints whose covariance is data (the states at i = 1, the input
         at i = 0): exact (6.14) or linearised (6.15) (module notes).
+    state_error_cov : (n, n) array, optional
+        ``P_e``: covariance of an error ``e`` orthogonal to the planned state, so that the constrained
+        state is ``x(i) = xhat(i) + e(i)`` with ``Cov(x(i)) = X(i) + P_e`` at every ``i >= 1`` (the
+        output-feedback SMPC, :mod:`smpc.output_feedback`: ``xhat`` the Kalman estimate, ``P_e`` its
+        error covariance). It enters only the right sides of the state and terminal chance rows,
+        ``rx - kx diag(Bx P_e Bx')``, the variance of (6.14) at ``i = 1``, and
+        ``rf - kf diag(Hf P_e Hf')`` (:meth:`P4Problem.kappas`, :meth:`P4Problem.terminal_rows`): data,
+        the structure of P4 is unchanged. ``None`` (default): perfect state information, as in the thesis.
     """
 
     A: NDArray[np.float64]
@@ -205,6 +213,7 @@ class P4Data:
     feedback_horizon: int | None = None
     terminal_form: str = "union"
     first_stage: str = "exact"
+    state_error_cov: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         if self.terminal_form not in TERMINAL_FORMS:
@@ -244,6 +253,8 @@ class P4Data:
             if fh > N - 1:
                 raise ValidationError("feedback_horizon", f"must be <= N - 1 = {N - 1}, got {fh}")
         set_ = object.__setattr__
+        if self.state_error_cov is not None:
+            set_(self, "state_error_cov", symmetric_psd("state_error_cov", self.state_error_cov, size=n))
         for k, v in dict(A=A, B=B, F=F, W=W, Q=Q, R=R, S=S, N=N, Bx=Bx, xmax=xmax, Cu=Cu, umax=umax, eps=eps, p_xf=p_xf).items():
             set_(self, k, v)
         if (self.Hf is None) != (self.hf is None):
@@ -716,7 +727,17 @@ class P4Problem:
         if form == "mean":
             return np.zeros_like(d.hf), d.hf.copy()
         pj = d.p_xf / d.Hf.shape[0] if form == "union" else d.p_xf
-        return (1 - pj) / (2 * d.eps * d.hf * pj), (1 - d.eps / 2) * d.hf
+        kf, rf = (1 - pj) / (2 * d.eps * d.hf * pj), (1 - d.eps / 2) * d.hf
+        if d.state_error_cov is not None:  # Cov(x(N)) = X(N) + P_e: the P_e part is data
+            rf = rf - kf * self.error_variance(d.Hf)
+        return kf, rf
+
+    def error_variance(self, rows: ArrayLike) -> NDArray[np.float64]:
+        """``diag(rows P_e rows')`` for (unscaled) constraint rows (k, n); zeros without ``state_error_cov``."""
+        b = np.asarray(rows, dtype=float).reshape(-1, self.data.n)
+        if self.data.state_error_cov is None:
+            return np.zeros(b.shape[0])
+        return np.einsum("ij,jk,ik->i", b, self.data.state_error_cov, b)
 
     def level(self, level: Level) -> tuple[cp.Problem, dict[str, Any]]:
         """The compiled problem of a level (built on first use)."""
@@ -746,10 +767,15 @@ class P4Problem:
             out["kx"] = (1 - px) / (2 * d.eps * d.xmax * px)
             out["rx"] = np.where(px >= 1.0, d.xmax, (1 - d.eps / 2) * d.xmax)
             var1 = np.einsum("ij,jk,ik->i", self.Bxs, self.X1s, self.Bxs)
+            if d.state_error_cov is not None:  # Cov(x(i)) = X(i) + P_e (output feedback): the P_e part is data
+                var_e = self.error_variance(d.Bx)
+                var1 = var1 + var_e
             if d.first_stage == "exact":  # (6.14): convex where the covariance is data
                 out["rx1"] = d.xmax - np.sqrt(np.clip(var1, 0, None)) * np.sqrt((1 - px) / px)
             else:  # (6.15), as at every other stage
                 out["rx1"] = out["rx"] - out["kx"] * var1
+            if d.state_error_cov is not None:
+                out["rx"] = out["rx"] - out["kx"] * var_e
         if d.Cu.shape[0]:
             out["ku"] = (1 - pu) / (2 * d.eps * d.umax * pu)
             out["ru"] = np.where(pu >= 1.0, d.umax, (1 - d.eps / 2) * d.umax)
