@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     from experiments import cli as experiments_cli
     from experiments.gap_cli import register as register_gap
     from experiments.mc_cli import register as register_mc
+    from experiments.output_feedback_report import register as register_output_feedback
     from experiments.peer_report import register as register_peer
     from experiments.rt_cli import register as register_rt
     from paper_figs import cli as figs_cli
@@ -41,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     figs_cli.register_chapter6(study_sub)
     experiments_cli.register_chapter6_options(study_sub)
     register_peer(study_sub)
+    register_output_feedback(study_sub)
     register_mc(sub)
     register_rt(sub)
     register_gap(sub)
