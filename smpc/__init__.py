@@ -22,8 +22,8 @@ Groups (the documentation's API reference follows them):
   :class:`GaussianNoise`, :class:`UniformNoise`, :class:`RademacherNoise`,
   :func:`cantelli_factor`, :func:`tightened_bound`, :func:`iss_constants`
 - controllers: :class:`Controller`, :class:`StepResult`, :class:`SolverStatus`,
-  :class:`ExitCode`, :class:`StochasticMPC`, :class:`SMPCConfig`, :class:`NominalMPC`,
-  :class:`TightenedSMPC`, :class:`TightenedConfig`, :class:`LinearMPC`,
+  :class:`ExitCode`, :class:`StochasticMPC`, :class:`OutputFeedbackSMPC`, :class:`SMPCConfig`,
+  :class:`NominalMPC`, :class:`TightenedSMPC`, :class:`TightenedConfig`, :class:`LinearMPC`,
   :class:`LQRController`, :func:`dlqr`, :func:`terminal_cost`, :class:`KalmanFilter`,
   :func:`steady_state_kalman`
 - the solver boundary: :class:`FallbackP4` (a P4 level whose solver failed is retried along a
@@ -78,6 +78,7 @@ _LAZY: dict[str, str] = {
     "SolverStatus": "smpc.controllers",
     "ExitCode": "smpc.relaxation",
     "StochasticMPC": "smpc.stochastic",
+    "OutputFeedbackSMPC": "smpc.output_feedback",
     "SMPCConfig": "smpc.stochastic",
     "NominalMPC": "smpc.nominal",
     "TightenedSMPC": "smpc.tightened",
@@ -124,7 +125,8 @@ __all__ = [
     "SMPCError", "ValidationError", "LTISystem", "zoh_discretize", "augment_integral", "IntegralAugmentation",
     "ChanceConstraint", "TerminalConstraint", "Polytope", "terminal_set", "propagate", "simulate_ensemble",
     "GaussianNoise", "UniformNoise", "RademacherNoise", "cantelli_factor", "tightened_bound", "iss_constants",
-    "Controller", "StepResult", "SolverStatus", "ExitCode", "StochasticMPC", "SMPCConfig", "NominalMPC",
+    "Controller", "StepResult", "SolverStatus", "ExitCode", "StochasticMPC", "OutputFeedbackSMPC", "SMPCConfig",
+    "NominalMPC",
     "TightenedSMPC", "TightenedConfig", "LinearMPC", "LQRController", "dlqr", "terminal_cost", "KalmanFilter",
     "steady_state_kalman", "FallbackP4", "call_guarded", "simulate", "LinearPlant", "SimulationResult",
     "Plant", "Estimator", "Study", "load_study", "study_from_dict", "run_study", "StudyOutcome",
@@ -143,6 +145,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names from the sa
     from smpc.controllers import Controller, StepResult, SolverStatus
     from smpc.relaxation import ExitCode
     from smpc.stochastic import StochasticMPC, SMPCConfig
+    from smpc.output_feedback import OutputFeedbackSMPC
     from smpc.nominal import NominalMPC
     from smpc.tightened import TightenedSMPC, TightenedConfig
     from smpc.mpc import LinearMPC

@@ -1,4 +1,4 @@
-"""``smpc study ...``: the project's studies (the flagship ``chapter6``, ``chapter6-options``, ``peer``)."""
+"""``smpc study ...``: the project's studies (the flagship ``chapter6``, ``chapter6-options``, ``peer``, ``output-feedback``)."""
 
 from __future__ import annotations
 
@@ -49,6 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     realisation_args(opts, 100, "outputs/chapter6_options", "evidence JSON (default: DIR/evidence.json)")
     opts.set_defaults(func=_cmd_study_chapter6_options)
     _register_peer(study_sub)
+    from experiments.output_feedback_report import register as register_output_feedback
+
+    register_output_feedback(study_sub)
 
 
 def _register_peer(study_sub: argparse._SubParsersAction) -> None:
