@@ -28,7 +28,7 @@ divided by its ``cost_scale``; the same matrices :class:`smpc.sdp.structured.Str
     HCC + HCC_OFF                          per level C H^-1 C' (nr x nr)
     SHIFT                                  per row: the same row one stage later (warm start)
 
-A row's slope and right side (``ROW_PAR``; :meth:`P4Problem.kappas`): 0 fixed (``ROW_KAP``,
+A row's slope and right side (``ROW_PAR``; :meth:`smpc.sdp.scaled.ScaledP4.kappas`): 0 fixed (``ROW_KAP``,
 ``ROW_RHS``), 1 ``rx1`` of state constraint ``PIDX`` (X(1) is data), 2 ``kx, rx``, 3 ``ru0``
 (U(0) = 0), 4 ``ku, ru``. The ladder (:mod:`smpc.relaxation`, :mod:`smpc.stability`) adds the
 unscaled model, weights and scales, the ISS constants (6.40), (6.41), the LQ gain and input box of
@@ -131,7 +131,7 @@ def _structured(problem: P4Problem) -> StructuredP4:
         return problem.structured
     if problem.data.feedback_horizon is not None:
         raise ValidationError("problem", "the structured solver needs feedback_horizon=None (all gains free)")
-    return StructuredP4(problem)
+    return StructuredP4(problem.scaled)
 
 
 def solver_arrays(problem: P4Problem, px: NDArray[np.float64], pu: NDArray[np.float64]
@@ -146,7 +146,7 @@ def solver_arrays(problem: P4Problem, px: NDArray[np.float64], pu: NDArray[np.fl
                                                         "C", "E", "LT")}
     hcc, off, hoff = [], [0], [0]
     for level in LEVELS:
-        rows = level_rows(problem, level, px, pu)
+        rows = level_rows(problem.scaled, level, px, pu)
         lv = _Level(s, rows)
         par, pidx = _row_params(level, rows.family, rows.stage, rows.block)
         for k, v in (("kind", rows.kind), ("stage", rows.stage), ("coef", rows.coef), ("kap", rows.kappa),
@@ -159,8 +159,8 @@ def solver_arrays(problem: P4Problem, px: NDArray[np.float64], pu: NDArray[np.fl
     cat = {k: np.concatenate(v) if sum(a.shape[0] for a in v) else np.zeros((0,) + v[0].shape[1:]) for k, v in cols.items()}
     nrt = off[-1]
     two = lambda a, c: a.reshape(max(nrt, 1), c) if nrt else np.zeros((1, c))  # noqa: E731
-    r, sc = problem.Bxs.shape[0], problem.Cus.shape[0]
-    var1 = np.einsum("ij,jk,ik->i", problem.Bxs, problem.X1s, problem.Bxs) if r else np.zeros(0)
+    r, sc = problem.scaled.Bxs.shape[0], problem.scaled.Cus.shape[0]
+    var1 = np.einsum("ij,jk,ik->i", problem.scaled.Bxs, problem.scaled.X1s, problem.scaled.Bxs) if r else np.zeros(0)
     arrays: dict[str, tuple[NDArray, str]] = {
         "SDP_A": (s.A, "double"), "SDP_B": (s.B, "double"), "SDP_FWF": (s.FWF, "double"), "SDP_X1": (s.X1, "double"),
         "SDP_Q": (s.Q, "double"), "SDP_R": (s.R, "double"), "SDP_S": (s.S, "double"),
@@ -175,8 +175,8 @@ def solver_arrays(problem: P4Problem, px: NDArray[np.float64], pu: NDArray[np.fl
         "SDP_EM": (two(cat["E"], n), "double"), "SDP_LT": (two(cat["LT"], N * m), "double"),
         "SDP_HCC": (np.concatenate(hcc) if hoff[-1] else np.zeros(1), "double"),
         "SDP_XMAX": (d.xmax, "double"), "SDP_UMAX": (d.umax, "double"), "SDP_VAR1": (var1, "double"),
-        "SDP_TX": (np.diag(problem.Tx), "double"), "SDP_TU": (np.diag(problem.Tu), "double"),
-        "SDP_QS": (problem.Qs, "double"),
+        "SDP_TX": (np.diag(problem.scaled.Tx), "double"), "SDP_TU": (np.diag(problem.scaled.Tu), "double"),
+        "SDP_QS": (problem.scaled.Qs, "double"),
     }
     sizes = {"SDP_NX": n, "SDP_NU": m, "SDP_N": N, "SDP_NZ": N * m, "SDP_P": p, "SDP_NRTOT": nrt,
              "SDP_NRMAX": max(1, max(off[i + 1] - off[i] for i in range(len(LEVELS)))), "SDP_NBX": r, "SDP_NCU": sc,
@@ -211,11 +211,11 @@ def sdp_arrays(problem: P4Problem, ctrl: Any = None, options: SDPCodegenOptions 
     if not isinstance(data_name, str) or not data_name.isidentifier() or not data_name.isascii():
         raise ValidationError("data_name", f"expected a C identifier, got {data_name!r}")
     d = problem.data
-    r, sc = problem.Bxs.shape[0], problem.Cus.shape[0]
+    r, sc = problem.scaled.Bxs.shape[0], problem.scaled.Cus.shape[0]
     px = ctrl.sx.probabilities if ctrl is not None and r else np.full(r, 0.5)
     pu = ctrl.su.probabilities if ctrl is not None and sc else np.full(sc, 0.5)
     arrays, ints = solver_arrays(problem, np.asarray(px, float), np.asarray(pu, float))
-    floats = {"SDP_EPS": d.eps, "SDP_COST_SCALE": problem.cost_scale, "SDP_CAND_MARGIN": structured.CAND_MARGIN,
+    floats = {"SDP_EPS": d.eps, "SDP_COST_SCALE": problem.scaled.cost_scale, "SDP_CAND_MARGIN": structured.CAND_MARGIN,
               "SDP_CERT_START": structured.CERT_START, "SDP_CERT_GROWTH": structured.CERT_GROWTH, "SDP_STAB_MARGIN": structured.STAB_MARGIN}
     ints.update(SDP_MAX_ITER=options.max_iter, SDP_LS_ITER=options.line_search,
                 SDP_LS_SHORT=options.line_search_short, SDP_BOXQP_ITER=options.box_qp_iter,

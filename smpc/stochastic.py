@@ -259,7 +259,7 @@ class StochasticMPC:
         the arm's Xf is asymmetric), P3 is infeasible for every state and step 1 of Algorithm 1
         can be skipped without changing any result. Decided once, here.
         """
-        rows = None if self.terminal is None else self.problem.terminal_rows()
+        rows = None if self.terminal is None else self.problem.scaled.terminal_rows()
         if rows is None or not np.any(rows[0]):
             return False
         FWF = self.system.F @ self.W @ self.system.F.T

@@ -23,14 +23,13 @@ MAX_FILE_LINES = 600
 
 #: import cycles not yet broken (each a sorted tuple of module names)
 KNOWN_CYCLES = {
-    ("smpc.sdp.certify", "smpc.sdp.p4", "smpc.sdp.structure", "smpc.sdp.structured"),
     ("smpc.sets", "smpc.sets.invariant", "smpc.sets.polytope", "smpc.sets.terminal"),
     ("experiments.gap_benchmark", "experiments.gap_independent"),
 }
 #: files over MAX_FILE_LINES not yet split by role
 KNOWN_LONG_FILES = {
     "smpc/gap/attribution.py", "smpc/montecarlo/config.py",
-    "smpc/sdp/p4.py", "plants/flexible_arm/gap_effects.py",
+    "plants/flexible_arm/gap_effects.py",
 }
 #: importing module -> the private names it still imports from other modules
 KNOWN_PRIVATE_IMPORTS = {

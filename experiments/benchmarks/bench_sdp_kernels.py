@@ -39,7 +39,7 @@ def _arm_level() -> tuple[tuple, np.ndarray]:
     c = StochasticMPC(sysd, [[cfg.W]], np.diag(cfg.Qdiag), [[cfg.R]], chapter6_constraints(cfg),
                       SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, solver="structured"))
     sp = c.problem.primary.structured
-    rows_p3 = level_rows(c.problem.primary, Level.P3, c.sx.probabilities, c.su.probabilities)
+    rows_p3 = level_rows(c.problem.primary.scaled, Level.P3, c.sx.probabilities, c.su.probabilities)
     lams: list[np.ndarray] = []
     inner = sp._evaluate
 

@@ -150,8 +150,8 @@ def random_accuracy(problems: int, states: int, seed: int, report_every: int = 5
                 a = ref.solve(level, x, px, pu, bound)
                 t_ref.append(time.perf_counter() - t0)
                 t0 = time.perf_counter()
-                xs = np.linalg.solve(fast.Tx, x)
-                res = fast.structured.solve(level, xs, px, pu, fast._stability_rhs(xs, bound))
+                xs = np.linalg.solve(fast.scaled.Tx, x)
+                res = fast.structured.solve(level, xs, px, pu, fast.scaled.stability_rhs(xs, bound))
                 t_str.append(time.perf_counter() - t0)
                 va = "feasible" if a.status is SolverStatus.OPTIMAL else ("infeasible" if a.status is SolverStatus.INFEASIBLE else "other")
                 verdicts[(va, res.status)] = verdicts.get((va, res.status), 0) + 1
@@ -161,7 +161,7 @@ def random_accuracy(problems: int, states: int, seed: int, report_every: int = 5
                     t = acc.solve(level, x, px, pu, bound)
                     if t.status is not SolverStatus.OPTIMAL:
                         continue
-                    b = structured_solution(fast, res, 0.0)
+                    b = structured_solution(fast.scaled, res, 0.0)
                     stats["obj"].append(abs(b.objective - t.objective) / max(1e-12, abs(t.objective)))
                     stats["u0"].append(float(np.max(np.abs(b.ubar[0] - t.ubar[0]))) / ub)
                     stats["res"].append(res.max_residual)

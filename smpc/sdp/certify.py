@@ -38,8 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from smpc.errors import ValidationError
 from smpc.guard import call_guarded
 from smpc.qp.condensed import prediction_matrices
+from smpc.sdp.problem import Level
+from smpc.sdp.scaled import ScaledP4
 
 __all__ = ["InfeasibilityCertificate", "RelaxedLevels"]
 
@@ -69,18 +72,17 @@ class InfeasibilityCertificate:
 
 
 class RelaxedLevels:
-    """The relaxation of each P4 level of one :class:`smpc.sdp.p4.P4Problem` (see the module notes).
+    """The relaxation of each P4 level of one scaled problem (see the module notes).
 
     Parameters
     ----------
-    problem : P4Problem
-        Its scaled model, constraint data and :meth:`~smpc.sdp.p4.P4Problem.kappas` are used.
+    problem : ScaledP4
+        Its scaled model, constraint data and :meth:`~smpc.sdp.scaled.ScaledP4.kappas` are used.
     """
 
-    def __init__(self, problem: object) -> None:
-        from smpc.sdp.p4 import P4Problem  # local: p4 imports this module
-
-        assert isinstance(problem, P4Problem)
+    def __init__(self, problem: ScaledP4) -> None:
+        if not isinstance(problem, ScaledP4):
+            raise ValidationError("problem", f"expected a ScaledP4, got {type(problem).__name__}")
         self.problem = problem
         d = problem.data
         pm = prediction_matrices(problem.As, problem.Bs, d.N)
@@ -102,8 +104,6 @@ class RelaxedLevels:
     def rows(self, level: object, xs: NDArray[np.float64], px: ArrayLike,
              pu: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``A_r, b_r`` of the relaxed level at the scaled state ``xs``: ``A_r z <= b_r``."""
-        from smpc.sdp.p4 import Level
-
         P, d = self.problem, self.problem.data
         N, m = self.N, self.m
         chance = level in (Level.P3, Level.P3p)

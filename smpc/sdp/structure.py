@@ -10,10 +10,10 @@ on the mean ``z(i)`` of the state ``x(i)`` (``kind = STATE``, ``i = 1..N``) or t
 (6.15); it is 0 where the covariance is data (``X(1) = F W F' + eta I``, ``U(0) = 0``: the exact
 form (6.14) or the linearised one is then a shift of ``rhs``) and for mean-only rows (p = 1,
 levels P3'' and below). Terminal rows (6.4) are ``STATE`` rows at ``i = N`` with the terminal
-set's facets as ``c``, slopes and bounds from :meth:`P4Problem.terminal_rows`, i.e. per
+set's facets as ``c``, slopes and bounds from :meth:`~smpc.sdp.scaled.ScaledP4.terminal_rows`, i.e. per
 ``P4Data.terminal_form`` (``"union"``: ``p_xf / f`` per facet; ``"facet"``: ``p_xf`` per facet;
 ``"mean"``: ``Hf xbar(N) <= hf``, kappa = 0); the rows whose covariance is data follow
-``P4Data.first_stage`` through :meth:`P4Problem.kappas` (``"exact"``: (6.14); ``"linearised"``:
+``P4Data.first_stage`` through :meth:`~smpc.sdp.scaled.ScaledP4.kappas` (``"exact"``: (6.14); ``"linearised"``:
 (6.15) with the data ``X(1)``, ``U(0) = 0``), as right-hand sides.
 
 The stability constraint (6.33) is not a row: it is the quadratic ``Vm(plan) <= bound``
@@ -27,6 +27,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from smpc.sdp.problem import Level
+from smpc.sdp.scaled import ScaledP4
 
 __all__ = ["INPUT", "STATE", "LevelRows", "level_rows"]
 
@@ -72,14 +75,12 @@ class LevelRows:
         return int(self.kind.size)
 
 
-def level_rows(problem: Any, level: Any, px: ArrayLike, pu: ArrayLike) -> LevelRows:
-    """The rows of ``level`` of a :class:`smpc.sdp.p4.P4Problem` for probabilities ``px``, ``pu``.
+def level_rows(problem: ScaledP4, level: Level, px: ArrayLike, pu: ArrayLike) -> LevelRows:
+    """The rows of ``level`` of a scaled P4 (:class:`~smpc.sdp.scaled.ScaledP4`) for probabilities ``px``, ``pu``.
 
-    Mirrors the constraints :meth:`P4Problem._build` writes for the level (same scaled matrices,
-    the same (6.15) slopes and bounds from :meth:`P4Problem.kappas` and :meth:`P4Problem.terminal_rows`).
+    Mirrors the constraints :class:`smpc.sdp.cvxpy_levels.CvxpyLevels` writes for the level (same scaled
+    matrices, the same (6.15) slopes and bounds from :meth:`ScaledP4.kappas` and :meth:`ScaledP4.terminal_rows`).
     """
-    from smpc.sdp.p4 import Level
-
     d = problem.data
     n, m, N = d.n, d.m, d.N
     p = max(n, m)

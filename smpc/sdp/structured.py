@@ -34,17 +34,21 @@ from __future__ import annotations
 
 import enum
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
+from smpc.controllers import SolverStatus
+from smpc.sdp.problem import P4Solution
+from smpc.sdp.scaled import ScaledP4
 from smpc.sdp.structure import INPUT, STATE, LevelRows, level_rows
 from smpc.sdp.structured_kernels import HAVE_NUMBA, box_qp, cov_hessian, cov_solve, neg_hessian, njit
 
-__all__ = ["StructuredP4", "StructuredResult", "StructuredStatus", "farkas_value"]
+__all__ = ["StructuredLevels", "StructuredP4", "StructuredResult", "StructuredStatus", "farkas_value", "structured_solution"]
 
 #: Armijo halvings along a step of the restricted model, then along one of the full model (see ``_newton``).
 LS_SHORT, LS_ITER = 4, 30
@@ -135,11 +139,11 @@ class _Eval:
 
 
 class StructuredP4:
-    """The structured solver for the levels of one :class:`smpc.sdp.p4.P4Problem`.
+    """The structured solver for the levels of one scaled P4 (:class:`~smpc.sdp.scaled.ScaledP4`).
 
     Parameters
     ----------
-    problem : P4Problem
+    problem : ScaledP4
         Supplies the scaled model and weights (``As``, ``Bs``, ``Qs``, ... ``cost_scale``).
     max_iter : int
         Newton iterations per solve (each: one Riccati solve, one Hessian, a line search).
@@ -147,7 +151,7 @@ class StructuredP4:
         Certification: rows within ``feas_tol * max(1, |rhs|)``, gap within ``gap_tol * max(1, |cost|)``.
     """
 
-    def __init__(self, problem: Any, *, max_iter: int = 60, feas_tol: float = 1e-8, gap_tol: float = 1e-9) -> None:
+    def __init__(self, problem: ScaledP4, *, max_iter: int = 60, feas_tol: float = 1e-8, gap_tol: float = 1e-9) -> None:
         d = problem.data
         self.problem = problem
         self.N, self.n, self.m = d.N, d.n, d.m
@@ -454,12 +458,9 @@ def farkas_value(solver: StructuredP4, lv: _Level, rows: LevelRows, x: NDArray[n
     return {"proved": bool(value > 1e-9 * mag), "value": value, "y": y, "relative": value / mag}
 
 
-def structured_solution(problem: Any, res: StructuredResult, dt: float) -> Any:
-    """The :class:`smpc.sdp.p4.P4Solution` of a structured answer, or None when it is unknown
+def structured_solution(problem: ScaledP4, res: StructuredResult, dt: float) -> P4Solution | None:
+    """The :class:`~smpc.sdp.problem.P4Solution` of a structured answer, or None when it is unknown
     (the caller then hands the level to Clarabel)."""
-    from smpc.controllers import SolverStatus
-    from smpc.sdp.p4 import P4Solution
-
     info = {"solver": "structured", "fallback": False, "iterations": res.iterations, "evaluations": res.evaluations}
     if res.status is StructuredStatus.INFEASIBLE:
         info["certificate"] = res.certificate
@@ -472,3 +473,36 @@ def structured_solution(problem: Any, res: StructuredResult, dt: float) -> Any:
     info.update(max_residual=res.max_residual, gap=res.primal - res.dual, lam=res.lam, sigma=res.sigma)
     sol.info.update(info)
     return sol
+
+
+class StructuredLevels:
+    """The structured solver behind :class:`smpc.sdp.p4.P4Problem`'s one call (a :class:`smpc.sdp.p4.LevelSolver`).
+
+    Its certified answers (a plan, or infeasibility with a checked certificate) are returned as a
+    :class:`~smpc.sdp.problem.P4Solution`; an undecided solve, or any fault inside it, gives ``None``
+    and the cvxpy levels (Clarabel) answer. ``last_info`` records the last solve's status, reason
+    and iterations (P4Problem puts it into a fallback's ``info["structured"]``).
+    """
+
+    def __init__(self, scaled: ScaledP4) -> None:
+        self.scaled = scaled
+        self.solver = StructuredP4(scaled)
+        self.last_info: dict[str, Any] = {}
+
+    def solve(self, level: Any, xs: NDArray[np.float64], px: ArrayLike, pu: ArrayLike,
+              stability_rhs: float) -> P4Solution | None:
+        """The certified answer at the scaled state ``xs``, or None; ``stability_rhs`` as the level writes it."""
+        t0 = time.perf_counter()
+        try:
+            stab = stability_rhs
+            if self.scaled.data.formulation == "thesis":  # the thesis form keeps x'Qx of the known state in it
+                stab -= float(xs @ self.scaled.Qs @ xs)
+            res = self.solver.solve(level, xs, np.asarray(px, dtype=float).reshape(-1),
+                                    np.asarray(pu, dtype=float).reshape(-1), stab)
+        except Exception as exc:  # noqa: BLE001 - a fault of the structured solver hands the level to Clarabel
+            self.last_info = {"status": "error", "reason": f"{type(exc).__name__}: {exc}"}
+            return None
+        self.last_info = {"status": res.status, "reason": res.reason, "iterations": res.iterations,
+                          "evaluations": res.evaluations}
+        return structured_solution(self.scaled, res, time.perf_counter() - t0)
+

@@ -59,7 +59,7 @@ def test_rows_follow_the_probabilities_as_in_python(arm_c) -> None:  # noqa: ANN
     for p in (0.6, 0.6 * 1.1 ** 3, 0.93, 1.0):
         px, pu = np.full(cc.nbx, p), np.full(cc.ncu, min(1.0, p * 1.05))
         for li, level in enumerate(LEVELS):
-            rows = level_rows(prob, level, px, pu)
+            rows = level_rows(prob.scaled, level, px, pu)
             k, r = cc.rows(li, px, pu)
             np.testing.assert_array_equal(k, rows.kappa)
             np.testing.assert_array_equal(r, rows.rhs)
@@ -76,8 +76,8 @@ def test_c_equals_python_on_arm_states(arm_c) -> None:  # noqa: ANN001
     worst, solved, infeasible = 0.0, 0, 0
     for _ in range(120):
         x = rng.normal(size=4) * [0.5, 1e-3, 0.3, 0.02]
-        xs = np.linalg.solve(prob.Tx, x)
-        stab = prob._stability_rhs(xs, rng.uniform(0.5, 5.0) * float(x @ prob.data.S @ x))
+        xs = np.linalg.solve(prob.scaled.Tx, x)
+        stab = prob.scaled.stability_rhs(xs, rng.uniform(0.5, 5.0) * float(x @ prob.data.S @ x))
         for li, level in enumerate(LEVELS):
             a = prob.structured.solve(level, xs, px, pu, stab)
             b = cc.solve_level(li, xs, px, pu, stab)
@@ -121,8 +121,8 @@ def test_c_equals_python_on_random_problems(tmp_path) -> None:  # noqa: ANN001
             p = rng.uniform(0.4, 0.95)
             px, pu = np.full(2 * data.n, p), np.full(2 * data.m, p)
             bound = rng.uniform(0.5, 20.0) * float(x @ data.S @ x) if data.stability else math.inf
-            xs = np.linalg.solve(prob.Tx, x)
-            stab = prob._stability_rhs(xs, bound) if data.stability else 0.0
+            xs = np.linalg.solve(prob.scaled.Tx, x)
+            stab = prob.scaled.stability_rhs(xs, bound) if data.stability else 0.0
             for li in range(3):
                 a = prob.structured.solve(LEVELS[li], xs, px, pu, stab)
                 b = cc.solve_level(li, xs, px, pu, stab)
@@ -140,8 +140,8 @@ def test_faults_give_a_status_never_nan(arm_c) -> None:  # noqa: ANN001
     prob, cc, _ = arm_c
     px, pu = np.full(cc.nbx, 0.6), np.full(cc.ncu, 0.6)
     x = np.array([0.3, 0.0, 0.0, 0.0])
-    xs = np.linalg.solve(prob.Tx, x)
-    stab = prob._stability_rhs(xs, 2.0 * float(x @ prob.data.S @ x))
+    xs = np.linalg.solve(prob.scaled.Tx, x)
+    stab = prob.scaled.stability_rhs(xs, 2.0 * float(x @ prob.data.S @ x))
 
     def finite_and_empty(r) -> bool:  # noqa: ANN001
         arrays = (r.u, r.K, r.X, r.xbar, r.lam)

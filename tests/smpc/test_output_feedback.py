@@ -15,7 +15,7 @@ from smpc.errors import ValidationError
 from smpc.kalman import KalmanFilter, TimeVaryingKalmanFilter
 from smpc.output_feedback import OutputFeedbackSMPC, observer_gain_sweep, stationary_output_feedback_covariance
 from smpc.sdp.p4 import Level
-from smpc.simulate import simulate
+from smpc.simulation import simulate
 from smpc.stochastic import SMPCConfig, StochasticMPC
 from smpc.systems import LTISystem
 
@@ -96,12 +96,12 @@ def test_plan_covariance_covers_the_true_state(ofb) -> None:
 def test_error_covariance_moves_only_the_right_sides(ofb) -> None:
     # P_e is data: each state row's bound drops by kx * b' P_e b, the i = 1 variance grows by b' P_e b
     px, pu = ofb.sx.probabilities, ofb.su.probabilities
-    with_e = ofb.problem.kappas(px, pu)
+    with_e = ofb.problem.scaled.kappas(px, pu)
     sf_like = StochasticMPC(ofb.system, ofb.W, ofb.Q, ofb.R, ofb.constraints, CFG)
-    without = sf_like.problem.kappas(px, pu)
+    without = sf_like.problem.scaled.kappas(px, pu)
     var_e = np.einsum("ij,jk,ik->i", ofb.sx.directions, ofb.P_e, ofb.sx.directions)
     np.testing.assert_allclose(without["rx"] - with_e["rx"], with_e["kx"] * var_e, rtol=1e-12)
-    var1 = np.einsum("ij,jk,ik->i", ofb.problem.Bxs, ofb.problem.X1s, ofb.problem.Bxs)
+    var1 = np.einsum("ij,jk,ik->i", ofb.problem.scaled.Bxs, ofb.problem.scaled.X1s, ofb.problem.scaled.Bxs)
     k1 = np.sqrt((1 - px) / px)
     np.testing.assert_allclose(with_e["rx1"], ofb.sx.bounds - np.sqrt(var1 + var_e) * k1, rtol=1e-12)
     for key in ("ku", "ru", "ru0", "kx"):

@@ -65,7 +65,7 @@ def test_covariance_lmi_is_tight_and_gains_reproduce_it(arm_d: LTISystem, arm_so
     objective (~4e3, dominated by the mean of a 90 deg offset), so Clarabel's 1e-8 relative gap
     resolves the LMI slack to ~1e-4 only; tightness is what the objective can see."""
     prob, x0, sol = arm_solution
-    eta_phys = prob.data.eta * prob.Tx @ prob.Tx.T
+    eta_phys = prob.data.eta * prob.scaled.Tx @ prob.scaled.Tx.T
     A, B, F = arm_d.A, arm_d.B, arm_d.F
     X = sol.X
     for i in range(1, 20):
@@ -74,7 +74,7 @@ def test_covariance_lmi_is_tight_and_gains_reproduce_it(arm_d: LTISystem, arm_so
         scale = np.sqrt(np.outer(np.diag(X[i + 1]), np.diag(X[i + 1])))
         assert np.max(np.abs(X[i + 1] - pred) / scale) < 1e-3, i
     # the same by the independent propagation module, with the regularisation as extra noise
-    F_aug = np.hstack([F, np.sqrt(prob.data.eta) * prob.Tx])
+    F_aug = np.hstack([F, np.sqrt(prob.data.eta) * prob.scaled.Tx])
     W_aug = np.diag([4e-4, 1.0, 1.0, 1.0, 1.0])
     prop = propagate(A, B, F_aug, W_aug, x0, sol.ubar, sol.K)
     np.testing.assert_allclose(prop.xbar, sol.xbar, atol=1e-9, rtol=1e-9)
@@ -237,14 +237,14 @@ def test_direct_interface_falls_back_to_problem_solve(arm_d: LTISystem, monkeypa
     """If cvxpy's compiled-problem internals change (simulated: the variable offsets are missing), the
     direct path warns once and solves through Problem.solve: the plan equals the cvxpy interface's
     to 1e-7 of its scale (same solver, same settings; see the direct-vs-cvxpy test)."""
-    import smpc.sdp.p4 as p4
+    from smpc.sdp.cvxpy_levels import DirectClarabel
 
     def broken(self, prob, variables, settings):  # noqa: ANN001, ANN202
         raise KeyError("var_id_to_col")
 
     x0 = np.array([-math.pi / 4, 0.0, 0.1, 0.0])
     ref = P4Problem(_data(arm_d, 4e-4), interface="cvxpy").solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))
-    monkeypatch.setattr(p4._DirectClarabel, "__init__", broken)
+    monkeypatch.setattr(DirectClarabel, "__init__", broken)
     prob = P4Problem(_data(arm_d, 4e-4))
     with pytest.warns(RuntimeWarning, match="direct Clarabel interface is unavailable"):
         sol = prob.solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))

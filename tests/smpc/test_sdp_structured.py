@@ -39,9 +39,9 @@ def _arm_data(sysd: LTISystem, W: float, **kw) -> P4Data:  # noqa: ANN003
 def _scaled_violation(prob: P4Problem, level: Level, sol, px, pu) -> float:  # noqa: ANN001
     """Worst row of the level on the returned (unscaled) plan, recomputed here from the plan's xbar, X
     and U = K X K' (not the solver's residuals), over max(1, |rhs|) in scaled coordinates."""
-    rows = level_rows(prob, level, px, pu)
+    rows = level_rows(prob.scaled, level, px, pu)
     n, m = prob.data.n, prob.data.m
-    Txi, Tui = np.linalg.inv(prob.Tx), np.linalg.inv(prob.Tu)
+    Txi, Tui = np.linalg.inv(prob.scaled.Tx), np.linalg.inv(prob.scaled.Tu)
     worst = -np.inf
     for j in range(rows.size):
         i, c, kap = int(rows.stage[j]), rows.coef[j], rows.kappa[j]
@@ -124,7 +124,7 @@ def test_gains_reproduce_the_covariance(arm_d: LTISystem) -> None:
     x0 = np.array([-0.4, 0.0015, 1.2, -0.015])
     sol = prob.solve(Level.P3p, x0, np.full(6, 0.6), np.full(2, 0.6))
     assert sol.status is SolverStatus.OPTIMAL and sol.info["solver"] == "structured"
-    F_aug = np.hstack([arm_d.F, np.sqrt(data.eta) * prob.Tx])
+    F_aug = np.hstack([arm_d.F, np.sqrt(data.eta) * prob.scaled.Tx])
     prop = propagate(arm_d.A, arm_d.B, F_aug, np.diag([4e-4, 1.0, 1.0, 1.0, 1.0]), x0, sol.ubar, sol.K)
     np.testing.assert_allclose(prop.xbar, sol.xbar, rtol=1e-9, atol=1e-12)
     scale = np.sqrt(np.einsum("kii,kjj->kij", sol.X[1:], sol.X[1:]))
@@ -272,10 +272,10 @@ def test_stability_bound_below_the_least_mean_cost_is_infeasible_at_once(arm_d: 
     x0 = np.array([-0.4, 0.0015, 1.2, -0.015])
     p = (np.full(6, 0.6), np.full(2, 0.6))
     sp = prob.structured
-    xs = np.linalg.solve(prob.Tx, x0)
+    xs = np.linalg.solve(prob.scaled.Tx, x0)
     f = sp.Fx @ xs
     least = (float(xs @ sp.Cx @ xs) - float(f @ np.linalg.solve(sp.H, f))) * sp.cost_scale  # scaled, x'Qx apart
-    rhs_at = lambda b: prob._stability_rhs(xs, b)  # noqa: E731 - the scaled bound the solver sees
+    rhs_at = lambda b: prob.scaled.stability_rhs(xs, b)  # noqa: E731 - the scaled bound the solver sees
     lo = float(x0 @ data.S @ x0) * 1e-6
     assert rhs_at(lo) < least  # the bound is below the least mean cost: infeasible by the closed form
     sol = prob.solve(Level.P3pp, x0, *p, lo)
