@@ -11,7 +11,6 @@ from numpy.typing import NDArray
 
 from smpc.errors import ValidationError
 
-
 #: exit codes of the offline-tightened QP that are usable answers (7: saturated LQR, 8: safe state)
 _QP_USABLE_CODES = (0, 1, 3, 4)
 

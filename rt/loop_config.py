@@ -14,7 +14,6 @@ from numpy.typing import NDArray
 from rt.safety import SAFE_NONFINITE, SafetyConfig, describe_flags
 from smpc.errors import ValidationError
 
-
 ACTED_PRIMARY, ACTED_FALLBACK, ACTED_SAFE = 0, 1, 2
 ACTED_NAMES = {ACTED_PRIMARY: "primary", ACTED_FALLBACK: "fallback", ACTED_SAFE: "safe"}
 #: where the primary runs (module docstring, "Primary workers")

@@ -212,7 +212,7 @@ class _ProcessWorker:
                                              f"{type(factory).__name__}")
         try:
             pickle.dumps(factory)
-        except Exception as exc:  # noqa: BLE001 - any pickling failure
+        except Exception as exc:  # any pickling failure
             raise ValidationError("primary", f"the factory is not picklable ({exc}); use a module-level "
                                              "function or a dataclass such as experiments.rt_primaries.Chapter6SDP") from exc
         if context not in ("spawn", "forkserver"):

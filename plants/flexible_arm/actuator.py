@@ -6,11 +6,15 @@ Section 2.4: ``tau_max = kt * I_cont = 0.0611 N m/A * 3.51 A = 0.214 N m``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.validation import real_scalar
+
+if TYPE_CHECKING:  # annotations only: params imports nothing from here, but the type is all that is needed
+    from plants.flexible_arm.params import ArmParameters
 
 __all__ = ["TorqueSaturation", "drive_torque_limit"]
 
@@ -33,9 +37,9 @@ class TorqueSaturation:
         object.__setattr__(self, "tau_min", lo)
 
     @classmethod
-    def from_params(cls, params: object) -> "TorqueSaturation":
+    def from_params(cls, params: ArmParameters) -> "TorqueSaturation":
         """Symmetric saturation at ``params.tau_max``."""
-        return cls(params.tau_max)  # type: ignore[attr-defined]
+        return cls(params.tau_max)
 
     def apply(self, tau: ArrayLike) -> NDArray[np.float64] | float:
         """Clip the commanded torque."""
@@ -45,4 +49,4 @@ class TorqueSaturation:
     def is_saturated(self, tau: ArrayLike) -> NDArray[np.bool_]:
         """True where the command lies outside the limits."""
         t = np.asarray(tau, dtype=float)
-        return (t > self.tau_max) | (t < self.tau_min)  # type: ignore[operator]
+        return (t > self.tau_max) | (t < self.tau_min)

@@ -20,7 +20,7 @@ simulator (a later issue); this module is the plant's physics.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,6 +51,13 @@ class ArmDynamics:
     model: ArmModel
     friction: FrictionModel | None = None
     saturation: TorqueSaturation | None = None
+    # derived in __post_init__ from the model (not arguments, not compared, not shown)
+    _A: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _B: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _C: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _hold_num: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _hold_den: float = field(init=False, repr=False, compare=False)
+    _vel_row: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         sys = self.model.continuous
@@ -70,25 +77,25 @@ class ArmDynamics:
 
     def hub_velocity(self, x: NDArray[np.float64]) -> float:
         """``theta_hub' = alpha' + sum phi_i'(0) delta_i'`` [rad/s]."""
-        return float(self._vel_row @ x)  # type: ignore[attr-defined]
+        return float(self._vel_row @ x)
 
     def forces(self, x: NDArray[np.float64], tau_cmd: float) -> tuple[float, float]:
         """Applied drive torque and friction torque [N m] at state ``x``."""
         tau_a = tau_cmd if self.saturation is None else float(self.saturation.apply(tau_cmd))
         if self.friction is None:
             return tau_a, 0.0
-        u_star = float(self._hold_num @ x) / self._hold_den  # type: ignore[attr-defined]
+        u_star = float(self._hold_num @ x) / self._hold_den
         tau_f = float(self.friction.torque(self.hub_velocity(x), tau_a - u_star))
         return tau_a, tau_f
 
     def rhs(self, x: NDArray[np.float64], tau_cmd: float, disturbance: float = 0.0) -> NDArray[np.float64]:
         """State derivative for commanded torque ``tau_cmd`` [N m] plus an additive torque disturbance."""
         tau_a, tau_f = self.forces(x, tau_cmd + disturbance)
-        return self._A @ x + self._B * (tau_a - tau_f)  # type: ignore[attr-defined]
+        return self._A @ x + self._B * (tau_a - tau_f)
 
     def outputs(self, x: ArrayLike) -> NDArray[np.float64]:
         """``[theta_hub, w_tip]`` for a state or a stack of states (rows)."""
-        return np.asarray(x) @ self._C.T  # type: ignore[attr-defined]
+        return np.asarray(x) @ self._C.T
 
 
 @dataclass(frozen=True)
@@ -158,5 +165,5 @@ def simulate_open_loop(dynamics: ArmDynamics, x0: ArrayLike, torque: ArrayLike, 
             k4 = f(x + h * k3, u)
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         X[k + 1] = x
-    t = dt * np.arange(K + 1)
+    t = dt * np.arange(K + 1, dtype=float)
     return OpenLoopTrajectory(t, X, dynamics.outputs(X), ta, tf)

@@ -17,13 +17,16 @@ Torques in N m, velocities in rad/s.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
 from smpc.validation import real_scalar
+
+if TYPE_CHECKING:  # annotations only: params imports nothing from here, but the type is all that is needed
+    from plants.flexible_arm.params import ArmParameters
 
 __all__ = ["FrictionModel", "KarnoppFriction", "StribeckFriction"]
 
@@ -65,9 +68,9 @@ class KarnoppFriction:
         _check(self.tau_s, self.tau_c, self.d)
 
     @classmethod
-    def from_params(cls, params: object) -> "KarnoppFriction":
+    def from_params(cls, params: ArmParameters) -> "KarnoppFriction":
         """From :class:`~plants.flexible_arm.params.ArmParameters` (tau_s, tau_c, d)."""
-        return cls(params.tau_s, params.tau_c, params.d)  # type: ignore[attr-defined]
+        return cls(params.tau_s, params.tau_c, params.d)
 
     def slip_torque(self, velocity: ArrayLike) -> NDArray[np.float64]:
         """``F(v) = tau_c sgn(v)``."""
@@ -111,9 +114,9 @@ class StribeckFriction:
         real_scalar("sigma", self.sigma, nonnegative=True)
 
     @classmethod
-    def from_params(cls, params: object, *, v_s: float = 0.05, delta: float = 2.0, sigma: float = 0.0) -> "StribeckFriction":
+    def from_params(cls, params: ArmParameters, *, v_s: float = 0.05, delta: float = 2.0, sigma: float = 0.0) -> "StribeckFriction":
         """From arm parameters plus the Stribeck shape."""
-        return cls(params.tau_s, params.tau_c, params.d, v_s, delta, sigma)  # type: ignore[attr-defined]
+        return cls(params.tau_s, params.tau_c, params.d, v_s, delta, sigma)
 
     def slip_torque(self, velocity: ArrayLike) -> NDArray[np.float64]:
         v = np.asarray(velocity, dtype=float)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,7 +38,7 @@ __all__ = ["ArmModel", "arm_model", "InertiaChoice"]
 InertiaChoice = Literal["3.20", "offsets"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class ArmModel:
     """The arm's assumed-modes model with ``n_modes`` flexural modes.
 
@@ -58,16 +58,20 @@ class ArmModel:
     """
 
     params: ArmParameters
-    n_modes: int = 1
-    xi: float | None = None
-    inertia: InertiaChoice = "3.20"
+    n_modes: int
+    xi: float  # the damping ratio used (params.xi when none is given)
+    inertia: InertiaChoice
 
-    def __post_init__(self) -> None:
-        positive_int("n_modes", self.n_modes)
-        xi = self.params.xi if self.xi is None else real_scalar("xi", self.xi, low=0.0, high=1.0, high_inclusive=False)
-        object.__setattr__(self, "xi", xi)
-        if self.inertia not in ("3.20", "offsets"):
-            raise ValidationError("inertia", f"expected '3.20' or 'offsets', got {self.inertia!r}")
+    def __init__(self, params: ArmParameters, n_modes: int = 1, xi: float | None = None,
+                 inertia: InertiaChoice = "3.20") -> None:
+        set_ = object.__setattr__
+        set_(self, "params", params)
+        set_(self, "n_modes", n_modes)
+        positive_int("n_modes", n_modes)
+        set_(self, "xi", params.xi if xi is None else real_scalar("xi", xi, low=0.0, high=1.0, high_inclusive=False))
+        set_(self, "inertia", inertia)
+        if inertia not in ("3.20", "offsets"):
+            raise ValidationError("inertia", f"expected '3.20' or 'offsets', got {inertia!r}")
 
     @cached_property
     def modes(self) -> tuple[ModeShape, ...]:
@@ -141,6 +145,6 @@ class ArmModel:
         return compute_modes(BeamBoundary(p.L, p.rho, p.EI, math.inf, p.Mp, p.Jp), 1)[0].omega
 
 
-def arm_model(params: str | ArmParameters | None = None, n_modes: int = 1, **kw: object) -> ArmModel:
-    """Convenience: :class:`ArmModel` from a set name, file path or parameters."""
-    return ArmModel(resolve_parameters(params), n_modes, **kw)  # type: ignore[arg-type]
+def arm_model(params: str | ArmParameters | None = None, n_modes: int = 1, **kw: Any) -> ArmModel:
+    """Convenience: :class:`ArmModel` from a set name, file path or parameters (``kw``: ``xi``, ``inertia``)."""
+    return ArmModel(resolve_parameters(params), n_modes, **kw)

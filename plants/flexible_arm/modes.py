@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,6 +39,9 @@ from scipy.optimize import brentq, minimize_scalar
 
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
+
+if TYPE_CHECKING:  # annotations only: params imports nothing from here, but the type is all that is needed
+    from plants.flexible_arm.params import ArmParameters
 
 __all__ = [
     "BeamBoundary",
@@ -86,9 +90,9 @@ class BeamBoundary:
         real_scalar("Jp", self.Jp, nonnegative=True)
 
     @classmethod
-    def from_params(cls, params: object) -> "BeamBoundary":
+    def from_params(cls, params: ArmParameters) -> "BeamBoundary":
         """From an :class:`~plants.flexible_arm.params.ArmParameters`."""
-        return cls(params.L, params.rho, params.EI, params.J0, params.Mp, params.Jp)  # type: ignore[attr-defined]
+        return cls(params.L, params.rho, params.EI, params.J0, params.Mp, params.Jp)
 
     @property
     def clamped(self) -> bool:
@@ -216,7 +220,7 @@ def characteristic_roots(bc: BeamBoundary, n: int, *, lam_max: float | None = No
 
 def clamped_free_roots(n: int) -> NDArray[np.float64]:
     """Roots of ``1 + cos(l) cosh(l) = 0`` (clamped-free beam), closed form refined by Brent."""
-    f = lambda x: math.cos(x) + 1.0 / math.cosh(x)  # 1 + cos cosh = 0 divided by cosh
+    f = lambda x: math.cos(x) + 1.0 / math.cosh(x)  # noqa: E731  (1 + cos cosh = 0 divided by cosh)
     out = []
     for k in range(1, positive_int("n", n) + 1):
         guess = (2 * k - 1) * math.pi / 2

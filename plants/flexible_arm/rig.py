@@ -33,19 +33,29 @@ loop drives it in simulated time.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plants.flexible_arm.effects import (
-    Backlash, CableSpring, Effect, Friction, PayloadMismatch, SecondMode, SensorNonlinearity, SensorOffset, SensorScale,
-    StiffnessSoftening, TimeDelay, TorqueGain, TorsionalMode,
+    Backlash,
+    CableSpring,
+    Effect,
+    Friction,
+    PayloadMismatch,
+    SecondMode,
+    SensorNonlinearity,
+    SensorOffset,
+    SensorScale,
+    StiffnessSoftening,
+    TimeDelay,
+    TorqueGain,
+    TorsionalMode,
 )
 from plants.flexible_arm.model import ArmModel
 from plants.flexible_arm.params import ArmParameters, resolve_parameters
-from plants.flexible_arm.sensors import ADC, Sensor, potentiometer, strain_gauge
+from plants.flexible_arm.sensors import potentiometer, strain_gauge
 from smpc.errors import ValidationError
 from smpc.systems import zoh_discretize
 from smpc.validation import real_scalar
@@ -197,9 +207,11 @@ class VirtualRig:
         self._soft = None
         if isinstance(soft, StiffnessSoftening):
             self._soft = (soft.epsilon, soft.w_ref, float(g[0]), float(self.model.omegas[0] ** 2), N + 2)
-        self._friction = self.effects.get("friction")
-        self._elastic = isinstance(self._friction, Friction) and self._friction.presliding > 0
-        self._bristle_step = self._bristle_step_for(self._friction) if self._elastic else math.inf
+        fric = self.effects.get("friction")  # keyed by Effect.id: a Friction when present
+        self._friction: Friction | None = fric if isinstance(fric, Friction) else None
+        self._elastic = self._friction is not None and self._friction.presliding > 0
+        self._bristle_step = (self._bristle_step_for(self._friction)
+                              if self._friction is not None and self._elastic else math.inf)
         bl = self.effects.get("backlash")
         self._backlash = bl if isinstance(bl, Backlash) else None
         td = self.effects.get("time_delay")
@@ -368,8 +380,9 @@ class VirtualRig:
     def _bristle_torque(self, x: NDArray[np.float64]) -> float:
         """``k_b (theta_fork - anchor) + c_b theta'`` [N m] while stuck with pre-sliding."""
         fr = self._friction
-        return (fr.bristle_stiffness * (float(self.theta_row @ x) - self._anchor)  # type: ignore[union-attr]
-                + fr.bristle_damping * float(self.vel_row @ x))  # type: ignore[union-attr]
+        assert fr is not None, "called only with pre-sliding friction (self._elastic)"
+        return (fr.bristle_stiffness * (float(self.theta_row @ x) - self._anchor)
+                + fr.bristle_damping * float(self.vel_row @ x))
 
     def _rk4(self, z: NDArray[np.float64], tau_net: float, h: float, mode: int) -> NDArray[np.float64]:
         fr = self._friction
@@ -381,7 +394,7 @@ class VirtualRig:
             elif mode == 0:
                 tf = self._bristle_torque(x) if elastic else self._hold(x, tau_net)
             else:
-                tf = mode * fr.slip_magnitude(abs(float(self.vel_row @ x)))  # type: ignore[attr-defined]
+                tf = mode * fr.slip_magnitude(abs(float(self.vel_row @ x)))
             return self._rhs(x, tau_net, tf)
 
         k1 = f(z)
@@ -392,6 +405,7 @@ class VirtualRig:
 
     def _decide_mode(self, z: NDArray[np.float64], tau_net: float) -> int:
         fr = self._friction
+        assert fr is not None, "called only with friction (_friction_step)"
         v = float(self.vel_row @ z)
         if abs(v) > 1e-12:
             return 1 if v > 0 else -1
@@ -399,7 +413,7 @@ class VirtualRig:
             self._anchor = float(self.theta_row @ z)
             return 0
         th = self._hold(z, tau_net)
-        if abs(th) <= fr.tau_s:  # type: ignore[union-attr]
+        if abs(th) <= fr.tau_s:
             return 0
         return 1 if th > 0 else -1
 
@@ -431,7 +445,7 @@ class VirtualRig:
                 event = lambda x: abs(self._hold(x, tau_net)) - fr.tau_s  # noqa: E731
                 z1 = self._stick(z1)
             else:
-                event = lambda x: -mode * float(self.vel_row @ x)  # noqa: E731  (> 0 once reversed)
+                event = lambda x: -mode * float(self.vel_row @ x)  # noqa: E731, B023  (> 0 once reversed; called in this iteration only)
             if event(z1) <= 0:
                 z = z1
                 break
@@ -452,7 +466,7 @@ class VirtualRig:
                 self._mode = 1 if th > 0 else -1  # breakaway
             elif elastic:  # the hub stops on the bristles, loaded with the slip torque
                 self._anchor = (float(self.theta_row @ z)
-                                - mode * fr.slip_magnitude(0.0) / fr.bristle_stiffness)  # type: ignore[union-attr]
+                                - mode * fr.slip_magnitude(0.0) / fr.bristle_stiffness)
                 self._mode = 0
             else:
                 z = self._stick(z)  # velocity exactly zero at the reversal
@@ -465,7 +479,7 @@ class VirtualRig:
         if self._mode == 0:
             self._tau_f = self._bristle_torque(z) if elastic else self._hold(z, tau_net)
         else:
-            self._tau_f = self._mode * fr.slip_magnitude(abs(float(self.vel_row @ z)))  # type: ignore[attr-defined]
+            self._tau_f = self._mode * fr.slip_magnitude(abs(float(self.vel_row @ z)))
 
     def _backlash_step(self, h: float) -> float:
         """Advance the play between shaft and fork over ``h``; return the torque reaching the fork."""

@@ -44,23 +44,61 @@ public name is importable from here.
 from __future__ import annotations
 
 from plants.flexible_arm.identification.calibration import LinearFit, fit_linear
-from plants.flexible_arm.identification.cantilever import (CANTILEVER_APPLIED_MASS, CANTILEVER_DISPLACEMENT,
-                                                           CANTILEVER_PLATE_MASS, STANDARD_GRAVITY,
-                                                           CantileverTestResult, youngs_modulus_cantilever)
-from plants.flexible_arm.identification.coulomb import (CoulombFrictionResult, DecaySimulator, FreeDecayExperiment,
-                                                        equivalent_damping, identify_coulomb_friction)
+from plants.flexible_arm.identification.cantilever import (
+    CANTILEVER_APPLIED_MASS,
+    CANTILEVER_DISPLACEMENT,
+    CANTILEVER_PLATE_MASS,
+    STANDARD_GRAVITY,
+    CantileverTestResult,
+    youngs_modulus_cantilever,
+)
+from plants.flexible_arm.identification.coulomb import (
+    CoulombFrictionResult,
+    DecaySimulator,
+    FreeDecayExperiment,
+    equivalent_damping,
+    identify_coulomb_friction,
+)
 from plants.flexible_arm.identification.decrement import LogDecrementResult, damping_from_decrement, log_decrement
-from plants.flexible_arm.identification.inertia import (ALUMINIUM_DENSITY, FORK_CAVITY_R1, FORK_CAVITY_R2,
-                                                        FORK_GROOVE, FORK_PARTS, FORK_PART_COM, FORK_PART_EDGES,
-                                                        J_HUB, PAYLOAD_PARTS, PAYLOAD_PART_COM, PAYLOAD_PART_EDGES,
-                                                        CompositeInertia, MotorForkInertia, PartInertia, PartShape,
-                                                        RigidPart, composite_inertia, cylinder_inertia, fork_inertia,
-                                                        half_cylinder_volume, parallelepiped_inertia, part_inertia,
-                                                        payload_inertia, sphere_inertia, steiner,
-                                                        total_inertia_with_offsets, triangular_prism_inertia)
-from plants.flexible_arm.identification.swept_sine import (ChirpSignal, FrequencyResponse, ResonancePeaks,
-                                                           SweptSineResult, find_resonances, h1_frequency_response,
-                                                           identify_resonances, linear_chirp)
+from plants.flexible_arm.identification.inertia import (
+    ALUMINIUM_DENSITY,
+    FORK_CAVITY_R1,
+    FORK_CAVITY_R2,
+    FORK_GROOVE,
+    FORK_PART_COM,
+    FORK_PART_EDGES,
+    FORK_PARTS,
+    J_HUB,
+    PAYLOAD_PART_COM,
+    PAYLOAD_PART_EDGES,
+    PAYLOAD_PARTS,
+    CompositeInertia,
+    MotorForkInertia,
+    PartInertia,
+    PartShape,
+    RigidPart,
+    composite_inertia,
+    cylinder_inertia,
+    fork_inertia,
+    half_cylinder_volume,
+    parallelepiped_inertia,
+    part_inertia,
+    payload_inertia,
+    sphere_inertia,
+    steiner,
+    total_inertia_with_offsets,
+    triangular_prism_inertia,
+)
+from plants.flexible_arm.identification.swept_sine import (
+    ChirpSignal,
+    FrequencyResponse,
+    ResonancePeaks,
+    SweptSineResult,
+    find_resonances,
+    h1_frequency_response,
+    identify_resonances,
+    linear_chirp,
+)
 
 __all__ = [
     # 4.2 inertia

@@ -12,7 +12,6 @@ from plants.flexible_arm.identification.checks import FloatArray, _same_length, 
 from smpc.errors import ValidationError
 from smpc.validation import real_scalar
 
-
 STANDARD_GRAVITY: float = 9.80665
 """g [m/s^2]. (The thesis's Table 4.10 implies g l^3 / I about 0.12 % lower; see the tests.)"""
 

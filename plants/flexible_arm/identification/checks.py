@@ -7,7 +7,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
 
-
 FloatArray = NDArray[np.float64]
 
 

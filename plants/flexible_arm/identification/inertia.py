@@ -5,13 +5,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Literal, Mapping, Sequence
+from typing import Iterable, Literal, Mapping, Sequence, cast
 
 import numpy as np
 
 from smpc.errors import ValidationError
 from smpc.validation import real_scalar
-
 
 PartShape = Literal["box", "triangular_prism", "cylinder", "sphere"]
 _SHAPES = ("box", "triangular_prism", "cylinder", "sphere")
@@ -223,7 +222,7 @@ def part_inertia(part: RigidPart, density: float = ALUMINIUM_DENSITY, axis: tupl
 
 def _axis(name: str, axis: object) -> tuple[float, float]:
     try:
-        ax = tuple(axis)  # type: ignore[arg-type]
+        ax = tuple(cast("Iterable[object]", axis))  # not iterable: the TypeError below
     except TypeError:
         raise ValidationError(name, f"expected an (x, y) pair, got {axis!r}") from None
     if len(ax) != 2:

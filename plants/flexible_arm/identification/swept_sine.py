@@ -62,7 +62,7 @@ def linear_chirp(duration: float = 30.0, dt: float = 1e-3, f0: float = 1.0, f1: 
     n = int(round(T / h))
     if n < 2:
         raise ValidationError("duration", f"expected at least 2 samples, got duration/dt = {T / h:g}")
-    t = h * np.arange(n)
+    t = h * np.arange(n, dtype=float)
     u = A * scipy.signal.chirp(t, f0=f0, t1=T, f1=f1, method="linear")
     t.setflags(write=False)
     u.setflags(write=False)
