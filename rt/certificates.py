@@ -151,7 +151,7 @@ def level_certificates(A: NDArray[np.float64], E: NDArray[np.float64], b0: NDArr
     found: dict[tuple[float, ...], NDArray[np.float64]] = {}
     probes: list[NDArray[np.float64]] = []
     for _ in range(rays):
-        d = rng.normal(size=nx)
+        d = rng.normal(size=(nx,))  # size as a tuple (same draws): numpy's stubs read an int size from .shape as a scalar draw
         d *= half / max(float(np.linalg.norm(d)), 1e-300)
         r = linprog(np.r_[np.zeros(nz), -1.0], A_ub=np.hstack([A, -(E @ d)[:, None]]), b_ub=bc,
                     bounds=[(None, None)] * nz + [(0.0, None)], method="highs")

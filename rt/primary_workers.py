@@ -50,7 +50,9 @@ class _PrimaryWorker:
                     self._cv.wait()
                 if self._stop:
                     return
-                k, x = self._job  # type: ignore[misc]
+                job = self._job
+                assert job is not None, "the wait above ends on a job or on stop"
+                k, x = job
                 self._job = None
                 reset = self.reset_after_discard and not self._consumed
             exc: BaseException | None = None
@@ -218,7 +220,8 @@ class _ProcessWorker:
         if context not in ("spawn", "forkserver"):
             raise ValidationError("mp_context", f"expected 'spawn' or 'forkserver', got {context!r}")
         self.reset_after_discard = reset_after_discard
-        ctx = multiprocessing.get_context(context)
+        # the method spelled as a literal: get_context of a plain str is typed BaseContext, which has no Process
+        ctx = multiprocessing.get_context("spawn") if context == "spawn" else multiprocessing.get_context("forkserver")
         self._conn, child = ctx.Pipe(duplex=True)
         self._proc = ctx.Process(target=_primary_child, args=(child, factory, int(nice)), name="smpc-primary",
                                  daemon=True)
