@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
-from smpc.sets.invariant import maximal_positively_invariant_set
+from smpc.sets.invariant import MPIResult, maximal_positively_invariant_set
 from smpc.sets.polytope import Polytope, _vector
 from smpc.validation import as_matrix, real_scalar, square_matrix, symmetric_psd
 
