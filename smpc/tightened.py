@@ -67,7 +67,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Literal, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -150,7 +150,7 @@ class TightenedConfig:
     N: int = 20
     p_xf: float = 0.6
     terminal: str = "mpi"
-    terminal_allocation: str = "bonferroni"
+    terminal_allocation: Literal["bonferroni", "per_face"] = "bonferroni"
     relax: tuple[str, ...] = ("terminal", "mean", "state")
     backend: str = "piqp"
     backend_settings: dict[str, Any] = field(default_factory=dict)
