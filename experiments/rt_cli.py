@@ -4,12 +4,12 @@
 
     smpc rt build [--config FILE] --out DIR [--no-compile]
     smpc rt rig-server [--host 127.0.0.1] [--port 5600] [--params NAME] [--effects ID ...]
-                       [--Ts 0.02] [--W 4e-4] [--seed 0] [--duration S] [--quiet]
+                       [--Ts 0.02] [--W 4e-4] [--seed 0] [--duration S] [--key-file FILE] [--json FILE] [--quiet]
     smpc rt bench [--states N] [--repeats R] [--seed S] [--native-solves N] [--closed-loop-runs R]
                   [--closed-loop-steps K] [--json FILE]
     smpc rt run [--rig inprocess|udp] [--host H] [--port P] [--primary none|sdp|sdp-c] [--fallback c|python]
                 [--bundle DIR] [--duration S] [--Ts S] [--budget S] [--log FILE] [--theta0 RAD]
-                [--rt-priority P] [--json FILE]
+                [--rt-priority P] [--key-file FILE] [--json FILE]
 """
 
 from __future__ import annotations
@@ -48,19 +48,28 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _rig_server(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from experiments.versions import versions
     from rt.rig_server import RigServerConfig, serve
     from smpc.errors import ValidationError
 
+    stop = threading.Event()
+    old = signal.signal(signal.SIGTERM, lambda *_: stop.set())  # SIGTERM stops it cleanly: the report is written
     try:
         cfg = RigServerConfig(host=args.host, port=args.port, params=args.params, effects=tuple(args.effects or ()),
-                              Ts=args.Ts, W=args.W, seed=args.seed, duration=args.duration)
-        summary = serve(cfg, verbose=not args.quiet)
+                              Ts=args.Ts, W=args.W, seed=args.seed, duration=args.duration, key_file=args.key_file)
+        summary = serve(cfg, stop=stop, verbose=not args.quiet, report_path=args.json,
+                        metadata={"command": "smpc rt rig-server", "versions": versions()})
     except ValidationError as exc:
         print(f"smpc rt rig-server: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
-    print(json.dumps(summary))
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    print(json.dumps({"port": summary["port"], **summary["total"]}))
     return 0
 
 
@@ -116,6 +125,8 @@ def _run(args: argparse.Namespace) -> int:
     tmp: tempfile.TemporaryDirectory[str] | None = None
     logdir: tempfile.TemporaryDirectory[str] | None = None
     try:
+        if args.key_file is not None and args.rig != "udp":
+            raise ValidationError("key_file", "--key-file authenticates the UDP link: use it with --rig udp")
         if args.bundle is not None and args.fallback != "c":
             raise ValidationError("bundle", "--bundle is the compiled fallback's: use it with --fallback c")
         if args.bundle is not None:
@@ -147,7 +158,7 @@ def _run(args: argparse.Namespace) -> int:
 
             primary = Chapter6SDPC(Ts=Ts, W=problem.W, theta0=args.theta0)
         if args.rig == "udp":
-            rig: Any = UDPRig(args.host, args.port, theta0=args.theta0)
+            rig: Any = UDPRig(args.host, args.port, theta0=args.theta0, key_file=args.key_file)
         else:
             rig = InProcessRig(theta0=args.theta0, Ts=Ts, W=problem.W, seed=args.seed)
         if args.log:
@@ -160,7 +171,8 @@ def _run(args: argparse.Namespace) -> int:
                      estimator=make_estimator(tight.system, problem.W), primary_worker="process",
                      rt_priority=args.rt_priority,
                      metadata={"command": "smpc rt run", "rig": args.rig, "primary": args.primary,
-                               "fallback_kind": args.fallback, "theta0": args.theta0})
+                               "fallback_kind": args.fallback, "theta0": args.theta0,
+                               "authenticated": args.rig == "udp" and args.key_file is not None})
         summary = {**r.summary(), "log": str(r.log_path) if args.log else None,
                    "timing": str(r.timing_path) if args.log else None, "Ts": Ts, "budget": budget}
     except ValidationError as exc:
@@ -198,6 +210,11 @@ def register(subparsers: Any) -> None:
     s.add_argument("--W", type=float, default=4e-4, help="disturbance torque variance [(N m)^2]")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--duration", type=float, default=0.0, help="stop after S seconds of a session (0: until BYE)")
+    s.add_argument("--key-file", default=None, metavar="FILE",
+                   help="shared key (16-1024 bytes): authenticate every packet (HMAC-SHA256, rt/protocol.py)")
+    s.add_argument("--json", default=None, metavar="FILE",
+                   help="write the report (sessions, refused_*/dropped_*/replayed_*/clamped_* counters) here when "
+                        "the server stops (also on SIGTERM)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_rig_server)
     be = sub.add_parser(
@@ -240,5 +257,7 @@ def register(subparsers: Any) -> None:
     r.add_argument("--theta0", type=float, default=-math.pi / 2, help="initial hub angle [rad] (default -pi/2)")
     r.add_argument("--seed", type=int, default=0, help="noise seed of the in-process rig")
     r.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the loop (needs privilege)")
+    r.add_argument("--key-file", default=None, metavar="FILE",
+                   help="the rig server's shared key (--rig udp): authenticated packets")
     r.add_argument("--json", default=None, help="also write the summary here")
     r.set_defaults(func=_run)

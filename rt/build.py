@@ -36,6 +36,7 @@ import math
 import shutil
 import subprocess
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -119,6 +120,7 @@ class BuildResult:
     kalman: KalmanGains
     library: Path | None
     executable: Path | None
+    authentication: bool = False  # smpc_rt was linked with OpenSSL: the rig protocol's tags (--key-file)
 
 
 _TABLES = {"problem": ProblemConfig, "kalman": KalmanConfig, "codegen": CodegenOptions}
@@ -190,20 +192,44 @@ def make_controller(cfg: BuildConfig) -> tuple[TightenedSMPC, KalmanGains]:
     return ctrl, kf
 
 
+_OPENSSL_PROBE = ('#include <openssl/hmac.h>\nint main(void){unsigned char m[32];unsigned int n;'
+                  'return !HMAC(EVP_sha256(),"k",1,(const unsigned char*)"",0,m,&n);}\n')
+#: what the build says when smpc_rt is built without authentication
+NO_OPENSSL = ("OpenSSL's libcrypto (openssl/hmac.h, -lcrypto) was not found: smpc_rt is built WITHOUT the rig "
+              "protocol's authentication (--key-file is refused); install libssl-dev to have it")
+
+
+def openssl_flags(cc: str) -> tuple[str, ...]:
+    """``("-DRIG_HAVE_OPENSSL", "-lcrypto")`` when ``cc`` compiles and links an HMAC-SHA256 call, else ``()``."""
+    proc = subprocess.run([cc, "-x", "c", "-", "-o", "/dev/null", "-lcrypto"], input=_OPENSSL_PROBE,
+                          capture_output=True, text=True)
+    return ("-DRIG_HAVE_OPENSSL", "-lcrypto") if proc.returncode == 0 else ()
+
+
 def compile_bundle(out: str | Path) -> tuple[Path, Path]:
-    """Build ``smpc_rt`` and ``libsmpc_ctrl.so`` with ``make`` (or gcc directly when make is missing)."""
+    """Build ``smpc_rt`` and ``libsmpc_ctrl.so`` with ``make`` (or gcc directly when make is missing).
+
+    ``smpc_rt`` is linked with OpenSSL's libcrypto when the compiler finds it (the rig protocol's tags);
+    otherwise a warning (:data:`NO_OPENSSL`) says it is built without authentication.
+    """
     o = Path(out)
     if shutil.which("make"):
         proc = subprocess.run(["make", "-C", str(o)], capture_output=True, text=True)
         if proc.returncode != 0:
             raise BuildError(f"make failed:\n{proc.stdout}\n{proc.stderr}")
+        if "libcrypto NOT found" in proc.stdout:
+            warnings.warn(NO_OPENSSL, stacklevel=2)
         return o / "libsmpc_ctrl.so", o / "smpc_rt"
     lib = compile_shared(o)
     from rt.binding import _cc
 
     exe = o / "smpc_rt"
     srcs = ["main.c", "rig_udp.c", "problem_data.c", "smpc_qp.c", "smpc_ctrl.c"]
-    proc = subprocess.run([_cc(), *CFLAGS, "-o", str(exe), *[str(o / s) for s in srcs], "-lm"], capture_output=True, text=True)
+    auth = openssl_flags(_cc())
+    if not auth:
+        warnings.warn(NO_OPENSSL, stacklevel=2)
+    proc = subprocess.run([_cc(), *CFLAGS, *auth[:1], "-o", str(exe), *[str(o / s) for s in srcs], "-lm", *auth[1:]],
+                          capture_output=True, text=True)
     if proc.returncode != 0 or proc.stderr.strip():
         raise BuildError(f"compilation of smpc_rt failed:\n{proc.stderr}")
     return lib, exe
@@ -218,4 +244,9 @@ def build_bundle(cfg: BuildConfig, out: str | Path, *, compile: bool = True) -> 
     lib = exe = None
     if compile:
         lib, exe = compile_bundle(o)
-    return BuildResult(o, ctrl, kf, lib, exe)
+    return BuildResult(o, ctrl, kf, lib, exe, exe is not None and _linked_with_libcrypto(exe))
+
+
+def _linked_with_libcrypto(exe: Path) -> bool:
+    """Whether ``smpc_rt`` carries the tag code (its ``rig_udp.c`` was compiled with ``RIG_HAVE_OPENSSL``)."""
+    return b"HMAC" in exe.read_bytes()

@@ -2,11 +2,13 @@
 
 :class:`UDPFaultProxy` listens on ``127.0.0.1`` (an ephemeral port), forwards the client's packets
 (``HELLO``, ``CMD``, ``BYE``) to the rig server unchanged, and the server's ``MEAS`` packets back
-to the client according to a :class:`FaultPlan`, decided per measurement sequence number:
+to the client according to a :class:`FaultPlan`, decided per measurement sequence number (the other
+server packets, ``WELCOME`` and ``REFUSE``, pass unchanged):
 
 - ``drop``: the packet is not forwarded (a lost sample);
 - ``delay``: forwarded ``delay_s`` seconds later (a late sample);
-- ``nan``: forwarded with ``theta = NaN`` (a broken sensor reading);
+- ``nan``: forwarded with ``theta = NaN`` (a broken sensor reading; on an authenticated link the proxy
+  needs the key, ``key_file``, to tag the altered packet: without it the client drops it as forged);
 - ``pass``: forwarded at once.
 
 The decision for a sequence number is deterministic: the explicit sets (``nan_seqs``,
@@ -18,6 +20,7 @@ bounded select loop, and it stops by itself after ``max_duration`` seconds (or :
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 import select
@@ -114,6 +117,11 @@ class UDPFaultProxy:
         The proxy stops by itself after this many seconds [s].
     upstream_host : str
         ``"127.0.0.1"`` or ``"localhost"`` (nothing else is accepted).
+    key_file : str, optional
+        The link's shared key (:func:`rt.protocol.load_key`), to read and re-tag measurements.
+    capture : int
+        Keep the first ``capture`` client packets (bytes, in :attr:`captured`): what an eavesdropper on the
+        link would record (tests replay them).
 
     Attributes
     ----------
@@ -123,10 +131,12 @@ class UDPFaultProxy:
         The action taken per ``MEAS`` sequence number.
     counts : dict[str, int]
         ``pass``, ``drop``, ``delay``, ``nan`` (MEAS packets) and ``to_server`` (client packets).
+    captured : list of bytes
+        The first ``capture`` client packets, as sent.
     """
 
     def __init__(self, upstream_port: int, plan: FaultPlan, *, max_duration: float = 60.0,
-                 upstream_host: str = "127.0.0.1") -> None:
+                 upstream_host: str = "127.0.0.1", key_file: str | None = None, capture: int = 0) -> None:
         if isinstance(upstream_port, bool) or not isinstance(upstream_port, int) or not 0 < upstream_port < 65536:
             raise ValidationError("upstream_port", f"expected 1..65535, got {upstream_port!r}")
         if upstream_host not in _LOOPBACK:
@@ -136,7 +146,12 @@ class UDPFaultProxy:
         if isinstance(max_duration, bool) or not isinstance(max_duration, (int, float)) or not (
                 math.isfinite(max_duration) and 0 < max_duration <= 600):
             raise ValidationError("max_duration", f"expected (0, 600] s, got {max_duration!r}")
+        if isinstance(capture, bool) or not isinstance(capture, int) or not 0 <= capture <= 100_000:
+            raise ValidationError("capture", f"expected 0..100000 packets, got {capture!r}")
         self.plan = plan
+        self.capture = capture
+        self.captured: list[bytes] = []
+        self._key = pr.load_key(key_file) if key_file is not None else None
         self.max_duration = float(max_duration)
         self._upstream = ("127.0.0.1", upstream_port)
         self.port = 0
@@ -182,7 +197,7 @@ class UDPFaultProxy:
             pass  # the client is gone: it notices through missing measurements
 
     def _meas(self, data: bytes, client: Any, delayed: list[tuple[float, int, bytes]]) -> None:
-        p = pr.decode(data)
+        p = pr.decode(data, self._key)
         if not isinstance(p, pr.Meas):
             self._to_client(data, client)
             return
@@ -192,7 +207,7 @@ class UDPFaultProxy:
         if act == "drop":
             return
         if act == "nan":
-            data = pr.encode(pr.Meas(p.seq, p.t_send_ns, p.ack, p.t_rig, math.nan, p.w_tip, p.flags))
+            data = pr.encode(dataclasses.replace(p, theta=math.nan), self._key)
         if act == "delay":
             heapq.heappush(delayed, (time.monotonic() + self.plan.delay_s, int(p.seq), data))
             return
@@ -221,6 +236,8 @@ class UDPFaultProxy:
                             break
                         client = addr
                         self.counts["to_server"] += 1
+                        if len(self.captured) < self.capture:
+                            self.captured.append(data)
                         try:
                             ss.send(data)
                         except OSError:

@@ -7,8 +7,8 @@ Two implementations of :class:`Rig`:
   by the wall time elapsed since the previous call (``time.monotonic_ns``) under the command that
   was acting, so computation time acts on the plant as it would on the rig. The disturbance
   torque ``w ~ N(0, W)`` is held over each period ``Ts`` of rig time (seeded).
-- :class:`UDPRig`: the client of ``smpc rt rig-server`` (:mod:`rt.rig_server`) with the packet
-  layout of :mod:`rt.protocol`.
+- :class:`UDPRig`: the client of ``smpc rt rig-server`` (:mod:`rt.rig_server`) with the packets and
+  session rules of :mod:`rt.protocol` (version 2, optionally authenticated).
 
 Times are ``time.monotonic_ns()`` [ns] throughout (the protocol's clock).
 """
@@ -20,7 +20,7 @@ import select
 import socket
 import time
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Iterator, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +32,8 @@ __all__ = ["Measurement", "Rig", "RigError", "InProcessRig", "UDPRig"]
 
 
 class RigError(SMPCError):
-    """The rig could not be started (no answer to ``HELLO``) or was used after :meth:`Rig.close`."""
+    """The rig could not be started (no answer to ``HELLO``, or a ``REFUSE`` with its reason) or was used after
+    :meth:`Rig.close`."""
 
 
 @dataclass(frozen=True)
@@ -185,7 +186,13 @@ class InProcessRig:
 
 
 class UDPRig:
-    """Client of ``smpc rt rig-server`` over UDP (:mod:`rt.protocol`).
+    """Client of ``smpc rt rig-server`` over UDP (:mod:`rt.protocol`, version 2).
+
+    :meth:`start` sends ``HELLO`` (a fresh random nonce each try, every 100 ms) until the server answers
+    ``WELCOME`` with that nonce (the session id is then checked on every measurement) or ``REFUSE`` (raised
+    at once as :class:`RigError` with the server's reason: no retry hides a refusal). Every received
+    packet is checked (version, tag where a key is set, session id, sequence above the last one); the
+    rest is dropped and counted in :attr:`dropped` by reason.
 
     Parameters
     ----------
@@ -196,32 +203,54 @@ class UDPRig:
     duration : float
         Session length sent in ``HELLO`` [s] (0: until ``BYE``).
     connect_timeout : float
-        How long :meth:`start` waits for the first ``MEAS`` (``HELLO`` is resent every 100 ms) [s].
+        How long :meth:`start` waits for ``WELCOME`` and the first ``MEAS`` [s].
+    key_file : str, optional
+        The shared key's file (:func:`rt.protocol.load_key`): every packet is then tagged and verified.
+
+    Attributes
+    ----------
+    session_id : int
+        The server's id of the session (0 before :meth:`start`).
+    u_max : float
+        The drive's limit the server clamps commands to [N m] (from ``WELCOME``).
+    dropped : dict[str, int]
+        Packets ignored by reason: ``malformed``, ``version``, ``untagged``, ``unexpected_tag``, ``tag``,
+        ``session`` (another session's id), ``replayed`` (sequence not above the last one), ``type``.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 5600, *, theta0: float = 0.0, duration: float = 0.0,
-                 connect_timeout: float = 2.0) -> None:
+                 connect_timeout: float = 2.0, key_file: str | None = None) -> None:
         if not isinstance(port, int) or not 0 < port < 65536:
             raise ValidationError("port", f"expected 1..65535, got {port!r}")
         if not (isinstance(theta0, (int, float)) and math.isfinite(theta0)):
             raise ValidationError("theta0", f"expected a finite angle [rad], got {theta0!r}")
-        if not (isinstance(duration, (int, float)) and duration >= 0):
-            raise ValidationError("duration", f"expected >= 0 s, got {duration!r}")
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration >= 0):
+            raise ValidationError("duration", f"expected a finite duration >= 0 s, got {duration!r}")
         if not (isinstance(connect_timeout, (int, float)) and connect_timeout > 0):
             raise ValidationError("connect_timeout", f"expected > 0 s, got {connect_timeout!r}")
         self.host, self.port = host, port
         self.theta0, self.duration, self.connect_timeout = float(theta0), float(duration), float(connect_timeout)
+        self._key = pr.load_key(key_file) if key_file is not None else None
+        self.authenticated = self._key is not None
         self._sock: socket.socket | None = None
         self._seq = 0
         self._last = 0
         self._pending: Measurement | None = None
+        self.session_id = 0
+        self.u_max = math.nan
         self.received = 0
-        self.malformed = 0
+        self.dropped = dict.fromkeys(("malformed", "version", "untagged", "unexpected_tag", "tag", "session",
+                                      "replayed", "type"), 0)
+
+    @property
+    def malformed(self) -> int:
+        """Packets that were not valid measurements of this session (the sum of :attr:`dropped`)."""
+        return sum(self.dropped.values())
 
     def _send(self, p: pr.Packet) -> None:
         assert self._sock is not None
         try:
-            self._sock.send(pr.encode(p))
+            self._sock.send(pr.encode(p, self._key))
         except (ConnectionRefusedError, OSError):
             pass  # the server is gone: the loop notices through missing measurements
 
@@ -237,34 +266,81 @@ class UDPRig:
         self._sock = sock
         self._last = 0
         self._pending = None
+        self.session_id = 0
+        nonces: set[int] = set()
         t_end = time.monotonic_ns() + int(self.connect_timeout * 1e9)
         while time.monotonic_ns() < t_end:
-            self._send(pr.Hello(self._next_seq(), -1, self.theta0, self.duration))
-            m = self._receive(min(t_end, time.monotonic_ns() + 100_000_000))
-            if m is not None:
-                self._pending = m
-                return
-        self.close()
-        raise RigError(f"the rig server at {self.host}:{self.port} did not answer within {self.connect_timeout} s")
+            if self.session_id == 0:
+                nonce = pr.new_id()
+                nonces.add(nonce)
+                self._send(pr.Hello(self._next_seq(), -1, 0, self.theta0, self.duration, nonce))
+            t_try = min(t_end, time.monotonic_ns() + 100_000_000)
+            if self.session_id == 0:
+                self._handshake(nonces, t_try)
+            if self.session_id != 0:
+                m = self._receive(t_try)
+                if m is not None:
+                    self._pending = m
+                    return
+        self._sock.close()
+        self._sock = None
+        what = "no measurement after WELCOME" if self.session_id else "no WELCOME"
+        raise RigError(f"the rig server at {self.host}:{self.port} did not answer within {self.connect_timeout} s "
+                       f"({what}; dropped packets {self._dropped_text()})")
 
-    def _drain(self) -> Measurement | None:
-        """Newest queued MEAS with a sequence number above the last one returned."""
+    def _dropped_text(self) -> str:
+        return ", ".join(f"{k} {v}" for k, v in self.dropped.items() if v) or "none"
+
+    def _handshake(self, nonces: set[int], deadline_ns: int) -> None:
+        """Wait for the WELCOME or REFUSE answering one of ``nonces``; a refusal raises :class:`RigError`."""
         assert self._sock is not None
-        best: Measurement | None = None
+        while time.monotonic_ns() < deadline_ns and self.session_id == 0:
+            select.select([self._sock], [], [], max(0.0, (deadline_ns - time.monotonic_ns()) / 1e9))
+            for r in self._datagrams():
+                p = r.packet
+                if isinstance(p, pr.Refuse) and p.nonce in nonces and (r.ok or p.reason == pr.REFUSE_AUTH):
+                    # an auth refusal cannot be authenticated by the side without the key
+                    self._sock.close()
+                    self._sock = None
+                    raise RigError(f"the rig server at {self.host}:{self.port} refused the session: {p.describe()}")
+                if r.ok and isinstance(p, pr.Welcome) and p.nonce in nonces:
+                    self.session_id, self.u_max = p.session, p.u_max
+                    return
+                self._drop(r)
+
+    def _datagrams(self) -> Iterator[pr.Parsed]:
+        """Every queued datagram, parsed (no wait)."""
+        assert self._sock is not None
         while True:
             try:
-                data = self._sock.recv(256)
+                data = self._sock.recv(512)
             except (BlockingIOError, InterruptedError):
-                break
+                return
             except ConnectionRefusedError:  # ICMP port unreachable: the server is not there
-                break
+                return
+            yield pr.parse(data, self._key)
+
+    def _drop(self, r: pr.Parsed) -> None:
+        if r.packet is None or not r.ok:
+            self.dropped["malformed" if r.packet is None else r.reason] += 1
+        elif isinstance(r.packet, pr.Meas) and r.packet.session != self.session_id:
+            self.dropped["session"] += 1
+        elif isinstance(r.packet, pr.Meas):
+            self.dropped["replayed"] += 1
+        else:
+            self.dropped["type"] += 1
+
+    def _drain(self) -> Measurement | None:
+        """Newest queued MEAS of this session with a sequence number above the last one returned."""
+        best: Measurement | None = None
+        for r in self._datagrams():
             t = time.monotonic_ns()
-            p = pr.decode(data)
-            if not isinstance(p, pr.Meas):
-                self.malformed += p is None
+            p = r.packet
+            if not (r.ok and isinstance(p, pr.Meas) and p.session == self.session_id and p.seq > self._last):
+                self._drop(r)
                 continue
             self.received += 1
-            if p.seq > self._last and (best is None or p.seq > best.seq):
+            if best is None or p.seq > best.seq:
                 best = Measurement(p.seq, t, p.t_rig, np.array([p.theta, p.w_tip]), p.flags)
         return best
 
@@ -295,10 +371,11 @@ class UDPRig:
     def write(self, u: float, meas_seq: int = 0, flags: int = 0) -> None:
         if self._sock is None:
             raise RigError("the rig is not started (call start()) or already closed")
-        self._send(pr.Cmd(self._next_seq(), -1, float(u), int(meas_seq), int(flags)))
+        self._send(pr.Cmd(self._next_seq(), -1, self.session_id, float(u), int(meas_seq), int(flags)))
 
     def close(self) -> None:
         if self._sock is not None:
-            self._send(pr.Bye(self._next_seq(), -1))
+            if self.session_id:
+                self._send(pr.Bye(self._next_seq(), -1, self.session_id))
             self._sock.close()
             self._sock = None

@@ -2,7 +2,7 @@
  * (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)), talking to a rig over UDP (rig_udp.h).
  *
  *   smpc_rt [--host 127.0.0.1] [--port 5600] [--steps 1000] [--theta0 RAD] [--log run.csv]
- *           [--timing timing.csv] [--read-timeout-ms T] [--give-up N]
+ *           [--timing timing.csv] [--read-timeout-ms T] [--give-up N] [--key-file FILE]
  *   smpc_rt --bench N [--bench-states FILE] [--bench-warm SEQ]
  *                          time N solves (no rig) at pseudo-random states or at the rows of FILE
  *                          (SMPC_NX numbers per row, cycled); prints median / p99 / max [us];
@@ -18,7 +18,9 @@
  * non-fresh samples repeat the last finite measurement) and a timing CSV
  * k,t_wake_s,wake_late_us,compute_us,sent_before_deadline_us,miss,fresh,exit_code,level,
  * iterations,safety,meas_seq; both flushed every second. Exit status 0, or 3 when the rig stopped
- * answering for --give-up consecutive samples (the safe state was written until then).
+ * answering for --give-up consecutive samples (the safe state was written until then), 4 when the
+ * rig refused the session (its reason on stderr). --key-file: the shared key of the authenticated
+ * protocol (rig_udp.h; refused with exit status 2 when the bundle was built without OpenSSL).
  */
 #include <errno.h>
 #include <math.h>
@@ -137,7 +139,7 @@ static int bench(int n, const char *states_path, int seq)
 
 int main(int argc, char **argv)
 {
-    const char *host = "127.0.0.1", *log_path = "run.csv", *timing_path = "timing.csv";
+    const char *host = "127.0.0.1", *log_path = "run.csv", *timing_path = "timing.csv", *key_file = NULL;
     int port = 5600, steps = 1000, give_up = 50;
     double theta0 = 0.0, read_timeout_ms = SMPC_TS * 500.0;
     int bench_n = 0, do_bench = 0;
@@ -157,6 +159,7 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--timing") && v) timing_path = argv[++i];
         else if (!strcmp(a, "--read-timeout-ms") && v) read_timeout_ms = atof(argv[++i]);
         else if (!strcmp(a, "--give-up") && v) give_up = atoi(argv[++i]);
+        else if (!strcmp(a, "--key-file") && v) key_file = argv[++i];
         else { fprintf(stderr, "smpc_rt: unknown or incomplete option %s\n", a); return 2; }
     }
     if (do_bench) {
@@ -164,8 +167,21 @@ int main(int argc, char **argv)
         return bench(bench_n, bench_states, bench_seq);
     }
     if (steps < 1 || give_up < 1) { fprintf(stderr, "smpc_rt: --steps and --give-up must be >= 1\n"); return 2; }
-    int fd = rig_open(host, port);
-    if (fd < 0) { fprintf(stderr, "smpc_rt: cannot open UDP %s:%d\n", host, port); return 2; }
+    static rig_link_t link;
+    if (rig_open(&link, host, port) != 0) { fprintf(stderr, "smpc_rt: cannot open UDP %s:%d\n", host, port); return 2; }
+    if (key_file) {
+        int kr = rig_set_key_file(&link, key_file);
+        if (kr == -2) {
+            fprintf(stderr, "smpc_rt: --key-file: authentication unavailable: this bundle was built without OpenSSL "
+                            "(libcrypto)\n");
+            return 2;
+        }
+        if (kr != 0) {
+            fprintf(stderr, "smpc_rt: --key-file: cannot read %d to %d bytes of key from %s\n", RIG_MIN_KEY,
+                    RIG_MAX_KEY, key_file);
+            return 2;
+        }
+    }
     FILE *lf = fopen(log_path, "w"), *tf = fopen(timing_path, "w");
     if (!lf || !tf) { fprintf(stderr, "smpc_rt: cannot write the logs\n"); return 2; }
     fprintf(lf, "t,u,theta,w_tip\n");
@@ -178,16 +194,11 @@ int main(int argc, char **argv)
     smpc_ctrl_reset(&ctrl);
     rig_meas_t m;
     memset(&m, 0, sizeof(m));
-    uint32_t cmd_seq = 0, last_seq = 0;
-    rig_send_hello(fd, cmd_seq++, theta0, steps * SMPC_TS);
-    /* first measurement fixes the phase */
-    int got = 0;
-    int64_t t_hello = rig_now_ns();
-    while (!got && rig_now_ns() - t_hello < 2000000000LL) {
-        got = rig_recv_meas(fd, 0, rig_now_ns() + 100000000LL, &m) == 1;
-        if (!got) rig_send_hello(fd, cmd_seq++, theta0, steps * SMPC_TS);
-    }
-    if (!got) { fprintf(stderr, "smpc_rt: the rig does not answer\n"); return 3; }
+    uint32_t last_seq = 0;
+    /* HELLO until WELCOME; the first measurement fixes the phase */
+    int got = rig_start(&link, theta0, steps * SMPC_TS, 2000000000LL, &m);
+    if (got == -2) { fprintf(stderr, "smpc_rt: the rig refused the session: %s\n", rig_reason(link.refused)); return 4; }
+    if (got != 1) { fprintf(stderr, "smpc_rt: the rig does not answer\n"); return 3; }
     const int64_t t_first = rig_now_ns() - 1000000LL;
     double theta = m.theta, w = m.w_tip;
     int misses = 0, stale_run = 0, rc = 0, have = 1;
@@ -200,7 +211,7 @@ int main(int argc, char **argv)
             fresh = 1;
         } else {
             sleep_until(tk);
-            fresh = rig_recv_meas(fd, last_seq, tk + rto_ns, &m) == 1;
+            fresh = rig_recv_meas(&link, last_seq, tk + rto_ns, &m) == 1;
         }
         int64_t t_wake = rig_now_ns();
         double late_us = (t_wake - tk) / 1e3;
@@ -212,7 +223,7 @@ int main(int argc, char **argv)
         int64_t t0 = rig_now_ns();
         smpc_ctrl_step(&ctrl, y, fresh && have, &out);
         int64_t t1 = rig_now_ns();
-        rig_send_cmd(fd, cmd_seq++, out.u[0], last_seq, (uint32_t)out.safety);
+        rig_send_cmd(&link, out.u[0], last_seq, (uint32_t)out.safety);
         int64_t t_sent = rig_now_ns();
         int miss = t_sent > tk + Ts_ns;
         misses += miss;
@@ -229,13 +240,17 @@ int main(int argc, char **argv)
         if ((k + 1) % (int)(1.0 / SMPC_TS + 0.5) == 0) { fflush(lf); fflush(tf); }
         if (stale_run >= give_up) { rc = 3; break; }
     }
-    rig_send_bye(fd, cmd_seq++);
+    rig_send_bye(&link);
     fclose(lf);
     fclose(tf);
-    rig_close(fd);
+    const rig_dropped_t *d = &link.dropped;
+    unsigned dropped = d->malformed + d->version + d->untagged + d->unexpected_tag + d->tag + d->session + d->replayed + d->type;
+    int authenticated = link.keyed;
+    rig_close(&link);
     printf("{\"steps\": %d, \"misses\": %d, \"max_wake_late_us\": %.3f, \"mean_wake_late_us\": %.3f, "
-           "\"max_compute_us\": %.3f, \"latched\": %d, \"exit_codes\": [%d, %d, %d, %d, %d, %d, %d, %d, %d], \"rc\": %d}\n",
+           "\"max_compute_us\": %.3f, \"latched\": %d, \"exit_codes\": [%d, %d, %d, %d, %d, %d, %d, %d, %d], \"rc\": %d, "
+           "\"authenticated\": %d, \"dropped_packets\": %u}\n",
            steps, misses, max_late_us, sum_late_us / steps, max_compute_us, ctrl.latched, codes[0], codes[1], codes[2],
-           codes[3], codes[4], codes[5], codes[6], codes[7], codes[8], rc);
+           codes[3], codes[4], codes[5], codes[6], codes[7], codes[8], rc, authenticated, dropped);
     return rc;
 }

@@ -18,15 +18,24 @@ from tests.rt.machine import attempts_until, judge_disturbed
 
 
 def test_packet_layout_round_trip() -> None:
-    """Sizes fixed by the documented struct formats; decode(encode(p)) == p; malformed -> None."""
-    assert pr.SIZES == {pr.HELLO: 36, pr.MEAS: 52, pr.CMD: 36, pr.BYE: 20}
-    for p in (pr.Hello(1, 5, -1.5, 20.0), pr.Meas(7, 9, 6, 0.14, -1.2, 3e-3, 1), pr.Cmd(8, 10, 0.1, 7, 16), pr.Bye(9, 11)):
+    """Sizes fixed by the documented struct formats (both versions); decode(encode(p)) == p; malformed -> None."""
+    assert pr.SIZES == {pr.HELLO: 52, pr.MEAS: 60, pr.CMD: 44, pr.BYE: 28, pr.WELCOME: 52, pr.REFUSE: 40}
+    assert pr.SIZES_V1 == {pr.HELLO: 36, pr.MEAS: 52, pr.CMD: 36, pr.BYE: 20}
+    packets = (pr.Hello(1, 5, 0, -1.5, 20.0, 77), pr.Meas(7, 9, 3, 6, 0.14, -1.2, 3e-3, 1), pr.Cmd(8, 10, 3, 0.1, 7, 16),
+               pr.Bye(9, 11, 3), pr.Welcome(0, 12, 3, 77, 0.02, 0.124), pr.Refuse(0, 13, 0, 77, pr.REFUSE_BUSY))
+    for p in packets:
         b = pr.encode(p)
         assert len(b) == pr.SIZES[pr._TYPES[type(p)]]
         assert pr.decode(b) == p
-    b = pr.encode(pr.Cmd(1, 2, 0.5, 3, 0))
-    assert b[:4] == b"SMPC" and pr.HEADER.unpack_from(b)[:4] == (b"SMPC", 1, pr.CMD, 1)
+    b = pr.encode(pr.Cmd(1, 2, 5, 0.5, 3, 0))
+    assert b[:4] == b"SMPC" and pr.HEADER.unpack_from(b)[:6] == (b"SMPC", 2, pr.CMD, 0, 5, 1)
     assert pr.decode(b[:-1]) is None and pr.decode(b"ZZZZ" + b[4:]) is None
+    # version 1 decodes (with its own sizes) but is never taken for a version-2 packet
+    for p in packets[:4]:
+        v1 = pr.encode_v1(p)
+        assert len(v1) == pr.SIZES_V1[pr._TYPES[type(p)]] and pr.decode(v1) is None
+        r = pr.parse(v1)
+        assert r.version == 1 and r.reason == "version" and type(r.packet) is type(p) and r.packet.seq == p.seq
 
 
 @pytest.mark.slow
