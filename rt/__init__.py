@@ -5,7 +5,7 @@
   active-set QP solver, the steady-state Kalman filter, clamp and safety logic, a ``main.c`` real-time
   loop with absolute deadlines, and a Makefile (``gcc -O2 -Wall -Wextra -Werror``);
 * :mod:`rt.binding`: the same sources as a shared library loaded with ctypes (tests run the rig's code);
-* :mod:`rt.protocol`: the UDP packet layout; :mod:`rt.rig_server`: ``smpc rt rig-server``, the virtual
+* :mod:`rt.protocol`: the UDP packets (version 2: sessions, optional HMAC-SHA256 tags); :mod:`rt.rig_server`: ``smpc rt rig-server``, the virtual
   rig served over UDP in real time;
 * :mod:`rt.rig`: the ``Rig`` protocol with ``InProcessRig`` (the virtual rig paced by the wall clock)
   and ``UDPRig`` (client of the rig server);

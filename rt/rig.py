@@ -285,6 +285,8 @@ class UDPRig:
         self._sock.close()
         self._sock = None
         what = "no measurement after WELCOME" if self.session_id else "no WELCOME"
+        if self._key is not None and not self.session_id:
+            what += "; a server with another key stays silent: its check drops our packets as forged"
         raise RigError(f"the rig server at {self.host}:{self.port} did not answer within {self.connect_timeout} s "
                        f"({what}; dropped packets {self._dropped_text()})")
 

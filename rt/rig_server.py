@@ -9,7 +9,7 @@ One client session at a time (protocol version 2, :mod:`rt.protocol`):
 2. every period ``Ts`` (absolute deadlines ``t_k = t_0 + k Ts`` on ``time.monotonic``) the server
    sends ``MEAS`` (seq ``k + 1``) with the measured ``theta``, ``w_tip``, then integrates the
    interval ``[t_k, t_k + Ts]``: the previous command until the new one takes effect (when it
-   arrives, or ``command_delay`` after the sample where that is set), the new one after it; the
+   arrives, or exactly ``command_delay`` after the sample where that is set), the new one after it; the
    disturbance torque ``w ~ N(0, W)`` is held over the period (seeded);
 3. ``CMD`` and ``BYE`` count only from the session's address with its id (and a valid tag), with a
    sequence number above every one the client used in the session; a command's ``u`` must be finite
@@ -85,8 +85,10 @@ class RigServerConfig:
     key_file : str, optional
         File holding the shared key (:func:`rt.protocol.load_key`): every packet must then carry a valid tag.
     command_delay : float, optional
-        A command answering the current sample takes effect this long after the sample [s] (when it arrived
-        earlier; later ones when they arrive): a reproducible rig for tests and replays. ``None``: on arrival.
+        A command answering the current sample takes effect this long after the sample [s], also when it
+        arrived later within the period (the plant is integrated lazily; ``commands_after_delay`` counts them):
+        a rig whose sessions are reproducible whatever the client's timing, for tests and replays (a command
+        arriving after its period still acts when it arrives: ``late_commands``). ``None``: on arrival.
     travel : (float, float), optional
         Range of ``HELLO.theta0`` [rad] (default :func:`rig_travel`, what the hub potentiometer can read).
     """
@@ -372,8 +374,10 @@ class _Server:
             cmd, u = act[1], act[2]
             at = min(max(time.monotonic() - tk, done), Ts)
             if cfg.command_delay is not None and cmd.meas_seq == meas_seq:
+                # the plant is integrated lazily: nothing has read it past `done`, so the command can take
+                # effect at the fixed instant even when it arrived after it (counted)
                 s.stats["commands_after_delay"] += at > cfg.command_delay
-                at = max(at, cfg.command_delay)
+                at = max(done, cfg.command_delay)
             rig.advance(np.array([s.u]), np.array([w]), at - done)
             done = at
             s.u, s.last_cmd, s.last_cmd_k = u, cmd.seq, s.k

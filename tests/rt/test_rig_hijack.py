@@ -32,7 +32,7 @@ from rt.rig import UDPRig
 from rt.rig_server import COUNTERS, RigServerConfig, serve_in_thread
 
 TS = 0.02
-DELAY = 0.012  # commands take effect 12 ms after their sample (A answers in well under 1 ms on loopback)
+DELAY = 0.012  # commands take effect exactly 12 ms after their sample (whenever they arrive within its period)
 STEPS = 200  # compared samples: 4 s, longer than B needs for its 10^4 packets (bursts of 25 every 8 ms)
 N_INTRUDER = 10_000
 KINDS = ("cmd_a_session", "cmd_random_session", "bye", "hello", "random_bytes", "replay_hello", "replay_cmd",
@@ -174,7 +174,7 @@ def test_intruder_cannot_steer_or_end_the_session(tmp_path: Path, auth: bool) ->
         r = _attempt(tmp_path, key_file, auth, i)
         sessions = r["report"]["sessions"]
         assert len(sessions) == 2 and [s["ended"] for s in sessions] == ["bye", "bye"], sessions
-        on_time = (all(s["commands_after_delay"] == 0 and s["late_commands"] == 0 for s in sessions)
+        on_time = (all(s["late_commands"] == 0 for s in sessions)
                    and all(np.array_equal(x[:, 0], np.arange(1, STEPS + 1)) for x in (r["base"], r["hit"])))
         if on_time:
             break
@@ -196,6 +196,6 @@ def test_intruder_cannot_steer_or_end_the_session(tmp_path: Path, auth: bool) ->
         # the same rig noise (seed 3), the same commands at the same instants: bit-identical samples
         assert np.array_equal(r["base"], r["hit"]), np.max(np.abs(r["base"] - r["hit"]), axis=0)
     else:
-        warnings.warn(f"hijack: A's commands were late for the fixed delay in 3 attempts (loaded machine): "
-                      f"the sample-for-sample comparison was not judged; counters were", stacklevel=1)
+        warnings.warn("hijack: A's commands were late for the fixed delay in 3 attempts (loaded machine): "
+                      "the sample-for-sample comparison was not judged; counters were", stacklevel=1)
     assert r["report"]["config"]["command_delay"] == DELAY and r["report"]["authenticated"] is auth

@@ -168,7 +168,7 @@ def test_commands_checked_clamped_and_replays_dropped(tmp_path: Path) -> None:
     assert _nonzero(ref) == {}, ref
     # clamping at the boundary: +-5 N m acted as +-tau_max (same seed, no noise, fixed command delay)
     # (judged when every command took effect at the fixed delay; a loaded machine can make one late)
-    if all(s["commands_after_delay"] == 0 and s["late_commands"] == 0 for s in (bad, ref)):
+    if all(s["late_commands"] == 0 for s in (bad, ref)):
         assert logs[0] == logs[1]
     else:
         warnings.warn("clamping: a command was late for the fixed delay, trajectories not compared", stacklevel=1)

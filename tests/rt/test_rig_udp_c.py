@@ -89,8 +89,12 @@ def _value(rng: np.random.Generator) -> float:
 
 
 def _random_packet(rng: np.random.Generator) -> pr.Packet:
-    u32 = lambda: int(rng.integers(0, 2**32))  # noqa: E731
-    u64 = lambda: int(rng.integers(0, 2**63)) * 2 + int(rng.integers(2))  # noqa: E731
+    def u32() -> int:
+        return int(rng.integers(0, 2**32))
+
+    def u64() -> int:
+        return int(rng.integers(0, 2**63)) * 2 + int(rng.integers(2))
+
     head = (u32(), int(rng.integers(0, 2**63)), u64())
     kind = int(rng.integers(1, 7))
     if kind == pr.HELLO:
