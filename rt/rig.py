@@ -276,7 +276,7 @@ class UDPRig:
                 self._send(pr.Hello(self._next_seq(), -1, 0, self.theta0, self.duration, nonce))
             t_try = min(t_end, time.monotonic_ns() + 100_000_000)
             if self.session_id == 0:
-                self._handshake(nonces, t_try)
+                self._handshake(nonces, t_try, nonce)
             if self.session_id != 0:
                 m = self._receive(t_try)
                 if m is not None:
@@ -293,8 +293,9 @@ class UDPRig:
     def _dropped_text(self) -> str:
         return ", ".join(f"{k} {v}" for k, v in self.dropped.items() if v) or "none"
 
-    def _handshake(self, nonces: set[int], deadline_ns: int) -> None:
-        """Wait for the WELCOME or REFUSE answering one of ``nonces``; a refusal raises :class:`RigError`."""
+    def _handshake(self, nonces: set[int], deadline_ns: int, latest: int) -> None:
+        """Wait for the WELCOME answering the ``latest`` HELLO (the server restarts the session on each newer one)
+        or a REFUSE answering any of ``nonces`` (raised as :class:`RigError`)."""
         assert self._sock is not None
         while time.monotonic_ns() < deadline_ns and self.session_id == 0:
             select.select([self._sock], [], [], max(0.0, (deadline_ns - time.monotonic_ns()) / 1e9))
@@ -305,7 +306,7 @@ class UDPRig:
                     self._sock.close()
                     self._sock = None
                     raise RigError(f"the rig server at {self.host}:{self.port} refused the session: {p.describe()}")
-                if r.ok and isinstance(p, pr.Welcome) and p.nonce in nonces:
+                if r.ok and isinstance(p, pr.Welcome) and p.nonce == latest:
                     self.session_id, self.u_max = p.session, p.u_max
                     return
                 self._drop(r)

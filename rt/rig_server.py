@@ -123,7 +123,7 @@ class RigServerConfig:
         if d is not None and not (isinstance(d, (int, float)) and math.isfinite(d) and 0 <= d < self.Ts):
             raise ValidationError("command_delay", f"expected None or a delay in [0, Ts) s, got {d!r}")
         t = self.travel
-        if t is not None and not (len(t) == 2 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in t)
+        if t is not None and not (isinstance(t, (tuple, list)) and len(t) == 2 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in t)
                                   and t[0] < t[1]):
             raise ValidationError("travel", f"expected (low, high) finite angles [rad] with low < high, got {t!r}")
 

@@ -341,7 +341,8 @@ static int wait_readable(int fd, int64_t deadline_ns)
     return (r < 0 && errno != EINTR) ? -1 : 1;
 }
 
-/* WELCOME or REFUSE answering one of our nonces until deadline: 1 welcomed, 0 none, -1 error, -2 refused */
+/* until deadline: the WELCOME answering the latest HELLO (the server restarts the session on each newer one)
+ * or a REFUSE answering any of ours: 1 welcomed, 0 none, -1 error, -2 refused */
 static int handshake(rig_link_t *l, int64_t deadline_ns)
 {
     rig_packet_t p;
@@ -353,7 +354,7 @@ static int handshake(rig_link_t *l, int64_t deadline_ns)
                 l->refused = p.reason;
                 return -2;
             }
-            if (r == RIG_OK && p.type == RIG_WELCOME && our_nonce(l, p.nonce)) {
+            if (r == RIG_OK && p.type == RIG_WELCOME && p.nonce == l->nonces[(l->n_nonces - 1) % RIG_NONCES]) {
                 l->session = p.session;
                 l->Ts = p.Ts;
                 l->u_max = p.u_max;
