@@ -29,6 +29,7 @@ from rt import protocol as pr
 from rt.rig import RigError, UDPRig
 from rt.rig_server import COUNTERS, RigServerConfig, rig_travel, serve_in_thread
 from smpc.errors import ValidationError
+from tests.rt.fake_rig import FakeServer
 
 ROOT = Path(__file__).resolve().parents[2]
 TS = 0.02
@@ -248,51 +249,25 @@ def test_authentication(tmp_path: Path) -> None:
             UDPRig(port=port, key_file=str(key), connect_timeout=2.0).start()
 
 
-class _FakeServer:
-    """Plays the server to one UDPRig: WELCOME, then hand-made measurements."""
-
-    def __init__(self, key: bytes | None) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(2.0)
-        self.port = self.sock.getsockname()[1]
-        self.key = key
-
-    def welcome(self, sid: int) -> Any:
-        data, addr = self.sock.recvfrom(512)
-        h = pr.parse(data, self.key).packet
-        self.sock.sendto(pr.encode(pr.Welcome(0, -1, sid, h.nonce, TS, 0.2), self.key), addr)
-        return addr
-
-    def meas(self, addr: Any, seq: int, sid: int, theta: float, key: bytes | None = None) -> None:
-        self.sock.sendto(pr.encode(pr.Meas(seq, -1, sid, 0, seq * TS, theta, 0.0, 0), key or self.key), addr)
-
-
 @pytest.mark.parametrize("auth", [False, True], ids=["open", "hmac"])
 def test_client_checks_every_measurement(tmp_path: Path, auth: bool) -> None:
     """UDPRig takes only measurements of its session, with a valid tag, with increasing sequence numbers."""
     keyf = tmp_path / "k"
     keyf.write_bytes(bytes(range(16, 48)))
     key = pr.load_key(keyf) if auth else None
-    srv = _FakeServer(key)
+    srv = FakeServer(key)
     sid = 0x1234_5678_9ABC_DEF0
-    addr: list[Any] = []
-
-    def serve_start() -> None:
-        addr.append(srv.welcome(sid))
-        srv.meas(addr[0], 1, sid, 0.5)
-
-    th = threading.Thread(target=serve_start, daemon=True)
+    th = threading.Thread(target=srv.welcome, args=(sid,), daemon=True)
     th.start()
     rig = UDPRig(port=srv.port, key_file=str(keyf) if auth else None, connect_timeout=2.0)
     rig.start()
     th.join()
     assert rig.session_id == sid and rig.u_max == 0.2
-    srv.meas(addr[0], 2, sid + 1, 9.0)  # another session's id
-    srv.meas(addr[0], 1, sid, 9.0)  # replay of seq 1
+    srv.meas(2, sid + 1, 9.0)  # another session's id
+    srv.meas(1, sid, 9.0)  # replay of seq 1
     if auth:
-        srv.meas(addr[0], 3, sid, 9.0, key=b"x" * 32)  # forged tag
-    srv.meas(addr[0], 4, sid, 0.7)
+        srv.meas(3, sid, 9.0, key=b"x" * 32)  # forged tag
+    srv.meas(4, sid, 0.7)
     time.sleep(0.05)
     got = []
     while (m := rig.read(time.monotonic_ns() + 10**8)) is not None:
@@ -301,7 +276,7 @@ def test_client_checks_every_measurement(tmp_path: Path, auth: bool) -> None:
     want = {"session": 1, "replayed": 1, "tag": 1 if auth else 0}
     assert {k: rig.dropped[k] for k in want} == want
     rig.close()
-    srv.sock.close()
+    srv.close()
 
 
 def test_cli_report_on_sigterm(tmp_path: Path) -> None:

@@ -22,6 +22,7 @@ import pytest
 
 from rt import protocol as pr
 from rt.build import openssl_flags
+from tests.rt.fake_rig import FakeServer
 
 ROOT = Path(__file__).resolve().parents[2]
 TEMPLATES = ROOT / "rt" / "templates"
@@ -182,3 +183,38 @@ def test_c_client_authenticated_session(tmp_path: Path) -> None:
     with serve_in_thread(cfg) as (port, _stop):
         proc = subprocess.run([*base, "--port", str(port)], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 4 and "refused the session: auth" in proc.stderr, (proc.returncode, proc.stderr)
+
+
+@pytest.mark.parametrize("auth", [False, True], ids=["open", "hmac"])
+def test_c_client_checks_every_measurement(harness: Path, tmp_path: Path, auth: bool) -> None:
+    """rig_udp.c takes only measurements of its session, with a valid tag, with increasing sequence numbers,
+    and counts the rest by reason (the same forged packets as UDPRig's test)."""
+    keyf = tmp_path / "k"
+    keyf.write_bytes(bytes(range(16, 48)) + b"\n")
+    srv = FakeServer(pr.load_key(keyf) if auth else None)
+    sid = 0x0FED_CBA9_8765_4321
+    proc = subprocess.Popen([str(harness)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdin is not None and proc.stdout is not None
+        proc.stdin.write(f"client {keyf if auth else '-'} {srv.port} 2\n")
+        proc.stdin.close()
+        srv.welcome(sid, quiet=0.15)  # answers each HELLO the client resends until it is quiet
+        assert proc.stdout.readline().split() == ["start", "1", str(sid)]
+        srv.meas(2, sid + 1, 9.0)  # another session's id
+        srv.meas(1, sid, 9.0)  # replay of seq 1
+        if auth:
+            srv.meas(3, sid, 9.0, key=b"x" * 32)  # forged tag
+        srv.meas(4, sid, 0.7)
+        out = proc.stdout.read().split("\n")
+        assert proc.wait(10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        srv.close()
+    assert out[0].split() == ["meas", "1", "4", "0.69999999999999996"], out  # 0.7 printed with %.17g
+    assert out[1].split() == ["meas", "0", "0", "0"], out  # nothing else valid came
+    names = ["malformed", "version", "untagged", "unexpected_tag", "tag", "session", "replayed", "type"]
+    dropped = dict(zip(names, map(int, out[2].split()[1:])))
+    extra_welcomes = dropped.pop("type")  # WELCOMEs answering HELLOs resent before the first answer came
+    assert dropped == {**dict.fromkeys(names[:-1], 0), "session": 1, "replayed": 1, "tag": int(auth)}, out
+    assert extra_welcomes <= 20  # one HELLO per 100 ms within rig_start's 2 s at most
