@@ -4,8 +4,9 @@ It is the one package above all others: :mod:`paper_figs` imports :mod:`experime
 figures it draws), so the parser that holds the commands of both lives here and neither imports it. Each
 group is a module with ``register(subparsers)`` (:mod:`smpc_cli.arm`, :mod:`smpc_cli.figs`,
 :mod:`smpc_cli.study`, :mod:`smpc_cli.mc`, ...) and imports its work lazily, so ``smpc --help`` stays fast.
-Errors in user input (a bad parameter file, an unknown set) are printed as one line naming the field,
-exit status 2.
+Every error is printed as one line, ``smpc: error: FIELD: message``: a bad input (a bad parameter file, an
+unknown set) names the field, exit status 2; valid input whose work failed (the C compiler, the rig, the
+primary's child) names the kind, exit status 1.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 from typing import Sequence
 
 from smpc.errors import SMPCError
+from smpc_cli.common import CommandFailed
 
 __all__ = ["build_parser", "main"]
 
@@ -22,8 +24,7 @@ __all__ = ["build_parser", "main"]
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``smpc`` console script (exposed for tests and documentation)."""
     from experiments.gap_cli import register as register_gap
-    from experiments.rt_cli import register as register_rt
-    from smpc_cli import arm, figs, mc, study
+    from smpc_cli import arm, figs, mc, rt, study
 
     parser = argparse.ArgumentParser(
         prog="smpc",
@@ -35,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     figs.register(sub)
     study.register(sub)
     mc.register(sub)
-    register_rt(sub)
+    rt.register(sub)
     register_gap(sub)
     return parser
 
@@ -46,6 +47,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except SMPCError as exc:
+    except CommandFailed as exc:  # valid input, failed work (compiler, rig, primary): exit status 1
+        print(f"smpc: error: {exc}", file=sys.stderr)
+        return 1
+    except SMPCError as exc:  # a ValidationError's text starts with the field it names
         print(f"smpc: error: {exc}", file=sys.stderr)
         return 2

@@ -4,7 +4,17 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["command_group", "realisation_args"]
+from smpc.errors import SMPCError
+
+__all__ = ["CommandFailed", "command_group", "realisation_args"]
+
+
+class CommandFailed(SMPCError):
+    """A command whose input was valid but whose work failed (the C compiler, the rig, the primary's child).
+
+    :func:`smpc_cli.main` prints it as every error, ``smpc: error: KIND: message``, with exit status 1
+    (a bad input, :class:`smpc.errors.ValidationError`, is ``smpc: error: FIELD: message``, exit status 2).
+    """
 
 
 def realisation_args(p: argparse.ArgumentParser, runs: int, out: str, json_help: str) -> None:

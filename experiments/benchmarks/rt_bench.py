@@ -1,6 +1,6 @@
 """Benchmark of the compiled QP ladder (ours, C) against DAQP, PIQP and OSQP on the same QPs.
 
-Used by ``smpc rt bench`` (:mod:`experiments.rt_cli`) and ``experiments/benchmarks/bench_rt.py``.
+Used by ``smpc rt bench`` (:mod:`smpc_cli.rt`) and ``experiments/benchmarks/bench_rt.py``.
 
 What is timed
 -------------

@@ -145,7 +145,7 @@ def test_build_config_errors_name_fields(tmp_path: Path) -> None:
 def test_cli_build_through_register(tmp_path: Path) -> None:
     import argparse
 
-    from experiments.rt_cli import register
+    from smpc_cli.rt import register
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))

@@ -1,4 +1,4 @@
-"""``smpc rt bench`` and ``smpc rt run`` through the argparse register function."""
+"""``smpc rt bench`` and ``smpc rt run`` through the argparse register function (:mod:`smpc_cli.rt`)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from rt.build import BuildConfig, build_bundle
 
 
 def _parser() -> argparse.ArgumentParser:
-    from experiments.rt_cli import register
+    from smpc_cli.rt import register
 
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="command"))
@@ -79,11 +79,14 @@ def test_cli_run_inprocess_python_and_compiled_fallback(tmp_path: Path, capsys: 
     assert args.func(args) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["steps"] == 20 and s["fallback_steps"] == 20 and s["log"] is None
-    # refusals name the field: a bundle with the Python fallback, a Ts the bundle was not built for
-    args = p.parse_args(["rt", "run", "--fallback", "python", "--bundle", str(bundle), "--duration", "0.1"])
-    assert args.func(args) == 2 and "bundle" in capsys.readouterr().err
-    args = p.parse_args(["rt", "run", "--bundle", str(bundle), "--Ts", "0.01", "--duration", "0.1"])
-    assert args.func(args) == 2 and "Ts" in capsys.readouterr().err
+    # refusals name the field, in the one error style of smpc (exit status 2): a bundle with the Python
+    # fallback, a Ts the bundle was not built for
+    from smpc_cli import main
+
+    assert main(["rt", "run", "--fallback", "python", "--bundle", str(bundle), "--duration", "0.1"]) == 2
+    assert capsys.readouterr().err.startswith("smpc: error: bundle: ")
+    assert main(["rt", "run", "--bundle", str(bundle), "--Ts", "0.01", "--duration", "0.1"]) == 2
+    assert capsys.readouterr().err.startswith("smpc: error: Ts: ")
 
 
 @pytest.mark.slow

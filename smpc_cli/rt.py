@@ -15,30 +15,43 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
+
+from smpc_cli.common import CommandFailed
 
 __all__ = ["register"]
 
 
-def _build(args: argparse.Namespace) -> int:
+@contextlib.contextmanager
+def failures_as_exit_status() -> Iterator[None]:
+    """The compiler's, the rig's and the primary child's failures as :class:`CommandFailed` (exit status 1),
+    the message led by the kind (``build``, ``rig``, ``primary``); a bad input stays a ``ValidationError``."""
     from rt.binding import BuildError
-    from rt.build import build_bundle, load_build_config
-    from smpc.errors import ValidationError
+    from rt.primary_workers import PrimaryWorkerError
+    from rt.rig import RigError
 
     try:
-        cfg = load_build_config(args.config)
-        res = build_bundle(cfg, args.out, compile=not args.no_compile)
-    except ValidationError as exc:
-        print(f"smpc rt build: {exc}", file=sys.stderr)
-        return 2
+        yield
     except BuildError as exc:
-        print(f"smpc rt build: {exc}", file=sys.stderr)
-        return 1
+        raise CommandFailed(f"build: {exc}") from exc
+    except RigError as exc:
+        raise CommandFailed(f"rig: {exc}") from exc
+    except PrimaryWorkerError as exc:
+        raise CommandFailed(f"primary: {exc}") from exc
+
+
+def _build(args: argparse.Namespace) -> int:
+    from rt.build import build_bundle, load_build_config
+
+    cfg = load_build_config(args.config)
+    with failures_as_exit_status():
+        res = build_bundle(cfg, args.out, compile=not args.no_compile)
     info: dict[str, Any] = {"out": str(res.out), "library": str(res.library) if res.library else None,
                             "executable": str(res.executable) if res.executable else None,
                             "nv": res.controller.qp.n_variables, "nc": res.controller.qp.n_constraints,
@@ -53,7 +66,6 @@ def _rig_server(args: argparse.Namespace) -> int:
 
     from experiments.versions import versions
     from rt.rig_server import RigServerConfig, serve
-    from smpc.errors import ValidationError
 
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())  # SIGTERM stops it cleanly: the report is written
@@ -62,9 +74,6 @@ def _rig_server(args: argparse.Namespace) -> int:
                               Ts=args.Ts, W=args.W, seed=args.seed, duration=args.duration, key_file=args.key_file)
         summary = serve(cfg, stop=stop, verbose=not args.quiet, report_path=args.json,
                         metadata={"command": "smpc rt rig-server", "versions": versions()})
-    except ValidationError as exc:
-        print(f"smpc rt rig-server: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         return 130
     finally:
@@ -75,19 +84,11 @@ def _rig_server(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     from experiments.benchmarks.rt_bench import format_table, run_bench
-    from rt.binding import BuildError
-    from smpc.errors import ValidationError
 
-    try:
+    with failures_as_exit_status():
         out = run_bench(args.states, seed=args.seed, repeats=args.repeats, native_solves=args.native_solves,
                         closed_loop_runs=args.closed_loop_runs, closed_loop_steps=args.closed_loop_steps,
                         progress=None if args.quiet else (lambda m: print(m, file=sys.stderr)))
-    except ValidationError as exc:
-        print(f"smpc rt bench: {exc}", file=sys.stderr)
-        return 2
-    except BuildError as exc:
-        print(f"smpc rt bench: {exc}", file=sys.stderr)
-        return 1
     if not args.quiet:
         print(format_table(out), file=sys.stderr)
     text = json.dumps(out, indent=2)
@@ -115,10 +116,15 @@ def _bundle_problem(bundle: Path) -> Any:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from rt.binding import BuildError, CController, compile_shared
+    with failures_as_exit_status():
+        return _run_loop(args)
+
+
+def _run_loop(args: argparse.Namespace) -> int:
+    from rt.binding import CController, compile_shared
     from rt.build import BuildConfig, ProblemConfig, build_bundle, make_controller
-    from rt.loop import PrimaryWorkerError, make_estimator, run_loop
-    from rt.rig import InProcessRig, RigError, UDPRig
+    from rt.loop import make_estimator, run_loop
+    from rt.rig import InProcessRig, UDPRig
     from experiments.rt_primaries import Chapter6SDP
     from smpc.errors import ValidationError
 
@@ -175,12 +181,6 @@ def _run(args: argparse.Namespace) -> int:
                                "authenticated": args.rig == "udp" and args.key_file is not None})
         summary = {**r.summary(), "log": str(r.log_path) if args.log else None,
                    "timing": str(r.timing_path) if args.log else None, "Ts": Ts, "budget": budget}
-    except ValidationError as exc:
-        print(f"smpc rt run: {exc}", file=sys.stderr)
-        return 2
-    except (BuildError, RigError, PrimaryWorkerError) as exc:
-        print(f"smpc rt run: {exc}", file=sys.stderr)
-        return 1
     finally:
         for d in (tmp, logdir):
             if d is not None:
