@@ -13,6 +13,7 @@ Clopper-Pearson interval wholly above ``p``), ``worst_violation`` (``p_hat``, ``
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -22,8 +23,16 @@ from typing import Any
 
 import numpy as np
 
-from experiments.output_feedback_study import (CONTROLLERS, SCENARIOS, OFStudyConfig, build_controllers,
-                                               design_filter, run_noise, simulate_run, summarise)
+from experiments.output_feedback_study import (
+    CONTROLLERS,
+    SCENARIOS,
+    OFStudyConfig,
+    build_controllers,
+    design_filter,
+    run_noise,
+    simulate_run,
+    summarise,
+)
 from experiments.peer_study import LAWS
 
 __all__ = ["make_study", "format_markdown", "register"]
@@ -37,11 +46,9 @@ _LABELS = {"perfect_state_smpc": "SMPC, true state (reference)",
 def _simulate(config: OFStudyConfig, progress: bool) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
-    from smpc.kalman import KalmanFilter
-
     controllers = build_controllers(config)
     kf = design_filter(config)
-    make = lambda x0: KalmanFilter(kf.system, config.plant.W, config.V, x0=x0, process_noise="disturbance")  # noqa: E731
+    make = functools.partial(design_filter, config)
     runs = []
     for r in tqdm(range(config.runs), desc="output-feedback runs", unit="run", disable=not progress, file=sys.stderr):
         runs.append(simulate_run(controllers, config, run_noise(config, r, kf.gains.P_prior), make))

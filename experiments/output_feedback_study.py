@@ -30,19 +30,24 @@ interval at level ``1 - alpha / m`` (Bonferroni over the ``m`` constraint-step p
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from experiments.peer_report import violation_counts
-from experiments.peer_study import LAWS, SCENARIOS as PEER_SCENARIOS, standard_noise
-from plants.ampyc_linear import NOTEBOOK, SegwayParameters, segway_constraints, segway_system, segway_weights
+from experiments.peer_study import LAWS, standard_noise
+from experiments.peer_study import SCENARIOS as PEER_SCENARIOS
+from plants.ampyc_linear import (
+    SegwayParameters,
+    segway_constraints,
+    segway_system,
+    segway_weights,
+)
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
 
@@ -167,12 +172,12 @@ def build_controllers(config: OFStudyConfig) -> dict[str, Any]:
     return out
 
 
-def design_filter(config: OFStudyConfig) -> Any:
-    """The steady-state Kalman filter of the loop (the one :class:`smpc.OutputFeedbackSMPC` designs with)."""
+def design_filter(config: OFStudyConfig, x0: NDArray[np.float64] | None = None) -> Any:
+    """The loop's steady-state Kalman filter (the one :class:`smpc.OutputFeedbackSMPC` designs with), prior mean ``x0``."""
     from smpc.kalman import KalmanFilter
 
     sysd = segway_system(config.plant).with_outputs(C_POSITION)
-    return KalmanFilter(sysd, config.plant.W, config.V, process_noise="disturbance")
+    return KalmanFilter(sysd, config.plant.W, config.V, x0=x0, process_noise="disturbance")
 
 
 def run_noise(config: OFStudyConfig, run: int, P_prior: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
@@ -231,7 +236,7 @@ def summarise_controller(config: OFStudyConfig, x: NDArray, u: NDArray, t: NDArr
     plant = config.plant
     cons = segway_constraints(plant, config.probability)
     Q, R = segway_weights(plant)
-    n, T = x.shape[0], u.shape[1]
+    n = x.shape[0]
     counts, _ = violation_counts(x, u, cons, config.tolerance)
     m = counts.size
     level = 1.0 - config.alpha / m
@@ -259,12 +264,17 @@ def summarise_controller(config: OFStudyConfig, x: NDArray, u: NDArray, t: NDArr
             "interval_level": level, "family_size": m}
 
 
+def _stacked(runs: list[dict[str, NDArray]], name: str) -> list[NDArray]:
+    """Controller ``name``'s ``x``, ``u``, ``t``, ``code`` over the runs, stacked along a first axis."""
+    return [np.stack([r[f"{name}_{key}"] for r in runs]) for key in ("x", "u", "t", "code")]
+
+
 def summarise(config: OFStudyConfig, runs: list[dict[str, NDArray]]) -> dict[str, Any]:
     """Every controller's entry over ``runs`` (the stored arrays of :func:`simulate_run`)."""
     res: dict[str, Any] = {}
     for c in config.controllers:
-        stack = lambda key: np.stack([r[f"{c}_{key}"] for r in runs])  # noqa: E731
-        res[c] = summarise_controller(config, stack("x"), stack("u"), stack("t").reshape(-1), stack("code").reshape(-1))
+        x, u, t, code = _stacked(runs, c)
+        res[c] = summarise_controller(config, x, u, t.reshape(-1), code.reshape(-1))
     ref = res.get("perfect_state_smpc")
     for r in res.values():
         r["cost_ratio_to_perfect_state"] = None if ref is None else r["cost"]["mean"] / ref["cost"]["mean"]

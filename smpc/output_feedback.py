@@ -78,7 +78,8 @@ observer is small against the loss of the orthogonality that lets P4 serve the p
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -87,7 +88,12 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.constraints import ChanceConstraint
 from smpc.controllers import StepResult
 from smpc.errors import ValidationError
-from smpc.kalman import KalmanFilter, KalmanGains, TimeVaryingKalmanFilter, steady_state_kalman
+from smpc.kalman import (
+    KalmanFilter,
+    KalmanGains,
+    TimeVaryingKalmanFilter,
+    steady_state_kalman,
+)
 from smpc.stochastic import SMPCConfig, SMPCPlan, StochasticMPC
 from smpc.systems import LTISystem
 from smpc.validation import as_matrix, symmetric_psd

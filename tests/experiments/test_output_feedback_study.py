@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 
 import numpy as np
 import pytest
 
-from experiments.output_feedback_study import (OFStudyConfig, design_filter, run_noise, simulate_run,
-                                               summarise_controller)
+from experiments.output_feedback_study import (
+    OFStudyConfig,
+    design_filter,
+    run_noise,
+    simulate_run,
+    summarise_controller,
+)
+from smpc import clopper_pearson
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
-from smpc import clopper_pearson
 
 
 @pytest.mark.parametrize("law", ["gaussian", "two_point"])
@@ -48,12 +54,9 @@ class _LinearOnEstimate:
 def test_loop_runs_the_current_form_filter_on_the_true_plant():
     cfg = OFStudyConfig(runs=1, controllers=("certainty_equivalent_smpc",))
     kf = design_filter(cfg)
-    from smpc.kalman import KalmanFilter
-
-    make = lambda x0: KalmanFilter(kf.system, cfg.plant.W, cfg.V, x0=x0, process_noise="disturbance")  # noqa: E731
     noise = run_noise(cfg, 0, kf.gains.P_prior)
     K = np.array([[-2.0, -1.0]])
-    out = simulate_run({"certainty_equivalent_smpc": _LinearOnEstimate(K)}, cfg, noise, make)
+    out = simulate_run({"certainty_equivalent_smpc": _LinearOnEstimate(K)}, cfg, noise, functools.partial(design_filter, cfg))
     A, B, C, L = kf.system.A, kf.system.B, kf.system.C, kf.gains.L
     x, prior = cfg.plant.x0.copy(), cfg.plant.x0 - noise["e0"]
     for k in range(cfg.plant.steps):  # written out: correct, control on the estimate, plant, predict
