@@ -6,7 +6,7 @@ Cases (the arm of the shipped studies: one mode, Ts = 0.02 s, torque noise W = 4
     numpy loop (:func:`smpc.montecarlo.simulate_run`, the reference runner) against the JAX batched
     runner (vmap over runs, scan over time, jit once; float64). JAX is timed twice: the batched
     simulation alone (inputs already drawn, one batch of ``--jax-runs``) and end to end as the
-    engine's JAX runner computes (batches of ``_jax_chunk(runs)``, every run's inputs drawn from its
+    engine's JAX runner computes (batches of ``jax_chunk(runs)``, every run's inputs drawn from its
     seed while the previous batch computes; without the store's file writes). Target >= 2e6 steps/s.
 (n) nominal MPC (N = 20, DAQP) as a solver-based reference: plain loop against the process pool
     (``workers`` processes, spawn, one compiled controller per worker; start-up included).
@@ -146,7 +146,8 @@ def _case_a(args: argparse.Namespace, study: Any, res: Any, loop: Any, model: An
     import numpy as np
 
     from smpc.montecarlo.builtins import linear_feedback_of
-    from smpc.montecarlo.engine import _jax_batches, _jax_chunk, _padded_inputs
+    from smpc.montecarlo.runners.jax import jax_batches, jax_chunk
+    from smpc.montecarlo.tasks import padded_inputs
     from smpc.montecarlo.jax_runner import batched_linear_loop
     from smpc.montecarlo.loop import run_seed, simulate_run
     from smpc.montecarlo.noise import draw_run_inputs
@@ -177,15 +178,15 @@ def _case_a(args: argparse.Namespace, study: Any, res: Any, loop: Any, model: An
         batched_linear_loop(*mats, law, X0, W, V, ref=loop.reference, L=L, xprior0=xp)
         return R * args.steps
 
-    chunk = _jax_chunk(R)
+    chunk = jax_chunk(R)
     # compile for the engine's batch size outside the clock, as the first call above
-    batched_linear_loop(*mats, law, *_padded_inputs(study, 0, [0], chunk, n, q, p), ref=loop.reference, L=L,
+    batched_linear_loop(*mats, law, *padded_inputs(study, 0, [0], chunk, n, q, p), ref=loop.reference, L=L,
                         xprior0=xp)
 
     def jax_e2e() -> int:
-        # the engine's JAX runner (its pipelined batches of _jax_chunk(R) runs, each batch's inputs drawn
+        # the engine's JAX runner (its pipelined batches of jax_chunk(R) runs, each batch's inputs drawn
         # from the runs' seeds while the previous batch computes) without its store
-        for _ in _jax_batches(res, loop, list(range(R)), chunk):
+        for _ in jax_batches(res, loop, list(range(R)), chunk):
             pass
         return R * args.steps
 

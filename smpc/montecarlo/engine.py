@@ -1,4 +1,5 @@
-"""Running a study: resolution, the four runners, streaming to the store, assembly of results and summary.
+"""Running a study: resolution, the choice of runners (:data:`smpc.montecarlo.runners.RUNNER_TABLE`),
+streaming to the store, assembly of results and summary.
 
 Runners (``runner=``)
 ---------------------
@@ -7,7 +8,8 @@ Runners (``runner=``)
 ``jax``
     :mod:`smpc.montecarlo.jax_runner`, for fixed-computation controllers (a saturated linear law,
     e.g. LQR, with a steady-state Kalman filter or the true state) on a linear plant. Runs are
-    simulated in batches of ``chunk_size`` runs (default: :func:`_jax_chunk`, 256 to 2048, fixed when
+    simulated in batches of ``chunk_size`` runs (default: :func:`~smpc.montecarlo.runners.jax.jax_chunk`,
+    256 to 2048, fixed when
     the study is created; run ``i`` is always in batch ``i // chunk_size``, padded, so that resumed or
     extended studies are bit-identical), pipelined (a batch computes while the next one's inputs
     are drawn), and each batch's runs are stored as it ends.
@@ -15,7 +17,8 @@ Runners (``runner=``)
     :mod:`smpc.montecarlo.batch`, for memoryless controllers that answer many states in one call
     (``controller.batch_policy()``, e.g. the compiled offline-tightened QP SMPC) on a linear plant:
     runs in groups of ``chunk_size`` (run ``i`` is in group ``i // chunk_size``, padded, as for ``jax``;
-    default: :func:`_batch_chunk`, at most 256, fixed when the study is created), one policy call per
+    default: :func:`~smpc.montecarlo.runners.batch.batch_chunk`, at most 256, fixed when the study is
+    created), one policy call per
     time step of a group; with ``workers > 1`` the groups are spread over a process pool (one compiled
     controller per worker). A study's group sizes are recorded in study.json (``chunk_sizes``) and
     reused when it is resumed or extended, whatever ``workers`` is then.
@@ -23,8 +26,9 @@ Runners (``runner=``)
     A :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` context and ``workers``
     processes; each worker builds (compiles) every controller of the study once, in its
     initializer, and runs chunks of run indices; the parent stores each chunk's runs as it returns.
-    Without ``chunk_size`` the chunks follow the runs' cost (:class:`_AdaptiveRuns`: one run first,
-    then about :data:`TASK_TARGET_S` seconds of runs per chunk), so a kill loses little work; the
+    Without ``chunk_size`` the chunks follow the runs' cost
+    (:class:`~smpc.montecarlo.runners.pool.AdaptiveRuns`: one run first, then about
+    :data:`~smpc.montecarlo.runners.pool.TASK_TARGET_S` seconds of runs per chunk), so a kill loses little work; the
     ``dask`` runner sizes its tasks the same way.
 ``dask``
     The same tasks on a Dask distributed cluster (``scheduler`` = its address, e.g.
@@ -40,6 +44,10 @@ Whatever the runner, run ``i`` uses the random inputs drawn from child ``i`` of
 ``SeedSequence(seed)``; ``serial``, ``process`` and ``dask`` execute the same numpy code and give
 bit-identical results files, ``jax`` agrees with them to rounding (about 1e-15 relative).
 
+Each runner is a module of :mod:`smpc.montecarlo.runners` behind the
+:class:`~smpc.montecarlo.runners.base.Runner` interface; the engine looks them up in
+:data:`~smpc.montecarlo.runners.RUNNER_TABLE`.
+
 Resumption: runs already in the store are skipped; the results file is assembled from the
 stored runs in index order, so an interrupted and resumed study (same runner) writes the same
 bytes as an uninterrupted one.
@@ -47,8 +55,6 @@ bytes as an uninterrupted one.
 
 from __future__ import annotations
 
-import math
-import os
 import platform
 import sys
 from dataclasses import dataclass
@@ -56,48 +62,27 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 from tqdm.auto import tqdm
 
 from smpc.errors import ValidationError
 from smpc.montecarlo.assembly import assemble
-from smpc.montecarlo.batch import batch_policy_of
-from smpc.montecarlo.builtins import linear_feedback_of
 from smpc.montecarlo.config import Study
 from smpc.montecarlo.loop import ClosedLoop, build_closed_loop, build_plant
 from smpc.montecarlo.noise import check_noise_size
 from smpc.montecarlo.registry import PlantModel, resolve_controller, resolve_plant
-from smpc.montecarlo.runners import _batch, _dask, _jax, _process, _serial
+from smpc.montecarlo.runners import RUNNER_TABLE, RunContext
+from smpc.montecarlo.runners.batch import BATCH_CHUNK
+from smpc.montecarlo.runners.jax import JAX_CHUNK, JAX_CHUNK_MAX
 from smpc.montecarlo.store import StudyStore, write_json
 
-# names tests and benchmarks reach through this module, which held the runners, tasks and assembly until it was split
-from smpc.montecarlo.runners import TASK_MAX_RUNS, TASK_TARGET_S, _AdaptiveRuns, _jax_batches  # noqa: F401
-from smpc.montecarlo.tasks import _batch_group, _padded_inputs  # noqa: F401
+__all__ = ["BATCH_CHUNK", "JAX_CHUNK", "JAX_CHUNK_MAX", "RUNNERS", "ResolvedStudy", "StudyOutcome", "assemble",
+           "default_versions", "resolve_study", "run_study"]
 
-__all__ = ["RUNNERS", "ResolvedStudy", "StudyOutcome", "resolve_study", "run_study", "assemble", "default_versions"]
-
-RUNNERS = ("auto", "serial", "jax", "batch", "process", "dask")
-JAX_CHUNK = 256  #: smallest default runs per JAX batch (see :func:`_jax_chunk`)
-JAX_CHUNK_MAX = 2048  #: largest default runs per JAX batch
-BATCH_CHUNK = 256  #: largest default group of the ``batch`` runner (see :func:`_batch_chunk`)
+RUNNERS = ("auto", *RUNNER_TABLE)
+#: under ``auto``, the runners a controller gets when it accepts them, in this order (then Dask, process, serial)
+AUTO_FIRST = ("jax", "batch")
 #: group sizes of studies whose study.json predates the recorded ``chunk_sizes``
 _LEGACY_CHUNKS = {"jax": 256, "batch": 64}
-
-
-def _jax_chunk(runs: int) -> int:
-    """Default JAX batch size of a new study: XLA's time per step falls with the batch (on 2 cores,
-    arm LQR + Kalman: 3.8e6 steps/s at 256 runs, 6.8e6 at 2048), and four batches or more let the
-    engine draw one batch's inputs while the previous one runs. 256 up to 1024 runs, then
-    ``runs / 4`` up to 2048. Fixed when the study is created (study.json ``chunk_sizes``)."""
-    return int(min(JAX_CHUNK_MAX, max(JAX_CHUNK, math.ceil(runs / 4))))
-
-
-def _batch_chunk(runs: int, workers: int) -> int:
-    """Default group size of the batch runner for a new study: large groups amortise the per-step
-    Python work over more runs (64 -> 256 runs: about 1.5x the steps per second of a worker), but
-    every worker should get two groups or more. Fixed when the study is created (study.json
-    ``chunk_sizes``), so that resuming with other workers keeps the grouping."""
-    return int(min(BATCH_CHUNK, max(32, math.ceil(runs / (2 * max(1, workers))))))
 
 
 def default_versions() -> dict[str, str]:
@@ -190,24 +175,13 @@ def _validate(study: Study, model: PlantModel) -> tuple[int, int, int, int]:
     return n, m, p, q
 
 
-def _batchable(loop: ClosedLoop) -> bool:
-    return (loop.model.plant is None and linear_feedback_of(loop.controller) is not None
-            and (loop.feedback == "true_state" or (loop.feedback == "estimate" and loop.estimator is not None)))
-
-
-def _policy_batchable(loop: ClosedLoop) -> bool:
-    return (loop.model.plant is None and batch_policy_of(loop.controller) is not None
-            and (loop.reference is None or not np.any(loop.reference))
-            and (loop.feedback in ("true_state", "measurement")
-                 or (loop.feedback == "estimate" and loop.estimator is not None)))
-
-
 # --------------------------------------------------------------------------- the study
 def _check_run_options(runner: str, mp_context: str, workers: int | None, chunk_size: int | None,
                        scheduler: Any) -> None:
     """The options of :func:`run_study` that do not depend on the study (errors name the field)."""
-    if runner not in RUNNERS:
-        raise ValidationError("runner", f"expected one of {', '.join(RUNNERS)}, got {runner!r}")
+    known = ("auto", *RUNNER_TABLE)  # the table as it is now (RUNNERS: as it was at import)
+    if runner not in known:
+        raise ValidationError("runner", f"expected one of {', '.join(known)}, got {runner!r}")
     if mp_context not in ("spawn", "forkserver"):
         raise ValidationError("mp_context", f"expected 'spawn' or 'forkserver', got {mp_context!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
@@ -221,68 +195,48 @@ def _check_run_options(runner: str, mp_context: str, workers: int | None, chunk_
 def _choose_runners(loops: dict[str, ClosedLoop], runner: str, workers: int | None,
                     scheduler: Any) -> dict[str, str]:
     """Controller -> runner: the one asked for (checked against what the controller allows), or under
-    ``auto`` JAX, then batch, then Dask / process pool / serial (module docstring)."""
+    ``auto`` the first of :data:`AUTO_FIRST` it accepts, then Dask / process pool / serial (module docstring)."""
     chosen: dict[str, str] = {}
     for name, loop in loops.items():
-        if runner == "jax" and not _batchable(loop):
-            raise ValidationError("runner", f"controller {name!r} is not a fixed linear law on a linear plant "
-                                            "with a steady-state filter or the true state: it cannot run batched in JAX")
-        if runner == "batch" and not _policy_batchable(loop):
-            raise ValidationError("runner", f"controller {name!r} has no batch policy on a linear plant "
-                                            "(controller.batch_policy(), zero reference): it cannot use the batch runner")
-        if runner in ("jax", "auto") and _batchable(loop):
-            chosen[name] = "jax"
-        elif runner in ("batch", "auto") and _policy_batchable(loop):
-            chosen[name] = "batch"
-        elif runner == "auto":
-            chosen[name] = "dask" if scheduler is not None else ("process" if (workers or 1) > 1 else "serial")
-        else:
+        if runner != "auto":
+            r = RUNNER_TABLE[runner]
+            if not r.accepts(loop):
+                raise ValidationError("runner", f"controller {name!r} {r.requirement}")
             chosen[name] = runner
+            continue
+        first = [k for k in AUTO_FIRST if RUNNER_TABLE[k].accepts(loop)]
+        chosen[name] = first[0] if first else ("dask" if scheduler is not None
+                                               else ("process" if (workers or 1) > 1 else "serial"))
     return chosen
 
 
 def _chunk_sizes(store: StudyStore, study: Study, workers: int | None, chunk_size: int | None) -> dict[str, int]:
-    """Group sizes of the JAX and batch runners: ``chunk_size`` when given, else those the study was created
-    with (a resumed or extended study keeps its grouping, hence its results bit for bit), else the defaults
-    for a new study."""
+    """Group sizes of the runners with fixed groups (JAX, batch): ``chunk_size`` when given, else those the
+    study was created with (a resumed or extended study keeps its grouping, hence its results bit for bit),
+    else the runners' defaults for a new study."""
     old = store.previous_meta()
+    grouped = {k: r.default_chunk(study.runs, workers or 1) for k, r in RUNNER_TABLE.items()}
     if old is None:
-        chunks = {"jax": _jax_chunk(study.runs), "batch": _batch_chunk(study.runs, workers or 1)}
+        chunks = {k: int(c) for k, c in grouped.items() if c is not None}
     else:
         chunks = dict(old.get("chunk_sizes", _LEGACY_CHUNKS))
     if chunk_size is not None:
-        chunks = {"jax": chunk_size, "batch": chunk_size}
+        chunks = {k: chunk_size for k, c in grouped.items() if c is not None}
     return chunks
 
 
-def _dispatch(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], todo: dict[str, list[int]],
-              chosen: dict[str, str], chunks: dict[str, int], store: StudyStore, bar: Any, workers: int | None,
-              scheduler: Any, chunk_size: int | None, mp_context: str) -> None:
-    """Run the unfinished runs ``todo`` of each controller with its runner: serial and JAX in turn, then
-    the batch, process-pool and Dask runners, each over all the controllers it holds."""
-    pool_todo: dict[str, list[int]] = {}
-    dask_todo: dict[str, list[int]] = {}
-    batch_todo: dict[str, list[int]] = {}
-    for name, loop in loops.items():
-        if not todo[name]:
-            continue
-        r = chosen[name]
-        if r == "serial":
-            _serial(resolved, loop, todo[name], store, bar)
-        elif r == "jax":
-            _jax(resolved, loop, todo[name], store, bar, int(chunks["jax"]))
-        elif r == "batch":
-            batch_todo[name] = todo[name]
-        elif r == "process":
-            pool_todo[name] = todo[name]
-        else:
-            dask_todo[name] = todo[name]
-    if batch_todo:
-        _batch(resolved, loops, batch_todo, store, bar, workers or 1, int(chunks["batch"]), mp_context)
-    if pool_todo:
-        _process(resolved, loops, pool_todo, store, bar, workers or (os.cpu_count() or 1), chunk_size, mp_context)
-    if dask_todo:
-        _dask(resolved, loops, dask_todo, store, bar, scheduler, chunk_size)
+def _dispatch(ctx: RunContext, todo: dict[str, list[int]], chosen: dict[str, str]) -> None:
+    """Run the unfinished runs ``todo`` of each controller with its runner: the per-controller runners
+    (serial, JAX) in the study's order, then each pooled runner (batch, process pool, Dask: table order)
+    over all the controllers it holds."""
+    for name in ctx.loops:
+        r = RUNNER_TABLE[chosen[name]]
+        if todo[name] and not r.pooled:
+            r.run(ctx, {name: todo[name]})
+    for key, r in RUNNER_TABLE.items():
+        mine = {name: todo[name] for name in ctx.loops if chosen[name] == key and todo[name]}
+        if r.pooled and mine:
+            r.run(ctx, mine)
 
 
 def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: int | None = None,
@@ -345,7 +299,8 @@ def run_study(study: Study, out: str | Path, *, runner: str = "auto", workers: i
     total = sum(len(v) for v in todo.values())
     bar = tqdm(total=total, desc=f"mc {study.name}", unit="run", disable=not progress, dynamic_ncols=True)
     try:
-        _dispatch(resolved, loops, todo, chosen, chunks, store, bar, workers, scheduler, chunk_size, mp_context)
+        ctx = RunContext(resolved, loops, store, bar, workers, scheduler, chunk_size, chunks, mp_context)
+        _dispatch(ctx, todo, chosen)
     finally:
         bar.close()
     summary = assemble(resolved, store, loops, model, versions=vers, backends=backends, confidence=confidence)

@@ -16,14 +16,17 @@ from smpc.montecarlo.noise import draw_run_inputs
 if TYPE_CHECKING:  # the engine imports this module
     from smpc.montecarlo.engine import ResolvedStudy
 
+__all__ = ["batch_group", "chunked", "dask_task", "failed_arrays", "filter_gain", "fixed_groups", "loop_sizes",
+           "padded_inputs", "pool_batch_task", "pool_task", "run_indices", "worker_init"]
 
-def _run_indices(resolved: ResolvedStudy, name: str, indices: Sequence[int],
+
+def run_indices(resolved: ResolvedStudy, name: str, indices: Sequence[int],
                  loop: ClosedLoop | None = None) -> list[dict[str, NDArray[Any]]]:
     """Simulate the given runs of one controller with the plain loop; returns their store arrays."""
     study = resolved.study
     if loop is None:
         loop = cached_closed_loop(study, name, resolved.plant_target, resolved.target(name))
-    n, _, p, q = _sizes(loop, study)
+    n, _, p, q = loop_sizes(loop, study)
     out = []
     for i in indices:
         seed = run_seed(study.seed, i)
@@ -32,7 +35,7 @@ def _run_indices(resolved: ResolvedStudy, name: str, indices: Sequence[int],
     return out
 
 
-def _groups(indices: Sequence[int], chunk: int) -> list[tuple[int, list[int]]]:
+def fixed_groups(indices: Sequence[int], chunk: int) -> list[tuple[int, list[int]]]:
     """Run indices by fixed group ``i // chunk`` (JAX and batch runners: a run's row never depends on the others)."""
     out: dict[int, list[int]] = {}
     for i in indices:
@@ -40,7 +43,7 @@ def _groups(indices: Sequence[int], chunk: int) -> list[tuple[int, list[int]]]:
     return sorted(out.items())
 
 
-def _padded_inputs(study: Study, group: int, indices: Sequence[int], chunk: int, n: int, q: int,
+def padded_inputs(study: Study, group: int, indices: Sequence[int], chunk: int, n: int, q: int,
                    p: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """``X0, W, V`` of a group padded to ``chunk`` rows (zero state and noise); run ``i`` at row ``i - group chunk``."""
     K = study.steps
@@ -52,7 +55,7 @@ def _padded_inputs(study: Study, group: int, indices: Sequence[int], chunk: int,
     return X0, W, V
 
 
-def _filter_gain(loop: ClosedLoop) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+def filter_gain(loop: ClosedLoop) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
     """Steady-state gain and first prior of the loop's Kalman filter (``None, None`` without one)."""
     if loop.feedback != "estimate":
         return None, None
@@ -60,7 +63,7 @@ def _filter_gain(loop: ClosedLoop) -> tuple[NDArray[np.float64] | None, NDArray[
     return np.asarray(loop.estimator.L), np.array(loop.estimator.x_hat)
 
 
-def _batch_group(resolved: ResolvedStudy, name: str, group: int, indices: Sequence[int], chunk: int,
+def batch_group(resolved: ResolvedStudy, name: str, group: int, indices: Sequence[int], chunk: int,
                  loop: ClosedLoop | None = None) -> list[dict[str, NDArray[Any]]]:
     """Runs ``indices`` (all in group ``group``) of a batch-policy controller, simulated together.
 
@@ -73,9 +76,9 @@ def _batch_group(resolved: ResolvedStudy, name: str, group: int, indices: Sequen
     policy = batch_policy_of(loop.controller)
     assert policy is not None
     s = loop.model.system
-    n, m, p, q = _sizes(loop, study)
-    X0, W, V = _padded_inputs(study, group, indices, chunk, n, q, p)
-    L, xprior0 = _filter_gain(loop)
+    n, m, p, q = loop_sizes(loop, study)
+    X0, W, V = padded_inputs(study, group, indices, chunk, n, q, p)
+    L, xprior0 = filter_gain(loop)
     loop.controller.reset()
     out = batched_policy_loop(np.asarray(s.A), np.asarray(s.B), np.asarray(s.C), np.asarray(s.F), policy, X0, W, V,
                               feedback=loop.feedback, L=L, xprior0=xprior0)
@@ -89,37 +92,43 @@ def _batch_group(resolved: ResolvedStudy, name: str, group: int, indices: Sequen
     return recs
 
 
-def _sizes(loop: ClosedLoop, study: Study) -> tuple[int, int, int, int]:
+def loop_sizes(loop: ClosedLoop, study: Study) -> tuple[int, int, int, int]:
+    """``(n plant states, m inputs, p outputs, q disturbances)`` of a closed loop."""
     s = loop.model.system
     n = len(loop.model.plant.state()) if loop.model.plant is not None else s.n_states
     return n, s.n_inputs, s.n_outputs, s.n_disturbances
 
 
-def _worker_init(resolved: ResolvedStudy) -> None:
+def worker_init(resolved: ResolvedStudy) -> None:
     """Process-pool initializer: build (compile) every controller of the study once in this worker."""
     for name, target in resolved.controller_targets:
         cached_closed_loop(resolved.study, name, resolved.plant_target, target)
 
 
-def _pool_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> list[dict[str, NDArray[Any]]]:
-    return _run_indices(resolved, name, indices)
+def pool_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> list[dict[str, NDArray[Any]]]:
+    """A process-pool task: runs ``indices`` of controller ``name`` (the worker's cached closed loop)."""
+    return run_indices(resolved, name, indices)
 
 
-def _pool_batch_task(resolved: ResolvedStudy, name: str, group: int, indices: list[int],
+def pool_batch_task(resolved: ResolvedStudy, name: str, group: int, indices: list[int],
                      chunk: int) -> list[dict[str, NDArray[Any]]]:
-    return _batch_group(resolved, name, group, indices, chunk)
+    """A process-pool task of the batch runner: one padded group (:func:`batch_group`)."""
+    return batch_group(resolved, name, group, indices, chunk)
 
 
-def _dask_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> list[dict[str, NDArray[Any]]]:
-    return _run_indices(resolved, name, indices)
+def dask_task(resolved: ResolvedStudy, name: str, indices: list[int]) -> list[dict[str, NDArray[Any]]]:
+    """A Dask task: runs ``indices`` of controller ``name`` (the worker process's cached closed loop)."""
+    return run_indices(resolved, name, indices)
 
 
-def _failed_arrays(index: int, K: int, n: int, m: int, p: int, n_in: int, error: str) -> dict[str, NDArray[Any]]:
+def failed_arrays(index: int, K: int, n: int, m: int, p: int, n_in: int, error: str) -> dict[str, NDArray[Any]]:
+    """The store arrays of run ``index`` that failed with ``error`` (NaN signals, exit code FAILED)."""
     rec = RunRecord(index, np.full((K + 1, n), np.nan), np.full((K, m), np.nan), np.full((K, n_in), np.nan),
                     np.full((K, p), np.nan), np.full((K + 1, p), np.nan), np.full(K, FAILED_CODE, dtype=np.int8),
                     np.full(K, -1, dtype=np.int8), np.full(K, np.nan), True, error)
     return rec.arrays()
 
 
-def _chunks(todo: list[int], size: int) -> list[list[int]]:
+def chunked(todo: list[int], size: int) -> list[list[int]]:
+    """``todo`` in consecutive chunks of ``size`` runs."""
     return [todo[i:i + size] for i in range(0, len(todo), size)]

@@ -108,10 +108,10 @@ def test_batch_runner_refuses_a_controller_without_batch_policy(tmp_path: Path) 
 def test_threaded_batch_runner_records_a_failing_group_and_completes(tmp_path: Path, pair, monkeypatch) -> None:
     # reason: a group that raises on a worker thread is recorded as failed runs with the error (as a failing task
     # of the process pool is), the other groups are stored, and the study completes with its summary
-    import smpc.montecarlo.runners as eng  # the batch runner's threads call runners._batch_group
+    import smpc.montecarlo.runners.batch as eng  # the batch runner's threads call its batch_group
 
     study = arm_study(runs=6, steps=30, controllers=[{"name": "qp", "kind": "smpc_qp_c", "params": PARAMS}])
-    real = eng._batch_group
+    real = eng.batch_group
     threads = set()
 
     def flaky(resolved, name, group, indices, chunk, loop=None):  # noqa: ANN001, ANN202
@@ -122,13 +122,13 @@ def test_threaded_batch_runner_records_a_failing_group_and_completes(tmp_path: P
             raise RuntimeError("injected solver crash")
         return real(resolved, name, group, indices, chunk, loop)
 
-    monkeypatch.setattr(eng, "_batch_group", flaky)
+    monkeypatch.setattr(eng, "batch_group", flaky)
     res = run_study(study, tmp_path / "s", runner="batch", chunk_size=2, workers=2, progress=False)
     assert {t for t in threads if t.startswith("smpc-batch-")} == threads and len(threads) >= 1
     failed = res.summary["failed_runs"]["qp"]
     assert sorted(f["run"] for f in failed) == [2, 3]
     assert all("injected solver crash" in f["error"] for f in failed)
-    monkeypatch.setattr(eng, "_batch_group", real)
+    monkeypatch.setattr(eng, "batch_group", real)
     ok = run_study(study, tmp_path / "ok", runner="batch", chunk_size=2, progress=False)
     with np.load(res.results_path) as za, np.load(ok.results_path) as zb:
         for k in TRAJ:  # the groups that ran are the uninterrupted study's

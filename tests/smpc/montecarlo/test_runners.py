@@ -36,10 +36,11 @@ def test_jax_batched_equals_plain_loop(tmp_path, estimator: str) -> None:
 def test_pipelined_jax_batches_equal_one_batch_and_the_plain_loop(tmp_path) -> None:
     # 7 runs in batches of 3 (the last one padded): the engine dispatches batch g and draws batch g + 1's
     # inputs while g computes; every run must still get its own inputs and rows (plain loop to 1e-10),
-    # and the new-study default batch size follows _jax_chunk (recorded in study.json)
+    # and the new-study default batch size follows jax_chunk (recorded in study.json)
     import json
 
-    from smpc.montecarlo.engine import JAX_CHUNK, JAX_CHUNK_MAX, _jax_chunk
+    from smpc.montecarlo.engine import JAX_CHUNK, JAX_CHUNK_MAX
+    from smpc.montecarlo.runners.jax import jax_chunk
 
     study = arm_study(runs=7, steps=60, estimator="kalman")
     a = run_study(study, tmp_path / "loop", runner="serial", progress=False)
@@ -50,7 +51,7 @@ def test_pipelined_jax_batches_equal_one_batch_and_the_plain_loop(tmp_path) -> N
     assert len({float(v) for v in rb["lqr/x"][:, -1, 0]}) == 7  # seven different runs, none repeated
     meta = json.loads((tmp_path / "jax3" / "study.json").read_text())
     assert meta["chunk_sizes"]["jax"] == 3
-    assert [_jax_chunk(r) for r in (7, 1024, 1025, 4000, 10**6)] == [JAX_CHUNK, 256, 257, 1000, JAX_CHUNK_MAX]
+    assert [jax_chunk(r) for r in (7, 1024, 1025, 4000, 10**6)] == [JAX_CHUNK, 256, 257, 1000, JAX_CHUNK_MAX]
 
 
 def test_process_pool_is_bit_identical_to_serial_and_records_failures(tmp_path) -> None:
@@ -81,9 +82,10 @@ def test_dask_local_cluster_matches_serial(tmp_path) -> None:
 def test_adaptive_process_chunks_follow_the_run_cost() -> None:
     """The process runner's default tasks: one run first, then TASK_TARGET_S worth of runs (cheap runs
     in chunks of TASK_MAX_RUNS, minute-long runs one by one); every run handed out once, in order."""
-    from smpc.montecarlo.engine import TASK_MAX_RUNS, TASK_TARGET_S, _AdaptiveRuns
+    from smpc.montecarlo.runners import TASK_MAX_RUNS, TASK_TARGET_S
+    from smpc.montecarlo.runners.pool import AdaptiveRuns
 
-    src = _AdaptiveRuns(None, {"cheap": list(range(100)), "costly": list(range(10))})  # type: ignore[arg-type]
+    src = AdaptiveRuns(None, {"cheap": list(range(100)), "costly": list(range(10))})  # type: ignore[arg-type]
     sizes: dict[str, list[int]] = {"cheap": [], "costly": []}
     seen: dict[str, list[int]] = {"cheap": [], "costly": []}
     per_run = {"cheap": 0.01, "costly": 60.0}
@@ -121,3 +123,41 @@ def test_a_panicking_controller_fails_its_run_only(tmp_path) -> None:
     assert "FakePanic" in str(run1["traceback"]) and "helpers.py" in str(run1["traceback"])
     text = make_report(tmp_path / "s").read_text()
     assert "FakePanic" in text and "runs failed" in text
+
+
+def test_runners_are_looked_up_in_the_table(tmp_path, monkeypatch) -> None:
+    # every entry satisfies the Runner interface under its own name; a runner added to the table (one
+    # class, one entry) is what run_study(runner=NAME) calls, with the runs it must store: here a serial
+    # runner that records its calls gives the serial results file byte for byte; one that accepts no
+    # controller is refused with its requirement, naming the field
+    from smpc.errors import ValidationError
+    from smpc.montecarlo.runners import RUNNER_TABLE, Runner
+    from smpc.montecarlo.runners.serial import SerialRunner
+
+    assert list(RUNNER_TABLE) == ["serial", "jax", "batch", "process", "dask"]
+    assert all(isinstance(r, Runner) and r.name == k for k, r in RUNNER_TABLE.items())
+    calls = []
+
+    class Recording(SerialRunner):
+        name = "recording"
+
+        def run(self, ctx, todo) -> None:  # noqa: ANN001
+            calls.append({k: list(v) for k, v in todo.items()})
+            super().run(ctx, todo)
+
+    class Picky(SerialRunner):
+        name = "picky"
+        requirement = "is not wanted here"
+
+        def accepts(self, loop) -> bool:  # noqa: ANN001
+            return False
+
+    monkeypatch.setitem(RUNNER_TABLE, "recording", Recording())
+    monkeypatch.setitem(RUNNER_TABLE, "picky", Picky())
+    study = arm_study(runs=3, steps=30)
+    s = run_study(study, tmp_path / "serial", runner="serial", progress=False)
+    r = run_study(study, tmp_path / "rec", runner="recording", progress=False)
+    assert calls == [{"lqr": [0, 1, 2]}] and r.runners == {"lqr": "recording"}
+    assert s.results_path.read_bytes() == r.results_path.read_bytes()
+    with pytest.raises(ValidationError, match="runner: controller 'lqr' is not wanted here"):
+        run_study(study, tmp_path / "picky", runner="picky", progress=False)
