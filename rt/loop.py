@@ -77,8 +77,7 @@ from rt.loop_config import (ACTED_FALLBACK, ACTED_NAMES, ACTED_PRIMARY, ACTED_SA
                             LoopResult, _positive)
 from rt.loop_estimator import LoopEstimator, make_estimator
 from rt.loop_log import _TIMING_HEADER, _Lines, _atomic_json
-from rt.primary_workers import (PrimaryWorkerError, RemotePrimaryError, RemoteStatus, RemoteStep,  # noqa: F401
-                                _PrimaryWorker, _ProcessWorker)
+from rt.primary_workers import PrimaryWorkerError, RemoteStatus, RemoteStep, _PrimaryWorker, _ProcessWorker
 from rt.rig import Measurement, Rig
 from rt.safety import SAFE_LATCHED, SafetyConfig, SafetySupervisor
 from rt.threads import child_environment, single_blas_thread

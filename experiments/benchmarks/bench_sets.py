@@ -1,6 +1,6 @@
 """The LPs of :mod:`smpc.sets` through highspy directly against scipy's ``linprog(method="highs")``.
 
-Both call HiGHS; ours (``smpc.sets.lp._lp_max``) passes the model to one reused ``highspy.Highs``
+Both call HiGHS; ours (``smpc.sets.lp.lp_max``) passes the model to one reused ``highspy.Highs``
 object, the baseline goes through scipy's wrapper (option validation, sparse conversion,
 result packing) at every call. Measured in the same run, on the chapter 6 setting (the
 offline-tightened QP SMPC of the shipped ``chapter6`` study: its terminal set, thesis (6.17),
@@ -31,24 +31,24 @@ try:
 except ImportError:  # run from a checkout without installing the package
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import smpc.sets.lp as sets  # every LP of smpc.sets goes through sets._lp_max
+import smpc.sets.lp as sets  # every LP of smpc.sets goes through sets.lp_max
 from scipy.optimize import linprog
 
 
-def _lp_max_linprog(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> "sets._LPOutcome":
+def _lp_max_linprog(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> "sets.LPOutcome":
     """The previous implementation: scipy's linprog wrapper of HiGHS, same options."""
     n = c.shape[0]
     if H.shape[0] == 0:
         if np.allclose(c, 0.0):
-            return sets._LPOutcome("optimal", 0.0, np.zeros(n))
-        return sets._LPOutcome("unbounded", math.inf, None)
-    res = linprog(-c, A_ub=H, b_ub=h, bounds=[(None, None)] * n, method="highs", options=sets._HIGHS_OPTIONS)
+            return sets.LPOutcome("optimal", 0.0, np.zeros(n))
+        return sets.LPOutcome("unbounded", math.inf, None)
+    res = linprog(-c, A_ub=H, b_ub=h, bounds=[(None, None)] * n, method="highs", options=sets.HIGHS_OPTIONS)
     if res.status == 0:
-        return sets._LPOutcome("optimal", float(-res.fun), np.asarray(res.x, dtype=float))
+        return sets.LPOutcome("optimal", float(-res.fun), np.asarray(res.x, dtype=float))
     if res.status == 2:
-        return sets._LPOutcome("infeasible", math.nan, None)
+        return sets.LPOutcome("infeasible", math.nan, None)
     if res.status == 3:
-        return sets._LPOutcome("unbounded", math.inf, None)
+        return sets.LPOutcome("unbounded", math.inf, None)
     raise sets.LPError(f"linprog (HiGHS) failed: status {res.status}: {res.message}")
 
 
@@ -64,19 +64,19 @@ def main() -> None:
     params = next(c.param_dict() for c in study.controllers if c.kind == "smpc_sdp")
     qp = {k: params[k] for k in ("Q", "R", "W", "N", "p_xf") if k in params}
     system = build_plant(study, resolve_study(study).plant_target).system
-    ours = sets._lp_max
+    ours = sets.lp_max
 
     recorded: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
-    def recording(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> "sets._LPOutcome":
+    def recording(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> "sets.LPOutcome":
         recorded.append((np.array(c), np.array(H), np.array(h)))
         return ours(c, H, h)
 
-    sets._lp_max = recording
+    sets.lp_max = recording
     try:
         smpc_qp_controller(qp, system, study)
     finally:
-        sets._lp_max = ours
+        sets.lp_max = ours
     print(f"one controller build solves {len(recorded)} LPs "
           f"(rows {min(H.shape[0] for _, H, _ in recorded)}-{max(H.shape[0] for _, H, _ in recorded)}, "
           f"{recorded[0][1].shape[1]} variables)")
@@ -104,13 +104,13 @@ def main() -> None:
     times: dict[str, list[float]] = {"highspy": [], "linprog": []}
     for _ in range(args.repeats):
         for name, fn in fns.items():
-            sets._lp_max = fn
+            sets.lp_max = fn
             try:
                 t0 = time.perf_counter()
                 smpc_qp_controller(qp, system, study)
                 times[name].append(time.perf_counter() - t0)
             finally:
-                sets._lp_max = ours
+                sets.lp_max = ours
     med = {k: statistics.median(v) for k, v in times.items()}
     print(f"TightenedSMPC build (chapter 6), median of {args.repeats}: highspy {med['highspy']:.3f} s, "
           f"linprog {med['linprog']:.3f} s, ratio {med['linprog'] / med['highspy']:.1f}x")

@@ -33,7 +33,8 @@ HiGHS is run with primal/dual feasibility tolerances of 1e-10 (its defaults are
 
 Modules: :mod:`smpc.sets.lp` (the HiGHS layer every LP goes through), :mod:`smpc.sets.polytope`
 (:class:`Polytope`, :class:`ChebyshevBall`), :mod:`smpc.sets.invariant` (MPI sets and their
-certificate), :mod:`smpc.sets.terminal` ((6.17), (6.4)); every public name is importable from here.
+certificate), :mod:`smpc.sets.terminal` ((6.17), (6.4)); the names below (``__all__``) are importable
+from here, the LP layer's (:func:`smpc.sets.lp.lp_max`, :class:`~smpc.sets.lp.LPOutcome`) from its module.
 """
 
 from __future__ import annotations
@@ -44,11 +45,12 @@ from smpc.sets.invariant import (
     MPIResult,
     maximal_positively_invariant_set,
 )
-from smpc.sets.lp import _HIGHS_OPTIONS, LPError, _LPOutcome, _lp_max  # noqa: F401 (the names of the one-module sets.py)
+from smpc.sets.lp import LPError
 from smpc.sets.polytope import ChebyshevBall, Polytope
 from smpc.sets.terminal import cantelli_margins, input_constraint_polytope, terminal_set, tighten_polytope
 
 __all__ = [
+    "LPError",
     "Polytope",
     "ChebyshevBall",
     "MPICertificate",

@@ -17,8 +17,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import SMPCError, ValidationError
 from smpc.sets import lp
-from smpc.sets.lp import _ZERO_ROW, LPError, _normalise_rows, _slack_tol
-from smpc.sets.polytope import Polytope, _freeze, _vector
+from smpc.sets.lp import ZERO_ROW, LPError, normalise_rows, slack_tol
+from smpc.sets.polytope import Polytope, frozen_array, real_vector
 from smpc.validation import positive_int, real_scalar, square_matrix
 
 
@@ -155,7 +155,7 @@ def _mpi_scaling(scaling: ArrayLike | str | None, X: Polytope, n: int) -> NDArra
         return _state_scaling(X)
     if scaling is None:
         return np.ones(n)
-    D = _vector("scaling", scaling, size=n, allow_inf=False)
+    D = real_vector("scaling", scaling, size=n, allow_inf=False)
     if np.any(D <= 0):
         raise ValidationError("scaling", "entries must be > 0")
     return D
@@ -173,21 +173,21 @@ def _block_margins(Hk: NDArray, G: NDArray, g: NDArray, bx: NDArray, tol: float)
     new_rows: list[int] = []
     n_lps = 0
     for i in range(r):
-        if norms[i] <= _ZERO_ROW:
+        if norms[i] <= ZERO_ROW:
             # the row vanished numerically (A^{k+1} H_i' = 0): 0 <= b_i holds iff b_i >= 0
-            if bx[i] < -_slack_tol(bx[i], tol):
+            if bx[i] < -slack_tol(bx[i], tol):
                 margins[i] = bx[i]
                 new_rows.append(i)
             continue
         c = Hk[i] / norms[i]
         bi = bx[i] / norms[i]
-        out = lp._lp_max(c, G, g)
+        out = lp.lp_max(c, G, g)
         n_lps += 1
         if out.status == "infeasible":  # pragma: no cover - O_k is checked non-empty below
             raise LPError("maximal_positively_invariant_set: the working set became infeasible")
         m_i = bi - out.value  # -inf when unbounded
         margins[i] = m_i * norms[i]  # back to the units of row i of X (normalised)
-        if not m_i >= -_slack_tol(bi, tol):
+        if not m_i >= -slack_tol(bi, tol):
             new_rows.append(i)
     return margins, new_rows, n_lps
 
@@ -227,7 +227,7 @@ def _mpi_blocks(Az: NDArray, Hx: NDArray, bx: NDArray, *, max_iter: int, tol: fl
             W_H.append(Hk[idx] / norms[idx, None])
             W_h.append(bx[idx] / norms[idx])
         else:
-            nz = norms > _ZERO_ROW
+            nz = norms > ZERO_ROW
             W_H.append(Hk[nz] / norms[nz, None])
             W_h.append(bx[nz] / norms[nz])
         if Polytope(np.vstack(W_H), np.concatenate(W_h)).is_empty():
@@ -323,7 +323,7 @@ def maximal_positively_invariant_set(A: ArrayLike, X: Polytope, *, max_iter: int
     D = _mpi_scaling(scaling, X, n)
     # scaled coordinates: x = D z;  X: H D z <= h;  z+ = D^-1 A D z
     Az = (A * D[None, :]) / D[:, None]
-    Hx, bx, infeasible = _normalise_rows(X.H * D[None, :], X.h)
+    Hx, bx, infeasible = normalise_rows(X.H * D[None, :], X.h)
     if infeasible:  # pragma: no cover - caught by is_empty above
         raise ValidationError("X", "the constraint set is empty")
 
@@ -340,9 +340,9 @@ def maximal_positively_invariant_set(A: ArrayLike, X: Polytope, *, max_iter: int
     # back to x = D z: H_z z <= h  <=>  (H_z D^-1) x <= h
     O = Polytope(Oz.H / D[None, :], Oz.h).normalized()
     finite = margins[np.isfinite(margins)]
-    cert = MPICertificate(k_star=k if converged else None, margins=_freeze(margins),
+    cert = MPICertificate(k_star=k if converged else None, margins=frozen_array(margins),
                           min_margin=float(finite.min()) if finite.size else math.inf, n_lps=n_lps,
-                          k_bound=k_bound, contraction_rate=lam, scaling=_freeze(D))
+                          k_bound=k_bound, contraction_rate=lam, scaling=frozen_array(D))
     if not converged and warn:
         warnings.warn(f"maximal_positively_invariant_set: not converged after max_iter={max_iter} blocks "
                       f"(smallest margin {cert.min_margin:.3e}); the returned set O_{max_iter} is an outer "

@@ -1,8 +1,8 @@
 """The LP layer of :mod:`smpc.sets`: HiGHS through ``highspy``, one solver object per thread, reused.
 
-Every LP of the package goes through :func:`_lp_max` (``max c'x s.t. H x <= h``, free variables), so a
+Every LP of the package goes through :func:`lp_max` (``max c'x s.t. H x <= h``, free variables), so a
 benchmark can record or replace them in one place (``experiments/benchmarks/bench_sets.py``); rows are
-normalised (:func:`_normalise_rows`) and compared with the relative tolerance :func:`_slack_tol`.
+normalised (:func:`normalise_rows`) and compared with the relative tolerance :func:`slack_tol`.
 """
 
 from __future__ import annotations
@@ -17,10 +17,12 @@ from numpy.typing import NDArray
 
 from smpc.errors import SMPCError
 
+__all__ = ["HIGHS_OPTIONS", "LPError", "LPOutcome", "ZERO_ROW", "lp_max", "normalise_rows", "slack_tol"]
+
 #: HiGHS options used for every LP of the package.
-_HIGHS_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+HIGHS_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 #: A row whose norm is below this (relative to the largest row norm of the set) is treated as zero.
-_ZERO_ROW = 1e-13
+ZERO_ROW = 1e-13
 
 
 class LPError(SMPCError):
@@ -28,7 +30,7 @@ class LPError(SMPCError):
 
 
 @dataclass(frozen=True)
-class _LPOutcome:
+class LPOutcome:
     status: str  # "optimal" | "infeasible" | "unbounded"
     value: float  # maximum of c'x (nan unless optimal; +inf when unbounded)
     x: NDArray[np.float64] | None
@@ -44,20 +46,20 @@ def _highs() -> highspy.Highs:
     if hs is None:
         hs = highspy.Highs()
         hs.setOptionValue("output_flag", False)
-        for k, v in _HIGHS_OPTIONS.items():
+        for k, v in HIGHS_OPTIONS.items():
             hs.setOptionValue(k, v)
         _LOCAL.highs = hs
     return hs
 
 
-def _lp_max(c: NDArray, H: NDArray, h: NDArray) -> _LPOutcome:
+def lp_max(c: NDArray, H: NDArray, h: NDArray) -> LPOutcome:
     """``max c'x  s.t.  H x <= h`` with free variables (HiGHS)."""
     n = c.shape[0]
     m = H.shape[0]
     if m == 0:
         if np.allclose(c, 0.0):
-            return _LPOutcome("optimal", 0.0, np.zeros(n))
-        return _LPOutcome("unbounded", math.inf, None)
+            return LPOutcome("optimal", 0.0, np.zeros(n))
+        return LPOutcome("unbounded", math.inf, None)
     inf = highspy.kHighsInf
     lp = highspy.HighsLp()
     lp.num_col_ = n
@@ -85,16 +87,16 @@ def _lp_max(c: NDArray, H: NDArray, h: NDArray) -> _LPOutcome:
             hs.setOptionValue("presolve", "choose")
         st = hs.getModelStatus()
     if st == _HS.kOptimal:
-        return _LPOutcome("optimal", float(-hs.getInfo().objective_function_value),
+        return LPOutcome("optimal", float(-hs.getInfo().objective_function_value),
                           np.array(hs.getSolution().col_value, dtype=float))
     if st == _HS.kInfeasible:
-        return _LPOutcome("infeasible", math.nan, None)
+        return LPOutcome("infeasible", math.nan, None)
     if st == _HS.kUnbounded:
-        return _LPOutcome("unbounded", math.inf, None)
+        return LPOutcome("unbounded", math.inf, None)
     raise LPError(f"HiGHS failed: model status {hs.modelStatusToString(st)}")
 
 
-def _normalise_rows(H: NDArray, h: NDArray) -> tuple[NDArray, NDArray, bool]:
+def normalise_rows(H: NDArray, h: NDArray) -> tuple[NDArray, NDArray, bool]:
     """Rows scaled to unit norm; zero rows dropped when trivially true.
 
     Returns ``(Hn, hn, infeasible)``, ``infeasible`` being true when a zero row
@@ -104,7 +106,7 @@ def _normalise_rows(H: NDArray, h: NDArray) -> tuple[NDArray, NDArray, bool]:
         return H.copy(), h.copy(), False
     norms = np.linalg.norm(H, axis=1)
     scale = max(float(norms.max()), 1e-300)
-    zero = norms <= _ZERO_ROW * scale
+    zero = norms <= ZERO_ROW * scale
     infeasible = bool(np.any(h[zero] < 0.0))
     keep = ~zero
     Hn = H[keep] / norms[keep, None]
@@ -112,6 +114,6 @@ def _normalise_rows(H: NDArray, h: NDArray) -> tuple[NDArray, NDArray, bool]:
     return Hn, hn, infeasible
 
 
-def _slack_tol(b: NDArray | float, tol: float) -> NDArray | float:
+def slack_tol(b: NDArray | float, tol: float) -> NDArray | float:
     """Relative tolerance on a normalised row: ``tol * max(1, |b|)``."""
     return tol * np.maximum(1.0, np.abs(b))

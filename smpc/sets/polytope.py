@@ -10,11 +10,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import SMPCError, ValidationError
 from smpc.sets import lp
-from smpc.sets.lp import _normalise_rows, _slack_tol
+from smpc.sets.lp import normalise_rows, slack_tol
 from smpc.validation import as_matrix, positive_int, real_scalar
 
 
-def _freeze(a: NDArray) -> NDArray:
+def frozen_array(a: NDArray) -> NDArray:
+    """A read-only float copy of ``a``."""
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
@@ -92,8 +93,8 @@ class Polytope:
         lower, upper : (n,) arrays
             Element-wise bounds, ``lower <= upper``; ``-inf`` / ``+inf`` allowed.
         """
-        lo = _vector("lower", lower)
-        hi = _vector("upper", upper, size=lo.shape[0], allow_inf=True)
+        lo = real_vector("lower", lower)
+        hi = real_vector("upper", upper, size=lo.shape[0], allow_inf=True)
         if np.any(np.isnan(lo)):
             raise ValidationError("lower", "must not contain NaN")
         if np.any(lo == np.inf):
@@ -136,7 +137,7 @@ class Polytope:
         A zero row with a negative bound (the set is empty) is kept as
         ``0 x <= -1``.
         """
-        Hn, hn, infeasible = _normalise_rows(self.H, self.h)
+        Hn, hn, infeasible = normalise_rows(self.H, self.h)
         if infeasible:
             Hn = np.vstack([Hn, np.zeros((1, self.dim))])
             hn = np.concatenate([hn, [-1.0]])
@@ -164,22 +165,22 @@ class Polytope:
         X2 = np.atleast_2d(X)
         if X2.ndim != 2 or X2.shape[1] != self.dim:
             raise ValidationError("x", f"expected a point of dimension {self.dim} (or an array of them, one per row), got shape {X.shape}")
-        Hn, hn, infeasible = _normalise_rows(self.H, self.h)
+        Hn, hn, infeasible = normalise_rows(self.H, self.h)
         if infeasible:
             out = np.zeros(X2.shape[0], dtype=bool)
         else:
-            out = np.all(X2 @ Hn.T - hn <= _slack_tol(hn, tol), axis=1)
+            out = np.all(X2 @ Hn.T - hn <= slack_tol(hn, tol), axis=1)
         return bool(out[0]) if single else out
 
     # ------------------------------------------------------------------ LPs
     def is_empty(self) -> bool:
         """Whether no point satisfies ``H x <= h`` (feasibility LP, HiGHS)."""
-        Hn, hn, infeasible = _normalise_rows(self.H, self.h)
+        Hn, hn, infeasible = normalise_rows(self.H, self.h)
         if infeasible:
             return True
         if Hn.shape[0] == 0:
             return False
-        return lp._lp_max(np.zeros(self.dim), Hn, hn).status == "infeasible"
+        return lp.lp_max(np.zeros(self.dim), Hn, hn).status == "infeasible"
 
     def chebyshev_center(self) -> ChebyshevBall:
         """Centre and radius of the largest ball in the set.
@@ -197,29 +198,29 @@ class Polytope:
         SMPCError
             When the set is empty.
         """
-        Hn, hn, infeasible = _normalise_rows(self.H, self.h)
+        Hn, hn, infeasible = normalise_rows(self.H, self.h)
         n = self.dim
         if infeasible:
             raise SMPCError("chebyshev_center: the polytope is empty")
         if Hn.shape[0] == 0:
-            return ChebyshevBall(_freeze(np.zeros(n)), math.inf)
+            return ChebyshevBall(frozen_array(np.zeros(n)), math.inf)
         A = np.hstack([Hn, np.ones((Hn.shape[0], 1))])
         c = np.zeros(n + 1)
         c[-1] = 1.0
-        out = lp._lp_max(c, A, hn)
+        out = lp.lp_max(c, A, hn)
         if out.status == "infeasible":
             raise SMPCError("chebyshev_center: the polytope is empty")
         if out.status == "unbounded":
             cap = np.zeros((1, n + 1))
             cap[0, -1] = 1.0
-            capped = lp._lp_max(c, np.vstack([A, cap]), np.concatenate([hn, [1e6]]))
+            capped = lp.lp_max(c, np.vstack([A, cap]), np.concatenate([hn, [1e6]]))
             assert capped.x is not None
-            return ChebyshevBall(_freeze(capped.x[:n]), math.inf)
+            return ChebyshevBall(frozen_array(capped.x[:n]), math.inf)
         assert out.x is not None
         if out.value < 0.0:
             # H x <= h - r|H| feasible only for negative r: the set is empty
             raise SMPCError("chebyshev_center: the polytope is empty")
-        return ChebyshevBall(_freeze(out.x[:n]), float(out.value))
+        return ChebyshevBall(frozen_array(out.x[:n]), float(out.value))
 
     def is_bounded(self) -> bool:
         """Whether the set is bounded (2 n LPs; an empty set counts as bounded)."""
@@ -235,7 +236,7 @@ class Polytope:
         SMPCError
             When the set is empty.
         """
-        Hn, hn, infeasible = _normalise_rows(self.H, self.h)
+        Hn, hn, infeasible = normalise_rows(self.H, self.h)
         if infeasible:
             raise SMPCError("bounding_box: the polytope is empty")
         n = self.dim
@@ -243,20 +244,20 @@ class Polytope:
         for j in range(n):
             e = np.zeros(n)
             e[j] = 1.0
-            up = lp._lp_max(e, Hn, hn)
+            up = lp.lp_max(e, Hn, hn)
             if up.status == "infeasible":
                 raise SMPCError("bounding_box: the polytope is empty")
             hi[j] = up.value
-            lo[j] = -lp._lp_max(-e, Hn, hn).value
-        return _freeze(lo), _freeze(hi)
+            lo[j] = -lp.lp_max(-e, Hn, hn).value
+        return frozen_array(lo), frozen_array(hi)
 
     def support(self, c: ArrayLike) -> float:
         """Support function ``max_{x in P} c'x`` (``inf`` if unbounded, ``-inf`` if empty)."""
-        cv = _vector("c", c, size=self.dim)
-        Hn, hn, infeasible = _normalise_rows(self.H, self.h)
+        cv = real_vector("c", c, size=self.dim)
+        Hn, hn, infeasible = normalise_rows(self.H, self.h)
         if infeasible:
             return -math.inf
-        out = lp._lp_max(cv, Hn, hn)
+        out = lp.lp_max(cv, Hn, hn)
         return -math.inf if out.status == "infeasible" else out.value
 
     def remove_redundant(self, tol: float = 1e-9) -> Polytope:
@@ -280,9 +281,9 @@ class Polytope:
             returned as the single row ``0 x <= -1``.
         """
         tol = real_scalar("tol", tol, nonnegative=True)
-        Hn, hn, infeasible = _normalise_rows(self.H, self.h)
+        Hn, hn, infeasible = normalise_rows(self.H, self.h)
         n = self.dim
-        if infeasible or (Hn.shape[0] and lp._lp_max(np.zeros(n), Hn, hn).status == "infeasible"):
+        if infeasible or (Hn.shape[0] and lp.lp_max(np.zeros(n), Hn, hn).status == "infeasible"):
             return Polytope(np.zeros((1, n)), np.array([-1.0]))
         Hn, hn = _dedupe(Hn, hn)
         keep = np.ones(Hn.shape[0], dtype=bool)
@@ -290,8 +291,8 @@ class Polytope:
             keep[i] = False
             Hs = np.vstack([Hn[keep], Hn[i]])
             hs = np.concatenate([hn[keep], [hn[i] + 1.0]])
-            out = lp._lp_max(Hn[i], Hs, hs)
-            if not (out.status == "optimal" and out.value <= hn[i] + _slack_tol(hn[i], tol)):
+            out = lp.lp_max(Hn[i], Hs, hs)
+            if not (out.status == "optimal" and out.value <= hn[i] + slack_tol(hn[i], tol)):
                 keep[i] = True
         return Polytope(Hn[keep], hn[keep])
 
@@ -317,7 +318,7 @@ class Polytope:
         Am = as_matrix("A", A, rows=self.dim)
         h = self.h.copy()
         if b is not None:
-            h = h - self.H @ _vector("b", b, size=self.dim)
+            h = h - self.H @ real_vector("b", b, size=self.dim)
         return Polytope(self.H @ Am, h)
 
     def vertices(self, tol: float = 1e-9) -> NDArray[np.float64]:
@@ -346,14 +347,14 @@ class Polytope:
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise SMPCError("vertices: the polytope is unbounded")
         if self.dim == 1:
-            return _freeze(np.array([[lo[0]], [hi[0]]]))
+            return frozen_array(np.array([[lo[0]], [hi[0]]]))
         D = np.maximum(np.abs(lo), np.abs(hi))
         D[D <= 0.0] = 1.0
         scaled = Polytope(self.H * D[None, :], self.h)  # z = x / D
         ball = scaled.chebyshev_center()
         if ball.radius <= 1e-12:
             raise SMPCError("vertices: the polytope has an empty interior")
-        Hn, hn, _ = _normalise_rows(scaled.H, scaled.h)
+        Hn, hn, _ = normalise_rows(scaled.H, scaled.h)
         hs = HalfspaceIntersection(np.hstack([Hn, -hn[:, None]]), np.asarray(ball.center, dtype=float))
         Z = np.asarray(hs.intersections, dtype=float)
         merge = 1e2 * tol
@@ -361,10 +362,13 @@ class Polytope:
         for z in Z:
             if not any(np.max(np.abs(z - u)) <= merge for u in uniq):
                 uniq.append(z)
-        return _freeze(np.array(uniq) * D[None, :])
+        return frozen_array(np.array(uniq) * D[None, :])
 
 
-def _vector(name: str, value: ArrayLike, size: int | None = None, *, allow_inf: bool = True) -> NDArray[np.float64]:
+def real_vector(name: str, value: ArrayLike, size: int | None = None, *,
+                allow_inf: bool = True) -> NDArray[np.float64]:
+    """``value`` as a float vector (of ``size`` entries when given; +-inf allowed unless ``allow_inf`` is
+    False, NaN never); a ValidationError naming ``name`` otherwise."""
     try:
         arr = np.array(value, dtype=float).reshape(-1)
     except (TypeError, ValueError) as exc:

@@ -7,14 +7,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
 from smpc.sets.invariant import maximal_positively_invariant_set
-from smpc.sets.polytope import Polytope, _vector
+from smpc.sets.polytope import Polytope, real_vector
 from smpc.validation import as_matrix, real_scalar, square_matrix, symmetric_psd
 
 
 def _bounds(name: str, value: ArrayLike | None, m: int, default: float) -> NDArray[np.float64]:
     if value is None:
         return np.full(m, default)
-    arr = _vector(name, value)
+    arr = real_vector(name, value)
     if arr.size == 1:
         arr = np.full(m, float(arr[0]))
     if arr.shape != (m,):
@@ -97,7 +97,7 @@ def cantelli_margins(H: ArrayLike, X_cov: ArrayLike, p: ArrayLike) -> NDArray[np
     """
     Hm = as_matrix("H", H)
     Xc = symmetric_psd("X_cov", X_cov, size=Hm.shape[1], tol=1e-9)
-    pv = _vector("p", p)
+    pv = real_vector("p", p)
     if pv.size == 1:
         pv = np.full(Hm.shape[0], float(pv[0]))
     if pv.shape[0] != Hm.shape[0]:

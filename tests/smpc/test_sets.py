@@ -407,7 +407,7 @@ def test_lp_max_agrees_with_scipy_linprog_on_random_lps() -> None:
 
     from scipy.optimize import linprog
 
-    from smpc.sets import _HIGHS_OPTIONS, _lp_max
+    from smpc.sets.lp import HIGHS_OPTIONS, lp_max
 
     rng = np.random.default_rng(12)
     seen = set()
@@ -416,8 +416,8 @@ def test_lp_max_agrees_with_scipy_linprog_on_random_lps() -> None:
         H = rng.normal(size=(m, n))
         h = rng.normal(size=m) + (1.0 if t % 3 else -1.0)
         c = rng.normal(size=n)
-        ours = _lp_max(c, H, h)
-        ref = linprog(-c, A_ub=H, b_ub=h, bounds=[(None, None)] * n, method="highs", options=_HIGHS_OPTIONS)
+        ours = lp_max(c, H, h)
+        ref = linprog(-c, A_ub=H, b_ub=h, bounds=[(None, None)] * n, method="highs", options=HIGHS_OPTIONS)
         status = {0: "optimal", 2: "infeasible", 3: "unbounded"}[ref.status]
         seen.add(status)
         assert ours.status == status, t
