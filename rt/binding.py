@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import SMPCError, ValidationError
 
-__all__ = ["CFLAGS", "BuildError", "compile_shared", "compile_sources", "load_private", "CStep", "CController", "QP_STATUS_NAMES"]
+__all__ = ["CFLAGS", "BuildError", "c_compiler", "compile_shared", "compile_sources", "load_private", "CStep", "CController", "QP_STATUS_NAMES"]
 
 CFLAGS = ("-O2", "-Wall", "-Wextra", "-Werror", "-std=c11", "-D_POSIX_C_SOURCE=200809L")
 LIB_SOURCES = ("problem_data.c", "smpc_qp.c", "smpc_ctrl.c", "smpc_batch.c")
@@ -34,7 +34,8 @@ class BuildError(SMPCError):
     """The C compiler is missing or the bundle did not compile (the message holds its output)."""
 
 
-def _cc() -> str:
+def c_compiler() -> str:
+    """The C compiler to use: ``$CC``, else ``gcc``, else ``cc`` (:class:`BuildError` when there is none)."""
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if not cc:
         raise BuildError("no C compiler found (gcc or $CC)")
@@ -66,7 +67,7 @@ def compile_sources(bundle: str | Path, sources: tuple[str, ...], lib: Path) -> 
     missing = [s for s in sources if not (b / s).is_file()]
     if missing:
         raise ValidationError("bundle", f"{b} lacks {missing}: generate the bundle first")
-    cmd = [_cc(), *CFLAGS, "-fPIC", "-shared", "-o", str(lib), *[str(b / s) for s in sources], "-lm"]
+    cmd = [c_compiler(), *CFLAGS, "-fPIC", "-shared", "-o", str(lib), *[str(b / s) for s in sources], "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0 or proc.stderr.strip():
         raise BuildError(f"compilation failed ({' '.join(cmd)}):\n{proc.stderr}")

@@ -221,14 +221,14 @@ def compile_bundle(out: str | Path) -> tuple[Path, Path]:
             warnings.warn(NO_OPENSSL, stacklevel=2)
         return o / "libsmpc_ctrl.so", o / "smpc_rt"
     lib = compile_shared(o)
-    from rt.binding import _cc
+    from rt.binding import c_compiler
 
     exe = o / "smpc_rt"
     srcs = ["main.c", "rig_udp.c", "problem_data.c", "smpc_qp.c", "smpc_ctrl.c"]
-    auth = openssl_flags(_cc())
+    auth = openssl_flags(c_compiler())
     if not auth:
         warnings.warn(NO_OPENSSL, stacklevel=2)
-    proc = subprocess.run([_cc(), *CFLAGS, *auth[:1], "-o", str(exe), *[str(o / s) for s in srcs], "-lm", *auth[1:]],
+    proc = subprocess.run([c_compiler(), *CFLAGS, *auth[:1], "-o", str(exe), *[str(o / s) for s in srcs], "-lm", *auth[1:]],
                           capture_output=True, text=True)
     if proc.returncode != 0 or proc.stderr.strip():
         raise BuildError(f"compilation of smpc_rt failed:\n{proc.stderr}")

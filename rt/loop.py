@@ -74,10 +74,10 @@ from numpy.typing import NDArray
 
 from rt.fallback import CFallback, Fallback, FallbackAnswer, PyFallback, as_fallback
 from rt.loop_config import (ACTED_FALLBACK, ACTED_NAMES, ACTED_PRIMARY, ACTED_SAFE, PRIMARY_WORKERS, LoopConfig,
-                            LoopResult, _positive)
+                            LoopResult, positive_seconds)
 from rt.loop_estimator import LoopEstimator, make_estimator
-from rt.loop_log import _TIMING_HEADER, _Lines, _atomic_json
-from rt.primary_workers import PrimaryWorkerError, RemoteStatus, RemoteStep, _PrimaryWorker, _ProcessWorker
+from rt.loop_log import TIMING_HEADER, FlushedLines, atomic_json
+from rt.primary_workers import PrimaryWorkerError, RemoteStatus, RemoteStep, PrimaryWorker, ProcessWorker
 from rt.rig import Measurement, Rig
 from rt.safety import SAFE_LATCHED, SafetyConfig, SafetySupervisor
 from rt.threads import child_environment, single_blas_thread
@@ -202,18 +202,18 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
     in_process = cfg.primary_worker == "process"
     if primary is not None and not in_process and not (hasattr(primary, "step") and hasattr(primary, "reset")):
         raise ValidationError("primary", f"expected a Controller (step, reset) or None, got {type(primary).__name__}")
-    _positive("primary_start_timeout", primary_start_timeout)
+    positive_seconds("primary_start_timeout", primary_start_timeout)
     if isinstance(primary_nice, bool) or not isinstance(primary_nice, int) or not 0 <= primary_nice <= 19:
         raise ValidationError("primary_nice", f"expected an integer 0..19, got {primary_nice!r}")
     fb = as_fallback(fallback)
     m_in = fb.n_inputs
     if primary is not None and not in_process and int(getattr(primary, "n_inputs", m_in)) != m_in:
         raise ValidationError("primary", f"has {primary.n_inputs} inputs, the fallback {m_in}")
-    worker: _PrimaryWorker | _ProcessWorker | None = None
+    worker: PrimaryWorker | ProcessWorker | None = None
     primary_name = None if primary is None else type(primary).__name__
     if primary is not None and in_process:
         with child_environment(single_blas):
-            worker = _ProcessWorker(primary, cfg.reset_primary_after_discard, start_timeout=primary_start_timeout,
+            worker = ProcessWorker(primary, cfg.reset_primary_after_discard, start_timeout=primary_start_timeout,
                                     nice=primary_nice, context=mp_context)
         primary_name = str(worker.name)
         if int(worker.n_inputs) not in (-1, m_in):
@@ -229,7 +229,7 @@ def run_loop(rig: Rig, primary: Any, fallback: Any, *, Ts: float, duration: floa
 
 
 def _release(rig: Rig | None, last_seq: int, sup: SafetySupervisor, worker: Any, primary_join_timeout: float,
-             old_switch: float, old_sched: tuple[int, int] | None, logs: tuple[_Lines, ...]) -> None:
+             old_switch: float, old_sched: tuple[int, int] | None, logs: tuple[FlushedLines, ...]) -> None:
     """End of a run, whatever ended it: zero torque to a started ``rig`` (then closed), the primary's worker
     stopped, the switch interval and scheduling policy restored, the logs flushed and closed (in this order;
     an error of the rig ends the clean-up there, as it always did)."""
@@ -260,7 +260,7 @@ def _open_sidecar(log_path: str | Path, cfg: LoopConfig, fb: Fallback, primary: 
                           "loop": {k: v for k, v in asdict(cfg).items() if k != "safety"},
                           "safety": asdict(cfg.safety), "timing_csv": timing_path.name, "status": "running",
                           **(metadata or {})}
-    _atomic_json(sidecar, md)
+    atomic_json(sidecar, md)
     return log_path, timing_path, sidecar, md
 
 
@@ -378,8 +378,8 @@ def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, est
     """The body of :func:`run_loop` (arguments validated, the process worker started)."""
     m_in = fb.n_inputs
     log_path, timing_path, sidecar, md = _open_sidecar(log_path, cfg, fb, primary, primary_name, metadata)
-    log = _Lines(log_path, "t,u,theta,w_tip")
-    tlog = _Lines(timing_path, _TIMING_HEADER)
+    log = FlushedLines(log_path, "t,u,theta,w_tip")
+    tlog = FlushedLines(timing_path, TIMING_HEADER)
     K = cfg.steps
     n = estimator.n_states
     p = int(estimator.C.shape[0])
@@ -391,11 +391,11 @@ def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, est
     sup = SafetySupervisor(cfg.safety)
     estimator.reset()
     if primary is not None and worker is None:
-        worker = _PrimaryWorker(primary, cfg.reset_primary_after_discard)
+        worker = PrimaryWorker(primary, cfg.reset_primary_after_discard)
         primary.reset()
     old_sched = _set_fifo(rt_priority) if rt_priority is not None else None
     md["rt_priority"] = rt_priority if old_sched is not None else False
-    _atomic_json(sidecar, md)
+    atomic_json(sidecar, md)
     old_switch = sys.getswitchinterval()
     if cfg.switch_interval is not None:
         sys.setswitchinterval(cfg.switch_interval)
@@ -467,5 +467,5 @@ def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, est
         primary_died=bool(worker is not None and worker.dead))
     md.update({"status": "complete" if stop_reason == "duration" else stop_reason, "summary": result.summary(),
                "primary_running_at_end": worker is not None and worker.alive()})
-    _atomic_json(sidecar, md)
+    atomic_json(sidecar, md)
     return result

@@ -20,7 +20,8 @@ ACTED_NAMES = {ACTED_PRIMARY: "primary", ACTED_FALLBACK: "fallback", ACTED_SAFE:
 PRIMARY_WORKERS = ("thread", "process")
 
 
-def _positive(name: str, v: Any, *, allow_inf: bool = False) -> float:
+def positive_seconds(name: str, v: Any, *, allow_inf: bool = False) -> float:
+    """``v`` as a positive duration [s] (finite unless ``allow_inf``); errors name ``name``."""
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or (not allow_inf and not math.isfinite(v)):
         raise ValidationError(name, f"expected a positive finite number [s], got {v!r}")
     return float(v)
@@ -65,18 +66,18 @@ class LoopConfig:
     primary_worker: str = "thread"
 
     def __post_init__(self) -> None:
-        Ts = _positive("Ts", self.Ts)
-        _positive("duration", self.duration)
-        b = _positive("budget", self.budget)
+        Ts = positive_seconds("Ts", self.Ts)
+        positive_seconds("duration", self.duration)
+        b = positive_seconds("budget", self.budget)
         if b >= Ts:
             raise ValidationError("budget", f"expected less than Ts = {Ts} s (the command is written within the period), got {b}")
         if self.read_timeout is not None:
-            r = _positive("read_timeout", self.read_timeout)
+            r = positive_seconds("read_timeout", self.read_timeout)
             if r >= b:
                 raise ValidationError("read_timeout", f"expected less than the budget {b} s, got {r}")
-        _positive("flush_every", self.flush_every)
+        positive_seconds("flush_every", self.flush_every)
         if self.switch_interval is not None:
-            _positive("switch_interval", self.switch_interval)
+            positive_seconds("switch_interval", self.switch_interval)
         if isinstance(self.phase_lead, bool) or not isinstance(self.phase_lead, (int, float)) or not 0 <= self.phase_lead < Ts:
             raise ValidationError("phase_lead", f"expected 0 <= phase_lead < Ts, got {self.phase_lead!r}")
         if not isinstance(self.safety, SafetyConfig):

@@ -1,5 +1,5 @@
-"""The loop's incremental logs: complete lines appended and flushed in one ``write`` (:class:`_Lines`), the
-timing CSV's header and the atomic JSON sidecar (:func:`_atomic_json`)."""
+"""The loop's incremental logs: complete lines appended and flushed in one ``write`` (:class:`FlushedLines`), the
+timing CSV's header and the atomic JSON sidecar (:func:`atomic_json`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Any
 
 
-def _atomic_json(path: Path, obj: Any) -> None:
+def atomic_json(path: Path, obj: Any) -> None:
+    """Write ``obj`` as JSON to ``path`` through a temporary file and a rename: never half-written."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
@@ -22,7 +23,7 @@ def _atomic_json(path: Path, obj: Any) -> None:
         raise
 
 
-class _Lines:
+class FlushedLines:
     """An append-only text file written in complete lines, one ``os.write`` per flush."""
 
     def __init__(self, path: Path, header: str) -> None:
@@ -52,5 +53,5 @@ class _Lines:
             self._fd = -1
 
 
-_TIMING_HEADER = ("k,t_wake_s,wake_late_us,compute_us,slack_us,miss,fresh,acted,exit_code,primary_exit,primary_us,"
+TIMING_HEADER = ("k,t_wake_s,wake_late_us,compute_us,slack_us,miss,fresh,acted,exit_code,primary_exit,primary_us,"
                   "safety,meas_seq")

@@ -1,6 +1,6 @@
 """Where the primary of :func:`rt.loop.run_loop` runs (:mod:`rt.loop`, "Primary workers"): a thread of the
-loop's process (:class:`_PrimaryWorker`) or a child process built from a picklable factory
-(:class:`_ProcessWorker`, :func:`_primary_child`), with at most one sample in flight."""
+loop's process (:class:`PrimaryWorker`) or a child process built from a picklable factory
+(:class:`ProcessWorker`, :func:`_primary_child`), with at most one sample in flight."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ class PrimaryWorkerError(SMPCError):
     holds the child's traceback)."""
 
 
-class _PrimaryWorker:
+class PrimaryWorker:
     """One daemon thread running ``primary.step(x)``; at most one sample in flight."""
 
     def __init__(self, primary: Any, reset_after_discard: bool) -> None:
@@ -203,8 +203,8 @@ def _primary_child(conn: Any, factory: Callable[[], Any], nice: int) -> None:
             return
 
 
-class _ProcessWorker:
-    """The primary in a child process (module docstring); the interface of :class:`_PrimaryWorker`."""
+class ProcessWorker:
+    """The primary in a child process (module docstring); the interface of :class:`PrimaryWorker`."""
 
     def __init__(self, factory: Callable[[], Any], reset_after_discard: bool, *, start_timeout: float,
                  nice: int, context: str) -> None:

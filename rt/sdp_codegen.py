@@ -53,7 +53,7 @@ from smpc.errors import ValidationError
 from smpc.sdp.p4 import Level, P4Problem
 from smpc.sdp.structure import level_rows
 from smpc.sdp import structured
-from smpc.sdp.structured import StructuredP4, _Level
+from smpc.sdp.structured import StructuredP4, StructuredLevel
 
 __all__ = ["LEVELS", "SDP_DATA_NAME", "SDP_TEMPLATE_FILES", "SDPCodegenOptions", "compile_sdp_shared",
            "generate_sdp_bundle", "sdp_arrays"]
@@ -147,7 +147,7 @@ def solver_arrays(problem: P4Problem, px: NDArray[np.float64], pu: NDArray[np.fl
     hcc, off, hoff = [], [0], [0]
     for level in LEVELS:
         rows = level_rows(problem.scaled, level, px, pu)
-        lv = _Level(s, rows)
+        lv = StructuredLevel(s, rows)
         par, pidx = _row_params(level, rows.family, rows.stage, rows.block)
         for k, v in (("kind", rows.kind), ("stage", rows.stage), ("coef", rows.coef), ("kap", rows.kappa),
                      ("rhs", rows.rhs), ("par", par), ("pidx", pidx), ("shift", lv.shift), ("C", lv.C), ("E", lv.E),

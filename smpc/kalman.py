@@ -51,7 +51,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
-from smpc.lqr import _scalar_to_matrix
+from smpc.lqr import scalar_to_matrix
 from smpc.systems import LTISystem
 from smpc.validation import as_matrix, symmetric_psd, as_vector, square_matrix
 
@@ -143,8 +143,8 @@ def steady_state_kalman(A: ArrayLike, C: ArrayLike, Qn: ArrayLike, Rn: ArrayLike
     p = C.shape[0]
     if p == 0:
         raise ValidationError("C", "at least one measured output is needed")
-    Qn = symmetric_psd("Qn", _scalar_to_matrix(Qn), size=n)
-    Rn = symmetric_psd("Rn", _scalar_to_matrix(Rn), size=p, definite=True)
+    Qn = symmetric_psd("Qn", scalar_to_matrix(Qn), size=n)
+    Rn = symmetric_psd("Rn", scalar_to_matrix(Rn), size=p, definite=True)
     bad = _undetectable_modes(A, C)
     if bad:
         raise ValidationError("C", "(A, C) is not detectable: the mode(s) "
@@ -168,11 +168,11 @@ def steady_state_kalman(A: ArrayLike, C: ArrayLike, Qn: ArrayLike, Rn: ArrayLike
 
 def _state_noise(system: LTISystem, Qn: ArrayLike, process_noise: str) -> NDArray[np.float64]:
     if process_noise == "state":
-        return symmetric_psd("Qn", _scalar_to_matrix(Qn), size=system.n_states)
+        return symmetric_psd("Qn", scalar_to_matrix(Qn), size=system.n_states)
     if process_noise == "disturbance":
         if system.n_disturbances == 0:
             raise ValidationError("process_noise", "'disturbance' needs a model with a disturbance input F (n x q, q > 0)")
-        W = symmetric_psd("Qn", _scalar_to_matrix(Qn), size=system.n_disturbances)
+        W = symmetric_psd("Qn", scalar_to_matrix(Qn), size=system.n_disturbances)
         return system.F @ W @ system.F.T
     raise ValidationError("process_noise", f"expected 'state' or 'disturbance', got {process_noise!r}")
 
@@ -200,7 +200,7 @@ class _FilterBase:
         self.system = system
         self.Ts = float(system.Ts)  # type: ignore[arg-type]
         self.Qn = _state_noise(system, Qn, process_noise)
-        self.Rn = symmetric_psd("Rn", _scalar_to_matrix(Rn), size=system.n_outputs, definite=True)
+        self.Rn = symmetric_psd("Rn", scalar_to_matrix(Rn), size=system.n_outputs, definite=True)
         self.process_noise = process_noise
 
     @property

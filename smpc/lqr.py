@@ -47,6 +47,7 @@ __all__ = [
     "terminal_cost",
     "is_stabilizable",
     "LQRController",
+    "scalar_to_matrix",
 ]
 
 TimeDomain = Literal["discrete", "continuous"]
@@ -82,7 +83,7 @@ def _freeze(a: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
     return a
 
 
-def _scalar_to_matrix(value: ArrayLike) -> ArrayLike:
+def scalar_to_matrix(value: ArrayLike) -> ArrayLike:
     """Let a plain number stand for a 1 x 1 weight (``R = 1000``); everything else is left to the checks."""
     try:
         return np.array([[float(np.asarray(value))]]) if np.ndim(value) == 0 and not isinstance(value, bool) else value
@@ -99,8 +100,8 @@ def _check_problem(
     m = Bm.shape[1]
     if m == 0:
         raise ValidationError("B", "the system needs at least one input")
-    Qm = symmetric_psd("Q", _scalar_to_matrix(Q), size=n)
-    Rm = symmetric_psd("R", _scalar_to_matrix(R), size=m, definite=True)
+    Qm = symmetric_psd("Q", scalar_to_matrix(Q), size=n)
+    Rm = symmetric_psd("R", scalar_to_matrix(R), size=m, definite=True)
     if N is None:
         Nm = np.zeros((n, m))
     else:
@@ -283,8 +284,8 @@ def terminal_cost(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: Arr
     Bm = as_matrix("B", B, rows=n)
     m = Bm.shape[1]
     Km = as_matrix("K", K, rows=m, cols=n)
-    Qm = symmetric_psd("Q", _scalar_to_matrix(Q), size=n)
-    Rm = symmetric_psd("R", _scalar_to_matrix(R), size=m)
+    Qm = symmetric_psd("Q", scalar_to_matrix(Q), size=n)
+    Rm = symmetric_psd("R", scalar_to_matrix(R), size=m)
     Ac = Am + Bm @ Km
     rho = float(np.max(np.abs(np.linalg.eigvals(Ac))))
     if rho >= 1.0:

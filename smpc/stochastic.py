@@ -39,12 +39,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.constraints import ChanceConstraint, check_constraints, input_box, stack_constraints
-from smpc.controllers import SolverStatus, StepResult
+from smpc.controllers import StepResult
 from smpc.errors import ValidationError
 from smpc.lqr import dlqr, terminal_cost
-from smpc.relaxation import ExitCode, RelaxationResult, algorithm1
+from smpc.relaxation import RelaxationResult, algorithm1
 from smpc.sdp.fallback import DEFAULT_CHAIN, FALLBACKS, FallbackP4
-from smpc.sdp.p4 import FIRST_STAGE_FORMS, TERMINAL_FORMS, Level, P4Data, P4Problem, P4Solution
+from smpc.sdp.p4 import FIRST_STAGE_FORMS, TERMINAL_FORMS, P4Data, P4Problem
 from smpc.sets import Polytope, terminal_set
 from smpc.stability import ISSConstants, StabilityMemory, iss_constants, stability_bound
 from smpc.systems import LTISystem

@@ -23,7 +23,6 @@ MAX_FILE_LINES = 600
 
 #: import cycles not yet broken (each a sorted tuple of module names)
 KNOWN_CYCLES = {
-    ("smpc.sets", "smpc.sets.invariant", "smpc.sets.polytope", "smpc.sets.terminal"),
     ("experiments.gap_benchmark", "experiments.gap_independent"),
 }
 #: files over MAX_FILE_LINES not yet split by role
@@ -32,40 +31,7 @@ KNOWN_LONG_FILES = {
     "plants/flexible_arm/gap_effects.py",
 }
 #: importing module -> the private names it still imports from other modules
-KNOWN_PRIVATE_IMPORTS = {
-    "smpc.kalman": {"smpc.lqr._scalar_to_matrix"},
-    "smpc.montecarlo.engine": {"smpc.montecarlo.runners._batch", "smpc.montecarlo.runners._dask",
-                               "smpc.montecarlo.runners._jax", "smpc.montecarlo.runners._process",
-                               "smpc.montecarlo.runners._serial", "smpc.montecarlo.runners._AdaptiveRuns",
-                               "smpc.montecarlo.runners._jax_batches", "smpc.montecarlo.tasks._batch_group",
-                               "smpc.montecarlo.tasks._padded_inputs"},
-    "smpc.montecarlo.runners": {f"smpc.montecarlo.tasks.{n}" for n in (
-        "_batch_group", "_chunks", "_dask_task", "_failed_arrays", "_filter_gain", "_groups", "_padded_inputs",
-        "_pool_batch_task", "_pool_task", "_run_indices", "_sizes", "_worker_init")},
-    "smpc.sets": {"smpc.sets.lp._HIGHS_OPTIONS", "smpc.sets.lp._LPOutcome", "smpc.sets.lp._lp_max"},
-    "smpc.sets.invariant": {"smpc.sets.lp._ZERO_ROW", "smpc.sets.lp._normalise_rows", "smpc.sets.lp._slack_tol",
-                            "smpc.sets.polytope._freeze", "smpc.sets.polytope._vector"},
-    "smpc.sets.polytope": {"smpc.sets.lp._normalise_rows", "smpc.sets.lp._slack_tol"},
-    "smpc.sets.terminal": {"smpc.sets.polytope._vector"},
-    "plants.flexible_arm.identification.calibration": {
-        "plants.flexible_arm.identification.checks._same_length", "plants.flexible_arm.identification.checks._vector"},
-    "plants.flexible_arm.identification.cantilever": {
-        "plants.flexible_arm.identification.checks._same_length", "plants.flexible_arm.identification.checks._vector"},
-    "plants.flexible_arm.identification.coulomb": {"plants.flexible_arm.identification.checks._vector"},
-    "plants.flexible_arm.identification.decrement": {
-        "plants.flexible_arm.identification.checks._same_length", "plants.flexible_arm.identification.checks._vector",
-        "plants.flexible_arm.identification.checks._uniform_time"},
-    "plants.flexible_arm.identification.swept_sine": {
-        "plants.flexible_arm.identification.checks._same_length", "plants.flexible_arm.identification.checks._vector"},
-    "rt.build": {"rt.binding._cc"},
-    "rt.loop": {"rt.loop_config._positive", "rt.loop_log._TIMING_HEADER", "rt.loop_log._Lines",
-                "rt.loop_log._atomic_json", "rt.primary_workers._PrimaryWorker", "rt.primary_workers._ProcessWorker"},
-    "rt.sdp_codegen": {"smpc.sdp.structured._Level"},
-    "experiments.benchmarks.bench_montecarlo": {"smpc.montecarlo.engine._jax_batches",
-                                                "smpc.montecarlo.engine._jax_chunk",
-                                                "smpc.montecarlo.engine._padded_inputs"},
-    "experiments.benchmarks.bench_sdp_c": {"rt.binding._cc"},
-}
+KNOWN_PRIVATE_IMPORTS: dict[str, set[str]] = {}
 
 
 def _modules() -> dict[str, Path]:
@@ -102,7 +68,9 @@ def _runtime_imports(path: Path, module: str) -> list[tuple[str, list[str]]]:
                 target = ".".join(base + ([child.module] if child.module else []))
                 names = [a.name for a in child.names]
                 subs = [n for n in names if f"{target}.{n}" in MODULES]  # `from pkg import submodule`
-                found.append((target, [n for n in names if n not in subs]))
+                rest = [n for n in names if n not in subs]
+                if rest or not subs:  # the package's own names (its __init__ runs as a parent of the submodules)
+                    found.append((target, rest))
                 found.extend((f"{target}.{n}", []) for n in subs)
             visit(child)
 

@@ -39,7 +39,7 @@ import numpy as np
 from experiments.chapter6 import Chapter6Config, chapter6_constraints
 from plants.flexible_arm.model import ArmModel
 from plants.flexible_arm.params import get_parameters
-from rt.binding import CFLAGS, BuildError, _cc
+from rt.binding import CFLAGS, BuildError, c_compiler
 from rt.codegen import TEMPLATE_DIR
 from rt.sdp_binding import CStructuredSDP
 from rt.sdp_codegen import LEVELS, SDP_SOURCES, compile_sdp_shared, generate_sdp_bundle
@@ -63,7 +63,7 @@ def build_native(bundle: Path) -> Path:
     exe = bundle / "sdp_bench"
     src = bundle / "sdp_bench.c"
     src.write_text((TEMPLATE_DIR / "sdp_bench.c").read_text())
-    cmd = [_cc(), *CFLAGS, "-o", str(exe), str(src), *[str(bundle / s) for s in SDP_SOURCES], "-lm"]
+    cmd = [c_compiler(), *CFLAGS, "-o", str(exe), str(src), *[str(bundle / s) for s in SDP_SOURCES], "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0 or proc.stderr.strip():
         raise BuildError(f"compilation of sdp_bench failed:\n{proc.stderr}")

@@ -97,7 +97,7 @@ class StructuredResult:
     certificate: dict[str, Any] = field(default_factory=dict)
 
 
-class _Level:
+class StructuredLevel:
     """What a level needs that does not change between solves: rows' structure, mean maps, warm start."""
 
     def __init__(self, solver: "StructuredP4", rows: LevelRows) -> None:
@@ -179,12 +179,12 @@ class StructuredP4:
         self.Hc = scipy.linalg.cho_factor(self.H)
         self.Fx = Gam.T @ Qbar @ Phi  # f(x) = Fx x
         self.Cx = Phi.T @ Qbar @ Phi  # c0(x) = x' Cx x
-        self._levels: dict[Any, _Level] = {}
+        self._levels: dict[Any, StructuredLevel] = {}
         self._rows_cache: dict[tuple[Any, bytes, bytes], LevelRows] = {}
         self.compiled = HAVE_NUMBA
 
     # ------------------------------------------------------------------ one dual evaluation
-    def _evaluate(self, lv: _Level, rows: LevelRows, xs: NDArray[np.float64], f: NDArray[np.float64],
+    def _evaluate(self, lv: StructuredLevel, rows: LevelRows, xs: NDArray[np.float64], f: NDArray[np.float64],
                   c0: float, stab: float, lam: NDArray[np.float64], sig: float) -> _Eval:
         w = 1.0 + sig
         Hf = self._Hinv_f
@@ -198,7 +198,7 @@ class StructuredP4:
         g = primal + float(lam @ r) + (sig * rs if rows.stability else 0.0)
         return _Eval(g, primal, r, rs, u.reshape(self.N, self.m), K, X, Minv, Acl)
 
-    def _neg_hessian(self, lv: _Level, rows: LevelRows, ev: _Eval, free: NDArray[np.intp], lam: NDArray[np.float64],
+    def _neg_hessian(self, lv: StructuredLevel, rows: LevelRows, ev: _Eval, free: NDArray[np.intp], lam: NDArray[np.float64],
                      sig: float, with_sigma: bool, cov_rows: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
         """``-Hessian`` of g on the rows ``free`` (and sigma last when ``with_sigma``): PSD. The covariance
         part is computed on the rows of ``free`` that are in ``cov_rows`` (all: None)."""
@@ -222,7 +222,7 @@ class StructuredP4:
         of the known state already subtracted, as :meth:`P4Problem.solve` writes it)."""
         rows = self._rows(level, px, pu)
         if level not in self._levels:
-            self._levels[level] = _Level(self, rows)
+            self._levels[level] = StructuredLevel(self, rows)
         lv = self._levels[level]
         stab = stab / self.cost_scale
         if not (np.all(np.isfinite(x)) and math.isfinite(stab) and np.all(np.isfinite(rows.rhs))
@@ -255,7 +255,7 @@ class StructuredP4:
             self._rows_cache[key] = rows
         return rows
 
-    def _warm(self, lv: _Level, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+    def _warm(self, lv: StructuredLevel, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
         nr = lv.C.shape[0]
         if lv.warm is None:
             return np.zeros(nr), 0.0
@@ -264,7 +264,7 @@ class StructuredP4:
             return lam0.copy(), sig0
         return lam0[lv.shift].copy(), sig0  # the previous sample's multipliers moved one stage
 
-    def _newton(self, lv: _Level, rows: LevelRows, x: NDArray[np.float64], f: NDArray[np.float64], c0: float,
+    def _newton(self, lv: StructuredLevel, rows: LevelRows, x: NDArray[np.float64], f: NDArray[np.float64], c0: float,
                 stab: float, lam: NDArray[np.float64], sig: float) -> StructuredResult:
         ev = self._evaluate(lv, rows, x, f, c0, stab, lam, sig)
         nev = 1
@@ -305,7 +305,7 @@ class StructuredP4:
             lam, sig, ev = found
         return StructuredResult(StructuredStatus.UNKNOWN, "iteration cap", self.max_iter, nev)
 
-    def _line_search(self, lv: _Level, rows: LevelRows, x: NDArray[np.float64], f: NDArray[np.float64], c0: float,
+    def _line_search(self, lv: StructuredLevel, rows: LevelRows, x: NDArray[np.float64], f: NDArray[np.float64], c0: float,
                      stab: float, lam: NDArray[np.float64], sig: float, ev: _Eval,
                      step: tuple[NDArray[np.float64], float], tries: int) -> tuple[tuple[Any, float, _Eval] | None, int]:
         """Armijo backtracking on g along the model's step (``lam + alpha d >= 0`` for alpha in [0, 1]):
@@ -322,7 +322,7 @@ class StructuredP4:
             alpha *= 0.5
         return None, tries
 
-    def _step(self, lv: _Level, rows: LevelRows, ev: _Eval, lam: NDArray[np.float64], sig: float,
+    def _step(self, lv: StructuredLevel, rows: LevelRows, ev: _Eval, lam: NDArray[np.float64], sig: float,
               row_scale: NDArray[np.float64], full: bool = False) -> tuple[NDArray[np.float64], float] | None:
         """The step to the maximiser of g's quadratic model over ``lambda, sigma >= 0`` (a bound-constrained
         QP, :func:`smpc.sdp.structured_kernels.box_qp`) on the candidate rows (``lambda > 0`` or residual
@@ -422,7 +422,7 @@ def _box_min(solver: StructuredP4, rows: LevelRows, z: NDArray[np.float64]) -> f
     return total
 
 
-def farkas_value(solver: StructuredP4, lv: _Level, rows: LevelRows, x: NDArray[np.float64], stab: float,
+def farkas_value(solver: StructuredP4, lv: StructuredLevel, rows: LevelRows, x: NDArray[np.float64], stab: float,
                  lam: NDArray[np.float64], sig: float) -> dict[str, Any]:
     """Check the direction ``y = lam / |lam|`` as an infeasibility certificate of the level at ``x``.
 

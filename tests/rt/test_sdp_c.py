@@ -258,11 +258,11 @@ def test_sources_are_strict_c99(arm_c) -> None:  # noqa: ANN001
     asks for C99): gcc prints nothing."""
     import subprocess
 
-    from rt.binding import _cc
+    from rt.binding import c_compiler
 
     out = arm_c[2]
     for src in ("smpc_sdp.c", "smpc_sdp_ctrl.c", "sdp_data.c"):
-        proc = subprocess.run([_cc(), "-std=c99", "-pedantic", "-O2", "-Wall", "-Wextra", "-Werror",
+        proc = subprocess.run([c_compiler(), "-std=c99", "-pedantic", "-O2", "-Wall", "-Wextra", "-Werror",
                                "-D_POSIX_C_SOURCE=200809L", "-c", "-o", str(out / (src + ".o")), str(out / src)],
                               capture_output=True, text=True)
         assert proc.returncode == 0 and not proc.stderr.strip(), proc.stderr

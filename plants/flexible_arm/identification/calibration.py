@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from plants.flexible_arm.identification.checks import FloatArray, _same_length, _vector
+from plants.flexible_arm.identification.checks import FloatArray, same_length, checked_vector
 from smpc.errors import ValidationError
 
 
@@ -67,9 +67,9 @@ def fit_linear(x: ArrayLike, y: ArrayLike, *, fit_intercept: bool = True) -> Lin
     -------
     LinearFit
     """
-    xv = _vector("x", x, min_size=1)
-    yv = _vector("y", y, min_size=1)
-    _same_length("y", yv, "x", xv)
+    xv = checked_vector("x", x, min_size=1)
+    yv = checked_vector("y", y, min_size=1)
+    same_length("y", yv, "x", xv)
     p = 2 if fit_intercept else 1
     n = xv.size
     if n <= p:

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from plants.flexible_arm.identification.calibration import LinearFit, fit_linear
-from plants.flexible_arm.identification.checks import FloatArray, _same_length, _vector
+from plants.flexible_arm.identification.checks import FloatArray, same_length, checked_vector
 from smpc.errors import ValidationError
 from smpc.validation import real_scalar
 
@@ -84,9 +84,9 @@ def youngs_modulus_cantilever(applied_mass: ArrayLike, displacement: ArrayLike, 
     fit_intercept : bool
         Passed to :func:`fit_linear` for the slope.
     """
-    m1 = _vector("applied_mass", applied_mass, min_size=1, positive=True)
-    delta = _vector("displacement", displacement, min_size=1, positive=True)
-    _same_length("displacement", delta, "applied_mass", m1)
+    m1 = checked_vector("applied_mass", applied_mass, min_size=1, positive=True)
+    delta = checked_vector("displacement", displacement, min_size=1, positive=True)
+    same_length("displacement", delta, "applied_mass", m1)
     l = real_scalar("length", length, positive=True)
     I = real_scalar("I", I, positive=True)
     m2 = real_scalar("extra_mass", extra_mass, nonnegative=True)

@@ -11,8 +11,8 @@ FloatArray = NDArray[np.float64]
 
 
 
-def _vector(name: str, value: ArrayLike, *, min_size: int = 1, positive: bool = False,
-            nonnegative: bool = False) -> FloatArray:
+def checked_vector(name: str, value: ArrayLike, *, min_size: int = 1, positive: bool = False,
+                   nonnegative: bool = False) -> FloatArray:
     """A finite 1-D float array of at least ``min_size`` entries (read-only copy)."""
     try:
         arr = np.array(value, dtype=float)
@@ -32,12 +32,13 @@ def _vector(name: str, value: ArrayLike, *, min_size: int = 1, positive: bool = 
     return arr
 
 
-def _same_length(name: str, arr: FloatArray, ref_name: str, ref: FloatArray) -> None:
+def same_length(name: str, arr: FloatArray, ref_name: str, ref: FloatArray) -> None:
+    """Refuse ``arr`` (named ``name``) unless it has as many entries as ``ref`` (named ``ref_name``)."""
     if arr.size != ref.size:
         raise ValidationError(name, f"expected {ref.size} entries (the length of {ref_name}), got {arr.size}")
 
 
-def _uniform_time(name: str, t: FloatArray) -> float:
+def uniform_time(name: str, t: FloatArray) -> float:
     """Sample time of a strictly increasing, uniformly sampled time vector [s]."""
     dt = np.diff(t)
     if not np.all(dt > 0):

@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike
 from plants.flexible_arm.actuator import TorqueSaturation
 from plants.flexible_arm.dynamics import ArmDynamics, OpenLoopTrajectory, simulate_open_loop
 from plants.flexible_arm.friction import KarnoppFriction
-from plants.flexible_arm.identification.checks import FloatArray, _vector
+from plants.flexible_arm.identification.checks import FloatArray, checked_vector
 from plants.flexible_arm.identification.decrement import LogDecrementResult, log_decrement
 from plants.flexible_arm.model import ArmModel
 from smpc.errors import ValidationError
@@ -210,7 +210,7 @@ def identify_coulomb_friction(t: ArrayLike, w: ArrayLike, simulator: DecaySimula
         simulation without enough peaks; ``w`` when varsigma lies outside the
         range of gamma on the grid.
     """
-    grid = _vector("tau_c_grid", tau_c_grid, min_size=3, nonnegative=True)
+    grid = checked_vector("tau_c_grid", tau_c_grid, min_size=3, nonnegative=True)
     if not np.all(np.diff(grid) > 0):
         raise ValidationError("tau_c_grid", "must be strictly increasing")
     for name in ("deflection", "period"):

@@ -9,7 +9,7 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
-from plants.flexible_arm.identification.checks import FloatArray, _same_length, _uniform_time, _vector
+from plants.flexible_arm.identification.checks import FloatArray, same_length, uniform_time, checked_vector
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
 
@@ -207,10 +207,10 @@ def log_decrement(t: ArrayLike, y: ArrayLike, *, detrend: bool = True, use_negat
     ValidationError
         Bad arguments (named), or fewer than two peaks one period apart (``y``).
     """
-    tv = _vector("t", t, min_size=8)
-    yv = _vector("y", y, min_size=8)
-    _same_length("y", yv, "t", tv)
-    dt = _uniform_time("t", tv)
+    tv = checked_vector("t", t, min_size=8)
+    yv = checked_vector("y", y, min_size=8)
+    same_length("y", yv, "t", tv)
+    dt = uniform_time("t", tv)
     real_scalar("min_snr", min_snr, nonnegative=True)
     rf = real_scalar("refine_fraction", refine_fraction, positive=True, high=0.25)
     tol = real_scalar("period_tolerance", period_tolerance, positive=True, high=0.5, high_inclusive=False)

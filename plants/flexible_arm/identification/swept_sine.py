@@ -9,7 +9,7 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
-from plants.flexible_arm.identification.checks import FloatArray, _same_length, _vector
+from plants.flexible_arm.identification.checks import FloatArray, same_length, checked_vector
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
 
@@ -140,9 +140,9 @@ def h1_frequency_response(u: ArrayLike, y: ArrayLike, fs: float, *, resolution_h
     window : str
         Window name for :func:`scipy.signal.get_window`.
     """
-    uv = _vector("u", u, min_size=8)
-    yv = _vector("y", y, min_size=8)
-    _same_length("y", yv, "u", uv)
+    uv = checked_vector("u", u, min_size=8)
+    yv = checked_vector("y", y, min_size=8)
+    same_length("y", yv, "u", uv)
     fs = real_scalar("fs", fs, positive=True)
     ov = real_scalar("overlap", overlap, low=0.0, high=1.0, high_inclusive=False)
     if nperseg is None:
