@@ -27,7 +27,7 @@ KNOWN_CYCLES = {
 }
 #: files over MAX_FILE_LINES not yet split by role
 KNOWN_LONG_FILES = {
-    "smpc/gap/attribution.py", "smpc/montecarlo/config.py",
+    "smpc/gap/attribution.py",
     "plants/flexible_arm/gap_effects.py",
 }
 #: importing module -> the private names it still imports from other modules

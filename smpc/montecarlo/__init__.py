@@ -14,7 +14,7 @@ distributed (:mod:`.engine`).
 
 from smpc.montecarlo.batch import BatchAnswer, BatchPolicy, batch_policy_of, batched_policy_loop
 from smpc.montecarlo.config import (ConstraintSpec, ControllerSpec, EstimatorSpec, InitialStateSpec, MetricsSpec,
-                                    NoiseSpec, PlantSpec, Study, apply_overrides, load_study, study_from_dict)
+                                    NoiseSpec, PlantSpec, Study)
 from smpc.montecarlo.engine import RUNNERS, ResolvedStudy, StudyOutcome, resolve_study, run_study
 from smpc.montecarlo.loop import STATUS_NAMES, ClosedLoop, RunRecord, run_seed, simulate_run
 from smpc.montecarlo.noise import RunInputs, draw_run_inputs, run_seeds
@@ -23,6 +23,7 @@ from smpc.montecarlo.registry import (LinearFeedback, PlantModel, controller_kin
 from smpc.montecarlo.stats import (BootstrapSummary, ViolationEstimate, bootstrap_mean, clopper_pearson,
                                    estimate_violation, exit_code_histogram)
 from smpc.montecarlo.store import StudyStore, write_npz
+from smpc.montecarlo.study_toml import apply_overrides, load_study, study_from_dict
 
 __all__ = [
     "Study", "NoiseSpec", "InitialStateSpec", "EstimatorSpec", "ConstraintSpec", "ControllerSpec", "PlantSpec",

@@ -3,7 +3,7 @@
 import numpy as np
 
 from smpc.montecarlo.builtins import lti_plant
-from smpc.montecarlo.config import study_from_dict
+from smpc.montecarlo.study_toml import study_from_dict
 
 MATRICES = {"A": [[1.0, 0.1], [0.35, 0.85]], "B": [[0.0], [0.1]]}
 STUDY = {
