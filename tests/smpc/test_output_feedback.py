@@ -246,3 +246,32 @@ def test_observer_must_be_the_designs_steady_state_filter(segway, ofb) -> None:
     good = KalmanFilter(ms, NOTEBOOK.W, V_POS, process_noise="disturbance")
     same = OutputFeedbackSMPC(sysd, NOTEBOOK.W, V_POS, Q, R, cons, CFG, C=C_POS, observer=good)
     np.testing.assert_array_equal(same.gains.L, ofb.gains.L)
+
+
+def test_the_filter_that_runs_has_the_designs_innovation_and_error_covariances(ofb) -> None:
+    # the filter handed to smpc.simulate (make_observer: current-estimate form, estimate(y, u_prev)) started
+    # with the stationary prior error Pbar: its innovations must be white with covariance S and its error
+    # x - x(k|k) of covariance P_e, the two numbers the tightening uses. Loop u = K_LQ xhat, 20000 samples.
+    ms = ofb.measured_system
+    rng = np.random.default_rng(11)
+    n_steps = 20_000
+    x = rng.standard_normal(2) @ np.linalg.cholesky(ofb.gains.P_prior).T  # x(0) - prior ~ (0, Pbar), prior 0
+    filt = ofb.make_observer()
+    u = np.zeros(1)
+    nu, err = np.empty(n_steps), np.empty((n_steps, 2))
+    cw = np.linalg.cholesky(ofb.process_W)
+    for k in range(n_steps):
+        xh = filt.estimate(ms.C @ x + np.sqrt(ofb.V[0, 0]) * rng.standard_normal(1), u)
+        nu[k], err[k] = filt.last_innovation[0], x - xh
+        u = ofb.K_lq @ xh
+        x = ms.A @ x + ms.B @ u + cw @ rng.standard_normal(2)
+    # reason: (n-1) s^2 / sigma^2 ~ chi2(n-1) for the Gaussian innovations, two-sided at 1e-3
+    lo, hi = stats.chi2.ppf([5e-4, 1 - 5e-4], n_steps - 1) / (n_steps - 1)
+    assert lo < nu.var(ddof=1) / ofb.S[0, 0] < hi
+    # reason: white innovations: the lag-1 sample autocorrelation is ~N(0, 1/n); 4 standard deviations
+    r1 = np.corrcoef(nu[:-1], nu[1:])[0, 1]
+    assert abs(r1) < 4 / np.sqrt(n_steps)
+    # reason: the error is an AR process (poles of (I - L C) A, |z| = 0.28, 0.82), so its sample covariance's relative
+    # standard error is a few times sqrt(2/n) = 1 %: 6 % per entry of the whitened matrix
+    Li = np.linalg.inv(np.linalg.cholesky(ofb.P_e))
+    np.testing.assert_allclose(Li @ np.cov(err.T) @ Li.T, np.eye(2), atol=0.06)
