@@ -42,12 +42,7 @@ from numpy.typing import NDArray
 from experiments.peer_report import violation_counts
 from experiments.peer_study import LAWS, standard_noise
 from experiments.peer_study import SCENARIOS as PEER_SCENARIOS
-from plants.ampyc_linear import (
-    SegwayParameters,
-    segway_constraints,
-    segway_system,
-    segway_weights,
-)
+from plants.ampyc_linear import SegwayParameters, segway_constraints, segway_system, segway_weights
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
 

@@ -88,12 +88,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.constraints import ChanceConstraint
 from smpc.controllers import StepResult
 from smpc.errors import ValidationError
-from smpc.kalman import (
-    KalmanFilter,
-    KalmanGains,
-    TimeVaryingKalmanFilter,
-    steady_state_kalman,
-)
+from smpc.kalman import KalmanFilter, KalmanGains, TimeVaryingKalmanFilter, steady_state_kalman
 from smpc.stochastic import SMPCConfig, SMPCPlan, StochasticMPC
 from smpc.systems import LTISystem
 from smpc.validation import as_matrix, symmetric_psd

@@ -10,19 +10,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from plants.ampyc_linear.model import (
-    NOTEBOOK,
-    segway_constraints,
-    segway_system,
-    segway_weights,
-)
+from plants.ampyc_linear.model import NOTEBOOK, segway_constraints, segway_system, segway_weights
 from smpc.errors import ValidationError
 from smpc.kalman import KalmanFilter, TimeVaryingKalmanFilter
-from smpc.output_feedback import (
-    OutputFeedbackSMPC,
-    observer_gain_sweep,
-    stationary_output_feedback_covariance,
-)
+from smpc.output_feedback import OutputFeedbackSMPC, observer_gain_sweep, stationary_output_feedback_covariance
 from smpc.sdp.p4 import Level
 from smpc.simulate import simulate
 from smpc.stochastic import SMPCConfig, StochasticMPC
