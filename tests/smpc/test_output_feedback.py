@@ -160,6 +160,11 @@ def test_observer_gain_sweep_is_one_at_kalman_and_its_worst_row_is_smallest_ther
     np.testing.assert_allclose(sweep[1.0], 1.0, rtol=1e-12)
     # the measured claim of the module notes: no gain of the sweep lowers the largest row variance
     assert all(np.max(r) >= 1.0 for r in sweep.values())
+    # the table of the module notes and the concept page (rows: position upper/lower, velocity upper/lower),
+    # to its 3 printed decimals
+    quoted = {0.1: (0.919, 1.006), 0.3: (0.941, 1.004), 3.0: (1.110, 0.994), 10.0: (1.314, 0.982)}
+    for alpha, (pos, vel) in quoted.items():
+        np.testing.assert_allclose(sweep[alpha], [pos, pos, vel, vel], atol=5e-4)
 
 
 def test_closed_loop_through_simulate_with_the_estimate(ofb) -> None:
