@@ -75,7 +75,8 @@ class OFStudyConfig:
     law : str
         Noise law of ``w``, ``v`` and the initial error (:data:`experiments.peer_study.LAWS`).
     probability : float
-        Design ``p`` of every chance constraint (0.1).
+        Design ``p`` of every chance constraint (0.2: with the ``velocity_bound`` scenario the constraint binds
+        from the first steps and, under the two-point law, the true-state SMPC's violation reaches p).
     measurement_std_deg : float
         Standard deviation of the position measurement [deg] (1.0).
     horizon : int
@@ -96,7 +97,7 @@ class OFStudyConfig:
     seed: int = 0
     scenario: str = "velocity_bound"
     law: str = "gaussian"
-    probability: float = 0.1
+    probability: float = 0.2
     measurement_std_deg: float = 1.0
     horizon: int = 10
     alpha: float = 0.05

@@ -23,7 +23,7 @@ from smpc.errors import ValidationError
 
 @pytest.mark.parametrize("law", ["gaussian", "two_point"])
 def test_run_noise_is_seeded_per_run_with_the_designs_covariances(law):
-    cfg = OFStudyConfig(law=law, runs=2)
+    cfg = OFStudyConfig(law=law, runs=2, probability=0.1)  # two-point at q = 0.1: the heaviest tail used
     P = design_filter(cfg).gains.P_prior
     a, b = run_noise(cfg, 0, P), run_noise(cfg, 0, P)
     assert all(np.array_equal(a[k], b[k]) for k in a) and not np.array_equal(a["w"], run_noise(cfg, 1, P)["w"])
@@ -116,7 +116,7 @@ def test_cli_writes_the_interface_json(tmp_path):
     assert main(["study", "output-feedback", "--runs", "2", "--seed", "3", "--scenario", "velocity_bound",
                  "--out", str(out), "--json", str(tmp_path / "of.json"), "--quiet"]) == 0
     doc = json.loads((tmp_path / "of.json").read_text())
-    assert doc["design_p"] == 0.1 and doc["runs"] == 2
+    assert doc["design_p"] == 0.2 and doc["runs"] == 2
     names = list(doc["controllers"])
     assert any("output_feedback" in c for c in names) and any("certainty_equivalent" in c for c in names)
     for entry in doc["controllers"].values():
