@@ -42,12 +42,7 @@ from numpy.typing import NDArray
 from experiments.peer_report import violation_counts
 from experiments.peer_study import LAWS, standard_noise
 from experiments.peer_study import SCENARIOS as PEER_SCENARIOS
-from plants.ampyc_linear import (
-    SegwayParameters,
-    segway_constraints,
-    segway_system,
-    segway_weights,
-)
+from plants.ampyc_linear import SegwayParameters, segway_constraints, segway_system, segway_weights
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
 
@@ -80,7 +75,8 @@ class OFStudyConfig:
     law : str
         Noise law of ``w``, ``v`` and the initial error (:data:`experiments.peer_study.LAWS`).
     probability : float
-        Design ``p`` of every chance constraint (0.1).
+        Design ``p`` of every chance constraint (0.2: with the ``velocity_bound`` scenario the constraint binds
+        from the first steps and, under the two-point law, the true-state SMPC's violation reaches p).
     measurement_std_deg : float
         Standard deviation of the position measurement [deg] (1.0).
     horizon : int
@@ -101,7 +97,7 @@ class OFStudyConfig:
     seed: int = 0
     scenario: str = "velocity_bound"
     law: str = "gaussian"
-    probability: float = 0.1
+    probability: float = 0.2
     measurement_std_deg: float = 1.0
     horizon: int = 10
     alpha: float = 0.05
