@@ -24,8 +24,6 @@ from typing import Any
 import numpy as np
 
 from experiments.output_feedback_study import (
-    CONTROLLERS,
-    SCENARIOS,
     OFStudyConfig,
     build_controllers,
     design_filter,
@@ -35,7 +33,7 @@ from experiments.output_feedback_study import (
 )
 from experiments.peer_study import LAWS
 
-__all__ = ["make_study", "format_markdown", "register"]
+__all__ = ["make_study", "format_markdown"]
 
 _LABELS = {"perfect_state_smpc": "SMPC, true state (reference)",
            "certainty_equivalent_smpc": "SMPC on the estimate (certainty equivalence)",
@@ -145,42 +143,3 @@ def make_study(config: OFStudyConfig, out: Path, json_path: Path | None = None, 
     jp.parent.mkdir(parents=True, exist_ok=True)
     jp.write_text(json.dumps(doc, indent=1, default=_json_default))
     return doc
-
-
-def register(study_sub: Any) -> None:
-    """Add ``smpc study output-feedback`` to the ``study`` subcommands."""
-    p = study_sub.add_parser(
-        "output-feedback", help="perfect-state, certainty-equivalent and output-feedback SMPC on a position-only segway",
-        description="The peer segway measured through its position only, a steady-state Kalman filter in the loop; "
-                    "per controller the violation of every constraint and step (Clopper-Pearson, Bonferroni) "
-                    "against the design p, cost, step time and exit codes, on the same noise for all.")
-    p.add_argument("--runs", type=int, default=1000, metavar="R", help="Monte Carlo runs (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: %(default)s)")
-    p.add_argument("--scenario", default=OFStudyConfig().scenario, choices=sorted(SCENARIOS), metavar="NAME",
-                   help=f"plant scenario, one of {sorted(SCENARIOS)} (default: %(default)s)")
-    p.add_argument("--law", default="gaussian", choices=LAWS, help="noise law of w, v and the initial error (default: %(default)s)")
-    p.add_argument("--p", type=float, default=OFStudyConfig().probability, metavar="P", help="design p (default: %(default)s)")
-    p.add_argument("--measurement-std-deg", type=float, default=OFStudyConfig().measurement_std_deg, metavar="DEG",
-                   help="position measurement noise std [deg] (default: %(default)s)")
-    p.add_argument("--two-point-q", type=float, default=None, metavar="Q",
-                   help="kick probability of the two-point law (default: the design p)")
-    p.add_argument("--controllers", default=",".join(CONTROLLERS), metavar="C,..", help="controllers (default: all)")
-    p.add_argument("--out", default="outputs/output_feedback", metavar="DIR", help="output folder (default: %(default)s)")
-    p.add_argument("--json", default=None, metavar="FILE", help="JSON summary (default: DIR/output_feedback.json)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd)
-
-
-def _cmd(args: Any) -> int:
-    config = OFStudyConfig(runs=args.runs, seed=args.seed, scenario=args.scenario, law=args.law, probability=args.p,
-                           measurement_std_deg=args.measurement_std_deg, two_point_q=args.two_point_q,
-                           controllers=tuple(s for s in args.controllers.split(",") if s))
-    doc = make_study(config, Path(args.out), Path(args.json) if args.json else None, progress=not args.quiet)
-    for c, r in doc["controllers"].items():
-        w = r["worst_violation"]
-        print(f"{c}: {'holds p' if r['holds_p'] else 'DOES NOT HOLD p'}; worst {w['p_hat']:.3f} "
-              f"[{w['ci_low']:.3f}, {w['ci_high']:.3f}] ({w['constraint']}, step {w['step']}); cost {r['cost']['mean']:.2f}; "
-              f"step {r['solve_time_ms']['median']:.2f} ms median, {r['solve_time_ms']['p99']:.2f} ms p99")
-    print(f"wrote {args.out}/output_feedback.md, {args.out}/output_feedback.png and "
-          f"{args.json or Path(args.out) / 'output_feedback.json'}")
-    return 0
