@@ -79,7 +79,7 @@ _FLOAT_FIELDS = {"eps": "SDP_EPS", "cost_scale": "SDP_COST_SCALE", "cand_margin"
 #: the pointer fields (``SDP_`` + field: the array of ``solver_arrays`` / ``ladder_arrays``)
 _ARRAY_FIELDS = ("A", "B", "FWF", "X1", "Q", "R", "S", "PHI", "GAM", "H", "HL", "FX", "CX", "LEV_OFF", "HCC_OFF",
                  "ROW_KIND", "ROW_STAGE", "ROW_PAR", "ROW_PIDX", "SHIFT", "ROW_COEF", "ROW_KAP", "ROW_RHS", "CM", "EM",
-                 "LT", "HCC", "XMAX", "UMAX", "VAR1", "TX", "TU", "QS", "AU", "BU", "QU", "RU", "SU", "KLQ", "ULO", "UHI",
+                 "LT", "HCC", "XMAX", "UMAX", "VAR1", "VE", "TX", "TU", "QS", "AU", "BU", "QU", "RU", "SU", "KLQ", "ULO", "UHI",
                  "PX0", "PU0")
 
 PAR_FIXED, PAR_RX1, PAR_RX, PAR_RU0, PAR_RU = 0, 1, 2, 3, 4
@@ -161,6 +161,12 @@ def solver_arrays(problem: P4Problem, px: NDArray[np.float64], pu: NDArray[np.fl
     two = lambda a, c: a.reshape(max(nrt, 1), c) if nrt else np.zeros((1, c))  # noqa: E731
     r, sc = problem.scaled.Bxs.shape[0], problem.scaled.Cus.shape[0]
     var1 = np.einsum("ij,jk,ik->i", problem.scaled.Bxs, problem.scaled.X1s, problem.scaled.Bxs) if r else np.zeros(0)
+    # Cov(x(i)) = X(i) + P_e of an error orthogonal to the plan (the output-feedback SMPC): b' P_e b per state
+    # row, in var1 (the first stage's variance) and subtracted as kx * ve from the later stages' bounds, as
+    # ScaledP4.kappas does; zeros with perfect state information
+    ve = problem.scaled.error_variance(d.Bx) if r else np.zeros(0)
+    if d.state_error_cov is not None:
+        var1 = var1 + ve
     arrays: dict[str, tuple[NDArray, str]] = {
         "SDP_A": (s.A, "double"), "SDP_B": (s.B, "double"), "SDP_FWF": (s.FWF, "double"), "SDP_X1": (s.X1, "double"),
         "SDP_Q": (s.Q, "double"), "SDP_R": (s.R, "double"), "SDP_S": (s.S, "double"),
@@ -174,7 +180,7 @@ def solver_arrays(problem: P4Problem, px: NDArray[np.float64], pu: NDArray[np.fl
         "SDP_SHIFT": (cat["shift"], "int"), "SDP_CM": (two(cat["C"], N * m), "double"),
         "SDP_EM": (two(cat["E"], n), "double"), "SDP_LT": (two(cat["LT"], N * m), "double"),
         "SDP_HCC": (np.concatenate(hcc) if hoff[-1] else np.zeros(1), "double"),
-        "SDP_XMAX": (d.xmax, "double"), "SDP_UMAX": (d.umax, "double"), "SDP_VAR1": (var1, "double"),
+        "SDP_XMAX": (d.xmax, "double"), "SDP_UMAX": (d.umax, "double"), "SDP_VAR1": (var1, "double"), "SDP_VE": (ve, "double"),
         "SDP_TX": (np.diag(problem.scaled.Tx), "double"), "SDP_TU": (np.diag(problem.scaled.Tu), "double"),
         "SDP_QS": (problem.scaled.Qs, "double"),
     }

@@ -144,7 +144,7 @@ int smpc_sdp_rows(const smpc_sdp_solver_t *s, int level, const double *px, const
             const double p = px[b], xm = d->XMAX[b];
             const double kx = (1 - p) / (2 * eps * xm * p);
             const double rx = p >= 1.0 ? xm : (1 - eps / 2) * xm;
-            if (d->ROW_PAR[row] == 2) { k = kx; r = rx; break; }
+            if (d->ROW_PAR[row] == 2) { k = kx; r = rx - kx * d->VE[b]; break; }  /* Cov = X(i) + P_e */
             k = 0.0;
             if (d->first_exact) {
                 const double v = d->VAR1[b] > 0 ? d->VAR1[b] : 0.0;

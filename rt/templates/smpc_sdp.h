@@ -66,7 +66,7 @@ typedef struct {
     const int *LEV_OFF, *HCC_OFF, *ROW_KIND, *ROW_STAGE, *ROW_PAR, *ROW_PIDX, *SHIFT;
     const double (*ROW_COEF)[SDP_P], *ROW_KAP, *ROW_RHS;
     const double (*CM)[SDP_NZ], (*EM)[SDP_NX], (*LT)[SDP_NZ], *HCC;
-    const double *XMAX, *UMAX, *VAR1, *TX, *TU, (*QS)[SDP_NX];
+    const double *XMAX, *UMAX, *VAR1, *VE, *TX, *TU, (*QS)[SDP_NX];  /* VE: b' P_e b per state row */
     /* Algorithm 1 (smpc_sdp_ctrl.h) */
     int has_ladder, has_terminal, p3_skip, search_bisection;
     double mu, c1p, c2p, lmin_q, lmax_p;

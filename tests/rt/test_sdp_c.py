@@ -4,7 +4,9 @@ status, never NaN; the bundle compiles with -Werror (compile_sdp_shared raises o
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -266,3 +268,42 @@ def test_sources_are_strict_c99(arm_c) -> None:  # noqa: ANN001
                                "-D_POSIX_C_SOURCE=200809L", "-c", "-o", str(out / (src + ".o")), str(out / src)],
                               capture_output=True, text=True)
         assert proc.returncode == 0 and not proc.stderr.strip(), proc.stderr
+
+
+def test_output_feedback_smpc_in_c_equals_python(tmp_path: Path) -> None:
+    """The output-feedback SMPC (issue 25) on the chapter 6 arm measured as on the rig (hub angle 1.7 mrad,
+    tip deflection 0.5 mm): its stationary estimation-error covariance P_e is data of the C bundle (b' P_e b
+    per state row, in the first stage's variance and the later stages' bounds), so the compiled Algorithm 1
+    gives Python's exit code at every one of 120 closed-loop steps and u(0), the bound (6.33) and V within
+    1e-9 (the tolerance of the state-feedback comparison above); P_e must tighten: a bundle without it
+    (the state-feedback design on the same model) differs."""
+    from experiments.chapter6 import Chapter6Config, chapter6_constraints
+    from plants.flexible_arm.model import ArmModel
+    from plants.flexible_arm.params import get_parameters
+    from smpc.output_feedback import OutputFeedbackSMPC
+    from smpc.stochastic import SMPCConfig
+
+    cfg = Chapter6Config()
+    sysd = ArmModel(get_parameters(cfg.params), 1).discrete(cfg.Ts)
+    ctrl = OutputFeedbackSMPC(sysd, [[cfg.W]], np.diag([1.7e-3**2, 0.5e-3**2]), np.diag(cfg.Qdiag), [[cfg.R]],
+                              chapter6_constraints(cfg), SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf,
+                                                                    solver="structured"))
+    assert ctrl.problem.primary.data.state_error_cov is not None
+    cc = _bundle(ctrl.problem.primary, tmp_path, ctrl)
+    rng = np.random.default_rng(1)
+    x = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
+    worst, codes = 0.0, set()
+    for k in range(120):
+        a, b = ctrl.step(x), cc.step(x)
+        assert a.exit_code == b.exit_code, (k, a.info["log"], b.log)
+        codes.add(a.exit_code)
+        worst = max(worst, float(np.max(np.abs(a.u - b.u))), abs(a.info["stability_bound"] - b.bound) / max(1.0, b.bound))
+        if a.plan is not None:
+            worst = max(worst, abs(a.plan.V - b.mean_cost) / max(1.0, abs(a.plan.V)))
+        x = sysd.A @ x + sysd.B[:, 0] * a.u[0] + sysd.F[:, 0] * rng.normal(0.0, math.sqrt(cfg.W))
+    assert worst <= TOL, worst
+    assert len(codes) >= 2, codes  # more than one level of the ladder answered
+    rows_of = lambda c: c.rows(0, np.full(len(ctrl.sx), 0.6), np.full(len(ctrl.su), 0.6))[1]  # noqa: E731
+    plain = dataclasses.replace(ctrl.problem.primary.data, state_error_cov=None)
+    cs = _bundle(P4Problem(plain, solver="structured"), tmp_path / "plain")
+    assert np.all(rows_of(cc) <= rows_of(cs)) and np.any(rows_of(cc) < rows_of(cs) - 1e-12)
