@@ -54,7 +54,7 @@ def main() -> None:
     from smpc.montecarlo.engine import build_plant, resolve_study
 
     study = get_study("chapter6")
-    params = next(c.param_dict() for c in study.controllers if c.kind == "smpc_sdp")
+    params = next(c.param_dict() for c in study.controllers if c.kind in ("smpc_sdp", "smpc_sdp_c"))  # the compiled kind since issue 15
     qp = {k: params[k] for k in ("Q", "R", "W", "N", "p_xf") if k in params}
     system = build_plant(study, resolve_study(study).plant_target).system
     ours = sets.lp_max
