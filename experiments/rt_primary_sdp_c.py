@@ -7,18 +7,29 @@ Algorithm 1 with the stability memory in C, :mod:`rt.sdp_codegen`; the library c
 and sources), a Controller whose step is one ``smpc_sdp_ctrl_step`` call through ctypes: exit codes 0-6 are
 OPTIMAL, 7 (no level gave a plan) INFEASIBLE so that the loop's fallback answers, as for the Python
 StochasticMPC, 8 (non-finite state) ERROR. ``smpc rt run --primary sdp-c``.
+
+:class:`Chapter6OutputFeedbackC` is the same for the output-feedback SMPC (issue 25,
+:class:`smpc.OutputFeedbackSMPC`): designed for the rig's measurements (hub angle and tip deflection
+with the sensor noise ``measurement_std``), its chance constraints tightened with the stationary
+estimation-error covariance of the Kalman filter the loop runs (:func:`output_feedback_estimator`: the
+design's filter, noise :data:`RIG_MEASUREMENT_STD`). ``smpc rt run --primary ofb-c``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from experiments.compiled_sdp import CompiledStochasticMPC
 from experiments.rt_primaries import Chapter6SDP
 
-__all__ = ["Chapter6SDPC"]
+__all__ = ["Chapter6SDPC", "Chapter6OutputFeedbackC", "RIG_MEASUREMENT_STD", "output_feedback_estimator"]
+
+#: the rig's measurement noise the output-feedback primary is designed for: hub angle [rad], tip deflection [m]
+#: (the flagship's measured setting, issue 25: 1.7 mrad and 0.5 mm)
+RIG_MEASUREMENT_STD = (1.7e-3, 0.5e-3)
 
 
 @dataclass(frozen=True)
@@ -34,3 +45,41 @@ class Chapter6SDPC(Chapter6SDP):
             ctrl.step(np.array([self.theta0, 0.0, 0.0, 0.0]))
             ctrl.reset()
         return ctrl
+
+
+@dataclass(frozen=True)
+class Chapter6OutputFeedbackC(Chapter6SDP):
+    """Build the chapter 6 output-feedback SMPC in C (fields of :class:`Chapter6SDP`; ``measurement_std``:
+    the standard deviations of the hub angle [rad] and the tip deflection [m] it is designed for)."""
+
+    measurement_std: tuple[float, float] = RIG_MEASUREMENT_STD
+
+    def __call__(self) -> CompiledStochasticMPC:
+        from experiments.chapter6 import Chapter6Config, chapter6_constraints, discrete_model
+        from smpc.output_feedback import OutputFeedbackSMPC
+        from smpc.stochastic import SMPCConfig
+
+        cfg = Chapter6Config(Ts=float(self.Ts), W=float(self.W))
+        V = np.diag([float(s) ** 2 for s in self.measurement_std])
+        design = OutputFeedbackSMPC(discrete_model(cfg), [[cfg.W]], V, np.diag(cfg.Qdiag), [[cfg.R]],
+                                    chapter6_constraints(cfg),
+                                    SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, solver="structured"))
+        ctrl = CompiledStochasticMPC(design)
+        if self.warm_up:
+            ctrl.step(np.array([self.theta0, 0.0, 0.0, 0.0]))
+            ctrl.reset()
+        return ctrl
+
+
+def output_feedback_estimator(Ts: float, W: float, std: tuple[float, float] = RIG_MEASUREMENT_STD) -> Any:
+    """The loop's estimator for :class:`Chapter6OutputFeedbackC`: the design's own steady-state Kalman filter
+    (:func:`smpc.kalman.KalmanFilter` with ``process_noise="disturbance"``, as
+    :class:`smpc.OutputFeedbackSMPC` builds it), whose error covariance is the primary's ``P_e``, behind the
+    loop's bad-sample rule (:class:`rt.loop_estimator.LoopEstimator`)."""
+    from experiments.chapter6 import Chapter6Config, discrete_model
+    from rt.loop_estimator import LoopEstimator
+    from smpc.kalman import KalmanFilter
+
+    cfg = Chapter6Config(Ts=float(Ts), W=float(W))
+    V = np.diag([float(s) ** 2 for s in std])
+    return LoopEstimator(KalmanFilter(discrete_model(cfg), [[cfg.W]], V, process_noise="disturbance"))

@@ -7,7 +7,7 @@
                        [--Ts 0.02] [--W 4e-4] [--seed 0] [--duration S] [--key-file FILE] [--json FILE] [--quiet]
     smpc rt bench [--states N] [--repeats R] [--seed S] [--native-solves N] [--closed-loop-runs R]
                   [--closed-loop-steps K] [--json FILE]
-    smpc rt run [--rig inprocess|udp] [--host H] [--port P] [--primary none|sdp|sdp-c] [--fallback c|python]
+    smpc rt run [--rig inprocess|udp] [--host H] [--port P] [--primary none|sdp|sdp-c|ofb-c] [--fallback c|python]
                 [--bundle DIR] [--duration S] [--Ts S] [--budget S] [--log FILE] [--theta0 RAD]
                 [--rt-priority P] [--key-file FILE] [--json FILE]
 """
@@ -157,12 +157,18 @@ def _run_loop(args: argparse.Namespace) -> int:
         else:
             fallback = tight
         primary: Any = None
+        estimator = make_estimator(tight.system, problem.W)
         if args.primary == "sdp":
             primary = Chapter6SDP(Ts=Ts, W=problem.W, theta0=args.theta0)
         elif args.primary == "sdp-c":
             from experiments.rt_primary_sdp_c import Chapter6SDPC
 
             primary = Chapter6SDPC(Ts=Ts, W=problem.W, theta0=args.theta0)
+        elif args.primary == "ofb-c":
+            from experiments.rt_primary_sdp_c import Chapter6OutputFeedbackC, output_feedback_estimator
+
+            primary = Chapter6OutputFeedbackC(Ts=Ts, W=problem.W, theta0=args.theta0)
+            estimator = output_feedback_estimator(Ts, problem.W)  # the design's filter: its P_e tightens the primary
         if args.rig == "udp":
             rig: Any = UDPRig(args.host, args.port, theta0=args.theta0, key_file=args.key_file)
         else:
@@ -174,7 +180,7 @@ def _run_loop(args: argparse.Namespace) -> int:
             log = Path(logdir.name) / "run.csv"
         budget = args.budget if args.budget is not None else 0.6 * Ts
         r = run_loop(rig, primary, fallback, Ts=Ts, duration=args.duration, budget=budget, log_path=log,
-                     estimator=make_estimator(tight.system, problem.W), primary_worker="process",
+                     estimator=estimator, primary_worker="process",
                      rt_priority=args.rt_priority,
                      metadata={"command": "smpc rt run", "rig": args.rig, "primary": args.primary,
                                "fallback_kind": args.fallback, "theta0": args.theta0,
@@ -244,9 +250,10 @@ def register(subparsers: Any) -> None:
     r.add_argument("--rig", choices=("inprocess", "udp"), default="inprocess")
     r.add_argument("--host", default="127.0.0.1", help="rig server address (--rig udp)")
     r.add_argument("--port", type=int, default=5600, help="rig server port (--rig udp)")
-    r.add_argument("--primary", choices=("none", "sdp", "sdp-c"), default="none",
+    r.add_argument("--primary", choices=("none", "sdp", "sdp-c", "ofb-c"), default="none",
                    help="sdp: the chapter 6 StochasticMPC in a child process (the process worker); sdp-c: the same "
-                        "SMPC on the C structured solver (rt/sdp_codegen.py), built in the child")
+                        "SMPC on the C structured solver (rt/sdp_codegen.py), built in the child; ofb-c: the "
+                        "output-feedback SMPC in C, designed for the loop's Kalman filter (hub 1.7 mrad, tip 0.5 mm)")
     r.add_argument("--fallback", choices=("c", "python"), default="c",
                    help="c: the compiled QP (built in a temporary directory unless --bundle); python: TightenedSMPC")
     r.add_argument("--bundle", default=None, help="a bundle written by smpc rt build (its Ts is used)")

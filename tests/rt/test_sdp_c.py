@@ -255,6 +255,30 @@ def test_rt_primary_factory_gives_the_c_smpc() -> None:
     assert ctrl.n_inputs == 1 and b.solve_time_s > 0
 
 
+def test_rt_primary_factory_gives_the_c_output_feedback_smpc() -> None:
+    """experiments.rt_primary_sdp_c.Chapter6OutputFeedbackC (smpc rt run --primary ofb-c) builds the C
+    output-feedback SMPC designed for the rig's sensor noise (1.7 mrad, 0.5 mm) and the loop's filter uses
+    those variances: the design's P_e is that filter's error covariance, and over 5 samples the compiled
+    primary gives the Python design's exit codes and u(0) within 1e-9."""
+    from experiments.chapter6 import Chapter6Config
+    from experiments.rt_primary_sdp_c import RIG_MEASUREMENT_STD, Chapter6OutputFeedbackC, output_feedback_estimator
+    from smpc.controllers import SolverStatus
+
+    cfg = Chapter6Config()
+    ctrl = Chapter6OutputFeedbackC(Ts=cfg.Ts, W=cfg.W, theta0=math.radians(cfg.theta0_deg), warm_up=False)()
+    py = ctrl.base
+    assert np.allclose(np.diag(py.V), np.square(RIG_MEASUREMENT_STD), rtol=1e-12)
+    loop_filter = output_feedback_estimator(cfg.Ts, cfg.W).kf
+    # the loop runs the design's own filter: its error covariance is the P_e the primary is tightened with
+    np.testing.assert_allclose(loop_filter.gains.P_post, py.P_e, rtol=1e-12, atol=0)
+    x = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
+    for _ in range(5):
+        a, b = py.step(x), ctrl.step(x)
+        assert b.status is SolverStatus.OPTIMAL and a.exit_code == b.exit_code < 7
+        assert float(np.max(np.abs(a.u - b.u))) <= TOL
+        x = py.measured_system.A @ x + py.measured_system.B @ a.u
+
+
 def test_sources_are_strict_c99(arm_c) -> None:  # noqa: ANN001
     """The solver and the ladder compile as C99 with -pedantic as well as the bundle's C11 flags (the issue
     asks for C99): gcc prints nothing."""
