@@ -73,11 +73,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rt.fallback import CFallback, Fallback, FallbackAnswer, PyFallback, as_fallback
-from rt.loop_config import (ACTED_FALLBACK, ACTED_NAMES, ACTED_PRIMARY, ACTED_SAFE, PRIMARY_WORKERS, LoopConfig,
-                            LoopResult, positive_seconds)
+from rt.loop_config import (
+    ACTED_FALLBACK,
+    ACTED_NAMES,
+    ACTED_PRIMARY,
+    ACTED_SAFE,
+    PRIMARY_WORKERS,
+    LoopConfig,
+    LoopResult,
+    positive_seconds,
+)
 from rt.loop_estimator import LoopEstimator, make_estimator
 from rt.loop_log import TIMING_HEADER, FlushedLines, atomic_json
-from rt.primary_workers import PrimaryWorkerError, RemoteStatus, RemoteStep, PrimaryWorker, ProcessWorker
+from rt.primary_workers import PrimaryWorker, PrimaryWorkerError, ProcessWorker, RemoteStatus, RemoteStep
 from rt.rig import Measurement, Rig
 from rt.safety import SAFE_LATCHED, SafetyConfig, SafetySupervisor
 from rt.threads import child_environment, single_blas_thread

@@ -50,10 +50,10 @@ from numpy.typing import NDArray
 from rt.binding import compile_sources
 from rt.codegen import TEMPLATE_DIR, render_data
 from smpc.errors import ValidationError
+from smpc.sdp import structured
 from smpc.sdp.p4 import Level, P4Problem
 from smpc.sdp.structure import level_rows
-from smpc.sdp import structured
-from smpc.sdp.structured import StructuredP4, StructuredLevel
+from smpc.sdp.structured import StructuredLevel, StructuredP4
 
 __all__ = ["LEVELS", "SDP_DATA_NAME", "SDP_TEMPLATE_FILES", "SDPCodegenOptions", "compile_sdp_shared",
            "generate_sdp_bundle", "sdp_arrays"]

@@ -136,29 +136,38 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the same names from the same modules as _LAZY (tested)
-    from smpc.systems import LTISystem, zoh_discretize, augment_integral, IntegralAugmentation
     from smpc.constraints import ChanceConstraint, TerminalConstraint
-    from smpc.sets import Polytope, terminal_set
-    from smpc.propagation import propagate, simulate_ensemble, GaussianNoise, UniformNoise, RademacherNoise
-    from smpc.tightening import cantelli_factor, tightened_bound
-    from smpc.stability import iss_constants
-    from smpc.controllers import Controller, StepResult, SolverStatus
-    from smpc.relaxation import ExitCode
-    from smpc.stochastic import StochasticMPC, SMPCConfig
-    from smpc.output_feedback import OutputFeedbackSMPC
-    from smpc.nominal import NominalMPC
-    from smpc.tightened import TightenedSMPC, TightenedConfig
-    from smpc.mpc import LinearMPC
-    from smpc.lqr import LQRController, dlqr, terminal_cost
-    from smpc.kalman import KalmanFilter, steady_state_kalman
-    from smpc.sdp.fallback import FallbackP4
+    from smpc.controllers import Controller, SolverStatus, StepResult
+    from smpc.gap import CandidateLibrary, GapConfig, GapData, GapDiagnosis, ModelFamily, diagnose, localize
     from smpc.guard import call_guarded
-    from smpc.simulation import simulate, LinearPlant, SimulationResult, Plant, Estimator
+    from smpc.kalman import KalmanFilter, steady_state_kalman
+    from smpc.lqr import LQRController, dlqr, terminal_cost
     from smpc.montecarlo import (
-        Study, load_study, study_from_dict, run_study, StudyOutcome, register_plant, register_controller, PlantModel,
-        clopper_pearson, estimate_violation, exit_code_histogram,
+        PlantModel,
+        Study,
+        StudyOutcome,
+        clopper_pearson,
+        estimate_violation,
+        exit_code_histogram,
+        load_study,
+        register_controller,
+        register_plant,
+        run_study,
+        study_from_dict,
     )
-    from smpc.gap import diagnose, GapData, GapConfig, GapDiagnosis, ModelFamily, CandidateLibrary, localize
+    from smpc.mpc import LinearMPC
+    from smpc.nominal import NominalMPC
+    from smpc.output_feedback import OutputFeedbackSMPC
+    from smpc.propagation import GaussianNoise, RademacherNoise, UniformNoise, propagate, simulate_ensemble
+    from smpc.relaxation import ExitCode
+    from smpc.sdp.fallback import FallbackP4
+    from smpc.sets import Polytope, terminal_set
+    from smpc.simulation import Estimator, LinearPlant, Plant, SimulationResult, simulate
+    from smpc.stability import iss_constants
+    from smpc.stochastic import SMPCConfig, StochasticMPC
+    from smpc.systems import IntegralAugmentation, LTISystem, augment_integral, zoh_discretize
+    from smpc.tightened import TightenedConfig, TightenedSMPC
+    from smpc.tightening import cantelli_factor, tightened_bound
 
 
 def __getattr__(name: str) -> Any:

@@ -36,9 +36,9 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
+from smpc.compensator import discretize_compensator, measurement_vector, scalar_reference
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
-from smpc.compensator import discretize_compensator, measurement_vector, scalar_reference
 from smpc.lq_observer import LQObserverIntegral, LQObserverIntegralDesign, design_lq_observer_integral
 from smpc.validation import positive_int, real_scalar
 

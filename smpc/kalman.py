@@ -53,7 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.errors import ValidationError
 from smpc.lqr import scalar_to_matrix
 from smpc.systems import LTISystem
-from smpc.validation import as_matrix, symmetric_psd, as_vector, square_matrix
+from smpc.validation import as_matrix, as_vector, square_matrix, symmetric_psd
 
 __all__ = ["KalmanGains", "steady_state_kalman", "KalmanFilter", "TimeVaryingKalmanFilter"]
 

@@ -13,15 +13,38 @@ distributed (:mod:`.engine`).
 """
 
 from smpc.montecarlo.batch import BatchAnswer, BatchPolicy, batch_policy_of, batched_policy_loop
-from smpc.montecarlo.config import (ConstraintSpec, ControllerSpec, EstimatorSpec, InitialStateSpec, MetricsSpec,
-                                    NoiseSpec, PlantSpec, Study, apply_overrides, load_study, study_from_dict)
+from smpc.montecarlo.config import (
+    ConstraintSpec,
+    ControllerSpec,
+    EstimatorSpec,
+    InitialStateSpec,
+    MetricsSpec,
+    NoiseSpec,
+    PlantSpec,
+    Study,
+    apply_overrides,
+    load_study,
+    study_from_dict,
+)
 from smpc.montecarlo.engine import RUNNERS, ResolvedStudy, StudyOutcome, resolve_study, run_study
 from smpc.montecarlo.loop import STATUS_NAMES, ClosedLoop, RunRecord, run_seed, simulate_run
 from smpc.montecarlo.noise import RunInputs, draw_run_inputs, run_seeds
-from smpc.montecarlo.registry import (LinearFeedback, PlantModel, controller_kinds, plant_kinds, register_controller,
-                                      register_plant)
-from smpc.montecarlo.stats import (BootstrapSummary, ViolationEstimate, bootstrap_mean, clopper_pearson,
-                                   estimate_violation, exit_code_histogram)
+from smpc.montecarlo.registry import (
+    LinearFeedback,
+    PlantModel,
+    controller_kinds,
+    plant_kinds,
+    register_controller,
+    register_plant,
+)
+from smpc.montecarlo.stats import (
+    BootstrapSummary,
+    ViolationEstimate,
+    bootstrap_mean,
+    clopper_pearson,
+    estimate_violation,
+    exit_code_histogram,
+)
 from smpc.montecarlo.store import StudyStore, write_npz
 
 __all__ = [

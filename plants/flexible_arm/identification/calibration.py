@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from plants.flexible_arm.identification.checks import FloatArray, same_length, checked_vector
+from plants.flexible_arm.identification.checks import FloatArray, checked_vector, same_length
 from smpc.errors import ValidationError
 
 

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from plants.flexible_arm.identification.calibration import LinearFit, fit_linear
-from plants.flexible_arm.identification.checks import FloatArray, same_length, checked_vector
+from plants.flexible_arm.identification.checks import FloatArray, checked_vector, same_length
 from smpc.errors import ValidationError
 from smpc.validation import real_scalar
 

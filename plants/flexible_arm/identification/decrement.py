@@ -9,7 +9,7 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
-from plants.flexible_arm.identification.checks import FloatArray, same_length, uniform_time, checked_vector
+from plants.flexible_arm.identification.checks import FloatArray, checked_vector, same_length, uniform_time
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
 
