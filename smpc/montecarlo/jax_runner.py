@@ -19,12 +19,17 @@ the plain loop.
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from smpc.montecarlo.registry import LinearFeedback
+
+if TYPE_CHECKING:  # jax is imported where it runs (the first batched loop), not with this module
+    from jax import Array
+
+    _Carry = tuple[Array, Array, Array, Array]  # the scan's carry: x, x posterior, previous input, first step
 
 __all__ = ["jax_available", "batched_linear_loop", "collect_linear_loop", "dispatch_linear_loop"]
 
@@ -45,8 +50,9 @@ def _compiled(kalman: bool) -> Any:
 
     jax.config.update("jax_enable_x64", True)
 
-    def one_run(x0, W, V, A, B, C, F, K, u0, umin, umax, ref, L, xprior0):
-        def body(carry, wv):
+    def one_run(x0: Array, W: Array, V: Array, A: Array, B: Array, C: Array, F: Array, K: Array, u0: Array,
+                umin: Array, umax: Array, ref: Array, L: Array, xprior0: Array) -> tuple[Array, Array, Array, Array]:
+        def body(carry: _Carry, wv: tuple[Array, Array]) -> tuple[_Carry, tuple[Array, Array, Array, Array]]:
             x, xpost, u_prev, first = carry
             w, v = wv
             y = C @ x + v

@@ -31,7 +31,8 @@ try:  # numba is a core dependency; without it (a broken install) the same code 
 except ImportError:  # pragma: no cover - exercised where numba is missing
     HAVE_NUMBA = False
 
-    def njit(*args, **kwargs):  # noqa: ANN002, ANN003, ANN201
+    # mypy reports any fallback definition of an imported name (no-redef) and keeps numba's typed signature
+    def njit(*args, **kwargs):  # type: ignore[no-redef]
         if args and callable(args[0]):
             return args[0]
         return lambda f: f
@@ -40,7 +41,7 @@ __all__ = ["HAVE_NUMBA", "cov_hessian", "cov_solve"]
 
 
 @njit(cache=True)
-def _weights(N, n, m, Q, R, S, kind, stage, coef, w):  # noqa: ANN001, ANN202
+def _weights(N, n, m, Q, R, S, kind, stage, coef, w):
     """Stage weights Qt (N+1, n, n) (index N: St) and Rt (N, m, m) for row weights ``w = lambda kappa``."""
     Qt = np.empty((N + 1, n, n))
     Rt = np.empty((N, m, m))
@@ -62,7 +63,7 @@ def _weights(N, n, m, Q, R, S, kind, stage, coef, w):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def cov_solve(A, B, FWF, X1, Q, R, S, N, kind, stage, coef, w):  # noqa: ANN001, ANN201
+def cov_solve(A, B, FWF, X1, Q, R, S, N, kind, stage, coef, w):
     """Riccati backward, covariance forward, for row weights ``w`` (nr,).
 
     Returns ``K`` (N, m, n) (``K(0) = 0``), ``X`` (N+1, n, n) (``X(0) = 0``), ``Minv`` (N, m, m),
@@ -152,7 +153,7 @@ def cov_solve(A, B, FWF, X1, Q, R, S, N, kind, stage, coef, w):  # noqa: ANN001,
 
 
 @njit(cache=True, inline="always")
-def _mm(A, B, out):  # noqa: ANN001, ANN202
+def _mm(A, B, out):
     """out = A @ B (no allocation)."""
     for i in range(A.shape[0]):
         for j in range(B.shape[1]):
@@ -163,7 +164,7 @@ def _mm(A, B, out):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, inline="always")
-def _tmm(A, B, out):  # noqa: ANN001, ANN202
+def _tmm(A, B, out):
     """out = A' @ B (no allocation)."""
     for i in range(A.shape[1]):
         for j in range(B.shape[1]):
@@ -174,7 +175,7 @@ def _tmm(A, B, out):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, inline="always")
-def _mmt(A, B, out):  # noqa: ANN001, ANN202
+def _mmt(A, B, out):
     """out = A @ B' (no allocation)."""
     for i in range(A.shape[0]):
         for j in range(B.shape[0]):
@@ -185,7 +186,7 @@ def _mmt(A, B, out):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, idx):  # noqa: ANN001, ANN201
+def cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, idx):
     """``J[a, b] = d covval[idx[a]] / d w[idx[b]]`` at the Riccati solution (symmetric, NSD).
 
     Every perturbation is rank one: the weight of a state row ``c`` at stage ``s`` moves ``Qt(s)`` by
@@ -262,7 +263,7 @@ def cov_hessian(A, B, K, X, Minv, Acl, N, kind, stage, coef, idx):  # noqa: ANN0
 
 
 @njit(cache=True)
-def _chol_append(H, L, F, nf, idx, ridge):  # noqa: ANN001, ANN202
+def _chol_append(H, L, F, nf, idx, ridge):
     """Append variable ``idx`` to the free set's factor ``L`` of ``H[F, F] + ridge I`` (row ``nf``);
     False when the block is not positive definite."""
     d = H[idx, idx] + ridge
@@ -281,7 +282,7 @@ def _chol_append(H, L, F, nf, idx, ridge):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def _chol_delete(L, F, nf, pos, y):  # noqa: ANN001, ANN202
+def _chol_delete(L, F, nf, pos, y):
     """Remove the free variable at position ``pos``: a rank-one update of the trailing block
     (``L22 L22' + x x'``), rows and ``F`` moved up one."""
     for i in range(pos + 1, nf):
@@ -303,7 +304,7 @@ def _chol_delete(L, F, nf, pos, y):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def _box_gradient(H, hz0, z, F, nf, grad):  # noqa: ANN001, ANN202
+def _box_gradient(H, hz0, z, F, nf, grad):
     """``grad = H (z - z0) - b = H[:, F] z[F] - (H z0 + b)`` (``z`` is zero off the free set)."""
     k = grad.size
     for i in range(k):
@@ -317,7 +318,7 @@ def _box_gradient(H, hz0, z, F, nf, grad):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def box_qp(H, b, z0, max_iter):  # noqa: ANN001, ANN201
+def box_qp(H, b, z0, max_iter):
     """``argmin q(z) = (z - z0)' H (z - z0) / 2 - b' (z - z0)`` over ``z >= 0`` (``H`` PSD, possibly
     singular) by a primal active-set method from ``z0 >= 0``.
 
@@ -403,7 +404,7 @@ def box_qp(H, b, z0, max_iter):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def neg_hessian(Hcc, free, cov, J, kappa, lam, w, with_sigma):  # noqa: ANN001, ANN201
+def neg_hessian(Hcc, free, cov, J, kappa, lam, w, with_sigma):
     """``-Hessian`` of the dual on the rows ``free`` (sigma last when ``with_sigma``):
     ``Hcc[free, free] / (2 w) - kappa kappa' J`` (``J`` on the positions ``cov`` of ``free``), and the
     sigma row ``-Hcc[free] lam / (2 w^2)``, corner ``lam' Hcc lam / (2 w^3)`` (``w = 1 + sigma``)."""
