@@ -170,13 +170,10 @@ CHAPTER6_EXAMPLE: dict[str, Any] = {"Qdiag": (50.0, 1.0, 1.0, 1.0), "R": 100.0, 
 def make_controller(cfg: BuildConfig) -> tuple[TightenedSMPC, KalmanGains]:
     """The :class:`TightenedSMPC` and the steady-state Kalman filter of a configuration."""
     from plants.flexible_arm.model import ArmModel
-    from plants.flexible_arm.params import get_parameters, resolve_parameters
+    from plants.flexible_arm.params import resolve_parameters
 
     pc = cfg.problem
-    try:
-        params = get_parameters(pc.params)
-    except Exception:  # a file path
-        params = resolve_parameters(pc.params)
+    params = resolve_parameters(pc.params)  # a set's name or a .toml/.json file (a str: ProblemConfig checks it)
     sysd = ArmModel(params, 1).discrete(pc.Ts)
     ex = CHAPTER6_EXAMPLE
     cons = (ChanceConstraint.box(0, ex["chi1_min"], ex["chi1_max"], pc.p, size=4)

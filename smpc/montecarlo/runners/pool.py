@@ -110,7 +110,7 @@ def task_results(fut: Any, name: str, idx: list[int], source: TaskSource, loops:
         results = fut.result()
     except BrokenProcessPool:
         raise
-    except Exception as exc:  # the task itself failed (e.g. a factory error): record its runs
+    except Exception as exc:  # noqa: BLE001 - the task itself failed (e.g. a factory error): record its runs
         n, m, p, _ = loop_sizes(loops[name], study)
         return [failed_arrays(i, study.steps, n, m, p, input_width(loops[name], n), f"{type(exc).__name__}: {exc}")
                 for i in idx]
