@@ -138,6 +138,7 @@ class RelaxedLevels:
             terminal = P.terminal_rows()
             if terminal is not None:
                 kf, rf = terminal
+                assert self.var_f is not None, "var_f is computed whenever Hfs is set"
                 state_rows(P.Hfs, N, rf - kf * self.var_f)
         if not A_rows:
             return np.zeros((0, N * m)), np.zeros(0)
@@ -150,6 +151,7 @@ class RelaxedLevels:
         call = call_guarded(self._certify, level, x, px, pu, stability_bound)
         if not call.ok:
             return InfeasibilityCertificate(False, "", math.nan, f"certificate failed: {call.error}")
+        assert call.value is not None, "a guarded call that succeeded holds _certify's certificate"
         return call.value
 
     def _certify(self, level: object, x: ArrayLike, px: ArrayLike, pu: ArrayLike,

@@ -125,6 +125,7 @@ class DirectClarabel:
             self.iterations = None
             return f"solver_error: {call.error}", None
         sol = call.value
+        assert sol is not None, "a guarded call that succeeded holds Clarabel's solution"
         self.iterations = int(sol.iterations)
         status = self._status_map.get(str(sol.status), cp.SOLVER_ERROR)
         if status == cp.SOLVER_ERROR:  # keep Clarabel's own word (NumericalError, InsufficientProgress, ...)
@@ -216,7 +217,8 @@ class CvxpyLevels:
         objective, more = self._cost_and_stability(P, ub, xb, X, G, U)
         cons += more
         prob = cp.Problem(cp.Minimize(objective), cons)
-        if not prob.is_dcp(dpp=True):  # pragma: no cover - a construction error
+        # cvxpy's compute_once decorator is annotated Callable[[T], R], which drops is_dcp's dpp keyword
+        if not prob.is_dcp(dpp=True):  # type: ignore[call-arg]  # pragma: no cover - a construction error
             raise RuntimeError("P4 is not DPP-compliant")
         P.update(ub=ub, xb=xb, X=X, G=G, U=U)
         self.compile_count += 1
@@ -282,7 +284,9 @@ class CvxpyLevels:
                     varu = cp.sum(cp.multiply(self.scaled.Cus @ U[i], self.scaled.Cus), axis=1)
                     cons.append(self.scaled.Cus @ ub[i] + cp.multiply(P["ku"], varu) <= linu)
             if level is Level.P3 and self.scaled.Hfs is not None:
-                kf, rf = self.scaled.terminal_rows()
+                terminal = self.scaled.terminal_rows()
+                assert terminal is not None, "terminal rows exist exactly when the terminal set Hf (scaled: Hfs) does"
+                kf, rf = terminal
                 if not np.any(kf):  # mean-only terminal constraint (Remark 1)
                     cons.append(self.scaled.Hfs @ xb[N - 1] <= rf)
                 else:
@@ -321,7 +325,7 @@ class CvxpyLevels:
             cons.append(cp.bmat([[Phi[0], cp.reshape(z0, (n + m, 1), order="F")], [cp.reshape(z0, (1, n + m), order="F"), np.ones((1, 1))]]) >> 0)
             for i in range(1, N):
                 zi = cp.reshape(cp.hstack([xb[i - 1], ub[i]]), (n + m, 1), order="F")
-                XG = cp.vstack([X[i], G[i]]) if i >= 1 else None
+                XG = cp.vstack([X[i], G[i]])
                 cons.append(cp.bmat([[Gam[i], XG, zi], [XG.T, X[i], np.zeros((n, 1))], [zi.T, np.zeros((1, n)), np.ones((1, 1))]]) >> 0)
                 cons.append(cp.bmat([[Phi[i], zi], [zi.T, np.ones((1, 1))]]) >> 0)
             zN = cp.reshape(xb[N - 1], (n, 1), order="F")
@@ -407,7 +411,7 @@ class CvxpyLevels:
         ubs = val(P["ub"])
         xbs = np.vstack([xs, val(P["xb"])])
         Xs = [np.zeros((n, n)), self.scaled.X1s] + [val(P["X"][i]) for i in range(2, N + 1)]
-        Ks = [np.zeros((m, n))]
+        Ks: list[NDArray[np.floating[Any]]] = [np.zeros((m, n))]  # np.linalg.solve's stub: floating
         Us = [np.zeros((m, m))]
         for i in range(1, N):
             Gi = val(P["G"][i])

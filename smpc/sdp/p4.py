@@ -246,6 +246,7 @@ class P4Problem:
         if not call.ok:
             return self._failed(SolverStatus.ERROR, f"solver_error: {call.error}", t0, call.traceback)
         sol = call.value
+        assert sol is not None, "a guarded call that succeeded holds _solve's P4Solution"
         if sol.feasible and not all_finite(sol.ubar, sol.K, sol.xbar, sol.X, sol.U, sol.objective):
             return self._failed(SolverStatus.ERROR, f"solver_error: non-finite plan (solver said {sol.raw_status})", t0)
         if str(sol.raw_status).startswith("solver_error: timed out"):

@@ -159,8 +159,9 @@ class P4Data:
         set_ = object.__setattr__
         if self.state_error_cov is not None:
             set_(self, "state_error_cov", symmetric_psd("state_error_cov", self.state_error_cov, size=n))
-        for k, v in dict(A=A, B=B, F=F, W=W, Q=Q, R=R, S=S, N=N, Bx=Bx, xmax=xmax, Cu=Cu, umax=umax, eps=eps, p_xf=p_xf).items():
-            set_(self, k, v)
+        checked = dict(A=A, B=B, F=F, W=W, Q=Q, R=R, S=S, N=N, Bx=Bx, xmax=xmax, Cu=Cu, umax=umax, eps=eps, p_xf=p_xf)
+        for key, value in checked.items():
+            set_(self, key, value)
         if (self.Hf is None) != (self.hf is None):
             raise ValidationError("Hf", "give both Hf and hf, or neither")
         if self.Hf is not None:

@@ -105,6 +105,7 @@ def level_rows(problem: ScaledP4, level: Level, px: ArrayLike, pu: ArrayLike) ->
             add(INPUT, np.arange(1, N), 1, Cu, vals["ku"], vals["ru"])
         term = problem.terminal_rows() if level is Level.P3 else None
         if term is not None:
+            assert problem.Hfs is not None, "terminal rows exist exactly when the terminal set Hf (scaled: Hfs) does"
             add(STATE, N, 2, problem.Hfs, *term)
     else:
         if level is Level.P3pp and r:

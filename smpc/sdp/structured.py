@@ -414,11 +414,11 @@ def _box_min(solver: StructuredP4, rows: LevelRows, z: NDArray[np.float64]) -> f
         else:
             lo[k] = max(lo[k], v)
     total = 0.0
-    for k in np.flatnonzero(z):
-        b = lo[k] if z[k] > 0 else hi[k]
+    for q in np.flatnonzero(z):
+        b = lo[q] if z[q] > 0 else hi[q]
         if not math.isfinite(b):
             return -math.inf
-        total += z[k] * b
+        total += z[q] * b
     return total
 
 
@@ -468,6 +468,8 @@ def structured_solution(problem: ScaledP4, res: StructuredResult, dt: float) -> 
                           "structured_infeasible", info)
     if res.status is not StructuredStatus.OPTIMAL:
         return None
+    assert res.u is not None and res.xbar is not None and res.K is not None and res.X is not None, \
+        "an OPTIMAL StructuredResult carries its plan"
     U = np.einsum("imn,inp,iqp->imq", res.K, res.X[:-1], res.K)
     sol = problem.plan_solution(res.u, res.xbar, res.X, res.K, U, SolverStatus.OPTIMAL, dt, "structured_optimal")
     info.update(max_residual=res.max_residual, gap=res.primal - res.dual, lam=res.lam, sigma=res.sigma)
