@@ -145,8 +145,8 @@ def _solve_time_figure(d: Path, ctrls: list[str], timings: dict[str, np.ndarray]
     """``solve_time_hist.png``: controller step times [ms] (a batched controller's amortised time as a line)."""
     import matplotlib.pyplot as plt
 
-    st = {c: timings.get(f"{c}/solve_time_s") for c in ctrls}
-    st = {c: v[np.isfinite(v)].ravel() * 1e3 for c, v in st.items() if v is not None}
+    stored = {c: timings.get(f"{c}/solve_time_s") for c in ctrls}
+    st = {c: v[np.isfinite(v)].ravel() * 1e3 for c, v in stored.items() if v is not None}
     if not any(v.size for v in st.values()):
         return
     fig, ax = plt.subplots(figsize=(6, 3))

@@ -37,7 +37,7 @@ import json
 import os
 import zipfile
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -208,7 +208,7 @@ class StudyStore:
         d.mkdir(parents=True, exist_ok=True)
         write_npz(self.run_path(controller, index), arrays, compress=False, durable=False)
 
-    def write_runs(self, controller: str, runs: list[Mapping[str, NDArray[Any]]]) -> None:
+    def write_runs(self, controller: str, runs: Sequence[Mapping[str, NDArray[Any]]]) -> None:
         """Store several finished runs atomically as one pack (one run: a run file).
 
         The runs must have the same fields and shapes (one controller of one study); each field is

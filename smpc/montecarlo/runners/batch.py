@@ -116,8 +116,8 @@ def batch_threads(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], tasks: 
 
     threads = [threading.Thread(target=work, args=(mine,), name=f"smpc-batch-{k}", daemon=True)
                for k, mine in enumerate(own)]
-    for t in threads:
-        t.start()
+    for thread in threads:
+        thread.start()
     try:
         for _ in range(len(tasks)):
             name, gi, res = done.get()
@@ -129,5 +129,5 @@ def batch_threads(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], tasks: 
             bar.update(len(res))
     finally:
         stop.set()
-        for t in threads:
-            t.join()
+        for thread in threads:
+            thread.join()
