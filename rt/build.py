@@ -39,7 +39,7 @@ import tomllib
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -49,6 +49,9 @@ from smpc.constraints import ChanceConstraint
 from smpc.errors import ValidationError
 from smpc.kalman import KalmanGains, steady_state_kalman
 from smpc.tightened import TightenedConfig, TightenedSMPC
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = ["ProblemConfig", "KalmanConfig", "BuildConfig", "BuildResult", "load_build_config", "make_controller",
            "build_bundle", "compile_bundle"]
@@ -126,7 +129,7 @@ class BuildResult:
 _TABLES = {"problem": ProblemConfig, "kalman": KalmanConfig, "codegen": CodegenOptions}
 
 
-def _from_table(name: str, cls: type, data: Any) -> Any:
+def _from_table(name: str, cls: type[DataclassInstance], data: Any) -> Any:
     if not isinstance(data, dict):
         raise ValidationError(name, f"expected a table, got {type(data).__name__}")
     known = set(cls.__dataclass_fields__)

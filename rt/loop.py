@@ -366,18 +366,19 @@ class _StepRecords:
 
     def result(self, done: int, Ts: float, **rest: Any) -> LoopResult:
         """The :class:`LoopResult` of the first ``done`` steps (``rest``: its fields not recorded per step)."""
-        f, i = self.f, self.i
+        f, i, c = self.f, self.i, self.counts
         cut = slice(0, done)
         acted_a = i["acted"][cut]
         return LoopResult(
-            t=np.arange(done) * Ts, t_wake=f["t_wake"][cut], t_write=f["t_write"][cut],
+            t=np.arange(done, dtype=np.float64) * Ts, t_wake=f["t_wake"][cut], t_write=f["t_write"][cut],
             wake_late=f["wake_late"][cut], compute=f["compute"][cut], slack=f["slack"][cut],
             primary_time=f["primary_time"][cut], acted=acted_a, exit_code=i["exit_code"][cut],
             primary_exit=i["primary_exit"][cut], safety=i["safety"][cut], miss=self.miss[cut], fresh=self.fresh[cut],
             meas_seq=i["meas_seq"][cut], u=f["u"][cut], y=self.y[cut], xhat=self.xhat[cut], steps=done,
             deadline_misses=int(self.miss[cut].sum()), primary_steps=int(np.sum(acted_a == ACTED_PRIMARY)),
             fallback_steps=int(np.sum(acted_a == ACTED_FALLBACK)), safe_steps=int(np.sum(acted_a == ACTED_SAFE)),
-            **rest, **self.counts)
+            primary_late=c["primary_late"], primary_busy=c["primary_busy"], primary_errors=c["primary_errors"],
+            primary_unusable=c["primary_unusable"], fallback_errors=c["fallback_errors"], **rest)
 
 
 def _run(rig: Rig, primary: Any, worker: Any, fb: Fallback, cfg: LoopConfig, estimator: LoopEstimator,

@@ -44,7 +44,7 @@ corrects (its ``u_prev`` is not used).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import scipy.linalg
@@ -189,6 +189,11 @@ class _FilterBase:
     _x: NDArray[np.float64]
     _P: NDArray[np.float64]
     _posterior: bool
+
+    if TYPE_CHECKING:  # each filter's own time and measurement updates, which update() and estimate() call
+        def predict(self, u: ArrayLike) -> NDArray[np.float64]: ...
+
+        def correct(self, y: ArrayLike) -> NDArray[np.float64]: ...
 
     def _setup(self, system: LTISystem, Qn: ArrayLike, Rn: ArrayLike, process_noise: str) -> None:
         if not isinstance(system, LTISystem):
@@ -352,7 +357,7 @@ class TimeVaryingKalmanFilter(_FilterBase):
             self._P0 = np.array(steady_state_kalman(system.A, system.C, self.Qn, self.Rn).P_prior)
         else:
             self._P0 = np.array(symmetric_psd("P0", P0, size=n))
-        self.gain: NDArray[np.float64] | None = None
+        self.gain: NDArray[np.floating[Any]] | None = None  # float64; np.linalg.solve's stub says floating
         self.reset()
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:

@@ -451,7 +451,7 @@ def simulate_ensemble(A: ArrayLike, B: ArrayLike, F: ArrayLike, x0: ArrayLike, u
     if isinstance(noise, NoiseSampler) or (callable(noise) and not isinstance(noise, np.ndarray)):
         sampler = noise
     else:
-        sampler = GaussianNoise(_as_weight("noise", noise, q))  # type: ignore[arg-type]
+        sampler = GaussianNoise(_as_weight("noise", noise, q))
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     w = np.asarray(sampler(gen, (N, S)), dtype=float)
     if w.shape != (N, S, q):

@@ -116,9 +116,12 @@ class LinearPlant:
         self._rng = np.random.default_rng(0)
 
     def reset(self, x0: NDArray[np.float64] | None, rng: np.random.Generator) -> None:
-        self._x = np.zeros(self.system.n_states) if x0 is None else np.array(x0, dtype=float).reshape(-1)
-        if self._x.shape != (self.system.n_states,):
-            raise ValidationError("x0", f"expected {self.system.n_states} states, got shape {np.shape(x0)}")
+        if x0 is None:
+            self._x = np.zeros(self.system.n_states)
+        else:
+            self._x = np.array(x0, dtype=float).reshape(-1)
+            if self._x.shape != (self.system.n_states,):
+                raise ValidationError("x0", f"expected {self.system.n_states} states, got shape {np.shape(x0)}")
         self._u = np.zeros(self.n_inputs)
         self._rng = rng
 
@@ -193,7 +196,7 @@ def _as_callable(name: str, value: ArrayLike | Callable[[float], ArrayLike] | No
     if value is None:
         return lambda k: None
     if callable(value):
-        return lambda k: np.atleast_1d(np.asarray(value(k * Ts), dtype=float))  # type: ignore[operator]
+        return lambda k: np.atleast_1d(np.asarray(value(k * Ts), dtype=float))
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 1:
         return lambda k: arr
@@ -404,7 +407,7 @@ def simulate(
     bar.close()
     return SimulationResult(
         Ts=Ts,
-        t=Ts * np.arange(K),
+        t=Ts * np.arange(K, dtype=np.float64),
         y_meas=y_meas,
         y_true=y_true,
         x_hat=np.array(xh) if xh and feedback != "measurement" else None,

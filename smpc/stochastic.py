@@ -304,6 +304,8 @@ class StochasticMPC:
             info.update(fallback="saturated_lqr", stability_slack=math.nan, stability_active=False)
             u.setflags(write=False)
             return StepResult(u, sol.status, time.perf_counter() - t0, int(res.exit_code), None, info)
+        assert sol.ubar is not None and sol.K is not None and sol.xbar is not None and sol.X is not None, \
+            "a feasible P4Solution carries its plan"
         u = np.array(sol.ubar[0])
         plan = SMPCPlan(sol.ubar, sol.K, sol.xbar, sol.X, res.px, res.pu, res.relaxed, sol.mean_cost)
         self.memory = StabilityMemory(xv.copy(), u.copy(), sol.mean_cost)
