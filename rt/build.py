@@ -39,7 +39,7 @@ import tomllib
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -49,6 +49,9 @@ from smpc.constraints import ChanceConstraint
 from smpc.errors import ValidationError
 from smpc.kalman import KalmanGains, steady_state_kalman
 from smpc.tightened import TightenedConfig, TightenedSMPC
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = ["ProblemConfig", "KalmanConfig", "BuildConfig", "BuildResult", "load_build_config", "make_controller",
            "build_bundle", "compile_bundle"]
@@ -126,7 +129,7 @@ class BuildResult:
 _TABLES = {"problem": ProblemConfig, "kalman": KalmanConfig, "codegen": CodegenOptions}
 
 
-def _from_table(name: str, cls: type, data: Any) -> Any:
+def _from_table(name: str, cls: type[DataclassInstance], data: Any) -> Any:
     if not isinstance(data, dict):
         raise ValidationError(name, f"expected a table, got {type(data).__name__}")
     known = set(cls.__dataclass_fields__)
@@ -170,13 +173,10 @@ CHAPTER6_EXAMPLE: dict[str, Any] = {"Qdiag": (50.0, 1.0, 1.0, 1.0), "R": 100.0, 
 def make_controller(cfg: BuildConfig) -> tuple[TightenedSMPC, KalmanGains]:
     """The :class:`TightenedSMPC` and the steady-state Kalman filter of a configuration."""
     from plants.flexible_arm.model import ArmModel
-    from plants.flexible_arm.params import get_parameters, resolve_parameters
+    from plants.flexible_arm.params import resolve_parameters
 
     pc = cfg.problem
-    try:
-        params = get_parameters(pc.params)
-    except Exception:  # a file path
-        params = resolve_parameters(pc.params)
+    params = resolve_parameters(pc.params)  # a set's name or a .toml/.json file (a str: ProblemConfig checks it)
     sysd = ArmModel(params, 1).discrete(pc.Ts)
     ex = CHAPTER6_EXAMPLE
     cons = (ChanceConstraint.box(0, ex["chi1_min"], ex["chi1_max"], pc.p, size=4)
