@@ -13,12 +13,30 @@ import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
-
 from smpc.errors import ValidationError
-from smpc.montecarlo.config import (ESTIMATOR_KINDS, INITIAL_KINDS, NOISE_KINDS, SIGNALS, ConstraintSpec, ControllerSpec,
-                                    EstimatorSpec, InitialStateSpec, MetricsSpec, NoiseSpec, PlantSpec, Study)
-from smpc.montecarlo.fields import (check_keys, check_psd, checked_float, checked_int, checked_matrix, checked_vector,
-                                    params_json)
+from smpc.montecarlo.config import (
+    ESTIMATOR_KINDS,
+    INITIAL_KINDS,
+    NOISE_KINDS,
+    SIGNALS,
+    ConstraintSpec,
+    ControllerSpec,
+    EstimatorSpec,
+    InitialStateSpec,
+    MetricsSpec,
+    NoiseSpec,
+    PlantSpec,
+    Study,
+)
+from smpc.montecarlo.fields import (
+    check_keys,
+    check_psd,
+    checked_float,
+    checked_int,
+    checked_matrix,
+    checked_vector,
+    params_json,
+)
 
 __all__ = ["study_from_dict", "load_study", "apply_overrides"]
 
