@@ -87,15 +87,8 @@ class Chapter6SDP(_SampledArm):
 
 @dataclass(frozen=True)
 class Tightened(_SampledArm):
-    """Build the offline-tightened SMPC of ``smpc rt build`` (:func:`rt.build.make_controller`).
-
-    Parameters
-    ----------
-    Ts : float
-        Sampling period [s].
-    W : float
-        Torque noise variance [(N m)^2].
-    """
+    """Build the offline-tightened SMPC of ``smpc rt build`` (:func:`rt.build.make_controller`) for the
+    sampling period ``Ts`` [s] and the torque noise variance ``W`` [(N m)^2] (:class:`_SampledArm`)."""
 
     def __call__(self) -> Any:
         from rt.build import BuildConfig, ProblemConfig, make_controller

@@ -195,6 +195,13 @@ class _FilterBase:
 
         def correct(self, y: ArrayLike) -> NDArray[np.float64]: ...
 
+    def _predict_mean(self, u: ArrayLike) -> None:
+        """``x(k+1|k) = A x(k|k) + B u(k)`` (a posterior estimate is required); the filter updates ``P``."""
+        if not self._posterior:
+            raise ValidationError("u", "predict() needs a corrected estimate x(k|k); call correct(y) first")
+        s = self.system
+        self._x = s.A @ self._x + s.B @ _vector("u", u, s.n_inputs)
+
     def _setup(self, system: LTISystem, Qn: ArrayLike, Rn: ArrayLike, process_noise: str) -> None:
         if not isinstance(system, LTISystem):
             raise ValidationError("system", f"expected an LTISystem, got {type(system).__name__}")
@@ -307,10 +314,7 @@ class KalmanFilter(_FilterBase):
 
     def predict(self, u: ArrayLike) -> NDArray[np.float64]:
         """``x(k+1|k) = A x(k|k) + B u(k)``; returns it. Needs a posterior estimate."""
-        if not self._posterior:
-            raise ValidationError("u", "predict() needs a corrected estimate x(k|k); call correct(y) first")
-        s = self.system
-        self._x = s.A @ self._x + s.B @ _vector("u", u, s.n_inputs)
+        self._predict_mean(u)
         self._P = np.array(self.gains.P_prior)
         self._posterior = False
         return self._x.copy()
@@ -370,10 +374,8 @@ class TimeVaryingKalmanFilter(_FilterBase):
 
     def predict(self, u: ArrayLike) -> NDArray[np.float64]:
         """``x(k+1|k) = A x(k|k) + B u``, ``P(k+1|k) = A P(k|k) A' + Qn``."""
-        if not self._posterior:
-            raise ValidationError("u", "predict() needs a corrected estimate x(k|k); call correct(y) first")
+        self._predict_mean(u)
         s = self.system
-        self._x = s.A @ self._x + s.B @ _vector("u", u, s.n_inputs)
         P = s.A @ self._P @ s.A.T + self.Qn
         self._P = 0.5 * (P + P.T)
         self._posterior = False
