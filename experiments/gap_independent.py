@@ -18,11 +18,11 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from experiments.independent_arm.experiments import PDConfig, make_independent_log, write_independent_log
+from experiments.independent_arm.experiments import PDConfig, SensorConfig, make_independent_log, write_independent_log
 from experiments.independent_arm.physics import (Cogging, CompliantBacklash, GaugeNonlinearity, LuGreFriction, Softening,
                                                 StribeckFriction, Truth)
 
-__all__ = ["INDEPENDENT_MAGNITUDES", "INDEPENDENT_FORMS", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs",
+__all__ = ["INDEPENDENT_MAGNITUDES", "INDEPENDENT_FORMS", "NOISE_FORMS", "OUTSIDE_LIBRARY", "independent_truth", "independent_logs",
            "TRAIN_SHAPES", "TEST_SHAPES"]
 
 TRAIN_SHAPES = ("pd_steps_up", "pd_steps_large")
@@ -63,6 +63,18 @@ INDEPENDENT_FORMS: Mapping[str, Mapping[str, dict[str, Any]]] = {
     "friction": {"lugre": {"Fc": 0.02, "Fs": 0.045, "vs": 0.02, "b": 0.005, "sigma0": 20.0, "sigma1": 0.05}},
 }
 
+#: No-effect logs with other sensor noise (cases ``ind:none/<name>/s<k>``, seeds 9600 + k; right verdict ``none``,
+#: for mains pickup ``none`` or ``unexplained``): the hub angle's noise dominated by a low-pass coloured part
+#: (6 mV beside the 2 mV white: nine tenths of its variance; AR(1) coefficients 0.3-0.9 at 200 Hz, corners 36 to
+#: 3.4 Hz; a second-order low-pass of two poles at 0.8), as behind a filtered potentiometer amplifier, the gauge's
+#: as by default; mains hum at 50 Hz of 1.5 mV on both channels (the white noise's 2 mV is the broadband level).
+NOISE_FORMS: Mapping[str, dict[str, Any]] = {
+    **{f"ar{int(round(10 * phi))}": {"coloured_V": 6e-3, "phi": phi, "coloured_gauge_V": 0.6e-3}
+       for phi in (0.3, 0.6, 0.9)},
+    "lowpass2": {"coloured_V": 6e-3, "phi": 0.8, "order": 2, "coloured_gauge_V": 0.6e-3},
+    "mains": {"mains_V": 1.5e-3, "mains_hz": 50.0},
+}
+
 #: Effects the candidate library has no form for (right verdict: ``unexplained``).
 OUTSIDE_LIBRARY: Mapping[str, dict[str, Any]] = {"cogging": {"amp": 0.006, "n": 12}}
 
@@ -94,8 +106,12 @@ def independent_truth(effect: str | None, params: Mapping[str, Any]) -> Truth:
 
 
 def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
-                     directory: str | Path | None = None) -> tuple[list[Any], list[Any], float]:
+                     directory: str | Path | None = None,
+                     durations: Mapping[str, float] | None = None) -> tuple[list[Any], list[Any], float]:
     """Generate a case's four logs, write them as rig logs, read them back as :class:`GapData`.
+
+    ``params`` may carry ``"sensors"``: the :class:`SensorConfig` fields of the case's sensor noise (default: the
+    simulator's); ``durations`` overrides the log lengths [s] per shape (:data:`DURATIONS_S`).
 
     Returns
     -------
@@ -105,22 +121,27 @@ def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
     from plants.flexible_arm.logs import read_log
 
     t0 = time.perf_counter()
-    truth = independent_truth(effect, params)
+    p = dict(params)
+    sensors = SensorConfig(**p.pop("sensors", {}))
+    truth = independent_truth(effect, p)
+    dur = {**DURATIONS_S, **(durations or {})}
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         for i, shape in enumerate(TRAIN_SHAPES + TEST_SHAPES):
-            pd = PDConfig(duration_s=DURATIONS_S[shape], substeps=SUBSTEPS)
-            path = write_independent_log(Path(tmp) / f"{shape}.csv", make_independent_log(shape, truth, seed + 100 * i, pd))
+            pd = PDConfig(duration_s=dur[shape], substeps=SUBSTEPS)
+            log = make_independent_log(shape, truth, seed + 100 * i, pd, sensors)
+            path = write_independent_log(Path(tmp) / f"{shape}.csv", log)
             out[shape] = gap_data_from_log(read_log(path), shape)
     return [out[s] for s in TRAIN_SHAPES], [out[s] for s in TEST_SHAPES], time.perf_counter() - t0
 
 
 def independent_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] = (0, 1), n_none: int = 3,
                       outside: Sequence[str] = tuple(OUTSIDE_LIBRARY), effects: Sequence[str] | None = None,
-                      forms: bool = True) -> list[Any]:
+                      forms: bool = True, noise_forms: Sequence[str] = tuple(NOISE_FORMS)) -> list[Any]:
     """The independent benchmark's cases (``BenchmarkCase`` with ``generator="independent"``): each effect at
     ``magnitudes`` and, with ``forms``, in its further forms (:data:`INDEPENDENT_FORMS`), at every seed; then
-    ``n_none`` no-effect logs and the ``outside`` effects at every seed."""
+    ``n_none`` no-effect logs, a no-effect log per ``noise_forms`` (:data:`NOISE_FORMS`) at the first seed, and
+    the ``outside`` effects at every seed."""
     from experiments.gap_benchmark import BenchmarkCase
     from plants.flexible_arm.effects import EFFECT_TYPES
 
@@ -138,6 +159,10 @@ def independent_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int
                                            "independent"))
     for s in range(n_none):
         cases.append(BenchmarkCase(f"ind:none/s{s + 1}", None, {}, 9500 + s, ids, "none", "none", "independent"))
+    for name in noise_forms:
+        s0 = seeds[0] if seeds else 1
+        cases.append(BenchmarkCase(f"ind:none/{name}/s{s0}", None, {"sensors": dict(NOISE_FORMS[name])}, 9600 + s0,
+                                   ids, "none", "none", "independent"))
     for eid in outside:
         for s in seeds:
             cases.append(BenchmarkCase(f"ind:outside:{eid}/s{s}", eid, dict(OUTSIDE_LIBRARY[eid]), 9800 + s, ids,

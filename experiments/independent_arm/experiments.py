@@ -2,8 +2,10 @@
 
 Sensors: the potentiometer (``theta[deg] = 68.1027 V - 109.0188``) and the strain-gauge bridge
 (``w[mm] = 7.506 V``) read by a 16-bit converter over +-10 V; the voltage noise is white plus a
-first-order autoregressive (coloured) part, ``n_k = e_k + c_k``, ``c_k = phi c_{k-1} + sqrt(1 -
-phi^2) q_k``. The controller is the thesis's PD law (5.2) (the thesis's fast gains, in SI units) on the measured hub angle, with a filtered
+coloured part, ``n_k = e_k + c_k``: first-order autoregressive, ``c_k = phi c_{k-1} + sqrt(1 - phi^2) q_k``,
+or a second-order low-pass (``lowpass2``: two equal real poles at ``phi``, scaled to the same variance), with
+the hub angle's and the gauge's levels set apart, plus an optional mains pickup ``A sin(2 pi f t + phase)`` on
+each channel (random phase). The controller is the thesis's PD law (5.2) (the thesis's fast gains, in SI units) on the measured hub angle, with a filtered
 backward-difference derivative, plus a linear chirp added to the command.
 
 Shapes (training and held-out experiments differ):
@@ -16,7 +18,7 @@ Shapes (training and held-out experiments differ):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,11 +34,17 @@ INDEPENDENT_SHAPES = ("pd_steps_up", "pd_steps_large", "pd_hold_a", "pd_hold_b")
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """Sensor noise [V] (white and coloured parts), the coloured part's pole, the converter."""
+    """Sensor noise [V] (white and coloured parts; ``coloured_gauge_V`` the gauge's coloured part, ``None``:
+    ``coloured_V``), the coloured part's pole and order (1: AR(1); 2: a second-order low-pass of two poles at
+    ``phi``), mains pickup [V] at ``mains_hz`` on both channels, the converter."""
 
     white_V: float = 2e-3
     coloured_V: float = 0.6e-3
     phi: float = 0.7
+    order: int = 1
+    coloured_gauge_V: float | None = None
+    mains_V: float = 0.0
+    mains_hz: float = 50.0
     bits: int = 16
     v_range: float = 10.0
     pot_deg_per_V: float = 68.1027
@@ -62,10 +70,31 @@ class PDConfig:
 
 
 class _Sensors:
-    def __init__(self, cfg: SensorConfig, rng: np.random.Generator, gauge: GaugeNonlinearity | None = None) -> None:
-        self.cfg, self.rng, self.gauge = cfg, rng, gauge
+    def __init__(self, cfg: SensorConfig, rng: np.random.Generator, gauge: GaugeNonlinearity | None = None,
+                 Ts: float = 0.005) -> None:
+        if cfg.order not in (1, 2) or not abs(cfg.phi) < 1:
+            raise ValueError(f"order/phi: expected order 1 or 2 and |phi| < 1, got {cfg.order}, {cfg.phi}")
+        self.cfg, self.rng, self.gauge, self.Ts = cfg, rng, gauge, Ts
         self.c = np.zeros(2)
+        self.c1 = np.zeros((2, 2))  # the two stages of the second-order low-pass
+        self.k = 0
         self.lsb = 2.0 * cfg.v_range / 2 ** cfg.bits
+        # unit variance of the second-order low-pass (two equal poles phi): its impulse response is
+        # (k + 1) phi^k, whose squares sum to (1 + phi^2) / (1 - phi^2)^3
+        self.g2 = math.sqrt((1.0 - cfg.phi ** 2) ** 3 / (1.0 + cfg.phi ** 2))
+        self.mains_phase = rng.uniform(0.0, 2.0 * math.pi, 2) if cfg.mains_V else np.zeros(2)
+        cg = cfg.coloured_V if cfg.coloured_gauge_V is None else cfg.coloured_gauge_V
+        self.coloured = np.array([cfg.coloured_V, cg])
+
+    def _coloured(self) -> np.ndarray:
+        c = self.cfg
+        q = self.rng.standard_normal(2)
+        if c.order == 1:
+            self.c = c.phi * self.c + math.sqrt(1.0 - c.phi ** 2) * q
+            return self.c
+        self.c1[0] = c.phi * self.c1[0] + self.g2 * q
+        self.c1[1] = c.phi * self.c1[1] + self.c1[0]
+        return self.c1[1]
 
     def _adc(self, v: float) -> float:
         code = min(max(round((v + self.cfg.v_range) / self.lsb), 0), 2 ** self.cfg.bits - 1)
@@ -73,8 +102,10 @@ class _Sensors:
 
     def __call__(self, theta: float, w: float) -> tuple[float, float]:
         c = self.cfg
-        self.c = c.phi * self.c + math.sqrt(1.0 - c.phi ** 2) * self.rng.standard_normal(2)
-        noise = c.white_V * self.rng.standard_normal(2) + c.coloured_V * self.c
+        noise = self.coloured * self._coloured() + c.white_V * self.rng.standard_normal(2)
+        if c.mains_V:
+            noise = noise + c.mains_V * np.sin(2.0 * math.pi * c.mains_hz * self.k * self.Ts + self.mains_phase)
+        self.k += 1
         v_th = (math.degrees(theta) - c.pot_offset_deg) / c.pot_deg_per_V + noise[0]
         v_w = 1e3 * w / c.gauge_mm_per_V
         if self.gauge is not None:
@@ -130,7 +161,7 @@ def make_independent_log(shape: str, truth: Truth, seed: int, pd: PDConfig = PDC
     rng = np.random.default_rng(seed)
     K = int(round(pd.duration_s / pd.Ts))
     ref, dither = _schedule(shape, rng, pd.duration_s)
-    meas = _Sensors(sensors, rng, truth.gauge)
+    meas = _Sensors(sensors, rng, truth.gauge, pd.Ts)
     state = {"y": None, "v1": 0.0, "v": 0.0}
     refs = np.array([ref(k * pd.Ts) for k in range(K)])
 
@@ -144,7 +175,8 @@ def make_independent_log(shape: str, truth: Truth, seed: int, pd: PDConfig = PDC
     u, th, w = simulate_truth(truth, pd.Ts, K, pd_law, meas, pd.substeps)
     t = np.arange(K) * pd.Ts
     return RigLog(t, u, th, w, refs, {"Ts": pd.Ts, "shape": shape, "seed": seed, "generator": "independent",
-                                      "controller": f"PD Kp={pd.Kp} Kd={pd.Kd} + chirp", "truth": truth.describe()})
+                                      "controller": f"PD Kp={pd.Kp} Kd={pd.Kd} + chirp", "truth": truth.describe(),
+                                      "sensors": asdict(sensors)})
 
 
 def write_independent_log(path: str | Path, log: RigLog) -> Path:

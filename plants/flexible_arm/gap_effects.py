@@ -1023,6 +1023,17 @@ class ArmCandidateLibrary:
         """The experiment that would confirm ``effect`` on the rig (:attr:`EffectSpec.confirm`)."""
         return EFFECT_SPECS[effect].confirm
 
+    def smallest_effect(self, effect: str) -> NDArray[np.float64] | None:
+        """``theta`` of ``family((effect,))`` at the effect's smallest physical size
+        (:data:`plants.flexible_arm.gap_power.SMALLEST_EFFECTS`; ``None`` where none is given)."""
+        from plants.flexible_arm.gap_power import SMALLEST_EFFECTS
+
+        size = SMALLEST_EFFECTS.get(effect)
+        if size is None:
+            return None
+        fam = self.family((effect,))
+        return np.array([size.get(n.partition(".")[2], v) for n, v in zip(fam.param_names, fam.initial)], dtype=float)
+
     def describe(self) -> dict[str, Any]:
         return {"params": self.params.name, "base": self.base, "candidates": list(self.effect_ids),
                 "base_effects": [e.describe() for e in self.base_effects],

@@ -66,9 +66,12 @@ from numpy.typing import NDArray
 
 from smpc.errors import ValidationError
 from smpc.gap.data import GapData, estimate_noise_std
+from smpc.gap.floor import channel_excess_all, choose_noise, noise_summary
+from smpc.gap.noise import NoiseModel, noise_from_residuals, quantisation_step, white_noise_model
 from smpc.gap.family import CandidateLibrary, ModelFamily
 from smpc.gap.horizon import horizon_length, predictability_horizons
 from smpc.gap.localize import (Localization, band_energy, localize, regime_energy, residual_peak_hz)
+from smpc.gap.power import detectable_excess, effect_excess
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap, predict
 from smpc.gap.verdict import (Answer, channel_excess, channel_gaps, experiment_closure, finding_remarks,
                               form_mismatch_tests, parameter_intervals, parameters_at_bound)
@@ -171,6 +174,15 @@ class GapConfig:
         0.5: on the independent LuGre logs the rigid stick removes 95 % and the extension takes the closure from
         94.9 % to 99.8 % (seed 8102); a candidate removing less than half is far from any verdict, and fitting
         its extension in every case cost 6-13 % of a case's time.
+    noise_model : {"auto", "white"}
+        ``auto``: the channels' noise is coloured where the window medians of the base residual say so
+        (:func:`smpc.gap.noise.noise_from_residuals`), white of the model-free standard deviation elsewhere; a
+        noise log given to :func:`diagnose` overrides both. ``white``: always the model-free white floor (the
+        diagnosis before issue 24).
+    power : bool
+        Compute the power of a ``none`` (:mod:`smpc.gap.power`): the smallest detectable excess per channel and,
+        with a library that has ``smallest_effect``, whether the logs could show each effect at its smallest
+        physical size; where they could not show one of them the verdict is ``inconclusive``.
     """
 
     segment_s: float = 0.5
@@ -196,8 +208,12 @@ class GapConfig:
     horizon_eps: float = 1e-3
     rank_without_gap: bool = False
     extension_gate: float = 0.5
+    noise_model: str = "auto"
+    power: bool = True
 
     def __post_init__(self) -> None:
+        if self.noise_model not in ("auto", "white"):
+            raise ValidationError("noise_model", f"expected 'auto' or 'white', got {self.noise_model!r}")
         if not self.segment_s > 0:
             raise ValidationError("segment_s", f"must be > 0, got {self.segment_s}")
         if not 0 < self.alpha < 1:
@@ -306,7 +322,8 @@ class GapDiagnosis:
     significant : bool
         Whether the localisation flagged anything.
     verdict : str
-        Accepted effect id, ``none`` or ``unexplained``.
+        Accepted effect id, ``none``, ``inconclusive`` (no material gap, but the training or the held-out logs could
+        not have shown some effect of the library at its smallest physical size) or ``unexplained``.
     ranking : tuple of RankedEffect
     accepted : tuple of str
         Forward-selection order.
@@ -324,6 +341,16 @@ class GapDiagnosis:
     seconds : float
     reason : str
         Why the verdict is what it is (one sentence).
+    noise : dict or None
+        The channels' noise model and its source (:meth:`smpc.gap.noise.NoiseModel.as_dict`, per log set).
+    detectable : dict or None
+        Per channel, the smallest held-out excess over the floor these logs detect [floor units]
+        (:func:`smpc.gap.power.detectable_excess`).
+    power : dict or None
+        The training logs' detectable excess and, per effect at its smallest physical size, the excess it would
+        leave on each log set and whether it is visible on both.
+    stage_seconds : dict
+        Seconds per stage (noise, baseline, candidates, selection, power, answer).
     """
 
     metric: str
@@ -349,6 +376,10 @@ class GapDiagnosis:
     remaining_excess: float | None = None
     answer: Answer | None = None
     horizon: dict[str, Any] | None = None
+    noise: dict[str, Any] | None = None
+    detectable: dict[str, float] | None = None
+    power: dict[str, Any] | None = None
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (keys of the issue: metric, gap_before, verdict, ranking, accepted, localization)."""
@@ -362,30 +393,40 @@ class GapDiagnosis:
             "confounded": [list(c) for c in self.confounded], "separating_experiments": self.separating,
             "localization": self.localization.as_dict(),
             "localization_after": self.localization_after.as_dict() if self.localization_after else None,
-            "seconds": self.seconds, "material": self.material, "remarks": list(self.remarks),
+            "seconds": {"total": self.seconds, **self.stage_seconds}, "material": self.material,
+            "remarks": list(self.remarks), "noise": self.noise, "detectable": self.detectable, "power": self.power,
             "form_mismatch": self.form_mismatch, "remaining_excess": self.remaining_excess,
             "answer": self.answer.as_dict() if self.answer is not None else None,
             "horizon": self.horizon,
         }
 
 
-def _sigmas(logs: Sequence[GapData], cfg: GapConfig) -> list[NDArray[np.float64]]:
+def _sigmas(logs: Sequence[GapData], cfg: GapConfig) -> list[NoiseModel]:
+    """Each log's white noise model: ``cfg.noise_std`` (source ``given``) or the model-free estimate
+    (:func:`smpc.gap.data.estimate_noise_std`, source ``difference``), with the quantisation steps seen."""
     out = []
     for d in logs:
+        steps = [quantisation_step(d.y[:, c]) for c in range(d.y.shape[1])]
         if cfg.noise_std is not None:
             s = np.asarray(cfg.noise_std, dtype=float)
             if s.shape != (d.y.shape[1],) or np.any(s <= 0):
                 raise ValidationError("noise_std", f"expected {d.y.shape[1]} positive values, got {cfg.noise_std}")
-            out.append(s)
+            out.append(white_noise_model(s, "given", "GapConfig.noise_std", steps))
         else:
-            out.append(estimate_noise_std(d.y))
+            out.append(white_noise_model(estimate_noise_std(d.y), "difference", "white, of the model-free standard "
+                                         "deviation of each log's high-order differences", steps))
     return out
 
 
-def _predict_all(fam: ModelFamily, theta: NDArray[np.float64], logs: Sequence[GapData], sig: Sequence[NDArray[np.float64]],
-                 cfg: GapConfig) -> list[Prediction]:
-    return [predict(fam, theta, d, s, segment_samples=max(8, int(round(cfg.segment_s / d.Ts))),
-                    nonlinear_steps=cfg.nonlinear_steps) for d, s in zip(logs, sig)]
+def _predict_all(fam: ModelFamily, theta: NDArray[np.float64], logs: Sequence[GapData],
+                 sig: Sequence[NoiseModel | NDArray[np.float64]], cfg: GapConfig) -> list[Prediction]:
+    out = []
+    for d, s in zip(logs, sig):
+        nm = s if isinstance(s, NoiseModel) else None
+        out.append(predict(fam, theta, d, nm.std if nm is not None else s,
+                           segment_samples=max(8, int(round(cfg.segment_s / d.Ts))),
+                           nonlinear_steps=cfg.nonlinear_steps, noise=nm))
+    return out
 
 
 def _least_squares_multistart(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]],
@@ -548,7 +589,8 @@ def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
 
 
 def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[GapData], cfg: GapConfig = GapConfig(), *,
-                  train_sigma: Sequence[NDArray[np.float64]] | None = None, test_sigma: Sequence[NDArray[np.float64]] | None = None,
+                  train_sigma: Sequence[NoiseModel | NDArray[np.float64]] | None = None,
+                  test_sigma: Sequence[NoiseModel | NDArray[np.float64]] | None = None,
                   starts: Sequence[NDArray[np.float64]] | None = None, effects: tuple[str, ...] = (),
                   smooth: bool = True, base_cost: float | None = None) -> CandidateFit:
     """Fit a family's parameters on ``train`` (bounded least squares) and score it on ``test``.
@@ -558,8 +600,8 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
     family : ModelFamily
     train, test : sequences of GapData
     cfg : GapConfig
-    train_sigma, test_sigma : sequences of (p,) arrays, optional
-        Noise floors (estimated when omitted).
+    train_sigma, test_sigma : sequences of NoiseModel or (p,) arrays, optional
+        Noise models (or white standard deviations) per log (estimated when omitted).
     starts : sequence of (q,) arrays, optional
         Starting points (default ``family.starts({})``); the ``cfg.n_starts`` best by initial cost are refined.
         With a family ``extension`` (parameters extending a nested form, :class:`smpc.gap.family.ModelFamily`)
@@ -679,7 +721,7 @@ def _closure(before: float, after: float, floor: float) -> float:
 
 
 def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary,
-             cfg: GapConfig = GapConfig()) -> GapDiagnosis:
+             cfg: GapConfig = GapConfig(), noise: NoiseModel | None = None) -> GapDiagnosis:
     """Where the gap lies, which candidate effect causes it, how far it shrinks.
 
     Parameters
@@ -690,6 +732,9 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
         Held-out logs (other experiments): ranking, acceptance and the gap numbers.
     library : CandidateLibrary
     cfg : GapConfig
+    noise : NoiseModel, optional
+        The channels' noise from a log at rest (:func:`smpc.gap.noise.noise_from_rest`); default: estimated from
+        the logs (``cfg.noise_model``).
 
     Returns
     -------
@@ -697,9 +742,15 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     """
     t0 = time.perf_counter()
     _check_logs(train, test)
-    b = _baseline(train, test, library, cfg)
+    if noise is not None and len(noise.channels) != train[0].y.shape[1]:
+        raise ValidationError("noise", f"expected a model of {train[0].y.shape[1]} channels, got {len(noise.channels)}")
+    stages: dict[str, float] = {}
+    b = _baseline(train, test, library, cfg, noise, stages)
     gap = b.loc.significant and b.is_material
+    t1 = time.perf_counter()
     fits, ranked = _rank_candidates(train, test, library, cfg, b) if gap or cfg.rank_without_gap else ({}, [])
+    stages["candidates"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     v = _Verdict(final_preds=list(b.base_te))
     if b.loc.significant and not b.is_material:
         ch, ex = max(b.excess.items(), key=lambda kv: kv[1])
@@ -716,8 +767,16 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                                b, fits, ranked, v)
     elif not cfg.rank_without_gap:
         v.reason += "; no candidate fitted (GapConfig.rank_without_gap)"
+    stages["selection"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    detectable = detectable_excess(b.base_te, cfg.alpha, cfg.material_excess)
+    power = _power(train, test, library, cfg, b, detectable) if cfg.power and v.verdict == "none" else None
+    if power is not None:
+        _power_verdict(power, detectable, v)
+    stages["power"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     answer = None
-    if v.verdict not in ("none", "unexplained"):
+    if v.verdict not in ("none", "unexplained", "inconclusive"):
         hz = v.horizon
         answer = _answer(library, tuple(s.effect for s in v.steps), train, b.ts,
                          b.base_te if hz is None else hz.base_te,
@@ -725,12 +784,62 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                          b.floor if hz is None else hz.floor, v.form_mismatch,
                          v.steps[-1].params if hz is None else hz.fit.params,
                          cfg if hz is None else dataclasses.replace(cfg, segment_s=hz.segment_s))
+    stages["answer"] = time.perf_counter() - t1
     return GapDiagnosis(METRIC, b.gap_before, b.floor, pooled_gap(b.base_tr), b.loc.significant, v.verdict,
                         tuple(ranked), tuple(s.effect for s in v.steps), tuple(v.steps), tuple(v.confounded),
                         v.separating, b.loc, v.loc_after, tuple(b.base_te), tuple(v.final_preds),
                         time.perf_counter() - t0, v.reason, b.is_material, b.remarks, v.form_mismatch,
                         answer.remaining_excess if answer is not None else None, answer,
-                        v.horizon.as_dict() if v.horizon is not None else None)
+                        v.horizon.as_dict() if v.horizon is not None else None, b.noise, detectable, power,
+                        {k: float(x) for k, x in stages.items()})
+
+
+def _power(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+           b: _Baseline, detectable: dict[str, float]) -> dict[str, Any]:
+    """The power of a ``none`` (:mod:`smpc.gap.power`): the training logs' detectable excess and, for each effect
+    the library gives a smallest physical size (optional ``smallest_effect(effect) -> theta | None``), the
+    excess it would leave on each log set and whether that reaches the detectable excess on some channel of both.
+    The training logs count too: an effect they cannot show could not be fitted had the held-out gap been there."""
+    det_tr = detectable_excess(b.base_tr, cfg.alpha, cfg.material_excess)
+    out: dict[str, Any] = {"train_detectable": det_tr, "effects": {}}
+    smallest = getattr(library, "smallest_effect", None)
+    if smallest is None:
+        return out
+    cfg1 = dataclasses.replace(cfg, nonlinear_steps=1)  # an estimate of a size: one Gauss-Newton step is enough
+    for eid in library.effect_ids:
+        theta = smallest(eid)
+        if theta is None:
+            continue
+        fam = library.family((eid,))
+        ex_tr = effect_excess(b.base_tr, _predict_all(fam, np.asarray(theta, float), train, b.ts, cfg1))
+        ex_te = effect_excess(b.base_te, _predict_all(fam, np.asarray(theta, float), test, b.vs, cfg1))
+        seen = (any(ex_tr[c] >= det_tr[c] for c in det_tr) and any(ex_te[c] >= detectable[c] for c in detectable))
+        out["effects"][eid] = {"train": ex_tr, "held_out": ex_te, "visible": bool(seen),
+                               "params": dict(zip(fam.param_names, map(float, theta)))}
+    return out
+
+
+def _power_verdict(power: dict[str, Any], detectable: dict[str, float], v: _Verdict) -> None:
+    """``none`` stays ``none`` (with what the logs could have shown) where the training and the held-out logs could
+    each show every effect of the library at its smallest physical size; otherwise ``inconclusive``, naming those
+    they could not show (too short or too weakly excited: the held-out logs cannot rule them out, or the training
+    logs could not fit them)."""
+    eff = power["effects"]
+    det = ", ".join(f"{ch} {x:.3g}" for ch, x in detectable.items())
+    hidden = sorted(e for e, r in eff.items() if not r["visible"])
+    if hidden:
+        worst = min(hidden, key=lambda e: min(max(eff[e]["train"].values()), max(eff[e]["held_out"].values())))
+        v.verdict = "inconclusive"
+        v.reason = (f"no material gap, but these logs could not have shown {len(hidden)} of the library's {len(eff)} "
+                    f"effects at their smallest physical size ({', '.join(hidden)}; {worst} would leave "
+                    f"{max(eff[worst]['train'].values()):.3g} floor units on the training logs against a detectable "
+                    f"{max(power['train_detectable'].values()):.3g} and {max(eff[worst]['held_out'].values()):.3g} on "
+                    f"the held-out logs against {max(detectable.values()):.3g}): log longer or more strongly excited "
+                    "experiments")
+        return
+    v.reason += (f"; the held-out logs detect an excess of {det} floor units (detectable), and the logs would have "
+                 f"shown each of the library's {len(eff)} effects at its smallest physical size" if eff else
+                 f"; the held-out logs detect an excess of {det} floor units (detectable)")
 
 
 def _check_logs(train: Sequence[GapData], test: Sequence[GapData]) -> None:
@@ -748,8 +857,8 @@ def _check_logs(train: Sequence[GapData], test: Sequence[GapData]) -> None:
 class _Baseline:
     """The base model's predictions and what the localisation made of them (one diagnosis)."""
 
-    ts: list[NDArray[np.float64]]
-    vs: list[NDArray[np.float64]]
+    ts: list[NoiseModel]
+    vs: list[NoiseModel]
     base_tr: list[Prediction]
     base_te: list[Prediction]
     loc: Localization
@@ -763,6 +872,7 @@ class _Baseline:
     is_material: bool
     remarks: tuple[str, ...]
     base_energies: list[tuple[str, float]]
+    noise: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -801,14 +911,30 @@ class _Horizon:
                 "closure_per_experiment": experiment_closure(self.base_te, self.fit.test_predictions)}
 
 
-def _baseline(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig) -> _Baseline:
-    """The base model on every log, the localisation of its residuals, the gap, the floor, the hints."""
+def _baseline(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+              noise_log: NoiseModel | None = None, stages: dict[str, float] | None = None) -> _Baseline:
+    """The base model on every log under the chosen noise model (:func:`smpc.gap.floor.choose_noise`), the
+    localisation of its residuals, the gap, the floor, the materiality (marginal and whitened excess), the hints."""
+    stages = {} if stages is None else stages
+    t0 = time.perf_counter()
     names = train[0].output_names
     ts, vs = _sigmas(train, cfg), _sigmas(test, cfg)
     base = library.family(())
     th0 = np.asarray(base.initial, float)
     base_tr = _predict_all(base, th0, train, ts, cfg)
     base_te = _predict_all(base, th0, test, vs, cfg)
+    ev: dict[str, Any] = {}
+    if cfg.noise_std is None or noise_log is not None:
+        def repredict(models: list[NoiseModel]) -> list[Prediction]:
+            return _predict_all(base, th0, list(train) + list(test), models, cfg)
+
+        models, preds, ev = choose_noise(base_tr + base_te, ts + vs, cfg.noise_model, noise_log, cfg.material_excess,
+                                         repredict)
+        ts, vs = models[:len(train)], models[len(train):]
+        base_tr, base_te = preds[:len(train)], preds[len(train):]
+    summary = noise_summary(ts + vs, list(train) + list(test), ev)
+    stages["noise"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     loc_kw = dict(alpha=cfg.alpha, correction=cfg.correction, margin=cfg.margin)
     loc = localize(base_tr + base_te, library.regimes, **loc_kw)
     gap_before = pooled_gap(base_te)
@@ -819,11 +945,19 @@ def _baseline(train: Sequence[GapData], test: Sequence[GapData], library: Candid
         if f:
             peak[ch] = f
     excess = channel_excess(base_te, floor)
-    return _Baseline(ts, vs, base_tr, base_te, loc, loc_kw, gap_before, floor, sum(p.sse for p in base_tr),
-                     library.hints(peak), _material_channels(loc, base_te, floor, cfg) if loc.significant else {},
-                     excess, max(excess.values()) >= cfg.material_excess,
-                     tuple(finding_remarks(loc)) if loc.significant else (),
-                     _flagged_energies(loc, base_te, library.regimes) if loc.significant else [])
+    if not all(m.white for m in vs):
+        # coloured noise: each channel against its own floor (the state fit absorbs more of a low-pass channel's
+        # noise); a noise model fitted to the quiet windows leaves a gap in the other windows above it, so the
+        # whitened residual's excess over its own floor counts as well
+        ex = channel_excess_all(base_te)
+        excess = {ch: float(ex[c]) for c, ch in enumerate(names)}
+    out = _Baseline(ts, vs, base_tr, base_te, loc, loc_kw, gap_before, floor, sum(p.sse for p in base_tr),
+                    library.hints(peak), _material_channels(loc, base_te, floor, cfg) if loc.significant else {},
+                    excess, max(excess.values()) >= cfg.material_excess,
+                    tuple(finding_remarks(loc)) if loc.significant else (),
+                    _flagged_energies(loc, base_te, library.regimes) if loc.significant else [], summary)
+    stages["baseline"] = time.perf_counter() - t0
+    return out
 
 
 def _rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,

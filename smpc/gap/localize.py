@@ -1,8 +1,9 @@
 """Where the gap lies: statistics of the normalised prediction residual, with corrected flags.
 
-Every statistic works on residuals in units of the channel's noise floor
-(:class:`smpc.gap.prediction.Prediction`), so that under "no gap" they are
-white with unit variance. Tests and their null distributions:
+Every statistic works on residuals in units of the channel's noise floor, whitened by the channel's noise
+model (:attr:`smpc.gap.prediction.Prediction.white_residual`: the residual itself for white noise), so that
+under "no gap" they are white with unit variance whatever the sensor noise's colour. Tests and their null
+distributions:
 
 * channel whiteness: Ljung-Box ``Q = N (N + 2) sum_k rho_k^2 / (N - k)`` against the distribution of
   ``Q`` for white noise with the segment states projected out (:func:`ljung_box_reference`; ``chi2(h)``
@@ -30,12 +31,14 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
+import scipy.linalg
 import scipy.signal
 import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
 from smpc.gap.family import RegimeSpec
+from smpc.gap.noise import ar_autocorrelation, whiten_segments
 from smpc.gap.prediction import Prediction
 
 __all__ = ["ljung_box", "input_cross_correlation", "band_power_test", "holm", "benjamini_hochberg",
@@ -71,7 +74,8 @@ def ljung_box_reference(pred: Prediction, channel: int, Q: float, lags: int = 20
     autocorrelations are biased and ``Q`` is not ``chi2(h)``. Measured on the arm's one-mode model at
     200 Hz (4 states per 100-sample segment, 4000 draws): mean ``Q`` 25.3 instead of 20, and the
     ``chi2(20)`` test rejected 5.4 % of exact-model residuals at the 1 % level. The reference here is
-    ``draws`` such projected white-noise residuals (seeded, deterministic), summarised by the scaled
+    ``draws`` such projected noise residuals (seeded, deterministic; coloured by the prediction's noise model and
+    whitened as :attr:`Prediction.white_residual` is, where the model is coloured), summarised by the scaled
     chi-square with their mean and variance (Satterthwaite): ``Q / a ~ chi2(nu)``, ``a nu = mean``,
     ``2 a^2 nu = var``.
 
@@ -86,10 +90,23 @@ def ljung_box_reference(pred: Prediction, channel: int, Q: float, lags: int = 20
     h = int(min(lags, N // 4))
     rng = np.random.default_rng(seed)
     valid = pred.valid.reshape(S, L * p)
-    e = rng.standard_normal((draws, S, L * p)) * valid[None]
+    e = rng.standard_normal((draws, S, L * p))
+    noise = pred.noise
+    coloured = noise is not None and not noise.white
+    if coloured:  # the channels' coloured noise, unit marginal variance (Cholesky factor of its correlation)
+        e = e.reshape(draws, S, L, p)
+        for c, ch in enumerate(noise.channels):
+            if ch.ar:
+                C = np.linalg.cholesky(scipy.linalg.toeplitz(ar_autocorrelation(ch.ar, L)))
+                e[..., c] = e[..., c] @ C.T
+        e = e.reshape(draws, S, L * p)
+    e = e * valid[None]
     if B is not None:
         e = e - np.einsum("sln,msn->msl", B, np.einsum("sln,msl->msn", B, e))
-    x = e.reshape(draws, S, L, p)[..., channel].reshape(draws, N)
+    x = e.reshape(draws, S, L, p)[..., channel]
+    if coloured:
+        x = whiten_segments(x, noise.channels[channel].ar)
+    x = x.reshape(draws, N)
     q = _ljung_box_many(x, h)
     mean, var = float(np.mean(q)), float(np.var(q))
     a = var / (2.0 * mean) if mean > 0 else 1.0
@@ -371,7 +388,7 @@ def band_energy(preds: Sequence[Prediction], band: tuple[float, float], channel:
     """Pooled periodogram power ratio of ``channel`` in ``band`` over logs and its bin count."""
     tot, nb = 0.0, 0
     for p in preds:
-        ratio, _, B = band_power_test(p.residual[:, channel], 1.0 / p.data.Ts, band)
+        ratio, _, B = band_power_test(p.white_residual[:, channel], 1.0 / p.data.Ts, band)
         if B:
             tot += ratio * B
             nb += B
@@ -384,7 +401,7 @@ def regime_energy(preds: Sequence[Prediction], spec: RegimeSpec,
     censored values left out), the number of samples and the number of values that count."""
     acc: dict[str, list[float]] = {}
     for p in preds:
-        e = np.sum(p.residual ** 2, axis=1)
+        e = np.sum(p.white_residual ** 2, axis=1)
         nv = np.count_nonzero(p.valid, axis=1)
         for name, m in regime_masks(p, spec, deflection_max).items():
             a = acc.setdefault(name, [0.0, 0.0, 0.0])
@@ -454,20 +471,21 @@ def _log_tests(p: Prediction, lb_lags: int, xcorr_lag_s: float) -> list[_Row]:
     names = p.data.output_names
     M = int(max(1, round(xcorr_lag_s / p.data.Ts)))
     for c, ch in enumerate(names):
-        r = p.residual[:, c]
+        r = p.white_residual[:, c]
         Q, pq_iid = ljung_box(r, lb_lags)
         pq, q_mean, _ = ljung_box_reference(p, c, Q, lb_lags) if p.state_basis is not None else (pq_iid, math.nan, 0)
         fit = fit_percent(p.y_meas[:, c], p.y_pred[:, c])
         nvc = max(1, int(np.count_nonzero(p.valid[:, c])))
         raw.append(("whiteness", ch, p.data.name, ch, Q, pq, False,
-                    {"fit_percent": fit, "gap": float(np.sum(r ** 2)) / nvc, "noise_std": float(p.sigma[c]),
+                    {"fit_percent": fit, "gap": float(np.sum(p.residual[:, c] ** 2)) / nvc,
+                     "whitened_gap": float(np.sum(r ** 2)) / nvc, "noise_std": float(p.sigma[c]),
                      "p_chi2": pq_iid, "reference_mean_Q": q_mean}))
         rho, lag, px = input_cross_correlation(r, p.u[:, 0], M)
         raw.append(("input_xcorr", ch, p.data.name, ch, float(math.sqrt(r.size) * np.max(np.abs(rho))), px, False,
                     {"peak_lag_samples": lag, "peak_lag_s": lag * p.data.Ts, "peak_rho": float(rho[lag - 1])}))
     # windows = shooting segments
     L = p.length
-    e = np.sum(p.residual ** 2, axis=1)
+    e = np.sum(p.white_residual ** 2, axis=1)
     nv = np.count_nonzero(p.valid, axis=1)
     tot = float(np.sum(e))
     for s, st in enumerate(p.starts):
@@ -499,7 +517,7 @@ def _band_tests(preds: Sequence[Prediction], bands_hz: Sequence[float], h1_npers
                 continue
             tot, nb = 0.0, 0
             for p in preds:
-                ratio, _, B = band_power_test(p.residual[:, c], 1.0 / p.data.Ts, (lo, hi))
+                ratio, _, B = band_power_test(p.white_residual[:, c], 1.0 / p.data.Ts, (lo, hi))
                 tot += (ratio * B) if B else 0.0
                 nb += B
             if nb == 0:
@@ -526,7 +544,7 @@ def _regime_tests(preds: Sequence[Prediction], spec: RegimeSpec, deflection_max:
     against the rest of the data (F test)."""
     raw: list[_Row] = []
     reg = regime_energy(preds, spec, deflection_max)
-    total_e = sum(float(np.sum(p.residual ** 2)) for p in preds)
+    total_e = sum(float(np.sum(p.white_residual ** 2)) for p in preds)
     total_n = sum(int(np.count_nonzero(p.valid)) for p in preds)
     for name, (ratio, count, nu) in reg.items():
         if nu == 0:

@@ -20,6 +20,7 @@ the state fit and residual 0, and are not counted in :attr:`Prediction.n_values`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -28,9 +29,10 @@ from numpy.typing import NDArray
 from smpc.errors import ValidationError
 from smpc.gap.data import GapData
 from smpc.gap.family import ModelFamily
+from smpc.gap.noise import NoiseModel, projected_floors, white_noise_model, whiten_segments
 from smpc.validation import positive_int
 
-__all__ = ["Prediction", "segment_starts", "predict", "pooled_gap", "noise_floor_gap"]
+__all__ = ["Prediction", "segment_starts", "predict", "pooled_gap", "noise_floor_gap", "channel_floors"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +60,9 @@ class Prediction:
         Orthonormal basis of each segment's weighted state sensitivity (the columns the state fit
         projects out of the residual; rows ordered sample-major, channel-minor). The whiteness test uses
         it for its reference distribution (:func:`smpc.gap.localize.ljung_box_reference`).
+    noise : NoiseModel or None
+        The channels' noise model (``sigma`` is its marginal standard deviation); ``None`` or white: the
+        residual is its own whitened form.
     """
 
     data: GapData
@@ -70,6 +75,32 @@ class Prediction:
     x0: NDArray[np.float64]
     n_states: int
     state_basis: NDArray[np.float64] | None = None
+    noise: NoiseModel | None = None
+
+    @cached_property
+    def white_residual(self) -> NDArray[np.float64]:
+        """(S * length, p): the residual whitened by the noise model, per segment and channel
+        (:func:`smpc.gap.noise.whiten_segments`; unit-variance white noise under an exact model, before the state
+        fit's projection). The residual itself when the noise is white."""
+        if self.noise is None or self.noise.white:
+            return self.residual
+        S, L = self.starts.size, self.length
+        out = self.residual.copy()
+        for c, ch in enumerate(self.noise.channels):
+            if ch.ar:
+                out[:, c] = whiten_segments(self.residual[:, c].reshape(S, L), ch.ar).reshape(-1)
+        out *= self.valid
+        return out
+
+    @cached_property
+    def floors(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per channel, the expected sum of squared residuals of an exact model, marginal and whitened
+        (:func:`smpc.gap.noise.projected_floors`); the noise model is taken as white when there is none."""
+        if self.state_basis is None:
+            f = np.count_nonzero(self.valid, axis=0).astype(float)
+            return f, f
+        model = self.noise if self.noise is not None else white_noise_model(self.sigma)
+        return projected_floors(self.state_basis, self.valid, model)
 
     @property
     def sse(self) -> float:
@@ -123,7 +154,7 @@ def segment_starts(K: int, length: int) -> NDArray[np.int64]:
 
 
 def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigma: NDArray[np.float64], *,
-            segment_samples: int, nonlinear_steps: int = 2) -> Prediction:
+            segment_samples: int, nonlinear_steps: int = 2, noise: NoiseModel | None = None) -> Prediction:
     """Multiple-shooting prediction of ``data`` by ``family`` at parameters ``theta``.
 
     Parameters
@@ -139,6 +170,9 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
         Gauss-Newton steps on the full model after the linear-part step (nonlinear families only); at most
         ``family.state_fit_steps(theta)`` where the family has that optional method (a family whose
         nonlinearity is only a static, near-identity output map needs fewer).
+    noise : NoiseModel, optional
+        The channels' noise model, kept with the prediction for the whitened residual and the floors (the state
+        fit is weighted by ``sigma`` alone).
 
     Returns
     -------
@@ -233,7 +267,7 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
     ypred = y_lin.reshape(S * L, p)
     res = (ymeas.reshape(S * L, p) - ypred) * wm.reshape(S * L, p)
     basis = np.linalg.qr(J)[0] if n > 0 else None  # J: the last state-fit Jacobian (exact when linear)
-    return Prediction(data, sigma, starts, L, idx.reshape(-1), ypred, res, x0, n, basis)
+    return Prediction(data, sigma, starts, L, idx.reshape(-1), ypred, res, x0, n, basis, noise)
 
 
 def pooled_gap(predictions: Sequence[Prediction]) -> float:
@@ -243,8 +277,21 @@ def pooled_gap(predictions: Sequence[Prediction]) -> float:
     return float(sum(p.sse for p in predictions) / sum(p.n_values for p in predictions))
 
 
-def noise_floor_gap(predictions: Sequence[Prediction]) -> float:
-    """Expected gap of a perfect model: ``1 - (states fitted) / (values)`` pooled over logs."""
+def noise_floor_gap(predictions: Sequence[Prediction], whitened: bool = False) -> float:
+    """Expected gap of a perfect model pooled over logs: ``1 - (states fitted) / (values)`` for white noise; for
+    coloured noise the expectation under the noise model (:attr:`Prediction.floors`; ``whitened``: of the
+    whitened residual)."""
     vals = sum(p.n_values for p in predictions)
-    dof = sum(p.starts.size * p.n_states for p in predictions)
-    return float(max(0.0, 1.0 - dof / vals))
+    if all(p.noise is None or p.noise.white for p in predictions):
+        dof = sum(p.starts.size * p.n_states for p in predictions)
+        return float(max(0.0, 1.0 - dof / vals))
+    return float(max(0.0, sum(float(np.sum(p.floors[1 if whitened else 0])) for p in predictions) / vals))
+
+
+def channel_floors(predictions: Sequence[Prediction], whitened: bool = False) -> NDArray[np.float64]:
+    """Per channel, the expected mean squared (``whitened``: whitened) residual of an exact model pooled over logs
+    (:attr:`Prediction.floors`) [floor units]."""
+    tot = sum(p.floors[1 if whitened else 0] for p in predictions)
+    cnt = sum(np.count_nonzero(p.valid, axis=0) for p in predictions)
+    return np.maximum(np.asarray(tot, dtype=float) / np.maximum(cnt, 1), 0.0)
+

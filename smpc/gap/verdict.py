@@ -35,13 +35,14 @@ __all__ = ["Answer", "channel_gaps", "channel_excess", "finding_remarks", "exper
            "parameters_at_bound", "form_mismatch_tests"]
 
 
-def channel_gaps(predictions: Sequence[Prediction]) -> NDArray[np.float64]:
-    """Per output channel: mean squared normalised residual over the valid samples (1 = noise floor)."""
+def channel_gaps(predictions: Sequence[Prediction], whitened: bool = False) -> NDArray[np.float64]:
+    """Per output channel: mean squared normalised residual over the valid samples (1 = noise floor); ``whitened``:
+    of the residual whitened by the noise model (:attr:`Prediction.white_residual`)."""
     p = predictions[0].residual.shape[1]
     sse = np.zeros(p)
     cnt = np.zeros(p)
     for pr in predictions:
-        sse += np.sum(pr.residual ** 2, axis=0)
+        sse += np.sum((pr.white_residual if whitened else pr.residual) ** 2, axis=0)
         cnt += np.count_nonzero(pr.valid, axis=0)
     return sse / np.maximum(cnt, 1)
 
