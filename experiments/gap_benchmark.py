@@ -292,11 +292,13 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
             "seconds_generate": t1 - t0, "seconds_diagnose": t2 - t1, "generator": case.generator,
             "material": d.material, "form_mismatch": d.form_mismatch, "remaining_excess": d.remaining_excess,
             "remarks": list(d.remarks), "answer": d.answer.as_dict() if d.answer is not None else None,
-            "horizon": d.horizon}
+            "horizon": d.horizon, "noise_source": (d.noise or {}).get("source"),
+            "noise_lines": [(x["channel"], x["hz"]) for x in (d.noise or {}).get("lines", [])],
+            "detectable": d.detectable, "seconds_stages": dict(d.stage_seconds)}
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
-DIAGNOSIS_VERSION = 17  # 17: a chaotic nonsmooth best candidate refitted and judged on segments of its predictability horizon; the two-body kernel's region maps; 16: nonsmooth candidates polished by Nelder-Mead from the end of least squares (no scalar searches); 15: backlash starts from the physical ranges only, Nelder-Mead polish of nonsmooth candidates, numba segment recurrences; 14: Stribeck velocity fitted, Levenberg-Marquardt segment-state candidates, confounded candidates at a bound ranked last, the independent generator at 80 RK4 sub-steps; 13: the input-only backlash stops the shaft without an impulse (the rig's plastic stop), as before 10; 12: backlash contact-frequency starts over 30-250 Hz; 11: payload rotary inertia fitted; 10: materiality, form_mismatch, flexible effect forms, the noise floor's higher orders; 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
+DIAGNOSIS_VERSION = 18  # 18: noise models (residual windows, mains lines, per-channel floors, whitened tests), power and inconclusive; 17: a chaotic nonsmooth best candidate refitted and judged on segments of its predictability horizon; the two-body kernel's region maps; 16: nonsmooth candidates polished by Nelder-Mead from the end of least squares (no scalar searches); 15: backlash starts from the physical ranges only, Nelder-Mead polish of nonsmooth candidates, numba segment recurrences; 14: Stribeck velocity fitted, Levenberg-Marquardt segment-state candidates, confounded candidates at a bound ranked last, the independent generator at 80 RK4 sub-steps; 13: the input-only backlash stops the shaft without an impulse (the rig's plastic stop), as before 10; 12: backlash contact-frequency starts over 30-250 Hz; 11: payload rotary inertia fitted; 10: materiality, form_mismatch, flexible effect forms, the noise floor's higher orders; 5: values at a sensor's range end are censored (GapData.valid); 6: channel coverage;
 #                        7: a model of smooth effects must reach margin x the noise floor;
 #                        8: localisation energies (windows, regimes) count only the values that count;
 #                        9: 5 Gauss-Newton steps of the nonlinear segment-state fits (was 2)

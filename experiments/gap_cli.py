@@ -19,12 +19,14 @@ __all__ = ["register", "cmd_diagnose", "cmd_benchmark", "cmd_table412"]
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
-    """``smpc gap diagnose TRAIN.csv [...] --test TEST.csv [...] --base linear|full [--json OUT] [--report DIR]``."""
+    """``smpc gap diagnose TRAIN.csv [...] --test TEST.csv [...] --base linear|full [--noise-log REST.csv]
+    [--json OUT] [--report DIR]``."""
     from experiments.versions import versions
     from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
     from plants.flexible_arm.logs import read_log
     from smpc.errors import ValidationError
     from smpc.gap import GapConfig, diagnose
+    from smpc.gap.noise import noise_from_rest
 
     if not args.test:
         raise ValidationError("--test", "give at least one held-out log (a different experiment from the training logs)")
@@ -35,13 +37,22 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         raise ValidationError("--test", f"{sorted(str(s) for s in shared)[0]} is also a training log; held-out logs must be other experiments")
     train = [gap_data_from_log(read_log(p), p.stem) for p in train_paths]
     test = [gap_data_from_log(read_log(p), p.stem) for p in test_paths]
+    noise = None
+    if args.noise_log:
+        rest_paths = [Path(p) for p in args.noise_log]
+        both = {p.resolve() for p in rest_paths} & ({p.resolve() for p in train_paths} | {p.resolve() for p in test_paths})
+        if both:
+            raise ValidationError("--noise-log", f"{sorted(str(s) for s in both)[0]} is also a diagnosed log; give a log "
+                                                 "recorded at rest")
+        rest = [gap_data_from_log(read_log(p), p.stem) for p in rest_paths]
+        noise = noise_from_rest(rest, train[0].output_names)
     effects = None
     if args.candidates:
         effects = [e.strip() for e in args.candidates.split(",") if e.strip()]
     lib = ArmCandidateLibrary(args.params, args.base, effects)
     cfg = GapConfig(segment_s=args.segment, alpha=args.alpha, correction=args.correction,
                     rank_without_gap=args.rank_without_gap)
-    d = diagnose(train, test, lib, cfg)
+    d = diagnose(train, test, lib, cfg, noise)
     doc = d.as_dict()
     doc["library"] = lib.describe()
     doc["train"] = [str(p) for p in train_paths]
@@ -50,6 +61,12 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     print(f"verdict: {d.verdict}")
     print(f"why: {d.reason}")
     print(f"held-out gap before: {d.gap_before:.4g} (noise floor {d.gap_floor:.3g}; {d.metric})")
+    if d.noise:
+        chans = ", ".join(f"{ch} sd {c['std']:.3g}" + (f" AR({c['order']})" if c["order"] else " white")
+                          for ch, c in d.noise["channels"].items())
+        print(f"noise: {d.noise['source']} ({chans})")
+    if d.detectable:
+        print("detectable excess [floor units]: " + ", ".join(f"{ch} {x:.3g}" for ch, x in d.detectable.items()))
     for s in d.steps:
         print(f"after {' + '.join(s.effects)}: {s.gap_after:.4g} (shrink {100 * s.shrink:.1f} %, closes {100 * s.closure:.1f} % to the floor)")
     for r in d.ranking[:5]:
@@ -150,6 +167,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     dg.add_argument("--segment", type=float, default=0.5, metavar="S", help="multiple-shooting segment [s] (default: %(default)s)")
     dg.add_argument("--alpha", type=float, default=0.01, help="level of the corrected tests (default: %(default)s)")
     dg.add_argument("--correction", choices=("holm", "bh"), default="holm", help="multiple-comparison correction (default: %(default)s)")
+    dg.add_argument("--noise-log", action="append", default=[], metavar="REST.csv",
+                    help="a short log with the rig at rest (sensors on, no motion; repeat for several): the channels' "
+                         "noise model is fitted to it instead of being estimated from the diagnosed logs")
     dg.add_argument("--rank-without-gap", action="store_true",
                     help="fit and rank the candidates also when there is no material gap (the verdict is 'none' either way)")
     dg.add_argument("--json", default=None, metavar="OUT.json", help="write the results as JSON")

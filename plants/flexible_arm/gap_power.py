@@ -14,7 +14,10 @@ standard set of logs shows (measured on the independent benchmark's no-effect lo
 * time delay: 1 ms (a fifth of a 200 Hz sample);
 * torque gain and sensor scales: 4 % (the spread of a drive's torque constant and a strain gauge's gauge factor
   over temperature);
-* gauge offset: 0.3 mm; gauge nonlinearity: the rig's default 8 % cubic compression at 50 mm;
+* gauge offset: 0.3 mm; gauge nonlinearity: 5 % quadratic at the 50 mm reference (one side 5 % more sensitive
+  there; the rig's default, an 8 % cubic compression at 50 mm, leaves 0.03 floor units on the independent
+  benchmark's held-out logs, whose deflections stay small: a size these logs cannot show, not the smallest that
+  matters);
 * second flexural mode: present at its nominal damping (it has no smaller size);
 * torsional mode: the rig's default, 1 mm/(N m) at 30 Hz, damping 0.02;
 * stiffness softening: the rig's default 20 % at the 20 mm reference deflection; payload: 13 g (a fifth of the
@@ -38,7 +41,7 @@ SMALLEST_EFFECTS: Mapping[str, Mapping[str, float]] = {
     "torque_gain": {"gain": 0.96},
     "sensor_offset": {"w_tip": 0.3e-3},
     "sensor_scale": {"theta": 1.0, "w_tip": 0.96},
-    "sensor_nonlinearity": {"w_quadratic": 0.0, "w_cubic": -0.08},
+    "sensor_nonlinearity": {"w_quadratic": 0.05, "w_cubic": 0.0},
     "second_mode": {"xi": 0.034},
     "torsional_mode": {"frequency_hz": 30.0, "zeta": 0.02, "gain": 1e-3},
     "stiffness_softening": {"epsilon": 0.2, "w_ref": 0.02, "shape": 1.0},

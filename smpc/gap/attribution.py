@@ -70,6 +70,7 @@ from smpc.gap.floor import channel_excess_all, choose_noise, noise_summary
 from smpc.gap.noise import NoiseModel, noise_from_residuals, quantisation_step, white_noise_model
 from smpc.gap.family import CandidateLibrary, ModelFamily
 from smpc.gap.horizon import horizon_length, predictability_horizons
+from smpc.gap.lines import find_lines, remove_lines
 from smpc.gap.localize import (Localization, band_energy, localize, regime_energy, residual_peak_hz)
 from smpc.gap.power import detectable_excess, effect_excess
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap, predict
@@ -746,6 +747,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
         raise ValidationError("noise", f"expected a model of {train[0].y.shape[1]} channels, got {len(noise.channels)}")
     stages: dict[str, float] = {}
     b = _baseline(train, test, library, cfg, noise, stages)
+    train, test = b.train, b.test  # without narrowband pickup, where the baseline found and removed some
     gap = b.loc.significant and b.is_material
     t1 = time.perf_counter()
     fits, ranked = _rank_candidates(train, test, library, cfg, b) if gap or cfg.rank_without_gap else ({}, [])
@@ -873,6 +875,8 @@ class _Baseline:
     remarks: tuple[str, ...]
     base_energies: list[tuple[str, float]]
     noise: dict[str, Any] = field(default_factory=dict)
+    train: list[GapData] = field(default_factory=list)
+    test: list[GapData] = field(default_factory=list)
 
 
 @dataclass
@@ -924,12 +928,20 @@ def _baseline(train: Sequence[GapData], test: Sequence[GapData], library: Candid
     base_tr = _predict_all(base, th0, train, ts, cfg)
     base_te = _predict_all(base, th0, test, vs, cfg)
     ev: dict[str, Any] = {}
+    lines = find_lines(base_tr + base_te) if cfg.noise_std is None and cfg.noise_model == "auto" else []
+    if lines:  # narrowband pickup: removed from the logs, reported with the noise model
+        logs, ev["lines"] = remove_lines(list(train) + list(test), base_tr + base_te, lines)
+        train, test = logs[:len(train)], logs[len(train):]
+        ts, vs = _sigmas(train, cfg), _sigmas(test, cfg)
+        base_tr = _predict_all(base, th0, train, ts, cfg)
+        base_te = _predict_all(base, th0, test, vs, cfg)
     if cfg.noise_std is None or noise_log is not None:
         def repredict(models: list[NoiseModel]) -> list[Prediction]:
             return _predict_all(base, th0, list(train) + list(test), models, cfg)
 
-        models, preds, ev = choose_noise(base_tr + base_te, ts + vs, cfg.noise_model, noise_log, cfg.material_excess,
-                                         repredict)
+        models, preds, ev_noise = choose_noise(base_tr + base_te, ts + vs, cfg.noise_model, noise_log,
+                                               cfg.material_excess, repredict, len(train), cfg.alpha)
+        ev.update(ev_noise)
         ts, vs = models[:len(train)], models[len(train):]
         base_tr, base_te = preds[:len(train)], preds[len(train):]
     summary = noise_summary(ts + vs, list(train) + list(test), ev)
@@ -955,7 +967,8 @@ def _baseline(train: Sequence[GapData], test: Sequence[GapData], library: Candid
                     library.hints(peak), _material_channels(loc, base_te, floor, cfg) if loc.significant else {},
                     excess, max(excess.values()) >= cfg.material_excess,
                     tuple(finding_remarks(loc)) if loc.significant else (),
-                    _flagged_energies(loc, base_te, library.regimes) if loc.significant else [], summary)
+                    _flagged_energies(loc, base_te, library.regimes) if loc.significant else [], summary,
+                    list(train), list(test))
     stages["baseline"] = time.perf_counter() - t0
     return out
 

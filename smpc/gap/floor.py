@@ -1,12 +1,15 @@
 """Which noise model a diagnosis uses, and the figures that describe it (:func:`smpc.gap.diagnose`).
 
 Order of the sources (:mod:`smpc.gap.noise`): a noise log at rest when the user gives one (used on every channel);
-otherwise, per channel, the window-median model of the base model's residual (``GapConfig.noise_model =
+otherwise, per channel, the residual-window model of the base model's residual (``GapConfig.noise_model =
 "auto"``) where it is needed and holds: the channel's white model-free floor leaves a material excess over all
-logs, and the channel's excess under the window-median model is not material (its residual is then the
-stationary noise of the model, in every window of every log). Elsewhere the model-free white floor of each log
-stays, so a gap keeps the floor it had before issue 24 (on the rig benchmark's effect logs the window medians
-take a gap that fills the windows for colour, and the excess under it stays material).
+logs, and under the residual-window model the channel's excess is not material on the training logs nor on the
+held-out logs, and its whitened residual passes the whiteness test (Ljung-Box against its projected reference,
+Bonferroni over the logs, at the diagnosis's level) on every log: its residual is then the stationary noise of
+the model. Elsewhere the model-free white floor of each log stays, so a gap keeps the floor it had before issue
+24 (on the rig benchmark's effect logs the window medians take a gap that fills the windows for colour, and the
+excess under it stays material; on its withheld second-mode log the hub angle's 0.2 floor units of excess would
+pass as noise over all logs pooled, not on the held-out log).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from smpc.gap.localize import ljung_box, ljung_box_reference
 from smpc.gap.noise import NoiseModel, noise_from_residuals
 from smpc.gap.prediction import Prediction, channel_floors
 from smpc.gap.verdict import channel_gaps
@@ -32,8 +36,8 @@ def channel_excess_all(preds: Sequence[Prediction]) -> np.ndarray:
 
 
 def choose_noise(base: Sequence[Prediction], white: Sequence[NoiseModel], mode: str, noise_log: NoiseModel | None,
-                 material: float, repredict: Callable[[list[NoiseModel]], list[Prediction]]
-                 ) -> tuple[list[NoiseModel], list[Prediction], dict[str, Any]]:
+                 material: float, repredict: Callable[[list[NoiseModel]], list[Prediction]], n_train: int,
+                 alpha: float) -> tuple[list[NoiseModel], list[Prediction], dict[str, Any]]:
     """The noise model of each log and the base predictions under it (``base`` and ``white`` in the same order).
 
     Parameters
@@ -44,6 +48,8 @@ def choose_noise(base: Sequence[Prediction], white: Sequence[NoiseModel], mode: 
     noise_log : the model of a log at rest, if given
     material : ``GapConfig.material_excess``
     repredict : the base predictions under other models (same order)
+    n_train : how many of the logs (the first) are training logs
+    alpha : level of the whiteness test of an adopted channel
 
     Returns
     -------
@@ -68,7 +74,7 @@ def choose_noise(base: Sequence[Prediction], white: Sequence[NoiseModel], mode: 
     for _ in range(2):
         models = [_mixed(w, model, adopt, names) for w in white]
         preds = repredict(models)
-        held = {c for c in adopt if channel_excess_all(preds)[c] < material}
+        held = {c for c in adopt if _holds(preds, c, material, n_train, alpha)}
         if held == adopt:
             break
         adopt = held
@@ -76,6 +82,19 @@ def choose_noise(base: Sequence[Prediction], white: Sequence[NoiseModel], mode: 
         return list(white), list(base), {**ev, "rejected": "the window-median model leaves a material excess "
                                                            "on every channel that needed it (a gap, not noise)"}
     return models, preds, ev
+
+
+def _holds(preds: Sequence[Prediction], c: int, material: float, n_train: int, alpha: float) -> bool:
+    """Whether channel ``c``'s residual is the noise of its model: no material excess on the training nor on the
+    held-out logs, and white after whitening on every log."""
+    for part in (preds[:n_train], preds[n_train:]):
+        if part and channel_excess_all(part)[c] >= material:
+            return False
+    for p in preds:
+        Q, _ = ljung_box(p.white_residual[:, c])
+        if ljung_box_reference(p, c, Q)[0] * len(preds) < alpha:
+            return False
+    return True
 
 
 def _mixed(white: NoiseModel, model: NoiseModel, adopt: set[int], names: Sequence[str]) -> NoiseModel:

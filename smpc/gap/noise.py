@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.errors import ValidationError
 
 __all__ = ["ChannelNoise", "NoiseModel", "white_noise_model", "noise_from_rest", "noise_from_residuals",
-           "quantisation_step", "ar_autocorrelation", "whiten_segments", "projected_floors", "BIC_GAIN", "MIN_RANGE"]
+           "quantisation_step", "ar_autocorrelation", "whiten_segments", "projected_floors", "depletion", "BIC_GAIN", "MIN_RANGE"]
 
 #: BIC improvement over white noise a coloured model of the window-median spectrum needs (Kass and Raftery's
 #: "very strong" evidence).
@@ -313,6 +313,16 @@ def noise_from_rest(logs: Sequence[Any], names: Sequence[str], max_order: int = 
                       f"AR orders {', '.join(f'{n} {len(ch.ar)}' for n, ch in zip(names, chans))} by BIC")
 
 
+def depletion(Q: NDArray[np.float64], p: int) -> NDArray[np.float64]:
+    """(S, L // 2 + 1, p): the share of white noise at each periodogram bin of each segment and channel that is left
+    after the state fit's projection onto ``Q`` (S, L * p, n), ``1 - ||Q_c' f_j||^2`` (``f_j`` the unit Fourier
+    vector)."""
+    S, Lp, n = Q.shape
+    L = Lp // p
+    F = np.fft.rfft(Q.reshape(S, L, p, n), axis=1)  # (S, bins, p, n)
+    return 1.0 - np.sum(np.abs(F) ** 2, axis=3) / L
+
+
 @lru_cache(maxsize=64)
 def _order_bias(M: int, k: int, nu: int) -> tuple[float, float]:
     """Mean and variance of the ``k``-th smallest (1-based) of ``M`` independent ``chi2(nu) / nu`` variates (its
@@ -362,10 +372,7 @@ def noise_from_residuals(windows: Sequence[NDArray[np.float64]], names: Sequence
     M, _, p = W.shape
     depl = np.ones((M, L // 2 + 1, p))
     if bases is not None and all(bases[i] is not None for i in keep):
-        Qs = np.concatenate([np.asarray(bases[i]) for i in keep], axis=0)  # (M, L * p, n)
-        Qr = Qs.reshape(M, L, p, -1)
-        F = np.fft.rfft(Qr, axis=1)  # (M, bins, p, n)
-        depl = 1.0 - np.sum(np.abs(F) ** 2, axis=3) / L
+        depl = np.concatenate([depletion(np.asarray(bases[i]), p) for i in keep], axis=0)
     usable = (L - 1) // 2 - _SKIP_BINS + 1
     B = max(1, min(_GROUP, usable // 10))  # bins per group: up to _GROUP, at least ten groups where possible
     G = usable // B

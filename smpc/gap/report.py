@@ -2,7 +2,8 @@
 
 Figures (PNG, matplotlib's Agg backend): measured vs base vs final model on the
 windows with the most residual energy, residual spectra with the flagged bands
-shaded, residual energy per regime, and the ranking of the candidates.
+shaded, the noise model's spectrum against the base residual's (``noise.png``),
+residual energy per regime, and the ranking of the candidates.
 """
 
 from __future__ import annotations
@@ -24,6 +25,13 @@ def _plt() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _save(fig: Any, path: Path) -> None:
+    """Lay out, write (110 dpi) and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
 
 
 def _overlay(diag: GapDiagnosis, path: Path) -> None:
@@ -77,6 +85,31 @@ def _spectra(diag: GapDiagnosis, path: Path) -> None:
     plt.close(fig)
 
 
+def _noise(diag: GapDiagnosis, path: Path) -> None:
+    """Per channel: the base model's residual spectrum on each held-out log (Welch) against the noise model's
+    (:meth:`smpc.gap.noise.ChannelNoise.spectrum`), both in output units^2 / Hz."""
+    import scipy.signal
+
+    plt = _plt()
+    base = diag.base_predictions
+    names = base[0].data.output_names
+    fig, axes = plt.subplots(1, len(names), figsize=(5 * len(names), 3), squeeze=False)
+    src = (diag.noise or {}).get("source", "")
+    for c, ch in enumerate(names):
+        ax = axes[0, c]
+        for p in base:
+            e = p.residual[:, c] * p.sigma[c]
+            f, P = scipy.signal.welch(e, 1.0 / p.data.Ts, nperseg=min(p.length, e.size))
+            ax.loglog(f[1:], P[1:], lw=1, label=f"residual {p.data.name}")
+            if p.noise is not None:
+                ax.loglog(f[1:], p.noise.channels[c].spectrum(f[1:], p.data.Ts), "k--", lw=1.2,
+                          label=f"noise model ({src})" if p is base[0] else None)
+        ax.set(title=f"{ch}: base residual vs noise model", xlabel="f [Hz]", ylabel="PSD [unit^2/Hz]")
+        ax.title.set_fontsize(8)
+        ax.legend(fontsize=6)
+    _save(fig, path)
+
+
 def _regimes(diag: GapDiagnosis, path: Path) -> None:
     plt = _plt()
     regs = [r for r in diag.localization.of_kind("regime") if np.isfinite(r.statistic)]
@@ -115,7 +148,8 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
     """Write ``report.md`` and its figures into ``out_dir``; returns the markdown path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    figs = {"overlay.png": _overlay, "spectra.png": _spectra, "regimes.png": _regimes, "ranking.png": _ranking}
+    figs = {"overlay.png": _overlay, "spectra.png": _spectra, "noise.png": _noise, "regimes.png": _regimes,
+            "ranking.png": _ranking}
     for name, fn in figs.items():
         fn(diag, out / name)
     L: list[str] = ["# Sim-to-real gap diagnosis", ""]
@@ -124,6 +158,14 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
         L += ["", f"Why: {diag.reason}."]
     L += ["", f"Gap metric: {diag.metric}.", "",
           f"- held-out gap before: {diag.gap_before:.4g} (noise floor {diag.gap_floor:.3g})"]
+    if diag.noise:
+        chans = "; ".join(f"{ch}: sd {c['std']:.3g}" + (f", AR({c['order']}) {', '.join(f'{a:.3g}' for a in c['ar'])}"
+                                                         if c["order"] else ", white")
+                          for ch, c in diag.noise["channels"].items())
+        L.append(f"- noise model: `{diag.noise['source']}` ({diag.noise.get('detail', '')}); {chans}")
+    if diag.detectable:
+        L.append("- smallest detectable held-out excess [floor units]: "
+                 + ", ".join(f"{ch} {x:.3g}" for ch, x in diag.detectable.items()))
     for s in diag.steps:
         L.append(f"- after {' + '.join(s.effects)}: {s.gap_after:.4g} (shrink {100 * s.shrink:.1f} %, "
                  f"closes {100 * s.closure:.1f} % of the gap down to the noise floor)")
@@ -141,6 +183,7 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
             L.append(f"- `{a}` and `{b}` explain the held-out data equally well; to separate them: "
                      f"{diag.separating.get(f'{a}|{b}', '')}")
     L += ["", "## Where (base model)", "", "![overlay](overlay.png)", "", "![spectra](spectra.png)", "",
+          "![noise](noise.png)", "",
           "![regimes](regimes.png)", "", "| kind | name | log | channel | statistic | p (adjusted) |", "|---|---|---|---|---|---|"]
     for f in diag.localization.flagged():
         L.append(f"| {f.kind} | {f.name} | {f.log} | {f.channel} | {f.statistic:.3g} | {f.p_adjusted:.2g} |")

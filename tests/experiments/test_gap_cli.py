@@ -6,12 +6,13 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from experiments.gap_benchmark import ExperimentConfig, make_experiment
 from experiments.gap_cli import register
 from plants.flexible_arm.effects import make_effect
-from plants.flexible_arm.logs import write_log
+from plants.flexible_arm.logs import RigLog, write_log
 from smpc.errors import ValidationError
 
 
@@ -55,6 +56,44 @@ def test_diagnose_names_torque_gain_and_writes_json_and_report(logs: dict[str, P
     assert top["shrink"] == pytest.approx(1 - top["gap_after"] / doc["gap_before"], abs=1e-12)
     assert top["shrink"] >= 0.6
     assert (rep / "report.md").is_file() and (rep / "ranking.png").is_file()
+    # issue 24: the noise model and its source, the detectable excess per channel, seconds per stage
+    assert doc["noise"]["source"] in ("difference", "residual_windows") and set(doc["noise"]["channels"]) == {"theta", "w_tip"}
+    assert set(doc["detectable"]) == {"theta", "w_tip"} and all(x >= 0.15 for x in doc["detectable"].values())
+    assert doc["seconds"]["total"] >= doc["seconds"]["candidates"] > 0
+    assert (rep / "noise.png").is_file()
+
+
+def _rest_log(path: Path, seed: int) -> Path:
+    """2 s at rest on the rig's sensors: the voltage noise (2 mV on each, as ExperimentConfig) through the sensors'
+    scales (68.1 deg/V, 7.5 mm/V) and the 16-bit converter's steps (20 V / 2^16)."""
+    rng = np.random.default_rng(seed)
+    K = 1000
+    lsb = 20.0 / 2 ** 16
+    v = np.round(2e-3 * rng.standard_normal((K, 2)) / lsb) * lsb
+    return write_log(path, RigLog(np.arange(K) * 0.002, np.zeros(K), np.radians(68.1027 * v[:, 0]),
+                                  7.506e-3 * v[:, 1]))
+
+
+def test_noise_log_is_the_source_and_the_verdict_holds(logs: dict[str, Path], tmp_path: Path) -> None:
+    # reason (issue 24): a log at rest given with --noise-log is the noise model's source (the JSON says so) and
+    # the torque-gain verdict stands; the rest log is white, so its fitted orders are 0 and its sds within 10 % of
+    # the sensors' (2 mV: 0.00238 rad, 15.0 um; 1000 samples: the sd's sd is 2 %)
+    out = tmp_path / "gap.json"
+    rest = _rest_log(tmp_path / "rest.csv", 9)
+    args = _parser().parse_args(["gap", "diagnose", str(logs["steps_chirp"]), str(logs["free_decay"]),
+                                 "--test", str(logs["multisine"]), "--candidates", "torque_gain,sensor_offset",
+                                 "--noise-log", str(rest), "--json", str(out)])
+    assert args.func(args) == 0
+    doc = json.loads(out.read_text())
+    assert doc["verdict"] == "torque_gain"
+    assert doc["noise"]["source"] == "noise_log" and "rest" in doc["noise"]["detail"]
+    ch = doc["noise"]["channels"]
+    assert ch["theta"]["order"] == 0 and ch["theta"]["std"] == pytest.approx(np.radians(68.1027 * 2e-3), rel=0.1)
+    assert ch["w_tip"]["order"] == 0 and ch["w_tip"]["std"] == pytest.approx(7.506e-3 * 2e-3, rel=0.1)
+    bad = _parser().parse_args(["gap", "diagnose", str(logs["steps_chirp"]), "--test", str(logs["multisine"]),
+                                "--noise-log", str(logs["steps_chirp"])])
+    with pytest.raises(ValidationError, match="^--noise-log"):
+        bad.func(bad)
 
 
 def test_held_out_log_must_differ_from_training(logs: dict[str, Path]) -> None:

@@ -287,3 +287,92 @@ def test_lugre_friction_is_named_friction_with_its_bristle_stiffness() -> None:
     assert fr.presliding > 0
     assert fr.bristle_stiffness == pytest.approx(true["sigma0"], rel=0.25)
     assert fr.tau_c == pytest.approx(true["Fc"], rel=0.2)
+
+
+def _independent_diagnosis(params: dict, seed: int, durations: dict | None = None):  # noqa: ANN202
+    from experiments.gap_independent import independent_logs
+    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from smpc.gap import GapConfig, diagnose
+
+    train, test, _ = independent_logs(None, params, seed, durations=durations)
+    return diagnose(train, test, ArmCandidateLibrary(None, "linear"), GapConfig(screen_top=1))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("phi", [0.3, 0.6, 0.9])
+def test_no_effect_logs_with_first_order_coloured_hub_noise_are_none(phi: float) -> None:
+    # reason (issue 24, class 1): the hub angle's noise nine tenths AR(1) at phi (6 mV beside 2 mV white, as behind
+    # a filtered potentiometer amplifier), no effect: the model-free white floor reads the colour as a gap (at 0.9
+    # the hub angle's excess is 3 floor units), the residual-window model of the hub angle explains it (its
+    # lag-one correlation near the truth's, 0.9 phi: the white part dilutes it) and the verdict is none
+    from experiments.gap_independent import NOISE_FORMS
+
+    d = _independent_diagnosis({"sensors": dict(NOISE_FORMS[f"ar{int(round(10 * phi))}"])}, 9601)
+    assert d.verdict == "none", d.reason
+    th = d.noise["channels"]["theta"]
+    assert d.noise["source"] in ("residual_windows", "difference")
+    if d.noise["source"] == "residual_windows" and th["order"]:
+        from smpc.gap.noise import ar_autocorrelation
+
+        assert ar_autocorrelation(th["ar"], 2)[1] == pytest.approx(0.9 * phi, abs=0.15)
+    assert d.detectable is not None and set(d.detectable) == {"theta", "w_tip"}
+
+
+@pytest.mark.slow
+def test_second_order_lowpass_hub_noise_is_none() -> None:
+    # reason (issue 24): a second-order low-pass (two poles at 0.8) is no AR(1); the residual-window model's order
+    # follows the data, and the no-effect verdict is none
+    from experiments.gap_independent import NOISE_FORMS
+
+    d = _independent_diagnosis({"sensors": dict(NOISE_FORMS["lowpass2"])}, 9601)
+    assert d.verdict == "none", d.reason
+
+
+@pytest.mark.slow
+def test_mains_pickup_on_a_no_effect_log_is_never_an_effect() -> None:
+    # reason (issue 24): 1.5 mV of 50 Hz hum on both channels of a no-effect log; the closed loop feeds it into the
+    # torque, and a lightly damped torsional mode at 50 Hz then reproduces the gauge's hum (measured before the hum
+    # was removed: torsional_mode, "348 % closure"). The right verdict is none (or unexplained), never an effect;
+    # the hum is found and reported at 50 Hz (within the 0.01 Hz search grid of a bin) with the sensors' amplitudes
+    # (1.5 mV x 68.1 deg/V = 1.78 mrad, x 7.506 mm/V = 11.3 um; within 15 %)
+    from experiments.gap_independent import NOISE_FORMS
+
+    d = _independent_diagnosis({"sensors": dict(NOISE_FORMS["mains"])}, 9601)
+    assert d.verdict in ("none", "unexplained"), d.reason
+    lines = {x["channel"]: x for x in d.noise.get("lines", [])}
+    assert set(lines) == {"theta", "w_tip"}
+    assert lines["theta"]["hz"] == pytest.approx(50.0, abs=0.05)
+    assert all(a == pytest.approx(math.radians(68.1027 * 1.5e-3), rel=0.15) for a in lines["theta"]["amplitude"].values())
+    assert all(a == pytest.approx(7.506e-3 * 1.5e-3, rel=0.15) for a in lines["w_tip"]["amplitude"].values())
+
+
+@pytest.mark.slow
+def test_a_tenth_of_a_second_training_log_is_inconclusive() -> None:
+    # reason (issue 24, power): 0.1 s training logs (20 samples at 200 Hz, shorter than one 0.5 s shooting segment)
+    # beside the usual held-out logs: no gap shows, but the training logs could not show (nor fit) several of the
+    # library's effects at their smallest physical size, so the verdict is inconclusive and says which
+    from experiments.gap_independent import TRAIN_SHAPES
+
+    d = _independent_diagnosis({}, 9601, durations={s: 0.1 for s in TRAIN_SHAPES})
+    assert d.verdict == "inconclusive", d.reason
+    hidden = [e for e, r in d.power["effects"].items() if not r["visible"]]
+    assert hidden and all(e in d.reason for e in hidden)
+    assert d.power["train_detectable"]["theta"] > d.detectable["theta"]  # 40 values against 1200
+
+
+def test_coloured_sensor_noise_has_its_spectrum() -> None:
+    # reason: the generator's coloured part is AR(1) at phi, or two cascaded poles at phi (impulse response
+    # (k + 1) phi^k, lag-one correlation 2 phi / (1 + phi^2)), both at the configured level; the sensors are read
+    # at a constant position so that only the noise (quantised) is left. 40000 samples: the lag-one correlation's sd
+    # is below 0.01, the sd's 1 %, so 0.03 and 5 % are 3 and 5 sd
+    rng = np.random.default_rng(4)
+    for order, phi, rho1 in ((1, 0.9, 0.9), (2, 0.8, 2 * 0.8 / (1 + 0.64))):
+        s = _Sensors(SensorConfig(white_V=0.0, coloured_V=5e-3, phi=phi, order=order, coloured_gauge_V=5e-3), rng)
+        v = np.array([s(0.0, 0.0)[1] for _ in range(40000)]) / 7.506e-3  # gauge volts
+        v = v - v.mean()
+        assert float(v[1:] @ v[:-1] / (v @ v)) == pytest.approx(rho1, abs=0.03)
+        assert float(np.std(v)) == pytest.approx(5e-3, rel=0.05)
+    # the hum alone (20 mV: the converter's 0.3 mV step then moves its rms by under 1 %)
+    m = _Sensors(SensorConfig(white_V=0.0, coloured_V=0.0, mains_V=20e-3, mains_hz=50.0), rng, None, 0.005)
+    v = np.array([m(0.0, 0.0)[1] for _ in range(400)]) / 7.506e-3
+    assert float(np.sqrt(np.mean(v ** 2))) == pytest.approx(20e-3 / math.sqrt(2), rel=0.02)  # a sine's rms

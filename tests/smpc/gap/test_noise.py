@@ -138,3 +138,36 @@ def test_strongly_coloured_noise_is_none_and_the_noise_model_says_so() -> None:
     rest = GapData("rest", np.arange(4000) * TS, np.zeros((4000, 1)), noise[:, None], ("y",))
     n = diagnose(tr, te, ToyLibrary(), cfg, noise=noise_from_rest([rest], ("y",)))
     assert n.verdict == "none" and n.noise["source"] == "noise_log"
+
+
+def _with_line(d: GapData, f: float, amp: float, phase: float) -> GapData:
+    return GapData(d.name, d.t, d.u, d.y + amp * np.sin(2 * math.pi * f * d.t + phase)[:, None], d.output_names)
+
+
+def test_mains_pickup_is_found_removed_and_reported() -> None:
+    # reason (issue 24): a coherent 23 Hz line of 1.5 x the white noise's sd on exact-model data leaves 1.1 floor
+    # units (amplitude^2 / 2 over sigma^2) under the white floor: material; the diagnosis finds it in every log
+    # (window-median periodogram 8 x its neighbours, per-window phasors coherent), removes each log's fitted
+    # sinusoid and the verdict is none, with the line's frequency (within a grid step, 0.01 bin) and amplitude
+    # (within 10 %: its least-squares sd is sigma sqrt(2 / K) = 3 % of it) reported
+    tr = [_with_line(_coloured_log(1, coloured=0.0), 23.0, 1.5e-3, 0.3)]
+    te = [_with_line(_coloured_log(2, coloured=0.0), 23.0, 1.5e-3, 2.0)]
+    white = diagnose(tr, te, ToyLibrary(), GapConfig(segment_s=0.5, noise_model="white"))
+    assert white.material
+    d = diagnose(tr, te, ToyLibrary(), GapConfig(segment_s=0.5))
+    assert d.verdict == "none" and not d.material
+    (line,) = d.noise["lines"]
+    assert line["hz"] == pytest.approx(23.0, abs=0.02)
+    assert all(a == pytest.approx(1.5e-3, rel=0.1) for a in line["amplitude"].values())
+
+
+def test_a_line_of_random_phase_per_window_is_not_pickup() -> None:
+    # reason: a resonance excited window by window has no common phase: the same 23 Hz power with a fresh random
+    # phase in every 0.5 s window is not removed as pickup (coherence about 1 / M), so it stays a material gap
+    def jumbled(seed: int) -> GapData:
+        d = _coloured_log(seed, coloured=0.0)
+        ph = np.repeat(np.random.default_rng(seed + 50).uniform(0, 2 * math.pi, d.K // 50 + 1), 50)[:d.K]
+        return GapData(d.name, d.t, d.u, d.y + 1.5e-3 * np.sin(2 * math.pi * 23.0 * d.t + ph)[:, None], d.output_names)
+
+    d = diagnose([jumbled(1)], [jumbled(2)], ToyLibrary(), GapConfig(segment_s=0.5))
+    assert "lines" not in d.noise and d.material
