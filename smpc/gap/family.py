@@ -156,6 +156,9 @@ class CandidateLibrary(Protocol):
     # Optional: ``effect_channels(effect) -> tuple[str, ...] | None``, the output channels an effect can
     # change by its physics (``None``: all). A library without it declares every effect as acting on every
     # channel; :func:`smpc.gap.attribution.diagnose` reads it with ``getattr``.
+    # Optional: ``smallest_effect(effect) -> theta | None``, the parameters of ``family((effect,))`` at the
+    # effect's smallest physical size: :func:`smpc.gap.diagnose` checks that a ``none`` could have shown each
+    # (otherwise the verdict is ``inconclusive``; :mod:`smpc.gap.power`). Without it only ``detectable`` is given.
     # Optional: ``effect_is_smooth(effect) -> bool``, whether the augmented model is smooth in its inputs
     # and states (stick-slip friction and backlash are not). A library without it declares no effect
     # smooth (the at-the-floor test of the verdict is then never applied).
