@@ -391,7 +391,7 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
         for i in todo:
             finish(i, run_case(cases[i], cfg, gap_cfg))
     results = [done[i] for i in range(len(cases))]
-    labels = list(EFFECT_TYPES) + ["none", "unexplained"]
+    labels = list(EFFECT_TYPES) + ["none", "inconclusive", "unexplained"]
     partial = sum(1 for r in results if r["kind"] == "effect" and r["correct"] and r.get("form_mismatch"))
     conf: dict[str, dict[str, int]] = {e: {v: 0 for v in labels} for e in labels}
     for r in results:
@@ -407,11 +407,11 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
         "none_correct": sum(r["correct"] for r in non), "none_total": len(non),
         "withheld_unexplained": sum(r["verdict"] == "unexplained" for r in wh),
         "withheld_none": sum(r["verdict"] == "none" for r in wh),
-        "withheld_wrong_effect": sum(r["verdict"] not in ("unexplained", "none") for r in wh),
+        "withheld_wrong_effect": sum(r["verdict"] not in ("unexplained", "none", "inconclusive") for r in wh),
         "withheld_total": len(wh),
         "median_shrink_correct": float(np.median(shr)) if shr else None,
         # a verdict naming an effect other than the truth, over every case (issue 17: never)
-        "wrong_effect": sum(r["verdict"] not in ("none", "unexplained", r["expected"]) for r in results),
+        "wrong_effect": sum(r["verdict"] not in ("none", "inconclusive", "unexplained", r["expected"]) for r in results),
         "effect_unexplained": sum(r["verdict"] == "unexplained" for r in eff),
         "effect_none": sum(r["verdict"] == "none" for r in eff),
         "seconds": time.perf_counter() - t0, "resumed": resumed, "partial_correct": partial,
