@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One script behind the README's two Quickstart commands and .ci/run, so they cannot drift.
 #   bash scripts/quickstart.sh run    install the package in .venv and run the main job
-#   bash scripts/quickstart.sh test   install the package with its test and docs extras and run the whole suite
+#   bash scripts/quickstart.sh test   install the package with its test and docs extras, run ruff and mypy, then the suite
 #                                     (the documentation build with warnings as errors is one of its tests)
 # Needs only python3 (>= 3.11, with venv) and gcc. Set SMPC_VENV to use another environment folder.
 set -euo pipefail
@@ -32,6 +32,9 @@ case "${1:-}" in
     "$VENV/bin/python" -m pip install --quiet 'casadi>=3.6,<3.9' 'polytope>=0.2.5,<0.3'
     "$VENV/bin/python" -m pip install --quiet --no-deps 'ampyc==0.0.3'
     shift
+    # the linter and the type checker on the library, the plants and rt (configured in pyproject.toml)
+    "$VENV/bin/python" -m ruff check smpc plants rt
+    "$VENV/bin/python" -m mypy
     exec "$VENV/bin/python" -m pytest "$@"
     ;;
   *)

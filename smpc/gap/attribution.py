@@ -67,7 +67,7 @@ from numpy.typing import NDArray
 from smpc.errors import ValidationError
 from smpc.gap.data import GapData, estimate_noise_std
 from smpc.gap.floor import channel_excess_all, choose_noise, noise_summary
-from smpc.gap.noise import NoiseModel, noise_from_residuals, quantisation_step, white_noise_model
+from smpc.gap.noise import NoiseModel, quantisation_step, white_noise_model
 from smpc.gap.family import CandidateLibrary, ModelFamily
 from smpc.gap.horizon import horizon_length, predictability_horizons
 from smpc.gap.lines import find_lines, remove_lines
