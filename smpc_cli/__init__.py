@@ -23,8 +23,7 @@ __all__ = ["build_parser", "main"]
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``smpc`` console script (exposed for tests and documentation)."""
-    from experiments.gap_cli import register as register_gap
-    from smpc_cli import arm, figs, mc, rt, study
+    from smpc_cli import arm, figs, gap, mc, rt, study
 
     parser = argparse.ArgumentParser(
         prog="smpc",
@@ -37,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     study.register(sub)
     mc.register(sub)
     rt.register(sub)
-    register_gap(sub)
+    gap.register(sub)
     return parser
 
 

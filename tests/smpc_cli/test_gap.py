@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from experiments.gap_benchmark import ExperimentConfig, make_experiment
-from experiments.gap_cli import register
+from smpc_cli.gap import register
 from plants.flexible_arm.effects import make_effect
 from plants.flexible_arm.logs import RigLog, write_log
 from smpc.errors import ValidationError
