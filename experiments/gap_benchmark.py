@@ -36,6 +36,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from experiments.gap_cases import BenchmarkCase
 from plants.flexible_arm.effects import EFFECT_TYPES, make_effect
 from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
 from plants.flexible_arm.logs import RigLog, log_from_simulation
@@ -201,39 +202,6 @@ def make_experiment(shape: str, effects: Sequence[Any], seed: int, cfg: Experime
     res = simulate(rig, ctrl, duration=T, estimator=est, feedback=feedback, fine_steps=1, seed=seed)
     return log_from_simulation(res, ref_index=None, metadata={
         "shape": shape, "seed": seed, "effects": [e.describe() for e in effects], "rig": rig.describe()})
-
-
-@dataclass(frozen=True)
-class BenchmarkCase:
-    """One diagnosis problem of the benchmark.
-
-    Attributes
-    ----------
-    name : str
-    effect : str or None
-        The effect present in the rig (None: no effect).
-    params : dict
-        Its parameters.
-    seed : int
-    library : tuple of str
-        Candidate effects offered to the diagnosis.
-    expected : str
-        The right verdict: the effect id, ``none`` or ``unexplained``.
-    kind : {"effect", "none", "withheld"}
-        ``withheld``: the effect is not in the candidate library (removed from it, or outside it).
-    generator : {"rig", "independent"}
-        Which simulator makes the logs: the virtual rig (:func:`make_experiment`) or the independent arm
-        (:mod:`experiments.gap_independent`).
-    """
-
-    name: str
-    effect: str | None
-    params: dict[str, Any]
-    seed: int
-    library: tuple[str, ...]
-    expected: str
-    kind: str
-    generator: str = "rig"
 
 
 def benchmark_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] = (0, 1),

@@ -142,7 +142,7 @@ def independent_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int
     ``magnitudes`` and, with ``forms``, in its further forms (:data:`INDEPENDENT_FORMS`), at every seed; then
     ``n_none`` no-effect logs, a no-effect log per ``noise_forms`` (:data:`NOISE_FORMS`) at the first seed, and
     the ``outside`` effects at every seed."""
-    from experiments.gap_benchmark import BenchmarkCase
+    from experiments.gap_cases import BenchmarkCase
     from plants.flexible_arm.effects import EFFECT_TYPES
 
     ids = tuple(EFFECT_TYPES)

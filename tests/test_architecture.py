@@ -22,9 +22,7 @@ MAX_FUNCTION_LINES = 100
 MAX_FILE_LINES = 600
 
 #: import cycles not yet broken (each a sorted tuple of module names)
-KNOWN_CYCLES = {
-    ("experiments.gap_benchmark", "experiments.gap_independent"),
-}
+KNOWN_CYCLES: set[tuple[str, ...]] = set()
 #: files over MAX_FILE_LINES not yet split by role
 KNOWN_LONG_FILES = {
     "smpc/gap/attribution.py",
