@@ -50,7 +50,7 @@ __all__ = ["CONTROLLERS", "SCENARIOS", "OFStudyConfig", "build_controllers", "de
            "summarise_controller", "summarise"]
 
 CONTROLLERS = ("perfect_state_smpc", "certainty_equivalent_smpc", "output_feedback_smpc",
-               "nominal_mpc_certainty_equivalent")
+               "nominal_mpc_certainty_equivalent", "tightened_qp_certainty_equivalent", "tightened_qp_output_feedback")
 
 #: named scenarios: the peer study's plant with a position-only measurement of standard deviation
 #: ``measurement_std_deg``. ``velocity_bound``: the velocity bound (20 deg/s) binds from the first steps,
@@ -151,6 +151,7 @@ def build_controllers(config: OFStudyConfig) -> dict[str, Any]:
     from smpc.nominal import NominalMPC
     from smpc.output_feedback import OutputFeedbackSMPC
     from smpc.stochastic import SMPCConfig, StochasticMPC
+    from smpc.tightened import TightenedConfig, TightenedSMPC
 
     plant = config.plant
     sysd = segway_system(plant)
@@ -158,11 +159,20 @@ def build_controllers(config: OFStudyConfig) -> dict[str, Any]:
     cons = segway_constraints(plant, config.probability)
     cfg = SMPCConfig(N=plant.horizon)
     out: dict[str, Any] = {}
+    ofb: OutputFeedbackSMPC | None = None
     for name in config.controllers:
+        if name in ("output_feedback_smpc", "tightened_qp_output_feedback") and ofb is None:
+            ofb = OutputFeedbackSMPC(sysd, plant.W, config.V, Q, R, cons, cfg, C=C_POSITION)
         if name == "output_feedback_smpc":
-            out[name] = OutputFeedbackSMPC(sysd, plant.W, config.V, Q, R, cons, cfg, C=C_POSITION)
+            out[name] = ofb
         elif name == "nominal_mpc_certainty_equivalent":
             out[name] = NominalMPC(sysd, Q, R, plant.horizon, cons)
+        elif name == "tightened_qp_certainty_equivalent":  # offline-tightened with the disturbance alone
+            out[name] = TightenedSMPC(sysd, plant.W, Q, R, cons, TightenedConfig(N=plant.horizon, p_xf=cfg.p_xf))
+        elif name == "tightened_qp_output_feedback":  # the estimate's model, Cov = X(i) + P_e offline
+            assert ofb is not None  # built above for either output-feedback controller
+            out[name] = TightenedSMPC(ofb.system, ofb.S, Q, R, cons, TightenedConfig(N=plant.horizon, p_xf=cfg.p_xf),
+                                      state_error_cov=ofb.P_e)
         else:
             out[name] = StochasticMPC(sysd, plant.W, Q, R, cons, cfg)
     return out

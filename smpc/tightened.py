@@ -393,6 +393,11 @@ class TightenedSMPC:
     constraints : sequence of ChanceConstraint
         State and input chance constraints (6.2).
     config : TightenedConfig
+    state_error_cov : (n, n) array, optional
+        ``P_e``: covariance of an error orthogonal to the state the controller is given (the Kalman
+        estimate's error, :class:`smpc.OutputFeedbackSMPC`), added to every predicted state's offline
+        covariance in the state rows and the terminal set, ``Cov(x(i)) = X(i) + P_e`` for ``i >= 1``; the
+        model is then the estimate's (``F -> L``, ``W -> S``). ``None`` (default): perfect state information.
 
     Attributes
     ----------
@@ -423,7 +428,8 @@ class TightenedSMPC:
     """
 
     def __init__(self, system: LTISystem, W: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                 constraints: Sequence[ChanceConstraint], config: TightenedConfig = TightenedConfig()) -> None:
+                 constraints: Sequence[ChanceConstraint], config: TightenedConfig = TightenedConfig(), *,
+                 state_error_cov: ArrayLike | None = None) -> None:
         if not isinstance(system, LTISystem) or system.Ts is None:  # not system.is_discrete
             raise ValidationError("system", "expected a discrete LTISystem (call .discretize(Ts))")
         if system.n_disturbances == 0:
@@ -459,7 +465,13 @@ class TightenedSMPC:
         prop = propagate(A, B, F, self.W, np.zeros(n), np.zeros((N, m)), constant_gain(self.K, N))
         self.X = prop.X
         self.U = prop.U
-        self.tight_x = _ro(tightened_bounds(self.sx, self.X, "exact")) if len(self.sx) else _ro(np.zeros((N + 1, 0)))
+        #: ``P_e`` of an error orthogonal to the state the controller is given (None: perfect information)
+        self.state_error_cov = None if state_error_cov is None else symmetric_psd("state_error_cov", state_error_cov,
+                                                                                  size=n)
+        # the state rows and the terminal set are tightened with the true state's Cov = X(i) + P_e (i >= 1)
+        Xc = self.X if self.state_error_cov is None else self.X + np.concatenate(
+            [np.zeros((1, n, n)), np.broadcast_to(self.state_error_cov, (N, n, n))])
+        self.tight_x = _ro(tightened_bounds(self.sx, Xc, "exact")) if len(self.sx) else _ro(np.zeros((N + 1, 0)))
         self.tight_u = _ro(tightened_bounds(self.su, self.U, "exact")) if len(self.su) else _ro(np.zeros((N, 0)))
         self.u_lo, self.u_hi = (_ro(v) for v in _input_box(self.su, m))
         self._check_input_boxes()
@@ -470,7 +482,7 @@ class TightenedSMPC:
             Xp = Polytope(self.sx.directions, self.sx.bounds) if len(self.sx) else None
             res = terminal_set(A, B, lq.K, Xp, self.u_lo, self.u_hi, warn=False)
             self.terminal = res.set.remove_redundant()
-            tight = tighten_polytope(self.terminal, self.X[N], config.p_xf, allocation=config.terminal_allocation)
+            tight = tighten_polytope(self.terminal, Xc[N], config.p_xf, allocation=config.terminal_allocation)
             if tight.is_empty():
                 self.terminal_constraint = self.terminal.normalized()
                 self.terminal_mean_only = True

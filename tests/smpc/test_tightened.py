@@ -222,3 +222,35 @@ def test_backend_settings_is_a_deprecated_name_of_solver_options() -> None:
         old = TightenedConfig(backend="daqp", backend_settings={"primal_tol": 1e-10})
     assert old.solver_options == {"primal_tol": 1e-10} and old.backend_settings is None
     assert TightenedConfig(backend="daqp", solver_options={"primal_tol": 1e-10}).solver_options == old.solver_options
+
+
+def test_estimation_error_tightens_the_state_rows_and_the_terminal_set(arm_sys: LTISystem) -> None:
+    """With ``state_error_cov = P_e`` the state rows use Cantelli's exact bound (6.14) on X(i) + P_e, recomputed
+    here from the recursion (independent of smpc.propagation); the input rows keep X(i) alone (the input is a
+    function of the estimate); P_e = 0 gives the perfect-information controller exactly, and a larger P_e a
+    smaller (never larger) terminal constraint set."""
+    A, B, F = arm_sys.A, arm_sys.B, arm_sys.F
+    cons = chapter6_constraints(CFG)
+    cfg = TightenedConfig(N=CFG.N, p_xf=CFG.p_xf)
+    P_e = np.diag([1e-6, 1e-10, 1e-4, 1e-7])
+    plain = TightenedSMPC(arm_sys, [[CFG.W]], np.diag(CFG.Qdiag), [[CFG.R]], cons, cfg)
+    ofb = TightenedSMPC(arm_sys, [[CFG.W]], np.diag(CFG.Qdiag), [[CFG.R]], cons, cfg, state_error_cov=P_e)
+    zero = TightenedSMPC(arm_sys, [[CFG.W]], np.diag(CFG.Qdiag), [[CFG.R]], cons, cfg, state_error_cov=np.zeros((4, 4)))
+    np.testing.assert_array_equal(zero.tight_x, plain.tight_x)
+    K = dlqr(A, B, np.diag(CFG.Qdiag), [[CFG.R]]).K
+    kappa = math.sqrt((1 - CFG.p) / CFG.p)
+    sx = stack_constraints(cons, "state", 4)
+    X = np.zeros((4, 4))
+    for i in range(CFG.N + 1):
+        if i >= 1:
+            want = sx.bounds - kappa * np.sqrt(np.einsum("rj,jk,rk->r", sx.directions, X + P_e, sx.directions))
+            np.testing.assert_allclose(ofb.tight_x[i], want, rtol=0, atol=1e-12)
+        X = (A + B @ K) @ X @ (A + B @ K).T + F * CFG.W @ F.T
+    np.testing.assert_array_equal(ofb.tight_u, plain.tight_u)
+    assert np.all(ofb.tight_x[1:] < plain.tight_x[1:])  # every state row is tighter
+    assert plain.terminal_constraint is not None and ofb.terminal_constraint is not None
+    hp, ho = plain.terminal_constraint.h, ofb.terminal_constraint.h
+    assert plain.terminal_constraint.H.shape == ofb.terminal_constraint.H.shape and np.all(ho <= hp + 1e-12)
+    with pytest.raises(ValidationError) as e:
+        TightenedSMPC(arm_sys, [[CFG.W]], np.diag(CFG.Qdiag), [[CFG.R]], cons, cfg, state_error_cov=-np.eye(4))
+    assert e.value.field == "state_error_cov"
