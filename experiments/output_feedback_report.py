@@ -38,7 +38,9 @@ __all__ = ["make_study", "format_markdown"]
 _LABELS = {"perfect_state_smpc": "SMPC, true state (reference)",
            "certainty_equivalent_smpc": "SMPC on the estimate (certainty equivalence)",
            "output_feedback_smpc": "output-feedback SMPC (Xhat + P_e)",
-           "nominal_mpc_certainty_equivalent": "nominal MPC on the estimate"}
+           "nominal_mpc_certainty_equivalent": "nominal MPC on the estimate",
+           "tightened_qp_certainty_equivalent": "offline-tightened QP on the estimate (X(i) alone)",
+           "tightened_qp_output_feedback": "offline-tightened QP, output feedback (X(i) + P_e)"}
 
 
 def _simulate(config: OFStudyConfig, progress: bool) -> list[dict[str, Any]]:
