@@ -424,7 +424,7 @@ def _predict_all(fam: ModelFamily, theta: NDArray[np.float64], logs: Sequence[Ga
     out = []
     for d, s in zip(logs, sig):
         nm = s if isinstance(s, NoiseModel) else None
-        out.append(predict(fam, theta, d, nm.std if nm is not None else s,
+        out.append(predict(fam, theta, d, nm.std if nm is not None else np.asarray(s, dtype=float),
                            segment_samples=max(8, int(round(cfg.segment_s / d.Ts))),
                            nonlinear_steps=cfg.nonlinear_steps, noise=nm))
     return out
@@ -1184,7 +1184,7 @@ def _form_mismatch(library: CandidateLibrary, current: tuple[str, ...], fit: Can
 
 
 def _answer(library: CandidateLibrary, current: tuple[str, ...], train: Sequence[GapData],
-            ts: Sequence[NDArray[np.float64]], base_te: Sequence[Prediction], final: Sequence[Prediction],
+            ts: Sequence[NoiseModel | NDArray[np.float64]], base_te: Sequence[Prediction], final: Sequence[Prediction],
             floor: float, form_mismatch: bool, params: dict[str, float], cfg: GapConfig) -> Answer:
     """The user's answer for the final model ``current`` (see :class:`smpc.gap.verdict.Answer`)."""
     fam = library.family(current)

@@ -70,7 +70,7 @@ def choose_noise(base: Sequence[Prediction], white: Sequence[NoiseModel], mode: 
     model, ev = noise_from_residuals(windows, names, std, steps, [p.state_basis for p in base])
     if model is None:
         return list(white), list(base), ev
-    adopt = set(int(c) for c in np.flatnonzero(need))
+    adopt = {int(c) for c in np.flatnonzero(need)}
     while adopt:  # each pass drops at least one channel, so it ends; a channel's test depends on the others' models
         models = [_mixed(w, model, adopt, names) for w in white]
         preds = repredict(models)

@@ -66,7 +66,8 @@ def find_lines(preds: Sequence[Prediction]) -> list[tuple[int, float]]:
         nb = med.size
         free = np.ones(nb)
         if all(p.state_basis is not None for p in preds):
-            free = np.median(np.concatenate([depletion(p.state_basis, p.residual.shape[1])[:, :, c] for p in preds]),
+            free = np.median(np.concatenate([depletion(np.asarray(p.state_basis), p.residual.shape[1])[:, :, c]
+                                             for p in preds]),
                              axis=0)
         ratio = np.zeros(nb)
         for j in range(3, nb - 1):

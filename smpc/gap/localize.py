@@ -93,7 +93,7 @@ def ljung_box_reference(pred: Prediction, channel: int, Q: float, lags: int = 20
     e = rng.standard_normal((draws, S, L * p))
     noise = pred.noise
     coloured = noise is not None and not noise.white
-    if coloured:  # the channels' coloured noise, unit marginal variance (Cholesky factor of its correlation)
+    if noise is not None and coloured:  # the channels' coloured noise, unit marginal variance (Cholesky factor of its correlation)
         e = e.reshape(draws, S, L, p)
         for c, ch in enumerate(noise.channels):
             if ch.ar:
@@ -104,7 +104,7 @@ def ljung_box_reference(pred: Prediction, channel: int, Q: float, lags: int = 20
     if B is not None:
         e = e - np.einsum("sln,msn->msl", B, np.einsum("sln,msl->msn", B, e))
     x = e.reshape(draws, S, L, p)[..., channel]
-    if coloured:
+    if noise is not None and coloured:
         x = whiten_segments(x, noise.channels[channel].ar)
     x = x.reshape(draws, N)
     q = _ljung_box_many(x, h)

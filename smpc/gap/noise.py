@@ -158,18 +158,18 @@ def quantisation_step(y: ArrayLike) -> float | None:
     return q if np.all(np.abs(k - np.round(k)) < 1e-3 * np.maximum(1.0, k)) else None
 
 
-def _ar_gain(ar: Sequence[float], w: NDArray[np.float64]) -> NDArray[np.float64]:
+def _ar_gain(ar: ArrayLike, w: NDArray[np.float64]) -> NDArray[np.float64]:
     """``|1 - sum_i a_i exp(-i w i)|^2``."""
     A = np.ones_like(w, dtype=complex)
-    for i, a in enumerate(ar, start=1):
+    for i, a in enumerate(np.asarray(ar, dtype=float).reshape(-1), start=1):
         A -= a * np.exp(-1j * w * i)
     return np.abs(A) ** 2
 
 
-def _step_up(kappa: Sequence[float]) -> NDArray[np.float64]:
+def _step_up(kappa: ArrayLike) -> NDArray[np.float64]:
     """AR coefficients from reflection coefficients (Levinson step-up); ``|kappa| < 1`` gives a stationary model."""
     a = np.zeros(0)
-    for k in kappa:
+    for k in np.asarray(kappa, dtype=float).reshape(-1):
         a = np.concatenate([a - k * a[::-1], [k]])
     return a
 
@@ -258,6 +258,7 @@ def _whittle(I: NDArray[np.float64], w: NDArray[np.float64], p: int) -> tuple[ND
                                     options={"xatol": 1e-5, "fatol": 1e-7, "maxfev": 400 * p})
         if best is None or r.fun < best.fun:
             best = r
+    assert best is not None  # three starts were tried
     nll, a, s2 = profile(best.x)
     return a, s2, nll
 
@@ -274,7 +275,7 @@ def _select(I: NDArray[np.float64], w: NDArray[np.float64], nu: float, max_order
         a, s2, nll = _whittle(I, w, p)
         bic[p] = float(nu * nll + (p + 1) * math.log(I.size))
         fits[p] = (a, s2)
-    best = min(bic, key=bic.get)
+    best = min(bic, key=lambda k: bic[k])
     return fits[best][0], fits[best][1], bic
 
 

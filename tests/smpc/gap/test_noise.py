@@ -67,7 +67,7 @@ def test_residual_windows_find_colour_and_leave_white_noise_white() -> None:
     # by about 5 %, measured); white windows must give no colour (BIC favours order 0 by about 2 there)
     rng = np.random.default_rng(5)
     x = scipy.signal.lfilter([math.sqrt(1 - 0.36)], [1.0, -0.6], rng.standard_normal(3200)) + 0.3 * rng.standard_normal(3200)
-    m, ev = noise_from_residuals([x.reshape(32, 100, 1)], ["a"], [1.0])
+    m, _ = noise_from_residuals([x.reshape(32, 100, 1)], ["a"], [1.0])
     assert m is not None and m.source == "residual_windows"
     rho1 = ar_autocorrelation(m.channels[0].ar, 2)[1]
     assert rho1 == pytest.approx(0.6 / 1.09, abs=0.1)  # lag-1 correlation of AR(1) 0.6 + 30 % white: 0.55
