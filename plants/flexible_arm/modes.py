@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -312,8 +312,18 @@ class ModeShape:
         return a, b, c1 * e - d1, c1 * e + d1
 
 
-def _quadrature(L: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+@cache
+def _legendre_nodes() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Gauss-Legendre nodes and weights on [-1, 1], computed once (``leggauss`` at 256 nodes takes about
+    0.4 s, and a rig is built for every experiment and every candidate fit); read-only."""
     x, w = np.polynomial.legendre.leggauss(_QUAD_NODES)
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
+
+
+def _quadrature(L: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    x, w = _legendre_nodes()
     return 0.5 * L * (x + 1.0), 0.5 * L * w
 
 
