@@ -14,20 +14,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from smpc.errors import ValidationError
-from smpc.montecarlo.config import (
-    ESTIMATOR_KINDS,
-    INITIAL_KINDS,
-    NOISE_KINDS,
-    SIGNALS,
-    ConstraintSpec,
-    ControllerSpec,
-    EstimatorSpec,
-    InitialStateSpec,
-    MetricsSpec,
-    NoiseSpec,
-    PlantSpec,
-    Study,
-)
+from smpc.montecarlo import config as specs
 from smpc.montecarlo.fields import (
     check_keys,
     check_psd,
@@ -41,19 +28,19 @@ from smpc.montecarlo.fields import (
 __all__ = ["study_from_dict", "load_study", "apply_overrides"]
 
 
-def _noise(path: str, table: Any) -> NoiseSpec:
+def _noise(path: str, table: Any) -> specs.NoiseSpec:
     if table is None:
-        return NoiseSpec()
+        return specs.NoiseSpec()
     check_keys(path, table, ("kind", "std", "variance", "cov", "bound", "file", "key"), ("kind",))
     kind = table["kind"]
-    if kind not in NOISE_KINDS:
-        raise ValidationError(f"{path}.kind", f"expected one of {', '.join(NOISE_KINDS)}, got {kind!r}")
+    if kind not in specs.NOISE_KINDS:
+        raise ValidationError(f"{path}.kind", f"expected one of {', '.join(specs.NOISE_KINDS)}, got {kind!r}")
     given = [k for k in ("std", "variance", "cov") if k in table]
     if kind == "none":
         extra = [k for k in table if k != "kind"]
         if extra:
             raise ValidationError(f"{path}.{extra[0]}", "not used with kind = 'none'")
-        return NoiseSpec()
+        return specs.NoiseSpec()
     if kind == "replay":
         if "file" not in table:
             raise ValidationError(f"{path}.file", "required for kind = 'replay'")
@@ -62,7 +49,7 @@ def _noise(path: str, table: Any) -> NoiseSpec:
             raise ValidationError(f"{path}.{extra[0]}", "not used with kind = 'replay'")
         if not isinstance(table["file"], str):
             raise ValidationError(f"{path}.file", "expected a path string")
-        return NoiseSpec("replay", file=table["file"], key=str(table["key"]) if "key" in table else None)
+        return specs.NoiseSpec("replay", file=table["file"], key=str(table["key"]) if "key" in table else None)
     for k in ("file", "key"):
         if k in table:
             raise ValidationError(f"{path}.{k}", f"only used with kind = 'replay', not {kind!r}")
@@ -99,16 +86,16 @@ def _noise(path: str, table: Any) -> NoiseSpec:
         bound = checked_vector(f"{path}.bound", table["bound"], size=len(std))
         if any(b <= 0 for b in bound):
             raise ValidationError(f"{path}.bound", "must be > 0")
-    return NoiseSpec(kind, std=std, cov=cov, bound=bound)
+    return specs.NoiseSpec(kind, std=std, cov=cov, bound=bound)
 
 
-def _initial(path: str, table: Any) -> InitialStateSpec:
+def _initial(path: str, table: Any) -> specs.InitialStateSpec:
     if table is None:
         raise ValidationError(path, "required table is missing")
     check_keys(path, table, ("kind", "mean", "std", "cov", "low", "high"), ("kind",))
     kind = table["kind"]
-    if kind not in INITIAL_KINDS:
-        raise ValidationError(f"{path}.kind", f"expected one of {', '.join(INITIAL_KINDS)}, got {kind!r}")
+    if kind not in specs.INITIAL_KINDS:
+        raise ValidationError(f"{path}.kind", f"expected one of {', '.join(specs.INITIAL_KINDS)}, got {kind!r}")
     if kind == "uniform":
         for k in ("mean", "std", "cov"):
             if k in table:
@@ -120,7 +107,7 @@ def _initial(path: str, table: Any) -> InitialStateSpec:
         high = checked_vector(f"{path}.high", table["high"], size=len(low))
         if any(h < lo for lo, h in zip(low, high)):
             raise ValidationError(f"{path}.high", "must be >= low element-wise")
-        return InitialStateSpec("uniform", low=low, high=high)
+        return specs.InitialStateSpec("uniform", low=low, high=high)
     for k in ("low", "high"):
         if k in table:
             raise ValidationError(f"{path}.{k}", f"only used with kind = 'uniform', not {kind!r}")
@@ -131,16 +118,16 @@ def _initial(path: str, table: Any) -> InitialStateSpec:
         for k in ("std", "cov"):
             if k in table:
                 raise ValidationError(f"{path}.{k}", "not used with kind = 'fixed'")
-        return InitialStateSpec("fixed", mean=mean)
+        return specs.InitialStateSpec("fixed", mean=mean)
     if ("std" in table) == ("cov" in table):
         raise ValidationError(f"{path}.std", "give exactly one of std, cov for a gaussian initial state")
     if "std" in table:
-        return InitialStateSpec("gaussian", mean=mean, std=checked_vector(f"{path}.std", table["std"], nonnegative=True, size=len(mean)))
+        return specs.InitialStateSpec("gaussian", mean=mean, std=checked_vector(f"{path}.std", table["std"], nonnegative=True, size=len(mean)))
     cov = checked_matrix(f"{path}.cov", table["cov"])
     check_psd(f"{path}.cov", cov)
     if len(cov) != len(mean):
         raise ValidationError(f"{path}.cov", f"expected {len(mean)} x {len(mean)} (as many as mean)")
-    return InitialStateSpec("gaussian", mean=mean, cov=cov)
+    return specs.InitialStateSpec("gaussian", mean=mean, cov=cov)
 
 
 def _cov_entry(path: str, value: Any) -> tuple[Any, ...]:
@@ -153,25 +140,25 @@ def _cov_entry(path: str, value: Any) -> tuple[Any, ...]:
     return checked_vector(path, value, nonnegative=True)
 
 
-def _estimator(path: str, table: Any) -> EstimatorSpec:
+def _estimator(path: str, table: Any) -> specs.EstimatorSpec:
     if table is None:
-        return EstimatorSpec()
+        return specs.EstimatorSpec()
     check_keys(path, table, ("kind", "Qn", "Rn", "process_noise"), ("kind",))
     kind = table["kind"]
-    if kind not in ESTIMATOR_KINDS:
-        raise ValidationError(f"{path}.kind", f"expected one of {', '.join(ESTIMATOR_KINDS)}, got {kind!r}")
+    if kind not in specs.ESTIMATOR_KINDS:
+        raise ValidationError(f"{path}.kind", f"expected one of {', '.join(specs.ESTIMATOR_KINDS)}, got {kind!r}")
     if kind != "kalman":
         extra = [k for k in table if k != "kind"]
         if extra:
             raise ValidationError(f"{path}.{extra[0]}", f"not used with kind = {kind!r}")
-        return EstimatorSpec(kind)
+        return specs.EstimatorSpec(kind)
     for k in ("Qn", "Rn"):
         if k not in table:
             raise ValidationError(f"{path}.{k}", "required for kind = 'kalman'")
     pn = table.get("process_noise", "disturbance")
     if pn not in ("state", "disturbance"):
         raise ValidationError(f"{path}.process_noise", f"expected 'state' or 'disturbance', got {pn!r}")
-    return EstimatorSpec("kalman", _cov_entry(f"{path}.Qn", table["Qn"]), _cov_entry(f"{path}.Rn", table["Rn"]), pn)
+    return specs.EstimatorSpec("kalman", _cov_entry(f"{path}.Qn", table["Qn"]), _cov_entry(f"{path}.Rn", table["Rn"]), pn)
 
 
 def _bound_value(path: str, value: Any) -> float:
@@ -180,19 +167,19 @@ def _bound_value(path: str, value: Any) -> float:
     return checked_float(path, value, allow_inf=True)
 
 
-def _constraints(path: str, items: Any) -> tuple[ConstraintSpec, ...]:
+def _constraints(path: str, items: Any) -> tuple[specs.ConstraintSpec, ...]:
     if items is None:
         return ()
     if not isinstance(items, (list, tuple)):
         raise ValidationError(path, "expected an array of tables ([[constraints]])")
-    out: list[ConstraintSpec] = []
+    out: list[specs.ConstraintSpec] = []
     for i, t in enumerate(items):
         p = f"{path}[{i}]"
         check_keys(p, t, ("name", "signal", "index", "lower", "upper", "p", "tol"), ("name", "signal", "index", "p"))
         if not isinstance(t["name"], str) or not t["name"]:
             raise ValidationError(f"{p}.name", "expected a non-empty string")
-        if t["signal"] not in SIGNALS:
-            raise ValidationError(f"{p}.signal", f"expected one of {', '.join(SIGNALS)}, got {t['signal']!r}")
+        if t["signal"] not in specs.SIGNALS:
+            raise ValidationError(f"{p}.signal", f"expected one of {', '.join(specs.SIGNALS)}, got {t['signal']!r}")
         lower = _bound_value(f"{p}.lower", t.get("lower", -math.inf))
         upper = _bound_value(f"{p}.upper", t.get("upper", math.inf))
         if math.isinf(lower) and math.isinf(upper):
@@ -203,7 +190,7 @@ def _constraints(path: str, items: Any) -> tuple[ConstraintSpec, ...]:
         if not 0 < pd <= 1:
             raise ValidationError(f"{p}.p", f"must be in (0, 1], got {pd}")
         tol = checked_float(f"{p}.tol", t.get("tol", 1e-9), nonnegative=True)
-        out.append(ConstraintSpec(t["name"], t["signal"], checked_int(f"{p}.index", t["index"]), lower, upper, pd, tol))
+        out.append(specs.ConstraintSpec(t["name"], t["signal"], checked_int(f"{p}.index", t["index"]), lower, upper, pd, tol))
     names = [c.name for c in out]
     for i, n in enumerate(names):
         if names.index(n) != i:
@@ -215,10 +202,10 @@ def _name_ok(s: str) -> bool:
     return bool(s) and all(ch.isalnum() or ch in "_-" for ch in s)
 
 
-def _controllers(path: str, items: Any) -> tuple[ControllerSpec, ...]:
+def _controllers(path: str, items: Any) -> tuple[specs.ControllerSpec, ...]:
     if not isinstance(items, (list, tuple)) or not items:
         raise ValidationError(path, "expected at least one [[controllers]] table")
-    out: list[ControllerSpec] = []
+    out: list[specs.ControllerSpec] = []
     for i, t in enumerate(items):
         p = f"{path}[{i}]"
         check_keys(p, t, ("name", "kind", "params"), ("name", "kind"))
@@ -226,7 +213,7 @@ def _controllers(path: str, items: Any) -> tuple[ControllerSpec, ...]:
             raise ValidationError(f"{p}.name", "expected a non-empty name of letters, digits, '_' or '-'")
         if not isinstance(t["kind"], str) or not t["kind"]:
             raise ValidationError(f"{p}.kind", "expected a controller kind (string)")
-        out.append(ControllerSpec(t["name"], t["kind"], params_json(f"{p}.params", t.get("params", {}))))
+        out.append(specs.ControllerSpec(t["name"], t["kind"], params_json(f"{p}.params", t.get("params", {}))))
     names = [c.name for c in out]
     for i, n in enumerate(names):
         if names.index(n) != i:
@@ -234,11 +221,11 @@ def _controllers(path: str, items: Any) -> tuple[ControllerSpec, ...]:
     return tuple(out)
 
 
-def _metrics(path: str, table: Any) -> MetricsSpec:
+def _metrics(path: str, table: Any) -> specs.MetricsSpec:
     if table is None:
-        return MetricsSpec()
+        return specs.MetricsSpec()
     check_keys(path, table, ("cost_Q", "cost_R", "settling_index", "settling_band"))
-    return MetricsSpec(
+    return specs.MetricsSpec(
         checked_vector(f"{path}.cost_Q", table["cost_Q"], nonnegative=True) if "cost_Q" in table else None,
         checked_vector(f"{path}.cost_R", table["cost_R"], nonnegative=True) if "cost_R" in table else None,
         checked_int(f"{path}.settling_index", table.get("settling_index", 0)),
@@ -250,8 +237,8 @@ _TOP = ("name", "description", "runs", "seed", "Ts", "duration", "steps", "refer
         "process_noise", "measurement_noise", "estimator", "constraints", "controllers", "metrics")
 
 
-def study_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Study:
-    """Build and validate a :class:`Study` from a parsed TOML/JSON mapping.
+def study_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> specs.Study:
+    """Build and validate a :class:`specs.Study` from a parsed TOML/JSON mapping.
 
     Parameters
     ----------
@@ -286,13 +273,13 @@ def study_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> S
     if not isinstance(desc, str):
         raise ValidationError("description", "expected a string")
     ref = data.get("reference")
-    return Study(
+    return specs.Study(
         name=name,
         runs=checked_int("runs", data.get("runs", 100), minimum=1),
         seed=checked_int("seed", data.get("seed", 0)),
         Ts=Ts,
         steps=steps,
-        plant=PlantSpec(plant["kind"], params_json("plant", {k: v for k, v in plant.items() if k != "kind"})),
+        plant=specs.PlantSpec(plant["kind"], params_json("plant", {k: v for k, v in plant.items() if k != "kind"})),
         initial_state=_initial("initial_state", data["initial_state"]),
         process_noise=_noise("process_noise", data.get("process_noise")),
         measurement_noise=_noise("measurement_noise", data.get("measurement_noise")),
@@ -306,7 +293,7 @@ def study_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> S
     )
 
 
-def load_study(path: str | Path, overrides: list[str] | None = None) -> Study:
+def load_study(path: str | Path, overrides: list[str] | None = None) -> specs.Study:
     """Read a study from a TOML file (``tomllib``); relative replay files resolve against its folder.
 
     ``overrides`` are ``KEY=VALUE`` assignments applied to the file's mapping before it is checked
