@@ -1,7 +1,8 @@
 """The house rules of ARCHITECTURE.md, read off the source by an AST scan (issue 27).
 
-- no import cycle between modules (inside packages too): a runtime import of ``a.b.c`` runs the
-  ``__init__`` of ``a`` and ``a.b``, so those count as edges; imports under ``if TYPE_CHECKING:`` do not;
+- no import cycle between modules (inside packages too): an import of ``a.b.c`` runs the ``__init__`` of
+  ``a`` and ``a.b``, so those count as edges; imports under ``if TYPE_CHECKING:`` count too (a type-only
+  import back is still a tangle for a reader, and for a type checker);
 - no cross-module import of an underscore name (a module's private names are its own);
 - no function longer than 100 lines (its docstring not counted);
 - no source file longer than 600 lines.
@@ -46,19 +47,13 @@ def _modules() -> dict[str, Path]:
 MODULES = _modules()
 
 
-def _is_type_checking(node: ast.AST) -> bool:
-    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
-
-
-def _runtime_imports(path: Path, module: str) -> list[tuple[str, list[str]]]:
-    """``(target module, names taken from it)`` for every import outside ``if TYPE_CHECKING:``."""
+def _imports(path: Path, module: str) -> list[tuple[str, list[str]]]:
+    """``(target module, names taken from it)`` for every import, under ``if TYPE_CHECKING:`` too."""
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found: list[tuple[str, list[str]]] = []
 
     def visit(node: ast.AST) -> None:
         for child in ast.iter_child_nodes(node):
-            if _is_type_checking(child):
-                continue
             if isinstance(child, ast.Import):
                 found.extend((a.name, []) for a in child.names)
             elif isinstance(child, ast.ImportFrom):
@@ -86,7 +81,7 @@ def _import_graph() -> tuple[dict[str, set[str]], dict[str, set[str]]]:
     graph: dict[str, set[str]] = defaultdict(set)
     private: dict[str, set[str]] = defaultdict(set)
     for module, path in MODULES.items():
-        for target, names in _runtime_imports(path, module):
+        for target, names in _imports(path, module):
             t = _project_module(target)
             if t is None or t == module:
                 continue

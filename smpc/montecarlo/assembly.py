@@ -17,8 +17,8 @@ from smpc.montecarlo.registry import PlantModel
 from smpc.montecarlo.stats import bootstrap_mean, distribution_summary, estimate_violation, exit_code_histogram
 from smpc.montecarlo.store import StudyStore, write_npz
 
-if TYPE_CHECKING:  # the engine imports this module
-    from smpc.montecarlo.engine import ResolvedStudy
+if TYPE_CHECKING:
+    from smpc.montecarlo.resolved import ResolvedStudy
 
 
 def _signal(c: Any, x: NDArray[np.float64], u: NDArray[np.float64], yt: NDArray[np.float64]) -> NDArray[np.float64]:

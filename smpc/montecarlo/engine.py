@@ -70,6 +70,7 @@ from smpc.montecarlo.config import Study
 from smpc.montecarlo.loop import ClosedLoop, build_closed_loop, build_plant
 from smpc.montecarlo.noise import check_noise_size
 from smpc.montecarlo.registry import PlantModel, resolve_controller, resolve_plant
+from smpc.montecarlo.resolved import ResolvedStudy
 from smpc.montecarlo.runners import RUNNER_TABLE, RunContext
 from smpc.montecarlo.runners.batch import BATCH_CHUNK
 from smpc.montecarlo.runners.jax import JAX_CHUNK, JAX_CHUNK_MAX
@@ -94,25 +95,6 @@ def default_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
-
-
-@dataclass(frozen=True)
-class ResolvedStudy:
-    """A study with its factories resolved to import paths (what travels to workers).
-
-    Attributes
-    ----------
-    study : Study
-    plant_target : str
-    controller_targets : tuple of (name, target)
-    """
-
-    study: Study
-    plant_target: str
-    controller_targets: tuple[tuple[str, str], ...]
-
-    def target(self, name: str) -> str:
-        return dict(self.controller_targets)[name]
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,8 @@ from smpc.montecarlo.config import Study
 from smpc.montecarlo.loop import FAILED_CODE, ClosedLoop, RunRecord, cached_closed_loop, run_seed, simulate_run
 from smpc.montecarlo.noise import draw_run_inputs
 
-if TYPE_CHECKING:  # the engine imports this module
-    from smpc.montecarlo.engine import ResolvedStudy
+if TYPE_CHECKING:
+    from smpc.montecarlo.resolved import ResolvedStudy
 
 __all__ = ["batch_group", "chunked", "dask_task", "failed_arrays", "filter_gain", "fixed_groups", "loop_sizes",
            "padded_inputs", "pool_batch_task", "pool_task", "run_indices", "worker_init"]

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 from smpc.montecarlo.loop import ClosedLoop
 from smpc.montecarlo.store import StudyStore
 
-if TYPE_CHECKING:  # the engine imports the runners
-    from smpc.montecarlo.engine import ResolvedStudy
+if TYPE_CHECKING:
+    from smpc.montecarlo.resolved import ResolvedStudy
 
 __all__ = ["AnyLoopRunner", "RunContext", "Runner"]
 

@@ -22,8 +22,8 @@ from smpc.montecarlo.runners.pool import TaskSource, input_width, pool_run
 from smpc.montecarlo.store import StudyStore
 from smpc.montecarlo.tasks import batch_group, failed_arrays, fixed_groups, loop_sizes, pool_batch_task
 
-if TYPE_CHECKING:  # the engine imports the runners
-    from smpc.montecarlo.engine import ResolvedStudy
+if TYPE_CHECKING:
+    from smpc.montecarlo.resolved import ResolvedStudy
 
 __all__ = ["BATCH_CHUNK", "BatchRunner", "batch_chunk", "batch_threads"]
 

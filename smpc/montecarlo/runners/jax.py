@@ -22,8 +22,8 @@ from smpc.montecarlo.loop import ClosedLoop, RunRecord
 from smpc.montecarlo.runners.base import RunContext
 from smpc.montecarlo.tasks import filter_gain, fixed_groups, loop_sizes, padded_inputs
 
-if TYPE_CHECKING:  # the engine imports the runners
-    from smpc.montecarlo.engine import ResolvedStudy
+if TYPE_CHECKING:
+    from smpc.montecarlo.resolved import ResolvedStudy
 
 __all__ = ["JAX_CHUNK", "JAX_CHUNK_MAX", "JaxRunner", "jax_batches", "jax_chunk"]
 

@@ -18,8 +18,8 @@ from smpc.montecarlo.store import StudyStore
 from smpc.montecarlo.tasks import failed_arrays, loop_sizes, run_indices, worker_init
 from smpc.workers import interruptible_pool, single_thread_workers
 
-if TYPE_CHECKING:  # the engine imports the runners
-    from smpc.montecarlo.engine import ResolvedStudy
+if TYPE_CHECKING:
+    from smpc.montecarlo.resolved import ResolvedStudy
 
 __all__ = ["TASK_MAX_RUNS", "TASK_TARGET_S", "AdaptiveRuns", "TaskSource", "input_width", "pool_run", "task_results",
            "timed_pool_task"]
