@@ -23,9 +23,9 @@ import statistics
 import time
 
 import numpy as np
+from scipy.optimize import linprog
 
 import smpc.sets.lp as sets  # every LP of smpc.sets goes through sets.lp_max
-from scipy.optimize import linprog
 
 
 def _lp_max_linprog(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> "sets.LPOutcome":
@@ -33,15 +33,15 @@ def _lp_max_linprog(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> "sets.LPOutc
     n = c.shape[0]
     if H.shape[0] == 0:
         if np.allclose(c, 0.0):
-            return sets.LPOutcome("optimal", 0.0, np.zeros(n))
-        return sets.LPOutcome("unbounded", math.inf, None)
+            return sets.LPOutcome(sets.LPStatus.OPTIMAL, 0.0, np.zeros(n))
+        return sets.LPOutcome(sets.LPStatus.UNBOUNDED, math.inf, None)
     res = linprog(-c, A_ub=H, b_ub=h, bounds=[(None, None)] * n, method="highs", options=sets.HIGHS_OPTIONS)
     if res.status == 0:
-        return sets.LPOutcome("optimal", float(-res.fun), np.asarray(res.x, dtype=float))
+        return sets.LPOutcome(sets.LPStatus.OPTIMAL, float(-res.fun), np.asarray(res.x, dtype=float))
     if res.status == 2:
-        return sets.LPOutcome("infeasible", math.nan, None)
+        return sets.LPOutcome(sets.LPStatus.INFEASIBLE, math.nan, None)
     if res.status == 3:
-        return sets.LPOutcome("unbounded", math.inf, None)
+        return sets.LPOutcome(sets.LPStatus.UNBOUNDED, math.inf, None)
     raise sets.LPError(f"linprog (HiGHS) failed: status {res.status}: {res.message}")
 
 

@@ -183,7 +183,7 @@ def _block_margins(Hk: NDArray, G: NDArray, g: NDArray, bx: NDArray, tol: float)
         bi = bx[i] / norms[i]
         out = lp.lp_max(c, G, g)
         n_lps += 1
-        if out.status == "infeasible":  # pragma: no cover - O_k is checked non-empty below
+        if out.status is lp.LPStatus.INFEASIBLE:  # pragma: no cover - O_k is checked non-empty below
             raise LPError("maximal_positively_invariant_set: the working set became infeasible")
         m_i = bi - out.value  # -inf when unbounded
         margins[i] = m_i * norms[i]  # back to the units of row i of X (normalised)

@@ -7,6 +7,7 @@ normalised (:func:`normalise_rows`) and compared with the relative tolerance :fu
 
 from __future__ import annotations
 
+import enum
 import math
 import threading
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ from numpy.typing import NDArray
 
 from smpc.errors import SMPCError
 
-__all__ = ["HIGHS_OPTIONS", "LPError", "LPOutcome", "ZERO_ROW", "lp_max", "normalise_rows", "slack_tol"]
+__all__ = ["HIGHS_OPTIONS", "LPError", "LPOutcome", "LPStatus", "ZERO_ROW", "lp_max", "normalise_rows", "slack_tol"]
 
 #: HiGHS options used for every LP of the package.
 HIGHS_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
@@ -29,11 +30,24 @@ class LPError(SMPCError):
     """An LP of :mod:`smpc.sets` ended with a status other than optimal / infeasible / unbounded."""
 
 
+class LPStatus(enum.StrEnum):
+    """How an LP of :mod:`smpc.sets` ended (a ``str``: compares and prints as its value)."""
+
+    OPTIMAL = "optimal"
+    INFEASIBLE = "infeasible"
+    UNBOUNDED = "unbounded"
+
+
 @dataclass(frozen=True)
 class LPOutcome:
-    status: str  # "optimal" | "infeasible" | "unbounded"
+    """One LP's answer: its status, the maximum of ``c'x`` and the maximiser."""
+
+    status: LPStatus
     value: float  # maximum of c'x (nan unless optimal; +inf when unbounded)
     x: NDArray[np.float64] | None
+
+    def __post_init__(self) -> None:  # a status given by its name ("optimal") is the member
+        object.__setattr__(self, "status", LPStatus(self.status))
 
 
 _LOCAL = threading.local()
@@ -58,8 +72,8 @@ def lp_max(c: NDArray, H: NDArray, h: NDArray) -> LPOutcome:
     m = H.shape[0]
     if m == 0:
         if np.allclose(c, 0.0):
-            return LPOutcome("optimal", 0.0, np.zeros(n))
-        return LPOutcome("unbounded", math.inf, None)
+            return LPOutcome(LPStatus.OPTIMAL, 0.0, np.zeros(n))
+        return LPOutcome(LPStatus.UNBOUNDED, math.inf, None)
     inf = highspy.kHighsInf
     lp = highspy.HighsLp()
     lp.num_col_ = n
@@ -87,12 +101,12 @@ def lp_max(c: NDArray, H: NDArray, h: NDArray) -> LPOutcome:
             hs.setOptionValue("presolve", "choose")
         st = hs.getModelStatus()
     if st == _HS.kOptimal:
-        return LPOutcome("optimal", float(-hs.getInfo().objective_function_value),
+        return LPOutcome(LPStatus.OPTIMAL, float(-hs.getInfo().objective_function_value),
                           np.array(hs.getSolution().col_value, dtype=float))
     if st == _HS.kInfeasible:
-        return LPOutcome("infeasible", math.nan, None)
+        return LPOutcome(LPStatus.INFEASIBLE, math.nan, None)
     if st == _HS.kUnbounded:
-        return LPOutcome("unbounded", math.inf, None)
+        return LPOutcome(LPStatus.UNBOUNDED, math.inf, None)
     raise LPError(f"HiGHS failed: model status {hs.modelStatusToString(st)}")
 
 

@@ -180,7 +180,7 @@ class Polytope:
             return True
         if Hn.shape[0] == 0:
             return False
-        return lp.lp_max(np.zeros(self.dim), Hn, hn).status == "infeasible"
+        return lp.lp_max(np.zeros(self.dim), Hn, hn).status is lp.LPStatus.INFEASIBLE
 
     def chebyshev_center(self) -> ChebyshevBall:
         """Centre and radius of the largest ball in the set.
@@ -208,9 +208,9 @@ class Polytope:
         c = np.zeros(n + 1)
         c[-1] = 1.0
         out = lp.lp_max(c, A, hn)
-        if out.status == "infeasible":
+        if out.status is lp.LPStatus.INFEASIBLE:
             raise SMPCError("chebyshev_center: the polytope is empty")
-        if out.status == "unbounded":
+        if out.status is lp.LPStatus.UNBOUNDED:
             cap = np.zeros((1, n + 1))
             cap[0, -1] = 1.0
             capped = lp.lp_max(c, np.vstack([A, cap]), np.concatenate([hn, [1e6]]))
@@ -245,7 +245,7 @@ class Polytope:
             e = np.zeros(n)
             e[j] = 1.0
             up = lp.lp_max(e, Hn, hn)
-            if up.status == "infeasible":
+            if up.status is lp.LPStatus.INFEASIBLE:
                 raise SMPCError("bounding_box: the polytope is empty")
             hi[j] = up.value
             lo[j] = -lp.lp_max(-e, Hn, hn).value
@@ -258,7 +258,7 @@ class Polytope:
         if infeasible:
             return -math.inf
         out = lp.lp_max(cv, Hn, hn)
-        return -math.inf if out.status == "infeasible" else out.value
+        return -math.inf if out.status is lp.LPStatus.INFEASIBLE else out.value
 
     def remove_redundant(self, tol: float = 1e-9) -> Polytope:
         """The same set without redundant rows (one LP per row), rows normalised.
@@ -283,7 +283,7 @@ class Polytope:
         tol = real_scalar("tol", tol, nonnegative=True)
         Hn, hn, infeasible = normalise_rows(self.H, self.h)
         n = self.dim
-        if infeasible or (Hn.shape[0] and lp.lp_max(np.zeros(n), Hn, hn).status == "infeasible"):
+        if infeasible or (Hn.shape[0] and lp.lp_max(np.zeros(n), Hn, hn).status is lp.LPStatus.INFEASIBLE):
             return Polytope(np.zeros((1, n)), np.array([-1.0]))
         Hn, hn = _dedupe(Hn, hn)
         keep = np.ones(Hn.shape[0], dtype=bool)
@@ -292,7 +292,7 @@ class Polytope:
             Hs = np.vstack([Hn[keep], Hn[i]])
             hs = np.concatenate([hn[keep], [hn[i] + 1.0]])
             out = lp.lp_max(Hn[i], Hs, hs)
-            if not (out.status == "optimal" and out.value <= hn[i] + slack_tol(hn[i], tol)):
+            if not (out.status is lp.LPStatus.OPTIMAL and out.value <= hn[i] + slack_tol(hn[i], tol)):
                 keep[i] = True
         return Polytope(Hn[keep], hn[keep])
 
