@@ -55,15 +55,15 @@ class Chapter6OutputFeedbackC(Chapter6SDP):
     measurement_std: tuple[float, float] = RIG_MEASUREMENT_STD
 
     def __call__(self) -> CompiledStochasticMPC:
-        from experiments.chapter6 import Chapter6Config, chapter6_constraints, discrete_model
+        from experiments.chapter6 import chapter6_constraints, discrete_model
         from smpc.output_feedback import OutputFeedbackSMPC
         from smpc.stochastic import SMPCConfig
 
-        cfg = Chapter6Config(Ts=float(self.Ts), W=float(self.W))
-        V = np.diag([float(s) ** 2 for s in self.measurement_std])
-        design = OutputFeedbackSMPC(discrete_model(cfg), [[cfg.W]], V, np.diag(cfg.Qdiag), [[cfg.R]],
+        cfg, filt = _design_filter(self.Ts, self.W, self.measurement_std)
+        design = OutputFeedbackSMPC(discrete_model(cfg), [[cfg.W]], filt.Rn, np.diag(cfg.Qdiag), [[cfg.R]],
                                     chapter6_constraints(cfg),
-                                    SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, solver="structured"))
+                                    SMPCConfig(N=cfg.N, eps=cfg.eps, mu=cfg.mu, p_xf=cfg.p_xf, solver="structured"),
+                                    observer=filt)
         ctrl = CompiledStochasticMPC(design)
         if self.warm_up:
             ctrl.step(np.array([self.theta0, 0.0, 0.0, 0.0]))
@@ -71,15 +71,21 @@ class Chapter6OutputFeedbackC(Chapter6SDP):
         return ctrl
 
 
-def output_feedback_estimator(Ts: float, W: float, std: tuple[float, float] = RIG_MEASUREMENT_STD) -> Any:
-    """The loop's estimator for :class:`Chapter6OutputFeedbackC`: the design's own steady-state Kalman filter
-    (:func:`smpc.kalman.KalmanFilter` with ``process_noise="disturbance"``, as
-    :class:`smpc.OutputFeedbackSMPC` builds it), whose error covariance is the primary's ``P_e``, behind the
-    loop's bad-sample rule (:class:`rt.loop_estimator.LoopEstimator`)."""
+def _design_filter(Ts: float, W: float, std: tuple[float, ...]) -> tuple[Any, Any]:
+    """The chapter 6 configuration at ``Ts``, ``W`` and the steady-state Kalman filter of the rig's
+    measurements (noise ``std``) that both the primary's design and the loop's estimator use."""
     from experiments.chapter6 import Chapter6Config, discrete_model
-    from rt.loop_estimator import LoopEstimator
     from smpc.kalman import KalmanFilter
 
     cfg = Chapter6Config(Ts=float(Ts), W=float(W))
     V = np.diag([float(s) ** 2 for s in std])
-    return LoopEstimator(KalmanFilter(discrete_model(cfg), [[cfg.W]], V, process_noise="disturbance"))
+    return cfg, KalmanFilter(discrete_model(cfg), [[cfg.W]], V, process_noise="disturbance")
+
+
+def output_feedback_estimator(Ts: float, W: float, std: tuple[float, float] = RIG_MEASUREMENT_STD) -> Any:
+    """The loop's estimator for :class:`Chapter6OutputFeedbackC`: the design's own steady-state Kalman filter
+    (:func:`_design_filter`, the filter :class:`smpc.OutputFeedbackSMPC` is given as its observer), whose error
+    covariance is the primary's ``P_e``, behind the loop's bad-sample rule (:class:`rt.loop_estimator.LoopEstimator`)."""
+    from rt.loop_estimator import LoopEstimator
+
+    return LoopEstimator(_design_filter(Ts, W, std)[1])

@@ -47,8 +47,7 @@ from smpc.errors import ValidationError
 from smpc.qp.backends import DEFAULT_BACKEND, QPBackend, get_backend
 from smpc.qp.condensed import CondensedQP, InputTail, MPCProblem, condense
 from smpc.systems import LTISystem
-from smpc.validation import as_matrix, symmetric_psd
-from smpc.validation import solver_options as check_solver_options
+from smpc.validation import as_matrix, check_solver_options, symmetric_psd
 
 __all__ = ["MPCPlan", "LinearMPC", "lqr_terminal_weight", "Fallback"]
 

@@ -82,8 +82,7 @@ from smpc.qp.condensed import MPCProblem, condense
 from smpc.sets import Polytope, terminal_set, tighten_polytope
 from smpc.systems import LTISystem
 from smpc.tightening import tightened_bounds
-from smpc.validation import as_matrix, positive_int, real_scalar, symmetric_psd
-from smpc.validation import solver_options as check_solver_options
+from smpc.validation import as_matrix, check_solver_options, positive_int, real_scalar, symmetric_psd
 
 __all__ = [
     "EXIT_ALL",

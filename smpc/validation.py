@@ -129,7 +129,7 @@ def symmetric_psd(name: str, value: ArrayLike, *, size: int | None = None, tol: 
     return S
 
 
-def solver_options(value: Any, old_name: str | None = None, old_value: Any = None) -> dict[str, Any]:
+def check_solver_options(value: Any, old_name: str | None = None, old_value: Any = None) -> dict[str, Any]:
     """The ``solver_options`` mapping of a controller, accepting a deprecated older name of it.
 
     ``solver_options`` is the one name of a solver's own settings throughout the package; the

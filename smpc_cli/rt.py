@@ -121,11 +121,11 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _run_loop(args: argparse.Namespace) -> int:
+    from experiments.rt_primaries import Chapter6SDP
     from rt.binding import CController, compile_shared
     from rt.build import BuildConfig, ProblemConfig, build_bundle, make_controller
     from rt.loop import make_estimator, run_loop
     from rt.rig import InProcessRig, UDPRig
-    from experiments.rt_primaries import Chapter6SDP
     from smpc.errors import ValidationError
 
     tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -157,7 +157,7 @@ def _run_loop(args: argparse.Namespace) -> int:
         else:
             fallback = tight
         primary: Any = None
-        estimator = make_estimator(tight.system, problem.W)
+        estimator: Any = None  # the tightened model's filter unless the primary brings its design's
         if args.primary == "sdp":
             primary = Chapter6SDP(Ts=Ts, W=problem.W, theta0=args.theta0)
         elif args.primary == "sdp-c":
@@ -169,6 +169,8 @@ def _run_loop(args: argparse.Namespace) -> int:
 
             primary = Chapter6OutputFeedbackC(Ts=Ts, W=problem.W, theta0=args.theta0)
             estimator = output_feedback_estimator(Ts, problem.W)  # the design's filter: its P_e tightens the primary
+        if estimator is None:
+            estimator = make_estimator(tight.system, problem.W)
         if args.rig == "udp":
             rig: Any = UDPRig(args.host, args.port, theta0=args.theta0, key_file=args.key_file)
         else:

@@ -117,7 +117,10 @@ __all__ = ["FIRST_STAGE_FORMS", "TERMINAL_FORMS", "PRIMARY_SOLVERS", "Level", "L
 
 class LevelSolver(Protocol):
     """What answers a level before the cvxpy levels do: a plan, a proof of infeasibility, or ``None``
-    (undecided: the cvxpy levels then answer)."""
+    (undecided: the cvxpy levels then answer); ``last_info`` says how the last solve ended (it goes into a
+    fallback's ``info["structured"]``)."""
+
+    last_info: dict[str, Any]
 
     def solve(self, level: Level, xs: NDArray[np.float64], px: ArrayLike, pu: ArrayLike,
               stability_rhs: float) -> P4Solution | None:
@@ -271,5 +274,5 @@ class P4Problem:
         sol = self.cvxpy.solve(level, xs, px, pu, stab)
         sol.info.setdefault("solver", self.solver.lower())
         if self.primary is not None:
-            sol.info.update(fallback=True, structured=getattr(self.primary, "last_info", {}))
+            sol.info.update(fallback=True, structured=self.primary.last_info)
         return sol
