@@ -113,10 +113,10 @@ typedef struct {
 typedef struct {
     const smpc_sdp_data_t *d;                     /* the problem (not owned) */
     int max_iter_cap;                             /* Newton cap of this instance */
-    /* The members in the order the linker laid out the same arrays as file-scope statics (before they
-     * moved here): the hot loops read the model's Hessian Hn, its factor bq_L and their vectors
-     * together, and another order measured up to 5 % slower per Algorithm 1 step (4K aliasing / cache
-     * sets; bench_sdp_c.py). */
+    /* The members in the order the linker laid out the same arrays as file-scope statics, before they
+     * moved here: the memory-bound loops over the model's Hessian Hn, its factor bq_L and their vectors
+     * are sensitive to the layout (the vectors-first order measured about 3 % slower per Algorithm 1
+     * step, bench_sdp_c.py on a loaded 2-core machine). */
     double bq_hz0[SMPC_SDP_NK];
     int bq_nf;                                    /* the box QP's free variables bq_F[0 .. bq_nf) */
     int warm_have[SDP_NLEV];                      /* warm starts per level (_Level.warm) */
