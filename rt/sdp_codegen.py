@@ -79,8 +79,8 @@ _FLOAT_FIELDS = {"eps": "SDP_EPS", "cost_scale": "SDP_COST_SCALE", "cand_margin"
 #: the pointer fields (``SDP_`` + field: the array of ``solver_arrays`` / ``ladder_arrays``)
 _ARRAY_FIELDS = ("A", "B", "FWF", "X1", "Q", "R", "S", "PHI", "GAM", "H", "HL", "FX", "CX", "LEV_OFF", "HCC_OFF",
                  "ROW_KIND", "ROW_STAGE", "ROW_PAR", "ROW_PIDX", "SHIFT", "ROW_COEF", "ROW_KAP", "ROW_RHS", "CM", "EM",
-                 "LT", "HCC", "XMAX", "UMAX", "VAR1", "TX", "TU", "QS", "AU", "BU", "QU", "RU", "SU", "KLQ", "ULO", "UHI",
-                 "PX0", "PU0")
+                 "LT", "HCC", "XMAX", "UMAX", "VAR1", "TX", "TU", "QS", "AU", "BU", "QU", "RU", "SU", "KLQ", "ULO",
+                 "UHI", "PX0", "PU0")
 
 PAR_FIXED, PAR_RX1, PAR_RX, PAR_RU0, PAR_RU = 0, 1, 2, 3, 4
 
@@ -258,7 +258,8 @@ def _render(ints: dict[str, int], floats: dict[str, float], arrays: dict[str, tu
     fields = [f"    .{f} = {int(ints[m])}," for f, m in _INT_FIELDS.items() if m in ints]
     fields += [f"    .{f} = {_scalar(m, floats[m])}," for f, m in _FLOAT_FIELDS.items() if m in floats]
     fields += [f"    .{f} = SDP_{f}," for f in _ARRAY_FIELDS if f"SDP_{f}" in arrays]
-    return hdr, "\n".join(lines).rstrip("\n") + "\n\n" + "\n".join([f"const smpc_sdp_data_t {data_name} = {{", *fields, "};", ""])
+    struct = [f"const smpc_sdp_data_t {data_name} = {{", *fields, "};", ""]
+    return hdr, "\n".join(lines).rstrip("\n") + "\n\n" + "\n".join(struct)
 
 
 def generate_sdp_bundle(problem: P4Problem, out: str | Path, ctrl: Any = None,

@@ -81,8 +81,8 @@ def batch_threads(resolved: ResolvedStudy, loops: dict[str, ClosedLoop], tasks: 
     build: about 2 s per process) and no pickling of the results. Each thread has its own closed loop,
     i.e. its own controller (the compiled QP ladder's library keeps static state, one private copy
     each): the first thread uses the study's, the others build theirs when they start. The groups are
-    the same as in every other runner, so the results are bit-identical. The main thread stores the runs as groups finish; on
-    Ctrl-C the threads stop after their current group (the stored groups are kept).
+    the same as in every other runner, so the results are bit-identical. The main thread stores the runs
+    as groups finish; on Ctrl-C the threads stop after their current group (the stored groups are kept).
     """
     import queue
     import threading
