@@ -26,7 +26,6 @@ MAX_FILE_LINES = 600
 KNOWN_CYCLES: set[tuple[str, ...]] = set()
 #: files over MAX_FILE_LINES not yet split by role
 KNOWN_LONG_FILES = {
-    "smpc/gap/attribution.py",
     "plants/flexible_arm/gap_effects.py",
 }
 #: importing module -> the private names it still imports from other modules

@@ -11,12 +11,22 @@ Generic (no plant knowledge): it works on a :class:`~smpc.gap.family.ModelFamily
 * :mod:`smpc.gap.power`: the smallest detectable excess and whether the logs could show an effect;
 * :mod:`smpc.gap.localize`: Ljung-Box, input cross-correlation, bands (H1 + coherence, residual
   spectrum), windows, regimes, Holm / Benjamini-Hochberg corrected flags;
-* :mod:`smpc.gap.attribution`: bounded least-squares fits, BIC, ranking, acceptance, confounding,
-  forward selection, :func:`diagnose`;
+* :mod:`smpc.gap.config`, :mod:`smpc.gap.results`: settings and what comes back; :mod:`smpc.gap.fitting`: bounded
+  least-squares fits; :mod:`smpc.gap.selection`: BIC, ranking, acceptance, confounding,
+  forward selection; :mod:`smpc.gap.attribution`: :func:`diagnose`;
 * :mod:`smpc.gap.report`: markdown page and figures.
 """
 
-from smpc.gap.attribution import METRIC, CandidateFit, GapConfig, GapDiagnosis, RankedEffect, SelectionStep, diagnose, fit_candidate
+from smpc.gap.attribution import (
+           METRIC,
+           CandidateFit,
+           GapConfig,
+           GapDiagnosis,
+           RankedEffect,
+           SelectionStep,
+           diagnose,
+           fit_candidate,
+)
 from smpc.gap.data import GapData, estimate_noise_std
 from smpc.gap.family import CandidateLibrary, ModelFamily, RegimeSpec
 from smpc.gap.localize import Finding, Localization, localize

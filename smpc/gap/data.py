@@ -11,7 +11,6 @@ white noise of standard deviation sigma, ``Delta^4 e`` has variance
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 from typing import Any
 

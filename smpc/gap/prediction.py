@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
+from typing import Sequence, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -110,7 +110,9 @@ class Prediction:
     @property
     def valid(self) -> NDArray[np.bool_]:
         """(S * length, p): the values that count (not censored, :attr:`GapData.valid`)."""
-        return self.data.valid[self.index]
+        valid = self.data.valid
+        assert valid is not None  # GapData.__post_init__ fills it
+        return valid[self.index]
 
     @property
     def n_values(self) -> int:
@@ -191,13 +193,15 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
     idx = (starts[:, None] + np.arange(L)[None, :])  # (S, L)
     ymeas = data.y[idx]  # (S, L, p)
     w = 1.0 / sigma
+    assert data.valid is not None  # GapData.__post_init__ fills it
     wm = w * data.valid[idx]  # (S, L, p): the weights, 0 for censored values
     x0 = np.zeros((S, n))
     linear = bool(family.is_linear(theta))
 
     def jac_and_res(x: NDArray[np.float64], lin: bool, step: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         X = np.concatenate([x] + [x + step[i] * np.eye(n)[i] for i in range(n)], axis=0)
-        Y = family.simulate_segments(theta, data, np.tile(starts, n + 1), L, X, linearize=lin).reshape(n + 1, S, L, p)
+        Y = cast(NDArray[np.float64], family.simulate_segments(theta, data, np.tile(starts, n + 1), L, X, linearize=lin))
+        Y = Y.reshape(n + 1, S, L, p)
         D = (Y[1:] - Y[0][None]) / step[:, None, None, None]
         J = np.moveaxis(D * wm, 0, -1).reshape(S, L * p, n)
         r = ((ymeas - Y[0]) * wm).reshape(S, L * p)

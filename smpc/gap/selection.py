@@ -1,0 +1,272 @@
+"""Ranking, acceptance and selection: every single effect fitted and ranked, the single-effect
+verdict (confounded candidates, partial answers, a chaotic model judged at its horizon), greedy forward
+selection and the final model's smooth-effect check.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from smpc.gap.baseline import Baseline
+from smpc.gap.config import GapConfig
+from smpc.gap.data import GapData
+from smpc.gap.family import CandidateLibrary
+from smpc.gap.fitting import fit_candidate, predict_logs
+from smpc.gap.horizon import horizon_length, predictability_horizons
+from smpc.gap.localize import Localization, localize
+from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap
+from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
+from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
+from smpc.gap.verdict import experiment_closure, form_mismatch_tests, parameters_at_bound
+
+__all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'single_effect', 'confounded_choice', 'forward_selection']
+
+
+@dataclass
+class VerdictState:
+    """The verdict as it is being decided (mutable while :func:`diagnose` runs)."""
+
+    verdict: str = "none"
+    reason: str = "the localisation flagged nothing: the gap is at the noise floor"
+    form_mismatch: bool = False
+    confounded: list[tuple[str, str]] = field(default_factory=list)
+    separating: dict[str, str] = field(default_factory=dict)
+    steps: list[SelectionStep] = field(default_factory=list)
+    final_preds: list[Prediction] = field(default_factory=list)
+    loc_after: Localization | None = None
+    horizon: HorizonFit | None = None
+
+
+@dataclass(frozen=True)
+class HorizonFit:
+    """A chaotic candidate judged on segments of its predictability horizon (:func:`_judged_at_horizon`)."""
+
+    segment_s: float
+    unpredictable: int
+    segments: int
+    fit: CandidateFit
+    base_te: list[Prediction]
+    base_energies: list[tuple[str, float]]
+    gap_before: float
+    floor: float
+    closure: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"segment_s": self.segment_s, "unpredictable_segments": self.unpredictable, "segments": self.segments,
+                "gap_before": self.gap_before, "gap_after": self.fit.test_gap, "gap_floor": self.floor,
+                "closure_to_floor": self.closure, "params": dict(self.fit.params),
+                "closure_per_experiment": experiment_closure(self.base_te, self.fit.test_predictions)}
+
+
+def rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                     b: Baseline) -> tuple[dict[str, CandidateFit], list[RankedEffect]]:
+    """Every single effect fitted and ranked by its held-out gap (with BIC, improvements, closures)."""
+    channels_of = getattr(library, "effect_channels", lambda effect: None)
+    is_shape = getattr(library, "param_is_shape", lambda name: False)
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+    loc, gap_before, floor = b.loc, b.gap_before, b.floor
+    fits: dict[str, CandidateFit] = {}
+    ranked: list[RankedEffect] = []
+    for eid in library.effect_ids:
+        fam = library.family((eid,))
+        fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
+                            effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base)
+        fits[eid] = fit
+        imp = improvements(loc, b.base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
+        wins = fit.bic < b.bic_base
+        shrink = 1.0 - fit.test_gap / gap_before if gap_before > 0 else 0.0
+        acc = bool(loc.significant and fit.test_gap < gap_before and wins and imp)
+        chc = material_closure(b.material, fit.test_predictions)
+        reach = channels_of(eid)
+        # a channel outside the effect's physical reach whose excess the fit closes anyway (>= min_closure) was
+        # the base's echo of the other channels (the segment states are fitted to all of them): reached
+        unreached = tuple(ch for ch, c in chc.items() if reach is not None and ch not in reach and c < cfg.min_closure)
+        ranked.append(RankedEffect(eid, fit.test_gap, shrink, closure_to_floor(gap_before, fit.test_gap, floor), fit.params,
+                                   fit.bic, fit.bic - b.bic_base, wins, imp, acc, fit.seconds, chc, unreached,
+                                   tuple(parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol))))
+    ranked.sort(key=lambda r: r.gap_after)
+    return fits, ranked
+
+
+def single_effect(library: CandidateLibrary, cfg: GapConfig, b: Baseline, fits: dict[str, CandidateFit],
+                   ranked: list[RankedEffect], v: VerdictState) -> None:
+    """The best accepted single effect (confounded ones named with their separating experiment), or why
+    none is the cause; a nonsmooth effect that closes most of the gap may be a partial (form_mismatch) answer."""
+    v.verdict = "unexplained"
+    floor, gap_before = b.floor, b.gap_before
+    accepted_rows = [r for r in ranked if r.accepted]
+    if not accepted_rows:
+        v.reason = "no candidate lowers the held-out gap, wins on BIC and improves what the localisation flagged"
+        return
+    best = accepted_rows[0]
+    tol = cfg.confound_tol * max(best.gap_after - floor, 0.0) + 1e-3 * max(gap_before - floor, 0.0)
+    group = [r for r in accepted_rows if r.gap_after - best.gap_after <= tol]
+    for r in group[1:]:
+        v.confounded.append((best.effect, r.effect))
+        v.separating[f"{best.effect}|{r.effect}"] = library.separating_experiment(best.effect, r.effect)
+    choice = confounded_choice(group)
+    smooth = bool(getattr(library, "effect_is_smooth", lambda effect: False)(choice.effect))
+    closure, fit, base_te, energies, at = choice.closure, fits[choice.effect], b.base_te, b.base_energies, ""
+    if not smooth and closure < cfg.min_closure and not choice.cannot_reach and cfg.horizon_halvings > 0:
+        hz = _judged_at_horizon(library, cfg, b, fit, choice.effect)
+        if hz is not None:
+            v.horizon = hz
+            closure, fit, base_te, energies = hz.closure, hz.fit, hz.base_te, hz.base_energies
+            at = (f" on segments of {1e3 * hz.segment_s:.4g} ms, its predictability horizon (the fitted model is "
+                  f"chaotic: a displacement of {cfg.horizon_eps:g} of its state scale reaches the noise floor within "
+                  f"{hz.unpredictable} of {hz.segments} held-out segments of {cfg.segment_s:g} s, over which it closes "
+                  f"{100 * choice.closure:.1f} %)")
+    why = ""
+    checked = not smooth and closure >= cfg.partial_closure and not choice.cannot_reach
+    if checked and (closure < cfg.min_closure or v.horizon is not None):
+        # a partial answer, or a verdict reached only at the horizon: the physical tests must hold too
+        checked, why = _form_mismatch(library, (choice.effect,), fit, b.loc, base_te, energies, cfg,
+                                      cfg.partial_closure)
+    if checked and closure < cfg.min_closure:
+        v.verdict, v.form_mismatch = choice.effect, True
+        v.reason = (f"{choice.effect} (a nonsmooth effect) closes {100 * closure:.1f} % of the gap down to the "
+                    f"noise floor{at} (< {100 * cfg.min_closure:.0f} %, >= {100 * cfg.partial_closure:.0f} %); its "
+                    "closure holds on every held-out experiment, every flagged structure closes and no physical "
+                    "parameter sits at a bound: the right effect in a form the library does not have exactly "
+                    "(form_mismatch)")
+    elif closure < cfg.min_closure or (v.horizon is not None and not checked):
+        v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * closure:.1f} % of the gap "
+                    f"down to the noise floor{at}" + (f" (< {100 * cfg.min_closure:.0f} %)" if closure < cfg.min_closure
+                                                      else "") + (f", and {why}" if why else "")
+                    + ": at most part of the cause")
+    elif choice.cannot_reach:
+        v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * closure:.1f} % of the pooled "
+                    f"gap but cannot act on {', '.join(choice.cannot_reach)}, where the localisation flagged "
+                    "structure: it is not the cause")
+    else:
+        v.verdict = choice.effect
+        v.reason = (f"{choice.effect} is accepted (lower held-out gap, lower BIC, improves what was flagged) and "
+                    f"closes {100 * closure:.1f} % of the gap down to the noise floor{at}"
+                    + ("; its closure holds on every held-out experiment and every flagged structure closes there"
+                       if v.horizon is not None else ""))
+
+
+def _judged_at_horizon(library: CandidateLibrary, cfg: GapConfig, b: Baseline, fit: CandidateFit,
+                       eid: str) -> HorizonFit | None:
+    """The fitted candidate ``eid`` and the base on the held-out logs over segments no longer than the
+    candidate's predictability horizon (:mod:`smpc.gap.horizon`); ``None`` when it is not chaotic there."""
+    fam = library.family((eid,))
+    preds = list(fit.test_predictions)
+    hs = [predictability_horizons(fam, fit.theta, p, eps=cfg.horizon_eps)[0] for p in preds]
+    L = min(p.length for p in preds)
+    Lh = horizon_length(np.concatenate(hs), L, max_halvings=cfg.horizon_halvings)
+    if Lh is None:
+        return None
+    cfg_h = dataclasses.replace(cfg, segment_s=round(Lh * preds[0].data.Ts, 12))
+    test = [p.data for p in preds]
+    base = library.family(())
+    base_te = predict_logs(base, np.asarray(base.initial, float), test, b.vs, cfg_h)
+    # refitted on the training logs over the same segments, from the standard fit: over longer ones the
+    # chaotic segments' residual, which no parameter can remove, dominates the cost the fit follows
+    fit_h = fit_candidate(fam, [p.data for p in b.base_tr], test, cfg_h, train_sigma=b.ts, test_sigma=b.vs,
+                          starts=[fit.theta], effects=fit.effects, smooth=False)
+    gb, fl = pooled_gap(base_te), noise_floor_gap(base_te)
+    unpredictable = int(sum(np.count_nonzero(h < p.length) for h, p in zip(hs, preds)))
+    return HorizonFit(cfg_h.segment_s, unpredictable, sum(p.starts.size for p in preds), fit_h, base_te,
+                    flagged_energies(b.loc, base_te, library.regimes), gb, fl, closure_to_floor(gb, fit_h.test_gap, fl))
+
+
+def confounded_choice(group: Sequence[RankedEffect]) -> RankedEffect:
+    """The verdict among candidates the held-out data cannot tell apart.
+
+    One whose physical parameters sit inside their ranges comes before one that stretches a parameter to
+    its physical limit (a wrong effect mimicking another does that: measured on the independent benchmark,
+    a cable spring with its damping at the 0.05 N m s/rad bound stood in for Coulomb friction, 87.1 against
+    friction's 87.9 % closure); then the fewest fitted parameters (the simplest model within the noise of
+    the best), then the lowest BIC.
+    """
+    return min(group, key=lambda r: (bool(r.at_bound), len(r.params), r.bic))
+
+
+def forward_selection(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                       b: Baseline, fits: dict[str, CandidateFit], ranked: list[RankedEffect], v: VerdictState) -> None:
+    """Greedy forward selection from the single-effect verdict: add the screened effect that lowers the held-out
+    gap most while the localisation still flags structure, BIC falls and the flagged structure improves; then
+    the final model's smooth-effect check (form_mismatch or unexplained) and its localisation."""
+    floor, gap_before = b.floor, b.gap_before
+    current: tuple[str, ...] = (v.verdict,)
+    cur_fit = fits[v.verdict]
+    v.steps.append(SelectionStep(current, v.verdict, cur_fit.test_gap, 1 - cur_fit.test_gap / gap_before,
+                                 closure_to_floor(gap_before, cur_fit.test_gap, floor), cur_fit.params))
+    screened = [r.effect for r in ranked if r.effect != v.verdict and r.wins_ic and r.shrink > 0.05][: cfg.screen_top]
+    while len(current) < cfg.max_effects and screened:
+        added = _best_addition(train, test, library, cfg, b, current, cur_fit, screened)
+        if added is None:
+            break
+        fit, eid = added
+        current = current + (eid,)
+        cur_fit = fit
+        screened.remove(eid)
+        v.steps.append(SelectionStep(current, eid, fit.test_gap, 1 - fit.test_gap / gap_before,
+                                     closure_to_floor(gap_before, fit.test_gap, floor), fit.params))
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+    if all(smooth_of(e) for e in current) and cur_fit.test_gap > cfg.margin * floor:
+        ok, why = _form_mismatch(library, current, cur_fit, b.loc, b.base_te, b.base_energies, cfg)
+        lead = (f"the best model the library offers, base + {' + '.join(current)} (smooth effects), closes "
+                f"{100 * v.steps[-1].closure:.1f} % of the gap but leaves a held-out gap of {cur_fit.test_gap:.4g}, "
+                f"above {cfg.margin:g} x the noise floor ({floor:.3g})")
+        if ok:
+            v.form_mismatch = True
+            v.reason = (f"{lead}; its closure holds on every held-out experiment, every flagged structure "
+                        "closes and no physical parameter sits at a bound: the right effect in a form the "
+                        "library does not have exactly (form_mismatch)")
+        else:
+            v.reason = f"{lead}, and {why}: the rest is an effect the library lacks"
+            v.verdict = "unexplained"
+            v.steps = []
+    if v.verdict != "unexplained":
+        v.final_preds = list(cur_fit.test_predictions)
+        fam = library.family(current)
+        v.loc_after = localize(predict_logs(fam, cur_fit.theta, train, b.ts, cfg) + v.final_preds, library.regimes,
+                               **b.loc_kw)
+
+
+def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                   b: Baseline, current: tuple[str, ...], cur_fit: CandidateFit,
+                   screened: list[str]) -> tuple[CandidateFit, str] | None:
+    """The screened effect whose addition to ``current`` lowers the held-out gap most, if it passes the tests
+    (still flagged structure, lower gap and BIC, improves what is flagged, closes ``cfg.add_closure``)."""
+    cur_tr = predict_logs(library.family(current), cur_fit.theta, train, b.ts, cfg)
+    loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **b.loc_kw)
+    if not loc_cur.significant:
+        return None
+    cur_energies = flagged_energies(loc_cur, list(cur_fit.test_predictions), library.regimes)
+    best_add: tuple[CandidateFit, str] | None = None
+    for eid in screened:
+        fam = library.family(current + (eid,))
+        st = [np.concatenate([cur_fit.theta, s[len(cur_fit.theta):]]) for s in fam.starts(b.hints)
+              if np.allclose(s[:len(cur_fit.theta)], fam.initial[:len(cur_fit.theta)])]
+        fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=st,
+                            effects=current + (eid,))
+        if best_add is None or fit.test_gap < best_add[0].test_gap:
+            best_add = (fit, eid)
+    if best_add is None:
+        return None
+    fit, eid = best_add
+    imp = improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
+    if not (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
+            and closure_to_floor(cur_fit.test_gap, fit.test_gap, b.floor) >= cfg.add_closure):
+        return None
+    return best_add
+
+
+def _form_mismatch(library: CandidateLibrary, current: tuple[str, ...], fit: CandidateFit, loc: Localization,
+                   base_te: Sequence[Prediction], base_energies: list[tuple[str, float]],
+                   cfg: GapConfig, min_closure: float | None = None) -> tuple[bool, str]:
+    """:func:`smpc.gap.verdict.form_mismatch_tests` on the final model ``current`` (fitted as ``fit``)."""
+    is_shape = getattr(library, "param_is_shape", lambda name: False)
+    per_exp = experiment_closure(base_te, fit.test_predictions)
+    after = dict(flagged_energies(loc, list(fit.test_predictions), library.regimes))
+    bound = parameters_at_bound(library.family(current), fit.theta, is_shape, cfg.bound_tol)
+    return form_mismatch_tests(per_exp, base_energies, after, bound,
+                               min_closure=cfg.min_closure if min_closure is None else min_closure,
+                               item_closure=cfg.item_closure, material_excess=cfg.material_excess)
