@@ -107,11 +107,14 @@ def independent_truth(effect: str | None, params: Mapping[str, Any]) -> Truth:
 
 def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
                      directory: str | Path | None = None,
-                     durations: Mapping[str, float] | None = None) -> tuple[list[Any], list[Any], float]:
+                     durations: Mapping[str, float] | None = None,
+                     truth: Truth | None = None) -> tuple[list[Any], list[Any], float]:
     """Generate a case's four logs, write them as rig logs, read them back as :class:`GapData`.
 
     ``params`` may carry ``"sensors"``: the :class:`SensorConfig` fields of the case's sensor noise (default: the
-    simulator's); ``durations`` overrides the log lengths [s] per shape (:data:`DURATIONS_S`).
+    simulator's); ``durations`` overrides the log lengths [s] per shape (:data:`DURATIONS_S`); ``truth``, when
+    given, is the arm the logs come from instead of :func:`independent_truth` of ``effect`` (several effects at
+    once: ``Truth(friction=..., delay=...)``).
 
     Returns
     -------
@@ -123,7 +126,7 @@ def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
     t0 = time.perf_counter()
     p = dict(params)
     sensors = SensorConfig(**p.pop("sensors", {}))
-    truth = independent_truth(effect, p)
+    truth = independent_truth(effect, p) if truth is None else truth
     dur = {**DURATIONS_S, **(durations or {})}
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(dir=directory) as tmp:

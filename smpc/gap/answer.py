@@ -74,8 +74,10 @@ def power_verdict(power: dict[str, Any], detectable: dict[str, float], v: Verdic
 
 def final_answer(library: CandidateLibrary, current: tuple[str, ...], train: Sequence[GapData],
             ts: Sequence[NoiseModel | NDArray[np.float64]], base_te: Sequence[Prediction], final: Sequence[Prediction],
-            floor: float, form_mismatch: bool, params: dict[str, float], cfg: GapConfig) -> Answer:
-    """The user's answer for the final model ``current`` (see :class:`smpc.gap.verdict.Answer`)."""
+            floor: float, form_mismatch: bool, params: dict[str, float], cfg: GapConfig, v: VerdictState | None = None
+            ) -> Answer:
+    """The user's answer for the final model ``current`` (see :class:`smpc.gap.verdict.Answer`); ``v``: the
+    verdict's selection steps (each effect's share of the closure) and confounded candidates."""
     fam = library.family(current)
     theta = np.array([params[n] for n in fam.param_names], dtype=float)
 
@@ -94,6 +96,16 @@ def final_answer(library: CandidateLibrary, current: tuple[str, ...], train: Seq
             + ("; the library's form of the effect cannot reach the floor (another law of the same physics, or a "
                "second, smaller effect)" if form_mismatch else ""))
     confirm_of = getattr(library, "confirming_experiment", lambda effect: "")
-    return Answer(current[0], form_mismatch, float(left_ex),
-                  {k: {"value": float(params[k]), "interval95": [iv[k][0], iv[k][1]]} for k in fam.param_names},
-                  per_ch, experiment_closure(base_te, final), left, "; ".join(confirm_of(e) for e in current), bound)
+    shares = {s.effect: {"increment": float(s.increment), "given_others": float(s.given_others)}
+              for s in (v.steps if v is not None else ()) if s.increment is not None and s.given_others is not None}
+    sep = v.separating if v is not None else {}
+    conf = tuple({"effects": [a, b], "separating_experiment": sep.get(f"{a}|{b}", "")}
+                 for a, b in (v.confounded if v is not None else ()))
+    if conf:
+        left += "; confounded: " + "; ".join(f"{c['effects'][0]} or {c['effects'][1]} (to separate them: "
+                                             f"{c['separating_experiment']})" for c in conf)
+    structure_of = getattr(library, "structure", None)
+    parameters = {k: {"value": float(params[k]), "interval95": [iv[k][0], iv[k][1]]} for k in fam.param_names}
+    return Answer(current[0], form_mismatch, float(left_ex), parameters,
+                  per_ch, experiment_closure(base_te, final), left, "; ".join(confirm_of(e) for e in current), bound,
+                  tuple(current), shares, conf, structure_of(parameters) if structure_of is not None else {})

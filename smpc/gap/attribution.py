@@ -49,11 +49,16 @@ on the withheld-effect benchmark: a 7 % gauge-scale error is reproduced to the
 noise floor by a gauge-only torsional mode tuned onto the first flexural mode,
 whose three parameters fit the training logs slightly better in-sample.) Greedy forward selection adds further effects while
 the remaining gap is significant and an addition passes the same tests on
-the remaining gap.
+the remaining gap (:mod:`smpc.gap.several`: every remaining effect screened beside the current fit at each step;
+additions the held-out data cannot tell apart are confounded, with their separating experiment; each named
+effect's share of the closure). A best accepted effect that is ``unexplained`` only as a single effect (it closes
+less than ``min_closure`` alone, or cannot act on a flagged channel) starts the selection too: a log with several
+effects is named with all of them when together they close ``min_closure`` and reach every flagged channel.
 
 The parts: :mod:`smpc.gap.config` (settings), :mod:`smpc.gap.results` (what comes back),
 :mod:`smpc.gap.fitting` (a candidate's fit), :mod:`smpc.gap.scoring` (what a fit improves),
-:mod:`smpc.gap.baseline` (the base model), :mod:`smpc.gap.selection` (ranking, acceptance, selection),
+:mod:`smpc.gap.baseline` (the base model), :mod:`smpc.gap.selection` (ranking, acceptance),
+:mod:`smpc.gap.several` (forward selection, shares of the closure),
 :mod:`smpc.gap.answer` (the answer and the power of a ``none``); this module runs them (:func:`diagnose`).
 """
 
@@ -74,7 +79,8 @@ from smpc.gap.noise import NoiseModel
 from smpc.gap.power import detectable_excess
 from smpc.gap.prediction import pooled_gap
 from smpc.gap.results import CandidateFit, GapDiagnosis, RankedEffect, SelectionStep
-from smpc.gap.selection import VerdictState, confounded_choice, forward_selection, rank_candidates, single_effect
+from smpc.gap.selection import VerdictState, confounded_choice, rank_candidates, single_effect
+from smpc.gap.several import complete_partial, forward_selection
 
 __all__ = ["GapConfig", "CandidateFit", "RankedEffect", "SelectionStep", "GapDiagnosis", "fit_candidate", "diagnose",
            "METRIC", "confounded_choice"]
@@ -126,6 +132,8 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
             # where the residual it leaves is the chaos's, not another effect's
             forward_selection(train, test, library, cfg if v.horizon is None else dataclasses.replace(cfg, max_effects=1),
                                b, fits, ranked, v)
+        else:  # one effect alone may be too little: a log with several effects reaches the selection all the same
+            complete_partial(train, test, library, cfg, b, fits, ranked, v)
     elif not cfg.rank_without_gap:
         v.reason += "; no candidate fitted (GapConfig.rank_without_gap)"
     stages["selection"] = time.perf_counter() - t1
@@ -144,7 +152,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                          v.final_preds if hz is None else list(hz.fit.test_predictions),
                          b.floor if hz is None else hz.floor, v.form_mismatch,
                          v.steps[-1].params if hz is None else hz.fit.params,
-                         cfg if hz is None else dataclasses.replace(cfg, segment_s=hz.segment_s))
+                         cfg if hz is None else dataclasses.replace(cfg, segment_s=hz.segment_s), v)
     stages["answer"] = time.perf_counter() - t1
     return GapDiagnosis(METRIC, b.gap_before, b.floor, pooled_gap(b.base_tr), b.loc.significant, v.verdict,
                         tuple(ranked), tuple(s.effect for s in v.steps), tuple(v.steps), tuple(v.confounded),

@@ -167,8 +167,11 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
         L.append("- smallest detectable held-out excess [floor units]: "
                  + ", ".join(f"{ch} {x:.3g}" for ch, x in diag.detectable.items()))
     for s in diag.steps:
+        share = (f"; {s.effect}'s share: {100 * s.increment:.1f} % added by this step, {100 * s.given_others:.1f} % "
+                 "beyond the other named effects" if s.increment is not None and s.given_others is not None
+                 and len(diag.steps) > 1 else "")
         L.append(f"- after {' + '.join(s.effects)}: {s.gap_after:.4g} (shrink {100 * s.shrink:.1f} %, "
-                 f"closes {100 * s.closure:.1f} % of the gap down to the noise floor)")
+                 f"closes {100 * s.closure:.1f} % of the gap down to the noise floor{share})")
     if diag.horizon:
         h = diag.horizon
         pars = ", ".join(f"{k.split('.', 1)[1]}={v:.4g}" for k, v in h["params"].items())

@@ -78,7 +78,12 @@ class RankedEffect:
 
 @dataclass(frozen=True)
 class SelectionStep:
-    """Forward selection: the model after adding ``effect``."""
+    """Forward selection: the model after adding ``effect``.
+
+    ``increment`` and ``given_others`` are ``effect``'s share of the final model's closure of the gap down to the
+    noise floor (:func:`smpc.gap.several.closure_shares`): what this step added, and what the final model closes
+    beyond the model of the other selected effects (leave-one-out); ``None`` until the selection ends.
+    """
 
     effects: tuple[str, ...]
     effect: str
@@ -86,6 +91,13 @@ class SelectionStep:
     shrink: float
     closure: float
     params: dict[str, float]
+    increment: float | None = None
+    given_others: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"effects": list(self.effects), "effect": self.effect, "gap_after": self.gap_after,
+                "shrink": self.shrink, "closure_to_floor": self.closure, "params": self.params,
+                "closure_increment": self.increment, "closure_given_others": self.given_others}
 
 
 @dataclass(frozen=True)
@@ -167,8 +179,7 @@ class GapDiagnosis:
             "train_gap_before": self.train_gap_before, "significant": self.significant, "verdict": self.verdict,
             "reason": self.reason,
             "ranking": [r.as_dict() for r in self.ranking], "accepted": list(self.accepted),
-            "steps": [{"effects": list(s.effects), "effect": s.effect, "gap_after": s.gap_after, "shrink": s.shrink,
-                       "closure_to_floor": s.closure, "params": s.params} for s in self.steps],
+            "steps": [s.as_dict() for s in self.steps],
             "confounded": [list(c) for c in self.confounded], "separating_experiments": self.separating,
             "localization": self.localization.as_dict(),
             "localization_after": self.localization_after.as_dict() if self.localization_after else None,

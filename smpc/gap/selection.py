@@ -1,6 +1,6 @@
-"""Ranking, acceptance and selection: every single effect fitted and ranked, the single-effect
-verdict (confounded candidates, partial answers, a chaotic model judged at its horizon), greedy forward
-selection and the final model's smooth-effect check.
+"""Ranking, acceptance and the single-effect verdict: every single effect fitted and ranked, the single-effect
+verdict (confounded candidates, partial answers, a chaotic model judged at its horizon); several effects at once
+(forward selection, the final model's smooth-effect check) are :mod:`smpc.gap.several`'s.
 """
 
 from __future__ import annotations
@@ -17,13 +17,13 @@ from smpc.gap.data import GapData
 from smpc.gap.family import CandidateLibrary
 from smpc.gap.fitting import fit_candidate, predict_logs
 from smpc.gap.horizon import horizon_length, predictability_horizons
-from smpc.gap.localize import Localization, localize
+from smpc.gap.localize import Localization
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap
 from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
 from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
 from smpc.gap.verdict import experiment_closure, form_mismatch_tests, parameters_at_bound
 
-__all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'single_effect', 'confounded_choice', 'forward_selection']
+__all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'single_effect', 'confounded_choice', 'form_mismatch_of']
 
 
 @dataclass
@@ -39,6 +39,10 @@ class VerdictState:
     final_preds: list[Prediction] = field(default_factory=list)
     loc_after: Localization | None = None
     horizon: HorizonFit | None = None
+    partial: RankedEffect | None = None
+    """The best accepted single effect when it is ``unexplained`` only as one effect (it closes less than
+    ``min_closure`` alone, or cannot act on a flagged channel): forward selection may complete it
+    (:func:`smpc.gap.several.complete_partial`)."""
 
 
 @dataclass(frozen=True)
@@ -124,7 +128,7 @@ def single_effect(library: CandidateLibrary, cfg: GapConfig, b: Baseline, fits: 
     checked = not smooth and closure >= cfg.partial_closure and not choice.cannot_reach
     if checked and (closure < cfg.min_closure or v.horizon is not None):
         # a partial answer, or a verdict reached only at the horizon: the physical tests must hold too
-        checked, why = _form_mismatch(library, (choice.effect,), fit, b.loc, base_te, energies, cfg,
+        checked, why = form_mismatch_of(library, (choice.effect,), fit, b.loc, base_te, energies, cfg,
                                       cfg.partial_closure)
     if checked and closure < cfg.min_closure:
         v.verdict, v.form_mismatch = choice.effect, True
@@ -134,11 +138,15 @@ def single_effect(library: CandidateLibrary, cfg: GapConfig, b: Baseline, fits: 
                     "parameter sits at a bound: the right effect in a form the library does not have exactly "
                     "(form_mismatch)")
     elif closure < cfg.min_closure or (v.horizon is not None and not checked):
+        v.partial = choice if v.horizon is None else None
         v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * closure:.1f} % of the gap "
                     f"down to the noise floor{at}" + (f" (< {100 * cfg.min_closure:.0f} %)" if closure < cfg.min_closure
                                                       else "") + (f", and {why}" if why else "")
                     + ": at most part of the cause")
     elif choice.cannot_reach:
+        # several effects may be at work, but one that cannot produce a flagged channel's residual does not lead
+        # them: the best accepted candidate that can is the selection's start
+        v.partial = next((r for r in accepted_rows if not r.cannot_reach), None)
         v.reason = (f"the best accepted candidate, {choice.effect}, closes {100 * closure:.1f} % of the pooled "
                     f"gap but cannot act on {', '.join(choice.cannot_reach)}, where the localisation flagged "
                     "structure: it is not the cause")
@@ -187,79 +195,7 @@ def confounded_choice(group: Sequence[RankedEffect]) -> RankedEffect:
     return min(group, key=lambda r: (bool(r.at_bound), len(r.params), r.bic))
 
 
-def forward_selection(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
-                       b: Baseline, fits: dict[str, CandidateFit], ranked: list[RankedEffect], v: VerdictState) -> None:
-    """Greedy forward selection from the single-effect verdict: add the screened effect that lowers the held-out
-    gap most while the localisation still flags structure, BIC falls and the flagged structure improves; then
-    the final model's smooth-effect check (form_mismatch or unexplained) and its localisation."""
-    floor, gap_before = b.floor, b.gap_before
-    current: tuple[str, ...] = (v.verdict,)
-    cur_fit = fits[v.verdict]
-    v.steps.append(SelectionStep(current, v.verdict, cur_fit.test_gap, 1 - cur_fit.test_gap / gap_before,
-                                 closure_to_floor(gap_before, cur_fit.test_gap, floor), cur_fit.params))
-    screened = [r.effect for r in ranked if r.effect != v.verdict and r.wins_ic and r.shrink > 0.05][: cfg.screen_top]
-    while len(current) < cfg.max_effects and screened:
-        added = _best_addition(train, test, library, cfg, b, current, cur_fit, screened)
-        if added is None:
-            break
-        fit, eid = added
-        current = current + (eid,)
-        cur_fit = fit
-        screened.remove(eid)
-        v.steps.append(SelectionStep(current, eid, fit.test_gap, 1 - fit.test_gap / gap_before,
-                                     closure_to_floor(gap_before, fit.test_gap, floor), fit.params))
-    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
-    if all(smooth_of(e) for e in current) and cur_fit.test_gap > cfg.margin * floor:
-        ok, why = _form_mismatch(library, current, cur_fit, b.loc, b.base_te, b.base_energies, cfg)
-        lead = (f"the best model the library offers, base + {' + '.join(current)} (smooth effects), closes "
-                f"{100 * v.steps[-1].closure:.1f} % of the gap but leaves a held-out gap of {cur_fit.test_gap:.4g}, "
-                f"above {cfg.margin:g} x the noise floor ({floor:.3g})")
-        if ok:
-            v.form_mismatch = True
-            v.reason = (f"{lead}; its closure holds on every held-out experiment, every flagged structure "
-                        "closes and no physical parameter sits at a bound: the right effect in a form the "
-                        "library does not have exactly (form_mismatch)")
-        else:
-            v.reason = f"{lead}, and {why}: the rest is an effect the library lacks"
-            v.verdict = "unexplained"
-            v.steps = []
-    if v.verdict != "unexplained":
-        v.final_preds = list(cur_fit.test_predictions)
-        fam = library.family(current)
-        v.loc_after = localize(predict_logs(fam, cur_fit.theta, train, b.ts, cfg) + v.final_preds, library.regimes,
-                               **b.loc_kw)
-
-
-def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
-                   b: Baseline, current: tuple[str, ...], cur_fit: CandidateFit,
-                   screened: list[str]) -> tuple[CandidateFit, str] | None:
-    """The screened effect whose addition to ``current`` lowers the held-out gap most, if it passes the tests
-    (still flagged structure, lower gap and BIC, improves what is flagged, closes ``cfg.add_closure``)."""
-    cur_tr = predict_logs(library.family(current), cur_fit.theta, train, b.ts, cfg)
-    loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **b.loc_kw)
-    if not loc_cur.significant:
-        return None
-    cur_energies = flagged_energies(loc_cur, list(cur_fit.test_predictions), library.regimes)
-    best_add: tuple[CandidateFit, str] | None = None
-    for eid in screened:
-        fam = library.family(current + (eid,))
-        st = [np.concatenate([cur_fit.theta, s[len(cur_fit.theta):]]) for s in fam.starts(b.hints)
-              if np.allclose(s[:len(cur_fit.theta)], fam.initial[:len(cur_fit.theta)])]
-        fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=st,
-                            effects=current + (eid,))
-        if best_add is None or fit.test_gap < best_add[0].test_gap:
-            best_add = (fit, eid)
-    if best_add is None:
-        return None
-    fit, eid = best_add
-    imp = improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
-    if not (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
-            and closure_to_floor(cur_fit.test_gap, fit.test_gap, b.floor) >= cfg.add_closure):
-        return None
-    return best_add
-
-
-def _form_mismatch(library: CandidateLibrary, current: tuple[str, ...], fit: CandidateFit, loc: Localization,
+def form_mismatch_of(library: CandidateLibrary, current: tuple[str, ...], fit: CandidateFit, loc: Localization,
                    base_te: Sequence[Prediction], base_energies: list[tuple[str, float]],
                    cfg: GapConfig, min_closure: float | None = None) -> tuple[bool, str]:
     """:func:`smpc.gap.verdict.form_mismatch_tests` on the final model ``current`` (fitted as ``fit``)."""

@@ -202,6 +202,20 @@ class Answer:
         What is left, in words.
     confirm : str
         The experiment that would confirm the effect.
+    at_bound : tuple of str
+        Physical parameters fitted at a bound (:func:`parameters_at_bound`).
+    effects : tuple of str
+        Every named effect, in the selection's order (``effect`` is the first).
+    shares : dict
+        Per named effect, its share of the final model's closure of the gap down to the noise floor:
+        ``{"increment": what its selection step added, "given_others": what the final model closes beyond the
+        other named effects (leave-one-out)}`` (:func:`smpc.gap.several.closure_shares`).
+    confounded : tuple of dict
+        Candidates the held-out data could not tell apart, ``{"effects": [chosen, other], "separating_experiment":
+        ...}``: the named effect may be the other.
+    structure : dict
+        The library's structural choices of the named effects (optional ``structure(params) -> dict``: for the
+        arm, which side of a backlash its angle sensor reads, with the gap and its interval).
     """
 
     effect: str
@@ -213,8 +227,14 @@ class Answer:
     left: str
     confirm: str
     at_bound: tuple[str, ...] = field(default=())
+    effects: tuple[str, ...] = field(default=())
+    shares: dict[str, dict[str, float]] = field(default_factory=dict)
+    confounded: tuple[dict[str, Any], ...] = field(default=())
+    structure: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["at_bound"] = list(self.at_bound)
+        d["effects"] = list(self.effects)
+        d["confounded"] = list(self.confounded)
         return d

@@ -1,0 +1,239 @@
+"""Several effects at once: greedy forward selection from the single-effect verdict, the share of the closure
+each named effect carries, and a best single effect that closes too little alone completed by others.
+
+A rig has friction and a delay and more at the same time. One effect alone then cannot close a two-effect
+gap, so the single-effect rules (``min_closure``, the channels an effect can reach) call its best candidate
+``unexplained``; such a candidate is the start of forward selection all the same (:func:`complete_partial`),
+and the model it leads to is the verdict when it closes ``min_closure`` of the gap and reaches every
+flagged channel. Each step of the selection screens *every* remaining effect beside the current model's
+fit, not the single-effect ranking: next to a large friction gap a delay alone closes little (measured on
+the independent arm's friction + 8.5 ms delay log: 6 % alone, eighth of twelve, while friction alone closes
+98 % and leaves 590 floor units), so a screen by the single ranking never tries it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from smpc.gap.baseline import Baseline
+from smpc.gap.config import GapConfig
+from smpc.gap.data import GapData
+from smpc.gap.family import CandidateLibrary
+from smpc.gap.fitting import fit_candidate, predict_logs
+from smpc.gap.localize import localize
+from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
+from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
+from smpc.gap.selection import VerdictState, form_mismatch_of
+from smpc.gap.verdict import parameters_at_bound
+
+__all__ = ["forward_selection", "complete_partial", "screen_additions", "closure_shares"]
+
+
+def screen_additions(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig, b: Baseline,
+                     current: tuple[str, ...], cur_fit: CandidateFit,
+                     remaining: Sequence[str]) -> list[tuple[float, str, NDArray[np.float64]]]:
+    """Every remaining effect beside the current model's fit: its best start's training cost, best first.
+
+    Each effect's starts (:meth:`ModelFamily.starts`) are evaluated with the current effects held at their fitted
+    values, by two Gauss-Newton steps of the segment-state fit (a ranking, not a fit); only effects whose best
+    start lowers the current model's training cost are returned, as ``(cost, effect, start)``.
+    """
+    cfg2 = dataclasses.replace(cfg, nonlinear_steps=min(cfg.nonlinear_steps, 2))
+    cur_cost = sum(p.sse for p in predict_logs(library.family(current), cur_fit.theta, train, b.ts, cfg2))
+    out = []
+    for eid in remaining:
+        fam = library.family(current + (eid,))
+        k = len(cur_fit.theta)
+        st = [np.concatenate([cur_fit.theta, s[k:]]) for s in fam.starts(b.hints)
+              if np.allclose(s[:k], fam.initial[:k])]
+        best: tuple[float, str, NDArray[np.float64]] | None = None
+        for s in st:
+            c = float(sum(p.sse for p in predict_logs(fam, s, train, b.ts, cfg2)))
+            if np.isfinite(c) and (best is None or c < best[0]):
+                best = (c, eid, s)
+        if best is not None and best[0] < cur_cost:
+            out.append(best)
+    out.sort(key=lambda t: t[0])
+    return out
+
+
+def forward_selection(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                      b: Baseline, fits: dict[str, CandidateFit], ranked: list[RankedEffect], v: VerdictState) -> None:
+    """Greedy forward selection from the single-effect verdict: add the screened effect (:func:`screen_additions`,
+    the ``cfg.screen_top`` best) that lowers the held-out gap most while the localisation still flags structure,
+    BIC falls, the flagged structure improves and it closes ``cfg.add_closure`` of the remaining gap; then the
+    final model's smooth-effect check (form_mismatch or unexplained), its localisation and each effect's share of
+    the closure (:func:`closure_shares`)."""
+    floor, gap_before = b.floor, b.gap_before
+    current: tuple[str, ...] = (v.verdict,)
+    cur_fit = fits[v.verdict]
+    fitted: dict[tuple[str, ...], CandidateFit] = {(e,): f for e, f in fits.items()}
+    v.steps.append(SelectionStep(current, v.verdict, cur_fit.test_gap, 1 - cur_fit.test_gap / gap_before,
+                                 closure_to_floor(gap_before, cur_fit.test_gap, floor), cur_fit.params))
+    remaining = [e for e in library.effect_ids if e != v.verdict]
+    while len(current) < cfg.max_effects and remaining:
+        added = _best_addition(train, test, library, cfg, b, current, cur_fit, remaining, v, ranked)
+        if added is None:
+            break
+        fit, eid = added
+        current = current + (eid,)
+        cur_fit = fit
+        fitted[current] = fit
+        remaining.remove(eid)
+        v.steps.append(SelectionStep(current, eid, fit.test_gap, 1 - fit.test_gap / gap_before,
+                                     closure_to_floor(gap_before, fit.test_gap, floor), fit.params))
+    if len(current) > 1 and v.steps[-1].closure >= cfg.min_closure:
+        # the single effect's shortfall (a partial answer) is the other effects' share
+        v.form_mismatch = False
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+    if all(smooth_of(e) for e in current) and cur_fit.test_gap > cfg.margin * floor:
+        ok, why = form_mismatch_of(library, current, cur_fit, b.loc, b.base_te, b.base_energies, cfg)
+        lead = (f"the best model the library offers, base + {' + '.join(current)} (smooth effects), closes "
+                f"{100 * v.steps[-1].closure:.1f} % of the gap but leaves a held-out gap of {cur_fit.test_gap:.4g}, "
+                f"above {cfg.margin:g} x the noise floor ({floor:.3g})")
+        if ok:
+            v.form_mismatch = True
+            v.reason = (f"{lead}; its closure holds on every held-out experiment, every flagged structure "
+                        "closes and no physical parameter sits at a bound: the right effect in a form the "
+                        "library does not have exactly (form_mismatch)")
+        else:
+            v.reason = f"{lead}, and {why}: the rest is an effect the library lacks"
+            v.verdict = "unexplained"
+            v.steps = []
+    if v.verdict != "unexplained":
+        v.final_preds = list(cur_fit.test_predictions)
+        fam = library.family(current)
+        v.loc_after = localize(predict_logs(fam, cur_fit.theta, train, b.ts, cfg) + v.final_preds, library.regimes,
+                               **b.loc_kw)
+        v.steps = closure_shares(train, test, library, cfg, b, v.steps, fitted)
+
+
+def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig, b: Baseline,
+              current: tuple[str, ...], cur_fit: CandidateFit, remaining: list[str],
+              ranked: Sequence[RankedEffect]) -> list[tuple[str, list[NDArray[np.float64]]]]:
+    """The ``cfg.screen_top`` additions tried at a step, with their starts: first the best of
+    :func:`screen_additions` (from their best start), then, where it returns fewer, the best single effects that
+    win on BIC and shrink the gap by 5 % alone (from all their starts beside the current fit). Either screen alone
+    misses some: a delay beside a large friction gap closes 6 % alone (the single ranking's eighth), and a gain
+    beside a fitted drag that compensated it loses at each of its grid starts (the toy of
+    ``tests/smpc/gap/test_several.py``). (Measured on the friction + delay log: the screen's 76 start evaluations
+    beside the fitted friction take 5-9 s, a fit of friction + one more effect 30-60 s.)"""
+    out = [(eid, [s]) for _, eid, s in screen_additions(train, library, cfg, b, current, cur_fit, remaining)
+           [: cfg.screen_top]]
+    k = len(cur_fit.theta)
+    for r in [r for r in ranked if r.effect in remaining and r.wins_ic and r.shrink > 0.05][: cfg.screen_top]:
+        if len(out) < cfg.screen_top and all(r.effect != e for e, _ in out):
+            fam = library.family(current + (r.effect,))
+            out.append((r.effect, [np.concatenate([cur_fit.theta, s[k:]]) for s in fam.starts(b.hints)
+                                   if np.allclose(s[:k], fam.initial[:k])]))
+    return out
+
+
+def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                   b: Baseline, current: tuple[str, ...], cur_fit: CandidateFit, remaining: list[str],
+                   v: VerdictState, ranked: Sequence[RankedEffect] = ()) -> tuple[CandidateFit, str] | None:
+    """The screened effect (:func:`_screened`) whose addition to ``current`` lowers the held-out gap most, if it passes the tests
+    (still flagged structure, lower gap and BIC, improves what is flagged, closes ``cfg.add_closure``). Additions
+    that pass them too with a held-out gap within ``cfg.confound_tol`` of the best's remaining excess are
+    confounded with it: the choice among them is that of :func:`smpc.gap.selection.confounded_choice`, and the
+    pair with its separating experiment goes into ``v.confounded`` / ``v.separating``."""
+    cur_tr = predict_logs(library.family(current), cur_fit.theta, train, b.ts, cfg)
+    loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **b.loc_kw)
+    if not loc_cur.significant:
+        return None
+    cur_energies = flagged_energies(loc_cur, list(cur_fit.test_predictions), library.regimes)
+    is_shape = getattr(library, "param_is_shape", lambda name: False)
+    passed: list[tuple[tuple[bool, int, float], CandidateFit, str]] = []
+    for eid, starts in _screened(train, library, cfg, b, current, cur_fit, remaining, ranked):
+        fam = library.family(current + (eid,))
+        fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=starts,
+                            effects=current + (eid,))
+        imp = improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
+        if (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
+                and closure_to_floor(cur_fit.test_gap, fit.test_gap, b.floor) >= cfg.add_closure):
+            new = [n for n in fam.param_names if n.split(".", 1)[0] == eid]
+            bound = [n for n in parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol) if n in new]
+            passed.append(((bool(bound), len(new), fit.bic), fit, eid))
+    if not passed:
+        return None
+    best_gap = min(f.test_gap for _, f, _ in passed)
+    tol = cfg.confound_tol * max(best_gap - b.floor, 0.0) + 1e-3 * max(cur_fit.test_gap - b.floor, 0.0)
+    group = sorted((p for p in passed if p[1].test_gap - best_gap <= tol), key=lambda p: p[0])
+    _, fit, eid = group[0]
+    for _, _, other in group[1:]:
+        v.confounded.append((eid, other))
+        v.separating[f"{eid}|{other}"] = library.separating_experiment(eid, other)
+    return fit, eid
+
+
+def closure_shares(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                   b: Baseline, steps: Sequence[SelectionStep],
+                   fitted: dict[tuple[str, ...], CandidateFit]) -> list[SelectionStep]:
+    """Each selected effect's share of the closure of the gap down to the noise floor, two ways.
+
+    ``increment``: what its step added (the step's closure minus the previous step's; the increments sum to the
+    final model's closure, and depend on the order). ``given_others``: leave-one-out from the final model, the
+    closure the final model has beyond the model of the other selected effects (refitted, from the final fit's
+    values, where the selection did not fit it already: never for two effects, whose models without one effect
+    are the single fit of the other and the first step). One effect: both are its closure.
+    """
+    floor, gap_before = b.floor, b.gap_before
+    final = steps[-1]
+    out = []
+    prev = 0.0
+    for s in steps:
+        others = tuple(e for e in final.effects if e != s.effect)
+        if not others:
+            given = final.closure
+        else:
+            fit = next((f for k, f in fitted.items() if sorted(k) == sorted(others)), None)
+            if fit is None:
+                fam = library.family(others)
+                th = np.array([final.params[n] for n in fam.param_names], dtype=float)
+                fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=[th],
+                                    effects=others)
+            given = final.closure - closure_to_floor(gap_before, fit.test_gap, floor)
+        out.append(dataclasses.replace(s, increment=s.closure - prev, given_others=float(given)))
+        prev = s.closure
+    return out
+
+
+def complete_partial(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                     b: Baseline, fits: dict[str, CandidateFit], ranked: list[RankedEffect], v: VerdictState) -> None:
+    """The best accepted single effect closes less than ``min_closure`` alone or cannot act on a flagged channel
+    (``v.partial``; the verdict is ``unexplained``): forward selection from it. The selected model is the verdict
+    (its first effect, with every effect in ``v.steps``) when it has several effects, closes ``min_closure`` of
+    the gap down to the floor, passes the final model's smooth-effect check and reaches every material channel
+    (an effect of the model can act on it, or the model closes ``min_closure`` of its excess); otherwise the
+    single-effect ``unexplained`` stands, its reason saying what the selection reached."""
+    first = v.partial
+    if first is None or cfg.max_effects < 2:
+        return
+    trial = VerdictState(verdict=first.effect, reason=v.reason, confounded=list(v.confounded),
+                         separating=dict(v.separating), final_preds=list(v.final_preds))
+    forward_selection(train, test, library, cfg, b, fits, ranked, trial)
+    channels_of = getattr(library, "effect_channels", lambda effect: None)
+    effects = tuple(s.effect for s in trial.steps)
+    reach: set[str] | None = set()
+    for e in effects:
+        ch = channels_of(e)
+        reach = None if ch is None or reach is None else reach | set(ch)
+    closed = material_closure(b.material, trial.final_preds) if trial.steps else {}
+    unreached = [ch for ch, c in closed.items() if reach is not None and ch not in reach and c < cfg.min_closure]
+    if trial.verdict == "unexplained" or len(trial.steps) < 2 or trial.steps[-1].closure < cfg.min_closure or unreached:
+        got = (f"base + {' + '.join(effects)} closes {100 * trial.steps[-1].closure:.1f} %"
+               + (f" and cannot act on {', '.join(unreached)}" if unreached else "")) if trial.steps else trial.reason
+        v.reason += f"; forward selection from it does not complete it ({got})"
+        return
+    v.verdict, v.steps, v.final_preds, v.loc_after = trial.verdict, trial.steps, trial.final_preds, trial.loc_after
+    v.confounded, v.separating, v.form_mismatch = trial.confounded, trial.separating, trial.form_mismatch
+    alone = "; ".join(f"{r.effect} alone {100 * r.closure:.1f} %" for r in ranked if r.effect in effects)
+    v.reason = (f"several effects: base + {' + '.join(effects)} (forward selection) closes "
+                f"{100 * trial.steps[-1].closure:.1f} % of the gap down to the noise floor ({alone}), each addition "
+                "lowering the held-out gap and BIC and improving what the localisation flagged"
+                + ("" if not trial.form_mismatch else f"; {trial.reason}"))
+    v.partial = None

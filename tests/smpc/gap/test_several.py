@@ -1,0 +1,144 @@
+"""Several effects at once on a toy family (generic: no plant): a log with two effects names both, each with its
+share of the closure; a log with one effect names one; two additions the data cannot tell apart are confounded,
+and the answer says which experiment separates them."""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from smpc.gap import GapConfig, diagnose
+from smpc.gap.data import GapData
+from smpc.gap.family import RegimeSpec
+
+TS = 0.01
+#: per effect: (lower, upper, neutral start, grid)
+_SPECS = {"gain": (0.1, 5.0, 1.0, (0.7, 1.5)), "drag": (0.0, 10.0, 0.0, (1.0, 4.0)),
+          "bias": (-1.0, 1.0, 0.0, (-0.1, -0.03, 0.03, 0.1)), "push": (-1.0, 1.0, 0.0, (-0.1, -0.03, 0.03, 0.1))}
+
+
+class EffectsFamily:
+    """A mass on a line, ``x = [position, velocity]``, ``v' = g u + b - c v``, ``y = position``: effects ``gain``
+    (``g``, base 1), ``drag`` (``c``, base 0) and ``bias`` (a constant force ``b``, base 0); ``push`` is the bias
+    again under another name (the held-out data cannot tell the two apart)."""
+
+    def __init__(self, effects: Sequence[str]) -> None:
+        self.effects = tuple(effects)
+        self.param_names = self.effects
+        self.lower = np.array([_SPECS[e][0] for e in effects], dtype=float)
+        self.upper = np.array([_SPECS[e][1] for e in effects], dtype=float)
+        self.initial = np.array([_SPECS[e][2] for e in effects], dtype=float)
+        self.diff_step = np.full(len(effects), 1e-4)
+
+    def n_states(self, theta: Any) -> int:
+        return 2
+
+    def state_scale(self, theta: Any) -> np.ndarray:
+        return np.ones(2)
+
+    def is_linear(self, theta: Any) -> bool:
+        return True
+
+    def starts(self, hint: dict) -> list[np.ndarray]:
+        out = [self.initial.copy()]
+        for i, e in enumerate(self.effects):
+            for g in _SPECS[e][3]:
+                th = self.initial.copy()
+                th[i] = g
+                out.append(th)
+        return out
+
+    def values(self, theta: Any) -> tuple[float, float, float]:
+        v = dict(zip(self.effects, np.asarray(theta, dtype=float)))
+        return v.get("gain", 1.0), v.get("drag", 0.0), v.get("bias", 0.0) + v.get("push", 0.0)
+
+    def simulate_segments(self, theta: Any, data: GapData, starts: np.ndarray, length: int, x0: np.ndarray, *,
+                          linearize: bool = False, return_state: bool = False) -> Any:
+        g, c, b = self.values(theta)
+        M = scipy.linalg.expm(np.array([[0.0, 1.0, 0.0], [0.0, -c, 1.0], [0.0, 0.0, 0.0]]) * TS)
+        Ad, Bd = M[:2, :2], M[:2, 2]
+        X = np.array(x0, dtype=float)
+        Y = np.empty((starts.size, length, 1))
+        for i in range(length):
+            Y[:, i, 0] = X[:, 0]
+            X = X @ Ad.T + np.outer(g * data.u[starts + i, 0] + b, Bd)
+        return (Y, X) if return_state else Y
+
+
+class EffectsLibrary:
+    regimes = RegimeSpec(position_channel=0, deflection_channel=None)
+
+    def __init__(self, effect_ids: Sequence[str] = ("gain", "drag", "bias")) -> None:
+        self.effect_ids = tuple(effect_ids)
+
+    def family(self, effects: Sequence[str]) -> EffectsFamily:
+        return EffectsFamily(effects)
+
+    def separating_experiment(self, a: str, b: str) -> str:
+        return f"a coast-down at two speeds ({a} or {b})"
+
+    def hints(self, peaks: dict) -> dict:
+        return {}
+
+    def effect_is_smooth(self, effect: str) -> bool:
+        return True
+
+
+def _log(seed: int, theta: dict[str, float], K: int = 3000) -> GapData:
+    """A log of the toy with the effects ``theta`` (white noise of 1e-3), driven by a filtered random input."""
+    rng = np.random.default_rng(seed)
+    u = np.convolve(rng.standard_normal(K), np.ones(5) / 5, mode="same")
+    fam = EffectsFamily(tuple(theta))
+    y = fam.simulate_segments(np.array(list(theta.values())), GapData("x", np.arange(K) * TS, u, np.zeros(K), ("y",)),
+                              np.array([0]), K, np.zeros((1, 2)))[0]
+    return GapData(f"toy{seed}", np.arange(K) * TS, u, y + 1e-3 * rng.standard_normal(y.shape), ("y",))
+
+
+CFG = GapConfig(segment_s=1.0, power=False)
+
+
+def test_a_log_with_two_effects_names_both_with_their_shares() -> None:
+    # reason (issue 24, several effects at once): with an input gain of 1.4 and a drag of 2 /s together, neither
+    # alone closes the gap down to the floor by min_closure (the single-effect rules call the best "unexplained"),
+    # and forward selection from it names both; each step must close what it claims: the increments sum to the
+    # final closure (to rounding), each effect's leave-one-out share is positive, and the fitted values are the
+    # truth's within 2 % (noise 1e-3 on a response of order 1)
+    truth = {"gain": 1.4, "drag": 2.0}
+    d = diagnose([_log(1, truth)], [_log(2, truth)], EffectsLibrary(), CFG)
+    single = {r.effect: r.closure for r in d.ranking}
+    assert max(single["gain"], single["drag"]) < CFG.min_closure  # one effect alone is not enough ...
+    assert set(d.accepted) == {"gain", "drag"}, d.reason  # ... both are named
+    assert d.verdict == d.accepted[0] and d.steps[-1].closure >= CFG.min_closure
+    assert sum(s.increment for s in d.steps) == pytest.approx(d.steps[-1].closure, abs=1e-12)
+    assert all(s.given_others > 0.05 for s in d.steps)
+    assert d.answer is not None and d.answer.effects == d.accepted
+    assert set(d.answer.shares) == {"gain", "drag"}
+    assert d.answer.parameters["gain"]["value"] == pytest.approx(1.4, rel=0.02)
+    assert d.answer.parameters["drag"]["value"] == pytest.approx(2.0, rel=0.02)
+    js = d.as_dict()
+    assert js["accepted"] == list(d.accepted) and js["steps"][1]["closure_given_others"] == d.steps[1].given_others
+
+
+def test_a_log_with_one_effect_names_one() -> None:
+    # reason: the screen of every remaining effect at each step must not add a second effect where the first
+    # reaches the floor: a gain of 1.4 alone is named alone
+    d = diagnose([_log(3, {"gain": 1.4})], [_log(4, {"gain": 1.4})], EffectsLibrary(), CFG)
+    assert d.accepted == ("gain",), d.reason
+    assert d.answer is not None and d.answer.shares["gain"]["given_others"] == pytest.approx(d.steps[0].closure)
+
+
+def test_additions_the_data_cannot_tell_apart_are_confounded() -> None:
+    # reason: "push" is the toy's bias under another name, so beside the gain (the larger effect, the selection's
+    # first step) either closes the rest equally (to rounding); the second step adds one of them and the answer
+    # names the other with the separating experiment
+    truth = {"gain": 2.0, "bias": 0.025}
+    lib = EffectsLibrary(("gain", "drag", "bias", "push"))
+    d = diagnose([_log(1, truth)], [_log(2, truth)], lib, CFG)
+    assert len(d.accepted) == 2 and d.accepted[0] == "gain", d.reason
+    assert d.accepted[1] in ("bias", "push")
+    assert any(set(c) == {"bias", "push"} for c in d.confounded)
+    assert d.answer is not None and d.answer.confounded
+    assert "coast-down" in d.answer.confounded[0]["separating_experiment"] and "confounded" in d.answer.left
