@@ -16,7 +16,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 import smpc
-from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
+from plants.flexible_arm.gap_library import ArmCandidateLibrary
+from plants.flexible_arm.gap_log_data import gap_data_from_log
 from plants.flexible_arm.logs import read_log
 
 small = os.environ.get("SMPC_EXAMPLE_SIZE") == "small"

@@ -38,7 +38,8 @@ from numpy.typing import NDArray
 
 from experiments.gap_cases import BenchmarkCase
 from plants.flexible_arm.effects import EFFECT_TYPES, make_effect
-from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
+from plants.flexible_arm.gap_library import ArmCandidateLibrary
+from plants.flexible_arm.gap_log_data import gap_data_from_log
 from plants.flexible_arm.logs import RigLog, log_from_simulation
 from plants.flexible_arm.model import ArmModel
 from plants.flexible_arm.params import resolve_parameters

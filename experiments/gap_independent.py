@@ -117,7 +117,7 @@ def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,
     -------
     (train, test, seconds) : the training and held-out GapData and the generation time [s].
     """
-    from plants.flexible_arm.gap_effects import gap_data_from_log
+    from plants.flexible_arm.gap_log_data import gap_data_from_log
     from plants.flexible_arm.logs import read_log
 
     t0 = time.perf_counter()

@@ -21,7 +21,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     """``smpc gap diagnose TRAIN.csv [...] --test TEST.csv [...] --base linear|full [--noise-log REST.csv]
     [--json OUT] [--report DIR]``."""
     from experiments.versions import versions
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
+    from plants.flexible_arm.gap_log_data import gap_data_from_log
     from plants.flexible_arm.logs import read_log
     from smpc.errors import ValidationError
     from smpc.gap import GapConfig, diagnose

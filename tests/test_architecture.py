@@ -27,7 +27,6 @@ KNOWN_CYCLES: set[tuple[str, ...]] = set()
 #: files over MAX_FILE_LINES not yet split by role
 KNOWN_LONG_FILES = {
     "smpc/gap/attribution.py",
-    "plants/flexible_arm/gap_effects.py",
 }
 #: importing module -> the private names it still imports from other modules
 KNOWN_PRIVATE_IMPORTS: dict[str, set[str]] = {}

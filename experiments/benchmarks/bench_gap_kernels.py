@@ -33,7 +33,8 @@ import numpy as np
 def _cases(segments: int, length: int) -> dict[str, tuple[Any, ...]]:
     from experiments.gap_benchmark import ExperimentConfig, make_experiment
     from plants.flexible_arm.effects import make_effect
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
+    from plants.flexible_arm.gap_log_data import gap_data_from_log
 
     d = gap_data_from_log(make_experiment("steps_chirp", [make_effect("friction", tau_s=0.03, tau_c=0.015)], 3,
                                           ExperimentConfig()), "sc")
@@ -41,7 +42,7 @@ def _cases(segments: int, length: int) -> dict[str, tuple[Any, ...]]:
     rng = np.random.default_rng(0)
     starts = np.sort(rng.choice(d.K - length, size=segments, replace=False)).astype(np.int64)
     out = {}
-    for name, eff, th in (("friction", ("friction",), [0.015, 0.03, 0.004, 0.05]),
+    for name, eff, th in (("friction", ("friction",), [0.015, 0.03, 0.004, 0.05, 0.0, 0.0]),  # rigid stick (the JAX scan's)
                           ("backlash", ("backlash",), [math.radians(0.4), math.log10(2e-4), 90.0, 0.3])):
         fam = lib.family(eff)
         th = np.array(th)
@@ -51,7 +52,7 @@ def _cases(segments: int, length: int) -> dict[str, tuple[Any, ...]]:
 
 
 def _backends(name: str) -> dict[str, Callable[[Any, ...], Any]]:
-    import plants.flexible_arm.gap_effects as ge
+    import plants.flexible_arm.gap_family as ge
     from plants.flexible_arm.gap_backlash import two_body_segments
 
     def numba(fam: Any, th: Any, d: Any, s: Any, L: int, x0: Any) -> Any:

@@ -113,7 +113,7 @@ def test_softening_of_another_law_is_named_with_form_mismatch() -> None:
     # torque gain, which it must beat; with payload_mismatch beside them the forward selection adds a payload
     # change of 0.036 kg that reaches the floor, a second effect the data do not have.)
     from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import GapConfig, diagnose
 
     train, test, _ = independent_logs("stiffness_softening", INDEPENDENT_MAGNITUDES["stiffness_softening"][1], 8001)
@@ -146,7 +146,7 @@ def test_backlash_behind_a_large_reflected_inertia_is_named() -> None:
     # of the gap (the verdict rule's own level), and put the inertia within a factor 2 and the gap within 25 %
     # of the truth (the cost is rough on small scales: the fit is a multi-start one).
     from experiments.gap_independent import independent_logs
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import GapConfig, diagnose
 
     true = {"half_gap": math.radians(0.3), "J_m": 1.5e-4, "k_c": 30.0, "zeta_c": 0.3, "d_0": 1e9}
@@ -170,7 +170,7 @@ def test_a_chaotic_play_is_judged_at_its_predictability_horizon(tmp_path: Path) 
     # 0.06 dex from the truth. Bounds: the verdict rule's own 90 %, the gap within 25 % and the inertia
     # within a factor 2 (as for the linear-contact play above).
     from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import diagnose
 
     true = INDEPENDENT_MAGNITUDES["backlash"][1]
@@ -199,7 +199,7 @@ def test_a_predictable_nonsmooth_candidate_is_not_judged_at_a_horizon() -> None:
     # displacement of 1e-3 of its state scale below 0.11 of the floor on every held-out segment; it is judged
     # on the standard segments and the verdict stays "unexplained"
     from experiments.gap_independent import OUTSIDE_LIBRARY, independent_logs
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import diagnose
 
     train, test, _ = independent_logs("cogging", OUTSIDE_LIBRARY["cogging"], 9801)
@@ -217,7 +217,7 @@ def test_a_gauge_amplifier_saturating_about_its_bias_is_a_sensor_nonlinearity() 
     # Its fit also closes the hub-angle excess that the base's segment states spread from the gauge (>= 90 %),
     # so that channel counts as reached.
     from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import diagnose
 
     train, test, _ = independent_logs("sensor_nonlinearity", INDEPENDENT_MAGNITUDES["sensor_nonlinearity"][1], 8001)
@@ -242,7 +242,7 @@ def test_a_potentiometer_nonlinearity_of_physical_size_leaves_no_gap() -> None:
     import dataclasses
 
     from experiments.gap_independent import independent_logs
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import diagnose
 
     train, test, _ = independent_logs(None, {}, 9500)
@@ -271,7 +271,7 @@ def test_lugre_friction_is_named_friction_with_its_bristle_stiffness() -> None:
     # the Coulomb level 0.019 N m (Fc = 0.02, within 20 %; the narrow Stribeck peak, vs = 0.02 rad/s, is not
     # resolved by these logs). Bounds: the verdict rule's own 90 % for the closures.
     from experiments.gap_independent import INDEPENDENT_FORMS, independent_logs
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import GapConfig, diagnose
 
     true = INDEPENDENT_FORMS["friction"]["lugre"]
@@ -291,7 +291,7 @@ def test_lugre_friction_is_named_friction_with_its_bristle_stiffness() -> None:
 
 def _independent_diagnosis(params: dict, seed: int, durations: dict | None = None):  # noqa: ANN202
     from experiments.gap_independent import independent_logs
-    from plants.flexible_arm.gap_effects import ArmCandidateLibrary
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import GapConfig, diagnose
 
     train, test, _ = independent_logs(None, params, seed, durations=durations)

@@ -7,7 +7,8 @@ import math
 import numpy as np
 
 from experiments.gap_benchmark import ExperimentConfig, make_experiment
-from plants.flexible_arm.gap_effects import ArmCandidateLibrary, gap_data_from_log
+from plants.flexible_arm.gap_library import ArmCandidateLibrary
+from plants.flexible_arm.gap_log_data import gap_data_from_log
 
 CFG = ExperimentConfig(duration_s=1.0)
 
@@ -83,7 +84,7 @@ def test_region_jumps_equal_micro_steps_on_a_rattling_play() -> None:
     # reason: taking the sub-steps that stay in the gap or in contact by their affine map changes rounding only;
     # a rattling play is chaotic, so the bound is on the range over 0.6 s segments (measured 1.8e-15 here;
     # 3.5e-13 over 70 segments of 0.5 s in bench_gap_kernels.py)
-    import plants.flexible_arm.gap_effects as ge
+    import plants.flexible_arm.gap_family as ge
     from plants.flexible_arm.gap_backlash import two_body_segments
 
     d, fam = _setup()
