@@ -25,9 +25,7 @@ MAX_FILE_LINES = 600
 #: import cycles not yet broken (each a sorted tuple of module names)
 KNOWN_CYCLES: set[tuple[str, ...]] = set()
 #: files over MAX_FILE_LINES not yet split by role
-KNOWN_LONG_FILES = {
-    "plants/flexible_arm/gap_effects.py",
-}
+KNOWN_LONG_FILES: set[str] = set()
 #: importing module -> the private names it still imports from other modules
 KNOWN_PRIVATE_IMPORTS: dict[str, set[str]] = {}
 
