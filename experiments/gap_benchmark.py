@@ -21,6 +21,7 @@ library-withheld cases and the median held-out shrink of correct verdicts.
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import json
 import math
@@ -52,7 +53,7 @@ from smpc.simulation import simulate
 from smpc.workers import interruptible_pool, sigterm_raises, single_thread_workers
 
 __all__ = ["ExperimentConfig", "BenchmarkCase", "MAGNITUDES", "make_experiment", "benchmark_cases", "run_case",
-           "run_benchmark", "format_benchmark", "EXPERIMENT_SHAPES"]
+           "run_benchmark", "format_benchmark", "EXPERIMENT_SHAPES", "select_cases"]
 
 EXPERIMENT_SHAPES = ("steps_chirp", "free_decay", "multisine")
 
@@ -243,11 +244,20 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
     d = diagnose(train, test, lib, gap_cfg)
     t2 = time.perf_counter()
     top = d.ranking[0] if d.ranking else None
-    right = d.verdict == case.expected  # a partial verdict (form_mismatch) is right when its effect is
+    truth = tuple(case.effect.split("+")) if case.effect else ()
+    if case.kind == "pair":  # both effects accepted and nothing else
+        right = set(d.accepted) == set(truth) and d.verdict in truth
+    else:
+        right = d.verdict == case.expected  # a partial verdict (form_mismatch) is right when its effect is
     shrink = None
+    fitted = next((r.params for r in d.ranking if r.effect == case.effect), None)
     if right and case.kind == "effect":
         entry = next((r for r in d.ranking if r.effect == case.effect), None)
         shrink = entry.shrink if entry is not None else None
+    elif case.kind == "pair":
+        step = next((s for s in d.steps if set(s.effects) == set(truth)), None)
+        shrink = step.shrink if (right and step is not None) else None
+        fitted = step.params if step is not None else None
     return {"case": case.name, "kind": case.kind, "expected": case.expected, "verdict": d.verdict,
             "correct": right, "accepted": list(d.accepted), "gap_before": d.gap_before, "gap_floor": d.gap_floor,
             "top": top.effect if top else None, "top_shrink": top.shrink if top else None, "shrink": shrink,
@@ -255,14 +265,36 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
             "top_channel_closure": top.channel_closure if top else None,
             "top_cannot_reach": list(top.cannot_reach) if top else None, "reason": d.reason,
             "significant": d.significant, "confounded": [list(c) for c in d.confounded],
-            "true_params": case.params,
-            "fitted": next((r.params for r in d.ranking if r.effect == case.effect), None),
+            "true_params": case.params, "configuration": _configuration(case, cfg),
+            "fitted": fitted,
             "seconds_generate": t1 - t0, "seconds_diagnose": t2 - t1, "generator": case.generator,
             "material": d.material, "form_mismatch": d.form_mismatch, "remaining_excess": d.remaining_excess,
             "remarks": list(d.remarks), "answer": d.answer.as_dict() if d.answer is not None else None,
             "horizon": d.horizon, "noise_source": (d.noise or {}).get("source"),
             "noise_lines": [(x["channel"], x["hz"]) for x in (d.noise or {}).get("lines", [])],
             "detectable": d.detectable, "seconds_stages": dict(d.stage_seconds)}
+
+
+def _configuration(case: BenchmarkCase, cfg: ExperimentConfig) -> dict[str, Any]:
+    """How the case's logs were made: rate [Hz], excitation, noise, effects (and a backlash's sensor side and gap)."""
+    if case.generator == "independent":
+        from experiments.gap_independent_extended import case_configuration
+
+        return case_configuration(case.effect, case.params)
+    return {"rate_hz": 1.0 / cfg.Ts, "excitation": list(EXPERIMENT_SHAPES), "noise": {"theta_V": cfg.theta_noise_V,
+            "w_tip_V": cfg.w_noise_V}, "effects": [case.effect] if case.effect else []}
+
+
+def select_cases(cases: Sequence[BenchmarkCase], pattern: str | None) -> list[BenchmarkCase]:
+    """The cases whose name matches the glob ``pattern`` (all for ``None``; patterns separated by commas are joined)."""
+    if pattern is None:
+        return list(cases)
+    pats = [p.strip() for p in pattern.split(",") if p.strip()]
+    out = [c for c in cases if any(fnmatch.fnmatchcase(c.name, p) for p in pats)]
+    if not out:
+        raise ValidationError("--cases", f"no case matches {pattern!r} (names look like {cases[0].name!r})" if cases
+                              else "there are no cases to select from")
+    return out
 
 
 #: bumped when the diagnosis's decision logic changes (stored cases of an older version are recomputed)
@@ -362,12 +394,15 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
     labels = list(EFFECT_TYPES) + ["none", "inconclusive", "unexplained"]
     partial = sum(1 for r in results if r["kind"] == "effect" and r["correct"] and r.get("form_mismatch"))
     conf: dict[str, dict[str, int]] = {e: {v: 0 for v in labels} for e in labels}
-    for r in results:
-        conf[r["expected"]][r["verdict"]] += 1
+    for r in results:  # pairs apart (their truth is no single label)
+        if r["kind"] != "pair":
+            conf[r["expected"]][r["verdict"]] += 1
+    pairs = [r for r in results if r["kind"] == "pair"]
     eff = [r for r in results if r["kind"] == "effect"]
     non = [r for r in results if r["kind"] == "none"]
     wh = [r for r in results if r["kind"] == "withheld"]
     shr = [r["shrink"] for r in eff if r["correct"] and r["shrink"] is not None]
+    pshr = [r["shrink"] for r in pairs if r["correct"] and r["shrink"] is not None]
     return {
         "cases": results, "labels": labels, "confusion": conf,
         "top1_accuracy": (sum(r["correct"] for r in eff) / len(eff)) if eff else None,
@@ -379,7 +414,10 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
         "withheld_total": len(wh),
         "median_shrink_correct": float(np.median(shr)) if shr else None,
         # a verdict naming an effect other than the truth, over every case (issue 17: never)
-        "wrong_effect": sum(r["verdict"] not in ("none", "inconclusive", "unexplained", r["expected"]) for r in results),
+        "wrong_effect": sum(_names_wrong_effect(r) for r in results),
+        "pair_both_named": sum(r["correct"] for r in pairs), "pair_total": len(pairs),
+        "pair_one_named": sum(not r["correct"] and bool(set(r["accepted"]) & set(r["expected"].split("+"))) for r in pairs),
+        "median_shrink_pairs": float(np.median(pshr)) if pshr else None,
         "effect_unexplained": sum(r["verdict"] == "unexplained" for r in eff),
         "effect_none": sum(r["verdict"] == "none" for r in eff),
         "seconds": time.perf_counter() - t0, "resumed": resumed, "partial_correct": partial,
@@ -387,6 +425,15 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
         "seconds_cases": float(sum(r["seconds_generate"] + r["seconds_diagnose"] for r in results)),
         "config": {"experiment": asdict(cfg), "gap": asdict(gap_cfg), "magnitudes": {k: list(v) for k, v in MAGNITUDES.items()}},
     }
+
+
+def _names_wrong_effect(r: Mapping[str, Any]) -> bool:
+    """Whether a case's answer names an effect the logs do not hold (issue 17: never): its verdict, or for a pair
+    any accepted effect."""
+    if r["kind"] == "pair":
+        truth = set(r["expected"].split("+"))
+        return bool(set(r["accepted"]) - truth) or r["verdict"] not in truth | {"none", "inconclusive", "unexplained"}
+    return r["verdict"] not in ("none", "inconclusive", "unexplained", r["expected"])
 
 
 def format_benchmark(summary: Mapping[str, Any]) -> str:
@@ -410,6 +457,8 @@ def format_benchmark(summary: Mapping[str, Any]) -> str:
         f"library-withheld logs: {summary['withheld_unexplained']}/{summary['withheld_total']} 'unexplained', "
         f"{summary['withheld_none']} 'none', {summary['withheld_wrong_effect']} wrong effect",
         f"median held-out shrink (correct verdicts): {ms * 100:.1f} %" if ms is not None else "median shrink: n/a",
+        *([f"two-effect logs: {summary['pair_both_named']}/{summary['pair_total']} with both named and nothing else, "
+           f"{summary['pair_one_named']} more with one of them"] if summary.get("pair_total") else []),
         f"effect logs called unexplained: {summary.get('effect_unexplained', 0)}, none: {summary.get('effect_none', 0)}; "
         f"verdicts naming a wrong effect (all cases): {summary.get('wrong_effect', 0)}",
         f"runtime: {summary['seconds']:.1f} s",

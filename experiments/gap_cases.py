@@ -23,16 +23,19 @@ class BenchmarkCase:
     ----------
     name : str
     effect : str or None
-        The effect present in the rig (None: no effect).
+        The effect present in the rig (None: no effect; several joined by ``+``: a pair, ``kind="pair"``).
     params : dict
-        Its parameters.
+        Its parameters (a pair's under each effect's id); an independent case's may also carry ``sensors`` and
+        ``log`` (sample rate, excitation: :func:`experiments.gap_independent.log_settings`).
     seed : int
     library : tuple of str
         Candidate effects offered to the diagnosis.
     expected : str
-        The right verdict: the effect id, ``none`` or ``unexplained``.
-    kind : {"effect", "none", "withheld"}
-        ``withheld``: the effect is not in the candidate library (removed from it, or outside it).
+        The right verdict: the effect id, ``none`` or ``unexplained``; for a pair both ids joined by ``+`` (right:
+        both accepted and nothing else).
+    kind : {"effect", "none", "withheld", "pair"}
+        ``withheld``: the effect is not in the candidate library (removed from it, or outside it); ``pair``: two
+        effects in one log.
     generator : {"rig", "independent"}
         Which simulator makes the logs: the virtual rig (:func:`make_experiment`) or the independent arm
         (:mod:`experiments.gap_independent`).

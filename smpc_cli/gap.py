@@ -85,17 +85,26 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
-    """``smpc gap benchmark [--generator rig|independent] [--quick] [--workers N] [--json OUT] [--effects a,b]``."""
-    from experiments.gap_benchmark import benchmark_cases, format_benchmark, run_benchmark
+    """``smpc gap benchmark [--generator rig|independent] [--set default|extended] [--cases GLOB] [--quick]
+    [--workers N] [--json OUT] [--effects a,b]``."""
+    from experiments.gap_benchmark import benchmark_cases, format_benchmark, run_benchmark, select_cases
     from experiments.versions import versions
+    from smpc.errors import ValidationError
 
     effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
-    if args.generator == "independent":
+    if args.set == "extended":
+        if args.generator != "independent":
+            raise ValidationError("--set", "extended is a set of the independent generator: add --generator independent")
+        for flag, given in (("--quick", args.quick), ("--validation", args.validation), ("--effects", effects)):
+            if given:
+                raise ValidationError(flag, "has no meaning with --set extended (select its cases with --cases GLOB)")
+        from experiments.gap_independent_extended import extended_cases
+
+        cases = extended_cases()
+    elif args.generator == "independent":
         from experiments.gap_independent import independent_cases
 
         if args.validation:
-            from smpc.errors import ValidationError
-
             raise ValidationError("--validation", "has no meaning with --generator independent (its seeds are its own)")
         cases = (independent_cases(seeds=(1,), magnitudes=(1,), n_none=1, effects=effects, forms=False) if args.quick
                  else independent_cases(effects=effects))
@@ -107,16 +116,18 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         cases = benchmark_cases(effects=effects, seeds=VALIDATION["seeds"], none_start=VALIDATION["none_start"])
     else:
         cases = benchmark_cases(effects=effects)
+    cases = select_cases(cases, args.cases)
 
     t_start = time.monotonic()
     count = [0]
+    width = max(34, *(len(c.name) for c in cases))
 
     def show(r: dict) -> None:
         count[0] += 1
         if not args.quiet:
             el = time.monotonic() - t_start
             eta = el / count[0] * (len(cases) - count[0])  # upper bound when cases were resumed
-            print(f"[{count[0]}/{len(cases)} ETA {eta / 60:.0f} min] {r['case']:<34} expected {r['expected']:<20} "
+            print(f"[{count[0]}/{len(cases)} ETA {eta / 60:.0f} min] {r['case']:<{width}} expected {r['expected']:<20} "
                   f"verdict {r['verdict']:<20} {'ok ' if r['correct'] else 'BAD'} ({r['seconds_diagnose']:.0f} s)",
                   flush=True)
 
@@ -126,6 +137,8 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     summary = run_benchmark(cases, gap_cfg=GapConfig(screen_top=1), workers=args.workers, progress=show,
                             store=args.store)
     summary["versions"] = versions()
+    summary["set"] = args.set
+    summary["cases_pattern"] = args.cases
     print(format_benchmark(summary))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -184,6 +197,12 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     bm.add_argument("--generator", choices=("rig", "independent"), default="rig",
                     help="rig: logs of the virtual rig, whose effects the candidates share; independent: logs of a "
                          "second simulator of the arm with its own code and effect forms (default: %(default)s)")
+    bm.add_argument("--set", choices=("default", "extended"), default="default",
+                    help="default: the case set results are compared on; extended (--generator independent): other "
+                         "rates and excitations, coloured/quantised/humming sensor noise, pairs of effects, backlash "
+                         "seen from either side, a second effect outside the library (default: %(default)s)")
+    bm.add_argument("--cases", default=None, metavar="GLOB[,GLOB]",
+                    help="only the cases whose name matches (shell-style, e.g. 'ind:pair:*'; commas join patterns)")
     bm.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default: %(default)s)")
     bm.add_argument("--json", default=None, metavar="OUT.json", help="write the summary and every case as JSON")
     bm.add_argument("--quiet", action="store_true", help="no per-case lines")

@@ -9,7 +9,8 @@ sub-step. Each effect has its own form here, deliberately different from the can
 * backlash: the motor's reflected inertia ``J_m`` (rotor, gear, coupling, carved out of ``J0``) sits
   behind the play and meets the fork through a progressive, damped contact
   ``f = k_c d (1 + |d| / d_0) + c_c (omega_m - omega_hub)`` (penetration ``d``, in contact only); the
-  potentiometer reads the motor side;
+  angle sensor reads the motor side (``sensor="motor"``: an encoder or potentiometer on the motor shaft) or the
+  arm side of the play (``sensor="arm"``: on the hub of the beam, the load);
 * stiffness softening: the first mode's stiffness falls with the tip deflection by a law of another
   shape (``duffing``: ``1 - a (w / w_s)^2``, floored at 0.3; ``exponential``: ``1 - a (1 - exp(-(w / w_s)^2))``);
 * time delay: a first-in-first-out line on the integration sub-grid (any multiple of ``h``, not of ``Ts``);
@@ -22,7 +23,12 @@ sub-step. Each effect has its own form here, deliberately different from the can
   (``compression``: ``v_c tanh(v / v_c)``, a soft saturation; ``biased``: the same saturation about the
   amplifier's bias ``v_b``, ``v_c (tanh((v + v_b) / v_c) - tanh(v_b / v_c)) / sech^2(v_b / v_c)``, calibrated
   to unit gain at rest; ``asymmetric``: ``v (1 + kappa tanh(v / v_k))``, a bridge more sensitive in one
-  direction), applied by the sensors (:mod:`.experiments`).
+  direction), applied by the sensors (:mod:`.experiments`);
+* sensor offset: the potentiometer's and the gauge bridge's zero off by a voltage (a wiper offset, a bridge
+  imbalance), added before the converter by the sensors;
+* gauge amplifier bandwidth (outside the candidate library): the strain-gauge amplifier's first-order low-pass
+  ``1 / (s / (2 pi f_c) + 1)`` on the bridge voltage, integrated exactly for a deflection linear between samples
+  by the sensors.
 
 The sub-steps of each sample run compiled (:mod:`._kernel`, numba) when numba is installed; the pure-Python
 loop (:func:`_simulate_python`) is the reference they equal (bit for bit here, measured on the benchmark's logs)
@@ -42,8 +48,11 @@ from numpy.typing import NDArray
 from experiments.independent_arm._kernel import HAVE_NUMBA, N_PARAMS, advance_sample
 from experiments.independent_arm.beam import ArmConstants, Modes, pinned_modes
 
-__all__ = ["Truth", "StribeckFriction", "LuGreFriction", "CompliantBacklash", "Softening", "Cogging", "GaugeNonlinearity", "simulate_truth",
-           "arm_modes"]
+__all__ = ["Truth", "StribeckFriction", "LuGreFriction", "CompliantBacklash", "Softening", "Cogging", "GaugeNonlinearity",
+           "SensorOffset", "GaugeLag", "BACKLASH_SENSOR_SIDES", "simulate_truth", "arm_modes"]
+
+#: Where the angle sensor sits relative to a backlash: on the motor shaft or on the arm's hub (the load).
+BACKLASH_SENSOR_SIDES = ("motor", "arm")
 
 
 @dataclass(frozen=True)
@@ -77,13 +86,19 @@ class CompliantBacklash:
     """Play ``+-half_gap`` [rad] behind the reflected inertia ``J_m`` [kg m^2]; a progressive contact
     ``f = k_c d (1 + |d| / d_0) + c_c (omega_m - omega_hub)`` (penetration ``d``, stiffness ``k_c``
     [N m/rad] at first contact, doubling at ``d_0`` [rad]; ``c_c`` from the damping ratio ``zeta_c`` of
-    the contact oscillator on ``J_m`` at ``k_c``)."""
+    the contact oscillator on ``J_m`` at ``k_c``). ``sensor``: which side of the play the angle sensor reads
+    (:data:`BACKLASH_SENSOR_SIDES`); the whole gap is ``2 half_gap``."""
 
     half_gap: float = math.radians(0.3)
     J_m: float = 1.5e-4
     k_c: float = 30.0
     zeta_c: float = 0.3
     d_0: float = 2e-3
+    sensor: str = "motor"
+
+    def __post_init__(self) -> None:
+        if self.sensor not in BACKLASH_SENSOR_SIDES:
+            raise ValueError(f"sensor: expected one of {BACKLASH_SENSOR_SIDES}, got {self.sensor!r}")
 
 
 @dataclass(frozen=True)
@@ -133,6 +148,27 @@ class GaugeNonlinearity:
 
 
 @dataclass(frozen=True)
+class SensorOffset:
+    """Zero errors of the sensors [V]: the potentiometer's wiper offset ``pot_V`` and the gauge bridge's
+    imbalance ``gauge_V`` (before the amplifier's nonlinearity and the converter)."""
+
+    pot_V: float = 0.0
+    gauge_V: float = 0.0
+
+
+@dataclass(frozen=True)
+class GaugeLag:
+    """The gauge amplifier's first-order low-pass, corner ``corner_hz`` [Hz] (an anti-aliasing or a
+    noise filter of the bridge amplifier)."""
+
+    corner_hz: float = 12.0
+
+    def __post_init__(self) -> None:
+        if not self.corner_hz > 0:
+            raise ValueError(f"corner_hz: expected a positive corner frequency, got {self.corner_hz}")
+
+
+@dataclass(frozen=True)
 class Truth:
     """What the independent arm is made of.
 
@@ -151,6 +187,10 @@ class Truth:
         Extra payload mass [kg].
     gauge : GaugeNonlinearity or None
         The strain-gauge chain's nonlinearity (applied by the sensors, not the dynamics).
+    offset : SensorOffset or None
+        The sensors' zero errors (applied by the sensors).
+    gauge_lag : GaugeLag or None
+        The gauge amplifier's bandwidth (applied by the sensors).
     """
 
     constants: ArmConstants = field(default_factory=ArmConstants)
@@ -164,6 +204,8 @@ class Truth:
     cogging: Cogging | None = None
     delta_mass: float = 0.0
     gauge: GaugeNonlinearity | None = None
+    offset: SensorOffset | None = None
+    gauge_lag: GaugeLag | None = None
 
     def describe(self) -> dict[str, object]:
         """JSON-ready description (for the log's sidecar)."""
@@ -288,8 +330,9 @@ def _simulate_python(truth: Truth, Ts: float, K: int, controller: Callable[[int,
     x = np.zeros(n)
     u = np.empty(K)
     ym = np.empty((K, 2))
+    motor = bl is not None and bl.sensor == "motor"
     for k in range(K):
-        th = x[2 * N + 2] if bl is not None else x[0] + s @ x[1:N + 1]
+        th = x[2 * N + 2] if motor else x[0] + s @ x[1:N + 1]
         ym[k] = measure(float(th), float(g @ x[1:N + 1]))
         u[k] = controller(k, float(ym[k, 0]), float(ym[k, 1]))
         for _ in range(substeps):
@@ -347,8 +390,9 @@ def _simulate_compiled(truth: Truth, Ts: float, K: int, controller: Callable[[in
     head = 0
     u = np.empty(K)
     ym = np.empty((K, 2))
+    motor = truth.backlash is not None and truth.backlash.sensor == "motor"
     for k in range(K):
-        th = x[2 * N + 2] if bl else x[0] + s @ x[1:N + 1]
+        th = x[2 * N + 2] if motor else x[0] + s @ x[1:N + 1]
         ym[k] = measure(float(th), float(g @ x[1:N + 1]))
         u[k] = controller(k, float(ym[k, 0]), float(ym[k, 1]))
         head = advance_sample(x, float(u[k]), substeps, h, fifo, head, w, s, g, xi, prm, flg, work)
