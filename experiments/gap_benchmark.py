@@ -53,7 +53,8 @@ from smpc.simulation import simulate
 from smpc.workers import interruptible_pool, sigterm_raises, single_thread_workers
 
 __all__ = ["ExperimentConfig", "BenchmarkCase", "MAGNITUDES", "make_experiment", "benchmark_cases", "run_case",
-           "run_benchmark", "format_benchmark", "EXPERIMENT_SHAPES", "select_cases"]
+           "run_benchmark", "format_benchmark", "EXPERIMENT_SHAPES", "select_cases",
+           "verdict_is_right"]
 
 EXPERIMENT_SHAPES = ("steps_chirp", "free_decay", "multisine")
 
@@ -227,6 +228,15 @@ def benchmark_cases(seeds: Sequence[int] = (1, 2, 3), magnitudes: Sequence[int] 
     return cases
 
 
+def verdict_is_right(case: BenchmarkCase, verdict: str, accepted: Sequence[str]) -> bool:
+    """Whether a diagnosis answered ``case`` rightly: the verdict is the expected one (a partial verdict,
+    form_mismatch, is right when its effect is); for a pair both effects are accepted and nothing else."""
+    if case.kind == "pair":
+        truth = set(case.expected.split("+"))
+        return set(accepted) == truth and verdict in truth
+    return verdict == case.expected
+
+
 def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), gap_cfg: GapConfig = GapConfig()) -> dict[str, Any]:
     """Generate the case's logs, diagnose them and return the verdict and figures (JSON-ready)."""
     t0 = time.perf_counter()
@@ -245,10 +255,7 @@ def run_case(case: BenchmarkCase, cfg: ExperimentConfig = ExperimentConfig(), ga
     t2 = time.perf_counter()
     top = d.ranking[0] if d.ranking else None
     truth = tuple(case.effect.split("+")) if case.effect else ()
-    if case.kind == "pair":  # both effects accepted and nothing else
-        right = set(d.accepted) == set(truth) and d.verdict in truth
-    else:
-        right = d.verdict == case.expected  # a partial verdict (form_mismatch) is right when its effect is
+    right = verdict_is_right(case, d.verdict, d.accepted)
     shrink = None
     fitted = next((r.params for r in d.ranking if r.effect == case.effect), None)
     if right and case.kind == "effect":
@@ -444,7 +451,8 @@ def format_benchmark(summary: Mapping[str, Any]) -> str:
     cols_present = [l for l in labels if any(summary["confusion"][r][l] for r in labels)]
     w = max(len(l) for l in labels) + 2
     lines = ["confusion matrix (rows: truth, columns: verdict)",
-             " " * w + " ".join(f"{short[c]:>6}" for c in cols_present)]
+             " " * w + " ".join(f"{short[c]:>6}" for c in cols_present)] if rows_present else [
+        "confusion matrix: no single-effect, no-effect or withheld cases"]
     for r in rows_present:
         lines.append(f"{r:<{w}}" + " ".join(f"{summary['confusion'][r][c]:>6d}" for c in cols_present))
     acc = summary["top1_accuracy"]

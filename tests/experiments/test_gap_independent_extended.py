@@ -254,3 +254,19 @@ def test_cases_are_selected_by_name() -> None:
     assert [c.name for c in two] == ["ind:none/encoder/200hz-chirp/s2", "ind:pair:friction+time_delay/m0+m1/200hz-chirp/s1"]
     with pytest.raises(ValidationError, match="--cases"):
         select_cases(ext, "nothing*")
+
+
+def test_a_pair_is_right_only_with_both_effects_and_nothing_else() -> None:
+    # reason (issue 24): the pair's right answer is both names accepted and nothing else; one of them, or both with a
+    # third, is not right; a single-effect case keeps its rule (the verdict is the effect)
+    from experiments.gap_benchmark import verdict_is_right
+
+    pair = next(c for c in extended_cases() if c.name.startswith("ind:pair:friction+time_delay/"))
+    assert verdict_is_right(pair, "friction", ("friction", "time_delay"))
+    assert verdict_is_right(pair, "time_delay", ("time_delay", "friction"))
+    assert not verdict_is_right(pair, "friction", ("friction",))
+    assert not verdict_is_right(pair, "friction", ("friction", "time_delay", "torque_gain"))
+    assert not verdict_is_right(pair, "unexplained", ("friction", "time_delay"))
+    single = next(c for c in extended_cases() if c.kind == "effect")
+    assert verdict_is_right(single, single.expected, (single.expected,))
+    assert not verdict_is_right(single, "none", ())

@@ -131,3 +131,18 @@ def test_benchmark_store_resumes_without_recomputing(tmp_path: Path) -> None:
     # another configuration: nothing reused
     third = run_benchmark(cases[1:], ExperimentConfig(duration_s=1.0, w_noise_V=3e-3), gcfg, store=tmp_path)
     assert third["resumed"] == 0
+
+
+def test_benchmark_set_and_case_selection_options() -> None:
+    # reason (issue 24): --set extended belongs to the independent generator and takes no --quick / --effects (its
+    # cases are picked with --cases); the default set stays the default; the errors name the option
+    args = _parser().parse_args(["gap", "benchmark", "--generator", "independent", "--set", "extended",
+                                 "--cases", "ind:pair:*"])
+    assert args.set == "extended" and args.cases == "ind:pair:*"
+    assert _parser().parse_args(["gap", "benchmark"]).set == "default"
+    for argv, flag in ((["--set", "extended"], "^--set"), (["--generator", "independent", "--set", "extended", "--quick"],
+                                                          "^--quick"),
+                       (["--generator", "independent", "--cases", "no-such-case*"], "^--cases")):
+        args = _parser().parse_args(["gap", "benchmark", *argv])
+        with pytest.raises(ValidationError, match=flag):
+            args.func(args)
