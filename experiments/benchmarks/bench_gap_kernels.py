@@ -43,7 +43,7 @@ def _cases(segments: int, length: int) -> dict[str, tuple[Any, ...]]:
     starts = np.sort(rng.choice(d.K - length, size=segments, replace=False)).astype(np.int64)
     out = {}
     for name, eff, th in (("friction", ("friction",), [0.015, 0.03, 0.004, 0.05, 0.0, 0.0]),  # rigid stick (the JAX scan's)
-                          ("backlash", ("backlash",), [math.radians(0.4), math.log10(2e-4), 90.0, 0.3])):
+                          ("backlash", ("backlash",), [math.radians(0.4), math.log10(2e-4), 90.0, 0.3, 1.0])):
         fam = lib.family(eff)
         th = np.array(th)
         x0 = rng.normal(size=(segments, fam.n_states(th))) * fam.state_scale(th)

@@ -20,7 +20,10 @@ acceleration over the step. (A fitted cubic hardening of the contact, ``k d (1 +
 was tried and left out: on that benchmark's backlash log m0/s1 at the true gap, inertia, first-contact
 stiffness and damping it closed 95 % of the held-out gap with h = 1, the linear law 77 %, the
 generator's own progressive law 98.5 %; but the fit, which refines only the best start, picked a
-hardening start and ended at 86 % where the linear law's fit reached 95.5 %, in twice the time.) The potentiometer reads fork + ``p``.
+hardening start and ended at 86 % where the linear law's fit reached 95.5 %, in twice the time.)
+The angle sensor reads fork + ``p`` on the motor side of the play (the rig's potentiometer), the fork alone on
+the arm side: which side is a structural unknown of a drive, fitted as the share of the play the sensor sees
+(``sensor_side``, 1 motor, 0 arm; :data:`plants.flexible_arm.gap_effect_table.EFFECT_SPECS`).
 The fork is the arm's model with ``J0 - J_m`` at the hub (its modes recomputed), so in contact the two
 bodies carry the arm's whole J0. With the model's few modes this is not exactly the few-mode model of
 the whole arm (the shaft couples into the truncated modes): at ``J_m`` = 3.5 % of J0 the closed, stiff
@@ -106,8 +109,8 @@ def _discretized(A: NDArray[np.float64], B: NDArray[np.float64], h: float) -> tu
 def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: NDArray[np.float64],
                       wg_row: NDArray[np.float64], vel_row: NDArray[np.float64], tau_sub: NDArray[np.float64],
                       nsub: int, h: float, params: tuple[float, float, float, float], starts: NDArray[np.int64],
-                      length: int, x0: NDArray[np.float64], *, backend: str = "numba", jump: bool = True
-                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                      length: int, x0: NDArray[np.float64], *, backend: str = "numba", jump: bool = True,
+                      side: float = 1.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Segments of the two-body backlash model.
 
     Parameters
@@ -131,11 +134,14 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
         numba only: sub-steps whose micro-steps stay in one region (the gap, or contact) by that region's affine
         map, the same recurrence unrolled (:func:`plants.flexible_arm.gap_kernels.shaft_region_tables`); False:
         micro-step every sub-step, as the numpy loop does.
+    side : float
+        Share of the play the angle sensor reads: 1 on the motor side (the potentiometer reads fork + ``p``), 0 on
+        the arm side (the fork alone).
 
     Returns
     -------
     Y : (B, length, 2) array
-        Unscaled sensor outputs (potentiometer on the shaft, gauge).
+        Unscaled sensor outputs (the angle sensor, gauge).
     Xend : (B, n + 2) array
         State after the last sample.
     """
@@ -157,7 +163,7 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
                                         np.ascontiguousarray(vel_row, dtype=float), Cm,
                                         np.ascontiguousarray(tau_sub, dtype=float), np.asarray(starts, dtype=np.int64),
                                         int(length), float(h), micro, float(half), float(Jm), float(k), float(c),
-                                        bool(jump))
+                                        bool(jump), float(side))
     idx = starts[:, None] + np.arange(length)[None, :]
     taus = np.transpose(tau_sub[idx], (1, 2, 0))  # (L, nsub, B)
     X = np.asarray(x0[:, :n], dtype=float)
@@ -166,7 +172,7 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     AdT = Ad.T
     for i in range(length):
         Y[:, i, :] = X @ Cm
-        Y[:, i, 0] += p
+        Y[:, i, 0] += side * p
         for j in range(nsub):
             X, p, v = _step(X, p, v, taus[i, j], AdT, Bd, vel_row, h, micro, half, Jm, k, c)
     return Y, np.column_stack([X, p, v])

@@ -105,7 +105,7 @@ def _log_centres(lo: float, hi: float, k: int) -> list[float]:
     return [math.exp(a + (i + 0.5) * (b - a) / k) for i in range(k)]
 
 
-def _backlash_grid() -> tuple[tuple[float, float, float, float], ...]:
+def _backlash_grid() -> tuple[tuple[float, float, float, float, float], ...]:
     """The backlash candidate's multi-start grid, derived from the parameters' physical ranges only.
 
     Two-body starts (a reflected inertia behind the play): the half gap at the geometric centres of six equal
@@ -116,12 +116,16 @@ def _backlash_grid() -> tuple[tuple[float, float, float, float], ...]:
     the independent benchmark's logs: +-0.3 dex of inertia or +-40 % of gap from the valley cost as much as
     no backlash), so the grid covers the plane and least squares plus the scalar searches of
     :func:`smpc.gap.attribution.fit_candidate` refine the best start. Input-only starts (the motor's own
-    J_hub behind the play, the rig's model): the centres of three log-bins of the whole gap range
-    1e-5-0.03 rad. Every start is evaluated once (30 + 3 evaluations) and the best refined.
+    J_hub behind the play, the rig's model): the centres of twelve log-bins of the whole gap range
+    1e-5-0.03 rad. The sensor's side (``sensor_side``, a structural unknown): every start with the angle sensor on
+    the motor side (1, the rig's), and the two-body starts again with it on the arm side (0); the input-only play
+    behind J_hub is the rig's, motor side only. Every start is evaluated once (30 + 12 + 30 evaluations) and the
+    best refined.
     """
-    two = tuple((g, math.log10(j), _log_centres(30.0, 250.0, 3)[1], 0.3)
-                for j in _log_centres(TWO_BODY_MIN_INERTIA, _J0, 5) for g in _log_centres(1e-4, 0.03, 6))
-    return two + tuple((g, math.log10(_J_HUB), 150.0, 0.3) for g in _log_centres(1e-5, 0.03, 12))
+    two = [(g, math.log10(j), _log_centres(30.0, 250.0, 3)[1], 0.3)
+           for j in _log_centres(TWO_BODY_MIN_INERTIA, _J0, 5) for g in _log_centres(1e-4, 0.03, 6)]
+    one = [(g, math.log10(_J_HUB), 150.0, 0.3) for g in _log_centres(1e-5, 0.03, 12)]
+    return tuple(s + (1.0,) for s in two + one) + tuple(s + (0.0,) for s in two)
 
 
 EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
@@ -150,7 +154,12 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                             FitParameter("log10_motor_inertia", math.log10(_J_HUB), math.log10(_J0), math.log10(_J_HUB),
                                          "log10(kg m^2)"),
                             FitParameter("contact_frequency_hz", 30.0, 250.0, 150.0, "Hz"),
-                            FitParameter("contact_zeta", 0.02, 1.0, 0.3, "")),
+                            FitParameter("contact_zeta", 0.02, 1.0, 0.3, ""),
+                            # which side of the play the angle sensor reads: the share of the play between the
+                            # sensor and the fork, 1 an encoder or potentiometer on the motor shaft (the rig's), 0 on
+                            # the arm's hub (a sensor on an intermediate gear stage sees a share of a play spread
+                            # over the stages); a structural choice, whose bounds are its two sides (shape)
+                            FitParameter("sensor_side", 0.0, 1.0, 1.0, "", shape=True)),
                # starts from the physical ranges alone (:func:`_backlash_grid`): nothing in it is a value a
                # benchmark's truth was chosen from
                grid=_backlash_grid(),

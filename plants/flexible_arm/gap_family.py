@@ -119,8 +119,9 @@ class ArmGapFamily:
         present); the friction's bristle damping is fitted as a damping ratio on the arm's inertia J,
         ``c_b = 2 zeta sqrt(k_b J)`` with ``k_b = tau_s / presliding`` (no pre-sliding without a breakaway
         torque); the backlash's inertia is fitted as its base-10 logarithm; the backlash's contact
-        frequency [Hz] and damping ratio and the softening law's shape exponent are returned in
-        ``extras`` (``contact_frequency_hz``, ``contact_zeta``, ``softening_shape``).
+        frequency [Hz] and damping ratio, the share of its play the angle sensor sees (1: motor side, 0: arm side)
+        and the softening law's shape exponent are returned in ``extras`` (``contact_frequency_hz``,
+        ``contact_zeta``, ``backlash_sensor_side``, ``softening_shape``).
         """
         theta = np.asarray(theta, dtype=float).reshape(-1)
         if theta.size != len(self.param_names):
@@ -150,6 +151,7 @@ class ArmGapFamily:
                 vals["motor_inertia"] = 10.0 ** vals.pop("log10_motor_inertia")
                 extras["contact_frequency_hz"] = vals.pop("contact_frequency_hz")
                 extras["contact_zeta"] = vals.pop("contact_zeta")
+                extras["backlash_sensor_side"] = vals.pop("sensor_side", 1.0)
             elif eid == "stiffness_softening":
                 extras["softening_shape"] = vals.pop("shape", 1.0)
             elif eid == "payload_mismatch" and "delta_inertia" in vals:
@@ -211,6 +213,7 @@ class ArmGapFamily:
             if bl is not None else None,
             state_scale=ss,
             sensor_map=sn if isinstance(sn, SensorNonlinearity) else None,
+            play_seen=extras.get("backlash_sensor_side", 1.0),
         )
         self._configs[key] = c
         if len(self._configs) > 64:
@@ -418,7 +421,7 @@ class ArmGapFamily:
             Y, X = stepped_segments_numpy(c, Bd, AdT, F, has_f, Ed, fric, soft, starts, length, X, h)
         if c.backlash is not None:
             idx = starts[:, None] + np.arange(length)[None, :]
-            Y[:, :, 0] += play[idx]
+            Y[:, :, 0] += c.play_seen * play[idx]
         measured(c, Y, linearize)
         return (Y, X) if return_state else Y
 
@@ -468,7 +471,7 @@ class ArmGapFamily:
         half, Jm, fc, zeta = c.backlash  # type: ignore[misc]
         Y, X = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, hit[1], nsub, data.Ts / nsub,
                                  (half, Jm, fc, zeta), starts, length, x0,
-                                 backend="numba" if HAVE_NUMBA and not stepped else "numpy")
+                                 backend="numba" if HAVE_NUMBA and not stepped else "numpy", side=c.play_seen)
         measured(c, Y, False)
         return (Y, X) if return_state else Y
 

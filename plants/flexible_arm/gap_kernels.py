@@ -273,7 +273,7 @@ def _shaft_jump(D, V, F, o, half, micro, d0, v, g):  # noqa: ANN001, ANN202
 
 @njit(cache=True)
 def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, length, h, micro, half, Jm, k, c,
-                             jump=True):  # noqa: ANN001, ANN201
+                             jump=True, side=1.0):  # noqa: ANN001, ANN201
     """Segments of the two-body backlash model (:func:`plants.flexible_arm.gap_backlash.two_body_segments`).
 
     Parameters
@@ -285,7 +285,8 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
     vel : (n,) array
         Hub-rate row.
     Cm : (n, 2) array
-        Output rows (potentiometer on the fork, gauge) as columns; the potentiometer adds ``p``.
+        Output rows (potentiometer on the fork, gauge) as columns; the potentiometer adds ``side * p`` (``side``:
+        the share of the play the angle sensor sees, 1 on the motor side, 0 on the arm side).
     tau_sub : (K, nsub) array
         Motor torque of each sub-step of each sample [N m].
     starts, length : (B,) int array, int
@@ -325,7 +326,7 @@ def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, leng
         for i in range(length):
             kk = starts[s] + i
             _outputs(X, Cm, Y, s, i)
-            Y[s, i, 0] += p
+            Y[s, i, 0] += side * p
             for j in range(nsub):
                 a_free = 0.0
                 for cc in range(n):

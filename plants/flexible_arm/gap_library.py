@@ -86,6 +86,19 @@ class ArmCandidateLibrary:
         """The experiment that would confirm ``effect`` on the rig (:attr:`EffectSpec.confirm`)."""
         return EFFECT_SPECS[effect].confirm
 
+    def structure(self, parameters: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        """The structural choices of a named model (:attr:`smpc.gap.verdict.Answer.structure`) from its fitted
+        ``parameters`` (``{"effect.parameter": {"value": v, "interval95": [lo, hi]}}``): with a backlash, which side
+        of the play the angle sensor reads (``motor`` where the fitted share of the play it sees,
+        ``sensor_side``, is 0.5 or more, ``arm`` below) and the whole gap ``2 half_gap`` [rad] with its interval."""
+        out: dict[str, Any] = {}
+        side, half = parameters.get("backlash.sensor_side"), parameters.get("backlash.half_gap")
+        if side is not None and half is not None:
+            out["backlash"] = {"sensor_side": "motor" if side["value"] >= 0.5 else "arm",
+                               "play_seen": side["value"], "play_seen_interval95": list(side["interval95"]),
+                               "gap_rad": 2.0 * half["value"], "gap_interval95": [2.0 * x for x in half["interval95"]]}
+        return out
+
     def smallest_effect(self, effect: str) -> NDArray[np.float64] | None:
         """``theta`` of ``family((effect,))`` at the effect's smallest physical size
         (:data:`plants.flexible_arm.gap_power.SMALLEST_EFFECTS`; ``None`` where none is given)."""

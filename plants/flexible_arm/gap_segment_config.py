@@ -50,6 +50,9 @@ class SegmentConfig:
         Typical size of each state (for the segment-state fit).
     sensor_map : SensorNonlinearity or None
         The sensors' static characteristic, if any.
+    play_seen : float
+        The share of a backlash's play the angle sensor reads: 1 on the motor side of the play (the potentiometer
+        reads fork + play, the rig's), 0 on the arm side (the fork alone).
     """
 
     n: int
@@ -68,6 +71,7 @@ class SegmentConfig:
     backlash: tuple[float, float, float, float] | None
     state_scale: NDArray[np.float64]
     sensor_map: SensorNonlinearity | None = None
+    play_seen: float = 1.0
 
     @property
     def two_body(self) -> bool:

@@ -24,8 +24,8 @@ def test_two_body_scan_equals_the_numpy_loop() -> None:
     # region unrolled into their affine map (rounding only; measured 3.5e-13 of the range over 70 segments of
     # 250 samples of a rattling play, bench_gap_kernels.py); 1e-9 of the scale
     d, fam = _setup()
-    th = np.array([math.radians(0.4), math.log10(2e-4), 90.0, 0.3])
-    assert fam.n_states(th) == fam.n_states(np.array([1e-3, -5.85, 150.0, 0.3])) + 2  # shaft angle and rate
+    th = np.array([math.radians(0.4), math.log10(2e-4), 90.0, 0.3, 1.0])
+    assert fam.n_states(th) == fam.n_states(np.array([1e-3, -5.85, 150.0, 0.3, 1.0])) + 2  # shaft angle and rate
     assert not fam.is_linear(th)
     starts = np.array([0, 150, 300])
     rng = np.random.default_rng(2)
@@ -36,6 +36,27 @@ def test_two_body_scan_equals_the_numpy_loop() -> None:
     assert np.max(np.abs(Xj - Xs)) <= 1e-9 * max(1.0, np.max(np.abs(Xs)))
 
 
+def test_the_angle_sensor_on_either_side_of_the_play() -> None:
+    # reason (issue 24, sensor placement): the sensor's side enters the reading only, y = fork + side * p, so the
+    # kernel must equal the numpy loop on the arm side too (1e-9 of the scale, as above), the gauge and the end state
+    # must not depend on it (the same dynamics: to rounding), and half-way the reading is the two sides' mean; the
+    # two sides differ by the play crossed, up to the whole gap (2 x 0.4 deg) but not more
+    d, fam = _setup()
+    starts = np.array([0, 150, 300])
+    th = {s: np.array([math.radians(0.4), math.log10(2e-4), 90.0, 0.3, s]) for s in (0.0, 0.5, 1.0)}
+    x0 = np.random.default_rng(2).normal(size=(3, fam.n_states(th[1.0]))) * fam.state_scale(th[1.0])
+    out = {s: fam.simulate_segments(t, d, starts, 120, x0, return_state=True) for s, t in th.items()}
+    Ys, Xs = fam.simulate_segments(th[0.0], d, starts, 120, x0, return_state=True, stepped=True)
+    assert np.max(np.abs(out[0.0][0] - Ys)) <= 1e-9 * np.max(np.abs(Ys))
+    for s in (0.0, 0.5):
+        assert np.max(np.abs(out[s][0][:, :, 1] - out[1.0][0][:, :, 1])) <= 1e-12 * np.max(np.abs(Ys[:, :, 1]))
+        assert np.max(np.abs(out[s][1] - out[1.0][1])) <= 1e-12 * max(1.0, np.max(np.abs(Xs)))
+    mean = 0.5 * (out[0.0][0][:, :, 0] + out[1.0][0][:, :, 0])
+    assert np.max(np.abs(out[0.5][0][:, :, 0] - mean)) <= 1e-12 * np.max(np.abs(Ys[:, :, 0]))
+    seen = np.abs(out[1.0][0][:, :, 0] - out[0.0][0][:, :, 0])
+    assert 0.1 * math.radians(0.4) < np.max(seen) <= 2 * math.radians(0.4) * 1.5  # the shaft crossed the play
+
+
 def test_closed_play_with_a_stiff_contact_is_the_rigid_hub() -> None:
     # reason (independent check): with no play (1e-5 rad) and a stiff, well-damped contact the shaft rides on
     # the fork, and J_m carved out of J0 comes back as the shaft's inertia: the outputs equal the base model's
@@ -44,7 +65,7 @@ def test_closed_play_with_a_stiff_contact_is_the_rigid_hub() -> None:
     # fork differs by 3-8 %, see plants/flexible_arm/gap_backlash.py), bounded here at 2 %
     d, fam = _setup()
     base = ArmCandidateLibrary().family(())
-    th = np.array([1e-5, math.log10(2e-5), 250.0, 0.7])
+    th = np.array([1e-5, math.log10(2e-5), 250.0, 0.7, 1.0])
     starts = np.array([0])
     x0 = np.zeros((1, fam.n_states(th)))
     Y2 = fam.simulate_segments(th, d, starts, d.K, x0)
@@ -88,7 +109,7 @@ def test_region_jumps_equal_micro_steps_on_a_rattling_play() -> None:
     from plants.flexible_arm.gap_backlash import two_body_segments
 
     d, fam = _setup()
-    th = np.array([math.radians(0.8), math.log10(3e-4), 70.0, 0.2])
+    th = np.array([math.radians(0.8), math.log10(3e-4), 70.0, 0.2, 1.0])
     starts = np.array([0, 100, 200])
     x0 = np.zeros((3, fam.n_states(th)))
     Yj = fam.simulate_segments(th, d, starts, 300, x0)

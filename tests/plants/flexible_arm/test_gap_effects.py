@@ -85,7 +85,7 @@ def test_unknown_effect_and_base_are_refused_with_the_field() -> None:
     ((), lambda fam: fam.initial),
     (("time_delay",), lambda fam: np.array([0.0047])),           # fractional delay: two-part hold
     # the input-only backlash (motor inertia J_hub; the two-body one is tested in test_gap_backlash.py)
-    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -5.85, 150.0, 0.3, -1e-3])),
+    (("backlash", "sensor_offset"), lambda fam: np.array([math.radians(0.5), -5.85, 150.0, 0.3, 1.0, -1e-3])),
     (("second_mode", "torque_gain"), lambda fam: fam.initial * 1.02),
     (("torsional_mode", "cable_spring"), lambda fam: fam.initial),
 ], ids=["base", "delay", "backlash+offset", "second_mode+gain", "torsional+cable"])
