@@ -41,6 +41,12 @@ class FitParameter:
         pre-sliding: 0 is the rigid stick). The fit takes the nested form first and the extension only where
         the nested form explains much of the misfit or the extension lowers its cost
         (:attr:`ArmGapFamily.extension`, :attr:`smpc.gap.attribution.GapConfig.extension_gate`).
+    structural : bool
+        A structural choice between the two bounds (which side of a play the angle sensor reads): after the fit
+        each bound is tried with the other parameters as fitted, and the fit is redone from one that is better
+        (:attr:`ArmGapFamily.structural`, :func:`smpc.gap.structure.fit_structures`). Fitted continuously, such a
+        parameter stops where the path from its start crosses a ridge: on the independent arm's arm-side play
+        (seed 8300) the fit moved the side from its motor-side start to 0.87 only, where 0 costs 24 % less.
     """
 
     name: str
@@ -50,6 +56,7 @@ class FitParameter:
     unit: str
     shape: bool = False
     extends: bool = False
+    structural: bool = False
 
     def __post_init__(self) -> None:
         if not (self.lower <= self.start <= self.upper):
@@ -159,7 +166,7 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                             # sensor and the fork, 1 an encoder or potentiometer on the motor shaft (the rig's), 0 on
                             # the arm's hub (a sensor on an intermediate gear stage sees a share of a play spread
                             # over the stages); a structural choice, whose bounds are its two sides (shape)
-                            FitParameter("sensor_side", 0.0, 1.0, 1.0, "", shape=True)),
+                            FitParameter("sensor_side", 0.0, 1.0, 1.0, "", shape=True, structural=True)),
                # starts from the physical ranges alone (:func:`_backlash_grid`): nothing in it is a value a
                # benchmark's truth was chosen from
                grid=_backlash_grid(),

@@ -97,6 +97,8 @@ class ArmGapFamily:
         self.diff_step = np.array([s.diff_step for s in specs for _ in s.params], dtype=float)
         #: indices of the parameters that extend a nested form (:attr:`FitParameter.extends`)
         self.extension = tuple(i for i, p in enumerate(p for s in specs for p in s.params) if p.extends)
+        #: indices of the structural choices between their bounds (:attr:`FitParameter.structural`)
+        self.structural = tuple(i for i, p in enumerate(p for s in specs for p in s.params) if p.structural)
         self._configs: OrderedDict[tuple[float, ...], SegmentConfig] = OrderedDict()
         self._inputs: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
         self._modal_rigs: dict[tuple[Any, ...], VirtualRig] = {}

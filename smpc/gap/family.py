@@ -74,6 +74,10 @@ class ModelFamily(Protocol):
     :func:`smpc.gap.attribution.fit_candidate` fits the nested form first and the extension only where
     the nested form removes ``GapConfig.extension_gate`` of the base's misfit or an extension start lowers
     its cost by more than BIC charges for it.
+
+    Optional: ``structural``, a tuple of indices of parameters that choose between two structures at their
+    bounds (which side of a play a sensor reads): :func:`smpc.gap.structure.fit_structures` tries each bound
+    after the fit and refits from one that lowers the training cost.
     """
 
     param_names: tuple[str, ...]

@@ -21,6 +21,7 @@ from smpc.gap.localize import Localization
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap
 from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
 from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
+from smpc.gap.structure import fit_structures
 from smpc.gap.verdict import experiment_closure, form_mismatch_tests, parameters_at_bound
 
 __all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'single_effect', 'confounded_choice', 'form_mismatch_of']
@@ -79,6 +80,7 @@ def rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library: 
         fam = library.family((eid,))
         fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
                             effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base)
+        fit = fit_structures(fam, fit, train, test, cfg, b.ts, b.vs, smooth_of(eid))
         fits[eid] = fit
         imp = improvements(loc, b.base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
         wins = fit.bic < b.bic_base

@@ -28,6 +28,7 @@ from smpc.gap.localize import localize
 from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
 from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
 from smpc.gap.selection import VerdictState, form_mismatch_of
+from smpc.gap.structure import fit_structures
 from smpc.gap.verdict import parameters_at_bound
 
 __all__ = ["forward_selection", "complete_partial", "screen_additions", "closure_shares"]
@@ -150,8 +151,8 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     passed: list[tuple[tuple[bool, int, float], CandidateFit, str]] = []
     for eid, starts in _screened(train, library, cfg, b, current, cur_fit, remaining, ranked):
         fam = library.family(current + (eid,))
-        fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=starts,
-                            effects=current + (eid,))
+        fit = fit_structures(fam, fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=starts,
+                                                effects=current + (eid,)), train, test, cfg, b.ts, b.vs)
         imp = improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
         if (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
                 and closure_to_floor(cur_fit.test_gap, fit.test_gap, b.floor) >= cfg.add_closure):
