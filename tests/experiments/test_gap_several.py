@@ -1,0 +1,61 @@
+"""Known answers of issue 24 on logs of the independent arm (which shares no code with the diagnosis): a log with
+friction and a delay names both; a backlash seen from the motor side (and from the arm side) is named with its gap
+within 30 %; a single-effect log still gives one effect."""
+
+from __future__ import annotations
+
+import pytest
+
+from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
+from experiments.gap_independent_extended import BACKLASH_SIDES
+from plants.flexible_arm.gap_library import ArmCandidateLibrary
+from smpc.gap import GapConfig, diagnose
+
+
+@pytest.mark.slow
+def test_a_log_with_friction_and_a_delay_names_both() -> None:
+    # reason (issue 24, several effects at once): Stribeck friction (m0) and an 8.5 ms delay in one log. Friction
+    # alone closes 98 % and leaves hundreds of floor units; the delay alone closes 6 %, below a cable spring and a
+    # torque gain that absorb part of the friction gap (measured on the whole library: 80 % and 79 %), so a screen
+    # by the single-effect ranking (here its best one, screen_top=1) never tried it and the verdict was friction
+    # alone. Both must be named, nothing else, the delay fitted within 15 % (the two-part hold of the sample is
+    # exact; the rest is the friction model's form) and together they close >= 90 % (the verdict rule's own level);
+    # each one's share of the closure is reported and positive
+    M = INDEPENDENT_MAGNITUDES
+    train, test, _ = independent_logs("friction+time_delay", {"friction": M["friction"][0],
+                                                              "time_delay": M["time_delay"][1]}, 8200)
+    lib = ArmCandidateLibrary(None, "linear", ("friction", "time_delay", "cable_spring", "torque_gain"))
+    d = diagnose(train, test, lib, GapConfig(screen_top=1))
+    assert set(d.accepted) == {"friction", "time_delay"}, d.reason
+    assert d.steps[-1].closure >= 0.9
+    assert d.answer is not None and d.answer.effects == d.accepted
+    assert d.answer.parameters["time_delay.delay"]["value"] == pytest.approx(0.0085, rel=0.15)
+    assert all(d.answer.shares[e]["given_others"] > 0 for e in d.accepted)
+    assert d.as_dict()["accepted"] == list(d.accepted)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("side", ["motor_soft", "arm"])
+def test_a_backlash_is_named_with_its_gap_from_either_side(side: str) -> None:
+    # reason (issue 24, sensor placement): the play of 1.0 deg (whole gap) read from the motor shaft behind a
+    # reflected inertia of 52 % of J0 and a soft, damped contact (8 N m/rad, damping ratio 0.5: the hidden cases'
+    # class), or from the arm's hub. The candidate fits which side its angle sensor reads; the verdict is backlash,
+    # the side the truth's, the whole gap (2 half_gap) within 30 % of the truth's (the issue's bound; the
+    # contact law is progressive in the generator, linear in the candidate)
+    truth = BACKLASH_SIDES[side]
+    train, test, _ = independent_logs("backlash", truth, 8301 if side == "motor_soft" else 8300)
+    d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("backlash", "torque_gain")), GapConfig(screen_top=1))
+    assert d.verdict == "backlash", d.reason
+    assert d.answer is not None
+    st = d.answer.structure["backlash"]
+    assert st["sensor_side"] == truth["sensor"]
+    assert st["gap_rad"] == pytest.approx(2 * truth["half_gap"], rel=0.3)
+
+
+def test_a_log_with_one_effect_still_gives_one() -> None:
+    # reason: screening every remaining effect at each step must not add a second effect to a single-effect log:
+    # an 8.5 ms delay alone is named alone (the gain and the second mode are offered beside it)
+    train, test, _ = independent_logs("time_delay", INDEPENDENT_MAGNITUDES["time_delay"][1], 8202)
+    d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("time_delay", "torque_gain", "second_mode")))
+    assert d.accepted == ("time_delay",), d.reason
+    assert d.answer is not None and d.answer.effects == ("time_delay",)
