@@ -50,7 +50,8 @@ class GapConfig:
     max_effects : int
         Forward selection stops after this many effects.
     screen_top : int
-        Candidates (by single-effect held-out gap) tried at each later selection step.
+        Candidates tried at each later selection step: the best by their starts' training cost beside the current
+        fit (:func:`smpc.gap.several.screen_additions`), then, where those are fewer, by single-effect held-out gap.
     nonlinear_steps : int
         Gauss-Newton steps of the segment-state fit on nonlinear candidates. 5: with 2, the segment states of
         a stick-slip friction model had not converged on logs with large stiction (tau_s = 0.065 N m), and the
