@@ -42,11 +42,12 @@ class FitParameter:
         the nested form explains much of the misfit or the extension lowers its cost
         (:attr:`ArmGapFamily.extension`, :attr:`smpc.gap.attribution.GapConfig.extension_gate`).
     structural : bool
-        A structural choice between the two bounds (which side of a play the angle sensor reads): after the fit
-        each bound is tried with the other parameters as fitted, and the fit is redone from one that is better
-        (:attr:`ArmGapFamily.structural`, :func:`smpc.gap.structure.fit_structures`). Fitted continuously, such a
-        parameter stops where the path from its start crosses a ridge: on the independent arm's arm-side play
-        (seed 8300) the fit moved the side from its motor-side start to 0.87 only, where 0 costs 24 % less.
+        A structural choice between the two bounds (which side of a play the angle sensor reads): held at its
+        start during a fit, then each other bound tried with the other parameters as fitted and the candidate
+        refitted with it held there where that is better (:attr:`ArmGapFamily.structural`,
+        :func:`smpc.gap.structure.fit_with_structures`). Fitted continuously, such a parameter stops where the
+        path from its start crosses a ridge: on the independent arm's arm-side play (seed 8300) the fit moved the
+        side from its motor-side start to 0.87 only, where 0 costs 24 % less.
     """
 
     name: str
@@ -124,15 +125,14 @@ def _backlash_grid() -> tuple[tuple[float, float, float, float, float], ...]:
     no backlash), so the grid covers the plane and least squares plus the scalar searches of
     :func:`smpc.gap.attribution.fit_candidate` refine the best start. Input-only starts (the motor's own
     J_hub behind the play, the rig's model): the centres of twelve log-bins of the whole gap range
-    1e-5-0.03 rad. The sensor's side (``sensor_side``, a structural unknown): every start with the angle sensor on
-    the motor side (1, the rig's), and the two-body starts again with it on the arm side (0); the input-only play
-    behind J_hub is the rig's, motor side only. Every start is evaluated once (30 + 12 + 30 evaluations) and the
-    best refined.
+    1e-5-0.03 rad. Every start is evaluated once (30 + 12 evaluations) and the best refined. The starts have the
+    angle sensor on the motor side (``sensor_side`` 1, the rig's): the side is a structural choice, held during a
+    fit and tried on the other side after it (:func:`smpc.gap.structure.fit_with_structures`).
     """
     two = [(g, math.log10(j), _log_centres(30.0, 250.0, 3)[1], 0.3)
            for j in _log_centres(TWO_BODY_MIN_INERTIA, _J0, 5) for g in _log_centres(1e-4, 0.03, 6)]
     one = [(g, math.log10(_J_HUB), 150.0, 0.3) for g in _log_centres(1e-5, 0.03, 12)]
-    return tuple(s + (1.0,) for s in two + one) + tuple(s + (0.0,) for s in two)
+    return tuple(s + (1.0,) for s in two + one)
 
 
 EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (

@@ -15,13 +15,13 @@ from smpc.gap.baseline import Baseline
 from smpc.gap.config import GapConfig
 from smpc.gap.data import GapData
 from smpc.gap.family import CandidateLibrary
-from smpc.gap.fitting import fit_candidate, predict_logs
+from smpc.gap.fitting import predict_logs
 from smpc.gap.horizon import horizon_length, predictability_horizons
 from smpc.gap.localize import Localization
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap
 from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
 from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
-from smpc.gap.structure import fit_structures
+from smpc.gap.structure import fit_with_structures
 from smpc.gap.verdict import experiment_closure, form_mismatch_tests, parameters_at_bound
 
 __all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'single_effect', 'confounded_choice', 'form_mismatch_of']
@@ -78,9 +78,8 @@ def rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library: 
     ranked: list[RankedEffect] = []
     for eid in library.effect_ids:
         fam = library.family((eid,))
-        fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
-                            effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base)
-        fit = fit_structures(fam, fit, train, test, cfg, b.ts, b.vs, smooth_of(eid))
+        fit = fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
+                                  effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base)
         fits[eid] = fit
         imp = improvements(loc, b.base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
         wins = fit.bic < b.bic_base
@@ -177,8 +176,8 @@ def _judged_at_horizon(library: CandidateLibrary, cfg: GapConfig, b: Baseline, f
     base_te = predict_logs(base, np.asarray(base.initial, float), test, b.vs, cfg_h)
     # refitted on the training logs over the same segments, from the standard fit: over longer ones the
     # chaotic segments' residual, which no parameter can remove, dominates the cost the fit follows
-    fit_h = fit_candidate(fam, [p.data for p in b.base_tr], test, cfg_h, train_sigma=b.ts, test_sigma=b.vs,
-                          starts=[fit.theta], effects=fit.effects, smooth=False)
+    fit_h = fit_with_structures(fam, [p.data for p in b.base_tr], test, cfg_h, train_sigma=b.ts, test_sigma=b.vs,
+                                starts=[fit.theta], effects=fit.effects, smooth=False)
     gb, fl = pooled_gap(base_te), noise_floor_gap(base_te)
     unpredictable = int(sum(np.count_nonzero(h < p.length) for h, p in zip(hs, preds)))
     return HorizonFit(cfg_h.segment_s, unpredictable, sum(p.starts.size for p in preds), fit_h, base_te,

@@ -23,12 +23,12 @@ from smpc.gap.baseline import Baseline
 from smpc.gap.config import GapConfig
 from smpc.gap.data import GapData
 from smpc.gap.family import CandidateLibrary
-from smpc.gap.fitting import fit_candidate, predict_logs
+from smpc.gap.fitting import predict_logs
 from smpc.gap.localize import localize
 from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
 from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
 from smpc.gap.selection import VerdictState, form_mismatch_of
-from smpc.gap.structure import fit_structures
+from smpc.gap.structure import fit_with_structures
 from smpc.gap.verdict import parameters_at_bound
 
 __all__ = ["forward_selection", "complete_partial", "screen_additions", "closure_shares"]
@@ -151,8 +151,8 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     passed: list[tuple[tuple[bool, int, float], CandidateFit, str]] = []
     for eid, starts in _screened(train, library, cfg, b, current, cur_fit, remaining, ranked):
         fam = library.family(current + (eid,))
-        fit = fit_structures(fam, fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=starts,
-                                                effects=current + (eid,)), train, test, cfg, b.ts, b.vs)
+        fit = fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=starts,
+                                  effects=current + (eid,))
         imp = improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
         if (fit.test_gap < cur_fit.test_gap and fit.bic < cur_fit.bic and imp
                 and closure_to_floor(cur_fit.test_gap, fit.test_gap, b.floor) >= cfg.add_closure):
@@ -195,8 +195,8 @@ def closure_shares(train: Sequence[GapData], test: Sequence[GapData], library: C
             if fit is None:
                 fam = library.family(others)
                 th = np.array([final.params[n] for n in fam.param_names], dtype=float)
-                fit = fit_candidate(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=[th],
-                                    effects=others)
+                fit = fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=[th],
+                                          effects=others)
             given = final.closure - closure_to_floor(gap_before, fit.test_gap, floor)
         out.append(dataclasses.replace(s, increment=s.closure - prev, given_others=float(given)))
         prev = s.closure

@@ -1,17 +1,20 @@
 """Structural choices of a candidate family: parameters that choose between two structures at their bounds.
 
-Which side of a gearbox's play an angle sensor reads is not a size but a structure; the arm's library fits it as
-the share of the play the sensor sees (1 motor side, 0 arm side), so a fit can move it, but least squares and
+Which side of a gearbox's play an angle sensor reads is not a size but a structure (the arm's library: the share of
+the play the sensor sees, 1 motor side, 0 arm side). Such a parameter is not fitted continuously: least squares and
 the simplex follow the cost from the best start and stop where the path crosses a ridge (measured on the
-independent arm's arm-side play, seed 8300: from the motor-side start the fit ended at 0.87, where the arm side,
-the other parameters as fitted, costs 24 % less). So after the fit each bound of such a parameter is tried with
-the other parameters as fitted, and where one lowers the training cost the candidate is refitted from it and
-kept if its BIC is lower (:func:`fit_structures`).
+independent arm's arm-side play, seed 8300: from the motor-side start a continuous fit ended at 0.87, where the arm
+side, the other parameters as fitted, costs 24 % less), and an extra fitted dimension moves the needle search of a
+rattling play (the independent chaotic-play log 8003 went from 96 % to 79 % closure at its horizon). So the
+candidate is fitted with each structural parameter held at its ``initial`` value (the family's default structure,
+from the starts that have it: the fit is the one without the choice), then each other bound is tried with the other
+parameters as fitted, and where one lowers the training cost the candidate is refitted with it held there and kept
+if its BIC is lower (:func:`fit_with_structures`; a refit from a given fit starts from that fit's structure).
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,42 +26,106 @@ from smpc.gap.fitting import fit_candidate, predict_logs
 from smpc.gap.noise import NoiseModel
 from smpc.gap.results import CandidateFit
 
-__all__ = ["fit_structures"]
+__all__ = ["HeldFamily", "fit_with_structures"]
 
 
-def fit_structures(family: ModelFamily, fit: CandidateFit, train: Sequence[GapData], test: Sequence[GapData],
-                   cfg: GapConfig, train_sigma: Sequence[NoiseModel | NDArray[np.float64]],
-                   test_sigma: Sequence[NoiseModel | NDArray[np.float64]], smooth: bool = True) -> CandidateFit:
-    """``fit`` with each structural parameter (``family.structural``, optional) searched at its bounds.
+class HeldFamily:
+    """``family`` with the parameters ``held`` (``{index: value}``) held at their values: a
+    :class:`smpc.gap.family.ModelFamily` of the other parameters (``expand`` gives back the whole vector)."""
 
-    For each structural index ``j`` and each bound of it not within 1e-6 of the range from the fitted value, the
-    training cost (sum of squared normalised residuals) with ``theta[j]`` at that bound and the others as fitted;
-    the best that lowers the fitted cost is the start of a refit (:func:`smpc.gap.fitting.fit_candidate`, that
-    one start), kept where its BIC is below the fit's. Returns ``fit`` itself where nothing is better.
-    """
+    def __init__(self, family: ModelFamily, held: dict[int, float]) -> None:
+        self.family, self.held = family, dict(held)
+        q = len(family.param_names)
+        self.free = np.array([i for i in range(q) if i not in self.held], dtype=np.int64)
+        self.param_names = tuple(family.param_names[i] for i in self.free)
+        self.lower = np.asarray(family.lower, float)[self.free]
+        self.upper = np.asarray(family.upper, float)[self.free]
+        self.initial = np.asarray(family.initial, float)[self.free]
+        self.diff_step = np.asarray(family.diff_step, float)[self.free]
+        ext = tuple(getattr(family, "extension", ()))
+        self.extension = tuple(int(np.flatnonzero(self.free == i)[0]) for i in ext if i not in self.held)
+
+    def expand(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        full = np.empty(len(self.family.param_names))
+        full[self.free] = np.asarray(theta, float)
+        for i, v in self.held.items():
+            full[i] = v
+        return full
+
+    def n_states(self, theta: NDArray[np.float64]) -> int:
+        return self.family.n_states(self.expand(theta))
+
+    def state_scale(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.family.state_scale(self.expand(theta))
+
+    def is_linear(self, theta: NDArray[np.float64]) -> bool:
+        return self.family.is_linear(self.expand(theta))
+
+    def state_fit_steps(self, theta: NDArray[np.float64]) -> int:
+        steps = getattr(self.family, "state_fit_steps", None)
+        return int(steps(self.expand(theta))) if steps is not None else 1_000_000
+
+    def simulate_segments(self, theta: NDArray[np.float64], data: GapData, starts: NDArray[np.int64], length: int,
+                          x0: NDArray[np.float64], **kw: Any) -> Any:
+        return self.family.simulate_segments(self.expand(theta), data, starts, length, x0, **kw)
+
+    def starts(self, theta_hint: dict[str, float]) -> list[NDArray[np.float64]]:
+        return self.held_starts(self.family.starts(theta_hint))
+
+    def held_starts(self, starts: Sequence[NDArray[np.float64]]) -> list[NDArray[np.float64]]:
+        """The whole-vector ``starts`` that have the held values, reduced to the free parameters."""
+        return [np.asarray(s, float)[self.free] for s in starts
+                if all(abs(float(s[i]) - v) <= 1e-12 for i, v in self.held.items())]
+
+
+def _expanded(fam: HeldFamily, fit: CandidateFit, nfev: int = 0, seconds: float = 0.0) -> CandidateFit:
+    theta = fam.expand(fit.theta)
+    return CandidateFit(fit.effects, dict(zip(fam.family.param_names, map(float, theta))), theta, fit.train_gap,
+                        fit.test_gap, fit.bic, fit.nfev + nfev, fit.seconds + seconds, fit.test_predictions)
+
+
+def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Sequence[GapData], cfg: GapConfig, *,
+                        train_sigma: Sequence[NoiseModel | NDArray[np.float64]],
+                        test_sigma: Sequence[NoiseModel | NDArray[np.float64]], starts: Sequence[NDArray[np.float64]],
+                        effects: tuple[str, ...], smooth: bool = True, base_cost: float | None = None) -> CandidateFit:
+    """:func:`smpc.gap.fitting.fit_candidate` of ``family`` with its structural parameters (``family.structural``,
+    optional) chosen between their bounds (see the module text); the same fit where the family has none. The
+    starts are whole vectors; the structure first held is the one they all have (a refit from a given fit), else
+    the family's ``initial`` one, fitted from the starts that have it (all, where none has it)."""
     idx = tuple(getattr(family, "structural", ()))
+    kw: dict[str, Any] = {"train_sigma": train_sigma, "test_sigma": test_sigma, "effects": effects, "smooth": smooth}
     if not idx:
-        return fit
-    lo, hi = np.asarray(family.lower, float), np.asarray(family.upper, float)
+        return fit_candidate(family, train, test, cfg, starts=starts, base_cost=base_cost, **kw)
+    lo, hi, init = (np.asarray(a, float) for a in (family.lower, family.upper, family.initial))
 
-    def cost(th: NDArray[np.float64]) -> float:
-        return float(sum(p.sse for p in predict_logs(family, th, train, train_sigma, cfg)))
+    def held_fit(held: dict[int, float], st: Sequence[NDArray[np.float64]]) -> tuple[HeldFamily, CandidateFit]:
+        fam = HeldFamily(family, held)
+        own = fam.held_starts(st) or [np.asarray(s, float)[fam.free] for s in st]
+        return fam, fit_candidate(fam, train, test, cfg, starts=own, base_cost=base_cost, **kw)
 
-    best_c, best_th = cost(fit.theta), None
+    # the structure the starts agree on (a refit from a given fit keeps its structure), else the default
+    held0 = {j: float(starts[0][j]) if starts and all(abs(float(s[j]) - float(starts[0][j])) <= 1e-12 for s in starts)
+             else float(init[j]) for j in idx}
+    fam, fit = held_fit(held0, starts)
+    best = _expanded(fam, fit)
+    c0 = float(sum(p.sse for p in predict_logs(family, best.theta, train, train_sigma, cfg)))
+    trial: tuple[float, dict[int, float]] | None = None
     for j in idx:
         for bound in (lo[j], hi[j]):
-            if abs(fit.theta[j] - bound) <= 1e-6 * max(hi[j] - lo[j], 1e-12):
+            if abs(bound - held0[j]) <= 1e-12:
                 continue
-            th = fit.theta.copy()
+            th = best.theta.copy()
             th[j] = bound
-            c = cost(th)
-            if np.isfinite(c) and c < best_c:
-                best_c, best_th = c, th
-    if best_th is None:
-        return fit
-    refit = fit_candidate(family, train, test, cfg, train_sigma=train_sigma, test_sigma=test_sigma, starts=[best_th],
-                          effects=fit.effects, smooth=smooth)
-    if refit.bic >= fit.bic:
-        return fit
-    return CandidateFit(refit.effects, refit.params, refit.theta, refit.train_gap, refit.test_gap, refit.bic,
-                        fit.nfev + refit.nfev, fit.seconds + refit.seconds, refit.test_predictions)
+            c = float(sum(p.sse for p in predict_logs(family, th, train, train_sigma, cfg)))
+            if np.isfinite(c) and c < c0 and (trial is None or c < trial[0]):
+                trial = (c, {i: float(th[i]) for i in idx})
+    if trial is None:
+        return best
+    th = best.theta.copy()
+    for i, v in trial[1].items():
+        th[i] = v
+    fam2, fit2 = held_fit(trial[1], [th])
+    if fit2.bic >= best.bic:
+        return CandidateFit(best.effects, best.params, best.theta, best.train_gap, best.test_gap, best.bic,
+                            best.nfev + fit2.nfev, best.seconds + fit2.seconds, best.test_predictions)
+    return _expanded(fam2, fit2, best.nfev, best.seconds)
