@@ -7,9 +7,13 @@ independent arm's arm-side play, seed 8300: from the motor-side start a continuo
 side, the other parameters as fitted, costs 24 % less), and an extra fitted dimension moves the needle search of a
 rattling play (the independent chaotic-play log 8003 went from 96 % to 79 % closure at its horizon). So the
 candidate is fitted with each structural parameter held at its ``initial`` value (the family's default structure,
-from the starts that have it: the fit is the one without the choice), then each other bound is tried with the other
-parameters as fitted, and where one lowers the training cost the candidate is refitted with it held there and kept
-if its BIC is lower (:func:`fit_with_structures`; a refit from a given fit starts from that fit's structure).
+from the starts that have it: the fit is the one without the choice), then each other bound: the candidate is
+refitted with it held there, from every start, where the first fit removes ``GapConfig.extension_gate`` of the base
+model's training misfit (a plausible explanation, whose structure matters: the gate of a nested form's extension),
+and otherwise from the first fit's values only where those cost less with the other structure; the fit with the
+lower BIC is kept (:func:`fit_with_structures`; a refit from a given fit starts from that fit's structure).
+Measured on the arm-side play 8300: with the check at the first fit's values alone the candidate stayed on the motor side;
+the fit from every start is what finds the arm side.
 """
 
 from __future__ import annotations
@@ -108,24 +112,30 @@ def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Seq
              else float(init[j]) for j in idx}
     fam, fit = held_fit(held0, starts)
     best = _expanded(fam, fit)
-    c0 = float(sum(p.sse for p in predict_logs(family, best.theta, train, train_sigma, cfg)))
-    trial: tuple[float, dict[int, float]] | None = None
+
+    def cost(th: NDArray[np.float64]) -> float:
+        return float(sum(p.sse for p in predict_logs(family, th, train, train_sigma, cfg)))
+
+    c0 = cost(best.theta)
+    # the other structures in full (from every start) where this one is a plausible explanation: it removes
+    # cfg.extension_gate of the base model's misfit, as a nested form must before its extension is fitted
+    gate = base_cost is not None and c0 <= (1.0 - cfg.extension_gate) * base_cost
+    nfev, seconds = best.nfev, best.seconds
     for j in idx:
         for bound in (lo[j], hi[j]):
             if abs(bound - held0[j]) <= 1e-12:
                 continue
-            th = best.theta.copy()
-            th[j] = bound
-            c = float(sum(p.sse for p in predict_logs(family, th, train, train_sigma, cfg)))
-            if np.isfinite(c) and c < c0 and (trial is None or c < trial[0]):
-                trial = (c, {i: float(th[i]) for i in idx})
-    if trial is None:
-        return best
-    th = best.theta.copy()
-    for i, v in trial[1].items():
-        th[i] = v
-    fam2, fit2 = held_fit(trial[1], [th])
-    if fit2.bic >= best.bic:
-        return CandidateFit(best.effects, best.params, best.theta, best.train_gap, best.test_gap, best.bic,
-                            best.nfev + fit2.nfev, best.seconds + fit2.seconds, best.test_predictions)
-    return _expanded(fam2, fit2, best.nfev, best.seconds)
+            held = dict(held0)
+            held[j] = float(bound)
+            flipped = best.theta.copy()
+            flipped[j] = bound
+            if not gate and not cost(flipped) < c0:
+                continue
+            alt = [flipped] + ([np.where(np.arange(flipped.size) == j, bound, np.asarray(s, float)) for s in starts]
+                               if gate else [])
+            fam2, fit2 = held_fit(held, alt)
+            nfev, seconds = nfev + fit2.nfev, seconds + fit2.seconds
+            if fit2.bic < best.bic:
+                best = _expanded(fam2, fit2)
+    return CandidateFit(best.effects, best.params, best.theta, best.train_gap, best.test_gap, best.bic, nfev, seconds,
+                        best.test_predictions)
