@@ -40,13 +40,23 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import OrderedDict
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from plants.flexible_arm.effects import Effect, Friction, SensorNonlinearity, make_effect
+from plants.flexible_arm.effects import (
+    Backlash,
+    CableSpring,
+    Effect,
+    Friction,
+    SensorNonlinearity,
+    SensorOffset,
+    SensorScale,
+    StiffnessSoftening,
+    make_effect,
+)
 from plants.flexible_arm.gap_backlash import MAX_SUBSTEP as _TWO_BODY_STEP
 from plants.flexible_arm.gap_backlash import TWO_BODY_MIN_INERTIA, two_body_segments
 from plants.flexible_arm.gap_effect_table import EFFECT_SPECS
@@ -64,6 +74,15 @@ __all__ = ["ArmGapFamily"]
 
 _MAX_SUBSTEP = 1e-3   # s, sub-step of the nonlinear effects
 _BACKLASH_STEP = 2e-4  # s, the rig's max_step (backlash shaft dynamics)
+
+_E = TypeVar("_E", bound=Effect)
+
+
+def _effect(by: Mapping[str, Effect], cls: type[_E], eid: str) -> _E | None:
+    """The effect ``eid`` of ``by`` as its class ``cls`` (:data:`plants.flexible_arm.effects.EFFECT_TYPES`);
+    ``None`` when absent."""
+    e = by.get(eid)
+    return e if isinstance(e, cls) else None
 
 
 class ArmGapFamily:
@@ -156,13 +175,12 @@ class ArmGapFamily:
                 vals["delta_inertia"] = max(vals["delta_inertia"], -float(self.params.Jp))  # Jp + dJ >= 0
             out.append(make_effect(eid, **vals, **opts))
         if viscous > 0:
-            cs = next((e for e in out if e.id == "cable_spring"), None)
+            cs = next((e for e in out if isinstance(e, CableSpring)), None)
             if cs is None:
                 out.append(make_effect("cable_spring", stiffness=0.0, damping=viscous))
             else:
-                out[out.index(cs)] = make_effect("cable_spring", stiffness=float(cs.stiffness),  # type: ignore[attr-defined]
-                                                 damping=float(cs.damping) + viscous,  # type: ignore[attr-defined]
-                                                 theta0=float(cs.theta0))  # type: ignore[attr-defined]
+                out[out.index(cs)] = make_effect("cable_spring", stiffness=float(cs.stiffness),
+                                                 damping=float(cs.damping) + viscous, theta0=float(cs.theta0))
         return out, extras
 
     def named(self, theta: NDArray[np.float64]) -> dict[str, float]:
@@ -178,11 +196,11 @@ class ArmGapFamily:
         effs, extras = self.effects_and_extras(theta)
         rig = self._rig(effs)
         by = {e.id: e for e in effs}
-        fr = by.get("friction")
-        soft = by.get("stiffness_softening")
-        bl = by.get("backlash")
-        so, sc = by.get("sensor_offset"), by.get("sensor_scale")
-        sn = by.get("sensor_nonlinearity")
+        fr = _effect(by, Friction, "friction")
+        soft = _effect(by, StiffnessSoftening, "stiffness_softening")
+        bl = _effect(by, Backlash, "backlash")
+        so, sc = _effect(by, SensorOffset, "sensor_offset"), _effect(by, SensorScale, "sensor_scale")
+        sn = _effect(by, SensorNonlinearity, "sensor_nonlinearity")
         N = rig.N
         n = rig.n_model_states
         ss = np.ones(n)
@@ -196,21 +214,21 @@ class ArmGapFamily:
         c = SegmentConfig(
             n=n, A=np.array(rig.A), B=np.array(rig.B), th_row=np.array(rig.theta_row), wg_row=np.array(rig.wgauge_row),
             vel_row=np.array(rig.vel_row),
-            scale=(float(sc.theta), float(sc.w_tip)) if sc is not None else (1.0, 1.0),  # type: ignore[attr-defined]
-            offset=(float(so.theta), float(so.w_tip)) if so is not None else (0.0, 0.0),  # type: ignore[attr-defined]
+            scale=(float(sc.theta), float(sc.w_tip)) if sc is not None else (1.0, 1.0),
+            offset=(float(so.theta), float(so.w_tip)) if so is not None else (0.0, 0.0),
             tau_max=float(rig.params.tau_max), gain=float(getattr(by.get("torque_gain"), "gain", 1.0)),
             delay=float(getattr(by.get("time_delay"), "delay", 0.0)),
             friction=(float(fr.tau_c), float(fr.tau_s), float(fr.v_s) if fr.model == "stribeck" else 0.0,
                       float(fr.bristle_stiffness), float(fr.bristle_damping))
-            if isinstance(fr, Friction) else None,
-            softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),  # type: ignore[attr-defined]
+            if fr is not None else None,
+            softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),
                        float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
             if soft is not None else None,
-            backlash=(float(bl.half_gap), float(bl.motor_inertia),  # type: ignore[attr-defined]
+            backlash=(float(bl.half_gap), float(bl.motor_inertia),
                       extras.get("contact_frequency_hz", 200.0), extras.get("contact_zeta", 0.3))
             if bl is not None else None,
             state_scale=ss,
-            sensor_map=sn if isinstance(sn, SensorNonlinearity) else None,
+            sensor_map=sn,
         )
         self._configs[key] = c
         if len(self._configs) > 64:
@@ -226,11 +244,11 @@ class ArmGapFamily:
         by = {e.id: e for e in effs}
         modal = tuple(by[k] for k in ("second_mode", "payload_mismatch") if k in by)
         params = self.params
-        bl = by.get("backlash")
-        if (bl is not None and float(bl.motor_inertia) >= TWO_BODY_MIN_INERTIA  # type: ignore[attr-defined]
+        bl = _effect(by, Backlash, "backlash")
+        if (bl is not None and float(bl.motor_inertia) >= TWO_BODY_MIN_INERTIA
                 and "friction" not in by and "stiffness_softening" not in by):
             # two bodies: the shaft's reflected inertia is part of J0, the fork keeps the rest
-            params = dataclasses.replace(params, J0=max(0.0, params.J0 - float(bl.motor_inertia)))  # type: ignore[attr-defined]
+            params = dataclasses.replace(params, J0=max(0.0, params.J0 - float(bl.motor_inertia)))
         key = (params.J0,) + tuple(e.describe().__repr__() for e in modal)
         base = self._modal_rigs.get(key)
         if base is None:
@@ -465,7 +483,9 @@ class ArmGapFamily:
             self._tau_sub[key] = hit
             if len(self._tau_sub) > 64:
                 self._tau_sub.popitem(last=False)
-        half, Jm, fc, zeta = c.backlash  # type: ignore[misc]
+        if c.backlash is None:  # c.two_body says there is one
+            raise ValidationError("backlash", "the two-body model needs the backlash's parameters, got None")
+        half, Jm, fc, zeta = c.backlash
         Y, X = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, hit[1], nsub, data.Ts / nsub,
                                  (half, Jm, fc, zeta), starts, length, x0,
                                  backend="numba" if HAVE_NUMBA and not stepped else "numpy")

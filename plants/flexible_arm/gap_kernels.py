@@ -3,7 +3,7 @@
 The multiple-shooting fit (:mod:`smpc.gap.prediction`) simulates a batch of short segments thousands of
 times per candidate, each call small (a few dozen segments of ~100 samples, a 4-6 state model): per-call
 overhead, not flops, decides the cost. These numba functions run the numpy recurrences of
-:meth:`plants.flexible_arm.gap_effects.ArmGapFamily._stepped_segments` (stick/slip friction with a
+:func:`plants.flexible_arm.gap_segments.stepped_segments_numpy` (stick/slip friction with a
 Stribeck slip law, the softening family) and :func:`plants.flexible_arm.gap_backlash.two_body_segments`
 (the shaft behind a play) one segment at a time, with the same operations in the same order (the numpy
 versions stay the references they are tested against). They replace ``jax.lax.scan`` kernels, whose
@@ -25,39 +25,51 @@ Compiled by numba (``nopython``, cached on disk) when installed, plain Python ot
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+
+def _plain_njit(*args: Any, **kwargs: Any) -> Any:
+    """``numba.njit``'s stand-in where numba is missing: the function itself, uncompiled."""
+    if args and callable(args[0]):
+        return args[0]
+    return lambda f: f
+
+
+#: numba's ``njit`` (the kernels are typed by numba from their arguments; the annotations document them)
+njit: Callable[..., Any]
 try:
-    from numba import njit
+    import numba
 
+    njit = numba.njit
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - numba is a core dependency
+    njit = _plain_njit
     HAVE_NUMBA = False
 
-    def njit(*args, **kwargs):  # noqa: ANN002, ANN003, ANN201
-        if args and callable(args[0]):
-            return args[0]
-        return lambda f: f
+F64 = NDArray[np.float64]
 
 __all__ = ["HAVE_NUMBA", "input_only_play", "shaft_region_tables", "stepped_segments", "two_body_segments_kernel"]
 
 
 @njit(cache=True)
-def _sign(x):  # noqa: ANN001, ANN202
+def _sign(x: float) -> float:
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
 @njit(cache=True)
-def _slip(tau_c, tau_s, v_s, v0, v1):  # noqa: ANN001, ANN202
-    """:func:`plants.flexible_arm.gap_effects._slip_level` for scalars."""
+def _slip(tau_c: float, tau_s: float, v_s: float, v0: float, v1: float) -> float:
+    """:func:`plants.flexible_arm.gap_segments.slip_level` for scalars."""
     v = 0.5 * (abs(v0) + abs(v1))
     r = v / max(v_s, 1e-12)
     return tau_c + (tau_s - tau_c) * (math.exp(-min(r * r, 700.0)) if v_s > 0.0 else 0.0)
 
 
 @njit(cache=True, inline="always")
-def _outputs(X, Cm, Y, s, i):  # noqa: ANN001, ANN202
+def _outputs(X: F64, Cm: F64, Y: F64, s: int, i: int) -> None:
     """``Y[s, i, :] = X @ Cm`` (the two sensor rows at one sample), summed in row order."""
     for q in range(2):
         acc = 0.0
@@ -67,8 +79,9 @@ def _outputs(X, Cm, Y, s, i):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_fric, has_soft, starts, length,
-                     v_stick):  # noqa: ANN001, ANN201
+def stepped_segments(X0: F64, AdT: F64, Cm: F64, forced: F64, has_forced: NDArray[np.bool_], Ed: F64, vel: F64,
+                     Bd: F64, fr: F64, sp: F64, has_fric: bool, has_soft: bool, starts: NDArray[np.int64],
+                     length: int, v_stick: float) -> tuple[F64, F64]:
     """Segments of the sampled model with friction and/or softening, ``nsub`` sub-steps per sample.
 
     Parameters
@@ -88,7 +101,7 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
     fr : (6,) array
         Friction ``(tau_c [N m], tau_s [N m], v_s [rad/s], k_b [N m/rad], c_b [N m s/rad], h [s])``: with a
         bristle stiffness ``k_b > 0`` the hub sticks elastically (pre-sliding, see
-        :meth:`plants.flexible_arm.gap_effects.ArmGapFamily._stepped_segments`), ``h`` the sub-step.
+        :func:`plants.flexible_arm.gap_segments.stepped_segments_numpy`), ``h`` the sub-step.
     sp : (5,) array
         Softening ``(eps, w_ref [m], g1, omega1^2, shape)``.
     has_fric, has_soft : bool
@@ -173,7 +186,7 @@ def stepped_segments(X0, AdT, Cm, forced, has_forced, Ed, vel, Bd, fr, sp, has_f
 
 
 @njit(cache=True)
-def input_only_play(af, half, Jm, hf, per_sample):  # noqa: ANN001, ANN201
+def input_only_play(af: F64, half: float, Jm: float, hf: float, per_sample: int) -> tuple[F64, F64]:
     """The input-only backlash (the rig's shaft in the gap, :meth:`plants.flexible_arm.rig.VirtualRig._backlash_step`)
     on a fine grid: the shaft (inertia ``Jm``) crosses the play of half width ``half`` under the torque ``af[i]``
     held over each fine step ``hf`` and stops plastically at its sides, where the torque passes to the fork.
@@ -208,7 +221,7 @@ def input_only_play(af, half, Jm, hf, per_sample):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def shaft_region_tables(hm, micro, k, c, kappa):  # noqa: ANN001, ANN201
+def shaft_region_tables(hm: float, micro: int, k: float, c: float, kappa: float) -> tuple[F64, F64, F64]:
     """Affine maps of the shaft's micro-steps while it stays in one region (in the gap, or in contact).
 
     One micro-step of the shaft (semi-implicit Euler, :func:`two_body_segments_kernel`) is, with the
@@ -250,7 +263,8 @@ def shaft_region_tables(hm, micro, k, c, kappa):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, inline="always")
-def _shaft_jump(D, V, F, o, half, micro, d0, v, g):  # noqa: ANN001, ANN202
+def _shaft_jump(D: F64, V: F64, F: F64, o: float, half: float, micro: int, d0: float, v: float, g: float
+                ) -> tuple[bool, float, float, float]:
     """The sub-step's shaft state ``(p, v)`` and mean contact torque by the region's affine map, when every
     micro-step's angle stays in the region the shaft starts in (offset ``o``: +-half in contact, 0 in the
     gap); else ``ok`` is False and nothing is decided (the caller micro-steps)."""
@@ -272,8 +286,9 @@ def _shaft_jump(D, V, F, o, half, micro, d0, v, g):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def two_body_segments_kernel(X0, p0, v0, AdT, Bd, vel, Cm, tau_sub, starts, length, h, micro, half, Jm, k, c,
-                             jump=True):  # noqa: ANN001, ANN201
+def two_body_segments_kernel(X0: F64, p0: F64, v0: F64, AdT: F64, Bd: F64, vel: F64, Cm: F64, tau_sub: F64,
+                             starts: NDArray[np.int64], length: int, h: float, micro: int, half: float, Jm: float,
+                             k: float, c: float, jump: bool = True) -> tuple[F64, F64]:
     """Segments of the two-body backlash model (:func:`plants.flexible_arm.gap_backlash.two_body_segments`).
 
     Parameters
