@@ -36,7 +36,7 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
-from smpc.compensator import discretize_compensator, measurement_vector, scalar_reference
+from smpc.compensator import CompensatorController, discretize_compensator, measurement_vector, scalar_reference
 from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 from smpc.lq_observer import LQObserverIntegral, LQObserverIntegralDesign, design_lq_observer_integral
@@ -186,7 +186,7 @@ class PDController:
 
 
 # --------------------------------------------------------------------------- SISO lead loop (4.7.2)
-class SISOController:
+class SISOController(CompensatorController):
     """A continuous SISO compensator ``R(s)`` on one output's error, discretised (thesis 4.7.2).
 
     ``u = R(s) e`` with ``e = s (r - y[output_index])`` (``s = 180/pi`` for
@@ -241,12 +241,6 @@ class SISOController:
         self._core = discretize_compensator(A, B, C, D, self.Ts, method)
         self.n_inputs: int = 1
 
-    @property
-    def matrices(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """Discrete ``(Ad, Bd, Cd, Dd)`` of the difference equation."""
-        c = self._core
-        return c.Ad, c.Bd, c.Cd, c.Dd
-
     def dc_gain(self) -> float:
         """Discrete DC gain ``H(1)`` [input units per error unit]."""
         return float(np.real(self._core.frequency_response([0.0], self.Ts)[0, 0, 0]))
@@ -259,10 +253,6 @@ class SISOController:
         """``R(j w)`` of the continuous design."""
         s: NDArray[np.complex128] = 1j * np.atleast_1d(np.asarray(omega, dtype=float))
         return np.polyval(self.num, s) / np.polyval(self.den, s)
-
-    def reset(self) -> None:
-        """Zero the compensator state."""
-        self._core.reset()
 
     def step(self, x: NDArray[np.float64], ref: NDArray[np.float64] | None = None) -> StepResult:
         """``u(k) = Cd xi(k) + Dd e(k)``, then ``xi(k+1) = Ad xi(k) + Bd e(k)``.
@@ -277,6 +267,4 @@ class SISOController:
         t0 = time.perf_counter()
         y = measurement_vector("x", x, self.output_index)
         e = self.scale * (scalar_reference(ref) - y[self.output_index])
-        u = self._core.output_and_advance(np.array([e]))
-        return StepResult(np.asarray(u, dtype=float).reshape(1), SolverStatus.NOT_APPLICABLE,
-                          time.perf_counter() - t0, info={"error": e})
+        return self._respond(np.array([e]), t0, lambda: {"error": e})

@@ -2,19 +2,26 @@
 
 A discrete state-space compensator with its state between steps (:class:`DiscreteStateSpace`), the
 discretisation of a continuous one (:func:`discretize_compensator`: ZOH or Tustin, by
-``scipy.signal.cont2discrete``), and the checks of a measurement vector and of a scalar reference
-that every ``step(x, ref)`` of those controllers applies.
+``scipy.signal.cont2discrete``), the checks of a measurement vector and of a scalar reference
+that every ``step(x, ref)`` of those controllers applies, and the base of the controllers that run one
+compensator (:class:`CompensatorController`).
 """
 
 from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
+from smpc.controllers import SolverStatus, StepResult
 from smpc.errors import ValidationError
 
-__all__ = ["DiscreteStateSpace", "discretize_compensator", "measurement_vector", "scalar_reference"]
+__all__ = ["CompensatorController", "DiscreteStateSpace", "discretize_compensator", "measurement_vector",
+           "scalar_reference"]
 
 
 def measurement_vector(name: str, x: ArrayLike, index: int) -> NDArray[np.float64]:
@@ -79,3 +86,30 @@ def discretize_compensator(A: NDArray, B: NDArray, C: NDArray, D: NDArray, Ts: f
         raise ValidationError("method", f"expected 'zoh' or 'tustin' ('bilinear'), got {method!r}")
     Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((A, B, C, D), Ts, method=_DISC_METHODS[method])
     return DiscreteStateSpace(Ad, Bd, Cd, Dd)
+
+
+class CompensatorController:
+    """Base of the controllers whose law is one discrete compensator (:class:`DiscreteStateSpace`, ``_core``)
+    run on each sample's measurements: :class:`smpc.classic.SISOController` (input: the error) and
+    :class:`smpc.lq_observer.LQObserverIntegral` (inputs ``[y; r]``, state ``[x_hat; v]``)."""
+
+    _core: DiscreteStateSpace
+    n_inputs: int
+
+    @property
+    def matrices(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Discrete ``(Ad, Bd, Cd, Dd)`` of the compensator (its difference equation)."""
+        c = self._core
+        return c.Ad, c.Bd, c.Cd, c.Dd
+
+    def reset(self) -> None:
+        """Zero the compensator state (the LQ observer's: the estimate and the integrator)."""
+        self._core.reset()
+
+    def _respond(self, v: NDArray[np.float64], t0: float, info: Callable[[], dict[str, Any]]) -> StepResult:
+        """One sample of the compensator on its input ``v``: ``u = Cd xi + Dd v``, then ``xi`` advanced; the
+        step's result, ``(n_inputs,)`` ``u``, timed from ``t0`` (:func:`time.perf_counter`), with ``info()``
+        read after the advance."""
+        u = self._core.output_and_advance(v)
+        return StepResult(np.asarray(u, dtype=float).reshape(self.n_inputs), SolverStatus.NOT_APPLICABLE,
+                          time.perf_counter() - t0, info=info())

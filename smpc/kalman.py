@@ -202,6 +202,19 @@ class _FilterBase:
         s = self.system
         self._x = s.A @ self._x + s.B @ _vector("u", u, s.n_inputs)
 
+    def _require_prior(self) -> None:
+        """A measurement update needs a prior estimate x(k|k-1)."""
+        if self._posterior:
+            raise ValidationError("y", "the estimate already includes a measurement at this sample; call predict(u) first")
+
+    def _correct_mean(self, y: ArrayLike, L: NDArray[Any]) -> None:
+        """``x(k|k) = x(k|k-1) + L (y(k) - C x(k|k-1))`` with the gain ``L`` (n, p); the innovation is kept as
+        ``last_innovation``. The filter updates ``P``."""
+        s = self.system
+        innovation = _vector("y", y, s.n_outputs) - s.C @ self._x
+        self._x = self._x + L @ innovation
+        self.last_innovation = innovation
+
     def _setup(self, system: LTISystem, Qn: ArrayLike, Rn: ArrayLike, process_noise: str) -> None:
         if not isinstance(system, LTISystem):
             raise ValidationError("system", f"expected an LTISystem, got {type(system).__name__}")
@@ -321,14 +334,10 @@ class KalmanFilter(_FilterBase):
 
     def correct(self, y: ArrayLike) -> NDArray[np.float64]:
         """``x(k|k) = x(k|k-1) + L (y(k) - C x(k|k-1))``; returns it. Needs a prior estimate."""
-        if self._posterior:
-            raise ValidationError("y", "the estimate already includes a measurement at this sample; call predict(u) first")
-        s = self.system
-        innovation = _vector("y", y, s.n_outputs) - s.C @ self._x
-        self._x = self._x + self.L @ innovation
+        self._require_prior()
+        self._correct_mean(y, self.L)
         self._P = np.array(self.gains.P_post)
         self._posterior = True
-        self.last_innovation = innovation
         return self._x.copy()
 
 
@@ -383,18 +392,15 @@ class TimeVaryingKalmanFilter(_FilterBase):
 
     def correct(self, y: ArrayLike) -> NDArray[np.float64]:
         """``L(k) = P(k|k-1) C' (C P(k|k-1) C' + Rn)^-1``, then the measurement update."""
-        if self._posterior:
-            raise ValidationError("y", "the estimate already includes a measurement at this sample; call predict(u) first")
+        self._require_prior()
         s = self.system
         C = s.C
         S = C @ self._P @ C.T + self.Rn
         L = np.linalg.solve(S, C @ self._P).T
-        innovation = _vector("y", y, s.n_outputs) - C @ self._x
-        self._x = self._x + L @ innovation
+        self._correct_mean(y, L)
         IKC = np.eye(s.n_states) - L @ C
         P = IKC @ self._P @ IKC.T + L @ self.Rn @ L.T
         self._P = 0.5 * (P + P.T)
         self._posterior = True
         self.gain = L
-        self.last_innovation = innovation
         return self._x.copy()

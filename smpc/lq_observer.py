@@ -17,8 +17,8 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
-from smpc.compensator import discretize_compensator, measurement_vector, scalar_reference
-from smpc.controllers import SolverStatus, StepResult
+from smpc.compensator import CompensatorController, discretize_compensator, measurement_vector, scalar_reference
+from smpc.controllers import StepResult
 from smpc.errors import SMPCError, ValidationError
 from smpc.lqr import LQRResult, lqr_continuous
 from smpc.systems import LTISystem, augment_integral
@@ -272,7 +272,7 @@ def _same_multiset(a: NDArray, b: NDArray, tol: float) -> bool:
     return True
 
 
-class LQObserverIntegral:
+class LQObserverIntegral(CompensatorController):
     """The 4.7.3 regulator (LQ + observer + integral) run as a sampled controller.
 
     The continuous controller of :func:`design_lq_observer_integral` (state
@@ -316,12 +316,6 @@ class LQObserverIntegral:
         self._p = system.n_outputs
 
     @property
-    def matrices(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """Discrete ``(Ad, Bd, Cd, Dd)`` of the controller (inputs ``[y; r]``)."""
-        c = self._core
-        return c.Ad, c.Bd, c.Cd, c.Dd
-
-    @property
     def x_hat(self) -> NDArray[np.float64]:
         """Current plant-state estimate (a copy)."""
         return self._core.xi[:-1].copy()
@@ -330,10 +324,6 @@ class LQObserverIntegral:
     def integral(self) -> float:
         """Current integrator state ``v`` [output unit x s]."""
         return float(self._core.xi[-1])
-
-    def reset(self) -> None:
-        """Zero the estimate and the integrator."""
-        self._core.reset()
 
     def step(self, x: NDArray[np.float64], ref: NDArray[np.float64] | None = None) -> StepResult:
         """One sample: ``u(k) = Cd xi(k) + Dd [y(k); r(k)]``, then advance ``xi``.
@@ -350,6 +340,4 @@ class LQObserverIntegral:
         if y.size != self._p:
             raise ValidationError("x", f"expected the {self._p} measured outputs, got {y.size}")
         v = np.append(y, scalar_reference(ref))
-        u = self._core.output_and_advance(v)
-        return StepResult(np.asarray(u, dtype=float).reshape(self.n_inputs), SolverStatus.NOT_APPLICABLE,
-                          time.perf_counter() - t0, info={"x_hat": self.x_hat, "integral": self.integral})
+        return self._respond(v, t0, lambda: {"x_hat": self.x_hat, "integral": self.integral})

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from smpc.errors import ValidationError
 from smpc.validation import as_matrix, positive_int, real_scalar, square_matrix
 
-__all__ = ["LTISystem", "IntegralAugmentation", "augment_integral", "zoh_discretize"]
+__all__ = ["LTISystem", "StateInputSizes", "IntegralAugmentation", "augment_integral", "zoh_discretize"]
 
 # the default of LTISystem's metadata: read-only, so one shared default cannot be changed (it is copied)
 _NO_METADATA: Mapping[str, Any] = MappingProxyType({})
@@ -40,8 +40,26 @@ def _names(field_name: str, given: Sequence[str] | None, count: int, prefix: str
     return names
 
 
+class StateInputSizes:
+    """``n_states`` and ``n_inputs`` read off a model's ``A`` (n, n) and ``B`` (n, m), for the classes that hold
+    them (:class:`LTISystem`, :class:`smpc.qp.condensed.MPCProblem`)."""
+
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+
+    @property
+    def n_states(self) -> int:
+        """Number of states ``n``."""
+        return self.A.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of control inputs ``m``."""
+        return self.B.shape[1]
+
+
 @dataclass(frozen=True, eq=False, init=False)
-class LTISystem:
+class LTISystem(StateInputSizes):
     """A linear time-invariant state-space model, continuous or discrete.
 
     Parameters
@@ -106,17 +124,7 @@ class LTISystem:
         set_(self, "disturbance_names", _names("disturbance_names", disturbance_names, F_.shape[1], "w"))
         set_(self, "metadata", dict(metadata))
 
-    # --- sizes -----------------------------------------------------------------
-    @property
-    def n_states(self) -> int:
-        """Number of states ``n``."""
-        return self.A.shape[0]
-
-    @property
-    def n_inputs(self) -> int:
-        """Number of control inputs ``m``."""
-        return self.B.shape[1]
-
+    # --- sizes (n_states, n_inputs: StateInputSizes) ----------------------------
     @property
     def n_outputs(self) -> int:
         """Number of outputs ``p``."""

@@ -55,6 +55,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
+from smpc.systems import StateInputSizes
 from smpc.validation import as_matrix, positive_int, symmetric_psd
 
 __all__ = [
@@ -141,7 +142,7 @@ def box_constraints(lower: ArrayLike, upper: ArrayLike) -> tuple[NDArray[np.floa
 
 # --- the problem ----------------------------------------------------------------------
 @dataclass(frozen=True, eq=False, init=False)
-class MPCProblem:
+class MPCProblem(StateInputSizes):
     """One finite-horizon linear MPC problem, thesis (5.4) with the constraints of (5.12).
 
     Parameters
@@ -232,16 +233,6 @@ class MPCProblem:
         for name, value in (("A", Am), ("B", Bm), ("Q", Qm), ("R", Rm), ("N", N_), ("S", Sm), ("Nc", Nc_),
                             ("u_min", lo), ("u_max", hi), ("G", Gm), ("g", gv), ("tail", tail)):
             set_(self, name, value)
-
-    @property
-    def n_states(self) -> int:
-        """``n``."""
-        return self.A.shape[0]
-
-    @property
-    def n_inputs(self) -> int:
-        """``m``."""
-        return self.B.shape[1]
 
     @property
     def n_variables(self) -> int:
