@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +117,20 @@ def _cmd_mc_list(args: argparse.Namespace) -> int:
     return 0
 
 
+class _RunnerChoices:
+    """``--runner``'s choices: the runner table's names (:func:`smpc.montecarlo.engine.runner_names`), read when
+    argparse uses them (the help, a value given) and not when the parser is built: importing the Monte Carlo
+    engine takes seconds, and every ``smpc`` command builds this parser."""
+
+    def __iter__(self) -> Iterator[str]:
+        from smpc.montecarlo.engine import runner_names
+
+        return iter(runner_names())
+
+    def __contains__(self, name: object) -> bool:
+        return name in tuple(self)
+
+
 def register(subparsers: Any) -> None:
     """Add the ``mc`` command group (``mc run``, ``mc report``, ``mc list``) to ``subparsers``."""
     mc = subparsers.add_parser("mc", help="Monte Carlo constraint-violation studies",
@@ -130,9 +145,11 @@ def register(subparsers: Any) -> None:
     run.add_argument("--runs", type=int, default=None, metavar="R", help="number of runs (default: the study's)")
     run.add_argument("--seed", type=int, default=None, metavar="S", help="root seed of SeedSequence (default: the study's)")
     run.add_argument("--out", default=None, metavar="DIR", help="study directory (default: outputs/mc/STUDY)")
-    run.add_argument("--runner", default="auto", choices=["auto", "serial", "jax", "batch", "process", "dask"],
-                     help="auto: JAX for fixed linear laws, batch for controllers with a batch policy (the compiled "
-                          "QP), else process pool with --workers > 1, else serial (default: %(default)s)")
+    runner = run.add_argument(
+        "--runner", default="auto",
+        help="auto: JAX for fixed linear laws, batch for controllers with a batch policy (the compiled "
+             "QP), else process pool with --workers > 1, else serial (default: %(default)s)")
+    runner.choices = _RunnerChoices()  # set after add_argument, which would list them at once
     run.add_argument("--workers", type=int, default=None, metavar="N", help="processes of the process-pool and batch runners")
     run.add_argument("--scheduler", default=None, metavar="ADDRESS",
                      help="Dask scheduler address (tcp://host:8786): run on that cluster (needs dask, distributed)")

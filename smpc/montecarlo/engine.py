@@ -77,9 +77,16 @@ from smpc.montecarlo.runners.jax import JAX_CHUNK, JAX_CHUNK_MAX
 from smpc.montecarlo.store import StudyStore, write_json
 
 __all__ = ["BATCH_CHUNK", "JAX_CHUNK", "JAX_CHUNK_MAX", "RUNNERS", "ResolvedStudy", "StudyOutcome", "assemble",
-           "default_versions", "resolve_study", "run_study"]
+           "default_versions", "resolve_study", "run_study", "runner_names"]
 
-RUNNERS = ("auto", *RUNNER_TABLE)
+
+def runner_names() -> tuple[str, ...]:
+    """The values of ``run_study(runner=...)`` (and ``smpc mc run --runner``): ``auto``, then the runners of
+    :data:`~smpc.montecarlo.runners.RUNNER_TABLE` as it is now, in its order."""
+    return ("auto", *RUNNER_TABLE)
+
+
+RUNNERS = runner_names()  # as the table was at import
 #: under ``auto``, the runners a controller gets when it accepts them, in this order (then Dask, process, serial)
 AUTO_FIRST = ("jax", "batch")
 #: group sizes of studies whose study.json predates the recorded ``chunk_sizes``
@@ -161,7 +168,7 @@ def _validate(study: Study, model: PlantModel) -> tuple[int, int, int, int]:
 def _check_run_options(runner: str, mp_context: str, workers: int | None, chunk_size: int | None,
                        scheduler: Any) -> None:
     """The options of :func:`run_study` that do not depend on the study (errors name the field)."""
-    known = ("auto", *RUNNER_TABLE)  # the table as it is now (RUNNERS: as it was at import)
+    known = runner_names()
     if runner not in known:
         raise ValidationError("runner", f"expected one of {', '.join(known)}, got {runner!r}")
     if mp_context not in ("spawn", "forkserver"):

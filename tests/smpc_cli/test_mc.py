@@ -68,3 +68,22 @@ def test_mc_help_and_list(capsys: pytest.CaptureFixture[str]) -> None:
     assert all(o in h for o in ("--runs", "--seed", "--out", "--scheduler", "--runner", "--workers"))
     assert _run("mc", "list") == 0
     assert "arm_lqr" in capsys.readouterr().out
+
+
+def test_mc_run_runner_choices_are_the_runner_table(monkeypatch: pytest.MonkeyPatch,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    # the choices are read from the table (one place): a runner registered there is listed in the help, in the
+    # table's order after "auto", and accepted; a name not in it is refused with the list
+    from smpc.montecarlo.engine import runner_names
+    from smpc.montecarlo.runners import RUNNER_TABLE
+
+    assert runner_names()[:6] == ("auto", "serial", "jax", "batch", "process", "dask")
+    monkeypatch.setitem(RUNNER_TABLE, "extra", RUNNER_TABLE["serial"])
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["mc", "run", "--help"])
+    assert "{" + ",".join(runner_names()) + "}" in capsys.readouterr().out.replace("\n", "").replace(" ", "")
+    assert _parser().parse_args(["mc", "run", "s", "--runner", "extra"]).runner == "extra"
+    monkeypatch.delitem(RUNNER_TABLE, "extra")
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["mc", "run", "s", "--runner", "extra"])
+    assert "invalid choice: 'extra'" in capsys.readouterr().err
