@@ -2,11 +2,14 @@
 
 Registered by :mod:`smpc_cli` (:func:`register`)::
 
-    smpc mc run STUDY|FILE --runs R [--seed S] --out DIR [--runner auto|serial|jax|batch|process|dask]
+    smpc mc run STUDY|FILE --runs R [--seed S] --out DIR [--runner NAME]
                 [--workers N] [--scheduler ADDRESS] [--chunk-size N] [--set KEY=VALUE ...]
                 [--report] [--quiet]
     smpc mc report DIR
     smpc mc list
+
+``--runner NAME`` is ``auto`` or a name of the runner table (:data:`smpc.montecarlo.runners.RUNNER_TABLE`, in
+its order; ``smpc mc run --help`` lists them).
 
 ``STUDY`` is a shipped study (``smpc mc list``) or a TOML file. ``--set`` overrides any field
 of the study with a TOML value (``--set duration=2.0 --set process_noise.variance=[1e-3]``), so
