@@ -318,10 +318,8 @@ def prediction_matrices(A: ArrayLike, B: ArrayLike, N: int, Nc: int | None = Non
 
     Parameters
     ----------
-    A : (n, n) array
-        Discrete state matrix.
-    B : (n, m) array
-        Input matrix.
+    A, B : (n, n) and (n, m) arrays
+        Discrete state and input matrices, ``x(k+1) = A x(k) + B u(k)``.
     N : int
         Prediction horizon [samples].
     Nc : int, optional
