@@ -55,6 +55,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from smpc.errors import ValidationError
+from smpc.systems import StateInputSizes
 from smpc.validation import as_matrix, positive_int, symmetric_psd
 
 __all__ = [
@@ -141,7 +142,7 @@ def box_constraints(lower: ArrayLike, upper: ArrayLike) -> tuple[NDArray[np.floa
 
 # --- the problem ----------------------------------------------------------------------
 @dataclass(frozen=True, eq=False, init=False)
-class MPCProblem:
+class MPCProblem(StateInputSizes):
     """One finite-horizon linear MPC problem, thesis (5.4) with the constraints of (5.12).
 
     Parameters
@@ -234,16 +235,6 @@ class MPCProblem:
             set_(self, name, value)
 
     @property
-    def n_states(self) -> int:
-        """``n``."""
-        return self.A.shape[0]
-
-    @property
-    def n_inputs(self) -> int:
-        """``m``."""
-        return self.B.shape[1]
-
-    @property
     def n_variables(self) -> int:
         """Length of the QP decision vector ``z``: ``Nc m``."""
         return int(self.Nc) * self.n_inputs
@@ -327,10 +318,8 @@ def prediction_matrices(A: ArrayLike, B: ArrayLike, N: int, Nc: int | None = Non
 
     Parameters
     ----------
-    A : (n, n) array
-        Discrete state matrix.
-    B : (n, m) array
-        Input matrix.
+    A, B : (n, n) and (n, m) arrays
+        Discrete state and input matrices, ``x(k+1) = A x(k) + B u(k)``.
     N : int
         Prediction horizon [samples].
     Nc : int, optional
