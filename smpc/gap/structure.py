@@ -11,7 +11,9 @@ from the starts that have it: the fit is the one without the choice), then each 
 refitted with it held there, from every start, where the first fit removes ``GapConfig.extension_gate`` of the base
 model's training misfit (a plausible explanation, whose structure matters: the gate of a nested form's extension),
 and otherwise from the first fit's values only where those cost less with the other structure; the fit with the
-lower BIC is kept (:func:`fit_with_structures`; a refit from a given fit starts from that fit's structure).
+lower held-out gap is kept, as candidates are ranked (:func:`fit_with_structures`; a refit from a given fit starts
+from that fit's structure). The training logs alone do not tell the sides apart reliably: on the motor-side play
+8301 the arm-side fit had the lower BIC and closed 97.1 % of the held-out gap, the motor-side fit 99.1 %.
 Measured on the arm-side play 8300: with the check at the first fit's values alone the candidate stayed on the motor side;
 the fit from every start is what finds the arm side.
 """
@@ -135,7 +137,7 @@ def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Seq
                                if gate else [])
             fam2, fit2 = held_fit(held, alt)
             nfev, seconds = nfev + fit2.nfev, seconds + fit2.seconds
-            if fit2.bic < best.bic:
+            if fit2.test_gap < best.test_gap:  # ranked as candidates are: by the held-out gap
                 best = _expanded(fam2, fit2)
     return CandidateFit(best.effects, best.params, best.theta, best.train_gap, best.test_gap, best.bic, nfev, seconds,
                         best.test_predictions)
