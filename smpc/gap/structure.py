@@ -97,7 +97,8 @@ def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Seq
     """:func:`smpc.gap.fitting.fit_candidate` of ``family`` with its structural parameters (``family.structural``,
     optional) chosen between their bounds (see the module text); the same fit where the family has none. The
     starts are whole vectors; the structure first held is the one they all have (a refit from a given fit), else
-    the family's ``initial`` one, fitted from the starts that have it (all, where none has it)."""
+    the family's ``initial`` one, fitted from the starts that have it (all, where none has it); another structure's
+    fit replaces it where its held-out gap is lower."""
     idx = tuple(getattr(family, "structural", ()))
     kw: dict[str, Any] = {"train_sigma": train_sigma, "test_sigma": test_sigma, "effects": effects, "smooth": smooth}
     if not idx:
