@@ -10,10 +10,12 @@ candidate is fitted with each structural parameter held at its ``initial`` value
 from the starts that have it: the fit is the one without the choice), then each other bound: the candidate is
 refitted with it held there, from every start, where the first fit removes ``GapConfig.extension_gate`` of the base
 model's training misfit (a plausible explanation, whose structure matters: the gate of a nested form's extension),
-and otherwise from the first fit's values only where those cost less with the other structure; the fit with the
-lower held-out gap is kept, as candidates are ranked (:func:`fit_with_structures`; a refit from a given fit starts
-from that fit's structure). The training logs alone do not tell the sides apart reliably: on the motor-side play
-8301 the arm-side fit had the lower BIC and closed 97.1 % of the held-out gap, the motor-side fit 99.1 %.
+and otherwise from the first fit's values only where those cost less with the other structure; the other
+structure replaces the first where both its held-out gap and its training BIC are lower (:func:`fit_with_structures`;
+a refit from a given fit starts from that fit's structure). Neither alone tells the sides apart reliably: on the
+motor-side play 8301 the arm-side fit had the lower BIC and closed 97.1 % of the held-out gap, the motor-side fit
+99.1 %; on the chaotic play 8003 (motor side) the held-out gap alone took the arm side and the verdict at the
+horizon fell from 96 % to 90 % closure.
 Measured on the arm-side play 8300: with the check at the first fit's values alone the candidate stayed on the motor side;
 the fit from every start is what finds the arm side.
 """
@@ -98,7 +100,7 @@ def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Seq
     optional) chosen between their bounds (see the module text); the same fit where the family has none. The
     starts are whole vectors; the structure first held is the one they all have (a refit from a given fit), else
     the family's ``initial`` one, fitted from the starts that have it (all, where none has it); another structure's
-    fit replaces it where its held-out gap is lower."""
+    fit replaces it where both its held-out gap and its BIC are lower."""
     idx = tuple(getattr(family, "structural", ()))
     kw: dict[str, Any] = {"train_sigma": train_sigma, "test_sigma": test_sigma, "effects": effects, "smooth": smooth}
     if not idx:
@@ -138,7 +140,7 @@ def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Seq
                                if gate else [])
             fam2, fit2 = held_fit(held, alt)
             nfev, seconds = nfev + fit2.nfev, seconds + fit2.seconds
-            if fit2.test_gap < best.test_gap:  # ranked as candidates are: by the held-out gap
+            if fit2.test_gap < best.test_gap and fit2.bic < best.bic:  # both the held-out and the training logs
                 best = _expanded(fam2, fit2)
     return CandidateFit(best.effects, best.params, best.theta, best.train_gap, best.test_gap, best.bic, nfev, seconds,
                         best.test_predictions)
