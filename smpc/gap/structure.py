@@ -14,8 +14,8 @@ and otherwise from the first fit's values only where those cost less with the ot
 structure replaces the first where both its held-out gap and its training BIC are lower (:func:`fit_with_structures`;
 a refit from a given fit starts from that fit's structure). Neither alone tells the sides apart reliably: on the
 motor-side play 8301 the arm-side fit had the lower BIC and closed 97.1 % of the held-out gap, the motor-side fit
-99.1 %; on the chaotic play 8003 (motor side) the held-out gap alone took the arm side and the verdict at the
-horizon fell from 96 % to 90 % closure.
+99.1 %; on the chaotic play 8003 (motor side), with the held-out gap alone, the verdict's closure at the horizon
+fell from 96 % to 90 %.
 Measured on the arm-side play 8300: with the check at the first fit's values alone the candidate stayed on the motor side;
 the fit from every start is what finds the arm side.
 """
