@@ -84,7 +84,9 @@ class Chapter6Config:
     #: the chance constraints whose covariance is data (i = 1 states, i = 0 input): (6.15), the thesis's P2/P3
     first_stage: str = "linearised"
     terminal_fallback: str = "mean"
-    relaxation_search: str = "bisection"
+    #: Algorithm 1's search from the previous sample's answer (smpc.relaxation: the same exit codes as "bisection",
+    #: fewer SDPs per step: 1.81 against 1.97 on --runs 2 --seed 11, experiments/benchmarks/bench_chapter6_step.py)
+    relaxation_search: str = "guided"
 
     @property
     def steps(self) -> int:

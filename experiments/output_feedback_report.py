@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.output_feedback_arm import ARM_SCENARIOS
 from experiments.output_feedback_study import (
     OFStudyConfig,
     build_controllers,
@@ -47,6 +48,8 @@ def _simulate(config: OFStudyConfig, progress: bool) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
     controllers = build_controllers(config)
+    if config.is_arm:
+        return _simulate_arm(config, controllers, progress)
     kf = design_filter(config)
     make = functools.partial(design_filter, config)
     runs = []
@@ -55,11 +58,41 @@ def _simulate(config: OFStudyConfig, progress: bool) -> list[dict[str, Any]]:
     return runs
 
 
+def _simulate_arm(config: OFStudyConfig, controllers: dict[str, Any], progress: bool) -> list[dict[str, Any]]:
+    from tqdm import tqdm
+
+    from experiments.output_feedback_arm import arm_filter, arm_rig, arm_run_noise, simulate_arm_run
+
+    sc = config.arm
+    rig, filt = arm_rig(sc), arm_filter(sc)
+    runs = []
+    for r in tqdm(range(config.runs), desc="output-feedback runs (arm)", unit="run", disable=not progress,
+                  file=sys.stderr):
+        runs.append(simulate_arm_run(controllers, sc, arm_run_noise(sc, config.law, config.q, config.seed, r), rig,
+                                    filt))
+    return runs
+
+
+def _arm_head(doc: dict[str, Any]) -> str:
+    cfg = doc["config"]
+    pl = cfg["plant"]
+    law = cfg["law"] + ("" if cfg["law"] != "two_point" else f", q = {cfg['two_point_q'] or cfg['probability']}")
+    return (f"Design p = {doc['design_p']} per constraint and step; {doc['runs']} runs, {law} process noise and filter "
+            f"initial error, scenario {cfg['scenario']}: the arm on the virtual rig from {pl['theta0_deg']} deg at rest, "
+            f"{pl['steps']} steps of {pl['Ts']} s, N = {pl['N']}; |chi3| <= {pl['velocity_bound']} rad/s, "
+            f"|chi2| <= {pl['chi2_max']}, |chi4| <= {pl['chi4_max']}, |tau| <= {pl['tau_max']} N m; hub noise "
+            f"{pl['hub_noise_std']} rad, gauge noise {pl['gauge_noise_std']} m (Gaussian, in volts), "
+            f"{'16-bit ADC' if pl['quantize'] else 'no ADC'}, input delay {1e3 * pl['delay_s']:g} ms (not in the "
+            f"design model); design V = diag({pl['design_V'][0]:.3g}, {pl['design_V'][1]:.3g}); seed {cfg['seed']}. "
+            f"Intervals: Clopper-Pearson, Bonferroni over the constraint-step pairs (family-wise {cfg['alpha']}); "
+            f"**>p**: the interval lies above p.")
+
+
 def format_markdown(doc: dict[str, Any]) -> str:
     """The study's table: one row per controller."""
     cfg = doc["config"]
     pl = cfg["plant"]
-    head = (f"Design p = {doc['design_p']} per constraint and step; {doc['runs']} runs, {cfg['law']} noise "
+    head = _arm_head(doc) if cfg["scenario"] in ARM_SCENARIOS else (f"Design p = {doc['design_p']} per constraint and step; {doc['runs']} runs, {cfg['law']} noise "
             f"(w, v and the filter's initial error{'' if cfg['law'] != 'two_point' else ', q = ' + str(cfg['two_point_q'] or cfg['probability'])}), scenario {cfg['scenario']}: x0 = {tuple(pl['x0_deg'])} deg, deg/s, "
             f"|x1| <= {pl['position_bound_deg']} deg, |x2| <= {pl['velocity_bound_deg']} deg/s, |u| <= {pl['input_bound']}, "
             f"{pl['steps']} steps, N = {pl['horizon']}; position measured with std {cfg['measurement_std_deg']} deg; "

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from experiments.output_feedback_arm import ARM_SCENARIOS, ArmRigScenario, arm_constraints, arm_weights
 from experiments.peer_report import violation_counts
 from experiments.peer_study import LAWS, standard_noise
 from experiments.peer_study import SCENARIOS as PEER_SCENARIOS
@@ -46,7 +47,7 @@ from plants.ampyc_linear import SegwayParameters, segway_constraints, segway_sys
 from smpc.errors import ValidationError
 from smpc.validation import positive_int, real_scalar
 
-__all__ = ["CONTROLLERS", "SCENARIOS", "OFStudyConfig", "build_controllers", "design_filter", "run_noise", "simulate_run",
+__all__ = ["ALL_SCENARIOS", "CONTROLLERS", "SCENARIOS", "OFStudyConfig", "problem", "build_controllers", "design_filter", "run_noise", "simulate_run",
            "summarise_controller", "summarise"]
 
 CONTROLLERS = ("perfect_state_smpc", "certainty_equivalent_smpc", "output_feedback_smpc",
@@ -58,6 +59,10 @@ CONTROLLERS = ("perfect_state_smpc", "certainty_equivalent_smpc", "output_feedba
 #: largest relative to the one-step covariance; ``notebook``: ampyc's own problem.
 SCENARIOS: dict[str, SegwayParameters] = {"velocity_bound": PEER_SCENARIOS["velocity_bound"],
                                           "notebook": PEER_SCENARIOS["notebook"]}
+
+#: every ``--scenario``: the segway's (:data:`SCENARIOS`) and the arm's on the virtual rig
+#: (:data:`experiments.output_feedback_arm.ARM_SCENARIOS`)
+ALL_SCENARIOS: tuple[str, ...] = tuple(sorted(SCENARIOS)) + tuple(sorted(ARM_SCENARIOS))
 
 
 @dataclass(frozen=True)
@@ -71,7 +76,9 @@ class OFStudyConfig:
     seed : int
         Root seed.
     scenario : str
-        Key of :data:`SCENARIOS`.
+        One of :data:`ALL_SCENARIOS`: a segway scenario (:data:`SCENARIOS`) or an arm one on the virtual rig
+        (:data:`experiments.output_feedback_arm.ARM_SCENARIOS`: its sensor chain and horizon are the
+        scenario's, ``measurement_std_deg`` and ``horizon`` are not used).
     law : str
         Noise law of ``w``, ``v`` and the initial error (:data:`experiments.peer_study.LAWS`).
     probability : float
@@ -110,8 +117,8 @@ class OFStudyConfig:
         positive_int("horizon", self.horizon, minimum=2)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValidationError("seed", f"expected an integer >= 0, got {self.seed!r}")
-        if self.scenario not in SCENARIOS:
-            raise ValidationError("scenario", f"expected one of {sorted(SCENARIOS)}, got {self.scenario!r}")
+        if self.scenario not in ALL_SCENARIOS:
+            raise ValidationError("scenario", f"expected one of {list(ALL_SCENARIOS)}, got {self.scenario!r}")
         if self.law not in LAWS:
             raise ValidationError("law", f"expected one of {LAWS}, got {self.law!r}")
         real_scalar("probability", self.probability, positive=True, high=1.0, high_inclusive=False)
@@ -124,8 +131,23 @@ class OFStudyConfig:
             raise ValidationError("controllers", f"expected some of {CONTROLLERS}, got {self.controllers!r}")
 
     @property
+    def is_arm(self) -> bool:
+        """Whether the scenario is the arm on the virtual rig."""
+        return self.scenario in ARM_SCENARIOS
+
+    @property
     def plant(self) -> SegwayParameters:
+        """The segway scenario's parameters (an arm scenario: :attr:`arm`)."""
+        if self.is_arm:
+            raise ValidationError("scenario", f"{self.scenario!r} is an arm scenario (OFStudyConfig.arm)")
         return dataclasses.replace(SCENARIOS[self.scenario], horizon=self.horizon)
+
+    @property
+    def arm(self) -> ArmRigScenario:
+        """The arm scenario's parameters."""
+        if not self.is_arm:
+            raise ValidationError("scenario", f"{self.scenario!r} is a segway scenario (OFStudyConfig.plant)")
+        return ARM_SCENARIOS[self.scenario]
 
     @property
     def q(self) -> float:
@@ -139,7 +161,12 @@ class OFStudyConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["plant"] = asdict(self.plant)
+        d["plant"] = asdict(self.arm if self.is_arm else self.plant)
+        if self.is_arm:
+            from experiments.output_feedback_arm import arm_measurement_cov
+
+            d["plant"].update(steps=self.arm.steps, design_V=np.diag(arm_measurement_cov(self.arm)).tolist(),
+                              delay_in_design_model=False)
         return d
 
 
@@ -148,6 +175,10 @@ C_POSITION = np.array([[1.0, 0.0]])
 
 def build_controllers(config: OFStudyConfig) -> dict[str, Any]:
     """The controllers of ``config`` on its plant (one instance each, reset per run)."""
+    if config.is_arm:
+        from experiments.output_feedback_arm import build_arm_controllers
+
+        return build_arm_controllers(config.arm, config.probability, config.controllers)
     from smpc.nominal import NominalMPC
     from smpc.output_feedback import OutputFeedbackSMPC
     from smpc.stochastic import SMPCConfig, StochasticMPC
@@ -239,9 +270,7 @@ def _interval(k: int, n: int, level: float) -> tuple[float, float]:
 
 def summarise_controller(config: OFStudyConfig, x: NDArray, u: NDArray, t: NDArray, code: NDArray) -> dict[str, Any]:
     """One controller's entry: ``holds_p``, ``worst_violation``, ``per_constraint``, cost, times, exit codes."""
-    plant = config.plant
-    cons = segway_constraints(plant, config.probability)
-    Q, R = segway_weights(plant)
+    cons, Q, R = problem(config)
     n = x.shape[0]
     counts, _ = violation_counts(x, u, cons, config.tolerance)
     m = counts.size
@@ -268,6 +297,13 @@ def summarise_controller(config: OFStudyConfig, x: NDArray, u: NDArray, t: NDArr
             "solve_time_ms": {"median": 1e3 * float(np.median(t)), "p99": 1e3 * float(np.percentile(t, 99))},
             "exit_code_counts": {str(int(c)): int(f) for c, f in zip(codes, freq)},
             "interval_level": level, "family_size": m}
+
+
+def problem(config: OFStudyConfig) -> tuple[list[Any], NDArray[np.float64], NDArray[np.float64]]:
+    """The scenario's chance constraints at the design ``p`` and its weights ``Q``, ``R``."""
+    if config.is_arm:
+        return arm_constraints(config.arm, config.probability), *arm_weights(config.arm)
+    return segway_constraints(config.plant, config.probability), *segway_weights(config.plant)
 
 
 def _stacked(runs: list[dict[str, NDArray]], name: str) -> list[NDArray]:

@@ -202,7 +202,9 @@ def ladder_arrays(ctrl: Any) -> tuple[dict[str, tuple[NDArray, str]], dict[str, 
               "SDP_PX0": (ctrl.sx.probabilities if len(ctrl.sx) else np.zeros(0), "double"),
               "SDP_PU0": (ctrl.su.probabilities if len(ctrl.su) else np.zeros(0), "double")}
     ints = {"SDP_HAS_TERMINAL": int(ctrl.terminal is not None), "SDP_P3_SKIP": int(bool(ctrl.p3_never_feasible)),
-            "SDP_SEARCH_BISECTION": int(ctrl.config.relaxation_search == "bisection")}
+            # the C ladder searches by bisection for "guided" too (the same exit codes; Python's guided search
+            # starts from the previous sample's answer, smpc.relaxation)
+            "SDP_SEARCH_BISECTION": int(ctrl.config.relaxation_search in ("bisection", "guided"))}
     c = ctrl.iss
     floats = {"SDP_MU": ctrl.config.mu, "SDP_C1P": c.C1p, "SDP_C2P": c.C2p, "SDP_LMIN_Q": c.lmin_Q, "SDP_LMAX_P": c.lmax_P}
     return arrays, ints, floats

@@ -91,7 +91,9 @@ class SMPCConfig:
         ``"structured"`` (default: :mod:`smpc.sdp.structured`, Clarabel as its fallback) or a cvxpy SDP
         solver ("CLARABEL", "SCS", "MOSEK").
     solver_options : dict
-    relaxation_search : {"bisection", "sequential"}
+    relaxation_search : {"bisection", "sequential", "guided"}
+        How Algorithm 1 finds the first feasible relaxation (:func:`smpc.relaxation.algorithm1`: the same exit
+        code and probabilities; ``"guided"`` starts from the previous sample's answer, fewest solves in a loop).
     eta : float
         Covariance regularisation (scaled coordinates).
     feedback_horizon : int, optional
@@ -289,7 +291,7 @@ class StochasticMPC:
         solve = lambda level, px, pu: self.problem.solve(level, xv, px, pu, bound)  # noqa: E731
         res = algorithm1(solve, self.sx.probabilities, self.su.probabilities, mu=self.config.mu,
                          has_terminal=self.terminal is not None, search=self.config.relaxation_search,
-                         p3_infeasible=self.p3_never_feasible)
+                         p3_infeasible=self.p3_never_feasible, previous=self.last)
         self.last = res
         sol = res.solution
         info: dict[str, Any] = {"solves": res.solves, "log": res.log, "stability_bound": bound, "norm_Fw_prev": nfw,

@@ -98,22 +98,24 @@ def _cmd_study_peer(args: argparse.Namespace) -> int:
 
 def _register_output_feedback(study_sub: argparse._SubParsersAction) -> None:
     """Add ``smpc study output-feedback`` to the ``study`` subcommands."""
-    from experiments.output_feedback_study import CONTROLLERS, SCENARIOS, OFStudyConfig
+    from experiments.output_feedback_study import ALL_SCENARIOS, CONTROLLERS, OFStudyConfig
     from experiments.peer_study import LAWS
 
     p = study_sub.add_parser(
-        "output-feedback", help="perfect-state, certainty-equivalent and output-feedback SMPC on a position-only segway",
-        description="The peer segway measured through its position only, a steady-state Kalman filter in the loop; "
+        "output-feedback", help="perfect-state, certainty-equivalent and output-feedback SMPC on a position-only segway "
+                                "or the arm on the virtual rig",
+        description="The peer segway measured through its position only, or the flexible arm on the virtual rig with "
+                    "its sensor chain (hub and gauge noise, 16-bit ADC, input delay), a steady-state Kalman filter in the loop; "
                     "per controller the violation of every constraint and step (Clopper-Pearson, Bonferroni) "
                     "against the design p, cost, step time and exit codes, on the same noise for all.")
     p.add_argument("--runs", type=int, default=1000, metavar="R", help="Monte Carlo runs (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: %(default)s)")
-    p.add_argument("--scenario", default=OFStudyConfig().scenario, choices=sorted(SCENARIOS), metavar="NAME",
-                   help=f"plant scenario, one of {sorted(SCENARIOS)} (default: %(default)s)")
+    p.add_argument("--scenario", default=OFStudyConfig().scenario, choices=ALL_SCENARIOS, metavar="NAME",
+                   help=f"plant scenario, one of {list(ALL_SCENARIOS)} (default: %(default)s)")
     p.add_argument("--law", default="gaussian", choices=LAWS, help="noise law of w, v and the initial error (default: %(default)s)")
     p.add_argument("--p", type=float, default=OFStudyConfig().probability, metavar="P", help="design p (default: %(default)s)")
     p.add_argument("--measurement-std-deg", type=float, default=OFStudyConfig().measurement_std_deg, metavar="DEG",
-                   help="position measurement noise std [deg] (default: %(default)s)")
+                   help="segway scenarios: position measurement noise std [deg] (default: %(default)s)")
     p.add_argument("--two-point-q", type=float, default=None, metavar="Q",
                    help="kick probability of the two-point law (default: the design p)")
     p.add_argument("--controllers", default=",".join(CONTROLLERS), metavar="C,..", help="controllers (default: all)")

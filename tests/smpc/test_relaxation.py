@@ -121,3 +121,76 @@ def test_bad_arguments(noisy: P4Problem) -> None:
         algorithm1(lambda *a: None, [0.5], [0.5], mu=1.0, has_terminal=False)  # type: ignore[arg-type, return-value]
     with pytest.raises(ValidationError, match="^search"):
         algorithm1(lambda *a: None, [0.5], [0.5], mu=1.1, has_terminal=False, search="magic")  # type: ignore[arg-type, return-value]
+
+
+LOOSER = (Level.P3pp, Level.P3ppp, Level.P3iv, Level.P3v)
+
+
+def _oracle(first_k: int | None, p0: float = 0.6, mu: float = 1.1):  # noqa: ANN202
+    """A monotone family: P3 infeasible, P3' feasible from the relaxation index ``first_k`` on (None: never),
+    P3'' and below feasible; records the solves."""
+    from types import SimpleNamespace
+
+    from smpc.controllers import SolverStatus
+
+    calls: list[tuple[str, float]] = []
+
+    def solve(level: Level, px: np.ndarray, pu: np.ndarray) -> SimpleNamespace:
+        calls.append((level.name, float(px[0])))
+        k = int(round(math.log(px[0] / p0) / math.log(mu))) if px[0] < 1 else 10**6
+        ok = (level is Level.P3p and first_k is not None and k >= first_k) or level in LOOSER
+        return SimpleNamespace(feasible=ok, status=SolverStatus.OPTIMAL if ok else SolverStatus.INFEASIBLE, info={},
+                               solve_time_s=0.0)
+
+    return solve, calls
+
+
+@pytest.mark.parametrize("has_terminal", [True, False])
+def test_guided_search_gives_the_sequential_answer_from_any_previous_answer(has_terminal: bool) -> None:
+    """p0 = 0.6, mu = 1.1: relaxation indices k = 0..5 (0.6 * 1.1^5 = 0.97 < 1). For every first feasible index
+    (or none) now and every previous sample's answer, the guided search gives the sequential loop's exit code and
+    probabilities; with the answer unchanged it needs two solves."""
+    answers: list[int | None] = [0, 1, 2, 3, 4, 5, None]
+    if not has_terminal:
+        answers = answers[1:]  # k = 0 is P3 itself
+    kw = dict(mu=1.1, has_terminal=has_terminal)
+    previous = {a: algorithm1(_oracle(a)[0], [0.6], [0.6], search="sequential", **kw) for a in answers}
+    previous["P3"] = algorithm1(lambda lv, px, pu: _oracle(0)[0](Level.P3p, px, pu), [0.6], [0.6], **kw)
+    assert previous["P3"].exit_code is ExitCode.FEASIBLE
+    for now in answers:
+        ref = algorithm1(_oracle(now)[0], [0.6], [0.6], search="sequential", **kw)
+        for before, prev in list(previous.items()) + [("none", None)]:
+            solve, calls = _oracle(now)
+            got = algorithm1(solve, [0.6], [0.6], search="guided", previous=prev, **kw)
+            assert got.exit_code is ref.exit_code, (now, before)
+            np.testing.assert_array_equal(got.px, ref.px)
+            assert got.index == ref.index
+            if before == now:  # the answer's member and the one before it
+                assert len(calls) <= 2, (now, calls)
+
+
+def test_guided_search_reaches_the_lower_levels_and_failure_as_the_sequential_loop() -> None:
+    """A ladder feasible only from P3'', P3''', P3iv, P3v or never (exit codes 3-7): the guided search gives the
+    sequential loop's exit code from every previous answer."""
+    from types import SimpleNamespace
+
+    from smpc.controllers import SolverStatus
+
+    order = [Level.P3pp, Level.P3ppp, Level.P3iv, Level.P3v]
+
+    def oracle(first: Level | None):  # noqa: ANN202
+        def solve(level: Level, px: np.ndarray, pu: np.ndarray) -> SimpleNamespace:
+            ok = first is not None and level in order and order.index(level) >= order.index(first)
+            return SimpleNamespace(feasible=ok, status=SolverStatus.OPTIMAL if ok else SolverStatus.INFEASIBLE,
+                                   info={}, solve_time_s=0.0)
+        return solve
+
+    kw = dict(mu=1.1, has_terminal=True)
+    firsts: list[Level | None] = [*order, None]
+    refs = {f: algorithm1(oracle(f), [0.6], [0.6], search="sequential", **kw) for f in firsts}
+    assert [r.exit_code for r in refs.values()] == [ExitCode(c) for c in (3, 4, 5, 6, 7)]
+    for f in firsts:
+        for prev in [None, *refs.values()]:
+            got = algorithm1(oracle(f), [0.6], [0.6], search="guided", previous=prev, **kw)
+            assert got.exit_code is refs[f].exit_code
+            np.testing.assert_array_equal(got.px, refs[f].px)

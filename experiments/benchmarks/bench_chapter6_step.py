@@ -1,0 +1,90 @@
+"""Algorithm 1's step in the flagship study: the bisection search against the guided one, in one process.
+
+    python -m experiments.benchmarks.bench_chapter6_step [--runs 2] [--seed 11] [--repeats 3]
+
+The workload of ``smpc study chapter6 --runs R --seed S``: the chapter 6 SMPC (:func:`experiments.chapter6.build_controllers`,
+Python structured solver) along run ``r``'s noise ``SeedSequence(S).spawn(R)[r]`` from -90 deg. Two closed loops,
+``relaxation_search="bisection"`` (the baseline) and ``"guided"`` (:func:`smpc.relaxation.algorithm1`), each with its
+own controller and state, are stepped alternately (step k of one, step k of the other), so both see the same load.
+Per repeat: median and p95 of the step's wall time and thread CPU time (``time.thread_time``: what the step cost this
+thread, whatever the other processes do), the SDPs per step, the machine's load average (``os.getloadavg``), and
+whether the two loops agree: exit-code histogram, steps whose codes differ, largest input and state differences.
+One untimed step per controller before the first repeat (the numba kernels' compilation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from experiments.chapter6 import Chapter6Config, build_controllers, discrete_model
+
+SEARCHES = ("bisection", "guided")
+
+
+def _loops(cfg: Chapter6Config, ctrls: dict[str, Any], w: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+    """Both closed loops over the noise ``w``, stepped alternately; per search the records of each step."""
+    sysd = discrete_model(cfg)
+    K = w.size
+    x = {s: np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0]) for s in SEARCHES}
+    rec = {s: {"wall": np.empty(K), "cpu": np.empty(K), "code": np.empty(K, dtype=np.int64),
+               "solves": np.empty(K, dtype=np.int64), "u": np.empty(K), "x": np.empty((K + 1, 4))} for s in SEARCHES}
+    for s in SEARCHES:
+        ctrls[s].reset()
+        rec[s]["x"][0] = x[s]
+    for k in range(K):
+        for s in SEARCHES:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            res = ctrls[s].step(x[s])
+            rec[s]["wall"][k], rec[s]["cpu"][k] = time.perf_counter() - t0, time.thread_time() - c0
+            u = float(res.u[0])
+            rec[s]["code"][k], rec[s]["solves"][k], rec[s]["u"][k] = int(res.exit_code), int(res.info["solves"]), u
+            x[s] = sysd.A @ x[s] + sysd.B[:, 0] * u + sysd.F[:, 0] * w[k]
+            rec[s]["x"][k + 1] = x[s]
+    return rec
+
+
+def _stack(recs: list[dict[str, dict[str, np.ndarray]]], s: str, key: str) -> np.ndarray:
+    return np.concatenate([r[s][key] for r in recs])
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    base = Chapter6Config()
+    ctrls = {s: build_controllers(dataclasses.replace(base, relaxation_search=s))["smpc"] for s in SEARCHES}
+    x0 = np.array([math.radians(base.theta0_deg), 0.0, 0.0, 0.0])
+    for c in ctrls.values():  # untimed: the kernels' compilation
+        c.step(x0)
+    noise = [np.random.default_rng(sq).normal(0.0, math.sqrt(base.W), base.steps)
+             for sq in np.random.SeedSequence(args.seed).spawn(args.runs)]
+    for rep in range(args.repeats):
+        load0 = os.getloadavg()[0]
+        recs = [_loops(base, ctrls, w) for w in noise]
+        load1 = os.getloadavg()[0]
+        print(f"repeat {rep + 1}: {args.runs} runs x {base.steps} steps, load average {load0:.2f} -> {load1:.2f}")
+        for s in SEARCHES:
+            wall, cpu = 1e3 * _stack(recs, s, "wall"), 1e3 * _stack(recs, s, "cpu")
+            solves = _stack(recs, s, "solves")
+            print(f"  {s:9s}: wall median {np.median(wall):5.2f} p95 {np.percentile(wall, 95):5.2f} ms | thread CPU "
+                  f"median {np.median(cpu):5.2f} p95 {np.percentile(cpu, 95):5.2f} ms | SDPs/step {solves.mean():.2f}")
+        ca, cb = _stack(recs, "bisection", "code"), _stack(recs, "guided", "code")
+        hist = {s: dict(zip(*(v.tolist() for v in np.unique(_stack(recs, s, "code"), return_counts=True))))
+                for s in SEARCHES}
+        du = np.max(np.abs(_stack(recs, "bisection", "u") - _stack(recs, "guided", "u")))
+        dx = np.max(np.abs(_stack(recs, "bisection", "x") - _stack(recs, "guided", "x")))
+        print(f"  exit codes bisection {hist['bisection']}, guided {hist['guided']}; steps differing "
+              f"{int(np.sum(ca != cb))}; max |du| {du:.2e} N m, max |dx| {dx:.2e}")
+
+
+if __name__ == "__main__":
+    main()
