@@ -181,7 +181,7 @@ def build_arm_controllers(sc: ArmRigScenario, p: float, names: tuple[str, ...]) 
     # (0.05 rad/s on the speed limit) alone exceeds Cantelli's back-off (2 sigma = 0.03 rad/s at p = 0.2), so the
     # bound could never be tight and no violation of p could be seen
     cfg = SMPCConfig(N=sc.N, eps=c6.eps, mu=c6.mu, p_xf=c6.p_xf, terminal_form=c6.terminal_form,
-                     first_stage="exact", terminal_fallback=c6.terminal_fallback)
+                     first_stage="exact", terminal_fallback=c6.terminal_fallback, relaxation_search="guided")
     qp = TightenedConfig(N=sc.N, p_xf=c6.p_xf)
     ofb = None
     out: dict[str, Any] = {}
