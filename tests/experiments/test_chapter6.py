@@ -83,34 +83,39 @@ def test_shipped_mc_study_builds_the_sdp_controller_with_its_solver_options() ->
 
 
 @pytest.mark.slow
-def test_bisection_and_sequential_search_agree_along_the_closed_loop() -> None:
-    """Algorithm 1's default bisection over the relaxation index and the thesis's sequential loop give
-    the same exit code and probabilities at every step of the flagship's closed loop (the first 26
-    steps of the -90 deg manoeuvre, which pass through codes 1, 2 and 3), and the same input to the
-    solver's accuracy; bisection needs no more solves in total."""
+def test_bisection_guided_and_sequential_search_agree_along_the_closed_loop() -> None:
+    """Algorithm 1's bisection over the relaxation index, the guided search from the previous sample's answer
+    (the flagship's default) and the thesis's sequential loop give the same exit code and probabilities at
+    every step of the flagship's closed loop (the first 26 steps of the -90 deg manoeuvre, which pass through
+    codes 1, 2 and 3), and the same input to the solver's accuracy; bisection needs no more solves in total
+    than the sequential loop."""
     import dataclasses
     import math
 
     from experiments.chapter6 import build_controllers, discrete_model
 
     cfg = Chapter6Config()
-    ctrl = {s: build_controllers(dataclasses.replace(cfg, relaxation_search=s))["smpc"] for s in ("bisection", "sequential")}
+    ctrl = {s: build_controllers(dataclasses.replace(cfg, relaxation_search=s))["smpc"] for s in ("bisection", "sequential", "guided")}
     sysd = discrete_model(cfg)
     w = np.random.default_rng(np.random.SeedSequence(0).spawn(1)[0]).normal(0.0, math.sqrt(cfg.W), 26)  # run 0, seed 0
     x = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
-    codes, solves = [], {"bisection": 0, "sequential": 0}
+    codes, solves = [], {"bisection": 0, "sequential": 0, "guided": 0}
     for k in range(26):
         r = {s: c.step(x) for s, c in ctrl.items()}
-        b, q = r["bisection"], r["sequential"]
-        assert b.exit_code == q.exit_code, k
-        np.testing.assert_array_equal(b.plan.px, q.plan.px)
-        np.testing.assert_array_equal(b.plan.pu, q.plan.pu)
-        assert abs(float(b.u[0]) - float(q.u[0])) <= 1e-6 * cfg.tau_max * 10  # the same level solved twice
+        q = r["sequential"]
+        for b in (r["bisection"], r["guided"]):
+            assert b.exit_code == q.exit_code, k
+            np.testing.assert_array_equal(b.plan.px, q.plan.px)
+            np.testing.assert_array_equal(b.plan.pu, q.plan.pu)
+            assert abs(float(b.u[0]) - float(q.u[0])) <= 1e-6 * cfg.tau_max * 10  # the same level solved twice
+        b = r["bisection"]
         codes.append(b.exit_code)
         for s in solves:
             solves[s] += r[s].info["solves"]
         x = sysd.A @ x + sysd.B[:, 0] * float(b.u[0]) + sysd.F[:, 0] * w[k]
     assert {1, 2, 3} <= set(codes)
+    # (the guided search needs more solves on these 26 steps, where the answer moves at most steps, and fewer
+    # along the whole manoeuvre: experiments/benchmarks/bench_chapter6_step.py)
     assert solves["bisection"] <= solves["sequential"]
 
 
