@@ -1,14 +1,17 @@
-"""Algorithm 1's step in the flagship study: the bisection search against the guided one, in one process.
+"""Algorithm 1's step in the flagship study: the baseline against the guided search and kept certificates, in one process.
 
     python -m experiments.benchmarks.bench_chapter6_step [--runs 2] [--seed 11] [--repeats 3]
 
 The workload of ``smpc study chapter6 --runs R --seed S``: the chapter 6 SMPC (:func:`experiments.chapter6.build_controllers`,
-Python structured solver) along run ``r``'s noise ``SeedSequence(S).spawn(R)[r]`` from -90 deg. Two closed loops,
-``relaxation_search="bisection"`` (the baseline) and ``"guided"`` (:func:`smpc.relaxation.algorithm1`), each with its
-own controller and state, are stepped alternately (step k of one, step k of the other), so both see the same load.
+Python structured solver) along run ``r``'s noise ``SeedSequence(S).spawn(R)[r]`` from -90 deg. Three closed loops
+(:data:`VARIANTS`), each with its own controller and state, stepped in turn (step k of each), so all see the same
+load: the baseline (``relaxation_search="bisection"``, the structured solver without kept certificates: the study
+before issue 25's timing work), the guided search alone (:func:`smpc.relaxation.algorithm1`) and the guided search
+with kept Farkas certificates (``StructuredP4.keep_certificates``, the study's setting now).
 Per repeat: median and p95 of the step's wall time and thread CPU time (``time.thread_time``: what the step cost this
 thread, whatever the other processes do), the SDPs per step, the machine's load average (``os.getloadavg``), and
-whether the two loops agree: exit-code histogram, steps whose codes differ, largest input and state differences.
+whether each loop agrees with the baseline: exit-code histogram, steps whose codes differ, largest input and
+state differences.
 One untimed step per controller before the first repeat (the numba kernels' compilation).
 """
 
@@ -25,7 +28,9 @@ import numpy as np
 
 from experiments.chapter6 import Chapter6Config, build_controllers, discrete_model
 
-SEARCHES = ("bisection", "guided")
+#: name: (relaxation search, keep certificates)
+VARIANTS = {"baseline": ("bisection", False), "guided": ("guided", False), "guided+certs": ("guided", True)}
+SEARCHES = tuple(VARIANTS)
 
 
 def _loops(cfg: Chapter6Config, ctrls: dict[str, Any], w: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
@@ -61,7 +66,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
     base = Chapter6Config()
-    ctrls = {s: build_controllers(dataclasses.replace(base, relaxation_search=s))["smpc"] for s in SEARCHES}
+    ctrls = {}
+    for name, (search, keep) in VARIANTS.items():
+        ctrls[name] = build_controllers(dataclasses.replace(base, relaxation_search=search))["smpc"]
+        ctrls[name].problem.primary.structured.keep_certificates = keep
     x0 = np.array([math.radians(base.theta0_deg), 0.0, 0.0, 0.0])
     for c in ctrls.values():  # untimed: the kernels' compilation
         c.step(x0)
@@ -75,15 +83,16 @@ def main(argv: list[str] | None = None) -> None:
         for s in SEARCHES:
             wall, cpu = 1e3 * _stack(recs, s, "wall"), 1e3 * _stack(recs, s, "cpu")
             solves = _stack(recs, s, "solves")
-            print(f"  {s:9s}: wall median {np.median(wall):5.2f} p95 {np.percentile(wall, 95):5.2f} ms | thread CPU "
+            print(f"  {s:12s}: wall median {np.median(wall):5.2f} p95 {np.percentile(wall, 95):5.2f} ms | thread CPU "
                   f"median {np.median(cpu):5.2f} p95 {np.percentile(cpu, 95):5.2f} ms | SDPs/step {solves.mean():.2f}")
-        ca, cb = _stack(recs, "bisection", "code"), _stack(recs, "guided", "code")
-        hist = {s: dict(zip(*(v.tolist() for v in np.unique(_stack(recs, s, "code"), return_counts=True))))
-                for s in SEARCHES}
-        du = np.max(np.abs(_stack(recs, "bisection", "u") - _stack(recs, "guided", "u")))
-        dx = np.max(np.abs(_stack(recs, "bisection", "x") - _stack(recs, "guided", "x")))
-        print(f"  exit codes bisection {hist['bisection']}, guided {hist['guided']}; steps differing "
-              f"{int(np.sum(ca != cb))}; max |du| {du:.2e} N m, max |dx| {dx:.2e}")
+        ca = _stack(recs, "baseline", "code")
+        print(f"  exit codes baseline {dict(zip(*(v.tolist() for v in np.unique(ca, return_counts=True))))}")
+        for s in SEARCHES[1:]:
+            cb = _stack(recs, s, "code")
+            du = np.max(np.abs(_stack(recs, "baseline", "u") - _stack(recs, s, "u")))
+            dx = np.max(np.abs(_stack(recs, "baseline", "x") - _stack(recs, s, "x")))
+            print(f"  {s} against the baseline: exit codes {dict(zip(*(v.tolist() for v in np.unique(cb, return_counts=True))))}, "
+                  f"steps differing {int(np.sum(ca != cb))}; max |du| {du:.2e} N m, max |dx| {dx:.2e}")
 
 
 if __name__ == "__main__":

@@ -123,6 +123,8 @@ class StructuredLevel:
         self.shift = np.array([key.get((int(f), int(s) + 1, int(b)), j)
                                for j, (f, s, b) in enumerate(zip(rows.family, rows.stage, rows.block))], dtype=np.int64)
         self.warm: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None  # (x, lam, sigma)
+        #: the multipliers of this level's last Farkas certificate per probability vector (checked first next time)
+        self.certificates: dict[tuple[bytes, bytes], NDArray[np.float64]] = {}
 
 
 @dataclass
@@ -149,13 +151,20 @@ class StructuredP4:
         Newton iterations per solve (each: one Riccati solve, one Hessian, a line search).
     feas_tol, gap_tol : float
         Certification: rows within ``feas_tol * max(1, |rhs|)``, gap within ``gap_tol * max(1, |cost|)``.
+    keep_certificates : bool
+        Keep a level's Farkas certificate (per probability vector) and check it first at the next solve of that
+        level: a proof at the new state answers INFEASIBLE without the Newton iteration (a level infeasible at
+        consecutive samples, P3 along most of a closed loop); a failed check costs one :func:`farkas_value` and
+        the solve goes on as without it. Verdicts, warm starts and plans are unchanged.
     """
 
-    def __init__(self, problem: ScaledP4, *, max_iter: int = 60, feas_tol: float = 1e-8, gap_tol: float = 1e-9) -> None:
+    def __init__(self, problem: ScaledP4, *, max_iter: int = 60, feas_tol: float = 1e-8, gap_tol: float = 1e-9,
+                 keep_certificates: bool = True) -> None:
         d = problem.data
         self.problem = problem
         self.N, self.n, self.m = d.N, d.n, d.m
         self.max_iter, self.feas_tol, self.gap_tol = max_iter, feas_tol, gap_tol
+        self.keep_certificates = keep_certificates
         c = problem.cost_scale
         self.A, self.B = np.ascontiguousarray(problem.As), np.ascontiguousarray(problem.Bs)
         self.Q, self.R, self.S = problem.Qs / c, problem.Rs / c, problem.Ss / c
@@ -236,10 +245,22 @@ class StructuredP4:
             if beta < -STAB_MARGIN * max(1.0, abs(stab)):
                 return StructuredResult(StructuredStatus.INFEASIBLE, "stability bound below the least mean cost", 0, 0,
                                         certificate={"proved": True, "value": -beta, "s": 1.0})
+        key = (np.asarray(px, dtype=float).tobytes(), np.asarray(pu, dtype=float).tobytes())
+        y = lv.certificates.get(key) if self.keep_certificates else None
+        if y is not None:  # the previous verdict's certificate, checked at this state (a proof or nothing)
+            cert = farkas_value(self, lv, rows, x, stab, y, 0.0)
+            if cert["proved"]:
+                return StructuredResult(StructuredStatus.INFEASIBLE, "Farkas certificate (kept)", 0, 0, certificate=cert)
+            del lv.certificates[key]
         lam, sig = self._warm(lv, x)
         if not rows.stability:
             sig = 0.0
-        return self._newton(lv, rows, x, f, c0, stab, lam, sig)
+        res = self._newton(lv, rows, x, f, c0, stab, lam, sig)
+        if self.keep_certificates and res.status is StructuredStatus.INFEASIBLE and "y" in res.certificate:
+            if len(lv.certificates) >= ROWS_CACHE:
+                lv.certificates.pop(next(iter(lv.certificates)))
+            lv.certificates[key] = np.asarray(res.certificate["y"], dtype=float).copy()
+        return res
 
     def _rows(self, level: Any, px: NDArray[np.float64], pu: NDArray[np.float64]) -> LevelRows:
         """:func:`level_rows`, memoised on ``(level, px, pu)``: Algorithm 1 revisits the same probabilities

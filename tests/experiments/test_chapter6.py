@@ -141,3 +141,38 @@ def test_the_shipped_mc_study_at_seed_3_finishes_every_run_and_repeats_exactly(t
     strip = lambda s: {k: v for k, v in s.items() if k not in ("solve_time_s", "versions")}  # noqa: E731
     assert strip(a.summary) == strip(b.summary)
     assert a.results_path.read_bytes() == b.results_path.read_bytes()
+
+
+def test_kept_certificates_change_no_verdict_and_no_plan_along_the_closed_loop() -> None:
+    """The structured solver's kept Farkas certificates (StructuredP4.keep_certificates, on by default): along
+    the first 40 steps of the flagship's closed loop the controller with them and the one without give the same
+    exit codes, the same verdict at every solve and the same input to round-off, while some levels (P3, found
+    infeasible step after step) are answered from a kept certificate without a Newton iteration."""
+    import math
+
+    from experiments.chapter6 import build_controllers, discrete_model
+
+    cfg = Chapter6Config()
+    on, off = build_controllers(cfg)["smpc"], build_controllers(cfg)["smpc"]
+    off.problem.primary.structured.keep_certificates = False
+    assert on.problem.primary.structured.keep_certificates
+    reasons: list[str] = []
+    inner = on.problem.primary.structured.solve
+
+    def solve(*a, **k):  # noqa: ANN002, ANN003, ANN202
+        res = inner(*a, **k)
+        reasons.append(res.reason)
+        return res
+
+    on.problem.primary.structured.solve = solve
+    sysd = discrete_model(cfg)
+    w = np.random.default_rng(np.random.SeedSequence(0).spawn(1)[0]).normal(0.0, math.sqrt(cfg.W), 40)
+    x = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
+    for k in range(40):
+        a, b = on.step(x), off.step(x)
+        assert a.exit_code == b.exit_code and a.info["log"] == b.info["log"], k
+        # reason: the kept certificate only replaces the Newton iteration of a level it proves infeasible, which
+        # never stores a warm start, so every feasible level starts from the same multipliers: the same plan
+        assert abs(float(a.u[0]) - float(b.u[0])) <= 1e-12, k
+        x = sysd.A @ x + sysd.B[:, 0] * float(a.u[0]) + sysd.F[:, 0] * w[k]
+    assert reasons.count("Farkas certificate (kept)") >= 10, reasons

@@ -73,6 +73,9 @@ def test_c_equals_python_on_arm_states(arm_c) -> None:  # noqa: ANN001
     prob, cc, _ = arm_c
     cc.reset_warm()
     prob.structured._levels.clear()
+    # the C solver iterates where the Python one may answer from a kept certificate (0 iterations, the same
+    # verdict): compared iteration for iteration with that off
+    prob.structured.keep_certificates = False
     rng = np.random.default_rng(15)
     px, pu = np.full(cc.nbx, 0.6), np.full(cc.ncu, 0.6)
     worst, solved, infeasible = 0.0, 0, 0
