@@ -151,6 +151,7 @@ def run_controller(c: Any, sysd: Any, x0: np.ndarray, w: np.ndarray) -> dict[str
     U = np.full(K, np.nan)
     codes = np.full(K, -1, dtype=np.int64)
     st = np.full(K, np.nan)
+    cpu = np.full(K, np.nan)  # the step's thread CPU time [s]: what it cost whatever the machine's load
     status = np.full(K, "failed", dtype="U16")
     nsolves = np.zeros(K, dtype=np.int64)
     errs = np.zeros(K, dtype=np.int64)
@@ -163,9 +164,9 @@ def run_controller(c: Any, sysd: Any, x0: np.ndarray, w: np.ndarray) -> dict[str
     try:
         c.reset()
         for k in range(K):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             r = c.step(x)
-            st[k] = time.perf_counter() - t0
+            st[k], cpu[k] = time.perf_counter() - t0, time.thread_time() - c0
             u = float(r.u[0]) if np.all(np.isfinite(r.u)) else (U[k - 1] if k else 0.0)
             U[k] = u
             codes[k] = -1 if r.exit_code is None else int(r.exit_code)
@@ -184,7 +185,7 @@ def run_controller(c: Any, sysd: Any, x0: np.ndarray, w: np.ndarray) -> dict[str
         import traceback
 
         err, tb = f"{describe_exception(exc)} (step {max(k, 0)})", traceback.format_exc()
-    return {"x": X, "u": U, "exit": codes, "solve_s": st, "status": status, "solves": nsolves, "solver_errors": errs,
+    return {"x": X, "u": U, "exit": codes, "solve_s": st, "solve_cpu_s": cpu, "status": status, "solves": nsolves, "solver_errors": errs,
             "retries": retries, "stability_slack": slack, "stability_active": active, "failed": np.array(bool(err)),
             "error": np.array(err), "traceback": np.array(tb), "terminal_form": np.array(form)}
 
@@ -239,6 +240,14 @@ def run_chapter6(cfg: Chapter6Config, runs: int, seed: int, out: Path, *, worker
                 bar.update(1)
     bar.close()
     return [dict(np.load(path(i))) for i in range(runs)]
+
+
+def _cpu_summary(runs: list[dict[str, np.ndarray]], name: str) -> dict[str, float] | None:
+    """Median, p95 and max of the controller's per-step thread CPU time [ms] (None: runs stored before it was recorded)."""
+    if not all(f"{name}_solve_cpu_s" in r for r in runs):
+        return None
+    c = np.concatenate([r[f"{name}_solve_cpu_s"] for r in runs]) * 1e3
+    return {"median": float(np.median(c)), "p95": float(np.percentile(c, 95)), "max": float(np.max(c))}
 
 
 def exact_ci(k: int, n: int) -> tuple[float, float]:
@@ -300,6 +309,7 @@ def summarize(cfg: Chapter6Config, runs: list[dict[str, np.ndarray]], seed: int,
             "deflection_violation_ci95": [lo, hi],
             "runs_with_deflection_violation": int(np.sum(viol_runs)),
             "solve_time_ms": {"median": float(np.median(st)), "p95": float(np.percentile(st, 95)), "max": float(np.max(st))},
+            "solve_cpu_ms": _cpu_summary(runs, name),
             "mean_solves_per_step": float(np.mean(np.concatenate([r[f"{name}_solves"] for r in runs]))),
             "input_bound_exceeded_steps": int(np.sum(np.concatenate([np.abs(r[f"{name}_u"]) > cfg.tau_max + 1e-6 for r in runs]))),
             "solver_errors": int(sum(int(np.sum(r.get(f"{name}_solver_errors", 0))) for r in runs)),
