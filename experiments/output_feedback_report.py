@@ -8,7 +8,10 @@ Clopper-Pearson interval wholly above ``p``), ``worst_violation`` (``p_hat``, ``
 ``steps_above_p`` and ``per_step_counts``), ``cost`` (``mean``, ``ci_low``, ``ci_high``: the run cost
 ``sum x'Qx + u'Ru`` of the true state, normal 95 % interval), ``cost_ratio_to_perfect_state``,
 ``solve_time_ms`` (``median``, ``p99`` of the controller's step), ``exit_code_counts`` (Algorithm 1's codes;
--1: a controller without codes), ``interval_level`` and ``family_size``.
+-1: a controller without codes), ``interval_level`` and ``family_size``. ``config.plant`` holds the scenario's
+parameters; for an arm scenario (:data:`experiments.output_feedback_arm.ARM_SCENARIOS`) also ``steps``,
+``design_V`` (the diagonal of the design's measurement covariance, noise plus ``q^2/12``) and
+``delay_in_design_model`` (false: the rig's delay is not modelled by the design).
 """
 
 from __future__ import annotations
