@@ -329,10 +329,11 @@ class ArmGapFamily:
     def _discretized(self, c: SegmentConfig, h: float, nsub: int, terms: Any, soft: bool) -> tuple[Any, ...]:
         """ZOH matrices over a sub-step, the two-part delayed-hold input vectors, the softening vector (cached)."""
         fr = tuple(tuple(t[0] for t in terms[j]) for j in range(nsub))
-        key = (id(c), round(h, 15), fr, soft)
+        key = (c.dynamics_key, round(h, 15), fr, soft)
         hit = self._disc.get(key)
-        if hit is not None and hit[0] is c:
-            return hit[1]
+        if hit is not None:
+            self._disc.move_to_end(key)
+            return hit
         A, Bv = c.A, c.B
         n = c.n
         Ad, (Bd,) = zoh_discretize(A, [Bv[:, None]], h)
@@ -359,7 +360,7 @@ class ArmGapFamily:
             e_row[c.softening[4], 0] = 1.0
             Ed = zoh_discretize(A, [e_row], h)[1][0][:, 0]
         out = (Ad, Bd, mats_v, Ed)
-        self._disc[key] = (c, out)
+        self._disc[key] = out
         if len(self._disc) > 128:
             self._disc.popitem(last=False)
         return out
@@ -401,10 +402,11 @@ class ArmGapFamily:
         Bn = starts.size
         X = np.array(x0, dtype=float).reshape(Bn, n)
         if not (fric is None and soft is None and not stepped):
-            F, has_f = self._forced_increments(c, data, nsub, mats)
+            F, has_f = self._forced_increments(c, data, nsub, mats, (c.dynamics_key, round(h, 15), tuple(
+                tuple(t[0] for t in terms[j]) for j in range(nsub))))
         if fric is None and soft is None and not stepped:  # linear: closed form, no loop over time
-            Y, X = self._linear_segments(c, Ad, mats[0], starts, length, X, (id(c), round(h, 15), tuple(
-                part for part, _ in mats_v[0])))
+            Y, X = self._linear_segments(c, Ad, mats[0], starts, length, X, (c.dynamics_key, round(h, 15), tuple(
+                t[0] for t in terms[0]), tuple(part for part, _ in mats_v[0])))
         elif not stepped and HAVE_NUMBA:
             fr = np.array((*fric, h) if fric is not None else (0.0,) * 6, dtype=float)
             sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
@@ -422,21 +424,23 @@ class ArmGapFamily:
         measured(c, Y, linearize)
         return (Y, X) if return_state else Y
 
-    def _forced_increments(self, c: SegmentConfig, data: GapData, nsub: int, mats: Sequence[Sequence[tuple[Any, Any]]]
-                           ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    def _forced_increments(self, c: SegmentConfig, data: GapData, nsub: int, mats: Sequence[Sequence[tuple[Any, Any]]],
+                           disc_key: tuple[Any, ...]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """Forced increment of each sub-step for every sample of the log, (nsub, K, n), and which sub-steps
-        have one (cached per configuration and log: the segment fit calls it thousands of times)."""
-        key = (id(c), id(data), nsub)
+        have one (cached per log, discretisation ``disc_key`` and input: the segment fit calls it thousands of
+        times)."""
+        key = (disc_key, id(data), nsub, c.tau_max, c.gain, c.delay, c.backlash)
         hit = self._forced.get(key)
-        if hit is not None and hit[0] is c and hit[1] is data:
-            return hit[2]
+        if hit is not None and hit[0] is data:
+            self._forced.move_to_end(key)
+            return hit[1]
         F = np.zeros((nsub, data.K, c.n))
         has = np.zeros(nsub, dtype=np.bool_)
         for j in range(nsub):
             for vec, arr in mats[j]:
                 F[j] += arr[:, None] * vec[None, :]
                 has[j] = True
-        self._forced[key] = (c, data, (F, has))
+        self._forced[key] = (data, (F, has))
         if len(self._forced) > 16:
             self._forced.popitem(last=False)
         return F, has
@@ -478,15 +482,17 @@ class ArmGapFamily:
                          length: int, X0: NDArray[np.float64], key: tuple[Any, ...]
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Segments of a linear configuration in closed form (:func:`plants.flexible_arm.gap_segments.linear_segments`),
-        its tables cached per configuration, sub-step, input terms (``key``) and length."""
+        its tables cached per linear part (:attr:`SegmentConfig.dynamics_key`), sub-step, input terms (``key``) and
+        length."""
         L = int(length)
         ck = key + (L,)
         hit = self._lin.get(ck)
-        if hit is not None and hit[0] is c:
-            tables = hit[1]
+        if hit is not None:
+            self._lin.move_to_end(ck)
+            tables = hit
         else:
             tables = linear_segment_tables(c, Ad, [vec for vec, _arr in terms], L)
-            self._lin[ck] = (c, tables)
+            self._lin[ck] = tables
             if len(self._lin) > 64:
                 self._lin.popitem(last=False)
         return linear_segments(tables, terms, starts, L, X0)

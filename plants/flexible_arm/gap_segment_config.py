@@ -9,6 +9,8 @@ only it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -68,6 +70,14 @@ class SegmentConfig:
     backlash: tuple[float, float, float, float] | None
     state_scale: NDArray[np.float64]
     sensor_map: SensorNonlinearity | None = None
+
+    @cached_property
+    def dynamics_key(self) -> tuple[Any, ...]:
+        """What the sampled linear part depends on (the matrices, the output rows, the softening's state row), by
+        value: the discretisations, closed-form tables and forced increments are shared by the configurations
+        of every parameter vector that leaves them unchanged (friction, backlash and sensor parameters)."""
+        return (self.n, self.A.tobytes(), self.B.tobytes(), self.th_row.tobytes(), self.wg_row.tobytes(),
+                self.softening[4] if self.softening is not None else None)
 
     @property
     def two_body(self) -> bool:

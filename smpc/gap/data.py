@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -105,9 +106,10 @@ class GapData:
         object.__setattr__(self, "y", y)
         object.__setattr__(self, "output_names", names)
 
-    @property
+    @cached_property
     def Ts(self) -> float:
-        """Sample time [s]."""
+        """Sample time [s] (computed once: the segment simulations read it thousands of times per fit; the data
+        are read-only)."""
         return float(np.median(np.diff(self.t)))
 
     @property

@@ -240,8 +240,10 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
             st = np.sum(((ymeas[None] - Yt) * wm) ** 2, axis=(2, 3))  # (reps, S)
             best = np.argmin(st, axis=0)
             Xt3, Xe3 = Xt.reshape(reps, S, n), Xe.reshape(reps, S, n)
-            for s_ in np.flatnonzero(st[best, np.arange(S)] < sse):
-                x0[s_], Yc[s_], Xend[s_], sse[s_] = Xt3[best[s_], s_], Yt[best[s_], s_], Xe3[best[s_], s_], st[best[s_], s_]
+            sb = st[best, np.arange(S)]
+            m = np.flatnonzero(sb < sse)  # the segments a candidate improves take its state, outputs and cost
+            bm = best[m]
+            x0[m], Yc[m], Xend[m], sse[m] = Xt3[bm, m], Yt[bm, m], Xe3[bm, m], sb[m]
 
         adopt(np.zeros_like(x0), 1)  # rest: the usual state at a log's start
         def chain() -> None:
