@@ -155,6 +155,22 @@ def segment_starts(K: int, length: int) -> NDArray[np.int64]:
     return np.arange(S, dtype=np.int64) * min(length, K)
 
 
+def _gn_step(J: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Gauss-Newton steps of every segment's state, (S, n), from its Jacobian (S, L p, n) and residual (S, L p)."""
+    cn = np.linalg.norm(J, axis=1)  # column scaling, (S, n)
+    cn = np.where(cn > 0, cn, 1.0)
+    return np.einsum("snl,sl->sn", np.linalg.pinv(J / cn[:, None, :], rcond=1e-9), r) / cn
+
+
+def _lm_step(J: NDArray[np.float64], r: NDArray[np.float64], lam: float) -> NDArray[np.float64]:
+    """Levenberg-Marquardt steps (damping ``lam diag(J'J)``) of every segment's state, (S, n)."""
+    JtJ = np.einsum("sln,slm->snm", J, J)
+    g = np.einsum("sln,sl->sn", J, r)
+    d = np.einsum("snn->sn", JtJ)
+    A = JtJ + lam * d[:, :, None] * np.eye(J.shape[2])[None]
+    return np.einsum("snm,sm->sn", np.linalg.pinv(A, rcond=1e-12), g)
+
+
 def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigma: NDArray[np.float64], *,
             segment_samples: int, nonlinear_steps: int = 2, noise: NoiseModel | None = None) -> Prediction:
     """Multiple-shooting prediction of ``data`` by ``family`` at parameters ``theta``.
@@ -198,29 +214,22 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
     x0 = np.zeros((S, n))
     linear = bool(family.is_linear(theta))
 
-    def jac_and_res(x: NDArray[np.float64], lin: bool, step: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        X = np.concatenate([x] + [x + step[i] * np.eye(n)[i] for i in range(n)], axis=0)
-        Y = cast(NDArray[np.float64], family.simulate_segments(theta, data, np.tile(starts, n + 1), L, X, linearize=lin))
-        Y = Y.reshape(n + 1, S, L, p)
+    def jac_and_res(x: NDArray[np.float64], lin: bool, step: NDArray[np.float64],
+                    y_at_x: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], ...]:
+        X = np.concatenate(([] if y_at_x is not None else [x]) + [x + step[i] * np.eye(n)[i] for i in range(n)],
+                           axis=0)
+        Y = cast(NDArray[np.float64], family.simulate_segments(theta, data, np.tile(starts, X.shape[0] // S), L, X,
+                                                               linearize=lin))
+        Y = Y.reshape(-1, S, L, p)
+        if y_at_x is not None:
+            Y = np.concatenate([y_at_x[None], Y], axis=0)
         D = (Y[1:] - Y[0][None]) / step[:, None, None, None]
         J = np.moveaxis(D * wm, 0, -1).reshape(S, L * p, n)
         r = ((ymeas - Y[0]) * wm).reshape(S, L * p)
         return J, r, Y[0], D
 
-    def gn_step(J: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.float64]:
-        cn = np.linalg.norm(J, axis=1)  # column scaling, (S, n)
-        cn = np.where(cn > 0, cn, 1.0)
-        return np.einsum("snl,sl->sn", np.linalg.pinv(J / cn[:, None, :], rcond=1e-9), r) / cn
-
-    def lm_step(J: NDArray[np.float64], r: NDArray[np.float64], lam: float) -> NDArray[np.float64]:
-        JtJ = np.einsum("sln,slm->snm", J, J)
-        g = np.einsum("sln,sl->sn", J, r)
-        d = np.einsum("snn->sn", JtJ)
-        A = JtJ + lam * d[:, :, None] * np.eye(n)[None]
-        return np.einsum("snm,sm->sn", np.linalg.pinv(A, rcond=1e-12), g)
-
     J, r, Y0, D = jac_and_res(x0, True, scale)
-    dx = gn_step(J, r)
+    dx = _gn_step(J, r)
     x0 = x0 + dx
     y_lin: NDArray[np.float64] | None = None
     if linear:  # the prediction at every sample, censored ones included (their weight is 0 only in the fit)
@@ -233,24 +242,34 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
         Yc, Xend = family.simulate_segments(theta, data, starts, L, x0, linearize=False, return_state=True)
         sse = np.sum(((ymeas - Yc) * wm) ** 2, axis=(1, 2))
 
-        def adopt(Xt: NDArray[np.float64], reps: int) -> None:
-            nonlocal Xend
-            Yt, Xe = family.simulate_segments(theta, data, np.tile(starts, reps), L, Xt, linearize=False, return_state=True)
-            Yt = Yt.reshape(reps, S, L, p)
-            st = np.sum(((ymeas[None] - Yt) * wm) ** 2, axis=(2, 3))  # (reps, S)
+        # moved[s]: segment s's end state changed since segment s + 1 last tried it as its start (chain): a trial
+        # of an unmoved one would repeat one already made, rejected then against a cost that has only fallen since
+        moved = np.ones(S, dtype=bool)
+
+        def adopt(Xt: NDArray[np.float64], reps: int, sel: NDArray[np.int64] | None = None) -> None:
+            # the candidate states Xt ((reps * S, n), or (len(sel), n) for the segments sel) where they lower the cost
+            seg = np.arange(S) if sel is None else sel
+            k = seg.size
+            Yt, Xe = family.simulate_segments(theta, data, np.tile(starts[seg], reps), L, Xt, linearize=False,
+                                              return_state=True)
+            Yt = Yt.reshape(reps, k, L, p)
+            st = np.sum(((ymeas[seg][None] - Yt) * wm[seg]) ** 2, axis=(2, 3))  # (reps, k)
             best = np.argmin(st, axis=0)
-            Xt3, Xe3 = Xt.reshape(reps, S, n), Xe.reshape(reps, S, n)
-            sb = st[best, np.arange(S)]
-            m = np.flatnonzero(sb < sse)  # the segments a candidate improves take its state, outputs and cost
-            bm = best[m]
-            x0[m], Yc[m], Xend[m], sse[m] = Xt3[bm, m], Yt[bm, m], Xe3[bm, m], sb[m]
+            Xt3, Xe3 = Xt.reshape(reps, k, n), Xe.reshape(reps, k, n)
+            sb = st[best, np.arange(k)]
+            m = np.flatnonzero(sb < sse[seg])  # the segments a candidate improves take its state, outputs and cost
+            bm, sm = best[m], seg[m]
+            x0[sm], Yc[sm], Xend[sm], sse[sm] = Xt3[bm, m], Yt[bm, m], Xe3[bm, m], sb[m]
+            moved[sm] = True
 
         adopt(np.zeros_like(x0), 1)  # rest: the usual state at a log's start
+
         def chain() -> None:
             for _c in range(2 if S > 1 else 0):
-                guess = x0.copy()
-                guess[1:] = Xend[:-1]
-                adopt(guess, 1)
+                sel = np.flatnonzero(moved[:-1]) + 1
+                moved[sel - 1] = False
+                if sel.size:
+                    adopt(Xend[sel - 1].copy(), 1, sel)
 
         steps = int(nonlinear_steps)
         hint = getattr(family, "state_fit_steps", None)
@@ -258,14 +277,15 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
             steps = min(steps, int(hint(theta)))
         for _ in range(max(0, steps)):
             chain()
-            J, r, _, _ = jac_and_res(x0, False, 1e-2 * scale)
-            dx = gn_step(J, r)
+            # Yc: the outputs from x0, simulated with it (segments are simulated independently: the same numbers)
+            J, r, _, _ = jac_and_res(x0, False, 1e-2 * scale, Yc)
+            dx = _gn_step(J, r)
             alphas = (1.0, 0.5, 0.2)
             # besides the Gauss-Newton step and its fractions, Levenberg-Marquardt steps (damping
             # ``lam diag(J'J)``): a non-smooth model's local Jacobian makes the full step leave the
             # region where it holds (a hub that sticks, a shaft that leaves the contact) along its
             # poorly determined directions; the damped steps shorten those first
-            lm = [lm_step(J, r, lam) for lam in LM_DAMPING]
+            lm = [_lm_step(J, r, lam) for lam in LM_DAMPING]
             adopt(np.concatenate([x0 + a * dx for a in alphas] + [x0 + d for d in lm], axis=0),
                   len(alphas) + len(lm))
         chain()  # the last step's improvements passed on to the next segments
