@@ -1,7 +1,7 @@
 """A whole gap diagnosis per case, on one core: wall and process-CPU seconds, seconds per stage, the verdict (issue 24).
 
     python -m experiments.benchmarks.bench_gap_diagnosis [--cases friction,backlash,time_delay,none]
-        [--baseline REF_OR_JSON] [--save FILE.json] [--profile CASE]
+        [--baseline REF_OR_JSON] [--repo GIT_DIR] [--save FILE.json] [--profile CASE]
 
 The cases come from the independent generator (:func:`experiments.gap_independent.independent_logs`: its own
 arm, integrator, sensors and effect forms, a 200 Hz PD loop with a chirp dither) at the issue's size, 30 s of
@@ -130,11 +130,11 @@ def compare(new: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
     return {"same": same, "cpu_ratio": new["cpu_s"] / base["cpu_s"], "max_rel_gap_change": dg, "max_shrink_change": ds}
 
 
-def _baseline_tree(ref: str, work: Path) -> Path:
-    """The files of revision ``ref`` (``git archive``) in ``work/baseline``: no worktree is registered."""
+def _baseline_tree(ref: str, work: Path, repo: Path) -> Path:
+    """The files of revision ``ref`` of ``repo`` (``git archive``) in ``work/baseline``: no worktree is registered."""
     wt = work / "baseline"
     wt.mkdir()
-    arch = subprocess.run(["git", "archive", "--format=tar", ref], cwd=ROOT, check=True, capture_output=True).stdout
+    arch = subprocess.run(["git", "archive", "--format=tar", ref], cwd=repo, check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(wt)], input=arch, check=True)
     return wt
 
@@ -149,6 +149,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", default=",".join(DEFAULT_CASES), help=f"comma-separated, of {sorted(CASES)}")
     ap.add_argument("--baseline", default=None, help="a git revision, or a JSON written by --save")
+    ap.add_argument("--repo", default=str(ROOT), help="git repository of the --baseline revision (default: this tree; "
+                    "for running a snapshot of this tree, exported where edits cannot reach it)")
     ap.add_argument("--save", default=None, help="write this tree's results as JSON")
     ap.add_argument("--profile", default=None, help="case to profile (cProfile, CPU clock) into bench_gap_<case>.prof")
     a = ap.parse_args()
@@ -163,7 +165,7 @@ def main() -> None:
         if a.baseline is not None and a.baseline.endswith(".json"):
             base_json = json.loads(Path(a.baseline).read_text())["cases"]
         elif a.baseline is not None:
-            base_tree = _baseline_tree(a.baseline, work)
+            base_tree = _baseline_tree(a.baseline, work, Path(a.repo))
         results: dict[str, Any] = {}
         for i, name in enumerate(names):
             logs = work / f"{name}.pkl"
