@@ -225,9 +225,18 @@ def complete_partial(train: Sequence[GapData], test: Sequence[GapData], library:
         reach = None if ch is None or reach is None else reach | set(ch)
     closed = material_closure(b.material, trial.final_preds) if trial.steps else {}
     unreached = [ch for ch, c in closed.items() if reach is not None and ch not in reach and c < cfg.min_closure]
-    if trial.verdict == "unexplained" or len(trial.steps) < 2 or trial.steps[-1].closure < cfg.min_closure or unreached:
+    # the channels that the candidates closing more than ``first`` cannot act on: the model must close their excess
+    # (by add_closure), not only be able to act on them (measured on the rig benchmark's withheld second mode: a
+    # gauge-only torsional mode closes 100.0 % of the pooled gap but not the hub angle's excess, and a torque gain
+    # beside it, which can act on the hub angle, left that excess as it was: closure -0.05 on theta)
+    needed = sorted({ch for r in ranked if r.accepted and r.gap_after < first.gap_after for ch in r.cannot_reach})
+    unclosed = [ch for ch in needed if closed.get(ch, 0.0) < cfg.add_closure]
+    if (trial.verdict == "unexplained" or len(trial.steps) < 2 or trial.steps[-1].closure < cfg.min_closure or unreached
+            or unclosed):
         got = (f"base + {' + '.join(effects)} closes {100 * trial.steps[-1].closure:.1f} %"
-               + (f" and cannot act on {', '.join(unreached)}" if unreached else "")) if trial.steps else trial.reason
+               + (f" and cannot act on {', '.join(unreached)}" if unreached else "")
+               + (f" but leaves the excess on {', '.join(unclosed)}, where the candidates that close more cannot "
+                  "act" if unclosed else "")) if trial.steps else trial.reason
         v.reason += f"; forward selection from it does not complete it ({got})"
         return
     v.verdict, v.steps, v.final_preds, v.loc_after = trial.verdict, trial.steps, trial.final_preds, trial.loc_after

@@ -59,3 +59,24 @@ def test_a_log_with_one_effect_still_gives_one() -> None:
     d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("time_delay", "torque_gain", "second_mode")))
     assert d.accepted == ("time_delay",), d.reason
     assert d.answer is not None and d.answer.effects == ("time_delay",)
+
+
+@pytest.mark.slow
+def test_a_withheld_second_mode_is_not_two_wrong_effects() -> None:
+    # reason (issue 24, never a wrong effect): the rig benchmark's log with the second flexural mode withheld from
+    # the library (m1, seed 1). A gauge-only torsional mode closes 100.0 % of the pooled gap but cannot act on the
+    # hub angle, where the second mode left its excess; forward selection from a torque gain (which can act there)
+    # added the torsional mode and, with the reach rule alone, named torque_gain + torsional_mode although the pair
+    # leaves the hub angle's excess as it was (closure -0.05, measured). The model must close that channel's excess,
+    # so the verdict stays unexplained with nothing accepted
+    from experiments.gap_benchmark import ExperimentConfig, benchmark_cases, make_effect, make_experiment, select_cases
+    from plants.flexible_arm.gap_log_data import gap_data_from_log
+
+    case = select_cases(benchmark_cases(), "withheld:second_mode/m1/s1")[0]
+    cfg = ExperimentConfig()
+    effs = [make_effect(case.effect, **case.params)]
+    train = [gap_data_from_log(make_experiment("steps_chirp", effs, case.seed, cfg), "steps_chirp"),
+             gap_data_from_log(make_experiment("free_decay", effs, case.seed + 100, cfg), "free_decay")]
+    test = [gap_data_from_log(make_experiment("multisine", effs, case.seed + 200, cfg), "multisine")]
+    d = diagnose(train, test, ArmCandidateLibrary(cfg.params, "linear", case.library), GapConfig(screen_top=1))
+    assert d.verdict == "unexplained" and d.accepted == (), d.reason
