@@ -59,12 +59,18 @@ def _stack(recs: list[dict[str, dict[str, np.ndarray]]], s: str, key: str) -> np
     return np.concatenate([r[s][key] for r in recs])
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def step_bench_args(doc: str, argv: list[str] | None) -> argparse.Namespace:
+    """The options of an Algorithm 1 step benchmark (this one and ``bench_output_feedback_step``): ``--runs``,
+    ``--seed`` (the flagship study's ``--runs 2 --seed 11`` by default) and ``--repeats``."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = step_bench_args(__doc__ or "", argv)
     base = Chapter6Config()
     ctrls = {}
     for name, (search, keep) in VARIANTS.items():

@@ -16,7 +16,6 @@ One untimed step per controller first (the numba kernels' compilation).
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import time
@@ -24,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.benchmarks.bench_chapter6_step import step_bench_args
 from experiments.chapter6 import Chapter6Config, build_controllers, discrete_model
 from experiments.rt_primary_sdp_c import RIG_MEASUREMENT_STD
 
@@ -69,11 +69,7 @@ def _loops(cfg: Chapter6Config, ctrls: dict[str, Any], filt: Any, w: np.ndarray,
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args(argv)
+    args = step_bench_args(__doc__ or "", argv)
     cfg = Chapter6Config()
     ctrls, filt = _controllers(cfg)
     x0 = np.array([math.radians(cfg.theta0_deg), 0.0, 0.0, 0.0])
