@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence, cast
+from typing import Callable, Sequence, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -236,65 +236,77 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
         Jw = np.moveaxis(D * w, 0, -1).reshape(S, L * p, n)
         y_lin = Y0 + np.einsum("slpn,sn->slp", Jw.reshape(S, L, p, n), dx) / w
     else:
-        # Gauss-Newton on the full model with a per-segment backtracking line search, and chaining:
-        # the end state of segment s-1 is tried as the start of segment s (a good guess when the
-        # model is right, where a non-smooth model defeats the local Jacobian)
-        Yc, Xend = family.simulate_segments(theta, data, starts, L, x0, linearize=False, return_state=True)
-        sse = np.sum(((ymeas - Yc) * wm) ** 2, axis=(1, 2))
-
-        # moved[s]: segment s's end state changed since segment s + 1 last tried it as its start (chain): a trial
-        # of an unmoved one would repeat one already made, rejected then against a cost that has only fallen since
-        moved = np.ones(S, dtype=bool)
-
-        def adopt(Xt: NDArray[np.float64], reps: int, sel: NDArray[np.int64] | None = None) -> None:
-            # the candidate states Xt ((reps * S, n), or (len(sel), n) for the segments sel) where they lower the cost
-            seg = np.arange(S) if sel is None else sel
-            k = seg.size
-            Yt, Xe = family.simulate_segments(theta, data, np.tile(starts[seg], reps), L, Xt, linearize=False,
-                                              return_state=True)
-            Yt = Yt.reshape(reps, k, L, p)
-            st = np.sum(((ymeas[seg][None] - Yt) * wm[seg]) ** 2, axis=(2, 3))  # (reps, k)
-            best = np.argmin(st, axis=0)
-            Xt3, Xe3 = Xt.reshape(reps, k, n), Xe.reshape(reps, k, n)
-            sb = st[best, np.arange(k)]
-            m = np.flatnonzero(sb < sse[seg])  # the segments a candidate improves take its state, outputs and cost
-            bm, sm = best[m], seg[m]
-            x0[sm], Yc[sm], Xend[sm], sse[sm] = Xt3[bm, m], Yt[bm, m], Xe3[bm, m], sb[m]
-            moved[sm] = True
-
-        adopt(np.zeros_like(x0), 1)  # rest: the usual state at a log's start
-
-        def chain() -> None:
-            for _c in range(2 if S > 1 else 0):
-                sel = np.flatnonzero(moved[:-1]) + 1
-                moved[sel - 1] = False
-                if sel.size:
-                    adopt(Xend[sel - 1].copy(), 1, sel)
-
-        steps = int(nonlinear_steps)
-        hint = getattr(family, "state_fit_steps", None)
-        if hint is not None:
-            steps = min(steps, int(hint(theta)))
-        for _ in range(max(0, steps)):
-            chain()
-            # Yc: the outputs from x0, simulated with it (segments are simulated independently: the same numbers)
-            J, r, _, _ = jac_and_res(x0, False, 1e-2 * scale, Yc)
-            dx = _gn_step(J, r)
-            alphas = (1.0, 0.5, 0.2)
-            # besides the Gauss-Newton step and its fractions, Levenberg-Marquardt steps (damping
-            # ``lam diag(J'J)``): a non-smooth model's local Jacobian makes the full step leave the
-            # region where it holds (a hub that sticks, a shaft that leaves the contact) along its
-            # poorly determined directions; the damped steps shorten those first
-            lm = [_lm_step(J, r, lam) for lam in LM_DAMPING]
-            adopt(np.concatenate([x0 + a * dx for a in alphas] + [x0 + d for d in lm], axis=0),
-                  len(alphas) + len(lm))
-        chain()  # the last step's improvements passed on to the next segments
-        y_lin = Yc
+        x0, y_lin, J = _nonlinear_state_fit(family, theta, data, starts, L, ymeas, wm, x0, J, scale, nonlinear_steps,
+                                            jac_and_res)
     ypred = y_lin.reshape(S * L, p)
     res = (ymeas.reshape(S * L, p) - ypred) * wm.reshape(S * L, p)
     basis = np.linalg.qr(J)[0] if n > 0 else None  # J: the last state-fit Jacobian (exact when linear)
     return Prediction(data, sigma, starts, L, idx.reshape(-1), ypred, res, x0, n, basis, noise)
 
+
+def _nonlinear_state_fit(family: ModelFamily, theta: NDArray[np.float64], data: GapData, starts: NDArray[np.int64],
+                         L: int, ymeas: NDArray[np.float64], wm: NDArray[np.float64], x0: NDArray[np.float64],
+                         J: NDArray[np.float64], scale: NDArray[np.float64], nonlinear_steps: int,
+                         jac_and_res: Callable[..., tuple[NDArray[np.float64], ...]]
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The segment states of a nonlinear family from the linearised step ``x0`` ((S, n), updated in place):
+    Gauss-Newton on the full model with a per-segment line search, Levenberg-Marquardt steps and chaining
+    (:func:`predict`). Returns the states, the outputs from them ((S, L, p)) and the last state-fit Jacobian."""
+    S, n, p = starts.size, x0.shape[1], ymeas.shape[2]
+    # Gauss-Newton on the full model with a per-segment backtracking line search, and chaining:
+    # the end state of segment s-1 is tried as the start of segment s (a good guess when the
+    # model is right, where a non-smooth model defeats the local Jacobian)
+    Yc, Xend = family.simulate_segments(theta, data, starts, L, x0, linearize=False, return_state=True)
+    sse = np.sum(((ymeas - Yc) * wm) ** 2, axis=(1, 2))
+
+    # moved[s]: segment s's end state changed since segment s + 1 last tried it as its start (chain): a trial
+    # of an unmoved one would repeat one already made, rejected then against a cost that has only fallen since
+    moved = np.ones(S, dtype=bool)
+
+    def adopt(Xt: NDArray[np.float64], reps: int, sel: NDArray[np.int64] | None = None) -> None:
+        # the candidate states Xt ((reps * S, n), or (len(sel), n) for the segments sel) where they lower the cost
+        seg = np.arange(S) if sel is None else sel
+        k = seg.size
+        Yt, Xe = family.simulate_segments(theta, data, np.tile(starts[seg], reps), L, Xt, linearize=False,
+                                          return_state=True)
+        Yt = Yt.reshape(reps, k, L, p)
+        st = np.sum(((ymeas[seg][None] - Yt) * wm[seg]) ** 2, axis=(2, 3))  # (reps, k)
+        best = np.argmin(st, axis=0)
+        Xt3, Xe3 = Xt.reshape(reps, k, n), Xe.reshape(reps, k, n)
+        sb = st[best, np.arange(k)]
+        m = np.flatnonzero(sb < sse[seg])  # the segments a candidate improves take its state, outputs and cost
+        bm, sm = best[m], seg[m]
+        x0[sm], Yc[sm], Xend[sm], sse[sm] = Xt3[bm, m], Yt[bm, m], Xe3[bm, m], sb[m]
+        moved[sm] = True
+
+    adopt(np.zeros_like(x0), 1)  # rest: the usual state at a log's start
+
+    def chain() -> None:
+        for _c in range(2 if S > 1 else 0):
+            sel = np.flatnonzero(moved[:-1]) + 1
+            moved[sel - 1] = False
+            if sel.size:
+                adopt(Xend[sel - 1].copy(), 1, sel)
+
+    steps = int(nonlinear_steps)
+    hint = getattr(family, "state_fit_steps", None)
+    if hint is not None:
+        steps = min(steps, int(hint(theta)))
+    for _ in range(max(0, steps)):
+        chain()
+        # Yc: the outputs from x0, simulated with it (segments are simulated independently: the same numbers)
+        J, r, _, _ = jac_and_res(x0, False, 1e-2 * scale, Yc)
+        dx = _gn_step(J, r)
+        alphas = (1.0, 0.5, 0.2)
+        # besides the Gauss-Newton step and its fractions, Levenberg-Marquardt steps (damping
+        # ``lam diag(J'J)``): a non-smooth model's local Jacobian makes the full step leave the
+        # region where it holds (a hub that sticks, a shaft that leaves the contact) along its
+        # poorly determined directions; the damped steps shorten those first
+        lm = [_lm_step(J, r, lam) for lam in LM_DAMPING]
+        adopt(np.concatenate([x0 + a * dx for a in alphas] + [x0 + d for d in lm], axis=0),
+              len(alphas) + len(lm))
+    chain()  # the last step's improvements passed on to the next segments
+    return x0, Yc, J
 
 def pooled_gap(predictions: Sequence[Prediction]) -> float:
     """The gap over several logs: total squared normalised residual / number of values (1 = noise floor)."""
