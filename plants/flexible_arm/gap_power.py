@@ -2,7 +2,8 @@
 
 :func:`smpc.gap.diagnose` asks the library for each candidate at the smallest size that matters for control of
 this arm (``ArmCandidateLibrary.smallest_effect``) and checks that the logs could have shown it
-(:mod:`smpc.gap.power`); where they could show none of them the verdict is ``inconclusive``. The sizes are about
+(:mod:`smpc.gap.power`); where they could not show a quarter of them or more the verdict is ``inconclusive``
+(``GapConfig.power_share``). The sizes are about
 half the smallest of the withheld-effect benchmark (``experiments.gap_benchmark.MAGNITUDES``, each named there
 with an excess of at least 0.8 floor units) or the benchmark's smallest itself where half of it is below what a
 standard set of logs shows (measured on the independent benchmark's no-effect logs: a 6.5 g payload left

@@ -49,27 +49,40 @@ def library_power(train: Sequence[GapData], test: Sequence[GapData], library: Ca
     return out
 
 
-def power_verdict(power: dict[str, Any], detectable: dict[str, float], v: VerdictState) -> None:
-    """``none`` stays ``none`` (with what the logs could have shown) where the training and the held-out logs could
-    each show every effect of the library at its smallest physical size; otherwise ``inconclusive``, naming those
-    they could not show (too short or too weakly excited: the held-out logs cannot rule them out, or the training
-    logs could not fit them)."""
+def power_verdict(power: dict[str, Any], detectable: dict[str, float], v: VerdictState, share: float = 1.0) -> None:
+    """Judge a ``none`` by its power (:mod:`smpc.gap.power`), in place on ``v`` and ``power``.
+
+    ``none`` stays ``none`` (with what the logs could have shown) where the training and the held-out logs could
+    each show at least the share ``share`` of the library's effects at their smallest physical size
+    (``GapConfig.power_share``); the effects they could not show are named in the reason and listed in
+    ``power["not_ruled_out"]``. Below that share the logs are too short or too weakly excited and the verdict is
+    ``inconclusive``, naming those effects (the held-out logs cannot rule them out, or the training logs could
+    not fit them)."""
     eff = power["effects"]
     det = ", ".join(f"{ch} {x:.3g}" for ch, x in detectable.items())
     hidden = sorted(e for e, r in eff.items() if not r["visible"])
-    if hidden:
-        worst = min(hidden, key=lambda e: min(max(eff[e]["train"].values()), max(eff[e]["held_out"].values())))
+    power["not_ruled_out"] = hidden
+    if not eff:
+        v.reason += f"; the held-out logs detect an excess of {det} floor units (detectable)"
+        return
+    worst = min(hidden, key=lambda e: min(max(eff[e]["train"].values()), max(eff[e]["held_out"].values())),
+                default=None)
+    size = "" if worst is None else (
+        f"{worst} would leave {max(eff[worst]['train'].values()):.3g} floor units on the training logs against a "
+        f"detectable {max(power['train_detectable'].values()):.3g} and {max(eff[worst]['held_out'].values()):.3g} "
+        f"on the held-out logs against {max(detectable.values()):.3g}")
+    if len(eff) - len(hidden) < share * len(eff):
         v.verdict = "inconclusive"
         v.reason = (f"no material gap, but these logs could not have shown {len(hidden)} of the library's {len(eff)} "
-                    f"effects at their smallest physical size ({', '.join(hidden)}; {worst} would leave "
-                    f"{max(eff[worst]['train'].values()):.3g} floor units on the training logs against a detectable "
-                    f"{max(power['train_detectable'].values()):.3g} and {max(eff[worst]['held_out'].values()):.3g} on "
-                    f"the held-out logs against {max(detectable.values()):.3g}): log longer or more strongly excited "
-                    "experiments")
+                    f"effects at their smallest physical size ({', '.join(hidden)}; {size}): log longer or more "
+                    "strongly excited experiments")
         return
-    v.reason += (f"; the held-out logs detect an excess of {det} floor units (detectable), and the logs would have "
-                 f"shown each of the library's {len(eff)} effects at its smallest physical size" if eff else
-                 f"; the held-out logs detect an excess of {det} floor units (detectable)")
+    v.reason += f"; the held-out logs detect an excess of {det} floor units (detectable), and the logs would have "
+    if not hidden:
+        v.reason += f"shown each of the library's {len(eff)} effects at its smallest physical size"
+        return
+    v.reason += (f"shown {len(eff) - len(hidden)} of the library's {len(eff)} effects at their smallest physical "
+                 f"size; not ruled out: {', '.join(hidden)} ({size})")
 
 
 def final_answer(library: CandidateLibrary, current: tuple[str, ...], train: Sequence[GapData],

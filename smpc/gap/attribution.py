@@ -141,7 +141,7 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
     detectable = detectable_excess(b.base_te, cfg.alpha, cfg.material_excess)
     power = library_power(train, test, library, cfg, b, detectable) if cfg.power and v.verdict == "none" else None
     if power is not None:
-        power_verdict(power, detectable, v)
+        power_verdict(power, detectable, v, cfg.power_share)
     stages["power"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     answer = None

@@ -113,7 +113,17 @@ class GapConfig:
     power : bool
         Compute the power of a ``none`` (:mod:`smpc.gap.power`): the smallest detectable excess per channel and,
         with a library that has ``smallest_effect``, whether the logs could show each effect at its smallest
-        physical size; where they could not show one of them the verdict is ``inconclusive``.
+        physical size (:func:`smpc.gap.answer.power_verdict`).
+    power_share : float
+        The share of the library's effects (those with a smallest physical size) that the training and the
+        held-out logs must each be able to show at that size for a ``none``; below it the logs are too short or
+        too weakly excited and the verdict is ``inconclusive``. At or above it the verdict stays ``none`` and
+        names the effects the logs could not show as not ruled out (``power["not_ruled_out"]``). 0.75: a ``none``
+        is a statement about the library as a whole, and one or two of its twelve effects at the edge of what a
+        log shows (a 13 g payload on a steps-only log, a 5 % gauge nonlinearity where deflections stay small) are
+        named rather than withholding it; 0.1 s training logs (20 samples at 200 Hz, less than one shooting
+        segment) cannot show five of the twelve (58 % shown) and stay ``inconclusive``. 1.0: every effect must
+        show (the rule before).
     """
 
     segment_s: float = 0.5
@@ -141,12 +151,15 @@ class GapConfig:
     extension_gate: float = 0.5
     noise_model: str = "auto"
     power: bool = True
+    power_share: float = 0.75
 
     def __post_init__(self) -> None:
         if self.noise_model not in ("auto", "white"):
             raise ValidationError("noise_model", f"expected 'auto' or 'white', got {self.noise_model!r}")
         if not self.segment_s > 0:
             raise ValidationError("segment_s", f"must be > 0, got {self.segment_s}")
+        if not 0 < self.power_share <= 1:
+            raise ValidationError("power_share", f"must be in (0, 1], got {self.power_share}")
         if not 0 < self.alpha < 1:
             raise ValidationError("alpha", f"must be in (0, 1), got {self.alpha}")
         if self.correction not in ("holm", "bh"):

@@ -166,6 +166,9 @@ def write_report(diag: GapDiagnosis, out_dir: str | Path) -> Path:
     if diag.detectable:
         L.append("- smallest detectable held-out excess [floor units]: "
                  + ", ".join(f"{ch} {x:.3g}" for ch, x in diag.detectable.items()))
+    if diag.power and diag.power.get("not_ruled_out"):
+        L.append("- effects these logs could not show at their smallest physical size (not ruled out): "
+                 + ", ".join(diag.power["not_ruled_out"]))
     for s in diag.steps:
         share = (f"; {s.effect}'s share: {100 * s.increment:.1f} % added by this step, {100 * s.given_others:.1f} % "
                  "beyond the other named effects" if s.increment is not None and s.given_others is not None

@@ -139,7 +139,8 @@ class GapDiagnosis:
         (:func:`smpc.gap.power.detectable_excess`).
     power : dict or None
         The training logs' detectable excess and, per effect at its smallest physical size, the excess it would
-        leave on each log set and whether it is visible on both.
+        leave on each log set and whether it is visible on both; ``not_ruled_out``: the effects not visible
+        (:func:`smpc.gap.answer.power_verdict`).
     stage_seconds : dict
         Seconds per stage (noise, baseline, candidates, selection, power, answer).
     """

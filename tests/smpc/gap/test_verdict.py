@@ -155,3 +155,44 @@ def test_confounded_choice_prefers_parameters_inside_their_ranges() -> None:
     assert confounded_choice([cable, friction]).effect == "friction"
     assert confounded_choice([row("cable_spring", 2, 100.0), friction]).effect == "cable_spring"
     assert confounded_choice([row("a", 2, 90.0), row("b", 2, 80.0)]).effect == "b"
+
+
+def _power(visible: dict[str, bool]) -> dict[str, Any]:
+    """A power dict (as :func:`smpc.gap.answer.library_power` writes it) with the given visibility per effect:
+    visible effects leave 1 floor unit, hidden ones 0.05 (against a detectable 0.2 on both log sets)."""
+    return {"train_detectable": {"y": 0.2},
+            "effects": {e: {"train": {"y": 1.0 if ok else 0.05}, "held_out": {"y": 1.0 if ok else 0.05},
+                            "visible": ok, "params": {}} for e, ok in visible.items()}}
+
+
+@pytest.mark.parametrize("n_hidden, share, verdict", [(0, 0.75, "none"), (1, 0.75, "none"), (3, 0.75, "none"),
+                                                       (4, 0.75, "inconclusive"), (5, 0.75, "inconclusive"),
+                                                       (1, 1.0, "inconclusive"), (0, 1.0, "none")])
+def test_power_share_decides_between_none_and_inconclusive(n_hidden: int, share: float, verdict: str) -> None:
+    # reason (issue 24, power): of twelve effects at least share x 12 must be visible for a none (9 of 12 at 0.75);
+    # the hidden ones are named either way, as not ruled out or as what the logs could not show
+    from smpc.gap.answer import power_verdict
+    from smpc.gap.selection import VerdictState
+
+    names = [f"e{i:02d}" for i in range(12)]
+    power = _power({e: i >= n_hidden for i, e in enumerate(names)})
+    v = VerdictState()
+    power_verdict(power, {"y": 0.2}, v, share)
+    assert v.verdict == verdict, v.reason
+    assert power["not_ruled_out"] == names[:n_hidden]
+    assert all(e in v.reason for e in names[:n_hidden])
+    if n_hidden and verdict == "inconclusive":
+        assert "0.05 floor units on the training logs against a detectable 0.2" in v.reason
+    elif n_hidden:
+        assert v.reason.endswith(f"not ruled out: {', '.join(names[:n_hidden])} (e00 would leave 0.05 floor units on "
+                                 "the training logs against a detectable 0.2 and 0.05 on the held-out logs against 0.2)")
+
+
+def test_power_share_is_validated() -> None:
+    # reason: a share outside (0, 1] has no meaning; the error names the field
+    from smpc.errors import ValidationError
+
+    with pytest.raises(ValidationError, match="power_share"):
+        GapConfig(power_share=0.0)
+    with pytest.raises(ValidationError, match="power_share"):
+        GapConfig(power_share=1.5)
