@@ -2,7 +2,7 @@
 
 :func:`smpc.gap.diagnose` asks the library for each candidate at the smallest size that matters for control of
 this arm (``ArmCandidateLibrary.smallest_effect``) and checks that the logs could have shown it
-(:mod:`smpc.gap.power`); where they could not show a quarter of them or more the verdict is ``inconclusive``
+(:mod:`smpc.gap.power`); where they could not show more than a quarter of them the verdict is ``inconclusive``
 (``GapConfig.power_share``). The sizes are about
 half the smallest of the withheld-effect benchmark (``experiments.gap_benchmark.MAGNITUDES``, each named there
 with an excess of at least 0.8 floor units) or the benchmark's smallest itself where half of it is below what a
