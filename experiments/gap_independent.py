@@ -175,13 +175,14 @@ def independent_truth(effect: str | None, params: Mapping[str, Any]) -> Truth:
 
 
 def log_settings(params: Mapping[str, Any]) -> tuple[float, Excitation]:
-    """A case's sample rate [Hz] and excitation from its ``params["log"]`` (``rate_hz``, ``dither``, ``open_loop``;
-    default: 200 Hz, a chirp, the PD loop closed)."""
+    """A case's sample rate [Hz] and excitation from its ``params["log"]`` (``rate_hz``, ``dither``, ``open_loop``,
+    ``controller``; default: 200 Hz, a chirp, the PD loop closed)."""
     log = dict(params.get("log", {}))
-    unknown = set(log) - {"rate_hz", "dither", "open_loop"}
+    unknown = set(log) - {"rate_hz", "dither", "open_loop", "controller"}
     if unknown:
-        raise ValueError(f"log: expected rate_hz, dither, open_loop, got {sorted(unknown)}")
-    return float(log.get("rate_hz", 200.0)), Excitation(str(log.get("dither", "chirp")), bool(log.get("open_loop", False)))
+        raise ValueError(f"log: expected rate_hz, dither, open_loop, controller, got {sorted(unknown)}")
+    return float(log.get("rate_hz", 200.0)), Excitation(str(log.get("dither", "chirp")), bool(log.get("open_loop", False)),
+                                                          str(log.get("controller", "pd")))
 
 
 def independent_logs(effect: str | None, params: Mapping[str, Any], seed: int,

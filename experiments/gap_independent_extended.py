@@ -8,11 +8,14 @@ this set adds, in the independent simulator's own forms:
 * single effects (:data:`SINGLE_CASES`), each at one magnitude of :data:`~experiments.gap_independent.INDEPENDENT_MAGNITUDES`
   and a sample rate / excitation spread over 100, 200, 500 and 1000 Hz, chirp, multisine, random telegraph and
   steps-only dithers, and open loop (a torque-doublet sequence, no feedback); the gauge offset among them; three
-  of them with coloured or quantised sensor noise;
+  of them with coloured or quantised sensor noise; five under other closed-loop laws (PD plus a clamped integral,
+  PD plus strain-rate feedback of the gauge: ``controller`` in :data:`LOG_CONFIGS`; the delay at its smaller
+  magnitude there: 8.5 ms behind the strain-rate feedback drives the loop into a limit cycle at the drive's limit,
+  28 mm of tip deflection, an experiment no lab would log);
 * backlash with the angle sensor on the motor shaft behind a large reflected inertia and a soft, damped contact
   (:data:`BACKLASH_SIDES` ``motor_soft``: the issue's hidden-case class) and on the arm's hub (``arm``);
-* no-effect logs under every noise form of :data:`~experiments.gap_independent.NOISE_FORMS` and at other rates and
-  excitations (right verdict ``none``; for mains hum ``none`` or ``unexplained``);
+* no-effect logs under every noise form of :data:`~experiments.gap_independent.NOISE_FORMS` and at other rates,
+  excitations and controllers (right verdict ``none``; for mains hum ``none`` or ``unexplained``);
 * pairs of effects in one log (:data:`PAIRS`, case kind ``pair``; right: both accepted and nothing else), each
   effect at a magnitude it is named at alone on the default set;
 * the two effects outside the library (cogging, the gauge amplifier's bandwidth; right verdict ``unexplained``).
@@ -51,6 +54,9 @@ LOG_CONFIGS: Mapping[str, dict[str, Any]] = {
     "1000hz-chirp": {"rate_hz": 1000.0},
     "1000hz-multisine": {"rate_hz": 1000.0, "dither": "multisine"},
     "1000hz-steps": {"rate_hz": 1000.0, "dither": "none"},
+    "200hz-pid-chirp": {"rate_hz": 200.0, "controller": "pid"},
+    "200hz-tipfb-multisine": {"rate_hz": 200.0, "dither": "multisine", "controller": "pd_tip"},
+    "500hz-pid-telegraph": {"rate_hz": 500.0, "dither": "telegraph", "controller": "pid"},
 }
 
 #: Backlash with the angle sensor on either side of the play (the whole gap is twice ``half_gap``: 1.0 deg):
@@ -87,6 +93,11 @@ SINGLE_CASES: tuple[tuple[str, int | str, str, str | None, int], ...] = (
     ("sensor_offset", 0, "200hz-chirp", None, 1),
     ("sensor_offset", 1, "100hz-telegraph", None, 1),
     ("sensor_offset", 1, "200hz-chirp", "lowpass2", 1),
+    ("friction", 1, "200hz-pid-chirp", None, 1),
+    ("time_delay", 0, "200hz-tipfb-multisine", None, 1),  # at m1 (8.5 ms) the delayed strain-rate loop limit-cycles
+    ("torque_gain", 0, "500hz-pid-telegraph", None, 1),
+    ("second_mode", 1, "200hz-tipfb-multisine", None, 1),
+    ("payload_mismatch", 1, "200hz-pid-chirp", None, 1),
 )
 
 #: Pairs of effects in one log: (effects, magnitude index of each, log-config tag, seed index). Friction at m0 (at
@@ -111,6 +122,8 @@ NONE_CASES: tuple[tuple[str | None, str, int], ...] = (
     (None, "200hz-openloop-chirp", 1),
     (None, "500hz-steps", 1),
     ("mains", "500hz-chirp", 1),
+    (None, "200hz-pid-chirp", 1),
+    (None, "200hz-tipfb-multisine", 1),
 )
 
 #: Effects outside the library: (effect, log-config tag, seed index).
@@ -170,7 +183,7 @@ def case_configuration(effect: str | None, params: Mapping[str, Any]) -> dict[st
     noise = "default" if not sensors else next((k for k, v in NOISE_FORMS.items() if v == sensors), "custom")
     ids = effect_ids(effect)
     out: dict[str, Any] = {"rate_hz": rate_hz, "dither": exc.dither, "open_loop": exc.open_loop, "noise": noise,
-                           "sensors": sensors, "effects": list(ids)}
+                           "sensors": sensors, "effects": list(ids), "controller": exc.controller}
     if "backlash" in ids:
         bl = params["backlash"] if len(ids) > 1 else params
         out["backlash_sensor_side"] = bl.get("sensor", "motor")

@@ -11,7 +11,8 @@ each channel (random phase). In place of the potentiometer the hub angle may be 
 (zero offsets, the gauge amplifier's bandwidth, its nonlinearity) act on the voltages before the converter.
 
 The controller is the thesis's PD law (5.2) (the thesis's fast gains, in SI units) on the measured hub angle,
-with a filtered backward-difference derivative, plus a dither added to the command (:class:`Excitation`): a
+with a filtered backward-difference derivative (or, ``Excitation.controller``, that law plus a clamped integral
+of the hub error, or plus strain-rate feedback of the gauge: :data:`CONTROLLERS`), plus a dither added to the command (:class:`Excitation`): a
 linear chirp (the default), a random-phase multisine over the chirp's band, a random telegraph signal, or none
 (the reference steps only). Open loop (``Excitation.open_loop``) there is no feedback: each reference step is
 made by a torque doublet sized for the nominal rigid inertia, plus the dither (its band raised to 2 Hz, so
@@ -40,12 +41,22 @@ from experiments.independent_arm.beam import ArmConstants
 from experiments.independent_arm.physics import GaugeLag, GaugeNonlinearity, SensorOffset, Truth, simulate_truth
 from plants.flexible_arm.logs import RigLog, write_log
 
-__all__ = ["SensorConfig", "PDConfig", "Excitation", "DITHERS", "INDEPENDENT_SHAPES", "pd_at_rate", "make_independent_log",
+__all__ = ["SensorConfig", "PDConfig", "Excitation", "DITHERS", "CONTROLLERS", "INDEPENDENT_SHAPES", "pd_at_rate", "make_independent_log",
            "write_independent_log"]
 
 INDEPENDENT_SHAPES = ("pd_steps_up", "pd_steps_large", "pd_hold_a", "pd_hold_b")
 #: Dithers added to the command: a linear chirp, a random-phase multisine, a random telegraph signal, none.
 DITHERS = ("chirp", "multisine", "telegraph", "none")
+#: Closed-loop laws on the measured signals: the PD law (5.2); PD plus a clamped integral of the hub error; PD plus
+#: strain-rate feedback (the gauge's filtered backward difference, damping the first flexural mode).
+CONTROLLERS = ("pd", "pid", "pd_tip")
+#: The integral gain [N m/(rad s)] (integral time Kp / Ki = 5 s, slower than the PD loop's slow pole, Kp / Kd = 1.7 /s) and the integral torque's clamp [N m]; the
+#: strain-rate gain [N m s/m] (the tip's deflection rate fed back through the same derivative filter, adding to the
+#: command: with the gauge's sign it damps the first mode, the tip's rms deflection on a chirp-dithered hold 1.9 ->
+#: 1.6 mm; five times more feeds the gauge noise through and excites the mode instead, 4.1 mm).
+PID_KI = 0.01
+PID_CLAMP = 0.03
+TIP_RATE_GAIN = 0.2
 #: Multisine lines; telegraph switching rate [1/s] (mean dwell 50 ms: a Lorentzian spectrum, corner 6.4 Hz).
 MULTISINE_LINES = 12
 TELEGRAPH_RATE = 20.0
@@ -80,14 +91,18 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class Excitation:
-    """What drives an experiment: the dither (:data:`DITHERS`) and whether the PD loop is closed."""
+    """What drives an experiment: the dither (:data:`DITHERS`), whether the loop is closed and by which law
+    (:data:`CONTROLLERS`)."""
 
     dither: str = "chirp"
     open_loop: bool = False
+    controller: str = "pd"
 
     def __post_init__(self) -> None:
         if self.dither not in DITHERS:
             raise ValueError(f"dither: expected one of {DITHERS}, got {self.dither!r}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller: expected one of {CONTROLLERS}, got {self.controller!r}")
 
 
 @dataclass(frozen=True)
@@ -259,6 +274,39 @@ def _doublets(steps: list[tuple[float, float]]) -> Callable[[float], float]:
     return torque
 
 
+def _feedback(pd: PDConfig, controller: str) -> Callable[[float, float, float], float]:
+    """The closed-loop law ``(r, theta, w) -> u`` [rad, rad, m -> N m] on the measured signals (stateful: one call
+    per sample): the PD law with the filtered backward-difference derivative; ``pid`` adds ``Ki`` times the
+    integral of the hub error (rectangle rule, the integral torque clamped at +-:data:`PID_CLAMP`); ``pd_tip``
+    adds :data:`TIP_RATE_GAIN` times the gauge's deflection rate through the same filter."""
+    st = {"y": math.nan, "v": 0.0, "w": math.nan, "wv": 0.0, "i": 0.0}
+
+    def law(r: float, th: float, w: float) -> float:
+        if not math.isnan(st["y"]):
+            st["v"] = (1 - pd.d_filter) * st["v"] + pd.d_filter * (th - st["y"]) / pd.Ts
+            st["wv"] = (1 - pd.d_filter) * st["wv"] + pd.d_filter * (w - st["w"]) / pd.Ts
+        st["y"], st["w"] = th, w
+        u = pd.Kp * (r - th) - pd.Kd * st["v"]
+        if controller == "pid":
+            st["i"] = min(max(st["i"] + PID_KI * (r - th) * pd.Ts, -PID_CLAMP), PID_CLAMP)
+            u += st["i"]
+        elif controller == "pd_tip":
+            u += TIP_RATE_GAIN * st["wv"]
+        return u
+
+    return law
+
+
+def _law_name(pd: PDConfig, controller: str) -> str:
+    """The sidecar's description of the law."""
+    name = f"PD Kp={pd.Kp} Kd={pd.Kd}"
+    if controller == "pid":
+        return f"PID Kp={pd.Kp} Ki={PID_KI} (clamp {PID_CLAMP} N m) Kd={pd.Kd}"
+    if controller == "pd_tip":
+        return f"{name}, strain-rate feedback {TIP_RATE_GAIN} N m s/m"
+    return name
+
+
 def make_independent_log(shape: str, truth: Truth, seed: int, pd: PDConfig = PDConfig(),
                          sensors: SensorConfig = SensorConfig(), excitation: Excitation = Excitation(),
                          labels: Sequence[str] = ()) -> RigLog:
@@ -282,15 +330,11 @@ def make_independent_log(shape: str, truth: Truth, seed: int, pd: PDConfig = PDC
     steps, a, f0, f1 = _schedule(shape, rng)
     dither = _dither(excitation, a, f0, f1, pd.duration_s, np.random.default_rng([seed, 24]))
     meas = _Sensors(sensors, rng, truth.gauge, pd.Ts, truth.offset, truth.gauge_lag)
-    state = {"y": None, "v1": 0.0, "v": 0.0}
     refs = np.array([_reference(steps, k * pd.Ts) for k in range(K)])
+    law = _feedback(pd, excitation.controller)
 
     def pd_law(k: int, th: float, w: float) -> float:
-        y0 = state["y"]
-        if y0 is not None:
-            state["v"] = (1 - pd.d_filter) * state["v"] + pd.d_filter * (th - y0) / pd.Ts
-        state["y"] = th
-        return pd.Kp * (refs[k] - th) - pd.Kd * state["v"] + dither(k * pd.Ts)
+        return law(refs[k], th, w) + dither(k * pd.Ts)
 
     if excitation.open_loop:
         steps = [(t0, OPEN_LOOP_STEP_SCALE * r) for t0, r in steps]
@@ -300,7 +344,7 @@ def make_independent_log(shape: str, truth: Truth, seed: int, pd: PDConfig = PDC
         controller = f"open loop: torque doublets + {excitation.dither}"
     else:
         u, th, w = simulate_truth(truth, pd.Ts, K, pd_law, meas, pd.substeps)
-        controller = f"PD Kp={pd.Kp} Kd={pd.Kd} + {excitation.dither}"
+        controller = f"{_law_name(pd, excitation.controller)} + {excitation.dither}"
     t = np.arange(K) * pd.Ts
     meta = {"Ts": pd.Ts, "shape": shape, "seed": seed, "generator": "independent", "controller": controller,
             "truth": truth.describe(), "sensors": asdict(sensors)}

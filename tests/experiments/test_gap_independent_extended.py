@@ -270,3 +270,31 @@ def test_a_pair_is_right_only_with_both_effects_and_nothing_else() -> None:
     single = next(c for c in extended_cases() if c.kind == "effect")
     assert verdict_is_right(single, single.expected, (single.expected,))
     assert not verdict_is_right(single, "none", ())
+
+
+def test_other_controllers_do_what_they_are_for() -> None:
+    # reason (issue 24, other controllers): under Coulomb and breakaway friction (0.01 / 0.03 N m) the PD law leaves
+    # the hub stuck short of a step (0.03 / Kp = 0.6 rad of dead band; measured 13-15 deg after 5-30 s) and the
+    # integral pushes it through (measured 0.01-1.3 deg after 15 s; a quarter of PD's bounds it); the strain-rate
+    # feedback damps the first mode: on a chirp-dithered hold the tip's rms deflection 1.68 -> 1.25 mm (0.85 bounds
+    # the ratio); the PD law itself is the one the default set always used (its logs are bit-identical to before,
+    # checked when the laws were added); an unknown law is refused by name
+    from experiments.independent_arm.experiments import PDConfig, make_independent_log
+
+    stuck = independent_truth("friction", {"Fc": 0.01, "Fs": 0.03, "vs": 0.05, "b": 0.002})
+    err = {}
+    for c in ("pd", "pid"):
+        log = make_independent_log("pd_hold_a", stuck, 5, PDConfig(duration_s=20.0, substeps=20),
+                                   excitation=Excitation("none", controller=c))
+        err[c] = float(np.max(np.abs(log.ref - log.theta)[3000:]))
+        assert log.metadata["controller"].startswith("PID" if c == "pid" else "PD Kp")
+    assert err["pd"] > math.radians(10.0) and err["pid"] < 0.25 * err["pd"]
+    rms = {}
+    for c in ("pd", "pd_tip"):
+        log = make_independent_log("pd_hold_a", independent_truth(None, {}), 5, PDConfig(duration_s=10.0, substeps=80),
+                                   excitation=Excitation("chirp", controller=c))
+        rms[c] = float(np.sqrt(np.mean(log.w_tip[200:] ** 2)))
+    assert rms["pd_tip"] < 0.85 * rms["pd"]
+    with pytest.raises(ValueError, match="^controller"):
+        Excitation(controller="lqr")
+    assert case_configuration(None, {"log": {"controller": "pid"}})["controller"] == "pid"
