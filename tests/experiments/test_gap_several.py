@@ -10,6 +10,7 @@ from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
 from experiments.gap_independent_extended import BACKLASH_SIDES
 from plants.flexible_arm.gap_library import ArmCandidateLibrary
 from smpc.gap import GapConfig, diagnose
+from smpc.gap.data import GapData
 
 
 @pytest.mark.slow
@@ -80,3 +81,41 @@ def test_a_withheld_second_mode_is_not_two_wrong_effects() -> None:
     test = [gap_data_from_log(make_experiment("multisine", effs, case.seed + 200, cfg), "multisine")]
     d = diagnose(train, test, ArmCandidateLibrary(cfg.params, "linear", case.library), GapConfig(screen_top=1))
     assert d.verdict == "unexplained" and d.accepted == (), d.reason
+
+
+def _extended_case_logs(name: str) -> tuple[list[GapData], list[GapData]]:
+    from experiments.gap_independent_extended import extended_cases
+
+    case = next(c for c in extended_cases() if c.name == name)
+    train, test, _ = independent_logs(case.effect, case.params, case.seed)
+    return list(train), list(test)
+
+
+@pytest.mark.slow
+def test_a_delay_beside_chaotic_friction_is_judged_at_the_horizon() -> None:
+    # reason (issue 24, several effects at once): the extended set's friction (m0) + 8.5 ms delay log at 500 Hz
+    # with a multisine dither. The friction fit is chaotic on the held-out logs (horizon 62 ms, measured), so over
+    # 0.5 s segments every delay start beside it raised the screen's cost and the fitted pair closed 4-13 % of the
+    # 360 floor units friction left: the verdict was friction alone. Screened and judged over the current model's
+    # horizon (smpc.gap.several.horizon_config) both are named and nothing else (the backlash and torsional mode
+    # offered beside them are the screen's next candidates on this log), the delay within 15 % of the truth
+    train, test = _extended_case_logs("ind:pair:friction+time_delay/m0+m1/500hz-multisine/s2")
+    lib = ArmCandidateLibrary(None, "linear", ("friction", "time_delay", "backlash", "torsional_mode"))
+    d = diagnose(train, test, lib)
+    assert set(d.accepted) == {"friction", "time_delay"}, d.reason
+    assert d.answer is not None
+    assert d.answer.parameters["time_delay.delay"]["value"] == pytest.approx(0.0085, rel=0.15)
+
+
+@pytest.mark.slow
+def test_chaotic_friction_alone_gets_no_second_effect() -> None:
+    # reason (never a wrong effect): the extended set's friction-only log at 500 Hz (m1). Its friction fit is
+    # chaotic too and leaves 427 floor units (its Stribeck velocity stopped at the bound 0). Judged at the horizon,
+    # a backlash beside it passed every test of an addition (measured from the standard screen's start: held-out
+    # 427 -> 266, BIC 1.63e6 -> 3.0e5), because the joint fit moved the Stribeck velocity to 0.027. Friction alone
+    # refitted from the pair's values reaches 31 floor units (BIC 1.5e5, measured), so against it (the
+    # likelihood-ratio comparison at both optima) the backlash adds nothing: friction alone
+    train, test = _extended_case_logs("ind:friction/m1/500hz-multisine/s1")
+    lib = ArmCandidateLibrary(None, "linear", ("friction", "backlash", "stiffness_softening", "time_delay"))
+    d = diagnose(train, test, lib)
+    assert d.verdict == "friction" and d.accepted == ("friction",), d.reason
