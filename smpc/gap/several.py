@@ -185,7 +185,8 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
 def horizon_config(library: CandidateLibrary, cfg: GapConfig, current: tuple[str, ...],
                    cur_fit: CandidateFit) -> GapConfig | None:
     """``cfg`` with segments no longer than the current model's predictability horizon on the held-out logs
-    (:func:`smpc.gap.horizon.horizon_length`, as a chaotic single effect is judged) where it is chaotic there
+    (:func:`smpc.gap.horizon.horizon_length`, as a chaotic single effect is judged) where it has a nonsmooth effect
+    (the library's ``effect_is_smooth``) and is chaotic there
     (:func:`smpc.gap.horizon.predictability_horizons`: a displacement of ``cfg.horizon_eps`` of its state scale
     reaches the noise floor within a segment); ``None`` where it is not (or ``cfg.horizon_halvings`` is 0).
 
@@ -197,7 +198,10 @@ def horizon_config(library: CandidateLibrary, cfg: GapConfig, current: tuple[str
     never tried, and the fitted pair closes 4-13 % of the 360 floor units friction leaves; over 62 ms the 8 ms
     start lowers the screen's cost 5.5-fold and the pair closes 98 % of the 115 floor units left there.
     """
-    if cfg.horizon_halvings <= 0:
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+    if cfg.horizon_halvings <= 0 or all(smooth_of(e) for e in current):
+        # as for a single effect, only a model with a nonsmooth effect is judged at its horizon: a smooth one's
+        # sensitivity to its initial state is its slow or marginally stable modes', not chaos
         return None
     fam = library.family(current)
     preds = list(cur_fit.test_predictions)
