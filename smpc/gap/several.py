@@ -141,7 +141,9 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
                    v: VerdictState, ranked: Sequence[RankedEffect] = ()) -> tuple[CandidateFit, str] | None:
     """The screened effect (:func:`_screened`) whose addition to ``current`` lowers the held-out gap most, if it passes the tests
     (still flagged structure, lower gap and BIC, improves what is flagged, closes ``cfg.add_closure`` of the
-    remaining gap: at the current model's predictability horizon where it is chaotic, :func:`_addition_closure`). Additions
+    remaining gap: at the current model's predictability horizon where it is chaotic, :func:`_addition_closure`),
+    against the current fit and against the current model refitted from the addition's values
+    (:func:`_nested_reference`). Additions
     that pass them too with a held-out gap within ``cfg.confound_tol`` of the best's remaining excess are
     confounded with it: the choice among them is that of :func:`smpc.gap.selection.confounded_choice`, and the
     pair with its separating experiment goes into ``v.confounded`` / ``v.separating``."""
@@ -231,7 +233,10 @@ def _nested_reference(train: Sequence[GapData], test: Sequence[GapData], library
     An addition is credited with what the larger model gains over the nested one, both at their optima (the
     likelihood-ratio comparison). The joint fit refits the current effects too, and on a nonsmooth cost (stick-slip
     friction) with several local optima it may move them into a better one, which the current model alone reaches
-    from there as well: that gain is not the addition's.
+    from there as well: that gain is not the addition's. Measured on the extended set's single friction log at
+    500 Hz (m1): judged at the horizon, a backlash beside friction passed every other test (held-out 427 -> 266
+    floor units, BIC 1.63e6 -> 3.0e5) because the joint fit moved the Stribeck velocity off its bound 0 to 0.027;
+    friction alone refitted from there reaches 31 floor units, BIC 1.5e5.
     """
     fam = library.family(current)
     k = len(cur_fit.theta)
