@@ -66,7 +66,7 @@ def judge(expected: str, res: dict[str, Any]) -> dict[str, Any]:
     """Right / wrong-effect flags of one diagnosis against the case's expected verdict."""
     verdict = res.get("verdict")
     accepted = [a if isinstance(a, str) else a.get("id", a.get("effect")) for a in (res.get("accepted") or [])]
-    named = {verdict, *accepted} & set(EFFECT_IDS)
+    named: set[str] = {str(x) for x in (verdict, *accepted) if x in EFFECT_IDS}
     right = (verdict == expected) if expected == "none" else (expected in named)
     wrong = sorted(named - {expected})
     return {"verdict": verdict, "accepted": accepted, "right": bool(right and not wrong), "wrong_effects": wrong}

@@ -15,9 +15,13 @@ Arm (:mod:`.beam`)
     Jp = 1.1606e-4 kg m^2 on the last node; L = 0.387 m, rho = 0.09 kg/m, EI = 6.4081e9 *
     2.95e-11 N m^2 (no offsets D1, D2, as the thesis's (3.20)/(3.36)). Not an assumed-modes
     model and no characteristic equation: the modes come from the generalised eigenproblem
-    K v = w^2 M v, mass-normalised; every mode below 2500 rad/s is kept (the rigid rotation +
-    6 flexural modes: 45.67, 114.47, 266.6, 619, 1186, 1955 rad/s); the real arm has all
-    its modes, the project's linear base model has one. Every flexural mode gets the damping
+    K v = w^2 M v, mass-normalised (the rigid rotation + 6 flexural modes below 2500 rad/s:
+    45.67, 114.47, 266.6, 619, 1186, 1955 rad/s). The effect cases and the no-effect cases keep
+    the rigid rotation and the FIRST flexural mode only (``Effects.flex_modes = 1``): the
+    thesis's control model has one mode, and the library's ``second_mode`` is itself an effect,
+    so a no-effect log must not carry it. Case ``allmodes`` keeps all six (the real arm's
+    modal content, no other effect): its right verdict is ``second_mode``; the third mode
+    (42.4 Hz) has no candidate of its own. Every flexural mode gets the damping
     ratio 0.034 (the thesis's log decrement, applied to all modes: modal damping, my choice).
     Outputs: hub angle (node 0's slope) and tip deflection ``v_N - L s_0`` (the tip's distance
     from the hub's tangent line, the strain gauge's calibrated quantity). Linear small-angle
@@ -77,6 +81,7 @@ CASES: list[tuple[str, str, Effects]] = [
     ("sensor_offset", "sensor_offset", Effects(gauge_offset=0.001)),
     ("payload_mismatch", "payload_mismatch", Effects(extra_payload=0.025)),
     ("friction_coulomb", "friction", Effects(coulomb=0.010, stiction=0.010, viscous=0.002)),
+    ("allmodes", "second_mode", Effects(flex_modes=None)),
 ]
 
 # (role, experiment); seeds are set per case by experiments.blind_check

@@ -87,8 +87,9 @@ class BeamArm:
     data: ArmData
 
 
-def build_arm(a: ArmData = ARM, n_el: int = 8, w_cut: float = 2500.0) -> BeamArm:
-    """Mass-normalised modes of :func:`fe_matrices`, those below ``w_cut`` [rad/s] kept.
+def build_arm(a: ArmData = ARM, n_el: int = 8, w_cut: float = 2500.0, flex_modes: int | None = None) -> BeamArm:
+    """Mass-normalised modes of :func:`fe_matrices`, those below ``w_cut`` [rad/s] kept
+    (and at most ``flex_modes`` flexural ones beside the rigid rotation, when given).
 
     The sign of each mode is fixed so that its hub slope is positive (a positive
     hub torque excites it positively).
@@ -100,6 +101,8 @@ def build_arm(a: ArmData = ARM, n_el: int = 8, w_cut: float = 2500.0) -> BeamArm
     w[0] = 0.0  # the rigid rotation (eigh returns round-off)
     V = V / np.sqrt(np.einsum("ij,ij->j", V, M @ V))
     sel = w < w_cut
+    if flex_modes is not None:
+        sel &= np.arange(w.size) <= flex_modes
     w, V = w[sel], V[:, sel]
     hub = V[0, :].copy()
     flip = np.where(hub < 0, -1.0, 1.0)

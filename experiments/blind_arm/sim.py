@@ -47,6 +47,10 @@ class Effects:
     hub_noise_ar : float
         AR(1) coefficient of the hub-angle noise (0: white); the marginal standard
         deviation stays ``Loop.hub_noise``.
+    flex_modes : int or None
+        Flexural modes of the FE arm kept (1: the thesis's control model's modal content,
+        the no-effect reference; None: all below 2500 rad/s, i.e. the second, third... modes
+        present as on a real arm).
     """
 
     coulomb: float = 0.0
@@ -64,6 +68,7 @@ class Effects:
     gauge_offset: float = 0.0
     extra_payload: float = 0.0
     hub_noise_ar: float = 0.0
+    flex_modes: int | None = 1
 
 
 @dataclass(frozen=True)
@@ -158,7 +163,7 @@ def _make_plant(eff: Effects, data: ArmData = ARM) -> _Plant:
         d = replace(d, Mp=d.Mp + eff.extra_payload)
     if eff.backlash > 0:
         d = replace(d, J0=d.J0 - eff.j_motor)
-    p = _Plant(build_arm(d), eff)
+    p = _Plant(build_arm(d, flex_modes=eff.flex_modes), eff)
     if eff.backlash > 0:
         jm = eff.j_motor
         p.k_c = jm * (2 * np.pi * eff.contact_hz) ** 2
@@ -205,7 +210,7 @@ def simulate(exps: list[Experiment], eff: Effects = Effects(), loop: Loop = Loop
     if abs(nd * h - eff.delay) > 1e-9:
         raise ValueError(f"delay {eff.delay} s is not a multiple of the step {h} s")
     K = max(int(round(e.duration / Ts)) for e in exps)
-    t = np.arange(K) * Ts
+    t = np.arange(K, dtype=np.float64) * Ts
     ref = np.stack([e.reference(t) for e in exps])
     dith = np.stack([e.dither(t) for e in exps])
     rngs = [np.random.default_rng(e.seed) for e in exps]
@@ -253,7 +258,7 @@ def arm_energy_run(q0: NDArray[np.float64], duration: float, h: float,
                    data: ArmData = ARM) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Unforced, undamped arm from modal displacement ``q0``, integrated with :func:`simulate`'s
     RK4 step; returns the modal energy at the start and the end of the run [J]."""
-    p = _make_plant(Effects(), replace(data, zeta=0.0))
+    p = _make_plant(Effects(flex_modes=None), replace(data, zeta=0.0))
     n = p.n
     x = np.concatenate([q0, np.zeros(n)])[None, :]
     zero = np.zeros(1)
