@@ -88,7 +88,8 @@ def diagnose(paths: list[Path], out_json: Path) -> float:
 def _top(res: dict[str, Any], n: int = 3) -> list[dict[str, Any]]:
     rows = []
     for row in (res.get("ranking") or [])[:n]:
-        rows.append({k: row[k] for k in row if isinstance(row[k], (str, int, float, bool)) or row[k] is None})
+        rows.append({k: row[k] for k in row if isinstance(row[k], (str, int, float, bool)) or row[k] is None
+                     or k == "params"})
     return rows
 
 
@@ -105,8 +106,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--summary", default="experiments/studies/gap_blind.json")
     ap.add_argument("--cases", default="", help="comma-separated case names (default: all)")
     ap.add_argument("--resume", action="store_true", help="keep a case's diagnosis JSON when it exists")
+    ap.add_argument("--table", action="store_true", help="only print the summary's table")
+    ap.add_argument("--refresh", action="store_true",
+                    help="recompute verdict, shrink and ranking top of the summary's rows from the diagnoses in --out")
     args = ap.parse_args(argv)
     names = [c[0] for c in CASES]
+    if args.refresh:
+        refresh(Path(args.summary), Path(args.out))
+    if args.table or args.refresh:
+        print_table(Path(args.summary))
+        return 0
     todo = [s for s in args.cases.split(",") if s] or names
     out, summary_path = Path(args.out), Path(args.summary)
     prev: dict[str, Any] = {}
@@ -141,14 +150,24 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def refresh(summary_path: Path, out: Path) -> None:
+    """Re-judge the summary's rows from their diagnosis JSONs (seconds and configuration kept)."""
+    doc = json.loads(summary_path.read_text())
+    for row in doc["results"]:
+        res = json.loads((out / row["case"] / "diagnosis.json").read_text())
+        row.update(judge(row["expected"], res), shrink=_shrink(res), reason=res.get("reason"), top=_top(res))
+    summary_path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
+
+
 def print_table(summary_path: Path) -> None:
     """Print the summary's table (case, expected, verdict, accepted, shrink, seconds)."""
     doc = json.loads(summary_path.read_text())
-    print(f"{'case':18s} {'expected':17s} {'verdict':17s} {'accepted':30s} {'shrink':>7s} {'s':>6s} ok")
+    print(f"{'case':18s} {'expected':17s} {'verdict':17s} {'accepted':42s} {'shrink':>7s} {'s':>6s} judged")
     for r in doc["results"]:
         sh = "" if r["shrink"] is None else f"{r['shrink']:.3f}"
-        print(f"{r['case']:18s} {r['expected']:17s} {str(r['verdict']):17s} {','.join(r['accepted']):30s} "
-              f"{sh:>7s} {r['seconds']:6.1f} {'yes' if r['right'] else 'WRONG' if r['wrong_effects'] else 'miss'}")
+        ok = "right" if r["right"] else ("wrong: " + ",".join(r["wrong_effects"])) if r["wrong_effects"] else "miss"
+        print(f"{r['case']:18s} {r['expected']:17s} {str(r['verdict']):17s} {','.join(r['accepted']):42s} "
+              f"{sh:>7s} {r['seconds']:6.1f} {ok}")
 
 
 if __name__ == "__main__":
