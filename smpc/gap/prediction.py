@@ -215,17 +215,21 @@ def predict(family: ModelFamily, theta: NDArray[np.float64], data: GapData, sigm
     linear = bool(family.is_linear(theta))
 
     def jac_and_res(x: NDArray[np.float64], lin: bool, step: NDArray[np.float64],
-                    y_at_x: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], ...]:
+                    y_at_x: NDArray[np.float64] | None = None,
+                    sel: NDArray[np.int64] | None = None) -> tuple[NDArray[np.float64], ...]:
+        # the weighted state Jacobian and residual of the segments ``sel`` (default all) at their states ``x``
+        seg = np.arange(S) if sel is None else sel
+        k = seg.size
         X = np.concatenate(([] if y_at_x is not None else [x]) + [x + step[i] * np.eye(n)[i] for i in range(n)],
                            axis=0)
-        Y = cast(NDArray[np.float64], family.simulate_segments(theta, data, np.tile(starts, X.shape[0] // S), L, X,
-                                                               linearize=lin))
-        Y = Y.reshape(-1, S, L, p)
+        Y = cast(NDArray[np.float64], family.simulate_segments(theta, data, np.tile(starts[seg], X.shape[0] // k), L,
+                                                               X, linearize=lin))
+        Y = Y.reshape(-1, k, L, p)
         if y_at_x is not None:
             Y = np.concatenate([y_at_x[None], Y], axis=0)
         D = (Y[1:] - Y[0][None]) / step[:, None, None, None]
-        J = np.moveaxis(D * wm, 0, -1).reshape(S, L * p, n)
-        r = ((ymeas - Y[0]) * wm).reshape(S, L * p)
+        J = np.moveaxis(D * wm[seg], 0, -1).reshape(k, L * p, n)
+        r = ((ymeas[seg] - Y[0]) * wm[seg]).reshape(k, L * p)
         return J, r, Y[0], D
 
     J, r, Y0, D = jac_and_res(x0, True, scale)
@@ -262,6 +266,10 @@ def _nonlinear_state_fit(family: ModelFamily, theta: NDArray[np.float64], data: 
     # moved[s]: segment s's end state changed since segment s + 1 last tried it as its start (chain): a trial
     # of an unmoved one would repeat one already made, rejected then against a cost that has only fallen since
     moved = np.ones(S, dtype=bool)
+    # changed[s]: segment s's state changed since its last Gauss-Newton trial. A trial from an unchanged state
+    # repeats the last one exactly (the same Jacobian, steps and costs, each segment simulated on its own),
+    # rejected then against the same cost: only the changed segments are tried (the same numbers)
+    changed = np.ones(S, dtype=bool)
 
     def adopt(Xt: NDArray[np.float64], reps: int, sel: NDArray[np.int64] | None = None) -> None:
         # the candidate states Xt ((reps * S, n), or (len(sel), n) for the segments sel) where they lower the cost
@@ -278,6 +286,7 @@ def _nonlinear_state_fit(family: ModelFamily, theta: NDArray[np.float64], data: 
         bm, sm = best[m], seg[m]
         x0[sm], Yc[sm], Xend[sm], sse[sm] = Xt3[bm, m], Yt[bm, m], Xe3[bm, m], sb[m]
         moved[sm] = True
+        changed[sm] = True
 
     adopt(np.zeros_like(x0), 1)  # rest: the usual state at a log's start
 
@@ -292,19 +301,26 @@ def _nonlinear_state_fit(family: ModelFamily, theta: NDArray[np.float64], data: 
     hint = getattr(family, "state_fit_steps", None)
     if hint is not None:
         steps = min(steps, int(hint(theta)))
+    J = J.copy()  # per segment, its last state-fit Jacobian
     for _ in range(max(0, steps)):
         chain()
+        act = np.flatnonzero(changed)
+        changed[:] = False
+        if act.size == 0:
+            break
         # Yc: the outputs from x0, simulated with it (segments are simulated independently: the same numbers)
-        J, r, _, _ = jac_and_res(x0, False, 1e-2 * scale, Yc)
-        dx = _gn_step(J, r)
+        Ja, r, _, _ = jac_and_res(x0[act], False, 1e-2 * scale, Yc[act], act)
+        J[act] = Ja
+        dx = _gn_step(Ja, r)
         alphas = (1.0, 0.5, 0.2)
         # besides the Gauss-Newton step and its fractions, Levenberg-Marquardt steps (damping
         # ``lam diag(J'J)``): a non-smooth model's local Jacobian makes the full step leave the
         # region where it holds (a hub that sticks, a shaft that leaves the contact) along its
         # poorly determined directions; the damped steps shorten those first
-        lm = [_lm_step(J, r, lam) for lam in LM_DAMPING]
-        adopt(np.concatenate([x0 + a * dx for a in alphas] + [x0 + d for d in lm], axis=0),
-              len(alphas) + len(lm))
+        lm = [_lm_step(Ja, r, lam) for lam in LM_DAMPING]
+        xa = x0[act]
+        adopt(np.concatenate([xa + a * dx for a in alphas] + [xa + d for d in lm], axis=0),
+              len(alphas) + len(lm), act)
     chain()  # the last step's improvements passed on to the next segments
     return x0, Yc, J
 

@@ -142,6 +142,10 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     that pass them too with a held-out gap within ``cfg.confound_tol`` of the best's remaining excess are
     confounded with it: the choice among them is that of :func:`smpc.gap.selection.confounded_choice`, and the
     pair with its separating experiment goes into ``v.confounded`` / ``v.separating``."""
+    if cfg.add_closure > 0 and cur_fit.test_gap <= b.floor:
+        # at or below the noise floor nothing is left to close: every addition's closure of the remaining gap is 0
+        # (:func:`smpc.gap.scoring.closure_to_floor`), short of add_closure, so none is fitted
+        return None
     cur_tr = predict_logs(library.family(current), cur_fit.theta, train, b.ts, cfg)
     loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **b.loc_kw)
     if not loc_cur.significant:
