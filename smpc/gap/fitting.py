@@ -7,6 +7,7 @@ nonsmooth one); a family whose parameters extend a nested form is fitted nested 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -55,17 +56,54 @@ def predict_logs(fam: ModelFamily, theta: NDArray[np.float64], logs: Sequence[Ga
     return out
 
 
+#: A nonlinear family with more starts than this ranks them first by a cheap cost (one Gauss-Newton step of the
+#: segment-state fit instead of ``GapConfig.nonlinear_steps``) and by the full cost only the best this many. Measured
+#: on the benchmark's friction logs (43 backlash starts): the cheap ranking takes a quarter of the full one's time
+#: and puts the start that is best by the full cost third.
+SCREEN_STARTS = 6
+
+
+@dataclass(frozen=True)
+class _Residual:
+    """A fit's residual on the unit box ``z`` (``full``), with a cheaper one for ranking starts (``cheap``, or
+    ``None``: the full one ranks them)."""
+
+    full: Callable[[NDArray[np.float64]], NDArray[np.float64]]
+    cheap: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None
+
+    def __call__(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.full(z)
+
+    def composed(self, embed: Callable[[NDArray[np.float64]], NDArray[np.float64]]) -> "_Residual":
+        """The residual of ``embed(z)`` (a fit of some of the parameters, the others held)."""
+        ch = self.cheap
+        return _Residual(lambda z: self.full(embed(z)), None if ch is None else (lambda z: ch(embed(z))))
+
+
+def _start_costs(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], zs: Sequence[NDArray[np.float64]]
+                 ) -> list[float]:
+    """The cost of each start ``z`` (infinite beyond the ``SCREEN_STARTS`` best by the cheap cost, where the
+    residual has one and there are more starts)."""
+    cheap = getattr(resid, "cheap", None)
+    keep: Sequence[int] = range(len(zs))
+    if cheap is not None and len(zs) > SCREEN_STARTS:
+        pre = [float(r @ r) for r in (cheap(z) for z in zs)]
+        keep = [int(i) for i in np.argsort(pre, kind="stable")[:SCREEN_STARTS]]
+    costs = [math.inf] * len(zs)
+    for i in keep:
+        r = resid(zs[i])
+        costs[i] = float(r @ r)
+    return costs
+
+
 def _least_squares_multistart(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]],
                               cand: Sequence[NDArray[np.float64]], lo: NDArray[np.float64], span: NDArray[np.float64],
                               diff_step: NDArray[np.float64], cfg: GapConfig
                               ) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
-    """Rank ``cand`` by their cost, refine the ``cfg.n_starts`` best by bounded least squares (on the unit
-    box ``z``): the best ``z``, its cost and the best-ranked start's ``z``."""
+    """Rank ``cand`` by their cost (:func:`_start_costs`), refine the ``cfg.n_starts`` best by bounded least squares
+    (on the unit box ``z``): the best ``z``, its cost and the best-ranked start's ``z``."""
     q = lo.size
-    costs = []
-    for s in cand:
-        r = resid((s - lo) / span)
-        costs.append(float(r @ r))
+    costs = _start_costs(resid, [(s - lo) / span for s in cand])
     order = np.argsort(costs)[: max(1, cfg.n_starts)]
     best_z: NDArray[np.float64] = np.clip((cand[order[0]] - lo) / span, 1e-9, 1 - 1e-9)
     best_c = math.inf
@@ -182,10 +220,12 @@ def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
     z_neutral = (neutral - box.lo) / box.span
     is_nested = [bool(np.allclose(c[idx_e], neutral[idx_e])) for c in cand]
 
-    def resid_free(zf: NDArray[np.float64]) -> NDArray[np.float64]:
+    def embed(zf: NDArray[np.float64]) -> NDArray[np.float64]:
         z = z_neutral.copy()
         z[free] = zf
-        return resid(z)
+        return z
+
+    resid_free = resid.composed(embed) if isinstance(resid, _Residual) else (lambda zf: resid(embed(zf)))
 
     nested = [c[free] for c, k in zip(cand, is_nested) if k] or [c[free] for c in cand]
     th_free, cost = _fit_in_box(resid_free, nested, box.part(free), cfg, smooth)
@@ -261,16 +301,19 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
     span = np.where(hi > lo, hi - lo, 1.0)
     nfev = 0
 
-    def resid(z: NDArray[np.float64]) -> NDArray[np.float64]:
+    def resid_at(z: NDArray[np.float64], c: GapConfig) -> NDArray[np.float64]:
         nonlocal nfev
         nfev += 1
         th = lo + np.clip(z, 0.0, 1.0) * span
-        return np.concatenate([p.residual.ravel() for p in predict_logs(family, th, train, ts, cfg)])
+        return np.concatenate([p.residual.ravel() for p in predict_logs(family, th, train, ts, c)])
 
+    cheap_cfg = dataclasses.replace(cfg, nonlinear_steps=min(cfg.nonlinear_steps, 1))
     if q == 0:
         theta = np.zeros(0)
     else:
         cand = [np.clip(np.asarray(s, float), lo, hi) for s in (starts if starts else family.starts({}))]
+        nonlinear = cheap_cfg.nonlinear_steps < cfg.nonlinear_steps and not all(family.is_linear(c) for c in cand)
+        resid = _Residual(lambda z: resid_at(z, cfg), (lambda z: resid_at(z, cheap_cfg)) if nonlinear else None)
         box = _Box(lo, hi, span, np.asarray(family.diff_step, float), tuple(family.param_names))
         ext = tuple(getattr(family, "extension", ()))
         if ext:

@@ -255,7 +255,8 @@ def _nonlinear_state_fit(family: ModelFamily, theta: NDArray[np.float64], data: 
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The segment states of a nonlinear family from the linearised step ``x0`` ((S, n), updated in place):
     Gauss-Newton on the full model with a per-segment line search, Levenberg-Marquardt steps and chaining
-    (:func:`predict`). Returns the states, the outputs from them ((S, L, p)) and the last state-fit Jacobian."""
+    (:func:`predict`). Returns the states, the outputs from them ((S, L, p)) and each segment's last state-fit
+    Jacobian (of its last Gauss-Newton trial)."""
     S, n, p = starts.size, x0.shape[1], ymeas.shape[2]
     # Gauss-Newton on the full model with a per-segment backtracking line search, and chaining:
     # the end state of segment s-1 is tried as the start of segment s (a good guess when the
