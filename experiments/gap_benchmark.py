@@ -365,8 +365,10 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
     dict
         ``cases`` (one dict per case), ``confusion`` (expected -> verdict -> count), ``labels``,
         ``top1_accuracy`` (effect cases), ``none_correct`` / ``none_total``, ``withheld_unexplained`` /
-        ``withheld_wrong_effect`` / ``withheld_total``, ``median_shrink_correct``, ``seconds``, ``config``,
-        ``resumed`` (cases taken from ``store``).
+        ``withheld_wrong_effect`` / ``withheld_total``, ``median_shrink_correct``, ``wrong_effect`` (answers whose
+        verdict or accepted effects name an effect the logs do not hold), ``wrong_extra`` (of those, a right
+        verdict with a wrong effect accepted beside it), ``seconds``, ``config``, ``resumed`` (cases taken from
+        ``store``).
     """
     t0 = time.perf_counter()
     sdir = Path(store) if store is not None else None
@@ -423,6 +425,7 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
         "median_shrink_correct": float(np.median(shr)) if shr else None,
         # a verdict naming an effect other than the truth, over every case (issue 17: never)
         "wrong_effect": sum(_names_wrong_effect(r) for r in results),
+        "wrong_extra": sum(_wrong_extra(r) for r in results),
         "pair_both_named": sum(r["correct"] for r in pairs), "pair_total": len(pairs),
         "pair_one_named": sum(not r["correct"] and bool(set(r["accepted"]) & set(r["expected"].split("+"))) for r in pairs),
         "median_shrink_pairs": float(np.median(pshr)) if pshr else None,
@@ -436,12 +439,15 @@ def run_benchmark(cases: Sequence[BenchmarkCase], cfg: ExperimentConfig = Experi
 
 
 def _names_wrong_effect(r: Mapping[str, Any]) -> bool:
-    """Whether a case's answer names an effect the logs do not hold (issue 17: never): its verdict, or for a pair
-    any accepted effect."""
-    if r["kind"] == "pair":
-        truth = set(r["expected"].split("+"))
-        return bool(set(r["accepted"]) - truth) or r["verdict"] not in truth | {"none", "inconclusive", "unexplained"}
-    return r["verdict"] not in ("none", "inconclusive", "unexplained", r["expected"])
+    """Whether a case's answer names an effect the logs do not hold (issue 17: never): its verdict, or any accepted
+    effect (a single effect's log with a second effect accepted beside the right verdict names a wrong one too)."""
+    truth = set(r["expected"].split("+")) if r["kind"] in ("pair", "effect") else set()
+    return bool(set(r["accepted"]) - truth) or r["verdict"] not in truth | {"none", "inconclusive", "unexplained"}
+
+
+def _wrong_extra(r: Mapping[str, Any]) -> bool:
+    """A right verdict with an effect the logs do not hold accepted beside it."""
+    return bool(r["correct"]) and _names_wrong_effect(r)
 
 
 def format_benchmark(summary: Mapping[str, Any]) -> str:
@@ -469,7 +475,8 @@ def format_benchmark(summary: Mapping[str, Any]) -> str:
         *([f"two-effect logs: {summary['pair_both_named']}/{summary['pair_total']} with both named and nothing else, "
            f"{summary['pair_one_named']} more with one of them"] if summary.get("pair_total") else []),
         f"effect logs called unexplained: {summary.get('effect_unexplained', 0)}, none: {summary.get('effect_none', 0)}; "
-        f"verdicts naming a wrong effect (all cases): {summary.get('wrong_effect', 0)}",
+        f"answers naming a wrong effect (all cases, verdict or accepted): {summary.get('wrong_effect', 0)} "
+        f"({summary.get('wrong_extra', 0)} of them a right verdict with a wrong effect accepted beside it)",
         f"runtime: {summary['seconds']:.1f} s",
     ]
     return "\n".join(lines)

@@ -298,3 +298,24 @@ def test_other_controllers_do_what_they_are_for() -> None:
     with pytest.raises(ValueError, match="^controller"):
         Excitation(controller="lqr")
     assert case_configuration(None, {"log": {"controller": "pid"}})["controller"] == "pid"
+
+
+def test_an_extra_effect_beside_a_right_verdict_is_a_wrong_effect() -> None:
+    # reason (issue 24, never a wrong effect): a single-effect log whose answer accepts a second effect beside the
+    # right verdict names an effect the logs do not hold; a pair must name both and nothing else; a no-effect log
+    # none at all; unexplained / none / inconclusive name nothing
+    from experiments.gap_benchmark import _names_wrong_effect, _wrong_extra
+
+    def r(kind: str, expected: str, verdict: str, accepted: list[str], correct: bool) -> dict:
+        return {"kind": kind, "expected": expected, "verdict": verdict, "accepted": accepted, "correct": correct}
+
+    extra = r("effect", "friction", "friction", ["friction", "torsional_mode"], True)
+    assert _names_wrong_effect(extra) and _wrong_extra(extra)
+    assert not _names_wrong_effect(r("effect", "friction", "friction", ["friction"], True))
+    assert not _names_wrong_effect(r("effect", "friction", "unexplained", [], False))
+    assert _names_wrong_effect(r("effect", "friction", "backlash", ["backlash"], False))
+    assert not _wrong_extra(r("effect", "friction", "backlash", ["backlash"], False))
+    assert not _names_wrong_effect(r("pair", "friction+time_delay", "friction", ["friction", "time_delay"], True))
+    assert _names_wrong_effect(r("pair", "friction+time_delay", "friction", ["friction", "backlash"], False))
+    assert _names_wrong_effect(r("none", "none", "none", ["cable_spring"], False))
+    assert not _names_wrong_effect(r("withheld", "unexplained", "unexplained", [], True))
