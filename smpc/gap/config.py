@@ -114,6 +114,13 @@ class GapConfig:
         Compute the power of a ``none`` (:mod:`smpc.gap.power`): the smallest detectable excess per channel and,
         with a library that has ``smallest_effect``, whether the logs could show each effect at its smallest
         physical size (:func:`smpc.gap.answer.power_verdict`).
+    complement_share : float
+        An effect added beside the current model must lower the held-out gap by at least this share of what it
+        lowers the base model's gap by alone; below it, it substitutes for the current model (explains what that
+        already explains, in its own way) rather than adding a second cause, and is not named (listed in
+        ``remarks``). 0.2: on the blind finite-element arm and the extended set the wrong effects forward selection
+        took beside a right one add 0.0005-0.07 of what they close alone, the named pairs 0.49-1.5
+        (:func:`smpc.gap.several._complement_share`). 0 switches the test off.
     power_share : float
         The share of the library's effects (those with a smallest physical size) that the training and the
         held-out logs must each be able to show at that size for a ``none``; below it the logs are too short or
@@ -152,12 +159,15 @@ class GapConfig:
     noise_model: str = "auto"
     power: bool = True
     power_share: float = 0.75
+    complement_share: float = 0.2
 
     def __post_init__(self) -> None:
         if self.noise_model not in ("auto", "white"):
             raise ValidationError("noise_model", f"expected 'auto' or 'white', got {self.noise_model!r}")
         if not self.segment_s > 0:
             raise ValidationError("segment_s", f"must be > 0, got {self.segment_s}")
+        if not 0 <= self.complement_share <= 1:
+            raise ValidationError("complement_share", f"must be in [0, 1], got {self.complement_share}")
         if not 0 < self.power_share <= 1:
             raise ValidationError("power_share", f"must be in (0, 1], got {self.power_share}")
         if not 0 < self.alpha < 1:

@@ -35,6 +35,9 @@ class VerdictState:
     reason: str = "the localisation flagged nothing: the gap is at the noise floor"
     form_mismatch: bool = False
     confounded: list[tuple[str, str]] = field(default_factory=list)
+    substitutes: list[tuple[str, float]] = field(default_factory=list)
+    """Additions rejected as substitutes of the current model, each with its complement share
+    (:func:`smpc.gap.several._complement_share`)."""
     separating: dict[str, str] = field(default_factory=dict)
     steps: list[SelectionStep] = field(default_factory=list)
     final_preds: list[Prediction] = field(default_factory=list)

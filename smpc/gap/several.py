@@ -14,6 +14,7 @@ the independent arm's friction + 8.5 ms delay log: 6 % alone, eighth of twelve, 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Sequence
 
 import numpy as np
@@ -79,7 +80,7 @@ def forward_selection(train: Sequence[GapData], test: Sequence[GapData], library
                                  closure_to_floor(gap_before, cur_fit.test_gap, floor), cur_fit.params))
     remaining = [e for e in library.effect_ids if e != v.verdict]
     while len(current) < cfg.max_effects and remaining:
-        added = _best_addition(train, test, library, cfg, b, current, cur_fit, remaining, v, ranked)
+        added = _best_addition(train, test, library, cfg, b, current, cur_fit, remaining, v, ranked, fits)
         if added is None:
             break
         fit, eid = added
@@ -138,12 +139,14 @@ def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfi
 
 def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
                    b: Baseline, current: tuple[str, ...], cur_fit: CandidateFit, remaining: list[str],
-                   v: VerdictState, ranked: Sequence[RankedEffect] = ()) -> tuple[CandidateFit, str] | None:
+                   v: VerdictState, ranked: Sequence[RankedEffect] = (),
+                   alone: dict[str, CandidateFit] | None = None) -> tuple[CandidateFit, str] | None:
     """The screened effect (:func:`_screened`) whose addition to ``current`` lowers the held-out gap most, if it passes the tests
     (still flagged structure, lower gap and BIC, improves what is flagged, closes ``cfg.add_closure`` of the
     remaining gap: at the current model's predictability horizon where it is chaotic, :func:`_addition_closure`),
     against the current fit and against the current model refitted from the addition's values
-    (:func:`_nested_reference`). Additions
+    (:func:`_nested_reference`), and complements the current model rather than substituting for it
+    (:func:`_complement_share` at least ``cfg.complement_share``; ``alone``: the single-effect fits). Additions
     that pass them too with a held-out gap within ``cfg.confound_tol`` of the best's remaining excess are
     confounded with it: the choice among them is that of :func:`smpc.gap.selection.confounded_choice`, and the
     pair with its separating experiment goes into ``v.confounded`` / ``v.separating``."""
@@ -172,6 +175,11 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
             ref = _nested_reference(train, test, library, cfg, b, current, cur_fit, fit) if nested else cur_fit
             ok = (fit.test_gap < ref.test_gap and fit.bic < ref.bic
                   and _addition_closure(cfg_h, b, library.family(current), ref, fam, fit, test) >= cfg.add_closure)
+        if ok and cfg.complement_share > 0 and alone is not None and eid in alone:
+            share = _complement_share(cfg_h, b, library, current, cur_fit, fam, fit, alone[eid], eid, test)
+            if share < cfg.complement_share:
+                ok = False
+                v.substitutes.append((eid, float(share)))
         if ok:
             new = [n for n in fam.param_names if n.split(".", 1)[0] == eid]
             bound = [n for n in parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol) if n in new]
@@ -227,6 +235,36 @@ def _addition_closure(cfg_h: GapConfig | None, b: Baseline, fam_cur: ModelFamily
     cur = predict_logs(fam_cur, ref.theta, test, b.vs, cfg_h)
     return closure_to_floor(pooled_gap(cur), pooled_gap(predict_logs(fam, fit.theta, test, b.vs, cfg_h)),
                             noise_floor_gap(cur))
+
+
+def _complement_share(cfg_h: GapConfig | None, b: Baseline, library: CandidateLibrary, current: tuple[str, ...],
+                      ref: CandidateFit, fam: ModelFamily, fit: CandidateFit, single: CandidateFit, eid: str,
+                      test: Sequence[GapData]) -> float:
+    """What an addition lowers the held-out gap by beside the current model (``ref`` -> ``fit``), as a share of
+    what it lowers the base model's gap by alone (``single``, its single-effect fit); ``inf`` where alone it lowers
+    nothing. Over the standard segments, or over ``cfg_h``'s (the current model's predictability horizon,
+    :func:`horizon_config`) where the current model is chaotic.
+
+    Two causes of one gap each close their own part of it: an addition beside the right first effect adds about
+    what it closes alone. An effect that alone closes much of the gap but adds little beside the current model
+    explains what the current model already explains, in its own way: a substitute for it (the two are collinear),
+    not a second cause, and its small gain is the first effect's form mismatch taken up. Measured: on the blind
+    finite-element arm's friction log (Stribeck law with an exponential decay) a cable spring alone closes 84 % of
+    the gap and beside friction adds 0.058 % (share 0.0007); on its motor-side backlash a torsional mode alone 87 %,
+    beside the backlash 5.9 % (0.068); beside the second mode of its all-modes arm a torsional mode alone 99.8 %,
+    added 0.097 % (0.001); on the extended set's AR(0.9) friction and 500 Hz motor-side backlash logs 0.004 and
+    0.003. The named pairs of the extended set add 0.5-1.5 of what they close alone (friction + delay 0.51, gauge
+    offset + backlash 0.8, second mode + delay 1.5, delay + gauge nonlinearity 0.49).
+    """
+    if cfg_h is None:
+        add, by_itself = ref.test_gap - fit.test_gap, b.gap_before - single.test_gap
+    else:
+        h = [predict_logs(f, th, test, b.vs, cfg_h) for f, th in (
+            (library.family(current), ref.theta), (fam, fit.theta), (library.family(()), library.family(()).initial),
+            (library.family((eid,)), single.theta))]
+        cur, new, base, one = (pooled_gap(p) for p in h)
+        add, by_itself = cur - new, base - one
+    return float(add / by_itself) if by_itself > 0 else math.inf
 
 
 def _nested_reference(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
