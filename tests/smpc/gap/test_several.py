@@ -142,3 +142,23 @@ def test_additions_the_data_cannot_tell_apart_are_confounded() -> None:
     assert any(set(c) == {"bias", "push"} for c in d.confounded)
     assert d.answer is not None and d.answer.confounded
     assert "coast-down" in d.answer.confounded[0]["separating_experiment"] and "confounded" in d.answer.left
+
+
+def test_complement_share_is_what_an_addition_adds_over_what_it_closes_alone() -> None:
+    # reason (issue 24, never a wrong effect): the share is (current gap - gap with the addition) / (base gap - gap
+    # of the addition alone), over the standard segments: the blind FE arm's cable spring beside friction (held-out
+    # gaps 11839 -> 11.0 by friction; the spring alone to 1895, beside friction 11.0 -> 4.17: 0.0007, measured
+    # there) is a substitute; an addition that closes nothing alone cannot be one (inf)
+    import math
+    from types import SimpleNamespace
+
+    from smpc.gap.several import _complement_share
+
+    b = SimpleNamespace(gap_before=11839.0)
+    share = _complement_share(None, b, None, ("friction",), SimpleNamespace(test_gap=11.0), None,  # type: ignore[arg-type]
+                              SimpleNamespace(test_gap=4.17), SimpleNamespace(test_gap=1895.0), "cable_spring", [])
+    assert share == pytest.approx((11.0 - 4.17) / (11839.0 - 1895.0), rel=1e-12)
+    assert share < GapConfig().complement_share
+    none_alone = _complement_share(None, b, None, ("friction",), SimpleNamespace(test_gap=11.0), None,  # type: ignore[arg-type]
+                                   SimpleNamespace(test_gap=4.0), SimpleNamespace(test_gap=11839.0), "x", [])
+    assert math.isinf(none_alone)
