@@ -91,7 +91,7 @@ def _extended_case_logs(name: str) -> tuple[list[GapData], list[GapData]]:
     return list(train), list(test)
 
 
-@pytest.mark.slow
+@pytest.mark.extended
 def test_a_delay_beside_chaotic_friction_is_judged_at_the_horizon() -> None:
     # reason (issue 24, several effects at once): the extended set's friction (m0) + 8.5 ms delay log at 500 Hz
     # with a multisine dither. The friction fit is chaotic on the held-out logs (horizon 62 ms, measured), so over
@@ -107,7 +107,7 @@ def test_a_delay_beside_chaotic_friction_is_judged_at_the_horizon() -> None:
     assert d.answer.parameters["time_delay.delay"]["value"] == pytest.approx(0.0085, rel=0.15)
 
 
-@pytest.mark.slow
+@pytest.mark.extended
 def test_chaotic_friction_alone_gets_no_second_effect() -> None:
     # reason (never a wrong effect): the extended set's friction-only log at 500 Hz (m1). Its friction fit is
     # chaotic too and leaves 427 floor units (its Stribeck velocity stopped at the bound 0). Judged at the horizon,
