@@ -49,7 +49,7 @@ def library_power(train: Sequence[GapData], test: Sequence[GapData], library: Ca
     return out
 
 
-def power_verdict(power: dict[str, Any], detectable: dict[str, float], v: VerdictState, share: float = 1.0) -> None:
+def power_verdict(power: dict[str, Any], detectable: dict[str, float], v: VerdictState, share: float) -> None:
     """Judge a ``none`` by its power (:mod:`smpc.gap.power`), in place on ``v`` and ``power``.
 
     ``none`` stays ``none`` (with what the logs could have shown) where the training and the held-out logs could

@@ -154,13 +154,12 @@ def diagnose(train: Sequence[GapData], test: Sequence[GapData], library: Candida
                          v.steps[-1].params if hz is None else hz.fit.params,
                          cfg if hz is None else dataclasses.replace(cfg, segment_s=hz.segment_s), v)
     stages["answer"] = time.perf_counter() - t1
+    substitutes = tuple(f"substitute {e}: beside the named effects it adds {share:.3g} of what it closes alone "
+                        f"(< complement_share {cfg.complement_share:g}), not a second effect" for e, share in v.substitutes)
     return GapDiagnosis(METRIC, b.gap_before, b.floor, pooled_gap(b.base_tr), b.loc.significant, v.verdict,
                         tuple(ranked), tuple(s.effect for s in v.steps), tuple(v.steps), tuple(v.confounded),
                         v.separating, b.loc, v.loc_after, tuple(b.base_te), tuple(v.final_preds),
-                        time.perf_counter() - t0, v.reason, b.is_material, b.remarks + tuple(
-                            f"substitute {e}: beside the named effects it adds {share:.3g} of what it closes alone "
-                            f"(< complement_share {cfg.complement_share:g}), not a second effect"
-                            for e, share in v.substitutes), v.form_mismatch,
+                        time.perf_counter() - t0, v.reason, b.is_material, b.remarks + substitutes, v.form_mismatch,
                         answer.remaining_excess if answer is not None else None, answer,
                         v.horizon.as_dict() if v.horizon is not None else None, b.noise, detectable, power,
                         {k: float(x) for k, x in stages.items()})

@@ -259,11 +259,13 @@ def _complement_share(cfg_h: GapConfig | None, b: Baseline, library: CandidateLi
     if cfg_h is None:
         add, by_itself = ref.test_gap - fit.test_gap, b.gap_before - single.test_gap
     else:
-        h = [predict_logs(f, th, test, b.vs, cfg_h) for f, th in (
-            (library.family(current), ref.theta), (fam, fit.theta), (library.family(()), library.family(()).initial),
-            (library.family((eid,)), single.theta))]
-        cur, new, base, one = (pooled_gap(p) for p in h)
-        add, by_itself = cur - new, base - one
+        base = library.family(())
+
+        def gap(f: ModelFamily, th: NDArray[np.float64]) -> float:
+            return pooled_gap(predict_logs(f, th, test, b.vs, cfg_h))
+
+        add = gap(library.family(current), ref.theta) - gap(fam, fit.theta)
+        by_itself = gap(base, np.asarray(base.initial, float)) - gap(library.family((eid,)), single.theta)
     return float(add / by_itself) if by_itself > 0 else math.inf
 
 
