@@ -121,6 +121,12 @@ class GapConfig:
         ``remarks``). 0.2: on the blind finite-element arm and the extended set the wrong effects forward selection
         took beside a right one add 0.0005-0.07 of what they close alone, the named pairs 0.49-1.5
         (:func:`smpc.gap.several._complement_share`). 0 switches the test off.
+    polish_reach : float
+        A nonsmooth single candidate gets its Nelder-Mead polish only where its held-out excess over the noise
+        floor (after least squares) is at most this many times the smallest excess of any candidate, plus
+        ``margin - 1`` floor units (:func:`smpc.gap.selection.fitted_candidates`): beyond that the polish, which
+        lowers a remaining excess at most about 2-fold, changes no decision. ``inf``: every candidate polished (the
+        rule before).
     power_share : float
         The share of the library's effects (those with a smallest physical size) that the training and the
         held-out logs must each be able to show at that size for a ``none``; below it the logs are too short or
@@ -160,12 +166,15 @@ class GapConfig:
     power: bool = True
     power_share: float = 0.75
     complement_share: float = 0.2
+    polish_reach: float = 4.0
 
     def __post_init__(self) -> None:
         if self.noise_model not in ("auto", "white"):
             raise ValidationError("noise_model", f"expected 'auto' or 'white', got {self.noise_model!r}")
         if not self.segment_s > 0:
             raise ValidationError("segment_s", f"must be > 0, got {self.segment_s}")
+        if not self.polish_reach >= 0:
+            raise ValidationError("polish_reach", f"must be >= 0 (inf: polish every candidate), got {self.polish_reach}")
         if not 0 <= self.complement_share <= 1:
             raise ValidationError("complement_share", f"must be in [0, 1], got {self.complement_share}")
         if not 0 < self.power_share <= 1:

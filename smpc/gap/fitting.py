@@ -25,7 +25,7 @@ from smpc.gap.noise import NoiseModel, quantisation_step, white_noise_model
 from smpc.gap.prediction import Prediction, pooled_gap, predict
 from smpc.gap.results import CandidateFit
 
-__all__ = ['white_noise_models', 'predict_logs', 'fit_candidate']
+__all__ = ['white_noise_models', 'predict_logs', 'fit_candidate', 'FitMemo']
 
 
 def white_noise_models(logs: Sequence[GapData], cfg: GapConfig) -> list[NoiseModel]:
@@ -188,21 +188,40 @@ class _Box:
         return _Box(self.lo[idx], self.hi[idx], self.span[idx], self.diff_step[idx], tuple(self.names[i] for i in idx))
 
 
+#: Least-squares results of earlier fits (:func:`fit_candidate`'s ``memo``): key -> (best z, its cost, start z).
+FitMemo = dict[tuple[object, ...], tuple[NDArray[np.float64], float, NDArray[np.float64]]]
+
+
 def _fit_in_box(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], cand: Sequence[NDArray[np.float64]],
-                box: _Box, cfg: GapConfig, smooth: bool) -> tuple[NDArray[np.float64], float]:
+                box: _Box, cfg: GapConfig, smooth: bool, refine: str = "full",
+                memo: tuple[FitMemo, tuple[object, ...]] | None = None) -> tuple[NDArray[np.float64], float]:
     """Multi-start least squares from ``cand`` on the unit box of ``box``, then the polish (scalar searches for a
-    smooth family, Nelder-Mead for a nonsmooth one; see :func:`fit_candidate`): ``theta`` and its cost."""
-    best_z, best_c, z0_best = _least_squares_multistart(resid, cand, box.lo, box.span, box.diff_step, cfg)
+    smooth family, Nelder-Mead for a nonsmooth one; see :func:`fit_candidate`): ``theta`` and its cost. ``refine``
+    ``"least_squares"``: a nonsmooth family's Nelder-Mead polish left out (:func:`fit_candidate`). ``memo``: a
+    :data:`FitMemo` and the tag of ``resid`` in it; the least squares of the same residual, box and starts is
+    taken from there (or stored)."""
+    key = None if memo is None else memo[1] + (box.names, box.lo.tobytes(), box.hi.tobytes(),
+                                               tuple(np.asarray(c, float).tobytes() for c in cand))
+    hit = None if memo is None or key is None else memo[0].get(key)
+    if hit is None:
+        hit = _least_squares_multistart(resid, cand, box.lo, box.span, box.diff_step, cfg)
+        if memo is not None and key is not None:
+            memo[0][key] = hit
+    best_z, best_c, z0_best = hit
     if smooth:
         return _scalar_polish(resid, box.lo + np.clip(best_z, 0.0, 1.0) * box.span, best_c, best_z, z0_best, box.lo,
                               box.hi, box.span, box.names)
+    if refine == "least_squares":
+        z = np.clip(best_z, 0.0, 1.0)
+        return box.lo + z * box.span, best_c
     z, c = _simplex_polish(resid, best_z, best_c)
     return box.lo + z * box.span, c
 
 
 def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], cand: Sequence[NDArray[np.float64]],
                 box: _Box, neutral: NDArray[np.float64], ext: tuple[int, ...], cfg: GapConfig, smooth: bool,
-                base_cost: float | None) -> NDArray[np.float64]:
+                base_cost: float | None, refine: str = "full",
+                memo: tuple[FitMemo, tuple[object, ...]] | None = None) -> NDArray[np.float64]:
     """Fit a family whose parameters ``ext`` extend a nested form (given back by their ``neutral`` values).
 
     The nested form first, from the starts whose extension is neutral. Then every parameter is fitted from all
@@ -228,7 +247,7 @@ def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
     resid_free = resid.composed(embed) if isinstance(resid, _Residual) else (lambda zf: resid(embed(zf)))
 
     nested = [c[free] for c, k in zip(cand, is_nested) if k] or [c[free] for c in cand]
-    th_free, cost = _fit_in_box(resid_free, nested, box.part(free), cfg, smooth)
+    th_free, cost = _fit_in_box(resid_free, nested, box.part(free), cfg, smooth, refine, memo)
     theta = neutral.copy()
     theta[free] = th_free
     trials: list[NDArray[np.float64]] = []
@@ -251,7 +270,7 @@ def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
             break
     if not wanted:
         return theta
-    th_full, c_full = _fit_in_box(resid, cand, box, cfg, smooth)
+    th_full, c_full = _fit_in_box(resid, cand, box, cfg, smooth, refine, memo)
     return th_full if c_full < cost else theta
 
 
@@ -259,7 +278,8 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
                   train_sigma: Sequence[NoiseModel | NDArray[np.float64]] | None = None,
                   test_sigma: Sequence[NoiseModel | NDArray[np.float64]] | None = None,
                   starts: Sequence[NDArray[np.float64]] | None = None, effects: tuple[str, ...] = (),
-                  smooth: bool = True, base_cost: float | None = None) -> CandidateFit:
+                  smooth: bool = True, base_cost: float | None = None, refine: str = "full",
+                  memo: FitMemo | None = None) -> CandidateFit:
     """Fit a family's parameters on ``train`` (bounded least squares) and score it on ``test``.
 
     Parameters
@@ -288,11 +308,23 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
         smooth family gets (:func:`_scalar_polish`, on the parameters least squares barely moved): on the
         independent benchmark's backlash logs m0/s1-s3 the scalar searches before Nelder-Mead ended at
         closures 0.913, 0.818, 0.945, Nelder-Mead alone at 0.938, 0.902, 0.951 in half the time.
+    refine : {"full", "least_squares"}
+        ``"full"``: least squares and the polish. ``"least_squares"``: a nonsmooth family's Nelder-Mead polish left
+        out (its ``10 q`` evaluations per structure are about half of a backlash fit; the single-effect ranking
+        fits every candidate so first and in full only those that can matter,
+        :func:`smpc.gap.selection.fitted_candidates`); the fit comes back with ``polished`` False. A smooth family
+        is fitted in full whatever ``refine`` says.
+    memo : FitMemo, optional
+        Least-squares results of earlier fits of this family (held at the same structure) on the same logs, noise
+        models and ``cfg``, reused where the same least squares comes up again (the same numbers; a ``"full"`` fit
+        after a ``"least_squares"`` one adds only the polish and what that changes) and stored for later ones.
 
     Returns
     -------
     CandidateFit
     """
+    if refine not in ("full", "least_squares"):
+        raise ValidationError("refine", f"expected 'full' or 'least_squares', got {refine!r}")
     t0 = time.perf_counter()
     ts = list(train_sigma) if train_sigma is not None else white_noise_models(train, cfg)
     vs = list(test_sigma) if test_sigma is not None else white_noise_models(test, cfg)
@@ -315,16 +347,19 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
         nonlinear = cheap_cfg.nonlinear_steps < cfg.nonlinear_steps and not all(family.is_linear(c) for c in cand)
         resid = _Residual(lambda z: resid_at(z, cfg), (lambda z: resid_at(z, cheap_cfg)) if nonlinear else None)
         box = _Box(lo, hi, span, np.asarray(family.diff_step, float), tuple(family.param_names))
+        # the residual's tag in the memo: the structure the family holds (the rest is the caller's to keep equal)
+        tagged = None if memo is None else (memo, (tuple(sorted(getattr(family, "held", {}).items())),))
         ext = tuple(getattr(family, "extension", ()))
         if ext:
             theta = _fit_nested(resid, cand, box, np.clip(np.asarray(family.initial, float), lo, hi), ext, cfg, smooth,
-                                base_cost)
+                                base_cost, refine, tagged)
         else:
-            theta, _ = _fit_in_box(resid, cand, box, cfg, smooth)
+            theta, _ = _fit_in_box(resid, cand, box, cfg, smooth, refine, tagged)
     tr = predict_logs(family, theta, train, ts, cfg)
     te = predict_logs(family, theta, test, vs, cfg)
     n_tr = sum(p.n_values for p in tr)
     sse = sum(p.sse for p in tr)
     names = tuple(family.param_names)
     return CandidateFit(effects, {k: float(v) for k, v in zip(names, theta)}, theta, pooled_gap(tr), pooled_gap(te),
-                        float(sse + q * math.log(n_tr)), nfev, time.perf_counter() - t0, tuple(te))
+                        float(sse + q * math.log(n_tr)), nfev, time.perf_counter() - t0, tuple(te),
+                        smooth or refine == "full" or q == 0)

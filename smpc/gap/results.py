@@ -32,6 +32,9 @@ class CandidateFit:
     nfev : int
     seconds : float
     test_predictions : tuple of Prediction
+    polished : bool
+        False: a nonsmooth family fitted by least squares alone (``refine="least_squares"`` of
+        :func:`smpc.gap.fitting.fit_candidate`).
     """
 
     effects: tuple[str, ...]
@@ -43,6 +46,7 @@ class CandidateFit:
     nfev: int
     seconds: float
     test_predictions: tuple[Prediction, ...] = field(repr=False, default=())
+    polished: bool = True
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,9 @@ class RankedEffect:
     anyway: it is not the verdict."""
     at_bound: tuple[str, ...] = ()
     """Physical parameters fitted at a bound other than their neutral value (:func:`parameters_at_bound`)."""
+    polished: bool = True
+    """False: a nonsmooth candidate fitted by least squares alone, its full fit left out because it could change no
+    decision (``GapConfig.polish_reach``, :func:`smpc.gap.selection.fitted_candidates`)."""
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -6,6 +6,7 @@ verdict (confounded candidates, partial answers, a chaotic model judged at its h
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -15,7 +16,7 @@ from smpc.gap.baseline import Baseline
 from smpc.gap.config import GapConfig
 from smpc.gap.data import GapData
 from smpc.gap.family import CandidateLibrary
-from smpc.gap.fitting import predict_logs
+from smpc.gap.fitting import FitMemo, predict_logs
 from smpc.gap.horizon import horizon_length, predictability_horizons
 from smpc.gap.localize import Localization
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap
@@ -24,7 +25,7 @@ from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, m
 from smpc.gap.structure import fit_with_structures
 from smpc.gap.verdict import experiment_closure, form_mismatch_tests, parameters_at_bound
 
-__all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'single_effect', 'confounded_choice', 'form_mismatch_of']
+__all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'fitted_candidates', 'single_effect', 'confounded_choice', 'form_mismatch_of']
 
 
 @dataclass
@@ -72,18 +73,15 @@ class HorizonFit:
 
 def rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
                      b: Baseline) -> tuple[dict[str, CandidateFit], list[RankedEffect]]:
-    """Every single effect fitted and ranked by its held-out gap (with BIC, improvements, closures)."""
+    """Every single effect fitted (:func:`fitted_candidates`) and ranked by its held-out gap (with BIC,
+    improvements, closures)."""
     channels_of = getattr(library, "effect_channels", lambda effect: None)
     is_shape = getattr(library, "param_is_shape", lambda name: False)
-    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     loc, gap_before, floor = b.loc, b.gap_before, b.floor
-    fits: dict[str, CandidateFit] = {}
+    fits = fitted_candidates(train, test, library, cfg, b)
     ranked: list[RankedEffect] = []
-    for eid in library.effect_ids:
+    for eid, fit in fits.items():
         fam = library.family((eid,))
-        fit = fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
-                                  effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base)
-        fits[eid] = fit
         imp = improvements(loc, b.base_energies, fit.test_predictions, library.regimes, cfg) if loc.significant else ()
         wins = fit.bic < b.bic_base
         shrink = 1.0 - fit.test_gap / gap_before if gap_before > 0 else 0.0
@@ -95,9 +93,45 @@ def rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library: 
         unreached = tuple(ch for ch, c in chc.items() if reach is not None and ch not in reach and c < cfg.min_closure)
         ranked.append(RankedEffect(eid, fit.test_gap, shrink, closure_to_floor(gap_before, fit.test_gap, floor), fit.params,
                                    fit.bic, fit.bic - b.bic_base, wins, imp, acc, fit.seconds, chc, unreached,
-                                   tuple(parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol))))
+                                   tuple(parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol)), fit.polished))
     ranked.sort(key=lambda r: r.gap_after)
     return fits, ranked
+
+
+def fitted_candidates(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                      b: Baseline) -> dict[str, CandidateFit]:
+    """Every single effect's fit; a nonsmooth one in full only where it can matter.
+
+    A nonsmooth candidate (the library's ``effect_is_smooth`` False) is fitted by least squares alone first, every
+    structure (``refine="least_squares"``: without the Nelder-Mead polish), and in full (``refine="full"``,
+    reusing those least squares: the same fit as without this rule) only where its held-out excess over the noise
+    floor is at most ``cfg.polish_reach`` times the smallest excess of any candidate, plus ``margin - 1`` floor
+    units. The others keep their least-squares fits (``polished`` False). Measured, the full fit's held-out excess
+    against the least-squares fit's: 0.62 (the independent benchmark's backlash log 7001), 0.29 (friction on its
+    time-delay log 7001, where least squares ends above the base model and the polish falls back near it); the
+    full fit of a candidate beyond the reach changes no decision (it cannot become the verdict, be confounded with
+    it or be accepted in its place), and is 30-80 % more than least squares alone (34 s against 6 s for the
+    backlash on the time-delay log, where its polish also passes the gate that fits the other sensor side from
+    every start). Candidates are taken best first, each full fit lowering the smallest excess the others are
+    judged against.
+    """
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+    memos: dict[str, FitMemo] = {eid: {} for eid in library.effect_ids}
+
+    def fit(eid: str, refine: str) -> CandidateFit:
+        fam = library.family((eid,))
+        return fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
+                                   effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base, refine=refine,
+                                   memo=memos[eid])
+
+    fits = {eid: fit(eid, "full" if smooth_of(eid) else "least_squares") for eid in library.effect_ids}
+    for eid in sorted((e for e in fits if not fits[e].polished), key=lambda e: fits[e].test_gap):
+        best = min(max(f.test_gap - b.floor, 0.0) for f in fits.values())
+        reach = math.inf if math.isinf(cfg.polish_reach) else cfg.polish_reach * best + (cfg.margin - 1.0) * b.floor
+        if fits[eid].test_gap - b.floor <= reach:
+            first, full = fits[eid], fit(eid, "full")
+            fits[eid] = dataclasses.replace(full, nfev=first.nfev + full.nfev, seconds=first.seconds + full.seconds)
+    return fits
 
 
 def single_effect(library: CandidateLibrary, cfg: GapConfig, b: Baseline, fits: dict[str, CandidateFit],

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from smpc.gap.config import GapConfig
 from smpc.gap.data import GapData
 from smpc.gap.family import ModelFamily
-from smpc.gap.fitting import fit_candidate, predict_logs
+from smpc.gap.fitting import FitMemo, fit_candidate, predict_logs
 from smpc.gap.noise import NoiseModel
 from smpc.gap.results import CandidateFit
 
@@ -89,20 +89,23 @@ class HeldFamily:
 def _expanded(fam: HeldFamily, fit: CandidateFit, nfev: int = 0, seconds: float = 0.0) -> CandidateFit:
     theta = fam.expand(fit.theta)
     return CandidateFit(fit.effects, dict(zip(fam.family.param_names, map(float, theta))), theta, fit.train_gap,
-                        fit.test_gap, fit.bic, fit.nfev + nfev, fit.seconds + seconds, fit.test_predictions)
+                        fit.test_gap, fit.bic, fit.nfev + nfev, fit.seconds + seconds, fit.test_predictions, fit.polished)
 
 
 def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Sequence[GapData], cfg: GapConfig, *,
                         train_sigma: Sequence[NoiseModel | NDArray[np.float64]],
                         test_sigma: Sequence[NoiseModel | NDArray[np.float64]], starts: Sequence[NDArray[np.float64]],
-                        effects: tuple[str, ...], smooth: bool = True, base_cost: float | None = None) -> CandidateFit:
+                        effects: tuple[str, ...], smooth: bool = True, base_cost: float | None = None,
+                        refine: str = "full", memo: FitMemo | None = None) -> CandidateFit:
     """:func:`smpc.gap.fitting.fit_candidate` of ``family`` with its structural parameters (``family.structural``,
     optional) chosen between their bounds (see the module text); the same fit where the family has none. The
     starts are whole vectors; the structure first held is the one they all have (a refit from a given fit), else
     the family's ``initial`` one, fitted from the starts that have it (all, where none has it); another structure's
-    fit replaces it where both its held-out gap and its BIC are lower."""
+    fit replaces it where both its held-out gap and its BIC are lower. ``refine``, ``memo``: :func:`fit_candidate`'s
+    (each structure's fit with them)."""
     idx = tuple(getattr(family, "structural", ()))
-    kw: dict[str, Any] = {"train_sigma": train_sigma, "test_sigma": test_sigma, "effects": effects, "smooth": smooth}
+    kw: dict[str, Any] = {"train_sigma": train_sigma, "test_sigma": test_sigma, "effects": effects, "smooth": smooth,
+                          "refine": refine, "memo": memo}
     if not idx:
         return fit_candidate(family, train, test, cfg, starts=starts, base_cost=base_cost, **kw)
     lo, hi, init = (np.asarray(a, float) for a in (family.lower, family.upper, family.initial))
@@ -143,4 +146,5 @@ def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Seq
             if fit2.test_gap < best.test_gap and fit2.bic < best.bic:  # both the held-out and the training logs
                 best = _expanded(fam2, fit2)
     return CandidateFit(best.effects, best.params, best.theta, best.train_gap, best.test_gap, best.bic, nfev, seconds,
-                        best.test_predictions)
+                        best.test_predictions, best.polished)
+

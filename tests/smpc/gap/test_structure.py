@@ -76,3 +76,26 @@ def test_the_other_structure_is_found_where_a_continuous_fit_is_not() -> None:
     assert fit.params["mount"] == 1.0
     assert fit.params["gain"] == pytest.approx(1.5, rel=0.01)
     assert fit.test_gap == pytest.approx(1.0, rel=0.1)
+
+
+def test_a_full_fit_after_least_squares_reuses_it_and_is_the_fresh_full_fit() -> None:
+    # reason (issue 24, speed): the single-effect ranking fits a nonsmooth candidate by least squares alone first
+    # and in full only where it can matter; the full fit with the memo of the first must be the full fit without
+    # it to the last bit (it only skips repeating the same least squares), with fewer residual evaluations, and
+    # the least-squares fit must say it is not polished and cost no less than the full fit's (the polish only
+    # keeps what lowers the cost)
+    fam, cfg = MountedFamily(), GapConfig(segment_s=1.0)
+    train, test = [_mounted(1)], [_mounted(2)]
+    ts, vs = white_noise_models(train, cfg), white_noise_models(test, cfg)
+    kw: dict[str, Any] = {"train_sigma": ts, "test_sigma": vs, "starts": fam.starts({}), "effects": ("mounted",),
+                          "smooth": False}
+    memo: dict = {}
+    ls = fit_with_structures(fam, train, test, cfg, refine="least_squares", memo=memo, **kw)
+    full = fit_with_structures(fam, train, test, cfg, refine="full", memo=memo, **kw)
+    fresh = fit_with_structures(fam, train, test, cfg, **kw)
+    assert not ls.polished and full.polished and fresh.polished
+    assert np.array_equal(full.theta, fresh.theta) and full.test_gap == fresh.test_gap and full.bic == fresh.bic
+    assert full.nfev < fresh.nfev
+    assert ls.bic >= full.bic
+    with pytest.raises(ValueError, match="refine"):
+        fit_candidate(fam, train, test, cfg, train_sigma=ts, test_sigma=vs, refine="polish")
