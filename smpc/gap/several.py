@@ -114,6 +114,10 @@ def forward_selection(train: Sequence[GapData], test: Sequence[GapData], library
         v.loc_after = localize(predict_logs(fam, cur_fit.theta, train, b.ts, cfg) + v.final_preds, library.regimes,
                                **b.loc_kw)
         v.steps = closure_shares(train, test, library, cfg, b, v.steps, fitted)
+        if len(current) > 1 and " + ".join(current) not in v.reason:  # the single verdict's reason names one effect
+            shares = ", ".join(f"{s.effect} {100 * (s.given_others or 0.0):.1f} %" for s in v.steps)
+            v.reason += (f"; forward selection adds {', '.join(current[1:])}: base + {' + '.join(current)} closes "
+                         f"{100 * v.steps[-1].closure:.1f} % (each effect's share given the others: {shares})")
 
 
 def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig, b: Baseline,

@@ -162,3 +162,15 @@ def test_complement_share_is_what_an_addition_adds_over_what_it_closes_alone() -
     none_alone = _complement_share(None, b, None, ("friction",), SimpleNamespace(test_gap=11.0), None,  # type: ignore[arg-type]
                                    SimpleNamespace(test_gap=4.0), SimpleNamespace(test_gap=11839.0), "x", [])
     assert math.isinf(none_alone)
+
+
+def test_the_reason_of_a_single_verdict_completed_by_selection_names_every_effect() -> None:
+    # reason: a gain of 1.5 alone closes 94 % (the single-effect verdict, its reason naming the gain) and forward
+    # selection adds a bias of 0.02 (the log's other effect); the reason must name both and the final model's
+    # closure, and quote each effect's leave-one-out share as the steps hold it (to the printed 0.1 %)
+    d = diagnose([_log(5, {"gain": 1.5, "bias": 0.02})], [_log(6, {"gain": 1.5, "bias": 0.02})], EffectsLibrary(), CFG)
+    assert d.accepted == ("gain", "bias"), d.reason
+    assert next(r.closure for r in d.ranking if r.effect == "gain") >= CFG.min_closure  # a single verdict first
+    assert "forward selection adds bias: base + gain + bias closes" in d.reason
+    for s in d.steps:
+        assert f"{s.effect} {100 * (s.given_others or 0.0):.1f} %" in d.reason
