@@ -1,6 +1,6 @@
 """A whole gap diagnosis per case, on one core: wall and process-CPU seconds, seconds per stage, the verdict (issue 24).
 
-    python -m experiments.benchmarks.bench_gap_diagnosis [--cases friction,backlash,time_delay,none]
+    python -m experiments.benchmarks.bench_gap_diagnosis [--cases friction,backlash,time_delay,none | library]
         [--baseline REF_OR_JSON] [--repo GIT_DIR] [--save FILE.json] [--profile CASE]
 
 The cases come from the independent generator (:func:`experiments.gap_independent.independent_logs`: its own
@@ -51,8 +51,19 @@ CASES: dict[str, tuple[str | None, int | str | None, int]] = {
     "none": (None, None, 9500),
     "lugre": ("friction", "lugre", 8101),
     "torque_gain": ("torque_gain", 1, 8002),
+    "torque_gain_m0": ("torque_gain", 0, 7001),
+    "stiffness_softening": ("stiffness_softening", 0, 7001),
+    "payload_mismatch": ("payload_mismatch", 0, 7001),
+    "second_mode": ("second_mode", 0, 7001),
+    "sensor_nonlinearity": ("sensor_nonlinearity", 0, 7001),
+    "sensor_offset": ("sensor_offset", 0, 7001),
 }
 DEFAULT_CASES = ("friction", "backlash", "time_delay", "none")
+#: ``--cases library``: every effect of the independent generator once (``ind:<effect>/m0/s1``'s seed, friction
+#: at m1 as in the default cases) and the no-effect log: the median over the library's effects, two of whose nine
+#: are nonsmooth (friction, backlash), where the default four cases hold two nonsmooth ones of three effects.
+LIBRARY_CASES = ("friction", "backlash", "time_delay", "torque_gain_m0", "stiffness_softening", "payload_mismatch",
+                 "second_mode", "sensor_nonlinearity", "sensor_offset", "none")
 
 #: The diagnosis in its own process (written to a file and run with the tree to measure on PYTHONPATH, so a
 #: baseline revision needs nothing of this module).
@@ -147,14 +158,15 @@ def _line(name: str, r: dict[str, Any], tag: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--cases", default=",".join(DEFAULT_CASES), help=f"comma-separated, of {sorted(CASES)}")
+    ap.add_argument("--cases", default=",".join(DEFAULT_CASES),
+                    help=f"comma-separated, of {sorted(CASES)}, or 'library' (each effect once: {', '.join(LIBRARY_CASES)})")
     ap.add_argument("--baseline", default=None, help="a git revision, or a JSON written by --save")
     ap.add_argument("--repo", default=str(ROOT), help="git repository of the --baseline revision (default: this tree; "
                     "for running a snapshot of this tree, exported where edits cannot reach it)")
     ap.add_argument("--save", default=None, help="write this tree's results as JSON")
     ap.add_argument("--profile", default=None, help="case to profile (cProfile, CPU clock) into bench_gap_<case>.prof")
     a = ap.parse_args()
-    names = [c for c in a.cases.split(",") if c]
+    names = list(LIBRARY_CASES) if a.cases == "library" else [c for c in a.cases.split(",") if c]
     for c in names:
         if c not in CASES:
             ap.error(f"--cases: unknown case {c!r}; expected some of {sorted(CASES)}")
