@@ -181,6 +181,11 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
                   and _addition_closure(cfg_h, b, library.family(current), ref, fam, fit, test) >= cfg.add_closure)
         if ok and cfg.complement_share > 0 and alone is not None and eid in alone:
             share = _complement_share(cfg_h, b, library, current, cur_fit, fam, fit, alone[eid], eid, test)
+            if share >= cfg.complement_share and not alone[eid].polished:
+                # a least-squares single fit closes less alone than its full fit, so its share is the larger: the
+                # share of the full fit decides (a share below the threshold is below it with the full fit too)
+                share = _complement_share(cfg_h, b, library, current, cur_fit, fam, fit,
+                                          _full_single(train, test, library, cfg, b, eid), eid, test)
             if share < cfg.complement_share:
                 ok = False
                 v.substitutes.append((eid, float(share)))
@@ -271,6 +276,16 @@ def _complement_share(cfg_h: GapConfig | None, b: Baseline, library: CandidateLi
         add = gap(library.family(current), ref.theta) - gap(fam, fit.theta)
         by_itself = gap(base, np.asarray(base.initial, float)) - gap(library.family((eid,)), single.theta)
     return float(add / by_itself) if by_itself > 0 else math.inf
+
+
+def _full_single(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                 b: Baseline, eid: str) -> CandidateFit:
+    """The single effect ``eid``'s full fit (:func:`smpc.gap.selection.fitted_candidates` keeps a far nonsmooth
+    candidate's least-squares fit)."""
+    fam = library.family((eid,))
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
+    return fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
+                               effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base)
 
 
 def _nested_reference(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
