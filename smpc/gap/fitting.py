@@ -202,7 +202,7 @@ def _fit_in_box(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
     taken from there (or stored)."""
     key = None if memo is None else memo[1] + (box.names, box.lo.tobytes(), box.hi.tobytes(),
                                                tuple(np.asarray(c, float).tobytes() for c in cand))
-    hit = None if memo is None or key is None else memo[0].get(key)
+    hit = memo[0].get(key) if memo is not None and key is not None else None
     if hit is None:
         hit = _least_squares_multistart(resid, cand, box.lo, box.span, box.diff_step, cfg)
         if memo is not None and key is not None:
