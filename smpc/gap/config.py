@@ -52,6 +52,16 @@ class GapConfig:
     screen_top : int
         Candidates tried at each later selection step: the best by their starts' training cost beside the current
         fit (:func:`smpc.gap.several.screen_additions`), then, where those are fewer, by single-effect held-out gap.
+    screen_singles : int
+        Further candidates tried at each later selection step beside the ``screen_top``: the best single effects
+        (by held-out gap alone) that the held-fixed screen does not have. Beside a nonsmooth current effect
+        (stick-slip friction) every start of the right addition may raise the screen's cost with the current
+        effect held (its fitted values compensated the missing effect), while the joint fit from it reaches the
+        floor (:func:`smpc.gap.several._screened`). 0: only where the screen returns fewer than ``screen_top``.
+    addition_starts : int
+        Starts an addition is fitted from at a selection step, one fit each, in the screen's order (its grid
+        beside the current fit, the current model itself left out) until a fit passes the selection's tests: on a
+        nonsmooth joint cost the start the screen ranks best need not lead to the joint optimum.
     nonlinear_steps : int
         Gauss-Newton steps of the segment-state fit on nonlinear candidates. 5: with 2, the segment states of
         a stick-slip friction model had not converged on logs with large stiction (tau_s = 0.065 N m), and the
@@ -144,6 +154,8 @@ class GapConfig:
     improve_fraction: float = 0.3
     max_effects: int = 3
     screen_top: int = 3
+    screen_singles: int = 2
+    addition_starts: int = 2
     nonlinear_steps: int = 5
     material_excess: float = 0.15
     item_closure: float = 0.8
@@ -180,6 +192,10 @@ class GapConfig:
             raise ValidationError("channel_min_excess", f"must be >= 0, got {self.channel_min_excess}")
         if not 0 <= self.add_closure <= 1:
             raise ValidationError("add_closure", f"must be in [0, 1], got {self.add_closure}")
+        if self.screen_singles < 0:
+            raise ValidationError("screen_singles", f"must be >= 0, got {self.screen_singles}")
+        if self.addition_starts < 1:
+            raise ValidationError("addition_starts", f"must be >= 1, got {self.addition_starts}")
         if self.max_effects < 1:
             raise ValidationError("max_effects", f"must be >= 1, got {self.max_effects}")
         if self.horizon_halvings < 0:

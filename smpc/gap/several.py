@@ -26,7 +26,7 @@ from smpc.gap.data import GapData
 from smpc.gap.family import CandidateLibrary, ModelFamily
 from smpc.gap.fitting import predict_logs
 from smpc.gap.horizon import horizon_length, predictability_horizons
-from smpc.gap.localize import localize
+from smpc.gap.localize import Localization, localize
 from smpc.gap.prediction import noise_floor_gap, pooled_gap
 from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
 from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
@@ -35,6 +35,27 @@ from smpc.gap.structure import fit_with_structures
 from smpc.gap.verdict import parameters_at_bound
 
 __all__ = ["forward_selection", "complete_partial", "screen_additions", "closure_shares", "horizon_config"]
+
+
+def _start_table(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig, b: Baseline,
+                 current: tuple[str, ...], cur_fit: CandidateFit, remaining: Sequence[str]
+                 ) -> tuple[float, dict[str, list[tuple[float, NDArray[np.float64]]]]]:
+    """The current model's training cost and, per remaining effect, its starts beside the current fit (the current
+    effects at their fitted values, the effect's own grid; the current model itself, the effect at its neutral
+    values, left out where it has others) with their training costs, best first: two Gauss-Newton steps of the
+    segment-state fit each (a ranking, not a fit)."""
+    cfg2 = dataclasses.replace(cfg, nonlinear_steps=min(cfg.nonlinear_steps, 2))
+    cur_cost = float(sum(p.sse for p in predict_logs(library.family(current), cur_fit.theta, train, b.ts, cfg2)))
+    k = len(cur_fit.theta)
+    table: dict[str, list[tuple[float, NDArray[np.float64]]]] = {}
+    for eid in remaining:
+        fam = library.family(current + (eid,))
+        st = [np.concatenate([cur_fit.theta, s[k:]]) for s in fam.starts(b.hints)
+              if np.allclose(s[:k], fam.initial[:k])]
+        own = [s for s in st if not np.allclose(s[k:], fam.initial[k:])] or st
+        costed = [(float(sum(p.sse for p in predict_logs(fam, s, train, b.ts, cfg2))), s) for s in own]
+        table[eid] = sorted((c for c in costed if np.isfinite(c[0])), key=lambda c: c[0])
+    return cur_cost, table
 
 
 def screen_additions(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig, b: Baseline,
@@ -46,21 +67,8 @@ def screen_additions(train: Sequence[GapData], library: CandidateLibrary, cfg: G
     values, by two Gauss-Newton steps of the segment-state fit (a ranking, not a fit); only effects whose best
     start lowers the current model's training cost are returned, as ``(cost, effect, start)``.
     """
-    cfg2 = dataclasses.replace(cfg, nonlinear_steps=min(cfg.nonlinear_steps, 2))
-    cur_cost = sum(p.sse for p in predict_logs(library.family(current), cur_fit.theta, train, b.ts, cfg2))
-    out = []
-    for eid in remaining:
-        fam = library.family(current + (eid,))
-        k = len(cur_fit.theta)
-        st = [np.concatenate([cur_fit.theta, s[k:]]) for s in fam.starts(b.hints)
-              if np.allclose(s[:k], fam.initial[:k])]
-        best: tuple[float, str, NDArray[np.float64]] | None = None
-        for s in st:
-            c = float(sum(p.sse for p in predict_logs(fam, s, train, b.ts, cfg2)))
-            if np.isfinite(c) and (best is None or c < best[0]):
-                best = (c, eid, s)
-        if best is not None and best[0] < cur_cost:
-            out.append(best)
+    cur_cost, table = _start_table(train, library, cfg, b, current, cur_fit, remaining)
+    out = [(st[0][0], eid, st[0][1]) for eid, st in table.items() if st and st[0][0] < cur_cost]
     out.sort(key=lambda t: t[0])
     return out
 
@@ -119,22 +127,27 @@ def forward_selection(train: Sequence[GapData], test: Sequence[GapData], library
 def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig, b: Baseline,
               current: tuple[str, ...], cur_fit: CandidateFit, remaining: list[str],
               ranked: Sequence[RankedEffect]) -> list[tuple[str, list[NDArray[np.float64]]]]:
-    """The ``cfg.screen_top`` additions tried at a step, with their starts: first the best of
-    :func:`screen_additions` (from their best start), then, where it returns fewer, the best single effects that
-    win on BIC and shrink the gap by 5 % alone (from all their starts beside the current fit). Either screen alone
-    misses some: a delay beside a large friction gap closes 6 % alone (the single ranking's eighth), and a gain
-    beside a fitted drag that compensated it loses at each of its grid starts (the toy of
-    ``tests/smpc/gap/test_several.py``). (Measured on the friction + delay log: the screen's 76 start evaluations
+    """The additions tried at a step, each with its ``cfg.addition_starts`` best starts (:func:`_start_table`'s
+    order): first the ``cfg.screen_top`` best of :func:`screen_additions` (the effects whose best start beside the
+    held current fit lowers its cost), then the best single effects that win on BIC and shrink the gap by 5 % alone
+    and are not among them: ``cfg.screen_singles`` of them, and more where the screen returned fewer than
+    ``screen_top``. Either screen alone misses some: a delay beside a large friction gap closes 6 % alone (the
+    single ranking's eighth), and a gain beside a fitted drag that compensated it loses at each of its grid starts
+    (the toy of ``tests/smpc/gap/test_several.py``), as does a torque gain of 1.12 beside the friction fitted without
+    it (the extended set's torque_gain + friction pair: every start raises the held screen's cost, 6.5-fold at 1.25,
+    while the joint fit from 1.25 closes 98.6 % of the 975 floor units friction leaves, and from the screen's best,
+    the current model itself, 5 %). (Measured on the friction + delay log: the screen's 76 start evaluations
     beside the fitted friction take 5-9 s, a fit of friction + one more effect 30-60 s.)"""
-    out = [(eid, [s]) for _, eid, s in screen_additions(train, library, cfg, b, current, cur_fit, remaining)
-           [: cfg.screen_top]]
-    k = len(cur_fit.theta)
-    for r in [r for r in ranked if r.effect in remaining and r.wins_ic and r.shrink > 0.05][: cfg.screen_top]:
-        if len(out) < cfg.screen_top and all(r.effect != e for e, _ in out):
-            fam = library.family(current + (r.effect,))
-            out.append((r.effect, [np.concatenate([cur_fit.theta, s[k:]]) for s in fam.starts(b.hints)
-                                   if np.allclose(s[:k], fam.initial[:k])]))
-    return out
+    cur_cost, table = _start_table(train, library, cfg, b, current, cur_fit, remaining)
+    held = sorted((st[0][0], eid) for eid, st in table.items() if st and st[0][0] < cur_cost)
+    chosen = [eid for _, eid in held[: cfg.screen_top]]
+    n = max(len(chosen) + cfg.screen_singles, cfg.screen_top)
+    for r in ranked:
+        if len(chosen) >= n:
+            break
+        if r.effect in table and table[r.effect] and r.wins_ic and r.shrink > 0.05 and r.effect not in chosen:
+            chosen.append(r.effect)
+    return [(eid, [s for _, s in table[eid][: cfg.addition_starts]]) for eid in chosen]
 
 
 def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
@@ -161,29 +174,21 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     cur_energies = flagged_energies(loc_cur, list(cur_fit.test_predictions), library.regimes)
     is_shape = getattr(library, "param_is_shape", lambda name: False)
     cfg_h = horizon_config(library, cfg, current, cur_fit)
+    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     passed: list[tuple[tuple[bool, int, float], CandidateFit, str]] = []
     for eid, starts in _screened(train, library, cfg_h or cfg, b, current, cur_fit, remaining, ranked):
         fam = library.family(current + (eid,))
-        fit = fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=starts,
-                                  effects=current + (eid,))
-        imp = improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg)
-        ok = bool(imp)
-        for nested in (False, True):
-            # judged against the current fit, then against the current model refitted from the addition's values
-            if not ok:
+        for start in starts:
+            # one fit from each start in turn, until one passes: on a nonsmooth joint cost each start has its basin
+            # (and the fit of a model with a nonsmooth effect ends with the simplex, as a single one's does)
+            fit = fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=[start],
+                                      effects=current + (eid,), smooth=all(smooth_of(e) for e in current + (eid,)))
+            if _passes(train, test, library, cfg, b, current, cur_fit, eid, fit, cfg_h, loc_cur, cur_energies, v,
+                       alone):
+                new = [n for n in fam.param_names if n.split(".", 1)[0] == eid]
+                bound = [n for n in parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol) if n in new]
+                passed.append(((bool(bound), len(new), fit.bic), fit, eid))
                 break
-            ref = _nested_reference(train, test, library, cfg, b, current, cur_fit, fit) if nested else cur_fit
-            ok = (fit.test_gap < ref.test_gap and fit.bic < ref.bic
-                  and _addition_closure(cfg_h, b, library.family(current), ref, fam, fit, test) >= cfg.add_closure)
-        if ok and cfg.complement_share > 0 and alone is not None and eid in alone:
-            share = _complement_share(cfg_h, b, library, current, cur_fit, fam, fit, alone[eid], eid, test)
-            if share < cfg.complement_share:
-                ok = False
-                v.substitutes.append((eid, float(share)))
-        if ok:
-            new = [n for n in fam.param_names if n.split(".", 1)[0] == eid]
-            bound = [n for n in parameters_at_bound(fam, fit.theta, is_shape, cfg.bound_tol) if n in new]
-            passed.append(((bool(bound), len(new), fit.bic), fit, eid))
     if not passed:
         return None
     best_gap = min(f.test_gap for _, f, _ in passed)
@@ -194,6 +199,33 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
         v.confounded.append((eid, other))
         v.separating[f"{eid}|{other}"] = library.separating_experiment(eid, other)
     return fit, eid
+
+
+def _passes(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+            b: Baseline, current: tuple[str, ...], cur_fit: CandidateFit, eid: str, fit: CandidateFit,
+            cfg_h: GapConfig | None, loc_cur: Localization, cur_energies: list[tuple[str, float]], v: VerdictState,
+            alone: dict[str, CandidateFit] | None) -> bool:
+    """Whether the model with ``eid`` added (fitted as ``fit``) passes :func:`_best_addition`'s tests: it improves
+    what the localisation flagged; against the current fit, then against the current model refitted from the
+    addition's values (:func:`_nested_reference`), it lowers the held-out gap and BIC and closes
+    ``cfg.add_closure`` of the remaining gap (:func:`_addition_closure`); and it complements the current model
+    (:func:`_complement_share`; a substitute is noted in ``v.substitutes``)."""
+    fam = library.family(current + (eid,))
+    if not improvements(loc_cur, cur_energies, fit.test_predictions, library.regimes, cfg):
+        return False
+    for nested in (False, True):
+        # judged against the current fit, then against the current model refitted from the addition's values
+        ref = _nested_reference(train, test, library, cfg, b, current, cur_fit, fit) if nested else cur_fit
+        if not (fit.test_gap < ref.test_gap and fit.bic < ref.bic
+                and _addition_closure(cfg_h, b, library.family(current), ref, fam, fit, test) >= cfg.add_closure):
+            return False
+    if cfg.complement_share > 0 and alone is not None and eid in alone:
+        share = _complement_share(cfg_h, b, library, current, cur_fit, fam, fit, alone[eid], eid, test)
+        if share < cfg.complement_share:
+            if all(e != eid for e, _ in v.substitutes):  # once per effect, whichever of its starts
+                v.substitutes.append((eid, float(share)))
+            return False
+    return True
 
 
 def horizon_config(library: CandidateLibrary, cfg: GapConfig, current: tuple[str, ...],
