@@ -53,15 +53,19 @@ class GapConfig:
         Candidates tried at each later selection step: the best by their starts' training cost beside the current
         fit (:func:`smpc.gap.several.screen_additions`), then, where those are fewer, by single-effect held-out gap.
     screen_singles : int
-        Further candidates tried at each later selection step beside the ``screen_top``: the best single effects
-        (by held-out gap alone) that the held-fixed screen does not have. Beside a nonsmooth current effect
-        (stick-slip friction) every start of the right addition may raise the screen's cost with the current
-        effect held (its fitted values compensated the missing effect), while the joint fit from it reaches the
-        floor (:func:`smpc.gap.several._screened`). 0: only where the screen returns fewer than ``screen_top``.
+        Further candidates tried at each later selection step where none of the ``screen_top`` passes: the best
+        single effects (by held-out gap alone) that the held-fixed screen does not have. Beside a nonsmooth
+        current effect (stick-slip friction) every start of the right addition may raise the screen's cost with
+        the current effect held (its fitted values compensated the missing effect), while the joint fit from it
+        reaches the floor (:func:`smpc.gap.several._screened`). 2: on the extended set's torque gain + friction log
+        the gain is the second single effect after the cable spring. 0: only where the screen returns fewer than
+        ``screen_top`` (the rule before).
     addition_starts : int
         Starts an addition is fitted from at a selection step, one fit each, in the screen's order (its grid
         beside the current fit, the current model itself left out) until a fit passes the selection's tests: on a
-        nonsmooth joint cost the start the screen ranks best need not lead to the joint optimum.
+        nonsmooth joint cost the start the screen ranks best need not lead to the joint optimum (the extended set's
+        payload + friction log: from the screen's best, -0.03 kg, the pair's fit raises the held-out gap; from its
+        second, +0.03 kg, it closes 56 % of what friction leaves at its horizon). 1: each fit costs 5-20 s there.
     nonlinear_steps : int
         Gauss-Newton steps of the segment-state fit on nonlinear candidates. 5: with 2, the segment states of
         a stick-slip friction model had not converged on logs with large stiction (tau_s = 0.065 N m), and the
@@ -155,7 +159,7 @@ class GapConfig:
     max_effects: int = 3
     screen_top: int = 3
     screen_singles: int = 2
-    addition_starts: int = 2
+    addition_starts: int = 1
     nonlinear_steps: int = 5
     material_excess: float = 0.15
     item_closure: float = 0.8

@@ -126,12 +126,13 @@ def forward_selection(train: Sequence[GapData], test: Sequence[GapData], library
 
 def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig, b: Baseline,
               current: tuple[str, ...], cur_fit: CandidateFit, remaining: list[str],
-              ranked: Sequence[RankedEffect]) -> list[tuple[str, list[NDArray[np.float64]]]]:
+              ranked: Sequence[RankedEffect]
+              ) -> tuple[list[tuple[str, list[NDArray[np.float64]]]], list[tuple[str, list[NDArray[np.float64]]]]]:
     """The additions tried at a step, each with its ``cfg.addition_starts`` best starts (:func:`_start_table`'s
-    order): first the ``cfg.screen_top`` best of :func:`screen_additions` (the effects whose best start beside the
-    held current fit lowers its cost), then the best single effects that win on BIC and shrink the gap by 5 % alone
-    and are not among them: ``cfg.screen_singles`` of them, and more where the screen returned fewer than
-    ``screen_top``. Either screen alone misses some: a delay beside a large friction gap closes 6 % alone (the
+    order), in two rounds: first the ``cfg.screen_top`` best of :func:`screen_additions` (the effects whose best
+    start beside the held current fit lowers its cost) and, where those are fewer, the best single effects that win
+    on BIC and shrink the gap by 5 % alone; then, tried where none of the first round passes, the next
+    ``cfg.screen_singles`` such single effects not among them. Either screen alone misses some: a delay beside a large friction gap closes 6 % alone (the
     single ranking's eighth), and a gain beside a fitted drag that compensated it loses at each of its grid starts
     (the toy of ``tests/smpc/gap/test_several.py``), as does a torque gain of 1.12 beside the friction fitted without
     it (the extended set's torque_gain + friction pair: every start raises the held screen's cost, 6.5-fold at 1.25,
@@ -141,13 +142,14 @@ def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfi
     cur_cost, table = _start_table(train, library, cfg, b, current, cur_fit, remaining)
     held = sorted((st[0][0], eid) for eid, st in table.items() if st and st[0][0] < cur_cost)
     chosen = [eid for _, eid in held[: cfg.screen_top]]
-    n = max(len(chosen) + cfg.screen_singles, cfg.screen_top)
+    first = max(len(chosen), cfg.screen_top)
     for r in ranked:
-        if len(chosen) >= n:
+        if len(chosen) >= first + cfg.screen_singles:
             break
         if r.effect in table and table[r.effect] and r.wins_ic and r.shrink > 0.05 and r.effect not in chosen:
             chosen.append(r.effect)
-    return [(eid, [s for _, s in table[eid][: cfg.addition_starts]]) for eid in chosen]
+    tried = [(eid, [s for _, s in table[eid][: cfg.addition_starts]]) for eid in chosen]
+    return tried[:first], tried[first:]
 
 
 def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
@@ -176,7 +178,10 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     cfg_h = horizon_config(library, cfg, current, cur_fit)
     smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     passed: list[tuple[tuple[bool, int, float], CandidateFit, str]] = []
-    for eid, starts in _screened(train, library, cfg_h or cfg, b, current, cur_fit, remaining, ranked):
+    first, then = _screened(train, library, cfg_h or cfg, b, current, cur_fit, remaining, ranked)
+    for eid, starts in first + then:
+        if passed and all(eid != e for e, _ in first):
+            break  # the second round only where none of the first passes
         fam = library.family(current + (eid,))
         for start in starts:
             # one fit from each start in turn, until one passes: on a nonsmooth joint cost each start has its basin

@@ -162,3 +162,38 @@ def test_complement_share_is_what_an_addition_adds_over_what_it_closes_alone() -
     none_alone = _complement_share(None, b, None, ("friction",), SimpleNamespace(test_gap=11.0), None,  # type: ignore[arg-type]
                                    SimpleNamespace(test_gap=4.0), SimpleNamespace(test_gap=11839.0), "x", [])
     assert math.isinf(none_alone)
+
+
+def test_a_single_effect_the_held_screen_misses_is_tried_from_its_own_starts() -> None:
+    # reason (issue 24, two effects named): beside a drag fitted alone (which took up part of a 1.4 input gain) every
+    # grid start of the gain raises the training cost with the drag held, so the held screen (screen_additions)
+    # offers only the bias; the screen_singles slot adds the gain, the best single effect the screen lacks, from
+    # its own grid starts by cost (the current model itself, gain 1, left out: a fit from it is the current
+    # model's refit), in a second round (tried where the bias fails); with screen_singles 0 and a full screen_top it
+    # is not tried (the rule before)
+    import dataclasses
+
+    from smpc.gap.baseline import compute_baseline
+    from smpc.gap.fitting import fit_candidate, predict_logs
+    from smpc.gap.several import _screened, screen_additions
+
+    truth = {"gain": 1.4, "drag": 2.0, "bias": 0.05}
+    lib = EffectsLibrary()
+    cfg = dataclasses.replace(CFG, screen_top=1, screen_singles=1, addition_starts=2)
+    tr, te = [_log(1, truth)], [_log(2, truth)]
+    ranked = diagnose(tr, te, lib, cfg).ranking
+    b = compute_baseline(tr, te, lib, cfg, None, {})
+    fam = lib.family(("drag",))
+    cur = fit_candidate(fam, b.train, b.test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts({}),
+                        effects=("drag",))
+    assert [e for _, e, _ in screen_additions(b.train, lib, cfg, b, ("drag",), cur, ["gain", "bias"])] == ["bias"]
+    first, then = _screened(b.train, lib, cfg, b, ("drag",), cur, ["gain", "bias"], ranked)
+    assert [e for e, _ in first] == ["bias"] and [e for e, _ in then] == ["gain"]  # gain: where bias fails
+    got = dict(first + then)
+    pair = lib.family(("drag", "gain"))
+    costs = [sum(p.sse for p in predict_logs(pair, s, b.train, b.ts, cfg)) for s in got["gain"]]
+    assert sorted(float(s[1]) for s in got["gain"]) == [0.7, 1.5] and costs == sorted(costs)
+    assert all(s[0] == pytest.approx(cur.theta[0], abs=1e-12) for s in got["gain"])  # the drag at its fitted value
+    old = dataclasses.replace(cfg, screen_singles=0)
+    first, then = _screened(b.train, lib, old, b, ("drag",), cur, ["gain", "bias"], ranked)
+    assert [e for e, _ in first] == ["bias"] and not then
