@@ -132,13 +132,17 @@ def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfi
     order), in two rounds: first the ``cfg.screen_top`` best of :func:`screen_additions` (the effects whose best
     start beside the held current fit lowers its cost) and, where those are fewer, the best single effects that win
     on BIC and shrink the gap by 5 % alone; then, tried where none of the first round passes, the next
-    ``cfg.screen_singles`` such single effects not among them. Either screen alone misses some: a delay beside a large friction gap closes 6 % alone (the
-    single ranking's eighth), and a gain beside a fitted drag that compensated it loses at each of its grid starts
-    (the toy of ``tests/smpc/gap/test_several.py``), as does a torque gain of 1.12 beside the friction fitted without
-    it (the extended set's torque_gain + friction pair: every start raises the held screen's cost, 6.5-fold at 1.25,
-    while the joint fit from 1.25 closes 98.6 % of the 975 floor units friction leaves, and from the screen's best,
-    the current model itself, 5 %). (Measured on the friction + delay log: the screen's 76 start evaluations
-    beside the fitted friction take 5-9 s, a fit of friction + one more effect 30-60 s.)"""
+    ``cfg.screen_singles`` such single effects not among them.
+
+    Either screen alone misses some: a delay beside a large friction gap closes 6 % alone (the single ranking's
+    eighth), and a gain beside a fitted drag that compensated it loses at each of its grid starts (the toy of
+    ``tests/smpc/gap/test_several.py``), as does a torque gain of 1.12 beside the friction fitted without it (the
+    extended set's torque_gain + friction log: every start raises the held screen's cost, 6.5-fold at 1.25, and the
+    cable spring, second by single gap, takes one slot of the second round; the joint fit from 1.25 closes 98.6 % of
+    the 975 floor units friction leaves, from the current model itself, gain 1, 5-9 %; the gain alone, fitted to
+    0.42, closes 16 times what it adds beside friction, so the complement share calls it a substitute). (Measured on
+    the friction + delay log: the screen's 76 start evaluations beside the fitted friction take 5-9 s, a fit of
+    friction + one more effect 30-60 s.)"""
     cur_cost, table = _start_table(train, library, cfg, b, current, cur_fit, remaining)
     held = sorted((st[0][0], eid) for eid, st in table.items() if st and st[0][0] < cur_cost)
     chosen = [eid for _, eid in held[: cfg.screen_top]]
@@ -164,7 +168,10 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     (:func:`_complement_share` at least ``cfg.complement_share``; ``alone``: the single-effect fits). Additions
     that pass them too with a held-out gap within ``cfg.confound_tol`` of the best's remaining excess are
     confounded with it: the choice among them is that of :func:`smpc.gap.selection.confounded_choice`, and the
-    pair with its separating experiment goes into ``v.confounded`` / ``v.separating``."""
+    pair with its separating experiment goes into ``v.confounded`` / ``v.separating``. Each addition is fitted
+    from its starts in turn until a fit passes (:func:`_passes`), with the simplex polish where the model has a
+    nonsmooth effect (as a single nonsmooth effect is fitted: with the scalar searches, the torque gain beside
+    friction stopped at its start of 1.25, held-out gap 1544; with the simplex it reached 1.146, 14.9)."""
     if cfg.add_closure > 0 and cur_fit.test_gap <= b.floor:
         # at or below the noise floor nothing is left to close: every addition's closure of the remaining gap is 0
         # (:func:`smpc.gap.scoring.closure_to_floor`), short of add_closure, so none is fitted

@@ -197,3 +197,14 @@ def test_a_single_effect_the_held_screen_misses_is_tried_from_its_own_starts() -
     old = dataclasses.replace(cfg, screen_singles=0)
     first, then = _screened(b.train, lib, old, b, ("drag",), cur, ["gain", "bias"], ranked)
     assert [e for e, _ in first] == ["bias"] and not then
+
+
+@pytest.mark.parametrize(("field", "value"), [("screen_singles", -1), ("addition_starts", 0)])
+def test_the_selection_search_options_are_checked(field: str, value: int) -> None:
+    # reason: bad input names the field (a negative second round, an addition fitted from no start)
+    import dataclasses
+
+    from smpc.errors import ValidationError
+
+    with pytest.raises(ValidationError, match=field):
+        dataclasses.replace(CFG, **{field: value})
