@@ -134,7 +134,8 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
     from smpc.gap import GapConfig
 
-    # forward selection screens one further candidate per step here (the cases hold one effect each)
+    # forward selection tries one addition per step here (screen_top=1; `smpc gap diagnose` and GapConfig() try 3):
+    # the benchmark's figures, pairs included, are for that setting, kept from issue 17 for the run time
     summary = run_benchmark(cases, gap_cfg=GapConfig(screen_top=1), workers=args.workers, progress=show,
                             store=args.store)
     summary["versions"] = versions()
