@@ -23,7 +23,7 @@ from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap
 from smpc.gap.scoring import flagged_energies, material_channels
 from smpc.gap.verdict import channel_excess, finding_remarks
 
-__all__ = ['check_logs', 'Baseline', 'compute_baseline']
+__all__ = ['check_logs', 'Baseline', 'compute_baseline', 'held_out_excess']
 
 
 def check_logs(train: Sequence[GapData], test: Sequence[GapData]) -> None:
@@ -59,6 +59,19 @@ class Baseline:
     noise: dict[str, Any] = field(default_factory=dict)
     train: list[GapData] = field(default_factory=list)
     test: list[GapData] = field(default_factory=list)
+
+
+def held_out_excess(preds: Sequence[Prediction], floor: float) -> dict[str, float]:
+    """``{channel: held-out excess over the floor}`` [floor units] of a model's held-out predictions ``preds``, as
+    materiality judges it (``GapConfig.material_excess``): against the pooled ``floor`` (white noise), or, where a
+    log's noise model is coloured, each channel against its own floor (the state fit absorbs more of a low-pass
+    channel's noise), the larger of the marginal and the whitened residual's excess (a noise model fitted to the
+    quiet windows leaves a gap in the other windows above it)."""
+    if all(p.noise is None or p.noise.white for p in preds):
+        return channel_excess(preds, floor)
+    names = preds[0].data.output_names
+    ex = channel_excess_all(preds)
+    return {ch: float(ex[c]) for c, ch in enumerate(names)}
 
 
 def compute_baseline(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
@@ -102,13 +115,7 @@ def compute_baseline(train: Sequence[GapData], test: Sequence[GapData], library:
         f = residual_peak_hz(base_tr, c)
         if f:
             peak[ch] = f
-    excess = channel_excess(base_te, floor)
-    if not all(m.white for m in vs):
-        # coloured noise: each channel against its own floor (the state fit absorbs more of a low-pass channel's
-        # noise); a noise model fitted to the quiet windows leaves a gap in the other windows above it, so the
-        # whitened residual's excess over its own floor counts as well
-        ex = channel_excess_all(base_te)
-        excess = {ch: float(ex[c]) for c, ch in enumerate(names)}
+    excess = held_out_excess(base_te, floor)
     out = Baseline(ts, vs, base_tr, base_te, loc, loc_kw, gap_before, floor, sum(p.sse for p in base_tr),
                     library.hints(peak), material_channels(loc, base_te, floor, cfg) if loc.significant else {},
                     excess, max(excess.values()) >= cfg.material_excess,

@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from smpc.gap.baseline import Baseline
+from smpc.gap.baseline import Baseline, held_out_excess
 from smpc.gap.config import GapConfig
 from smpc.gap.data import GapData
 from smpc.gap.family import CandidateLibrary, ModelFamily
@@ -175,10 +175,17 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     pair with its separating experiment goes into ``v.confounded`` / ``v.separating``. Each addition is fitted
     from its starts in turn until a fit passes (:func:`_passes`), with the simplex polish where the model has a
     nonsmooth effect (as a single nonsmooth effect is fitted: with the scalar searches, the torque gain beside
-    friction stopped at its start of 1.25, held-out gap 1544; with the simplex it reached 1.146, 14.9)."""
+    friction stopped at its start of 1.25, held-out gap 1544; with the simplex it reached 1.146, 14.9). Nothing is
+    fitted where the current model leaves no material held-out excess on any channel (``cfg.material_excess``, as
+    the base model's gap is judged), and an addition whose complement share cannot reach ``cfg.complement_share``
+    whatever its fit (:func:`_share_caps`) is not fitted."""
     if cfg.add_closure > 0 and cur_fit.test_gap <= b.floor:
         # at or below the noise floor nothing is left to close: every addition's closure of the remaining gap is 0
         # (:func:`smpc.gap.scoring.closure_to_floor`), short of add_closure, so none is fitted
+        return None
+    if max(held_out_excess(list(cur_fit.test_predictions), b.floor).values()) < cfg.material_excess:
+        # what the current model leaves is not material on any channel: the base model's gap would be ``none``
+        # there, and an effect added to close it would be named for what the logs do not show
         return None
     cur_tr = predict_logs(library.family(current), cur_fit.theta, train, b.ts, cfg)
     loc_cur = localize(cur_tr + list(cur_fit.test_predictions), library.regimes, **b.loc_kw)
@@ -190,9 +197,12 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     passed: list[tuple[tuple[bool, int, float], CandidateFit, str]] = []
     first, then = _screened(train, library, cfg_h or cfg, b, current, cur_fit, remaining, ranked)
+    caps = _share_caps(cfg_h, b, library, current, cur_fit, alone, [e for e, _ in first + then], test)
     for eid, starts in first + then:
         if passed and all(eid != e for e, _ in first):
             break  # the second round only where none of the first passes
+        if cfg.complement_share > 0 and caps.get(eid, math.inf) < cfg.complement_share:
+            continue  # no fit of it could pass the complement share (:func:`_share_caps`): not fitted
         fam = library.family(current + (eid,))
         for start in starts:
             # one fit from each start in turn, until one passes: on a nonsmooth joint cost each start has its basin
@@ -320,6 +330,36 @@ def _complement_share(cfg_h: GapConfig | None, b: Baseline, library: CandidateLi
         add = gap(library.family(current), ref.theta) - gap(fam, fit.theta)
         by_itself = gap(base, np.asarray(base.initial, float)) - gap(library.family((eid,)), single.theta)
     return float(add / by_itself) if by_itself > 0 else math.inf
+
+
+def _share_caps(cfg_h: GapConfig | None, b: Baseline, library: CandidateLibrary, current: tuple[str, ...],
+                cur_fit: CandidateFit, alone: dict[str, CandidateFit] | None, eids: Sequence[str],
+                test: Sequence[GapData]) -> dict[str, float]:
+    """``{effect: the largest complement share any fit of the current model with it added can have}``: the current
+    model's whole held-out gap (``cur_fit``'s; at ``cfg_h``'s segments where it is chaotic) as what the addition
+    lowers it by (a held-out gap is not negative), over what the effect's single fit in ``alone`` lowers the base
+    model's gap by (:func:`_complement_share`'s terms; ``inf`` where alone it lowers nothing). The least-squares
+    single fit of a far nonsmooth effect closes no more than its full fit, so the cap bounds the share judged with
+    either, and an addition whose cap is below ``cfg.complement_share`` cannot pass :func:`_passes` whatever its
+    fit: it is not fitted. Measured on the speed benchmark's friction log (``bench_gap_diagnosis``, friction m1, where
+    friction is chaotic and judged at its horizon): the caps of the torsional mode, torque gain and delay screened
+    beside friction are 0.0031, 0.0034 and 0.148; their pair fits and the nested refits they led to took 47 s of the
+    53 s of forward selection there, for shares of 0.0025 and 0.0032 (the delay failed an earlier test). Where
+    ``alone`` lacks an effect: no cap."""
+    if alone is None:
+        return {}
+    eids = [e for e in eids if e in alone]
+    if cfg_h is None:
+        cur, base = cur_fit.test_gap, b.gap_before
+        single = {e: alone[e].test_gap for e in eids}
+    else:
+        def gap(f: ModelFamily, th: NDArray[np.float64]) -> float:
+            return pooled_gap(predict_logs(f, th, test, b.vs, cfg_h))
+
+        fam0 = library.family(())
+        cur, base = gap(library.family(current), cur_fit.theta), gap(fam0, np.asarray(fam0.initial, float))
+        single = {e: gap(library.family((e,)), alone[e].theta) for e in eids}
+    return {e: (cur / (base - single[e]) if base - single[e] > 0 else math.inf) for e in eids}
 
 
 def _full_single(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,

@@ -220,3 +220,71 @@ def test_the_selection_search_options_are_checked(field: str, value: int) -> Non
 
     with pytest.raises(ValidationError, match=field):
         dataclasses.replace(CFG, **{field: value})
+
+
+def test_the_share_cap_bounds_every_additions_complement_share() -> None:
+    # reason (issue 24, time): an addition whose cap (the current model's whole held-out gap over what the effect
+    # closes alone) is below complement_share is not fitted, which is only sound if no fit of it can have a larger
+    # share: beside the gain fitted alone on a gain + bias log, the drag's and the bias's pair fits have shares at
+    # most their caps (to rounding), and a cap is the closed form cur / (gap_before - alone), inf where the effect
+    # closes nothing alone
+    from smpc.gap.baseline import compute_baseline
+    from smpc.gap.fitting import fit_candidate
+    from smpc.gap.several import _complement_share, _share_caps
+
+    truth = {"gain": 1.5, "bias": 0.02}
+    lib = EffectsLibrary()
+    b = compute_baseline([_log(5, truth)], [_log(6, truth)], lib, CFG, None, {})
+
+    def fit(effects: tuple[str, ...]) -> Any:
+        fam = lib.family(effects)
+        return fit_candidate(fam, b.train, b.test, CFG, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts({}),
+                             effects=effects)
+
+    cur = fit(("gain",))
+    alone = {e: fit((e,)) for e in ("drag", "bias")}
+    caps = _share_caps(None, b, lib, ("gain",), cur, alone, ["drag", "bias"], b.test)
+    import math
+
+    assert b.gap_before - alone["bias"].test_gap > 0 and math.isinf(caps["drag"])  # a drag alone closes nothing here
+    assert caps["bias"] == pytest.approx(cur.test_gap / (b.gap_before - alone["bias"].test_gap), rel=1e-12)
+    for e in ("drag", "bias"):
+        pair = fit(("gain", e))
+        share = _complement_share(None, b, lib, ("gain",), cur, lib.family(("gain", e)), pair, alone[e], e, b.test)
+        assert 0 <= share <= caps[e] * (1 + 1e-12)
+    assert _share_caps(None, b, lib, ("gain",), cur, None, ["drag"], b.test) == {}  # no single fits: no cap
+
+
+def test_no_addition_is_fitted_beside_a_model_that_leaves_no_material_excess(monkeypatch: pytest.MonkeyPatch) -> None:
+    # reason (issue 24, time): forward selection fits an addition only where the current model leaves a material
+    # held-out excess (material_excess, as the base model's gap is judged). On the gain + bias log the gain alone
+    # leaves an excess the bias then closes (named by default); with material_excess between that excess and the
+    # base model's (so the gap itself is still material) no pair is fitted and the gain is named alone
+    import dataclasses
+    import math
+
+    import smpc.gap.several as several
+    from smpc.gap.baseline import compute_baseline, held_out_excess
+    from smpc.gap.fitting import fit_candidate
+
+    calls: list[tuple[str, ...]] = []
+    real = several.fit_with_structures
+
+    def counted(*a: Any, **k: Any) -> Any:
+        calls.append(k["effects"])
+        return real(*a, **k)
+
+    monkeypatch.setattr(several, "fit_with_structures", counted)
+    truth = {"gain": 1.5, "bias": 0.02}
+    tr, te, lib = [_log(5, truth)], [_log(6, truth)], EffectsLibrary()
+    d = diagnose(tr, te, lib, CFG)
+    assert d.accepted == ("gain", "bias") and [c for c in calls if len(c) > 1], d.reason
+    b = compute_baseline(tr, te, lib, CFG, None, {})
+    fam = lib.family(("gain",))
+    cur = fit_candidate(fam, b.train, b.test, CFG, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts({}),
+                        effects=("gain",))
+    left, base = max(held_out_excess(list(cur.test_predictions), b.floor).values()), max(b.excess.values())
+    assert CFG.material_excess < left < base
+    calls.clear()
+    d1 = diagnose(tr, te, lib, dataclasses.replace(CFG, material_excess=math.sqrt(left * base)))
+    assert d1.accepted == ("gain",) and not [c for c in calls if len(c) > 1], d1.reason
