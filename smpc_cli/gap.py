@@ -87,12 +87,14 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
     """``smpc gap benchmark [--generator rig|independent] [--set default|extended] [--cases GLOB] [--quick]
-    [--workers N] [--json OUT] [--effects a,b]``."""
+    [--workers N] [--screen-top N] [--json OUT] [--effects a,b]``."""
     from experiments.gap_benchmark import benchmark_cases, format_benchmark, run_benchmark, select_cases
     from experiments.versions import versions
     from smpc.errors import ValidationError
 
     effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
+    if args.screen_top < 1:
+        raise ValidationError("--screen-top", f"expected an integer >= 1, got {args.screen_top}")
     if args.set == "extended":
         if args.generator != "independent":
             raise ValidationError("--set", "extended is a set of the independent generator: add --generator independent")
@@ -134,9 +136,9 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
     from smpc.gap import GapConfig
 
-    # forward selection tries one addition per step here (screen_top=1; `smpc gap diagnose` and GapConfig() try 3):
-    # the benchmark's figures, pairs included, are for that setting, kept from issue 17 for the run time
-    summary = run_benchmark(cases, gap_cfg=GapConfig(screen_top=1), workers=args.workers, progress=show,
+    # forward selection tries --screen-top additions per step (default 1; `smpc gap diagnose` and GapConfig() try 3):
+    # the benchmark's saved figures, pairs included, are for 1, kept from issue 17 for the run time
+    summary = run_benchmark(cases, gap_cfg=GapConfig(screen_top=args.screen_top), workers=args.workers, progress=show,
                             store=args.store)
     summary["versions"] = versions()
     summary["set"] = args.set
@@ -206,6 +208,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     bm.add_argument("--cases", default=None, metavar="GLOB[,GLOB]",
                     help="only the cases whose name matches (shell-style, e.g. 'ind:pair:*'; commas join patterns)")
     bm.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default: %(default)s)")
+    bm.add_argument("--screen-top", type=int, default=1, metavar="N",
+                    help="additions forward selection tries per step (GapConfig.screen_top; `gap diagnose` uses 3); "
+                         "the saved benchmark figures are for the default, %(default)s")
     bm.add_argument("--json", default=None, metavar="OUT.json", help="write the summary and every case as JSON")
     bm.add_argument("--quiet", action="store_true", help="no per-case lines")
     bm.add_argument("--store", default=None, metavar="DIR",

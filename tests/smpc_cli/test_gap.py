@@ -135,12 +135,15 @@ def test_benchmark_store_resumes_without_recomputing(tmp_path: Path) -> None:
 
 def test_benchmark_set_and_case_selection_options() -> None:
     # reason (issue 24): --set extended belongs to the independent generator and takes no --quick / --effects (its
-    # cases are picked with --cases); the default set stays the default; the errors name the option
+    # cases are picked with --cases); the default set stays the default, and forward selection's --screen-top 1;
+    # the errors name the option
     args = _parser().parse_args(["gap", "benchmark", "--generator", "independent", "--set", "extended",
                                  "--cases", "ind:pair:*"])
     assert args.set == "extended" and args.cases == "ind:pair:*"
     assert _parser().parse_args(["gap", "benchmark"]).set == "default"
-    for argv, flag in ((["--set", "extended"], "^--set"), (["--generator", "independent", "--set", "extended", "--quick"],
+    assert _parser().parse_args(["gap", "benchmark"]).screen_top == 1  # the saved figures' setting
+    assert _parser().parse_args(["gap", "benchmark", "--screen-top", "3"]).screen_top == 3
+    for argv, flag in ((["--screen-top", "0"], "^--screen-top"), (["--set", "extended"], "^--set"), (["--generator", "independent", "--set", "extended", "--quick"],
                                                           "^--quick"),
                        (["--generator", "independent", "--cases", "no-such-case*"], "^--cases")):
         args = _parser().parse_args(["gap", "benchmark", *argv])
