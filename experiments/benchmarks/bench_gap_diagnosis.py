@@ -171,6 +171,7 @@ def main() -> None:
         if c not in CASES:
             ap.error(f"--cases: unknown case {c!r}; expected some of {sorted(CASES)}")
     base_json: dict[str, Any] | None = None
+    load_start = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         base_tree = None
@@ -210,7 +211,35 @@ def main() -> None:
         gm = math.exp(statistics.mean(math.log(x) for x in ratios))
         print(f"CPU ratio this/baseline: geometric mean {gm:.3f} over {len(ratios)} case(s)")
     if a.save:
-        Path(a.save).write_text(json.dumps({"durations_s": DURATIONS_S, "cases": results}, indent=1))
+        _save(Path(a.save), results, a, load_start, gm if ratios else None)
+
+
+def _save(path: Path, results: dict[str, Any], a: argparse.Namespace, load_start: tuple[float, float, float],
+          gm: float | None) -> None:
+    """The results with what produced them (command, commit, baseline, load, versions, the cases' definitions,
+    the diagnosis's configuration), written whole or not at all."""
+    import dataclasses
+
+    from experiments.versions import versions
+    from smpc.gap import GapConfig
+
+    def git(*args: str) -> str:
+        out = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True)
+        return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+    cpus = [r["cpu_s"] for r in results.values()]
+    doc = {"command": " ".join(["python -m experiments.benchmarks.bench_gap_diagnosis", *sys.argv[1:]]),
+           "commit": git("rev-parse", "--short", "HEAD") + (" (with uncommitted changes)" if git("status", "--porcelain",
+                                                                                               "--untracked-files=no")
+                                                             else ""),
+           "baseline": a.baseline, "load_average": {"start": list(load_start), "end": list(os.getloadavg())},
+           "versions": versions(), "gap_config": dataclasses.asdict(GapConfig()), "durations_s": DURATIONS_S,
+           "case_definitions": {n: list(CASES[n]) for n in results},
+           "summary": {"median_cpu_s": statistics.median(cpus), "max_cpu_s": max(cpus), "cpu_ratio_geomean": gm},
+           "cases": results}
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":
