@@ -25,7 +25,7 @@ from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, m
 from smpc.gap.structure import fit_with_structures
 from smpc.gap.verdict import experiment_closure, form_mismatch_tests, parameters_at_bound
 
-__all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'fitted_candidates', 'single_effect', 'confounded_choice', 'form_mismatch_of']
+__all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'single_fit', 'fitted_candidates', 'single_effect', 'confounded_choice', 'form_mismatch_of']
 
 
 @dataclass
@@ -98,6 +98,17 @@ def rank_candidates(train: Sequence[GapData], test: Sequence[GapData], library: 
     return fits, ranked
 
 
+def single_fit(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+               b: Baseline, eid: str, refine: str = "full", memo: FitMemo | None = None) -> CandidateFit:
+    """The single effect ``eid`` fitted from its starts (``family.starts`` of the baseline's hints), every
+    structure, as a nonsmooth or smooth family (the library's ``effect_is_smooth``); ``refine``, ``memo``:
+    :func:`smpc.gap.fitting.fit_candidate`'s."""
+    fam = library.family((eid,))
+    smooth = bool(getattr(library, "effect_is_smooth", lambda effect: False)(eid))
+    return fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
+                               effects=(eid,), smooth=smooth, base_cost=b.bic_base, refine=refine, memo=memo)
+
+
 def fitted_candidates(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
                       b: Baseline) -> dict[str, CandidateFit]:
     """Every single effect's fit; a nonsmooth one in full only where it can matter.
@@ -119,10 +130,7 @@ def fitted_candidates(train: Sequence[GapData], test: Sequence[GapData], library
     memos: dict[str, FitMemo] = {eid: {} for eid in library.effect_ids}
 
     def fit(eid: str, refine: str) -> CandidateFit:
-        fam = library.family((eid,))
-        return fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
-                                   effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base, refine=refine,
-                                   memo=memos[eid])
+        return single_fit(train, test, library, cfg, b, eid, refine, memos[eid])
 
     fits = {eid: fit(eid, "full" if smooth_of(eid) else "least_squares") for eid in library.effect_ids}
     for eid in sorted((e for e in fits if not fits[e].polished), key=lambda e: fits[e].test_gap):

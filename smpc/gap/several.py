@@ -30,7 +30,7 @@ from smpc.gap.localize import Localization, localize
 from smpc.gap.prediction import noise_floor_gap, pooled_gap
 from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
 from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
-from smpc.gap.selection import VerdictState, form_mismatch_of
+from smpc.gap.selection import VerdictState, form_mismatch_of, single_fit
 from smpc.gap.structure import fit_with_structures
 from smpc.gap.verdict import parameters_at_bound
 
@@ -251,7 +251,7 @@ def _passes(train: Sequence[GapData], test: Sequence[GapData], library: Candidat
             # a least-squares single fit closes less alone than its full fit, so its share is the larger: the
             # share of the full fit decides (a share below the threshold is below it with the full fit too)
             share = _complement_share(cfg_h, b, library, current, cur_fit, fam, fit,
-                                      _full_single(train, test, library, cfg, b, eid), eid, test)
+                                      single_fit(train, test, library, cfg, b, eid), eid, test)
         if share < cfg.complement_share:
             if all(e != eid for e, _ in v.substitutes):  # once per effect, whichever of its starts
                 v.substitutes.append((eid, float(share)))
@@ -360,16 +360,6 @@ def _share_caps(cfg_h: GapConfig | None, b: Baseline, library: CandidateLibrary,
         cur, base = gap(library.family(current), cur_fit.theta), gap(fam0, np.asarray(fam0.initial, float))
         single = {e: gap(library.family((e,)), alone[e].theta) for e in eids}
     return {e: (cur / (base - single[e]) if base - single[e] > 0 else math.inf) for e in eids}
-
-
-def _full_single(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
-                 b: Baseline, eid: str) -> CandidateFit:
-    """The single effect ``eid``'s full fit (:func:`smpc.gap.selection.fitted_candidates` keeps a far nonsmooth
-    candidate's least-squares fit)."""
-    fam = library.family((eid,))
-    smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
-    return fit_with_structures(fam, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs, starts=fam.starts(b.hints),
-                               effects=(eid,), smooth=smooth_of(eid), base_cost=b.bic_base)
 
 
 def _nested_reference(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
