@@ -139,9 +139,12 @@ class GapConfig:
     polish_reach : float
         A nonsmooth single candidate gets its Nelder-Mead polish only where its held-out excess over the noise
         floor (after least squares) is at most this many times the smallest excess of any candidate, plus
-        ``margin - 1`` floor units (:func:`smpc.gap.selection.fitted_candidates`): beyond that the polish, which
-        lowers a remaining excess at most about 2-fold, changes no decision. ``inf``: every candidate polished (the
-        rule before).
+        ``margin - 1`` floor units (:func:`smpc.gap.selection.fitted_candidates`): beyond that the polish changes
+        no decision. 10: the polish lowered a least-squares excess 1.6-fold (backlash on its own independent log
+        7001) and 3.4-fold (friction on a time-delay log), but 6.5-fold on the blind finite-element arm's motor-side
+        backlash (146 -> 22.6 floor units, where the torsional mode's 35.5 was the best least-squares excess): with 4
+        that backlash kept its least-squares fit and the verdict became ``unexplained``. ``inf``: every candidate
+        polished (the rule before).
     power_share : float
         The share of the library's effects (those with a smallest physical size) that the training and the
         held-out logs must each be able to show at that size for a ``none``; below it the logs are too short or
@@ -183,7 +186,7 @@ class GapConfig:
     power: bool = True
     power_share: float = 0.75
     complement_share: float = 0.2
-    polish_reach: float = 4.0
+    polish_reach: float = 10.0
 
     def __post_init__(self) -> None:
         if self.noise_model not in ("auto", "white"):

@@ -119,7 +119,8 @@ def fitted_candidates(train: Sequence[GapData], test: Sequence[GapData], library
     floor is at most ``cfg.polish_reach`` times the smallest excess of any candidate, plus ``margin - 1`` floor
     units. The others keep their least-squares fits (``polished`` False). Measured, the full fit's held-out excess
     against the least-squares fit's: 0.62 (the independent benchmark's backlash log 7001), 0.29 (friction on its
-    time-delay log 7001, where least squares ends above the base model and the polish falls back near it); the
+    time-delay log 7001, where least squares ends above the base model and the polish falls back near it), 0.15
+    (the blind finite-element arm's motor-side backlash: ``GapConfig.polish_reach`` 10 for it); the
     full fit of a candidate beyond the reach changes no decision (it cannot become the verdict, be confounded with
     it or be accepted in its place), and is 30-80 % more than least squares alone (34 s against 6 s for the
     backlash on the time-delay log, where its polish also passes the gate that fits the other sensor side from
