@@ -207,11 +207,12 @@ def main() -> None:
     print(f"CPU seconds per diagnosis (this tree): median {statistics.median(cpus):.1f}, max {max(cpus):.1f} "
           f"(target: median <= 30, max <= 90); wall times are inflated where the machine is shared")
     ratios = [r["vs_baseline"]["cpu_ratio"] for r in results.values() if "vs_baseline" in r]
+    gm: float | None = None
     if ratios:
         gm = math.exp(statistics.mean(math.log(x) for x in ratios))
         print(f"CPU ratio this/baseline: geometric mean {gm:.3f} over {len(ratios)} case(s)")
     if a.save:
-        _save(Path(a.save), results, a, load_start, gm if ratios else None)
+        _save(Path(a.save), results, a, load_start, gm)
 
 
 def _save(path: Path, results: dict[str, Any], a: argparse.Namespace, load_start: tuple[float, float, float],
@@ -228,10 +229,9 @@ def _save(path: Path, results: dict[str, Any], a: argparse.Namespace, load_start
         return out.stdout.strip() if out.returncode == 0 else "unknown"
 
     cpus = [r["cpu_s"] for r in results.values()]
+    dirty = git("status", "--porcelain", "--untracked-files=no")
     doc = {"command": " ".join(["python -m experiments.benchmarks.bench_gap_diagnosis", *sys.argv[1:]]),
-           "commit": git("rev-parse", "--short", "HEAD") + (" (with uncommitted changes)" if git("status", "--porcelain",
-                                                                                               "--untracked-files=no")
-                                                             else ""),
+           "commit": git("rev-parse", "--short", "HEAD") + (" (with uncommitted changes)" if dirty else ""),
            "baseline": a.baseline, "load_average": {"start": list(load_start), "end": list(os.getloadavg())},
            "versions": versions(), "gap_config": dataclasses.asdict(GapConfig()), "durations_s": DURATIONS_S,
            "case_definitions": {n: list(CASES[n]) for n in results},
