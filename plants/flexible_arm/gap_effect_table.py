@@ -213,9 +213,13 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                signature="narrow-band tip-deflection residual with no hub-angle counterpart", channels=("w_tip",),
                confirm="a swept sine around the fitted frequency with a second gauge on the other face of the "
                        "beam (torsion shows with opposite signs, bending with the same)"),
+    # the law 1 - epsilon q / (1 + q^knee)^(1/knee), q = (w / w_ref)^(2 shape): knee 1 is the rig's saturating law,
+    # a large knee the polynomial (Duffing, cubic-force) law 1 - epsilon q up to a floor 1 - epsilon
     EffectSpec("stiffness_softening", (FitParameter("epsilon", 0.0, 0.9, 0.2, ""), FitParameter("w_ref", 0.002, 0.1, 0.02, "m"),
-                                       FitParameter("shape", 0.5, 2.0, 1.0, "", shape=True)),
-               grid=((0.05, 0.02, 1.0), (0.5, 0.02, 1.0), (0.5, 0.03, 1.5), (0.3, 0.01, 0.7)), diff_step=1e-3,
+                                       FitParameter("shape", 0.5, 2.0, 1.0, "", shape=True),
+                                       FitParameter("knee", 1.0, 8.0, 1.0, "", shape=True)),
+               grid=((0.05, 0.02, 1.0, 1.0), (0.5, 0.02, 1.0, 1.0), (0.5, 0.03, 1.5, 1.0), (0.3, 0.01, 0.7, 1.0),
+                     (0.6, 0.03, 1.0, 4.0)), diff_step=1e-3,
                signature="residual growing with deflection amplitude (frequency drop at large deflection)",
                confirm="free decays from two or three tip amplitudes (the first-mode frequency falling with "
                        "the amplitude traces the softening law)"),

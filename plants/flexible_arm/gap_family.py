@@ -20,7 +20,12 @@ integrated on sub-steps of at most 1 ms:
   a fitted pre-sliding displacement the stuck hub is held elastically by the
   contact's bristles (LuGre's pre-sliding in stick/slip form) until their
   torque reaches the breakaway torque;
-* stiffness softening: the rig's softening force at the sub-step's (linear) midpoint, held;
+* stiffness softening: the softening force at the sub-step's (linear) midpoint, held, of the law family
+  ``w1^2 delta1 (1 - eps q / (1 + q^knee)^(1/knee))``, ``q = (w_tip1 / w_ref)^(2 shape)``: shape 1 and knee 1
+  are the rig's law (it saturates at a depth eps); a large knee is the polynomial (Duffing, cubic-force) law
+  ``1 - eps q`` up to a floor ``1 - eps``, which the rig's law cannot follow (measured on the independent
+  arm's Duffing softening beside a torque gain: depth at its bound 0.9 and 1.49 floor units left with knee 1;
+  depth 0.70, the truth's floor, and the pair named with a fitted knee of 5.3);
 * backlash: depends on the input only (the rig's shaft-in-the-gap model), so the
   play and the torque reaching the fork are computed once per log on the rig's
   own 0.2 ms grid, then the fork is propagated exactly; the shaft stops at the
@@ -141,8 +146,8 @@ class ArmGapFamily:
         ``c_b = 2 zeta sqrt(k_b J)`` with ``k_b = tau_s / presliding`` (no pre-sliding without a breakaway
         torque); the backlash's inertia is fitted as its base-10 logarithm; the backlash's contact
         frequency [Hz] and damping ratio, the share of its play the angle sensor sees (1: motor side, 0: arm side)
-        and the softening law's shape exponent are returned in ``extras`` (``contact_frequency_hz``,
-        ``contact_zeta``, ``backlash_sensor_side``, ``softening_shape``).
+        and the softening law's shape exponent and knee are returned in ``extras`` (``contact_frequency_hz``,
+        ``contact_zeta``, ``backlash_sensor_side``, ``softening_shape``, ``softening_knee``).
         """
         theta = np.asarray(theta, dtype=float).reshape(-1)
         if theta.size != len(self.param_names):
@@ -175,6 +180,7 @@ class ArmGapFamily:
                 extras["backlash_sensor_side"] = vals.pop("sensor_side", 1.0)
             elif eid == "stiffness_softening":
                 extras["softening_shape"] = vals.pop("shape", 1.0)
+                extras["softening_knee"] = vals.pop("knee", 1.0)
             elif eid == "payload_mismatch" and "delta_inertia" in vals:
                 vals["delta_inertia"] = max(vals["delta_inertia"], -float(self.params.Jp))  # Jp + dJ >= 0
             out.append(make_effect(eid, **vals, **opts))
@@ -226,7 +232,8 @@ class ArmGapFamily:
                       float(fr.bristle_stiffness), float(fr.bristle_damping))
             if fr is not None else None,
             softening=(float(soft.epsilon), float(soft.w_ref), float(rig.model.tip_gains[0]),
-                       float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0))
+                       float(rig.model.omegas[0] ** 2), N + 2, extras.get("softening_shape", 1.0),
+                       extras.get("softening_knee", 1.0))
             if soft is not None else None,
             backlash=(float(bl.half_gap), float(bl.motor_inertia),
                       extras.get("contact_frequency_hz", 200.0), extras.get("contact_zeta", 0.3))
@@ -432,7 +439,7 @@ class ArmGapFamily:
                 t[0] for t in terms[0]), tuple(part for part, _ in mats_v[0])))
         elif not stepped and HAVE_NUMBA:
             fr = np.array((*fric, h) if fric is not None else (0.0,) * 6, dtype=float)
-            sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
+            sp = np.array((*soft[:4], *soft[5:7]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0, 1.0), dtype=float)
             Y, X = stepped_segments(X, AdT.copy(), np.column_stack([c.th_row, c.wg_row]), F, has_f,
                                     Ed if Ed is not None else np.zeros(n), np.ascontiguousarray(c.vel_row, dtype=float),
                                     np.ascontiguousarray(Bd, dtype=float), fr, sp, fric is not None, soft is not None,

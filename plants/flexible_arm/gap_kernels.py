@@ -103,7 +103,7 @@ def stepped_segments(X0: F64, AdT: F64, Cm: F64, forced: F64, has_forced: NDArra
         bristle stiffness ``k_b > 0`` the hub sticks elastically (pre-sliding, see
         :func:`plants.flexible_arm.gap_segments.stepped_segments_numpy`), ``h`` the sub-step.
     sp : (5,) array
-        Softening ``(eps, w_ref [m], g1, omega1^2, shape)``.
+        Softening ``(eps, w_ref [m], g1, omega1^2, shape, knee)``.
     has_fric, has_soft : bool
     starts : (B,) int array
         Segment starts [samples].
@@ -124,7 +124,7 @@ def stepped_segments(X0: F64, AdT: F64, Cm: F64, forced: F64, has_forced: NDArra
     Xe = np.empty((Bn, n))
     tau_c, tau_s, v_s, kb, cb, h = fr[0], fr[1], fr[2], fr[3], fr[4], fr[5]
     keff = kb * h + cb
-    eps, wref, g1, w1sq, shp = sp[0], sp[1], sp[2], sp[3], sp[4]
+    eps, wref, g1, w1sq, shp, knee = sp[0], sp[1], sp[2], sp[3], sp[4], sp[5]
     b = 0.0
     for r in range(n):
         b += vel[r] * Bd[r]
@@ -151,7 +151,10 @@ def stepped_segments(X0: F64, AdT: F64, Cm: F64, forced: F64, has_forced: NDArra
                 if has_soft:
                     d1 = 0.5 * (X[1] + Xn[1])
                     r2 = ((g1 * d1 / wref) ** 2) ** shp
-                    gain = w1sq * d1 * eps * r2 / (1.0 + r2)
+                    if knee == 1.0:
+                        gain = w1sq * d1 * eps * r2 / (1.0 + r2)
+                    else:
+                        gain = w1sq * d1 * eps * r2 / (1.0 + r2 ** knee) ** (1.0 / knee)
                     for c in range(n):
                         Xn[c] += gain * Ed[c]
                 if has_fric:

@@ -43,7 +43,7 @@ def stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
             ) -> tuple[Any, Any]:
         b = vel @ Bd
         tau_c, tau_s, v_s = fr[0], fr[1], fr[2]
-        eps, wref, g1, w1sq, shp = sp[0], sp[1], sp[2], sp[3], sp[4]
+        eps, wref, g1, w1sq, shp, knee = sp[0], sp[1], sp[2], sp[3], sp[4], sp[5]
 
         def body(carry: tuple[Any, Any, Any], Fi: Any) -> tuple[tuple[Any, Any, Any], Any]:
             X, v, stuck = carry
@@ -53,7 +53,7 @@ def stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
                 if has_soft:
                     d1 = 0.5 * (X[:, 1] + Xn[:, 1])
                     r2 = ((g1 * d1 / wref) ** 2) ** shp
-                    Xn = Xn + (w1sq * d1 * eps * r2 / (1.0 + r2))[:, None] * Ed[None, :]
+                    Xn = Xn + (w1sq * d1 * eps * r2 / (1.0 + r2 ** knee) ** (1.0 / knee))[:, None] * Ed[None, :]
                 if has_fric:
                     v_star = Xn @ vel
                     hold = v_star / b
@@ -88,7 +88,7 @@ def stepped_segments_jax(c: SegmentConfig, Ad: NDArray[np.float64], Bd: NDArray[
     idx = starts[:, None] + np.arange(length)[None, :]  # (B, L)
     forced = np.ascontiguousarray(F[:, idx].transpose(2, 0, 1, 3))  # (L, nsub, B, n)
     fr = np.array(fric[:3] if fric is not None else (0.0, 0.0, 0.0), dtype=float)
-    sp = np.array((*soft[:4], soft[5]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0), dtype=float)
+    sp = np.array((*soft[:4], *soft[5:7]) if soft is not None else (0.0, 1.0, 0.0, 0.0, 1.0, 1.0), dtype=float)
     kern = stepped_kernel(int(nsub), fric is not None, soft is not None)
     Y, XL = kern(jnp.asarray(X), jnp.asarray(Ad.T), jnp.asarray(np.column_stack([c.th_row, c.wg_row])),
                  jnp.asarray(forced), jnp.asarray(Ed if Ed is not None else np.zeros(n)), jnp.asarray(c.vel_row),

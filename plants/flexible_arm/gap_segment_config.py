@@ -45,7 +45,7 @@ class SegmentConfig:
         ``tau_c, tau_s`` [N m], the Stribeck velocity [rad/s] (0: constant slip torque), the bristle stiffness
         [N m/rad] (0: rigid stick) and damping [N m s/rad].
     softening : tuple or None
-        ``eps, w_ref, g1, w1^2, row, shape`` of the softening law.
+        ``eps, w_ref, g1, w1^2, row, shape, knee`` of the softening law.
     backlash : tuple of float or None
         Half gap [rad], motor inertia [kg m^2], contact frequency [Hz], damping ratio.
     state_scale : ndarray, (n,)
@@ -69,7 +69,7 @@ class SegmentConfig:
     gain: float
     delay: float
     friction: tuple[float, float, float, float, float] | None
-    softening: tuple[float, float, float, float, int, float] | None
+    softening: tuple[float, float, float, float, int, float, float] | None
     backlash: tuple[float, float, float, float] | None
     state_scale: NDArray[np.float64]
     sensor_map: SensorNonlinearity | None = None

@@ -62,7 +62,7 @@ def stepped_segments_numpy(c: SegmentConfig, Bd: NDArray[np.float64], AdT: NDArr
     vel = c.vel_row
     nsub = F.shape[0]
     if soft is not None:
-        eps, wref, g1, w1sq, _, shp = soft
+        eps, wref, g1, w1sq, _, shp, knee = soft
         if Ed is None:
             raise ValidationError("Ed", "the softening's input vector is required with softening, got None")
         e_soft = Ed
@@ -84,7 +84,7 @@ def stepped_segments_numpy(c: SegmentConfig, Bd: NDArray[np.float64], AdT: NDArr
             if soft is not None:
                 d1 = 0.5 * (X[:, 1] + Xn[:, 1])  # midpoint of the linear step: second order
                 r2 = ((g1 * d1 / wref) ** 2) ** shp
-                Xn += (w1sq * d1 * eps * r2 / (1.0 + r2))[:, None] * e_soft[None, :]
+                Xn += (w1sq * d1 * eps * r2 / (1.0 + r2 ** knee) ** (1.0 / knee))[:, None] * e_soft[None, :]
             if fric is not None:
                 v_star = Xn @ vel
                 hold = v_star / b

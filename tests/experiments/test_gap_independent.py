@@ -104,24 +104,54 @@ def test_logs_travel_through_the_interchange_format(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_softening_of_another_law_is_named_with_form_mismatch() -> None:
+def test_softening_of_another_law_is_named_and_reaches_the_floor() -> None:
     # reason (issue 17, class 3): the independent arm softens its first mode by an exponential law,
-    # 1 - a (1 - exp(-(w/w_s)^2)), not the candidate family's 1 - eps r^2p / (1 + r^2p); the candidate closes
-    # nearly all of the gap (measured 99.9 % on this log) but cannot reach 1.25 x the floor, and its closure
-    # holds on each held-out experiment with no parameter at a bound: the verdict is the effect with
-    # form_mismatch and the remaining excess, not "unexplained". (The library here is the softening and the
-    # torque gain, which it must beat; with payload_mismatch beside them the forward selection adds a payload
-    # change of 0.036 kg that reaches the floor, a second effect the data do not have.)
+    # 1 - a (1 - exp(-(w/w_s)^2)) (a = 0.4, w_s = 12 mm), not the candidate family's
+    # 1 - eps q / (1 + q^knee)^(1/knee), q = (w/w_ref)^(2 shape). With the rig's own law (knee 1) the candidate
+    # closed 99.9 % and stopped at 1.27 x the floor (form_mismatch, 0.29 floor units left); with the fitted knee it
+    # must reach the margin line (1.25 x the floor: measured 0.03 floor units left) and follow the truth's stiffness
+    # loss within 10 % at 5, 10 and 15 mm (inside the logs' deflections). (The library here is the softening and
+    # the torque gain, which it must beat.)
+    import numpy as np
+
     from experiments.gap_independent import INDEPENDENT_MAGNITUDES, independent_logs
     from plants.flexible_arm.gap_library import ArmCandidateLibrary
     from smpc.gap import GapConfig, diagnose
 
-    train, test, _ = independent_logs("stiffness_softening", INDEPENDENT_MAGNITUDES["stiffness_softening"][1], 8001)
+    truth = INDEPENDENT_MAGNITUDES["stiffness_softening"][1]
+    assert truth == {"law": "exponential", "a": 0.4, "w_s": 0.012}
+    train, test, _ = independent_logs("stiffness_softening", truth, 8001)
+    assert max(float(np.nanmax(np.abs(d.y[:, 1]))) for d in train + test) > 0.015
     d = diagnose(train, test, ArmCandidateLibrary(None, "linear", ("stiffness_softening", "torque_gain")),
                  GapConfig(screen_top=1))
     assert d.verdict == "stiffness_softening"
+    assert not d.form_mismatch and d.answer is not None
+    assert d.remaining_excess < (1.25 - 1.0) * d.gap_floor
+    p = {k.split(".")[1]: v["value"] for k, v in d.answer.parameters.items()}
+    for w in (0.005, 0.010, 0.015):
+        q = (w / p["w_ref"]) ** (2 * p["shape"])
+        loss = p["epsilon"] * q / (1 + q ** p["knee"]) ** (1 / p["knee"])
+        assert loss == pytest.approx(0.4 * (1 - np.exp(-(w / 0.012) ** 2)), rel=0.1)
+
+
+def test_a_gauge_amplifier_of_another_law_is_named_with_form_mismatch() -> None:
+    # reason (issue 17, class 3: the verdict's form_mismatch path, end to end): the independent arm's gauge
+    # amplifier saturates about its bias (extended set, open loop at 500 Hz), the candidate is a polynomial per
+    # sensor. It closes nearly all of the gap (measured 99.8 %) but cannot reach 1.25 x the floor (1.48 x), and
+    # its closure holds on each held-out experiment with no parameter at a bound: the verdict is the effect with
+    # form_mismatch and the remaining excess (measured 0.49 floor units), not "unexplained"
+    from experiments.gap_independent import independent_logs
+    from experiments.gap_independent_extended import extended_cases
+    from plants.flexible_arm.gap_library import ArmCandidateLibrary
+    from smpc.gap import GapConfig, diagnose
+
+    case = next(c for c in extended_cases() if c.name == "ind:sensor_nonlinearity/m1/500hz-openloop-multisine/s1")
+    train, test, _ = independent_logs(case.effect, case.params, case.seed)
+    lib = ArmCandidateLibrary(None, "linear", ("sensor_nonlinearity", "sensor_scale", "torque_gain"))
+    d = diagnose(train, test, lib, GapConfig(screen_top=1))
+    assert d.verdict == "sensor_nonlinearity"
     assert d.form_mismatch and d.answer is not None and d.answer.form_mismatch
-    # left above the margin line (1.25 x the floor: (1.25 - 1) x floor units of excess), far below the gap (260)
+    # left above the margin line ((1.25 - 1) x floor units of excess), far below the gap
     assert (1.25 - 1.0) * d.gap_floor < d.remaining_excess < 2.0
     assert min(d.answer.closure_per_experiment.values()) >= 0.9
 

@@ -119,3 +119,31 @@ def test_chaotic_friction_alone_gets_no_second_effect() -> None:
     lib = ArmCandidateLibrary(None, "linear", ("friction", "backlash", "stiffness_softening", "time_delay"))
     d = diagnose(train, test, lib)
     assert d.verdict == "friction" and d.accepted == ("friction",), d.reason
+
+
+@pytest.mark.slow
+def test_a_duffing_softening_beside_a_torque_gain_names_both() -> None:
+    # reason (issue 24, several effects; the softening law family): the extended set's pair log, where the
+    # independent arm softens its first mode by the polynomial (Duffing) law 1 - a (w / w_s)^2 floored at 0.3
+    # (a = 0.3, w_s = 20 mm) beside a torque gain of 0.88. The rig's saturating law (knee 1) cannot follow it:
+    # its depth went to the bound 0.9, 1.49 floor units were left and the verdict was unexplained (measured with
+    # this library too). With the fitted knee both must be named and nothing else, closing >= 90 %; the gain
+    # within 2 % (it scales every torque; measured 0.8800) and the fitted law's stiffness loss within 5 % of the
+    # truth's at 5-20 mm, the logs' deflections (at most 21.7 mm; measured within 0.5 %)
+    from experiments.gap_independent_extended import extended_cases
+
+    name = "ind:pair:stiffness_softening+torque_gain/m0+m0/200hz-chirp/s1"
+    case = next(c for c in extended_cases() if c.name == name)
+    train, test, _ = independent_logs(case.effect, case.params, case.seed)
+    lib = ArmCandidateLibrary(None, "linear", ("stiffness_softening", "torque_gain", "payload_mismatch",
+                                               "second_mode"))
+    d = diagnose(train, test, lib, GapConfig(screen_top=1))
+    assert set(d.accepted) == {"stiffness_softening", "torque_gain"}, d.reason
+    assert d.steps[-1].closure >= 0.9
+    assert d.answer is not None
+    p = {k.split(".")[1]: v["value"] for k, v in d.answer.parameters.items()}
+    assert p["gain"] == pytest.approx(0.88, rel=0.02)
+    for w in (0.005, 0.010, 0.015, 0.020):
+        q = (w / p["w_ref"]) ** (2 * p["shape"])
+        loss = p["epsilon"] * q / (1 + q ** p["knee"]) ** (1 / p["knee"])
+        assert loss == pytest.approx(0.3 * (w / 0.02) ** 2, rel=0.05)

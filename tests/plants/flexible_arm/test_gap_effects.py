@@ -111,9 +111,10 @@ def test_linear_closed_form_equals_the_recurrence(effects: tuple[str, ...], thet
     (("friction",), [0.015, 0.03, 0.004, 0.0, 0.0, 0.0]),  # with a viscous part
     (("friction",), [0.015, 0.03, 0.004, 0.05, 0.0, 0.0]),  # with a Stribeck curve
     (("friction",), [0.015, 0.03, 0.004, 0.05, 2e-3, 0.2]),  # with pre-sliding (elastic stick)
-    (("stiffness_softening",), [0.5, 0.015, 1.4]),  # a law of the family other than the rig's (shape 1)
+    (("stiffness_softening",), [0.5, 0.015, 1.4, 1.0]),  # a law of the family other than the rig's (shape 1)
+    (("stiffness_softening",), [0.7, 0.03, 1.0, 5.0]),  # the knee of a polynomial (Duffing) law with a floor
     (("friction", "time_delay"), [0.01, 0.05, 0.0, 0.02, 0.0, 0.0, 0.0047]),
-], ids=["friction", "stribeck", "presliding", "softening", "friction+delay"])
+], ids=["friction", "stribeck", "presliding", "softening", "softening-knee", "friction+delay"])
 def test_compiled_nonlinear_recurrence_equals_numpy(effects: tuple[str, ...], theta: list[float]) -> None:
     # reason: the JAX scan runs the numpy recurrence's operations in the same order in float64; stick/slip
     # decisions are comparisons of the same numbers, so outputs agree to rounding (1e-9 of their scale)
