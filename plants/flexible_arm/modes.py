@@ -144,6 +144,28 @@ def characteristic_function(lam: float, bc: BeamBoundary) -> float:
     return float(np.linalg.det(_boundary_matrix(float(lam), bc)))
 
 
+def characteristic_values(lams: ArrayLike, bc: BeamBoundary) -> NDArray[np.float64]:
+    """:func:`characteristic_function` at each of ``lams`` (1-D) at once: the same rows, stacked, and one batched
+    determinant (the root search's grid; about 30 x faster than a loop over the scalar function, and equal to it
+    to rounding, which only the signs on the grid are read for)."""
+    lam = np.asarray(lams, dtype=float).reshape(-1)
+    f0 = _basis(lam, 0.0)  # (4, 4, N)
+    fL = _basis(lam, 1.0)
+    rl3 = bc.rho * bc.L**3
+    kp = bc.Jp * lam**3 / rl3
+    km = bc.Mp * lam / (bc.rho * bc.L)
+    r1 = np.broadcast_to(f0[0], fL[0].shape)
+    if bc.clamped:
+        r2 = np.broadcast_to(f0[1], fL[0].shape)
+    else:
+        k0 = bc.J0 * lam**3 / rl3
+        r2 = (f0[2] + k0 * f0[1]) / (1.0 + k0)
+    r3 = (fL[2] - kp * fL[1]) / (1.0 + kp)
+    r4 = (fL[3] + km * fL[0]) / (1.0 + km)
+    M = np.stack([r1, r2, r3, r4])  # (4 rows, 4 basis, N)
+    return np.asarray(np.linalg.det(np.moveaxis(M, -1, 0)), dtype=float)
+
+
 def characteristic_determinant(lam: float, bc: BeamBoundary) -> float:
     """The determinant (3.36) itself, in the sin/cos/sinh/cosh basis (dimensional, unscaled).
 
@@ -188,7 +210,7 @@ def characteristic_roots(bc: BeamBoundary, n: int, *, lam_max: float | None = No
     lo = 5e-3
     while True:
         grid = np.arange(lo, hi + h, h)
-        vals = np.array([characteristic_function(x, bc) for x in grid])
+        vals = characteristic_values(grid, bc)
         for i in range(len(grid) - 1):
             a, b = grid[i], grid[i + 1]
             fa, fb = vals[i], vals[i + 1]

@@ -22,6 +22,7 @@ from plants.flexible_arm.modes import (
     characteristic_determinant,
     characteristic_function,
     characteristic_roots,
+    characteristic_values,
     clamped_free_roots,
     compute_modes,
     modal_mass,
@@ -192,3 +193,22 @@ def test_no_missed_or_duplicated_roots(j0: float, mp: float, jp: float) -> None:
 def test_mode_sign_convention(default_params: ArmParameters) -> None:
     for m in compute_modes(BeamBoundary.from_params(default_params), 4):
         assert m.slope_at_hub > 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(j0=st.floats(0.0, 20.0), mp=st.floats(0.0, 5.0), jp=st.floats(0.0, 5.0), clamped=st.booleans())
+def test_batched_characteristic_values_equal_the_scalar_function(j0: float, mp: float, jp: float,
+                                                                 clamped: bool) -> None:
+    # reason: the root search reads the signs of the grid's values from the batched form; it must be the scalar
+    # function's rows and determinant (rows scaled to O(1): equal to 1e-12 absolute, rounding of a 4 x 4 LU), over
+    # hub inertias from none to 20 x the beam's (or clamped), payload mass and inertia up to 5 x
+    from plants.flexible_arm.params import get_parameters
+
+    bc0 = BeamBoundary.from_params(get_parameters())
+    rl3 = bc0.rho * bc0.L ** 3
+    bc = BeamBoundary(bc0.L, bc0.rho, bc0.EI, math.inf if clamped else j0 * rl3, mp * bc0.rho * bc0.L, jp * rl3)
+    grid = np.arange(5e-3, 4 * math.pi, 0.01)
+    scalar = np.array([characteristic_function(x, bc) for x in grid])
+    batched = characteristic_values(grid, bc)
+    assert batched.shape == grid.shape
+    assert np.max(np.abs(batched - scalar)) <= 1e-12
