@@ -105,7 +105,7 @@ class BeamBoundary:
         return b * b * math.sqrt(self.EI / self.rho)
 
 
-def _basis(lam: float, s: ArrayLike) -> NDArray[np.float64]:
+def _basis(lam: float | NDArray[np.float64], s: ArrayLike) -> NDArray[np.float64]:
     """Basis functions and scaled derivatives at ``s = x/L``.
 
     Returns an array of shape (4, 4, ...): [derivative order k][basis j], the
