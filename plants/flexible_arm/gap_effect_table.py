@@ -217,7 +217,7 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
     # a large knee the polynomial (Duffing, cubic-force) law 1 - epsilon q up to a floor 1 - epsilon
     EffectSpec("stiffness_softening", (FitParameter("epsilon", 0.0, 0.9, 0.2, ""), FitParameter("w_ref", 0.002, 0.1, 0.02, "m"),
                                        FitParameter("shape", 0.5, 2.0, 1.0, "", shape=True),
-                                       FitParameter("knee", 1.0, 8.0, 1.0, "", shape=True)),
+                                       FitParameter("knee", 1.0, 8.0, 1.0, "", shape=True, extends=True)),
                grid=((0.05, 0.02, 1.0, 1.0), (0.5, 0.02, 1.0, 1.0), (0.5, 0.03, 1.5, 1.0), (0.3, 0.01, 0.7, 1.0),
                      (0.6, 0.03, 1.0, 4.0)), diff_step=1e-3,
                signature="residual growing with deflection amplitude (frequency drop at large deflection)",
