@@ -250,6 +250,8 @@ def _fit_nested(resid: Callable[[NDArray[np.float64]], NDArray[np.float64]], can
     th_free, cost = _fit_in_box(resid_free, nested, box.part(free), cfg, smooth, refine, memo)
     theta = neutral.copy()
     theta[free] = th_free
+    if refine == "nested":
+        return theta
     trials: list[NDArray[np.float64]] = []
     for c, k in zip(cand, is_nested):
         if not k:
@@ -308,12 +310,14 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
         smooth family gets (:func:`_scalar_polish`, on the parameters least squares barely moved): on the
         independent benchmark's backlash logs m0/s1-s3 the scalar searches before Nelder-Mead ended at
         closures 0.913, 0.818, 0.945, Nelder-Mead alone at 0.938, 0.902, 0.951 in half the time.
-    refine : {"full", "least_squares"}
+    refine : {"full", "least_squares", "nested"}
         ``"full"``: least squares and the polish. ``"least_squares"``: a nonsmooth family's Nelder-Mead polish left
         out (its ``10 q`` evaluations per structure are about half of a backlash fit; the single-effect ranking
         fits every candidate so first and in full only those that can matter,
         :func:`smpc.gap.selection.fitted_candidates`); the fit comes back with ``polished`` False. A smooth family
-        is fitted in full whatever ``refine`` says.
+        is fitted in full whatever ``refine`` says. ``"nested"``: a family with an ``extension`` fitted in its
+        nested form only (the extension is not tried; ``polished`` False, and a ``"full"`` fit later with the same
+        ``memo`` reuses the nested least squares), otherwise as ``"full"``.
     memo : FitMemo, optional
         Least-squares results of earlier fits of this family (held at the same structure) on the same logs, noise
         models and ``cfg``, reused where the same least squares comes up again (the same numbers; a ``"full"`` fit
@@ -323,8 +327,8 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
     -------
     CandidateFit
     """
-    if refine not in ("full", "least_squares"):
-        raise ValidationError("refine", f"expected 'full' or 'least_squares', got {refine!r}")
+    if refine not in ("full", "least_squares", "nested"):
+        raise ValidationError("refine", f"expected 'full', 'least_squares' or 'nested', got {refine!r}")
     t0 = time.perf_counter()
     ts = list(train_sigma) if train_sigma is not None else white_noise_models(train, cfg)
     vs = list(test_sigma) if test_sigma is not None else white_noise_models(test, cfg)
@@ -350,6 +354,8 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
         # the residual's tag in the memo: the structure the family holds (the rest is the caller's to keep equal)
         tagged = None if memo is None else (memo, (tuple(sorted(getattr(family, "held", {}).items())),))
         ext = tuple(getattr(family, "extension", ()))
+        if refine == "nested" and not ext:
+            refine = "full"
         if ext:
             theta = _fit_nested(resid, cand, box, np.clip(np.asarray(family.initial, float), lo, hi), ext, cfg, smooth,
                                 base_cost, refine, tagged)
@@ -362,4 +368,4 @@ def fit_candidate(family: ModelFamily, train: Sequence[GapData], test: Sequence[
     names = tuple(family.param_names)
     return CandidateFit(effects, {k: float(v) for k, v in zip(names, theta)}, theta, pooled_gap(tr), pooled_gap(te),
                         float(sse + q * math.log(n_tr)), nfev, time.perf_counter() - t0, tuple(te),
-                        smooth or refine == "full" or q == 0)
+                        (smooth and refine != "nested") or refine == "full" or q == 0)

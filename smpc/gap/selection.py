@@ -125,7 +125,10 @@ def fitted_candidates(train: Sequence[GapData], test: Sequence[GapData], library
     it or be accepted in its place), and is 30-80 % more than least squares alone (34 s against 6 s for the
     backlash on the time-delay log, where its polish also passes the gate that fits the other sensor side from
     every start). Candidates are taken best first, each full fit lowering the smallest excess the others are
-    judged against.
+    judged against. A smooth candidate whose family has an ``extension`` (the softening law's knee) is fitted in its
+    nested form first (``refine="nested"``) and its extension tried by the same rule: only within the reach (the
+    knee, tried on every log, cost 6-14 s on the speed benchmark's delay, payload, gauge offset and gauge
+    nonlinearity cases, where the softening is far from the best candidate).
     """
     smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     memos: dict[str, FitMemo] = {eid: {} for eid in library.effect_ids}
@@ -133,7 +136,8 @@ def fitted_candidates(train: Sequence[GapData], test: Sequence[GapData], library
     def fit(eid: str, refine: str) -> CandidateFit:
         return single_fit(train, test, library, cfg, b, eid, refine, memos[eid])
 
-    fits = {eid: fit(eid, "full" if smooth_of(eid) else "least_squares") for eid in library.effect_ids}
+    fits = {eid: fit(eid, ("nested" if getattr(library.family((eid,)), "extension", ()) else "full") if smooth_of(eid)
+                     else "least_squares") for eid in library.effect_ids}
     for eid in sorted((e for e in fits if not fits[e].polished), key=lambda e: fits[e].test_gap):
         best = min(max(f.test_gap - b.floor, 0.0) for f in fits.values())
         reach = math.inf if math.isinf(cfg.polish_reach) else cfg.polish_reach * best + (cfg.margin - 1.0) * b.floor

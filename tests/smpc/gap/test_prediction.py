@@ -175,6 +175,25 @@ def test_an_extension_is_fitted_where_the_nested_form_explains_the_gap() -> None
     assert fit.test_gap == pytest.approx(0.98, abs=0.15)
 
 
+def test_a_nested_fit_leaves_the_extension_and_a_full_fit_after_it_gives_the_full_numbers() -> None:
+    # reason: refine="nested" (the ranking's first pass for a smooth family with an extension) must fit the nested
+    # form only: on the log of the test above (gain 1.3, 0.2 u|u|) the extension stays exactly neutral, the gain
+    # takes up what it can (not 1.3 within 2 %) and the fit is not polished; a "full" fit after it with the same memo
+    # is the full fit without a memo (the same numbers: it reuses the nested least squares)
+    from smpc.gap.fitting import FitMemo
+
+    train, test = [_log(1.3, 1e-5, 5, quad=0.2)], [_log(1.3, 1e-5, 6, quad=0.2)]
+    cfg = GapConfig(segment_s=1.0, noise_std=(1e-5,))
+    memo: FitMemo = {}
+    nested = fit_candidate(NestedToy(), train, test, cfg, refine="nested", memo=memo)
+    assert nested.params["quad"] == 0.0 and not nested.polished
+    assert nested.test_gap > 2.0
+    full = fit_candidate(NestedToy(), train, test, cfg, refine="full", memo=memo)
+    alone = fit_candidate(NestedToy(), train, test, cfg)
+    assert full.polished and np.array_equal(full.theta, alone.theta)
+    assert full.nfev < alone.nfev
+
+
 def test_an_extension_is_left_neutral_where_the_nested_form_explains_little() -> None:
     # reason: here the misfit is mostly an output sinusoid (1e-3, against a response of ~1e-3) that neither
     # parameter can follow, the gain is 1.1 and the data have no u|u| term: the nested fit removes less than
