@@ -102,7 +102,7 @@ def stepped_segments(X0: F64, AdT: F64, Cm: F64, forced: F64, has_forced: NDArra
         Friction ``(tau_c [N m], tau_s [N m], v_s [rad/s], k_b [N m/rad], c_b [N m s/rad], h [s])``: with a
         bristle stiffness ``k_b > 0`` the hub sticks elastically (pre-sliding, see
         :func:`plants.flexible_arm.gap_segments.stepped_segments_numpy`), ``h`` the sub-step.
-    sp : (5,) array
+    sp : (6,) array
         Softening ``(eps, w_ref [m], g1, omega1^2, shape, knee)``.
     has_fric, has_soft : bool
     starts : (B,) int array

@@ -126,9 +126,10 @@ def fitted_candidates(train: Sequence[GapData], test: Sequence[GapData], library
     backlash on the time-delay log, where its polish also passes the gate that fits the other sensor side from
     every start). Candidates are taken best first, each full fit lowering the smallest excess the others are
     judged against. A smooth candidate whose family has an ``extension`` (the softening law's knee) is fitted in its
-    nested form first (``refine="nested"``) and its extension tried by the same rule: only within the reach (the
-    knee, tried on every log, cost 6-14 s on the speed benchmark's delay, payload, gauge offset and gauge
-    nonlinearity cases, where the softening is far from the best candidate).
+    nested form first (``refine="nested"``) and its extension tried by the same rule, within ``polish_reach`` times
+    the smallest excess (without the ``margin - 1`` floor units): the knee, tried on every log, cost 6-21 s on the
+    speed benchmark's delay, payload, gauge offset and gauge nonlinearity cases, where the softening is not the best
+    candidate.
     """
     smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     memos: dict[str, FitMemo] = {eid: {} for eid in library.effect_ids}
@@ -136,11 +137,19 @@ def fitted_candidates(train: Sequence[GapData], test: Sequence[GapData], library
     def fit(eid: str, refine: str) -> CandidateFit:
         return single_fit(train, test, library, cfg, b, eid, refine, memos[eid])
 
-    fits = {eid: fit(eid, ("nested" if getattr(library.family((eid,)), "extension", ()) else "full") if smooth_of(eid)
-                     else "least_squares") for eid in library.effect_ids}
+    def first_refine(eid: str) -> str:
+        if not smooth_of(eid):
+            return "least_squares"
+        return "nested" if getattr(library.family((eid,)), "extension", ()) else "full"
+
+    fits = {eid: fit(eid, first_refine(eid)) for eid in library.effect_ids}
     for eid in sorted((e for e in fits if not fits[e].polished), key=lambda e: fits[e].test_gap):
         best = min(max(f.test_gap - b.floor, 0.0) for f in fits.values())
-        reach = math.inf if math.isinf(cfg.polish_reach) else cfg.polish_reach * best + (cfg.margin - 1.0) * b.floor
+        # a smooth candidate's extension without the margin term: near the floor it refines a law the data barely
+        # see (the speed benchmark's gauge nonlinearity, 0.02 floor units of excess: the softening's knee, 21 s,
+        # fitted at a depth of 0.011, 0.43 floor units away)
+        slack = 0.0 if smooth_of(eid) else (cfg.margin - 1.0) * b.floor
+        reach = math.inf if math.isinf(cfg.polish_reach) else cfg.polish_reach * best + slack
         if fits[eid].test_gap - b.floor <= reach:
             first, full = fits[eid], fit(eid, "full")
             fits[eid] = dataclasses.replace(full, nfev=first.nfev + full.nfev, seconds=first.seconds + full.seconds)
