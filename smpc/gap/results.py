@@ -72,8 +72,9 @@ class RankedEffect:
     at_bound: tuple[str, ...] = ()
     """Physical parameters fitted at a bound other than their neutral value (:func:`parameters_at_bound`)."""
     polished: bool = True
-    """False: a nonsmooth candidate fitted by least squares alone, its full fit left out because it could change no
-    decision (``GapConfig.polish_reach``, :func:`smpc.gap.selection.fitted_candidates`)."""
+    """False: a nonsmooth candidate fitted by least squares alone, or a smooth one in its nested form alone (the
+    softening law at knee 1), its full fit left out because it could change no decision (``GapConfig.polish_reach``,
+    :func:`smpc.gap.selection.fitted_candidates`)."""
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
