@@ -154,9 +154,9 @@ def characteristic_values(lams: ArrayLike, bc: BeamBoundary) -> NDArray[np.float
     rl3 = bc.rho * bc.L**3
     kp = bc.Jp * lam**3 / rl3
     km = bc.Mp * lam / (bc.rho * bc.L)
-    r1 = np.broadcast_to(f0[0], fL[0].shape)
+    r1 = f0[0]  # every row already (4, N): the basis is evaluated at each lambda
     if bc.clamped:
-        r2 = np.broadcast_to(f0[1], fL[0].shape)
+        r2 = f0[1]
     else:
         k0 = bc.J0 * lam**3 / rl3
         r2 = (f0[2] + k0 * f0[1]) / (1.0 + k0)
