@@ -58,10 +58,14 @@ class FitParameter:
     shape: bool = False
     extends: bool = False
     structural: bool = False
+    neutral: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.lower <= self.start <= self.upper):
             raise ValidationError(f"{self.name}.start", f"must lie in [{self.lower}, {self.upper}], got {self.start}")
+        if self.neutral is not None and not (self.lower < self.neutral < self.upper):
+            raise ValidationError(f"{self.name}.neutral",
+                                  f"must lie strictly inside ({self.lower}, {self.upper}), got {self.neutral}")
 
 
 @dataclass(frozen=True)
@@ -179,10 +183,10 @@ EFFECT_SPECS: Mapping[str, EffectSpec] = {s.id: s for s in (
                signature="input cross-correlation peak at a lag, residual growing with frequency",
                confirm="a torque step logged with a fast current probe on the drive (the delay between the "
                        "command and the current), or a swept sine: phase falling linearly with frequency"),
-    EffectSpec("torque_gain", (FitParameter("gain", 0.3, 2.0, 1.0, ""),), grid=((0.8,), (1.25,)),
+    EffectSpec("torque_gain", (FitParameter("gain", 0.3, 2.0, 1.0, "", neutral=1.0),), grid=((0.8,), (1.25,)),
                signature="residual proportional to the response on both channels",
                confirm="a static torque measurement (lever and force gauge) at a few commanded currents"),
-    EffectSpec("sensor_offset", (FitParameter("w_tip", -0.01, 0.01, 0.0, "m"),),
+    EffectSpec("sensor_offset", (FitParameter("w_tip", -0.01, 0.01, 0.0, "m", neutral=0.0),),
                signature="constant tip-deflection residual",
                confirm="a log at rest with the arm unloaded (the gauge's zero)"),
     EffectSpec("sensor_scale", (FitParameter("theta", 0.5, 1.5, 1.0, ""), FitParameter("w_tip", 0.5, 1.5, 1.0, "")),

@@ -99,6 +99,12 @@ class ArmCandidateLibrary:
                                "gap_rad": 2.0 * half["value"], "gap_interval95": [2.0 * x for x in half["interval95"]]}
         return out
 
+    def neutral_value(self, effect: str) -> float | None:
+        """The value of a one-parameter effect at which it vanishes, where that lies inside its bounds
+        (:attr:`FitParameter.neutral`: a torque gain's 1, a gauge offset's 0); ``None`` otherwise."""
+        params = EFFECT_SPECS[effect].params
+        return params[0].neutral if len(params) == 1 else None
+
     def smallest_effect(self, effect: str) -> NDArray[np.float64] | None:
         """``theta`` of ``family((effect,))`` at the effect's smallest physical size
         (:data:`plants.flexible_arm.gap_power.SMALLEST_EFFECTS`; ``None`` where none is given)."""

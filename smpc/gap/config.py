@@ -57,10 +57,11 @@ class GapConfig:
         single effects (by held-out gap alone) that the held-fixed screen does not have. Beside a nonsmooth
         current effect (stick-slip friction) every start of the right addition may raise the screen's cost with
         the current effect held (its fitted values compensated the missing effect), while the joint fit from it
-        reaches the floor (:func:`smpc.gap.several._screened`). 2 finds the extended set's torque gain of 1.12
-        beside friction (the second single effect after the cable spring), which the complement share then calls a
-        substitute (0.063); on 13 logs of that set it named nothing new and cost 1029 s against 777 s, so the
-        default is 0: singles only where the screen returns fewer than ``screen_top`` (the rule before).
+        reaches the floor (:func:`smpc.gap.several._screened`). Only single effects whose complement share could
+        pass take a slot (:func:`smpc.gap.several._share_caps`). 1 finds the extended set's torque gain of 1.12
+        beside friction (with the cap, the cable spring, whose cap is 0.056, no longer takes the slot), which,
+        judged on its own side of neutral (:func:`smpc.gap.several._own_side_single`), is named. 0: singles only
+        where the screen returns fewer than ``screen_top`` (the rule before).
     addition_starts : int
         Starts an addition is fitted from at a selection step, one fit each, in the screen's order (its grid
         beside the current fit, the current model itself left out) until a fit passes the selection's tests: on a
@@ -168,7 +169,7 @@ class GapConfig:
     improve_fraction: float = 0.3
     max_effects: int = 3
     screen_top: int = 3
-    screen_singles: int = 0
+    screen_singles: int = 1
     addition_starts: int = 1
     nonlinear_steps: int = 5
     material_excess: float = 0.15

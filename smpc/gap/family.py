@@ -11,14 +11,14 @@ model augmented with any set of named effects.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Any, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from smpc.gap.data import GapData
 
-__all__ = ["ModelFamily", "CandidateLibrary", "RegimeSpec"]
+__all__ = ["ModelFamily", "CandidateLibrary", "RegimeSpec", "BoundedFamily"]
 
 
 @dataclass(frozen=True)
@@ -163,6 +163,38 @@ class CandidateLibrary(Protocol):
     # Optional: ``smallest_effect(effect) -> theta | None``, the parameters of ``family((effect,))`` at the
     # effect's smallest physical size: :func:`smpc.gap.diagnose` checks that a ``none`` could have shown each
     # (otherwise the verdict is ``inconclusive``; :mod:`smpc.gap.power`). Without it only ``detectable`` is given.
+    # Optional: ``neutral_value(effect) -> float | None``, the value of a one-parameter effect at which it vanishes
+    # (the augmented model is the base model) where that lies inside its bounds (a torque gain's 1): an addition
+    # fitted on one side of it is judged against its single fit on that side (:mod:`smpc.gap.several`).
     # Optional: ``effect_is_smooth(effect) -> bool``, whether the augmented model is smooth in its inputs
     # and states (stick-slip friction and backlash are not). A library without it declares no effect
     # smooth (the at-the-floor test of the verdict is then never applied).
+
+
+class BoundedFamily:
+    """``family`` with narrower bounds ``lower``, ``upper`` (shape (q,), inside the family's own): the same
+    simulator, its ``initial`` and ``starts`` clipped into the new bounds (duplicates dropped). A fit of one side of a
+    parameter's neutral value (:func:`smpc.gap.several._own_side_single`)."""
+
+    def __init__(self, family: ModelFamily, lower: NDArray[np.float64], upper: NDArray[np.float64]) -> None:
+        lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        if lo.shape != family.lower.shape or hi.shape != family.upper.shape:
+            raise ValueError(f"lower, upper: expected shape {family.lower.shape}, got {lo.shape} and {hi.shape}")
+        if np.any(lo < family.lower) or np.any(hi > family.upper) or np.any(lo > hi):
+            raise ValueError("lower, upper: expected family.lower <= lower <= upper <= family.upper")
+        self._family = family
+        self.lower, self.upper = lo, hi
+        self.initial = np.clip(np.asarray(family.initial, dtype=float), lo, hi)
+
+    def __getattr__(self, name: str) -> Any:  # the wrapped family's simulator and attributes
+        if name == "_family":
+            raise AttributeError(name)
+        return getattr(self._family, name)
+
+    def starts(self, theta_hint: dict[str, float]) -> list[NDArray[np.float64]]:
+        out: list[NDArray[np.float64]] = []
+        for s in self._family.starts(theta_hint):
+            c = np.clip(np.asarray(s, dtype=float), self.lower, self.upper)
+            if not any(np.array_equal(c, o) for o in out):
+                out.append(c)
+        return out

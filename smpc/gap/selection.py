@@ -48,6 +48,9 @@ class VerdictState:
     """The best accepted single effect when it is ``unexplained`` only as one effect (it closes less than
     ``min_closure`` alone, or cannot act on a flagged channel): forward selection may complete it
     (:func:`smpc.gap.several.complete_partial`)."""
+    own_side: dict[tuple[str, bool], CandidateFit] = field(default_factory=dict)
+    """Single fits of one-parameter effects on one side of their neutral value (``(effect, above)``), memoised
+    (:func:`smpc.gap.several._own_side_single`)."""
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from smpc.gap.baseline import Baseline, held_out_excess
 from smpc.gap.config import GapConfig
 from smpc.gap.data import GapData
-from smpc.gap.family import CandidateLibrary, ModelFamily
+from smpc.gap.family import BoundedFamily, CandidateLibrary, ModelFamily
 from smpc.gap.fitting import predict_logs
 from smpc.gap.horizon import horizon_length, predictability_horizons
 from smpc.gap.localize import Localization, localize
@@ -130,13 +130,16 @@ def forward_selection(train: Sequence[GapData], test: Sequence[GapData], library
 
 def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig, b: Baseline,
               current: tuple[str, ...], cur_fit: CandidateFit, remaining: list[str],
-              ranked: Sequence[RankedEffect]
+              ranked: Sequence[RankedEffect], fittable: Callable[[str], bool] = lambda effect: True
               ) -> tuple[list[tuple[str, list[NDArray[np.float64]]]], list[tuple[str, list[NDArray[np.float64]]]]]:
     """The additions tried at a step, each with its ``cfg.addition_starts`` best starts (:func:`_start_table`'s
     order), in two rounds: first the ``cfg.screen_top`` best of :func:`screen_additions` (the effects whose best
     start beside the held current fit lowers its cost) and, where those are fewer, the best single effects that win
     on BIC and shrink the gap by 5 % alone; then, tried where none of the first round passes, the next
-    ``cfg.screen_singles`` such single effects not among them.
+    ``cfg.screen_singles`` such single effects not among them. A single effect takes a slot only where
+    ``fittable`` (the complement share's cap, :func:`_share_caps`, can reach ``cfg.complement_share``): one that no
+    fit could pass would be skipped unfitted and leave its slot unused (the cable spring, second by single gap
+    beside friction on the torque_gain + friction log, cap 0.056, took the slot of the torque gain).
 
     Either screen alone misses some: a delay beside a large friction gap closes 6 % alone (the single ranking's
     eighth), and a gain beside a fitted drag that compensated it loses at each of its grid starts (the toy of
@@ -154,7 +157,8 @@ def _screened(train: Sequence[GapData], library: CandidateLibrary, cfg: GapConfi
     for r in ranked:
         if len(chosen) >= first + cfg.screen_singles:
             break
-        if r.effect in table and table[r.effect] and r.wins_ic and r.shrink > 0.05 and r.effect not in chosen:
+        if (r.effect in table and table[r.effect] and r.wins_ic and r.shrink > 0.05 and r.effect not in chosen
+                and fittable(r.effect)):
             chosen.append(r.effect)
     tried = [(eid, [s for _, s in table[eid][: cfg.addition_starts]]) for eid in chosen]
     return tried[:first], tried[first:]
@@ -196,12 +200,22 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     cfg_h = horizon_config(library, cfg, current, cur_fit)
     smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     passed: list[tuple[tuple[bool, int, float], CandidateFit, str]] = []
-    first, then = _screened(train, library, cfg_h or cfg, b, current, cur_fit, remaining, ranked)
-    caps = _share_caps(cfg_h, b, library, current, cur_fit, alone, [e for e, _ in first + then], test)
+    caps: dict[str, float] = {}
+
+    def fittable(eid: str) -> bool:
+        """Whether some fit of ``eid`` beside the current model could pass the complement share (:func:`_share_caps`)."""
+        if cfg.complement_share <= 0:
+            return True
+        if eid not in caps:
+            caps.update(_share_caps(cfg_h, b, library, current, cur_fit, alone, [eid], test,
+                                    lambda e, above: _side_fit(train, test, library, cfg, b, e, above, v.own_side)))
+        return caps.get(eid, math.inf) >= cfg.complement_share
+
+    first, then = _screened(train, library, cfg_h or cfg, b, current, cur_fit, remaining, ranked, fittable)
     for eid, starts in first + then:
         if passed and all(eid != e for e, _ in first):
             break  # the second round only where none of the first passes
-        if cfg.complement_share > 0 and caps.get(eid, math.inf) < cfg.complement_share:
+        if not fittable(eid):
             continue  # no fit of it could pass the complement share (:func:`_share_caps`): not fitted
         fam = library.family(current + (eid,))
         for start in starts:
@@ -252,6 +266,12 @@ def _passes(train: Sequence[GapData], test: Sequence[GapData], library: Candidat
             # share of the full fit decides (a share below the threshold is below it with the full fit too)
             share = _complement_share(cfg_h, b, library, current, cur_fit, fam, fit,
                                       single_fit(train, test, library, cfg, b, eid), eid, test)
+        own = (_own_side_single(train, test, library, cfg, b, eid, fit, alone[eid], v.own_side)
+               if share < cfg.complement_share else None)
+        if own is not None:
+            # fitted beside the current model on the other side of its neutral value from its single fit: what it
+            # closes alone there is its own part (the single fit mimicked the current effect)
+            share = _complement_share(cfg_h, b, library, current, cur_fit, fam, fit, own, eid, test)
         if share < cfg.complement_share:
             if all(e != eid for e, _ in v.substitutes):  # once per effect, whichever of its starts
                 v.substitutes.append((eid, float(share)))
@@ -332,9 +352,61 @@ def _complement_share(cfg_h: GapConfig | None, b: Baseline, library: CandidateLi
     return float(add / by_itself) if by_itself > 0 else math.inf
 
 
+def _side_of(library: CandidateLibrary, eid: str, params: dict[str, float]) -> bool | None:
+    """Which side of its neutral value (the library's ``neutral_value``) a one-parameter effect's value in a fit's
+    ``params`` lies on (True: above); ``None`` where it has no neutral value inside its bounds or sits on it."""
+    neutral = getattr(library, "neutral_value", lambda effect: None)(eid)
+    own = [v for k, v in params.items() if k.split(".", 1)[0] == eid]
+    if neutral is None or len(own) != 1 or own[0] == neutral:
+        return None
+    return bool(own[0] > neutral)
+
+
+def _side_fit(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+              b: Baseline, eid: str, above: bool, memo: dict[tuple[str, bool], CandidateFit]) -> CandidateFit:
+    """The single one-parameter effect ``eid`` fitted on one side of its neutral value (``above``), memoised."""
+    if (eid, above) not in memo:
+        fam = library.family((eid,))
+        neutral = getattr(library, "neutral_value")(eid)
+        lo, hi = np.array(fam.lower, dtype=float), np.array(fam.upper, dtype=float)
+        if above:
+            lo[-1] = neutral
+        else:
+            hi[-1] = neutral
+        side = BoundedFamily(fam, lo, hi)
+        smooth = bool(getattr(library, "effect_is_smooth", lambda effect: False)(eid))
+        memo[(eid, above)] = fit_with_structures(side, train, test, cfg, train_sigma=b.ts, test_sigma=b.vs,
+                                                 starts=side.starts(b.hints), effects=(eid,), smooth=smooth,
+                                                 base_cost=b.bic_base)
+    return memo[(eid, above)]
+
+
+def _own_side_single(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,
+                     b: Baseline, eid: str, fit: CandidateFit, single: CandidateFit,
+                     memo: dict[tuple[str, bool], CandidateFit]) -> CandidateFit | None:
+    """The single fit of a one-parameter addition (the library's ``neutral_value``) on the side of its neutral value
+    where the joint fit ``fit`` put it, where its single fit ``single`` lies on the other side; else ``None``.
+
+    A substitute alone mimics the current effect and, beside it, takes up a little of that effect's form mismatch
+    in the same direction. An addition fitted beside the current model on the other side of neutral from its single
+    fit is not that: its single fit measures the mimicry, not its own part, and the complement share is judged
+    against what it closes alone on its own side. Measured on the extended set's torque_gain + friction log (gain
+    1.12): beside friction the gain fits to 1.146 and closes 98.6 % of the 975 floor units friction leaves; alone
+    it fits to 0.42 (it mimics friction) and closes 69 % of the base gap, share 0.063; alone on its own side it stays
+    at 1 and closes nothing (share ``inf``). The wrong torque gains beside friction of that set's single-friction logs
+    stay on the single fit's side (0.97 under AR(0.9) noise, 0.93-0.96 elsewhere) or close nothing of what friction
+    leaves (1.07 at 100 Hz, closure -1.19; 1.30 at 500 Hz, -1.0)."""
+    joint_side = _side_of(library, eid, fit.params)
+    single_side = _side_of(library, eid, single.params)
+    if joint_side is None or single_side is None or joint_side == single_side:
+        return None
+    return _side_fit(train, test, library, cfg, b, eid, joint_side, memo)
+
+
 def _share_caps(cfg_h: GapConfig | None, b: Baseline, library: CandidateLibrary, current: tuple[str, ...],
                 cur_fit: CandidateFit, alone: dict[str, CandidateFit] | None, eids: Sequence[str],
-                test: Sequence[GapData]) -> dict[str, float]:
+                test: Sequence[GapData], side_fit: Callable[[str, bool], CandidateFit] | None = None
+                ) -> dict[str, float]:
     """``{effect: the largest complement share any fit of the current model with it added can have}``: the current
     model's whole held-out gap (``cur_fit``'s; at ``cfg_h``'s segments where it is chaotic) as what the addition
     lowers it by (a held-out gap is not negative), over what the effect's single fit in ``alone`` lowers the base
@@ -344,22 +416,28 @@ def _share_caps(cfg_h: GapConfig | None, b: Baseline, library: CandidateLibrary,
     fit: it is not fitted. Measured on the speed benchmark's friction log (``bench_gap_diagnosis``, friction m1, where
     friction is chaotic and judged at its horizon): the caps of the torsional mode, torque gain and delay screened
     beside friction are 0.0031, 0.0034 and 0.148; their pair fits and the nested refits they led to took 47 s of the
-    53 s of forward selection there, for shares of 0.0025 and 0.0032 (the delay failed an earlier test). Where
-    ``alone`` lacks an effect: no cap."""
+    53 s of forward selection there, for shares of 0.0025 and 0.0032 (the delay failed an earlier test). A
+    one-parameter effect with a neutral value (:func:`_own_side_single`) may be judged against its single fit on the
+    other side of it (``side_fit(effect, above)``): its cap is the larger of the two sides'. Where ``alone`` lacks an
+    effect: no cap."""
     if alone is None:
         return {}
     eids = [e for e in eids if e in alone]
+    singles: dict[str, list[CandidateFit]] = {}
+    for e in eids:
+        side = _side_of(library, e, alone[e].params)
+        singles[e] = [alone[e]] + ([] if side is None or side_fit is None else [side_fit(e, not side)])
     if cfg_h is None:
         cur, base = cur_fit.test_gap, b.gap_before
-        single = {e: alone[e].test_gap for e in eids}
+        single = {e: [f.test_gap for f in fs] for e, fs in singles.items()}
     else:
         def gap(f: ModelFamily, th: NDArray[np.float64]) -> float:
             return pooled_gap(predict_logs(f, th, test, b.vs, cfg_h))
 
         fam0 = library.family(())
         cur, base = gap(library.family(current), cur_fit.theta), gap(fam0, np.asarray(fam0.initial, float))
-        single = {e: gap(library.family((e,)), alone[e].theta) for e in eids}
-    return {e: (cur / (base - single[e]) if base - single[e] > 0 else math.inf) for e in eids}
+        single = {e: [gap(library.family((e,)), f.theta) for f in fs] for e, fs in singles.items()}
+    return {e: max((cur / (base - g) if base - g > 0 else math.inf) for g in gs) for e, gs in single.items()}
 
 
 def _nested_reference(train: Sequence[GapData], test: Sequence[GapData], library: CandidateLibrary, cfg: GapConfig,

@@ -288,3 +288,48 @@ def test_no_addition_is_fitted_beside_a_model_that_leaves_no_material_excess(mon
     calls.clear()
     d1 = diagnose(tr, te, lib, dataclasses.replace(CFG, material_excess=math.sqrt(left * base)))
     assert d1.accepted == ("gain",) and not [c for c in calls if len(c) > 1], d1.reason
+
+
+class NeutralLibrary(EffectsLibrary):
+    """The toy library declaring the gain's neutral value (1: the base model's input gain)."""
+
+    def neutral_value(self, effect: str) -> float | None:
+        return {"gain": 1.0}.get(effect)
+
+
+def test_an_addition_fitted_across_its_neutral_value_from_its_single_fit_is_no_substitute() -> None:
+    # reason (issue 24, pairs: the extended set's torque gain 1.12 beside friction): with a drag of 3 /s and an
+    # input gain of 1.2, the gain alone fits to 0.45 (less input mimics the drag) and closes 52 % of the base gap,
+    # while beside the drag it fits to 1.19 and adds 0.045 of that (measured): judged against that single fit the
+    # gain is a substitute. Judged against its single fit on its own side of neutral (gain >= 1, which closes
+    # nothing alone) it is a second cause: both named, the gain within 2 % of the truth (noise 1e-3). A gain of 0.8
+    # beside the drag stays on its single fit's side, where the share cannot tell it from mimicry: a substitute still
+    # (the rule's limit, measured)
+    tr, te = [_log(1, {"gain": 1.2, "drag": 3.0})], [_log(2, {"gain": 1.2, "drag": 3.0})]
+    without = diagnose(tr, te, EffectsLibrary(), CFG)
+    assert without.accepted == ("drag",), without.reason
+    assert next(r.params["gain"] for r in without.ranking if r.effect == "gain") < 0.5
+    assert any(x.startswith("substitute gain") for x in without.remarks)
+    d = diagnose(tr, te, NeutralLibrary(), CFG)
+    assert d.accepted == ("drag", "gain"), d.reason
+    assert d.steps[-1].params["gain"] == pytest.approx(1.2, rel=0.02)
+    assert not any(x.startswith("substitute") for x in d.remarks)
+    low = diagnose([_log(1, {"gain": 0.8, "drag": 3.0})], [_log(2, {"gain": 0.8, "drag": 3.0})], NeutralLibrary(), CFG)
+    assert low.accepted == ("drag",) and any(x.startswith("substitute gain") for x in low.remarks), low.reason
+
+
+def test_a_bounded_family_clips_its_starts_and_keeps_the_simulator() -> None:
+    # reason: the one-sided single fit runs on the family with one bound moved to the neutral value; its starts must
+    # lie inside the new bounds (a start outside would be fitted outside the side) without duplicates, and it must
+    # simulate exactly as the family it wraps; bounds outside the family's are an error naming them
+    from smpc.gap.family import BoundedFamily
+
+    fam = EffectsFamily(("gain",))
+    side = BoundedFamily(fam, np.array([1.0]), fam.upper)
+    assert [float(s[0]) for s in side.starts({})] == [1.0, 1.5] and float(side.initial[0]) == 1.0
+    data = _log(7, {"gain": 1.3}, K=200)
+    x0 = np.zeros((1, 2))
+    assert np.array_equal(side.simulate_segments(np.array([1.3]), data, np.array([0]), 50, x0),
+                          fam.simulate_segments(np.array([1.3]), data, np.array([0]), 50, x0))
+    with pytest.raises(ValueError, match="lower, upper"):
+        BoundedFamily(fam, np.array([0.0]), fam.upper)
