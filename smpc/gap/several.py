@@ -201,6 +201,7 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
     smooth_of = getattr(library, "effect_is_smooth", lambda effect: False)
     passed: list[tuple[tuple[bool, int, float], CandidateFit, str]] = []
     caps: dict[str, float] = {}
+    gaps: dict[str, float] = {}
 
     def fittable(eid: str) -> bool:
         """Whether some fit of ``eid`` beside the current model could pass the complement share (:func:`_share_caps`)."""
@@ -208,7 +209,8 @@ def _best_addition(train: Sequence[GapData], test: Sequence[GapData], library: C
             return True
         if eid not in caps:
             caps.update(_share_caps(cfg_h, b, library, current, cur_fit, alone, [eid], test,
-                                    lambda e, above: _side_fit(train, test, library, cfg, b, e, above, v.own_side)))
+                                    lambda e, above: _side_fit(train, test, library, cfg, b, e, above, v.own_side),
+                                    gaps))
         return caps.get(eid, math.inf) >= cfg.complement_share
 
     first, then = _screened(train, library, cfg_h or cfg, b, current, cur_fit, remaining, ranked, fittable)
@@ -405,8 +407,8 @@ def _own_side_single(train: Sequence[GapData], test: Sequence[GapData], library:
 
 def _share_caps(cfg_h: GapConfig | None, b: Baseline, library: CandidateLibrary, current: tuple[str, ...],
                 cur_fit: CandidateFit, alone: dict[str, CandidateFit] | None, eids: Sequence[str],
-                test: Sequence[GapData], side_fit: Callable[[str, bool], CandidateFit] | None = None
-                ) -> dict[str, float]:
+                test: Sequence[GapData], side_fit: Callable[[str, bool], CandidateFit] | None = None,
+                memo: dict[str, float] | None = None) -> dict[str, float]:
     """``{effect: the largest complement share any fit of the current model with it added can have}``: the current
     model's whole held-out gap (``cur_fit``'s; at ``cfg_h``'s segments where it is chaotic) as what the addition
     lowers it by (a held-out gap is not negative), over what the effect's single fit in ``alone`` lowers the base
@@ -418,8 +420,9 @@ def _share_caps(cfg_h: GapConfig | None, b: Baseline, library: CandidateLibrary,
     beside friction are 0.0031, 0.0034 and 0.148; their pair fits and the nested refits they led to took 47 s of the
     53 s of forward selection there, for shares of 0.0025 and 0.0032 (the delay failed an earlier test). A
     one-parameter effect with a neutral value (:func:`_own_side_single`) may be judged against its single fit on the
-    other side of it (``side_fit(effect, above)``): its cap is the larger of the two sides'. Where ``alone`` lacks an
-    effect: no cap."""
+    other side of it (``side_fit(effect, above)``): its cap is the larger of the two sides'. ``memo``: the current and
+    the base model's gaps at the horizon, kept between calls of one selection step. Where ``alone`` lacks an effect:
+    no cap."""
     if alone is None:
         return {}
     eids = [e for e in eids if e in alone]
@@ -434,8 +437,12 @@ def _share_caps(cfg_h: GapConfig | None, b: Baseline, library: CandidateLibrary,
         def gap(f: ModelFamily, th: NDArray[np.float64]) -> float:
             return pooled_gap(predict_logs(f, th, test, b.vs, cfg_h))
 
-        fam0 = library.family(())
-        cur, base = gap(library.family(current), cur_fit.theta), gap(fam0, np.asarray(fam0.initial, float))
+        memo = {} if memo is None else memo
+        if "current" not in memo:
+            fam0 = library.family(())
+            memo["current"] = gap(library.family(current), cur_fit.theta)
+            memo["base"] = gap(fam0, np.asarray(fam0.initial, float))
+        cur, base = memo["current"], memo["base"]
         single = {e: [gap(library.family((e,)), f.theta) for f in fs] for e, fs in singles.items()}
     return {e: max((cur / (base - g) if base - g > 0 else math.inf) for g in gs) for e, gs in single.items()}
 
