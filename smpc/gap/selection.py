@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from smpc.gap.baseline import Baseline
 from smpc.gap.config import GapConfig
@@ -238,12 +239,39 @@ def _judged_at_horizon(library: CandidateLibrary, cfg: GapConfig, b: Baseline, f
     base_te = predict_logs(base, np.asarray(base.initial, float), test, b.vs, cfg_h)
     # refitted on the training logs over the same segments, from the standard fit: over longer ones the
     # chaotic segments' residual, which no parameter can remove, dominates the cost the fit follows
-    fit_h = fit_with_structures(fam, [p.data for p in b.base_tr], test, cfg_h, train_sigma=b.ts, test_sigma=b.vs,
-                                starts=[fit.theta], effects=fit.effects, smooth=False)
+    train_h = [p.data for p in b.base_tr]
+    fit_h = fit_with_structures(fam, train_h, test, cfg_h, train_sigma=b.ts, test_sigma=b.vs,
+                                starts=[_preferred_structure(fam, fit.theta, train_h, b, cfg_h)], effects=fit.effects,
+                                smooth=False)
     gb, fl = pooled_gap(base_te), noise_floor_gap(base_te)
     unpredictable = int(sum(np.count_nonzero(h < p.length) for h, p in zip(hs, preds)))
     return HorizonFit(cfg_h.segment_s, unpredictable, sum(p.starts.size for p in preds), fit_h, base_te,
                     flagged_energies(b.loc, base_te, library.regimes), gb, fl, closure_to_floor(gb, fit_h.test_gap, fl))
+
+
+def _preferred_structure(fam: Any, theta: NDArray[np.float64], train: Sequence[GapData], b: Baseline,
+                         cfg: GapConfig) -> NDArray[np.float64]:
+    """``theta``, or ``theta`` with one structural parameter (``fam.structural``, optional) moved to a bound of it,
+    whichever has the lowest training cost over ``cfg``'s segments: the structure a refit there holds first.
+
+    Over a chaotic fit's horizon the structure the standard segments chose need not be the better one, and
+    :func:`smpc.gap.structure.fit_with_structures` refits the other structure only after fitting the held one in
+    full. Measured on the speed benchmark's backlash log (``bench_gap_diagnosis``, independent backlash m0): the
+    standard fit reads the play on the arm side (held-out 30.1 against 33.9 on the motor side); refitted over its 60 ms
+    horizon the arm side took 25.8 s and was then replaced by the motor side (20.4 s; 1.47 against 1.77 floor
+    units), whose flipped start already cost less there."""
+    idx = tuple(getattr(fam, "structural", ()))
+    if not idx:
+        return theta
+    cands = [np.asarray(theta, dtype=float)]
+    for j in idx:
+        for bound in (float(fam.lower[j]), float(fam.upper[j])):
+            if abs(bound - float(theta[j])) > 1e-12:
+                th = cands[0].copy()
+                th[j] = bound
+                cands.append(th)
+    costs = [float(sum(p.sse for p in predict_logs(fam, th, train, b.ts, cfg))) for th in cands]
+    return cands[int(np.argmin(costs))]
 
 
 def confounded_choice(group: Sequence[RankedEffect]) -> RankedEffect:

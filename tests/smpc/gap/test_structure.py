@@ -99,3 +99,27 @@ def test_a_full_fit_after_least_squares_reuses_it_and_is_the_fresh_full_fit() ->
     assert ls.bic >= full.bic
     with pytest.raises(ValueError, match="refine"):
         fit_candidate(fam, train, test, cfg, train_sigma=ts, test_sigma=vs, refine="polish")
+
+
+def test_a_refit_holds_first_the_structure_its_start_prefers() -> None:
+    # reason (issue 24, speed): a chaotic fit refitted over its horizon starts from the standard fit; where its
+    # structure flipped costs less there (the speed benchmark's backlash: the arm side at 0.5 s, the motor side at
+    # 60 ms), the refit holds the flipped one first instead of fitting the other in full and discarding it. On the
+    # mounted toy (the sensor reads minus the position) a start at the base's mounting (0) is flipped to 1, the
+    # cheaper by far; a start already at 1 is kept as it is; a family without structural parameters is unchanged
+    from types import SimpleNamespace
+
+    from smpc.gap.fitting import predict_logs
+    from smpc.gap.selection import _preferred_structure
+
+    fam, cfg = MountedFamily(), GapConfig(segment_s=1.0)
+    train = [_mounted(1)]
+    b = SimpleNamespace(ts=white_noise_models(train, cfg))
+    start = np.array([1.5, 0.0])
+    got = _preferred_structure(fam, start, train, b, cfg)  # type: ignore[arg-type]
+    assert list(got) == [1.5, 1.0]
+    costs = [sum(p.sse for p in predict_logs(fam, th, train, b.ts, cfg)) for th in (start, got)]
+    assert costs[1] < 0.01 * costs[0]
+    assert list(_preferred_structure(fam, got, train, b, cfg)) == [1.5, 1.0]  # type: ignore[arg-type]
+    plain = ToyFamily(True)
+    assert list(_preferred_structure(plain, np.array([1.5]), train, b, cfg)) == [1.5]  # type: ignore[arg-type]
