@@ -60,8 +60,10 @@ class GapConfig:
         reaches the floor (:func:`smpc.gap.several._screened`). Only single effects whose complement share could
         pass take a slot (:func:`smpc.gap.several._share_caps`). 1 finds the extended set's torque gain of 1.12
         beside friction (with the cap, the cable spring, whose cap is 0.056, no longer takes the slot), which,
-        judged on its own side of neutral (:func:`smpc.gap.several._own_side_single`), is named. 0: singles only
-        where the screen returns fewer than ``screen_top`` (the rule before).
+        judged on its own side of neutral (:func:`smpc.gap.several._own_side_single`), is named. Its cost, measured
+        on the speed benchmark's friction log: the torque gain fitted beside friction in the second round (it fails
+        there), selection 6.3 -> 20.4 s. 0: singles only where the screen returns fewer than ``screen_top`` (the
+        rule before).
     addition_starts : int
         Starts an addition is fitted from at a selection step, one fit each, in the screen's order (its grid
         beside the current fit, the current model itself left out) until a fit passes the selection's tests: on a

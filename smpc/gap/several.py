@@ -369,7 +369,9 @@ def _side_fit(train: Sequence[GapData], test: Sequence[GapData], library: Candid
     """The single one-parameter effect ``eid`` fitted on one side of its neutral value (``above``), memoised."""
     if (eid, above) not in memo:
         fam = library.family((eid,))
-        neutral = getattr(library, "neutral_value")(eid)
+        neutral = getattr(library, "neutral_value", lambda effect: None)(eid)
+        if neutral is None:
+            raise ValueError(f"eid: {eid!r} has no neutral value inside its bounds (the library's neutral_value)")
         lo, hi = np.array(fam.lower, dtype=float), np.array(fam.upper, dtype=float)
         if above:
             lo[-1] = neutral
