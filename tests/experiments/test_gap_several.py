@@ -147,3 +147,30 @@ def test_a_duffing_softening_beside_a_torque_gain_names_both() -> None:
         q = (w / p["w_ref"]) ** (2 * p["shape"])
         loss = p["epsilon"] * q / (1 + q ** p["knee"]) ** (1 / p["knee"])
         assert loss == pytest.approx(0.3 * (w / 0.02) ** 2, rel=0.05)
+
+
+class _NoNeutralLibrary(ArmCandidateLibrary):
+    """The arm's library without its neutral values (the complement share as before the own-side rule)."""
+
+    def neutral_value(self, effect: str) -> float | None:
+        return None
+
+
+@pytest.mark.extended
+def test_a_torque_gain_beside_friction_is_named_across_its_neutral_value() -> None:
+    # reason (issue 24, pairs): the extended set's torque gain 1.12 + friction log. Alone the gain fits below 1
+    # (less torque mimics friction) and closes much of the base gap, while beside friction it fits above 1: judged
+    # against that single fit it is a substitute (share 0.063 with the whole library, measured), judged against its
+    # single fit on its own side of neutral (gain >= 1: closes nothing alone) a second cause. Both must be named
+    # and nothing else, the gain within 5 % (it trades against friction's levels; measured 1.146, 2.3 % off); the
+    # same logs and library without neutral values name friction alone (the gain's share cap, 0.064 with the whole
+    # library, is below complement_share: it is not even fitted, measured)
+    train, test = _extended_case_logs("ind:pair:torque_gain+friction/m1+m0/200hz-chirp/s1")
+    effects = ("friction", "torque_gain", "cable_spring", "sensor_scale")
+    cfg = GapConfig(screen_top=1)
+    d = diagnose(train, test, ArmCandidateLibrary(None, "linear", effects), cfg)
+    assert set(d.accepted) == {"friction", "torque_gain"} and d.verdict == "friction", d.reason
+    assert d.answer is not None
+    assert d.answer.parameters["torque_gain.gain"]["value"] == pytest.approx(1.12, rel=0.05)
+    old = diagnose(train, test, _NoNeutralLibrary(None, "linear", effects), cfg)
+    assert old.accepted == ("friction",), old.reason
