@@ -16,14 +16,14 @@ from numpy.typing import NDArray
 from smpc.gap.baseline import Baseline
 from smpc.gap.config import GapConfig
 from smpc.gap.data import GapData
-from smpc.gap.family import CandidateLibrary
+from smpc.gap.family import CandidateLibrary, ModelFamily
 from smpc.gap.fitting import FitMemo, predict_logs
 from smpc.gap.horizon import horizon_length, predictability_horizons
 from smpc.gap.localize import Localization
 from smpc.gap.prediction import Prediction, noise_floor_gap, pooled_gap
 from smpc.gap.results import CandidateFit, RankedEffect, SelectionStep
 from smpc.gap.scoring import closure_to_floor, flagged_energies, improvements, material_closure
-from smpc.gap.structure import fit_with_structures
+from smpc.gap.structure import fit_with_structures, structure_flips
 from smpc.gap.verdict import experiment_closure, form_mismatch_tests, parameters_at_bound
 
 __all__ = ['VerdictState', 'HorizonFit', 'rank_candidates', 'single_fit', 'fitted_candidates', 'single_effect', 'confounded_choice', 'form_mismatch_of']
@@ -249,7 +249,7 @@ def _judged_at_horizon(library: CandidateLibrary, cfg: GapConfig, b: Baseline, f
                     flagged_energies(b.loc, base_te, library.regimes), gb, fl, closure_to_floor(gb, fit_h.test_gap, fl))
 
 
-def _preferred_structure(fam: Any, theta: NDArray[np.float64], train: Sequence[GapData], b: Baseline,
+def _preferred_structure(fam: ModelFamily, theta: NDArray[np.float64], train: Sequence[GapData], b: Baseline,
                          cfg: GapConfig) -> NDArray[np.float64]:
     """``theta``, or ``theta`` with one structural parameter (``fam.structural``, optional) moved to a bound of it,
     whichever has the lowest training cost over ``cfg``'s segments: the structure a refit there holds first.
@@ -260,16 +260,14 @@ def _preferred_structure(fam: Any, theta: NDArray[np.float64], train: Sequence[G
     standard fit reads the play on the arm side (held-out 30.1 against 33.9 on the motor side); refitted over its 60 ms
     horizon the arm side took 25.8 s and was then replaced by the motor side (20.4 s; 1.47 against 1.77 floor
     units), whose flipped start already cost less there."""
-    idx = tuple(getattr(fam, "structural", ()))
-    if not idx:
+    flips = structure_flips(fam, {j: float(theta[j]) for j in getattr(fam, "structural", ())})
+    if not flips:
         return theta
     cands = [np.asarray(theta, dtype=float)]
-    for j in idx:
-        for bound in (float(fam.lower[j]), float(fam.upper[j])):
-            if abs(bound - float(theta[j])) > 1e-12:
-                th = cands[0].copy()
-                th[j] = bound
-                cands.append(th)
+    for j, bound in flips:
+        th = cands[0].copy()
+        th[j] = bound
+        cands.append(th)
     costs = [float(sum(p.sse for p in predict_logs(fam, th, train, b.ts, cfg))) for th in cands]
     return cands[int(np.argmin(costs))]
 

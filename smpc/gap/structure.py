@@ -92,6 +92,14 @@ def _expanded(fam: HeldFamily, fit: CandidateFit, nfev: int = 0, seconds: float 
                         fit.test_gap, fit.bic, fit.nfev + nfev, fit.seconds + seconds, fit.test_predictions, fit.polished)
 
 
+def structure_flips(family: ModelFamily, values: dict[int, float]) -> list[tuple[int, float]]:
+    """``(index, bound)`` for each bound of each structural parameter (``family.structural``) other than its value
+    in ``values`` (``{index: value}``): the other structures a fit holding ``values`` can be tried in."""
+    lo, hi = np.asarray(family.lower, float), np.asarray(family.upper, float)
+    return [(j, float(bound)) for j in getattr(family, "structural", ()) for bound in (lo[j], hi[j])
+            if abs(float(bound) - values[j]) > 1e-12]
+
+
 def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Sequence[GapData], cfg: GapConfig, *,
                         train_sigma: Sequence[NoiseModel | NDArray[np.float64]],
                         test_sigma: Sequence[NoiseModel | NDArray[np.float64]], starts: Sequence[NDArray[np.float64]],
@@ -108,7 +116,7 @@ def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Seq
                           "refine": refine, "memo": memo}
     if not idx:
         return fit_candidate(family, train, test, cfg, starts=starts, base_cost=base_cost, **kw)
-    lo, hi, init = (np.asarray(a, float) for a in (family.lower, family.upper, family.initial))
+    init = np.asarray(family.initial, float)
 
     def held_fit(held: dict[int, float], st: Sequence[NDArray[np.float64]]) -> tuple[HeldFamily, CandidateFit]:
         fam = HeldFamily(family, held)
@@ -129,22 +137,19 @@ def fit_with_structures(family: ModelFamily, train: Sequence[GapData], test: Seq
     # cfg.extension_gate of the base model's misfit, as a nested form must before its extension is fitted
     gate = base_cost is not None and c0 <= (1.0 - cfg.extension_gate) * base_cost
     nfev, seconds = best.nfev, best.seconds
-    for j in idx:
-        for bound in (lo[j], hi[j]):
-            if abs(bound - held0[j]) <= 1e-12:
-                continue
-            held = dict(held0)
-            held[j] = float(bound)
-            flipped = best.theta.copy()
-            flipped[j] = bound
-            if not gate and not cost(flipped) < c0:
-                continue
-            alt = [flipped] + ([np.where(np.arange(flipped.size) == j, bound, np.asarray(s, float)) for s in starts]
-                               if gate else [])
-            fam2, fit2 = held_fit(held, alt)
-            nfev, seconds = nfev + fit2.nfev, seconds + fit2.seconds
-            if fit2.test_gap < best.test_gap and fit2.bic < best.bic:  # both the held-out and the training logs
-                best = _expanded(fam2, fit2)
+    for j, bound in structure_flips(family, held0):
+        held = dict(held0)
+        held[j] = bound
+        flipped = best.theta.copy()
+        flipped[j] = bound
+        if not gate and not cost(flipped) < c0:
+            continue
+        alt = [flipped] + ([np.where(np.arange(flipped.size) == j, bound, np.asarray(s, float)) for s in starts]
+                           if gate else [])
+        fam2, fit2 = held_fit(held, alt)
+        nfev, seconds = nfev + fit2.nfev, seconds + fit2.seconds
+        if fit2.test_gap < best.test_gap and fit2.bic < best.bic:  # both the held-out and the training logs
+            best = _expanded(fam2, fit2)
     return CandidateFit(best.effects, best.params, best.theta, best.train_gap, best.test_gap, best.bic, nfev, seconds,
                         best.test_predictions, best.polished)
 
