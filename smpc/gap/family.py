@@ -16,6 +16,7 @@ from typing import Any, Protocol, Sequence, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from smpc.errors import ValidationError
 from smpc.gap.data import GapData
 
 __all__ = ["ModelFamily", "CandidateLibrary", "RegimeSpec", "BoundedFamily"]
@@ -179,9 +180,9 @@ class BoundedFamily:
     def __init__(self, family: ModelFamily, lower: NDArray[np.float64], upper: NDArray[np.float64]) -> None:
         lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
         if lo.shape != family.lower.shape or hi.shape != family.upper.shape:
-            raise ValueError(f"lower, upper: expected shape {family.lower.shape}, got {lo.shape} and {hi.shape}")
+            raise ValidationError("lower, upper", f"expected shape {family.lower.shape}, got {lo.shape} and {hi.shape}")
         if np.any(lo < family.lower) or np.any(hi > family.upper) or np.any(lo > hi):
-            raise ValueError("lower, upper: expected family.lower <= lower <= upper <= family.upper")
+            raise ValidationError("lower, upper", "expected family.lower <= lower <= upper <= family.upper")
         self._family = family
         self.lower, self.upper = lo, hi
         self.initial = np.clip(np.asarray(family.initial, dtype=float), lo, hi)

@@ -20,6 +20,7 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from smpc.errors import ValidationError
 from smpc.gap.baseline import Baseline, held_out_excess
 from smpc.gap.config import GapConfig
 from smpc.gap.data import GapData
@@ -371,7 +372,8 @@ def _side_fit(train: Sequence[GapData], test: Sequence[GapData], library: Candid
         fam = library.family((eid,))
         neutral = getattr(library, "neutral_value", lambda effect: None)(eid)
         if neutral is None:
-            raise ValueError(f"eid: {eid!r} has no neutral value inside its bounds (the library's neutral_value)")
+            raise ValidationError("eid", f"expected an effect with a neutral value inside its bounds (the library's "
+                                         f"neutral_value), got {eid!r}")
         lo, hi = np.array(fam.lower, dtype=float), np.array(fam.upper, dtype=float)
         if above:
             lo[-1] = neutral
