@@ -2,6 +2,7 @@
 # One script behind the README's two Quickstart commands and .ci/run, so they cannot drift.
 #   bash scripts/quickstart.sh run    install the package in .venv and run the main job
 #   bash scripts/quickstart.sh test   install the package with its test and docs extras, run ruff and mypy, then the suite
+#                                     on every core (SMPC_TEST_WORKERS: how many; 0: in one process)
 #                                     (the documentation build with warnings as errors is one of its tests)
 # Needs only python3 (>= 3.11, with venv) and gcc. Set SMPC_VENV to use another environment folder.
 set -euo pipefail
@@ -35,7 +36,8 @@ case "${1:-}" in
     # the linter and the type checker on the library, the plants and rt (configured in pyproject.toml)
     "$VENV/bin/python" -m ruff check smpc plants rt
     "$VENV/bin/python" -m mypy
-    exec "$VENV/bin/python" -m pytest "$@"
+    # on every core (pytest-xdist; SMPC_TEST_WORKERS=0 runs it in this process, e.g. to use a debugger)
+    exec "$VENV/bin/python" -m pytest -n "${SMPC_TEST_WORKERS:-auto}" "$@"
     ;;
   *)
     echo "usage: bash scripts/quickstart.sh run|test [extra arguments]" >&2
