@@ -40,6 +40,16 @@ micro-steps of 62.5 us 100.5 % (at the noise floor, as the generator's own 62.5 
 The compiled kernel unrolls the micro-steps of a sub-step that stays in the gap or in contact into one affine
 map (:func:`plants.flexible_arm.gap_kernels.shaft_region_tables`); the numpy loop here micro-steps every
 sub-step and is the reference.
+
+Beside friction the two bodies stay two, the friction on the shaft (the motor's bearings and brushes sit on the
+motor side of the play, as in the independent arm): ``J_m w_s' = tau - f - F``, ``w_s`` the shaft's absolute rate,
+``F`` the hub friction's Stribeck law with a rigid stick, implicit in the end rate of each micro-step (the viscous
+part stays on the fork's hub; the bristles' pre-sliding is not modelled on the shaft). Until 2026-12-25 the play
+fell back to the input-only model there, which ignores the shaft's inertia. Measured on the extended set's
+backlash + friction log (0.3 deg, J_m 1.5e-4 kg m^2, friction m0 on the shaft): fitted over 0.5 s segments from
+the grid's start nearest the truth, the pair lowers friction's held-out gap from 1730 to 841 floor units and its
+BIC from 1.93e6 to 6.5e5 (half gap 0.0047 rad for 0.0052, J_m 1.53e-4); with the input-only play the truth's
+values reached 1668.
 """
 
 from __future__ import annotations
@@ -61,26 +71,57 @@ MAX_SUBSTEP = 5e-4
 SHAFT_STEP = 6.25e-5
 
 
+def _shaft_friction(v: NDArray[np.float64], w_hub: NDArray[np.float64], drive: NDArray[np.float64],
+                    a_fork: NDArray[np.float64], hm: float, Jm: float, friction: tuple[float, float, float],
+                    stuck: NDArray[np.bool_]) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+    """One micro-step of the shaft's rate with friction on it, for a batch (the numpy reference of
+    :func:`plants.flexible_arm.gap_kernels._shaft_friction_step`): the new ``v``, the stick flags, the fork's hub
+    rate at the end of the micro-step."""
+    from plants.flexible_arm.gap_segments import slip_level  # here: gap_segments' config imports this module
+
+    tau_c, tau_s, v_s = friction
+    b = hm / Jm
+    w = w_hub + v
+    w_star = w + b * drive
+    sgn_prev = np.sign(w)
+    crossing = (~stuck) & ((np.sign(w_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
+    sc = stuck | crossing
+    hold = w_star / b
+    stick = sc & (np.abs(hold) <= tau_s)
+    sgn = np.where(sc, np.sign(hold), sgn_prev)
+    tf = np.where(stick, hold, slip_level(np, tau_c, tau_s, v_s, w, w_star - b * tau_c * sgn) * sgn)
+    w_hub_new = w_hub + hm * a_fork
+    return w_star - b * tf - w_hub_new, stick, w_hub_new
+
+
 def _step(X: NDArray[np.float64], p: NDArray[np.float64], v: NDArray[np.float64], tau: NDArray[np.float64],
           AdT: NDArray[np.float64], Bd: NDArray[np.float64], vel: NDArray[np.float64], h: float, micro: int,
-          half: float, Jm: float, k: float, c: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+          half: float, Jm: float, k: float, c: float, friction: tuple[float, float, float] | None = None,
+          stuck: NDArray[np.bool_] | None = None
+          ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
     """One sub-step for a batch (the numpy reference of the compiled kernel, same operations in the same order).
 
     The fork's hub acceleration over the sub-step is ``a_free + beta f`` (``a_free``: with no contact torque,
     ``beta = vel' Bd / h``: per unit torque held over the sub-step); the shaft takes ``micro`` semi-implicit
-    Euler steps with it; the fork's exact ZOH step takes the contact torque's mean over them.
+    Euler steps with it (with ``friction`` on the shaft, ``(tau_c, tau_s, v_s)``, its rate implicit in the
+    friction: :func:`_shaft_friction`; ``stuck`` the stick flags, returned updated); the fork's exact ZOH step
+    takes the contact torque's mean over them.
     """
     Xf = X @ AdT
     a_free = ((Xf - X) @ vel) / h
+    w_hub = X @ vel
     beta = float(vel @ Bd) / h
     hm = h / micro
     fsum = np.zeros_like(p)
     for _ in range(micro):
         f = np.where(p > half, k * (p - half) + c * v, np.where(p < -half, k * (p + half) + c * v, 0.0))
         fsum = fsum + f
-        v = v + hm * ((tau - f) / Jm - a_free - beta * f)
+        if friction is None or stuck is None:
+            v = v + hm * ((tau - f) / Jm - a_free - beta * f)
+        else:
+            v, stuck, w_hub = _shaft_friction(v, w_hub, tau - f, a_free + beta * f, hm, Jm, friction, stuck)
         p = p + hm * v
-    return Xf + (fsum / micro)[:, None] * Bd[None, :], p, v
+    return Xf + (fsum / micro)[:, None] * Bd[None, :], p, v, stuck
 
 
 _DISC: OrderedDict[tuple[bytes, bytes, float], tuple[NDArray[np.float64], NDArray[np.float64]]] = OrderedDict()
@@ -110,7 +151,8 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
                       wg_row: NDArray[np.float64], vel_row: NDArray[np.float64], tau_sub: NDArray[np.float64],
                       nsub: int, h: float, params: tuple[float, float, float, float], starts: NDArray[np.int64],
                       length: int, x0: NDArray[np.float64], *, backend: str = "numba", jump: bool = True,
-                      side: float = 1.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                      side: float = 1.0, friction: tuple[float, float, float] | None = None
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Segments of the two-body backlash model.
 
     Parameters
@@ -137,6 +179,10 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     side : float
         Share of the play the angle sensor reads: 1 on the motor side (the potentiometer reads fork + ``p``), 0 on
         the arm side (the fork alone).
+    friction : (tau_c [N m], tau_s [N m], v_s [rad/s]), optional
+        Friction on the shaft (a rigid stick of its absolute rate, the Stribeck law of the hub's friction; the
+        bristles' pre-sliding is not modelled there): the motor's bearings and brushes sit on the motor side of
+        the play, as in the independent arm. Every sub-step is then micro-stepped (``jump`` is not used).
 
     Returns
     -------
@@ -145,6 +191,8 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     Xend : (B, n + 2) array
         State after the last sample.
     """
+    from plants.flexible_arm.gap_segments import V_STICK  # here: gap_segments' config imports this module
+
     if backend not in ("numba", "numpy"):
         raise ValueError(f"backend: expected 'numba' or 'numpy', got {backend!r}")
     n = A.shape[0]
@@ -163,16 +211,18 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
                                         np.ascontiguousarray(vel_row, dtype=float), Cm,
                                         np.ascontiguousarray(tau_sub, dtype=float), np.asarray(starts, dtype=np.int64),
                                         int(length), float(h), micro, float(half), float(Jm), float(k), float(c),
-                                        bool(jump), float(side))
+                                        bool(jump), float(side), friction is not None,
+                                        *(friction if friction is not None else (0.0, 0.0, 0.0)), V_STICK)
     idx = starts[:, None] + np.arange(length)[None, :]
     taus = np.transpose(tau_sub[idx], (1, 2, 0))  # (L, nsub, B)
     X = np.asarray(x0[:, :n], dtype=float)
     p, v = np.asarray(x0[:, n], dtype=float), np.asarray(x0[:, n + 1], dtype=float)
     Y = np.empty((starts.size, length, 2))
     AdT = Ad.T
+    stuck = np.abs(X @ vel_row + v) < V_STICK if friction is not None else None
     for i in range(length):
         Y[:, i, :] = X @ Cm
         Y[:, i, 0] += side * p
         for j in range(nsub):
-            X, p, v = _step(X, p, v, taus[i, j], AdT, Bd, vel_row, h, micro, half, Jm, k, c)
+            X, p, v, stuck = _step(X, p, v, taus[i, j], AdT, Bd, vel_row, h, micro, half, Jm, k, c, friction, stuck)
     return Y, np.column_stack([X, p, v])

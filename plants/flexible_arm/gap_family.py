@@ -258,7 +258,7 @@ class ArmGapFamily:
         params = self.params
         bl = _effect(by, Backlash, "backlash")
         if (bl is not None and float(bl.motor_inertia) >= TWO_BODY_MIN_INERTIA
-                and "friction" not in by and "stiffness_softening" not in by):
+                and "stiffness_softening" not in by):
             # two bodies: the shaft's reflected inertia is part of J0, the fork keeps the rest
             params = dataclasses.replace(params, J0=max(0.0, params.J0 - float(bl.motor_inertia)))
         key = (params.J0,) + tuple(e.describe().__repr__() for e in modal)
@@ -483,7 +483,7 @@ class ArmGapFamily:
         if linearize:
             c_lin = self._no_backlash.get(id(c))
             if c_lin is None or c_lin[0] is not c:
-                c_lin = (c, dataclasses.replace(c, backlash=None))
+                c_lin = (c, dataclasses.replace(c, backlash=None, friction=None))  # the linear fork
                 self._no_backlash[id(c)] = c_lin
             Y, X = self.simulate_segments_config(c_lin[1], data, starts, length, x0[:, :n])
             return (Y, np.column_stack([X, x0[:, n:]])) if return_state else Y
@@ -504,7 +504,8 @@ class ArmGapFamily:
         half, Jm, fc, zeta = c.backlash
         Y, X = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, hit[1], nsub, data.Ts / nsub,
                                  (half, Jm, fc, zeta), starts, length, x0,
-                                 backend="numba" if HAVE_NUMBA and not stepped else "numpy", side=c.play_seen)
+                                 backend="numba" if HAVE_NUMBA and not stepped else "numpy", side=c.play_seen,
+                                 friction=None if c.friction is None else c.friction[:3])
         measured(c, Y, False)
         return (Y, X) if return_state else Y
 

@@ -288,10 +288,43 @@ def _shaft_jump(D: F64, V: F64, F: F64, o: float, half: float, micro: int, d0: f
     return True, p_new, v_new, fm
 
 
+@njit(cache=True, inline="always")
+def _contact(p: float, v: float, half: float, k: float, c: float) -> float:
+    """The contact torque of the play [N m] at the shaft's angle ``p`` and rate ``v`` relative to the fork."""
+    if p > half:
+        return k * (p - half) + c * v
+    if p < -half:
+        return k * (p + half) + c * v
+    return 0.0
+
+
+@njit(cache=True, inline="always")
+def _shaft_friction_step(v: float, w_hub: float, drive: float, a_fork: float, hm: float, Jm: float, tau_c: float,
+                         tau_s: float, v_s: float, stuck: bool) -> tuple[float, bool, float]:
+    """One micro-step of the shaft's rate with friction on it (the rigid stick of :func:`stepped_segments`, implicit
+    in the end rate): ``v`` relative to the fork, ``w_hub`` the fork's hub rate [rad/s], ``drive`` the motor torque
+    less the contact torque [N m], ``a_fork`` the fork's hub acceleration [rad/s^2]. Returns the new ``v``, whether
+    the shaft sticks and the fork's hub rate at the end of the micro-step."""
+    b = hm / Jm
+    w = w_hub + v
+    w_star = w + b * drive
+    sgn_prev = _sign(w)
+    crossing = (not stuck) and (_sign(w_star - b * tau_c * sgn_prev) != sgn_prev or sgn_prev == 0.0)
+    sc = stuck or crossing
+    hold = w_star / b
+    stick = sc and abs(hold) <= tau_s
+    sgn = _sign(hold) if sc else sgn_prev
+    tf = hold if stick else _slip(tau_c, tau_s, v_s, w, w_star - b * tau_c * sgn) * sgn
+    w_hub_new = w_hub + hm * a_fork
+    return w_star - b * tf - w_hub_new, stick, w_hub_new
+
+
 @njit(cache=True)
 def two_body_segments_kernel(X0: F64, p0: F64, v0: F64, AdT: F64, Bd: F64, vel: F64, Cm: F64, tau_sub: F64,
                              starts: NDArray[np.int64], length: int, h: float, micro: int, half: float, Jm: float,
-                             k: float, c: float, jump: bool = True, side: float = 1.0) -> tuple[F64, F64]:
+                             k: float, c: float, jump: bool = True, side: float = 1.0, has_fric: bool = False,
+                             tau_c: float = 0.0, tau_s: float = 0.0, v_s: float = 0.0,
+                             v_stick: float = 1e-4) -> tuple[F64, F64]:
     """Segments of the two-body backlash model (:func:`plants.flexible_arm.gap_backlash.two_body_segments`).
 
     Parameters
@@ -318,6 +351,12 @@ def two_body_segments_kernel(X0: F64, p0: F64, v0: F64, AdT: F64, Bd: F64, vel: 
         Take a sub-step whose micro-steps all stay in the gap or all in contact by the region's affine map
         (:func:`shaft_region_tables`: the same recurrence unrolled, equal up to rounding), micro-stepping only
         the sub-steps in which the shaft meets or leaves the contact. False: micro-step every sub-step.
+    has_fric, tau_c, tau_s, v_s, v_stick : bool, float
+        Friction on the shaft (the motor's bearings and brushes, where the independent arm has it): a rigid stick
+        of the shaft's absolute rate (fork hub rate + ``v``), implicit per micro-step as the hub's friction of
+        :func:`stepped_segments` is per sub-step, with the Coulomb and breakaway torques ``tau_c``, ``tau_s``
+        [N m] and the Stribeck velocity ``v_s`` [rad/s]; a segment starting slower than ``v_stick`` [rad/s] may
+        stick at once. With friction every sub-step is micro-stepped (``jump`` is not used).
 
     Returns
     -------
@@ -341,21 +380,37 @@ def two_body_segments_kernel(X0: F64, p0: F64, v0: F64, AdT: F64, Bd: F64, vel: 
         for r in range(n):
             X[r] = X0[s, r]
         p, v = p0[s], v0[s]
+        w_hub = 0.0
+        for r in range(n):
+            w_hub += X[r] * vel[r]
+        stuck = abs(w_hub + v) < v_stick
         for i in range(length):
             kk = starts[s] + i
             _outputs(X, Cm, Y, s, i)
             Y[s, i, 0] += side * p
             for j in range(nsub):
                 a_free = 0.0
+                w_hub = 0.0
                 for cc in range(n):
                     acc = 0.0
                     for r in range(n):
                         acc += X[r] * AdT[r, cc]
                     Xn[cc] = acc
                     a_free += (acc - X[cc]) * vel[cc]
+                    w_hub += X[cc] * vel[cc]
                 a_free /= h
                 ok = False
-                if jump:
+                if has_fric:
+                    fsum = 0.0
+                    for _m in range(micro):
+                        f = _contact(p, v, half, k, c)
+                        fsum += f
+                        v, stuck, w_hub = _shaft_friction_step(v, w_hub, tau_sub[kk, j] - f, a_free + beta * f, hm, Jm,
+                                                               tau_c, tau_s, v_s, stuck)
+                        p = p + hm * v
+                    fm = fsum / micro
+                    ok = True
+                elif jump:
                     o = half if p > half else (-half if p < -half else 0.0)
                     ok, pj, vj, fm = _shaft_jump(D, V, F, o, half, micro, p - o, v, tau_sub[kk, j] / Jm - a_free)
                     if ok:
@@ -363,12 +418,7 @@ def two_body_segments_kernel(X0: F64, p0: F64, v0: F64, AdT: F64, Bd: F64, vel: 
                 if not ok:
                     fsum = 0.0
                     for _m in range(micro):
-                        if p > half:
-                            f = k * (p - half) + c * v
-                        elif p < -half:
-                            f = k * (p + half) + c * v
-                        else:
-                            f = 0.0
+                        f = _contact(p, v, half, k, c)
                         fsum += f
                         v = v + hm * ((tau_sub[kk, j] - f) / Jm - a_free - beta * f)
                         p = p + hm * v

@@ -85,11 +85,11 @@ class SegmentConfig:
 
     @property
     def two_body(self) -> bool:
-        """Backlash behind a reflected inertia >= TWO_BODY_MIN_INERTIA, alone among the nonlinear effects
-        (then simulated as two bodies, :mod:`plants.flexible_arm.gap_backlash`; with friction or
-        softening, or a smaller inertia, the input-only model)."""
+        """Backlash behind a reflected inertia >= TWO_BODY_MIN_INERTIA, without softening (then simulated as two
+        bodies, :mod:`plants.flexible_arm.gap_backlash`, with friction, if any, on the shaft; with softening, or a
+        smaller inertia, the input-only model)."""
         return (self.backlash is not None and self.backlash[1] >= TWO_BODY_MIN_INERTIA
-                and self.friction is None and self.softening is None)
+                and self.softening is None)
 
 
 def linear_dynamics(c: SegmentConfig) -> bool:

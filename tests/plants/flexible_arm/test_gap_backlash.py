@@ -147,3 +147,63 @@ def test_input_only_play_compiled_equals_python_and_the_rig() -> None:
             rig._tau_in = af[k * per + i]
             rig._backlash_step(hf)
     np.testing.assert_allclose(play, pc, rtol=0, atol=1e-12)
+
+
+def _friction_and_play(tau_c: float = 0.01, tau_s: float = 0.03, viscous: float = 0.002) -> tuple:
+    d = gap_data_from_log(make_experiment("multisine", [], 5, CFG), "ms")
+    fam = ArmCandidateLibrary().family(("friction", "backlash"))
+    th = np.array([tau_c, tau_s, viscous, 0.05, 0.0, 0.0, math.radians(0.4), math.log10(2e-4), 90.0, 0.3, 1.0])
+    return d, fam, th
+
+
+def test_friction_on_the_shaft_compiled_equals_the_numpy_loop() -> None:
+    # reason (issue 24, a play behind a reflected inertia beside friction): with friction the two bodies stay two
+    # (friction on the shaft, the motor side of the play, as in the independent arm), and the compiled kernel runs
+    # the numpy loop's micro-steps with the same implicit stick (measured 1e-15 of the range); 1e-9 of the scale
+    d, fam, th = _friction_and_play()
+    assert fam.n_states(th) == ArmCandidateLibrary().family(("friction",)).n_states(th[:6]) + 2
+    starts = np.array([0, 150, 300])
+    x0 = np.random.default_rng(2).normal(size=(3, fam.n_states(th))) * fam.state_scale(th)
+    Yj, Xj = fam.simulate_segments(th, d, starts, 120, x0, return_state=True)
+    Ys, Xs = fam.simulate_segments(th, d, starts, 120, x0, return_state=True, stepped=True)
+    assert np.max(np.abs(Yj - Ys)) <= 1e-9 * np.max(np.abs(Ys))
+    assert np.max(np.abs(Xj - Xs)) <= 1e-9 * max(1.0, np.max(np.abs(Xs)))
+
+
+def test_friction_free_shaft_is_the_two_body_play_alone() -> None:
+    # reason: with no Coulomb, breakaway or viscous torque the shaft's friction step is the frictionless
+    # semi-implicit Euler step rearranged (w* - w_hub' = v + hm (drive / J_m - a_fork)): the same outputs as the
+    # backlash alone to rounding (measured 1.1e-15 of the range); 1e-12
+    d, fam, th = _friction_and_play(0.0, 0.0, 0.0)
+    starts = np.array([0, 150, 300])
+    x0 = np.random.default_rng(3).normal(size=(3, fam.n_states(th))) * fam.state_scale(th)
+    Y = fam.simulate_segments(th, d, starts, 120, x0)
+    Y1 = ArmCandidateLibrary().family(("backlash",)).simulate_segments(th[6:], d, starts, 120, x0)
+    assert np.max(np.abs(Y - Y1)) <= 1e-12 * np.max(np.abs(Y1))
+
+
+def test_a_shaft_held_by_its_breakaway_torque_keeps_its_angle_while_the_fork_swings() -> None:
+    # reason (the stick, independently of the kernels' equality): a breakaway torque (2 N m) above every torque on
+    # the shaft (a 0.05 N m drive, the contact's k d < 0.1 N m) holds it: its absolute angle, fork + p (the motor-side
+    # reading), stays where it started while the fork swings on its deflected mode; both backends. What moves is the
+    # fork's ZOH step against the shaft's micro-stepped tracking of the fork's rate (second order in the 62.5 us
+    # micro-step): measured 0.26 % of the fork's hub swing (0.021 rad), without friction the shaft swings 0.36 rad; under 1 %
+    from plants.flexible_arm.gap_backlash import two_body_segments
+
+    d, fam, th = _friction_and_play()
+    c = fam._config(th)
+    x0 = np.zeros((1, c.n + 2))
+    x0[0, 1] = 2e-3  # the first mode deflected
+    x0[0, c.n] = 0.5 * math.radians(0.4)  # the shaft inside the gap
+    tau_sub = np.full((400, 10), 0.05)
+    for backend in ("numba", "numpy"):
+        Y, _ = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, tau_sub, 10, d.Ts / 10,
+                                 c.backlash, np.array([0]), 300, x0, backend=backend, side=1.0,
+                                 friction=(1.0, 2.0, 0.05))
+        Yf, _ = two_body_segments(c.A, c.B.reshape(-1), c.th_row, c.wg_row, c.vel_row, tau_sub, 10, d.Ts / 10,
+                                  c.backlash, np.array([0]), 300, x0, backend=backend, side=0.0,
+                                  friction=(1.0, 2.0, 0.05))
+        fork_swing = np.ptp(Yf[0, :, 0])
+        assert fork_swing > 1e-4  # the fork moves (its hub angle, read on the arm side)
+        assert np.ptp(Y[0, :, 0]) <= 0.01 * fork_swing  # the shaft does not
+        assert np.ptp(Y[0, :, 1]) > 1e-4  # the gauge swings
