@@ -60,6 +60,8 @@ from collections import OrderedDict
 import numpy as np
 from numpy.typing import NDArray
 
+from plants.flexible_arm.gap_slip import V_STICK, slip_level
+
 __all__ = ["TWO_BODY_MIN_INERTIA", "MAX_SUBSTEP", "two_body_segments"]
 
 #: Below this reflected inertia [kg m^2] the shaft crosses a gap in under a millisecond and the rig's
@@ -77,8 +79,6 @@ def _shaft_friction(v: NDArray[np.float64], w_hub: NDArray[np.float64], drive: N
     """One micro-step of the shaft's rate with friction on it, for a batch (the numpy reference of
     :func:`plants.flexible_arm.gap_kernels._shaft_friction_step`): the new ``v``, the stick flags, the fork's hub
     rate at the end of the micro-step."""
-    from plants.flexible_arm.gap_segments import slip_level  # here: gap_segments' config imports this module
-
     tau_c, tau_s, v_s = friction
     b = hm / Jm
     w = w_hub + v
@@ -191,8 +191,6 @@ def two_body_segments(A: NDArray[np.float64], B: NDArray[np.float64], th_row: ND
     Xend : (B, n + 2) array
         State after the last sample.
     """
-    from plants.flexible_arm.gap_segments import V_STICK  # here: gap_segments' config imports this module
-
     if backend not in ("numba", "numpy"):
         raise ValueError(f"backend: expected 'numba' or 'numpy', got {backend!r}")
     n = A.shape[0]

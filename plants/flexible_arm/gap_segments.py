@@ -16,25 +16,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plants.flexible_arm.gap_segment_config import SegmentConfig
+from plants.flexible_arm.gap_slip import V_STICK, slip_level
 from smpc.errors import ValidationError
 
 __all__ = ["V_STICK", "LinearTables", "slip_level", "stepped_segments_numpy", "linear_segment_tables",
            "linear_segments"]
 
-V_STICK = 1e-4       # rad/s: a segment starting slower than this may stick at once
-
 #: The closed form's tables of one configuration and length: ``C Ad^i`` as (n, 2L), ``Ad^L``, and per input
 #: term the Toeplitz matrix (L, 2L) of its Markov parameters and ``Ad^(L-1-l) b`` (L, n).
 LinearTables = tuple[NDArray[np.float64], NDArray[np.float64], list[NDArray[np.float64]], list[NDArray[np.float64]]]
-
-
-def slip_level(xp: Any, tau_c: Any, tau_s: Any, v_s: Any, v0: Any, v1: Any) -> Any:
-    """Slip torque magnitude over a sub-step [N m]: ``tau_c + (tau_s - tau_c) exp(-(v/v_s)^2)`` at the
-    step's mean speed ``v = (|v0| + |v1|) / 2`` (start, and end with the Coulomb torque), ``tau_c`` for
-    ``v_s = 0`` (continuous in ``v_s -> 0``: a breakaway step has ``v > 0``); numpy or jax.numpy."""
-    v = 0.5 * (xp.abs(v0) + xp.abs(v1))
-    r = v / xp.maximum(v_s, 1e-12)
-    return tau_c + (tau_s - tau_c) * xp.where(v_s > 0, xp.exp(-xp.minimum(r * r, 700.0)), 0.0)
 
 
 def stepped_segments_numpy(c: SegmentConfig, Bd: NDArray[np.float64], AdT: NDArray[np.float64],
