@@ -187,7 +187,8 @@ def test_a_shaft_held_by_its_breakaway_torque_keeps_its_angle_while_the_fork_swi
     # the shaft (a 0.05 N m drive, the contact's k d < 0.1 N m) holds it: its absolute angle, fork + p (the motor-side
     # reading), stays where it started while the fork swings on its deflected mode; both backends. What moves is the
     # fork's ZOH step against the shaft's micro-stepped tracking of the fork's rate (second order in the 62.5 us
-    # micro-step): measured 0.26 % of the fork's hub swing (0.021 rad), without friction the shaft swings 0.36 rad; under 1 %
+    # micro-step): measured 0.26 % of the fork's hub swing (0.021 rad; without friction the shaft swings 0.36 rad),
+    # bounded at 1 %
     from plants.flexible_arm.gap_backlash import two_body_segments
 
     d, fam, th = _friction_and_play()
