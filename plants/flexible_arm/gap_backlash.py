@@ -60,7 +60,7 @@ from collections import OrderedDict
 import numpy as np
 from numpy.typing import NDArray
 
-from plants.flexible_arm.gap_slip import V_STICK, slip_level
+from plants.flexible_arm.gap_slip import V_STICK, stick_or_slip, stick_start
 
 __all__ = ["TWO_BODY_MIN_INERTIA", "MAX_SUBSTEP", "two_body_segments"]
 
@@ -83,13 +83,8 @@ def _shaft_friction(v: NDArray[np.float64], w_hub: NDArray[np.float64], drive: N
     b = hm / Jm
     w = w_hub + v
     w_star = w + b * drive
-    sgn_prev = np.sign(w)
-    crossing = (~stuck) & ((np.sign(w_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
-    sc = stuck | crossing
-    hold = w_star / b
-    stick = sc & (np.abs(hold) <= tau_s)
-    sgn = np.where(sc, np.sign(hold), sgn_prev)
-    tf = np.where(stick, hold, slip_level(np, tau_c, tau_s, v_s, w, w_star - b * tau_c * sgn) * sgn)
+    _, sc, sgn_prev = stick_start(np, w, w_star, b, tau_c, stuck)
+    tf, stick = stick_or_slip(np, w, w_star, b, w_star / b, sc, sgn_prev, tau_c, tau_s, v_s)
     w_hub_new = w_hub + hm * a_fork
     return w_star - b * tf - w_hub_new, stick, w_hub_new
 

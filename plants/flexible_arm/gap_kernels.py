@@ -69,6 +69,25 @@ def _slip(tau_c: float, tau_s: float, v_s: float, v0: float, v1: float) -> float
 
 
 @njit(cache=True, inline="always")
+def _stick_start(v: float, v_star: float, b: float, tau_c: float, stuck: bool) -> tuple[bool, bool, float]:
+    """:func:`plants.flexible_arm.gap_slip.stick_start` for scalars: ``crossing``, ``sc`` (it may stick), the start's
+    direction."""
+    sgn_prev = _sign(v)
+    crossing = (not stuck) and (_sign(v_star - b * tau_c * sgn_prev) != sgn_prev or sgn_prev == 0.0)
+    return crossing, stuck or crossing, sgn_prev
+
+
+@njit(cache=True, inline="always")
+def _stick_or_slip(v: float, v_star: float, b: float, hold: float, sc: bool, sgn_prev: float, tau_c: float,
+                   tau_s: float, v_s: float) -> tuple[float, bool]:
+    """:func:`plants.flexible_arm.gap_slip.stick_or_slip` for scalars: the friction torque and whether it sticks."""
+    stick = sc and abs(hold) <= tau_s
+    sgn = _sign(hold) if sc else sgn_prev
+    tf = hold if stick else _slip(tau_c, tau_s, v_s, v, v_star - b * tau_c * sgn) * sgn
+    return tf, stick
+
+
+@njit(cache=True, inline="always")
 def _outputs(X: F64, Cm: F64, Y: F64, s: int, i: int) -> None:
     """``Y[s, i, :] = X @ Cm`` (the two sensor rows at one sample), summed in row order."""
     for q in range(2):
@@ -162,18 +181,14 @@ def stepped_segments(X0: F64, AdT: F64, Cm: F64, forced: F64, has_forced: NDArra
                     for c in range(n):
                         v_star += Xn[c] * vel[c]
                     hold = v_star / b
-                    sgn_prev = _sign(v)
-                    crossing = (not stuck) and (_sign(v_star - b * tau_c * sgn_prev) != sgn_prev or sgn_prev == 0.0)
-                    sc = stuck or crossing
+                    crossing, sc, sgn_prev = _stick_start(v, v_star, b, tau_c, stuck)
                     if kb > 0.0:
                         if fresh and stuck:  # bristles carrying the static torque at rest
                             zb = max(-tau_s, min(tau_s, (v_star - v) / b)) / kb
                         elif crossing:  # bristles loaded with the slip torque at the stop
                             zb = _slip(tau_c, tau_s, v_s, v, 0.0) * sgn_prev / kb
                         hold = (kb * zb + keff * v_star) / (1.0 + b * keff)
-                    stick = sc and abs(hold) <= tau_s
-                    sgn = _sign(hold) if sc else sgn_prev
-                    tf = hold if stick else _slip(tau_c, tau_s, v_s, v, v_star - b * tau_c * sgn) * sgn
+                    tf, stick = _stick_or_slip(v, v_star, b, hold, sc, sgn_prev, tau_c, tau_s, v_s)
                     for c in range(n):
                         Xn[c] -= tf * Bd[c]
                     v = v_star - b * tf
@@ -308,13 +323,8 @@ def _shaft_friction_step(v: float, w_hub: float, drive: float, a_fork: float, hm
     b = hm / Jm
     w = w_hub + v
     w_star = w + b * drive
-    sgn_prev = _sign(w)
-    crossing = (not stuck) and (_sign(w_star - b * tau_c * sgn_prev) != sgn_prev or sgn_prev == 0.0)
-    sc = stuck or crossing
-    hold = w_star / b
-    stick = sc and abs(hold) <= tau_s
-    sgn = _sign(hold) if sc else sgn_prev
-    tf = hold if stick else _slip(tau_c, tau_s, v_s, w, w_star - b * tau_c * sgn) * sgn
+    _, sc, sgn_prev = _stick_start(w, w_star, b, tau_c, stuck)
+    tf, stick = _stick_or_slip(w, w_star, b, w_star / b, sc, sgn_prev, tau_c, tau_s, v_s)
     w_hub_new = w_hub + hm * a_fork
     return w_star - b * tf - w_hub_new, stick, w_hub_new
 

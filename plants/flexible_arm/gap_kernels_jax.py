@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plants.flexible_arm.gap_segment_config import SegmentConfig
-from plants.flexible_arm.gap_segments import V_STICK, slip_level
+from plants.flexible_arm.gap_slip import V_STICK, stick_or_slip, stick_start
 
 __all__ = ["jax_ok", "stepped_kernel", "stepped_segments_jax"]
 
@@ -57,12 +57,8 @@ def stepped_kernel(nsub: int, has_fric: bool, has_soft: bool) -> Any:
                 if has_fric:
                     v_star = Xn @ vel
                     hold = v_star / b
-                    sgn_prev = jnp.sign(v)
-                    crossing = (~stuck) & ((jnp.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
-                    sc = stuck | crossing
-                    stick = sc & (jnp.abs(hold) <= tau_s)
-                    sgn = jnp.where(sc, jnp.sign(hold), sgn_prev)
-                    tf = jnp.where(stick, hold, slip_level(jnp, tau_c, tau_s, v_s, v, v_star - b * tau_c * sgn) * sgn)
+                    _, sc, sgn_prev = stick_start(jnp, v, v_star, b, tau_c, stuck)
+                    tf, stick = stick_or_slip(jnp, v, v_star, b, hold, sc, sgn_prev, tau_c, tau_s, v_s)
                     Xn = Xn - tf[:, None] * Bd[None, :]
                     v = v_star - b * tf
                     stuck = stick

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plants.flexible_arm.gap_segment_config import SegmentConfig
-from plants.flexible_arm.gap_slip import V_STICK, slip_level
+from plants.flexible_arm.gap_slip import V_STICK, slip_level, stick_or_slip, stick_start
 from smpc.errors import ValidationError
 
 __all__ = ["V_STICK", "LinearTables", "slip_level", "stepped_segments_numpy", "linear_segment_tables",
@@ -78,17 +78,13 @@ def stepped_segments_numpy(c: SegmentConfig, Bd: NDArray[np.float64], AdT: NDArr
             if fric is not None:
                 v_star = Xn @ vel
                 hold = v_star / b
-                sgn_prev = np.sign(v)
-                crossing = (~stuck) & ((np.sign(v_star - b * tau_c * sgn_prev) != sgn_prev) | (sgn_prev == 0))
-                sc = stuck | crossing
+                crossing, sc, sgn_prev = stick_start(np, v, v_star, b, tau_c, stuck)
                 if kb > 0:  # elastic stick: the bristles' torque k_b z_b + c_b z_b', implicit in the end rate
                     if fresh:
                         zb = np.where(stuck, np.clip((v_star - v) / b, -tau_s, tau_s) / kb, zb)
                     zb = np.where(crossing, slip_level(np, tau_c, tau_s, v_s, v, 0.0) * sgn_prev / kb, zb)
                     hold = (kb * zb + keff * v_star) / (1.0 + b * keff)
-                stick = sc & (np.abs(hold) <= tau_s)
-                sgn = np.where(sc, np.sign(hold), sgn_prev)
-                tf = np.where(stick, hold, slip_level(np, tau_c, tau_s, v_s, v, v_star - b * tau_c * sgn) * sgn)
+                tf, stick = stick_or_slip(np, v, v_star, b, hold, sc, sgn_prev, tau_c, tau_s, v_s)
                 Xn -= tf[:, None] * Bd[None, :]
                 v = v_star - b * tf
                 if kb > 0:
