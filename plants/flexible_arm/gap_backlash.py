@@ -104,14 +104,14 @@ def _step(X: NDArray[np.float64], p: NDArray[np.float64], v: NDArray[np.float64]
     """
     Xf = X @ AdT
     a_free = ((Xf - X) @ vel) / h
-    w_hub = X @ vel
+    w_hub = X @ vel if stuck is not None else None
     beta = float(vel @ Bd) / h
     hm = h / micro
     fsum = np.zeros_like(p)
     for _ in range(micro):
         f = np.where(p > half, k * (p - half) + c * v, np.where(p < -half, k * (p + half) + c * v, 0.0))
         fsum = fsum + f
-        if friction is None or stuck is None:
+        if friction is None or stuck is None or w_hub is None:
             v = v + hm * ((tau - f) / Jm - a_free - beta * f)
         else:
             v, stuck, w_hub = _shaft_friction(v, w_hub, tau - f, a_free + beta * f, hm, Jm, friction, stuck)

@@ -390,27 +390,30 @@ def two_body_segments_kernel(X0: F64, p0: F64, v0: F64, AdT: F64, Bd: F64, vel: 
         for r in range(n):
             X[r] = X0[s, r]
         p, v = p0[s], v0[s]
-        w_hub = 0.0
-        for r in range(n):
-            w_hub += X[r] * vel[r]
-        stuck = abs(w_hub + v) < v_stick
+        stuck = False
+        if has_fric:
+            w0 = 0.0
+            for r in range(n):
+                w0 += X[r] * vel[r]
+            stuck = abs(w0 + v) < v_stick
         for i in range(length):
             kk = starts[s] + i
             _outputs(X, Cm, Y, s, i)
             Y[s, i, 0] += side * p
             for j in range(nsub):
                 a_free = 0.0
-                w_hub = 0.0
                 for cc in range(n):
                     acc = 0.0
                     for r in range(n):
                         acc += X[r] * AdT[r, cc]
                     Xn[cc] = acc
                     a_free += (acc - X[cc]) * vel[cc]
-                    w_hub += X[cc] * vel[cc]
                 a_free /= h
                 ok = False
                 if has_fric:
+                    w_hub = 0.0
+                    for cc in range(n):
+                        w_hub += X[cc] * vel[cc]
                     fsum = 0.0
                     for _m in range(micro):
                         f = _contact(p, v, half, k, c)
