@@ -28,10 +28,13 @@ from __future__ import annotations
 
 import math
 import zlib
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
+
+import numpy as np
 
 from experiments.gap_cases import BenchmarkCase
 from experiments.gap_independent import INDEPENDENT_MAGNITUDES, NOISE_FORMS, OUTSIDE_LIBRARY, effect_ids, log_settings
+from smpc.errors import ValidationError
 
 __all__ = ["LOG_CONFIGS", "BACKLASH_SIDES", "SINGLE_CASES", "PAIRS", "NONE_CASES", "OUTSIDE_CASES", "extended_cases",
            "case_configuration"]
@@ -135,6 +138,15 @@ OUTSIDE_CASES: tuple[tuple[str, str, int], ...] = (
 )
 
 
+def _checked_draws(draws: Sequence[int]) -> tuple[int, ...]:
+    """``draws`` as a tuple of distinct positive seed indices, or a ValidationError naming ``draws``."""
+    out = tuple(draws)
+    if not out or any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 for k in out) \
+            or len(set(out)) != len(out):
+        raise ValidationError("draws", f"expected distinct integers >= 1 (seed indices), got {list(out)!r}")
+    return tuple(int(k) for k in out)
+
+
 def _seed(name: str) -> int:
     """A case's seed: the CRC-32 of its name (the schedules and the noise draw from it and its neighbours)."""
     return zlib.crc32(name.encode()) % 1_000_000_000
@@ -149,16 +161,25 @@ def _params(base: Mapping[str, Any], tag: str, noise: str | None) -> dict[str, A
     return p
 
 
-def extended_cases() -> list[BenchmarkCase]:
+def extended_cases(draws: Sequence[int] | None = None) -> list[BenchmarkCase]:
     """The extended set's cases (:data:`SINGLE_CASES`, :data:`NONE_CASES`, :data:`PAIRS`, :data:`OUTSIDE_CASES`),
-    each ``generator="independent"`` with the whole library offered."""
+    each ``generator="independent"`` with the whole library offered.
+
+    ``draws``: the set drawn again at these seed indices instead of each case's own: a case ``.../sN`` becomes
+    ``.../sK`` for each ``K``: the same effects, magnitudes, rate, excitation, controller and noise form, the
+    sensor noise and the experiments' schedules drawn from the new name's seed (the CRC-32 of the name, as every
+    case's), so that a result can be checked on draws it was not tuned on. A case whose own index is ``K`` is the set's case itself."""
     from plants.flexible_arm.effects import EFFECT_TYPES
 
+    if draws is not None:
+        draws = _checked_draws(draws)
     ids = tuple(EFFECT_TYPES)
     cases = []
 
     def add(name: str, effect: str | None, params: dict[str, Any], expected: str, kind: str) -> None:
-        cases.append(BenchmarkCase(name, effect, params, _seed(name), ids, expected, kind, "independent"))
+        stem, _, _ = name.rpartition("/s")
+        for n in [name] if draws is None else [f"{stem}/s{k}" for k in draws]:
+            cases.append(BenchmarkCase(n, effect, params, _seed(n), ids, expected, kind, "independent"))
 
     for eid, mag, tag, noise, s in SINGLE_CASES:
         base = BACKLASH_SIDES[mag] if isinstance(mag, str) else INDEPENDENT_MAGNITUDES[eid][mag]

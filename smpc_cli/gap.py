@@ -85,6 +85,21 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _draws(text: str | None) -> tuple[int, ...] | None:
+    """``--draws K[,K]`` as seed indices (``None`` where not given), or a ValidationError naming the option."""
+    from smpc.errors import ValidationError
+
+    if text is None:
+        return None
+    try:
+        out = tuple(int(k) for k in text.split(","))
+    except ValueError:
+        out = ()
+    if not out or min(out) < 1 or len(set(out)) != len(out):
+        raise ValidationError("--draws", f"expected distinct integers >= 1 joined by commas (e.g. 2,3), got {text!r}")
+    return out
+
+
 def cmd_benchmark(args: argparse.Namespace) -> int:
     """``smpc gap benchmark [--generator rig|independent] [--set default|extended] [--cases GLOB] [--quick]
     [--workers N] [--screen-top N] [--json OUT] [--effects a,b]``."""
@@ -93,6 +108,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     from smpc.errors import ValidationError
 
     effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
+    draws = _draws(args.draws)
     if args.screen_top < 1:
         raise ValidationError("--screen-top", f"expected an integer >= 1, got {args.screen_top}")
     if args.set == "extended":
@@ -103,7 +119,9 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
                 raise ValidationError(flag, "has no meaning with --set extended (select its cases with --cases GLOB)")
         from experiments.gap_independent_extended import extended_cases
 
-        cases = extended_cases()
+        cases = extended_cases(draws)
+    elif draws is not None:
+        raise ValidationError("--draws", "is an option of --set extended (the other sets name their seeds)")
     elif args.generator == "independent":
         from experiments.gap_independent import independent_cases
 
@@ -143,6 +161,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     summary["versions"] = versions()
     summary["set"] = args.set
     summary["cases_pattern"] = args.cases
+    summary["draws"] = list(draws) if draws is not None else None
     print(format_benchmark(summary))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -205,6 +224,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                     help="default: the case set results are compared on; extended (--generator independent): other "
                          "rates and excitations, coloured/quantised/humming sensor noise, pairs of effects, backlash "
                          "seen from either side, a second effect outside the library (default: %(default)s)")
+    bm.add_argument("--draws", default=None, metavar="K[,K]",
+                    help="with --set extended: every case drawn again at these seed indices (its name's /sN becomes "
+                         "/sK: the same effects and log configuration under new noise and schedules)")
     bm.add_argument("--cases", default=None, metavar="GLOB[,GLOB]",
                     help="only the cases whose name matches (shell-style, e.g. 'ind:pair:*'; commas join patterns)")
     bm.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default: %(default)s)")

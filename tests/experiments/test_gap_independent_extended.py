@@ -242,6 +242,39 @@ def test_pairs_hold_both_effects_and_the_sets_are_as_specified() -> None:
     assert train[0].metadata["effects"] == pair.effect.split("+")
 
 
+def test_the_set_drawn_again_keeps_each_case_and_draws_new_noise() -> None:
+    # reason: --draws checks a result on draws it was not tuned on, so each drawn case must be the set's case in
+    # everything but its seed index: same effects, expected verdict, kind and log configuration, a name ending /sK
+    # and the seed of that name (the CRC-32, as every case's), unique over the set; a case's own index gives the set's
+    # case itself; the logs of two draws hold the same experiment under other noise (a draw that reused the noise
+    # would show identical readings); bad indices name the argument
+    import zlib
+
+    from smpc.errors import ValidationError
+
+    ext = extended_cases()
+    drawn = extended_cases([4, 5])
+    assert len(drawn) == 2 * len(ext)
+    assert len({c.name for c in drawn}) == len(drawn) == len({c.seed for c in drawn})
+    for c, (d4, d5) in zip(ext, zip(drawn[0::2], drawn[1::2])):
+        stem = c.name.rpartition("/s")[0]
+        for d, k in ((d4, 4), (d5, 5)):
+            assert d.name == f"{stem}/s{k}" and d.seed == zlib.crc32(d.name.encode()) % 1_000_000_000
+            assert (d.effect, d.params, d.expected, d.kind, d.library) == (c.effect, c.params, c.expected, c.kind,
+                                                                          c.library)
+    own = next(c for c in ext if c.name.endswith("/s2"))
+    assert own in extended_cases([2])
+    short = {s: 0.2 for s in ("pd_steps_up", "pd_steps_large", "pd_hold_a", "pd_hold_b")}
+    pair = next(c for c in drawn if c.kind == "pair")
+    a = independent_logs(pair.effect, pair.params, pair.seed, durations=short)[0][0]
+    b = independent_logs(pair.effect, pair.params, drawn[drawn.index(pair) + 1].seed, durations=short)[0][0]
+    assert a.y.shape == b.y.shape and a.Ts == b.Ts
+    assert not np.array_equal(a.y, b.y)
+    for bad in ([], [0], [2, 2], [1.5]):
+        with pytest.raises(ValidationError, match="^draws"):
+            extended_cases(bad)
+
+
 def test_cases_are_selected_by_name() -> None:
     # reason: --cases takes shell patterns (commas join them) and names the option when nothing matches
     from experiments.gap_benchmark import select_cases

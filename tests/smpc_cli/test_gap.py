@@ -143,9 +143,13 @@ def test_benchmark_set_and_case_selection_options() -> None:
     assert _parser().parse_args(["gap", "benchmark"]).set == "default"
     assert _parser().parse_args(["gap", "benchmark"]).screen_top == 1  # the saved figures' setting
     assert _parser().parse_args(["gap", "benchmark", "--screen-top", "3"]).screen_top == 3
+    assert _parser().parse_args(["gap", "benchmark", "--draws", "2,3"]).draws == "2,3"
     for argv, flag in ((["--screen-top", "0"], "^--screen-top"), (["--set", "extended"], "^--set"), (["--generator", "independent", "--set", "extended", "--quick"],
                                                           "^--quick"),
-                       (["--generator", "independent", "--cases", "no-such-case*"], "^--cases")):
+                       (["--generator", "independent", "--cases", "no-such-case*"], "^--cases"),
+                       (["--generator", "independent", "--draws", "2"], "^--draws"),
+                       (["--generator", "independent", "--set", "extended", "--draws", "2,x"], "^--draws"),
+                       (["--generator", "independent", "--set", "extended", "--draws", "0"], "^--draws")):
         args = _parser().parse_args(["gap", "benchmark", *argv])
         with pytest.raises(ValidationError, match=flag):
             args.func(args)
