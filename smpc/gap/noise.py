@@ -62,6 +62,18 @@ MAX_REFLECTION = 0.95
 #: Highest AR order considered (mains pickup takes a pole pair beside the colour's one or two).
 MAX_ORDER = 4
 _GROUP = 4  # periodogram bins averaged per group of the window medians (at most)
+#: Groups of the window medians wanted where the bins allow: an AR order ``p`` needs more than ``3 (p + 1)`` of them
+#: (:func:`_select`), so ``MAX_ORDER`` needs 16. Four bins per group left 12 groups at 0.5 s windows of a 200 Hz log,
+#: which capped the order at 2: a hub angle with AR(1) noise of 0.9 beside the sensor's white noise (an ARMA(1, 1),
+#: which an AR model approximates only at higher orders) got AR(2) fits of 0.58-0.68 / 0.15-0.24 that left a
+#: material marginal excess, so the colour was rejected and the no-effect log called a gap (measured on the
+#: extended set's no-effect logs drawn again at seed indices 4-13, ``smpc gap benchmark --draws``: 4 of 10 AR(0.9)
+#: logs and 6 of 10 second-order low-pass logs); with three bins per group (16 groups, orders up to 4) 0 of 10 and
+#: 3 of 10. A group keeps two bins all the same where there are fewer (a 100 Hz log's 0.5 s windows: 23 usable
+#: bins): the median of single bins, chi-squared with 2 degrees of freedom, scattered so that the toy AR(0.9) log of
+#: ``tests/smpc/gap/test_noise.py`` left a marginal excess of 0.162 floor units (material) with one bin per group
+#: and none with two (the grouping before).
+_MIN_GROUPS = 3 * (MAX_ORDER + 1) + 1
 #: The order statistic over windows taken as the noise level: the median. The minimum scatters by +-30 % over 32
 #: windows (measured on AR(1) noise with a coefficient of 0.9), the lower quartile by about a third of that but
 #: 4-8 % low on the independent benchmark's gauge, whose base residual varies slightly from window to window; a gap
@@ -375,7 +387,8 @@ def noise_from_residuals(windows: Sequence[NDArray[np.float64]], names: Sequence
     if bases is not None and all(bases[i] is not None for i in keep):
         depl = np.concatenate([depletion(np.asarray(bases[i]), p) for i in keep], axis=0)
     usable = (L - 1) // 2 - _SKIP_BINS + 1
-    B = max(1, min(_GROUP, usable // 10))  # bins per group: up to _GROUP, at least ten groups where possible
+    # bins per group: up to _GROUP, at least 2 where the bins allow, else as many as leave _MIN_GROUPS groups
+    B = max(1, min(_GROUP, usable // 6, max(2, usable // _MIN_GROUPS)))
     G = usable // B
     if M < 2 or G < 6:
         return None, {"residual_windows": f"too few windows ({M} of {L} samples) for window medians"}

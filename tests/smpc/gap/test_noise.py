@@ -140,6 +140,23 @@ def test_strongly_coloured_noise_is_none_and_the_noise_model_says_so() -> None:
     assert n.verdict == "none" and n.noise["source"] == "noise_log"
 
 
+def test_strong_colour_in_100_sample_windows_is_none_on_eight_draws() -> None:
+    # reason (issue 24, class 1, on draws the set was not tuned on): the toy's AR(0.9) + white noise (an ARMA(1, 1))
+    # in windows of 100 samples (1 s segments at 100 Hz, as 0.5 s at 200 Hz). Four bins per group of the window
+    # medians left 12 groups there, which capped the AR order at 2, and one of these eight draws (logs 11 / 12) was
+    # called a gap (measured); with groups enough for MAX_ORDER (16) the order reaches 3 on most draws and every
+    # draw is none
+    cfg = GapConfig(segment_s=1.0)
+    orders = []
+    for s in range(1, 9):
+        d = diagnose([_coloured_log(2 * s + 1, coloured=3.0)], [_coloured_log(2 * s + 2, coloured=3.0)], ToyLibrary(),
+                     cfg)
+        assert d.verdict == "none", (s, d.reason)
+        assert d.noise["residual_windows"]["samples"] == 100
+        orders.append(d.noise["channels"]["y"]["order"])
+    assert max(orders) > 2
+
+
 def _with_line(d: GapData, f: float, amp: float, phase: float) -> GapData:
     return GapData(d.name, d.t, d.u, d.y + amp * np.sin(2 * math.pi * f * d.t + phase)[:, None], d.output_names)
 
