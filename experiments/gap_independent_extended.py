@@ -168,7 +168,8 @@ def extended_cases(draws: Sequence[int] | None = None) -> list[BenchmarkCase]:
     ``draws``: the set drawn again at these seed indices instead of each case's own: a case ``.../sN`` becomes
     ``.../sK`` for each ``K``: the same effects, magnitudes, rate, excitation, controller and noise form, the
     sensor noise and the experiments' schedules drawn from the new name's seed (the CRC-32 of the name, as every
-    case's), so that a result can be checked on draws it was not tuned on. A case whose own index is ``K`` is the set's case itself."""
+    case's), so that a result can be checked on draws it was not tuned on. A case whose own index is ``K`` is the
+    set's case itself."""
     from plants.flexible_arm.effects import EFFECT_TYPES
 
     if draws is not None:

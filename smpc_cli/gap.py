@@ -101,8 +101,8 @@ def _draws(text: str | None) -> tuple[int, ...] | None:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
-    """``smpc gap benchmark [--generator rig|independent] [--set default|extended] [--cases GLOB] [--quick]
-    [--workers N] [--screen-top N] [--json OUT] [--effects a,b]``."""
+    """``smpc gap benchmark [--generator rig|independent] [--set default|extended] [--cases GLOB] [--draws K,K]
+    [--quick] [--workers N] [--screen-top N] [--json OUT] [--effects a,b]``."""
     from experiments.gap_benchmark import benchmark_cases, format_benchmark, run_benchmark, select_cases
     from experiments.versions import versions
     from smpc.errors import ValidationError
