@@ -2,14 +2,16 @@
 
 Order of the sources (:mod:`smpc.gap.noise`): a noise log at rest when the user gives one (used on every channel);
 otherwise, per channel, the residual-window model of the base model's residual (``GapConfig.noise_model =
-"auto"``) where it is needed and holds: the channel's white model-free floor leaves a material excess over all
-logs, and under the residual-window model the channel's excess is not material on the training logs nor on the
-held-out logs, and its whitened residual passes the whiteness test (Ljung-Box against its projected reference,
-Bonferroni over the logs, at the diagnosis's level) on every log: its residual is then the stationary noise of
-the model. Elsewhere the model-free white floor of each log stays, so a gap keeps the floor it had before issue
-24 (on the rig benchmark's effect logs the window medians take a gap that fills the windows for colour, and the
-excess under it stays material; on its withheld second-mode log the hub angle's 0.2 floor units of excess would
-pass as noise over all logs pooled, not on the held-out log).
+"auto"``) where it is needed and holds. Needed: the channel's white model-free floor leaves an excess over all
+logs that is material or beyond its scatter (one-sided at the diagnosis's level over the channels; a weak colour,
+the independent benchmark's default 8 % of AR(1) at 0.7, leaves 0.05-0.1 floor units, below materiality, which
+the scatter of short logs makes material on some). Holds: under the residual-window model the channel's excess is
+not material on the training logs nor on the held-out logs, and its whitened residual passes the whiteness test
+(Ljung-Box against its projected reference, Bonferroni over the logs, at the diagnosis's level) on every log: its
+residual is then the stationary noise of the model. Elsewhere the model-free white floor of each log stays, so a
+gap keeps the floor it had before issue 24 (on the rig benchmark's effect logs the window medians take a gap that
+fills the windows for colour, and the excess under it stays material; on its withheld second-mode log the hub
+angle's 0.2 floor units of excess would pass as noise over all logs pooled, not on the held-out log).
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ from __future__ import annotations
 from typing import Any, Callable, Sequence
 
 import numpy as np
+import scipy.stats
 
 from smpc.gap.localize import ljung_box, ljung_box_reference
 from smpc.gap.noise import NoiseModel, noise_from_residuals
+from smpc.gap.power import gap_sd
 from smpc.gap.prediction import Prediction, channel_floors
 from smpc.gap.verdict import channel_gaps
 
@@ -60,10 +64,11 @@ def choose_noise(base: Sequence[Prediction], white: Sequence[NoiseModel], mode: 
     if mode == "white":
         return list(white), list(base), {}
     names = base[0].data.output_names
-    need = channel_excess_all(base) >= material
+    z = float(scipy.stats.norm.isf(alpha / len(names)))
+    need = channel_excess_all(base) >= np.minimum(material, [z * gap_sd(base, c) for c in range(len(names))])
     if not np.any(need):
-        return list(white), list(base), {"residual_windows": "not needed: no channel's white floor leaves a "
-                                                               "material excess"}
+        return list(white), list(base), {"residual_windows": "not needed: no channel's white floor leaves an "
+                                                               "excess that is material or beyond its scatter"}
     windows = [(p.residual * p.sigma).reshape(p.starts.size, p.length, -1) for p in base]
     std = np.sqrt(np.mean([m.std ** 2 for m in white], axis=0))
     steps = [white[0].channels[c].quantisation_step for c in range(len(names))]

@@ -25,30 +25,33 @@ from numpy.typing import NDArray
 from smpc.gap.noise import ar_autocorrelation
 from smpc.gap.prediction import Prediction
 
-__all__ = ["detectable_excess", "effect_excess", "POWER"]
+__all__ = ["detectable_excess", "effect_excess", "gap_sd", "POWER"]
 
 #: Probability with which an excess of the detectable size is seen.
 POWER = 0.9
 
 
+def gap_sd(preds: Sequence[Prediction], c: int) -> float:
+    """Standard deviation of channel ``c``'s gap pooled over ``preds`` under their noise models [floor units]:
+    ``sqrt(2 sum_s ||R_s||_F^2) / N``, ``R_s`` the (L, L) correlation of a segment (``sqrt(2 / N)`` for white
+    noise), ``N`` the channel's valid values; the state fit's projection, which takes ``n`` of each segment's
+    dimensions, is left out (an upper bound)."""
+    var, n = 0.0, 0
+    for pr in preds:
+        L = pr.length
+        ar = pr.noise.channels[c].ar if pr.noise is not None else ()
+        rho = ar_autocorrelation(ar, L)
+        fro = L + 2.0 * float(np.sum((L - np.arange(1, L)) * rho[1:] ** 2))
+        var += 2.0 * pr.starts.size * fro
+        n += int(np.count_nonzero(pr.valid[:, c]))
+    return math.sqrt(var) / max(n, 1)
+
+
 def detectable_excess(preds: Sequence[Prediction], alpha: float, material: float) -> dict[str, float]:
     """``{channel: smallest detectable excess over the floor}`` [floor units] of the logs ``preds``."""
     names = preds[0].data.output_names
-    p = len(names)
-    z = float(scipy.stats.norm.isf(alpha / p) + scipy.stats.norm.isf(1.0 - POWER))
-    out = {}
-    for c, ch in enumerate(names):
-        var, n = 0.0, 0
-        for pr in preds:
-            L = pr.length
-            ar = pr.noise.channels[c].ar if pr.noise is not None else ()
-            rho = ar_autocorrelation(ar, L)
-            fro = L + 2.0 * float(np.sum((L - np.arange(1, L)) * rho[1:] ** 2))
-            var += 2.0 * pr.starts.size * fro
-            n += int(np.count_nonzero(pr.valid[:, c]))
-        sd = math.sqrt(var) / max(n, 1)
-        out[ch] = float(max(material, z * sd))
-    return out
+    z = float(scipy.stats.norm.isf(alpha / len(names)) + scipy.stats.norm.isf(1.0 - POWER))
+    return {ch: float(max(material, z * gap_sd(preds, c))) for c, ch in enumerate(names)}
 
 
 def effect_excess(base: Sequence[Prediction], effect: Sequence[Prediction]) -> dict[str, float]:

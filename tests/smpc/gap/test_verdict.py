@@ -53,15 +53,20 @@ def _coloured_log(seed: int, K: int = 2000, coloured: float = 0.3, phi: float = 
 
 def test_a_residual_at_the_floor_with_coloured_noise_is_none() -> None:
     # reason (issue 17, class 1): the exact model leaves only noise whose AR(1) part (9 % of its variance) the
-    # model-free floor sees only near Nyquist, so the gap sits about 0.09 above the floor (< 0.15 material) while
-    # the band tests detect the colouring (low bands at 1.7-2.3 x the floor); the verdict must be none, with the
-    # flagged tests and their sizes as remarks
-    d = diagnose([_coloured_log(1)], [_coloured_log(2)], ToyLibrary(), GapConfig(segment_s=1.0))
+    # model-free floor sees only near Nyquist, so under the white floor the gap sits about 0.09 above it (< 0.15
+    # material) while the band tests detect the colouring (low bands at 1.7-2.3 x the floor); the verdict must be
+    # none, with the flagged tests and their sizes as remarks
+    d = diagnose([_coloured_log(1)], [_coloured_log(2)], ToyLibrary(), GapConfig(segment_s=1.0, noise_model="white"))
     assert d.significant  # a test fired ...
     assert d.gap_before - d.gap_floor == pytest.approx(0.09, abs=0.06)  # ... on a residual at the floor
     assert not d.material and d.verdict == "none"
     assert d.remarks and all("p_adj" in r and "size" in r for r in d.remarks)
     assert any(r.startswith("band 1-2 Hz") for r in d.remarks)
+    # issue 24: 0.09 is beyond the white gap's scatter over 2 x 2000 samples (2.58 sqrt(2 / 4000) = 0.058), so the
+    # default diagnosis models the colour from the residual windows, and nothing is flagged under it
+    a = diagnose([_coloured_log(1)], [_coloured_log(2)], ToyLibrary(), GapConfig(segment_s=1.0))
+    assert a.verdict == "none" and not a.material
+    assert a.noise["source"] == "residual_windows" and a.noise["channels"]["y"]["order"] >= 1
 
 
 def test_no_candidate_is_fitted_without_a_gap_unless_asked() -> None:
