@@ -348,6 +348,37 @@ def _order_bias(M: int, k: int, nu: int) -> tuple[float, float]:
     return m1, max(m2 - m1 ** 2, 1e-12)
 
 
+def _window_medians(Wc: NDArray[np.float64], dc: NDArray[np.float64], bins: NDArray[np.int_], B: int, k: int,
+                    mean_min: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One channel's bias-corrected window medians: ``(S, omega)`` per group of ``B`` bins [output units^2 per
+    bin, rad/sample].
+
+    ``Wc`` (M, L) the windows, ``dc`` (M, L // 2 + 1) their depletion, ``bins`` the candidate bins, ``k`` the order
+    statistic taken of ``M`` and ``mean_min`` its mean for chi-squared variates of ``2 B`` degrees of freedom. A bin
+    depleted below a half in at least half of the windows (the segment state's own frequencies: the flexible mode's
+    bin of a 0.5 s window on the gauge) leaves the grid, so that its group's other bins still count: before, the
+    whole group went and the lowest fitted frequency of the independent gauge's 200 Hz log rose from 6 to 12 Hz,
+    below which AR(0.7) colour holds half its variance. In a window where a remaining bin is depleted below a half
+    the group is left out, and the group's median is taken over the windows that remain."""
+    M, L = Wc.shape
+    jj = bins[np.mean(dc[:, bins] < 0.5, axis=0) < 0.5]
+    G = jj.size // B
+    jj = jj[:G * B]
+    wg = 2.0 * np.pi * jj.reshape(G, B).mean(axis=1) / L
+    X = np.fft.rfft(Wc - Wc.mean(axis=1, keepdims=True), axis=1)
+    d = dc[:, jj]
+    P = (np.abs(X[:, jj]) ** 2 / L / np.maximum(d, 0.5)).reshape(M, G, B).mean(axis=2)
+    P = np.where(d.reshape(M, G, B).min(axis=2) >= 0.5, P, np.inf)
+    ok = np.isfinite(P).sum(axis=0)
+    Smin = np.sort(P, axis=0)[k - 1] / mean_min
+    for g_ in np.flatnonzero(ok < M):  # groups where some windows are left out: the median of those that remain
+        kk = max(1, int(round(QUANTILE * ok[g_])))
+        m_, _ = _order_bias(int(max(ok[g_], 1)), kk, 2 * B)
+        Smin[g_] = np.sort(P[:, g_])[kk - 1] / m_ if ok[g_] >= 2 else np.nan
+    fin = np.isfinite(Smin)
+    return Smin[fin], wg[fin]
+
+
 def noise_from_residuals(windows: Sequence[NDArray[np.float64]], names: Sequence[str],
                          white_std: ArrayLike, steps: Sequence[float | None] | None = None,
                          bases: Sequence[NDArray[np.float64] | None] | None = None
@@ -395,27 +426,14 @@ def noise_from_residuals(windows: Sequence[NDArray[np.float64]], names: Sequence
     k = max(1, int(round(QUANTILE * M)))
     mean_min, var_min = _order_bias(M, k, 2 * B)
     nu = 2.0 * mean_min ** 2 / var_min  # the bias-corrected order statistic as a scaled chi-squared
-    jj = _SKIP_BINS + np.arange(G * B)
-    wg = 2.0 * np.pi * jj.reshape(G, B).mean(axis=1) / L
+    bins = np.arange(_SKIP_BINS, _SKIP_BINS + usable)
     ws = np.asarray(white_std, dtype=float).reshape(-1)
     chans = [ChannelNoise(float(ws[c]), (), steps[c] if steps is not None else None) for c in range(p)]
     ev: dict[str, Any] = {}
     adopted = []
     level = np.zeros(p)
     for c in range(p):
-        X = np.fft.rfft(W[:, :, c] - W[:, :, c].mean(axis=1, keepdims=True), axis=1)
-        dc = depl[:, jj, c]
-        P = (np.abs(X[:, jj]) ** 2 / L / np.maximum(dc, 0.5)).reshape(M, G, B).mean(axis=2)
-        P = np.where(dc.reshape(M, G, B).min(axis=2) >= 0.5, P, np.inf)
-        ok = np.isfinite(P).sum(axis=0)
-        Smin = np.sort(P, axis=0)[k - 1] / mean_min
-        if np.any(ok < M):  # groups where some windows are left out: the quartile of those that remain
-            for g_ in np.flatnonzero(ok < M):
-                kk = max(1, int(round(QUANTILE * ok[g_])))
-                m_, _ = _order_bias(int(max(ok[g_], 1)), kk, 2 * B)
-                Smin[g_] = np.sort(P[:, g_])[kk - 1] / m_ if ok[g_] >= 2 else np.nan
-        fin = np.isfinite(Smin)
-        Smin, wgc = Smin[fin], wg[fin]
+        Smin, wgc = _window_medians(W[:, :, c], depl[:, :, c], bins, B, k, mean_min)
         if Smin.size < 6:
             continue
         a, s2, bic = _select(Smin, wgc, nu, MAX_ORDER)

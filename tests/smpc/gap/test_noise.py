@@ -76,6 +76,28 @@ def test_residual_windows_find_colour_and_leave_white_noise_white() -> None:
     assert m0 is None
 
 
+def test_a_bin_the_state_fit_removes_leaves_its_group_s_other_bins_in_the_fit() -> None:
+    # reason: 28 windows of 100 samples of 80 % AR(1) at 0.7 beside 20 % white noise, a state fit that takes the
+    # window's 4th harmonic (its bin depleted to 0 in every window, as the arm's flexible mode on the 200 Hz gauge):
+    # the marginal sd of the fitted model must be within 10 % of the truth on every one of 20 draws (measured: at
+    # most 6.2 % off, sd 2.6 %). Dropping that bin's whole group (the rule before) moved the lowest fitted frequency
+    # from 6 to 12 Hz, below which this colour holds half its variance: 3 of the same 20 draws more than 10 % off,
+    # one by 48 % (measured)
+    M, L, t = 28, 100, np.arange(100)
+    Q, _ = np.linalg.qr(np.column_stack([np.cos(2 * np.pi * 4 * t / L), np.sin(2 * np.pi * 4 * t / L)]))
+    Qs = np.broadcast_to(Q, (M, L, 2)).copy()
+    C = np.linalg.cholesky(scipy.linalg.toeplitz(0.7 ** np.arange(L)))
+    off = []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        x = math.sqrt(0.8) * rng.standard_normal((M, L)) @ C.T + math.sqrt(0.2) * rng.standard_normal((M, L))
+        x = x - np.einsum("mlk,mk->ml", Qs, np.einsum("mlk,ml->mk", Qs, x))
+        m, _ = noise_from_residuals([x.reshape(M, L, 1)], ["a"], [1.0], None, [Qs])
+        assert m is not None and not m.channels[0].white
+        off.append(abs(m.channels[0].std - 1.0))
+    assert max(off) < 0.1
+
+
 def test_projected_floors_match_monte_carlo() -> None:
     # reason: the closed forms of E||(I - P) n||^2 and E||W (I - P) n||^2 per channel against 4000 draws of AR noise
     # projected on a random orthonormal basis (S = 3 segments, L = 30, p = 2 channels, n = 4 states): the sample
