@@ -400,7 +400,8 @@ def noise_from_residuals(windows: Sequence[NDArray[np.float64]], names: Sequence
         Each log's segment-state basis (:attr:`smpc.gap.prediction.Prediction.state_basis`): the state fit
         removes its span from the residual, which depletes each window's periodogram at bin ``j`` by the factor
         ``1 - ||Q_c' f_j||^2`` (``f_j`` the unit Fourier vector on channel ``c``; exact for white noise); the
-        periodograms are divided by it (bins depleted below a half are left out of that window's ordering).
+        periodograms are divided by it (a bin depleted below a half in at least half of the windows leaves the
+        grid, elsewhere a group with such a bin is left out of that window's ordering: :func:`_window_medians`).
 
     Returns
     -------
