@@ -79,7 +79,13 @@ _MIN_GROUPS = 3 * (MAX_ORDER + 1) + 1
 #: 4-8 % low on the independent benchmark's gauge, whose base residual varies slightly from window to window; a gap
 #: in most windows that this lets in is caught by the adoption test (:func:`smpc.gap.floor.choose_noise`).
 QUANTILE = 0.5
-_SKIP_BINS = 2  # the lowest bins of a window, depleted by the segment-state fit, take no part
+#: The lowest bins of a window that take no part (the mean and the segment's first harmonic). The first harmonic
+#: is depleted by the state fit to 0.7 (hub angle) and 0.98 (gauge) on the independent arm's 200 Hz logs, which the
+#: correction could carry; fitted (tried), it brings the AR fits nearer the truth below 6 Hz but turns 3 of 10
+#: AR(0.9) no-effect logs ``unexplained`` (their held-out marginal excess meets its scatter), 153 of 160 either way
+#: (docs/notes/issue24-weak-colour.md). Bins depleted below a half in most windows leave the grid
+#: (:func:`_window_medians`).
+_SKIP_BINS = 2
 
 
 @dataclass(frozen=True)
