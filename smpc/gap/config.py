@@ -123,6 +123,13 @@ class GapConfig:
         0.5: on the independent LuGre logs the rigid stick removes 95 % and the extension takes the closure from
         94.9 % to 99.8 % (seed 8102); a candidate removing less than half is far from any verdict, and fitting
         its extension in every case cost 6-13 % of a case's time.
+    line_mains_hz : tuple of float or None
+        Mains frequencies [Hz] whose harmonics (up to the 10th) and their aliases at the log's sample rate are
+        where narrowband pickup is looked for and removed (:func:`smpc.gap.lines.find_lines`); ``None``: at any
+        frequency. Pickup from the mains sits there; a self-sustained oscillation of the loop does not, and it is
+        just as coherent from window to window: on the extended set's strain-rate feedback log with a 3.5 ms delay
+        (``ind:time_delay/m0/200hz-tipfb-multisine/s5``) a 16.3 Hz oscillation was removed as pickup, the delay
+        alone then fitted to 2.2 ms (31 % of the gap), and a torsional mode at 16.3 Hz was accepted beside it.
     noise_model : {"auto", "white"}
         ``auto``: the channels' noise is coloured where the window medians of the base residual say so
         (:func:`smpc.gap.noise.noise_from_residuals`), white of the model-free standard deviation elsewhere; a
@@ -186,6 +193,7 @@ class GapConfig:
     rank_without_gap: bool = False
     extension_gate: float = 0.5
     noise_model: str = "auto"
+    line_mains_hz: tuple[float, ...] | None = (50.0, 60.0)
     power: bool = True
     power_share: float = 0.75
     complement_share: float = 0.2
@@ -194,6 +202,8 @@ class GapConfig:
     def __post_init__(self) -> None:
         if self.noise_model not in ("auto", "white"):
             raise ValidationError("noise_model", f"expected 'auto' or 'white', got {self.noise_model!r}")
+        if self.line_mains_hz is not None and not all(float(f) > 0 for f in self.line_mains_hz):
+            raise ValidationError("line_mains_hz", f"expected positive frequencies [Hz] or None, got {self.line_mains_hz}")
         if not self.segment_s > 0:
             raise ValidationError("segment_s", f"must be > 0, got {self.segment_s}")
         if not self.polish_reach >= 0:

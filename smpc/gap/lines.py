@@ -11,7 +11,11 @@ median depletion of its bin, :func:`smpc.gap.noise.depletion`, at least ``FREE``
 a constant gauge offset, leaves the same projection residual in every window, a coherent oscillation at the
 flexural mode's frequency, measured at 8 Hz on the rig benchmark's offset logs), and the neighbouring harmonics
 of the window rate are not coherent as well (that waveform, repeated in every window, is coherent at all of
-them: 0.94-0.99 at 6-12 Hz on those logs; a line is coherent at its own frequency only). :func:`remove_lines` subtracts each log's least-squares sinusoid
+them: 0.94-0.99 at 6-12 Hz on those logs; a line is coherent at its own frequency only). Only lines near a
+harmonic of the mains (``GapConfig.line_mains_hz``: 50 and 60 Hz, harmonics up to the 10th, their aliases at the
+sample rate, within ``MAINS_TOLERANCE``) are kept: a loop's self-sustained oscillation is as coherent as pickup (a
+16.3 Hz oscillation of the delayed strain-rate loop on the extended set's ``ind:time_delay/m0/200hz-tipfb-multisine/s5``
+was removed as pickup, which spoilt the delay's fit). :func:`remove_lines` subtracts each log's least-squares sinusoid
 at that frequency from its measurements, so the rest of the diagnosis sees the logs without the pickup (the noise
 model reports it, :mod:`smpc.gap.floor`).
 """
@@ -28,7 +32,7 @@ from smpc.gap.data import GapData
 from smpc.gap.noise import depletion
 from smpc.gap.prediction import Prediction
 
-__all__ = ["find_lines", "remove_lines", "LINE_RATIO", "COHERENCE", "FREE"]
+__all__ = ["find_lines", "remove_lines", "near_mains", "LINE_RATIO", "COHERENCE", "FREE", "MAINS_HARMONICS", "MAINS_TOLERANCE"]
 
 #: Window-median periodogram over the median of the surrounding bins that marks a candidate line.
 LINE_RATIO = 8.0
@@ -37,6 +41,27 @@ COHERENCE = 0.5
 #: Least median share of a line's bin the segment-state fit must leave (50 Hz at 200 Hz on the arm: 0.99).
 FREE = 0.9
 _MAX_LINES = 3
+#: Mains harmonics considered (their aliases at the sample rate included).
+MAINS_HARMONICS = 10
+#: Tolerance of a line's frequency about a mains harmonic, as a share of that harmonic: the 0.5 % (0.25 Hz at 50 Hz)
+#: a public grid holds its frequency within (0.2 Hz in normal operation in Europe). A wider one reaches far at high
+#: harmonics, which alias anywhere: at 1 % the 7th of 60 Hz (420 Hz, aliased to 20 Hz at 200 Hz sampling) would
+#: take a 16.3 Hz oscillation.
+MAINS_TOLERANCE = 0.005
+
+
+def near_mains(f: float, Ts: float, mains: Sequence[float], resolution: float) -> bool:
+    """Whether ``f`` [Hz] lies within ``MAINS_TOLERANCE`` of a harmonic ``k f_0`` (``k <= MAINS_HARMONICS``) of a
+    mains frequency ``f_0`` in ``mains``, or of that harmonic's alias at the sample time ``Ts`` [s], plus
+    ``resolution`` [Hz] (a quarter of the window's bin: the refined frequency's grid)."""
+    fs = 1.0 / Ts
+    for f0 in mains:
+        for k in range(1, MAINS_HARMONICS + 1):
+            h = k * f0
+            alias = abs((h + fs / 2.0) % fs - fs / 2.0)
+            if abs(f - alias) <= MAINS_TOLERANCE * h + resolution:
+                return True
+    return False
 
 
 def _phasors(p: Prediction, c: int, f: float) -> NDArray[np.complex128]:
@@ -51,9 +76,10 @@ def _coherence(z: NDArray[np.complex128]) -> float:
     return float(np.abs(np.sum(z)) ** 2 / (z.size * d)) if d > 0 else 0.0
 
 
-def find_lines(preds: Sequence[Prediction]) -> list[tuple[int, float]]:
+def find_lines(preds: Sequence[Prediction], mains: Sequence[float] | None = (50.0, 60.0)) -> list[tuple[int, float]]:
     """``[(channel, frequency [Hz])]`` of coherent narrowband lines in the base residual of every log (logs of one
-    sample time and segment length; otherwise none)."""
+    sample time and segment length; otherwise none); with ``mains``, only near a mains harmonic or its alias
+    (:func:`near_mains`; ``GapConfig.line_mains_hz``)."""
     if len({(round(p.data.Ts, 9), p.length) for p in preds}) != 1 or preds[0].length < 32:
         return []
     Ts, L = preds[0].data.Ts, preds[0].length
@@ -81,6 +107,8 @@ def find_lines(preds: Sequence[Prediction]) -> list[tuple[int, float]]:
             f = _refine(preds, c, j / (L * Ts), 0.5 / (L * Ts))
             if free[int(round(f * L * Ts))] < FREE:
                 continue  # the refined frequency fell into the state fit's band
+            if mains is not None and not near_mains(f, Ts, mains, 0.25 / (L * Ts)):
+                continue  # not where mains pickup sits: a self-sustained oscillation is as coherent
             if any(cc == c and abs(ff - f) < 1.5 / (L * Ts) for cc, ff in out):
                 continue  # a line between two bins shows in both
             # a waveform repeated in every window (what the state fit leaves of a constant offset) is coherent at

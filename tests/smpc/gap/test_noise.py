@@ -16,6 +16,7 @@ from smpc.gap import GapConfig, diagnose
 from smpc.gap.data import GapData
 from smpc.gap.noise import (ChannelNoise, NoiseModel, ar_autocorrelation, noise_from_residuals, noise_from_rest,
                             projected_floors, quantisation_step, whiten_segments)
+from smpc.gap.lines import near_mains
 from smpc.gap.power import detectable_excess
 from tests.smpc.gap.test_prediction import TS
 from tests.smpc.gap.test_verdict import ToyLibrary, _coloured_log
@@ -184,29 +185,55 @@ def _with_line(d: GapData, f: float, amp: float, phase: float) -> GapData:
 
 
 def test_mains_pickup_is_found_removed_and_reported() -> None:
-    # reason (issue 24): a coherent 23 Hz line of 1.5 x the white noise's sd on exact-model data leaves 1.1 floor
-    # units (amplitude^2 / 2 over sigma^2) under the white floor: material; the diagnosis finds it in every log
-    # (window-median periodogram 8 x its neighbours, per-window phasors coherent), removes each log's fitted
-    # sinusoid and the verdict is none, with the line's frequency (within a grid step, 0.01 bin) and amplitude
-    # (within 10 %: its least-squares sd is sigma sqrt(2 / K) = 3 % of it) reported
-    tr = [_with_line(_coloured_log(1, coloured=0.0), 23.0, 1.5e-3, 0.3)]
-    te = [_with_line(_coloured_log(2, coloured=0.0), 23.0, 1.5e-3, 2.0)]
+    # reason (issue 24): a coherent line of 1.5 x the white noise's sd on exact-model data leaves 1.1 floor units
+    # (amplitude^2 / 2 over sigma^2) under the white floor: material. At 20 Hz (60 Hz hum's 2nd harmonic, 120 Hz,
+    # aliased at 100 Hz sampling) the
+    # diagnosis finds it in every log (window-median periodogram 8 x its neighbours, per-window phasors coherent),
+    # removes each log's fitted sinusoid and the verdict is none, with the line's frequency (within a grid step,
+    # 0.01 bin) and amplitude (within 10 %: its least-squares sd is sigma sqrt(2 / K) = 3 % of it) reported. The
+    # same line at 23 Hz, near no mains harmonic nor alias, is not removed by default (a self-sustained oscillation
+    # of a loop is as coherent), only with ``line_mains_hz=None``
+    def logs(f: float) -> tuple[list[GapData], list[GapData]]:
+        return ([_with_line(_coloured_log(1, coloured=0.0), f, 1.5e-3, 0.3)],
+                [_with_line(_coloured_log(2, coloured=0.0), f, 1.5e-3, 2.0)])
+
+    tr, te = logs(20.0)
     white = diagnose(tr, te, ToyLibrary(), GapConfig(segment_s=0.5, noise_model="white"))
     assert white.material
     d = diagnose(tr, te, ToyLibrary(), GapConfig(segment_s=0.5))
     assert d.verdict == "none" and not d.material
     (line,) = d.noise["lines"]
-    assert line["hz"] == pytest.approx(23.0, abs=0.02)
+    assert line["hz"] == pytest.approx(20.0, abs=0.02)
     assert all(a == pytest.approx(1.5e-3, rel=0.1) for a in line["amplitude"].values())
+    tr, te = logs(23.0)
+    d = diagnose(tr, te, ToyLibrary(), GapConfig(segment_s=0.5))
+    assert "lines" not in d.noise and d.material
+    d = diagnose(tr, te, ToyLibrary(), GapConfig(segment_s=0.5, line_mains_hz=None))
+    assert d.verdict == "none" and d.noise["lines"][0]["hz"] == pytest.approx(23.0, abs=0.02)
+
+
+def test_mains_harmonics_and_their_aliases() -> None:
+    # reason: aliases by hand: 60 Hz at 100 Hz sampling shows at 40 Hz and its 2nd harmonic (120 Hz) at 20 Hz; 50
+    # Hz's 3rd (150 Hz) is the Nyquist frequency of 300 Hz sampling and shows at 100 Hz at 250 Hz; 16.3 Hz at 200 Hz
+    # is none of them (nearest: 20 Hz, the 3rd and 7th of 60 Hz aliased, 3.7 Hz away against tolerances of 0.9
+    # and 2.1 Hz plus the 0.5 Hz resolution); 0.5 % of 50 Hz is 0.25 Hz (at 200 Hz 50.3 Hz is also the 3rd harmonic's
+    # alias, within 0.75 Hz)
+    assert near_mains(40.0, 0.01, (60.0,), 0.0) and near_mains(20.0, 0.01, (60.0,), 0.0)
+    assert near_mains(150.0, 1 / 300.0, (50.0,), 0.0) and near_mains(100.0, 1 / 250.0, (50.0,), 0.0)
+    assert not near_mains(16.3, 0.005, (50.0, 60.0), 0.5)
+    assert near_mains(50.2, 0.001, (50.0,), 0.0) and not near_mains(50.3, 0.001, (50.0,), 0.0)  # at 1 kHz: no alias
+    with pytest.raises(ValidationError, match="line_mains_hz"):
+        GapConfig(line_mains_hz=(50.0, -1.0))
 
 
 def test_a_line_of_random_phase_per_window_is_not_pickup() -> None:
-    # reason: a resonance excited window by window has no common phase: the same 23 Hz power with a fresh random
-    # phase in every 0.5 s window is not removed as pickup (coherence about 1 / M), so it stays a material gap
+    # reason: a resonance excited window by window has no common phase: the same 20 Hz power (where 60 Hz hum's 2nd
+    # harmonic shows at 100 Hz) with a fresh random phase in every 0.5 s window is not removed as pickup (coherence about 1 / M),
+    # so it stays a material gap
     def jumbled(seed: int) -> GapData:
         d = _coloured_log(seed, coloured=0.0)
         ph = np.repeat(np.random.default_rng(seed + 50).uniform(0, 2 * math.pi, d.K // 50 + 1), 50)[:d.K]
-        return GapData(d.name, d.t, d.u, d.y + 1.5e-3 * np.sin(2 * math.pi * 23.0 * d.t + ph)[:, None], d.output_names)
+        return GapData(d.name, d.t, d.u, d.y + 1.5e-3 * np.sin(2 * math.pi * 20.0 * d.t + ph)[:, None], d.output_names)
 
     d = diagnose([jumbled(1)], [jumbled(2)], ToyLibrary(), GapConfig(segment_s=0.5))
     assert "lines" not in d.noise and d.material
