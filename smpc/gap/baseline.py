@@ -87,7 +87,8 @@ def compute_baseline(train: Sequence[GapData], test: Sequence[GapData], library:
     base_tr = predict_logs(base, th0, train, ts, cfg)
     base_te = predict_logs(base, th0, test, vs, cfg)
     ev: dict[str, Any] = {}
-    lines = find_lines(base_tr + base_te, cfg.line_mains_hz) if cfg.noise_std is None and cfg.noise_model == "auto" else []
+    auto = cfg.noise_std is None and cfg.noise_model == "auto"
+    lines = find_lines(base_tr + base_te, cfg.line_mains_hz) if auto else []
     if lines:  # narrowband pickup: removed from the logs, reported with the noise model
         logs, ev["lines"] = remove_lines(list(train) + list(test), base_tr + base_te, lines)
         train, test = logs[:len(train)], logs[len(train):]

@@ -123,6 +123,11 @@ class GapConfig:
         0.5: on the independent LuGre logs the rigid stick removes 95 % and the extension takes the closure from
         94.9 % to 99.8 % (seed 8102); a candidate removing less than half is far from any verdict, and fitting
         its extension in every case cost 6-13 % of a case's time.
+    noise_model : {"auto", "white"}
+        ``auto``: the channels' noise is coloured where the window medians of the base residual say so
+        (:func:`smpc.gap.noise.noise_from_residuals`), white of the model-free standard deviation elsewhere; a
+        noise log given to :func:`diagnose` overrides both. ``white``: always the model-free white floor (the
+        diagnosis before issue 24).
     line_mains_hz : tuple of float or None
         Mains frequencies [Hz] whose harmonics (up to the 10th) and their aliases at the log's sample rate are
         where narrowband pickup is looked for and removed (:func:`smpc.gap.lines.find_lines`); ``None``: at any
@@ -130,11 +135,6 @@ class GapConfig:
         just as coherent from window to window: on the extended set's strain-rate feedback log with a 3.5 ms delay
         (``ind:time_delay/m0/200hz-tipfb-multisine/s5``) a 16.3 Hz oscillation was removed as pickup, the delay
         alone then fitted to 2.2 ms (31 % of the gap), and a torsional mode at 16.3 Hz was accepted beside it.
-    noise_model : {"auto", "white"}
-        ``auto``: the channels' noise is coloured where the window medians of the base residual say so
-        (:func:`smpc.gap.noise.noise_from_residuals`), white of the model-free standard deviation elsewhere; a
-        noise log given to :func:`diagnose` overrides both. ``white``: always the model-free white floor (the
-        diagnosis before issue 24).
     power : bool
         Compute the power of a ``none`` (:mod:`smpc.gap.power`): the smallest detectable excess per channel and,
         with a library that has ``smallest_effect``, whether the logs could show each effect at its smallest

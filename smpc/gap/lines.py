@@ -32,7 +32,8 @@ from smpc.gap.data import GapData
 from smpc.gap.noise import depletion
 from smpc.gap.prediction import Prediction
 
-__all__ = ["find_lines", "remove_lines", "near_mains", "LINE_RATIO", "COHERENCE", "FREE", "MAINS_HARMONICS", "MAINS_TOLERANCE"]
+__all__ = ["find_lines", "remove_lines", "near_mains", "LINE_RATIO", "COHERENCE", "FREE", "MAINS_HARMONICS",
+           "MAINS_TOLERANCE"]
 
 #: Window-median periodogram over the median of the surrounding bins that marks a candidate line.
 LINE_RATIO = 8.0
@@ -76,10 +77,10 @@ def _coherence(z: NDArray[np.complex128]) -> float:
     return float(np.abs(np.sum(z)) ** 2 / (z.size * d)) if d > 0 else 0.0
 
 
-def find_lines(preds: Sequence[Prediction], mains: Sequence[float] | None = (50.0, 60.0)) -> list[tuple[int, float]]:
+def find_lines(preds: Sequence[Prediction], mains: Sequence[float] | None) -> list[tuple[int, float]]:
     """``[(channel, frequency [Hz])]`` of coherent narrowband lines in the base residual of every log (logs of one
-    sample time and segment length; otherwise none); with ``mains``, only near a mains harmonic or its alias
-    (:func:`near_mains`; ``GapConfig.line_mains_hz``)."""
+    sample time and segment length; otherwise none); with ``mains`` (``GapConfig.line_mains_hz``), only near a
+    mains harmonic or its alias (:func:`near_mains`), with ``None`` at any frequency."""
     if len({(round(p.data.Ts, 9), p.length) for p in preds}) != 1 or preds[0].length < 32:
         return []
     Ts, L = preds[0].data.Ts, preds[0].length

@@ -63,7 +63,7 @@ def test_a_residual_at_the_floor_with_coloured_noise_is_none() -> None:
     assert d.remarks and all("p_adj" in r and "size" in r for r in d.remarks)
     assert any(r.startswith("band 1-2 Hz") for r in d.remarks)
     # issue 24: 0.09 is beyond the white gap's scatter over 2 x 2000 samples (2.58 sqrt(2 / 4000) = 0.058), so the
-    # default diagnosis models the colour from the residual windows, and nothing is flagged under it
+    # default diagnosis models the colour from the residual windows (an AR model) and the verdict stays none
     a = diagnose([_coloured_log(1)], [_coloured_log(2)], ToyLibrary(), GapConfig(segment_s=1.0))
     assert a.verdict == "none" and not a.material
     assert a.noise["source"] == "residual_windows" and a.noise["channels"]["y"]["order"] >= 1
